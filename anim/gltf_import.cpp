@@ -1,0 +1,530 @@
+#include "anim/gltf_import.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <iterator>
+#include <map>
+
+#include <fmt/format.h>
+#include <tiny_gltf.h>
+
+#include "anim/limits.h"
+
+namespace posecast::anim {
+
+namespace {
+
+using Unexpected = tl::unexpected<ImportError>;
+
+// Skips decoding embedded textures: we never use them and stb_image would
+// dominate load time on textured samples.
+bool skip_image(tinygltf::Image*, const int, std::string*, std::string*, int, int,
+                const unsigned char*, int, void*) {
+  return true;
+}
+
+int component_size(int component_type) {
+  switch (component_type) {
+    case TINYGLTF_COMPONENT_TYPE_BYTE:
+    case TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE: return 1;
+    case TINYGLTF_COMPONENT_TYPE_SHORT:
+    case TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT: return 2;
+    case TINYGLTF_COMPONENT_TYPE_UNSIGNED_INT:
+    case TINYGLTF_COMPONENT_TYPE_FLOAT: return 4;
+    default: return 0;
+  }
+}
+
+const char* component_name(int component_type) {
+  switch (component_type) {
+    case TINYGLTF_COMPONENT_TYPE_BYTE: return "BYTE";
+    case TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE: return "UNSIGNED_BYTE";
+    case TINYGLTF_COMPONENT_TYPE_SHORT: return "SHORT";
+    case TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT: return "UNSIGNED_SHORT";
+    case TINYGLTF_COMPONENT_TYPE_UNSIGNED_INT: return "UNSIGNED_INT";
+    case TINYGLTF_COMPONENT_TYPE_FLOAT: return "FLOAT";
+    default: return "unknown";
+  }
+}
+
+int type_components(int type) {
+  switch (type) {
+    case TINYGLTF_TYPE_SCALAR: return 1;
+    case TINYGLTF_TYPE_VEC2: return 2;
+    case TINYGLTF_TYPE_VEC3: return 3;
+    case TINYGLTF_TYPE_VEC4: return 4;
+    case TINYGLTF_TYPE_MAT4: return 16;
+    default: return 0;
+  }
+}
+
+// Which component types an accessor may use for a given purpose.
+enum class Allow { kFloat, kFloatOrNormalized, kUnsignedInt };
+
+// Reads a whole accessor as floats after checking every range the spec
+// implies and tinygltf does not: indices, sparse, component type, element
+// type, stride, accessor-in-bufferView and bufferView-in-buffer.
+class AccessorReader {
+ public:
+  AccessorReader(const tinygltf::Model& m, const std::string& file) : model_(m), file_(file) {}
+
+  tl::expected<std::vector<float>, ImportError> read(int index, int want_type, Allow allow,
+                                                     const std::string& what) const {
+    auto fail = [&](const std::string& why) {
+      return Unexpected(ImportError{fmt::format("{}: {}: accessor {}: {}", file_, what, index, why)});
+    };
+    if (index < 0 || std::size_t(index) >= model_.accessors.size())
+      return Unexpected(ImportError{fmt::format("{}: {}: accessor index {} out of range (file has {})",
+                                                file_, what, index, model_.accessors.size())});
+    const tinygltf::Accessor& a = model_.accessors[index];
+    if (a.sparse.isSparse) return fail("sparse accessors are not supported");
+    if (a.type != want_type)
+      return fail(fmt::format("type {} where {} components are required", type_components(a.type),
+                              type_components(want_type)));
+    const int csize = component_size(a.componentType);
+    const bool is_float = a.componentType == TINYGLTF_COMPONENT_TYPE_FLOAT;
+    bool ok = false;
+    switch (allow) {
+      case Allow::kFloat: ok = is_float; break;
+      case Allow::kFloatOrNormalized:
+        ok = is_float || (a.normalized && a.componentType != TINYGLTF_COMPONENT_TYPE_UNSIGNED_INT && csize);
+        break;
+      case Allow::kUnsignedInt:
+        ok = a.componentType == TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE ||
+             a.componentType == TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT ||
+             a.componentType == TINYGLTF_COMPONENT_TYPE_UNSIGNED_INT;
+        break;
+    }
+    if (!ok)
+      return fail(fmt::format("unsupported component type {}{}", component_name(a.componentType),
+                              a.normalized ? " (normalized)" : ""));
+    if (a.count == 0) return fail("count is 0");
+    const int ncomp = type_components(a.type);
+    const std::size_t elem = std::size_t(ncomp) * csize;
+    std::vector<float> out;
+    if (a.count > (std::size_t(1) << 28)) return fail("count is implausibly large");
+    if (a.bufferView < 0) {  // spec: no bufferView means all zeros
+      out.assign(a.count * ncomp, 0.0f);
+      return out;
+    }
+    if (std::size_t(a.bufferView) >= model_.bufferViews.size())
+      return fail(fmt::format("bufferView {} out of range (file has {})", a.bufferView,
+                              model_.bufferViews.size()));
+    const tinygltf::BufferView& bv = model_.bufferViews[a.bufferView];
+    if (bv.buffer < 0 || std::size_t(bv.buffer) >= model_.buffers.size())
+      return fail(fmt::format("bufferView {}: buffer {} out of range", a.bufferView, bv.buffer));
+    const std::vector<unsigned char>& buf = model_.buffers[bv.buffer].data;
+    if (bv.byteOffset > buf.size() || bv.byteLength > buf.size() - bv.byteOffset)
+      return fail(fmt::format("bufferView {}: bytes [{}, {}) exceed buffer {} ({} bytes)", a.bufferView,
+                              bv.byteOffset, bv.byteOffset + bv.byteLength, bv.buffer, buf.size()));
+    const std::size_t stride = bv.byteStride ? bv.byteStride : elem;
+    if (stride < elem) return fail(fmt::format("byteStride {} is smaller than the element ({} bytes)", stride, elem));
+    if (a.byteOffset % std::size_t(csize) != 0 || (bv.byteOffset + a.byteOffset) % std::size_t(csize) != 0)
+      return fail("misaligned byteOffset");
+    const std::size_t need = a.byteOffset + stride * (a.count - 1) + elem;
+    if (a.byteOffset > bv.byteLength || need > bv.byteLength)
+      return fail(fmt::format("needs {} bytes of bufferView {}, which has {}", need, a.bufferView, bv.byteLength));
+    out.resize(a.count * ncomp);
+    const unsigned char* base = buf.data() + bv.byteOffset + a.byteOffset;
+    for (std::size_t i = 0; i < a.count; ++i) {
+      const unsigned char* p = base + i * stride;
+      for (int c = 0; c < ncomp; ++c) {
+        const float v = component(p + std::size_t(c) * csize, a.componentType, a.normalized);
+        if (!std::isfinite(v)) return fail(fmt::format("element {} holds a NaN or infinite value", i));
+        out[i * ncomp + c] = v;
+      }
+    }
+    return out;
+  }
+
+  std::size_t count(int index) const { return model_.accessors[index].count; }
+
+ private:
+  // Little-endian loads; normalised integers per the glTF spec (3.11).
+  static float component(const unsigned char* p, int type, bool normalized) {
+    switch (type) {
+      case TINYGLTF_COMPONENT_TYPE_FLOAT: { float f; std::memcpy(&f, p, 4); return f; }
+      case TINYGLTF_COMPONENT_TYPE_BYTE: {
+        const auto v = static_cast<int8_t>(p[0]);
+        return normalized ? std::max(v / 127.0f, -1.0f) : float(v);
+      }
+      case TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE: return normalized ? p[0] / 255.0f : float(p[0]);
+      case TINYGLTF_COMPONENT_TYPE_SHORT: {
+        int16_t v; std::memcpy(&v, p, 2);
+        return normalized ? std::max(v / 32767.0f, -1.0f) : float(v);
+      }
+      case TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT: {
+        uint16_t v; std::memcpy(&v, p, 2);
+        return normalized ? v / 65535.0f : float(v);
+      }
+      case TINYGLTF_COMPONENT_TYPE_UNSIGNED_INT: { uint32_t v; std::memcpy(&v, p, 4); return float(v); }
+    }
+    return 0;
+  }
+
+  const tinygltf::Model& model_;
+  const std::string& file_;
+};
+
+class Importer {
+ public:
+  Importer(const tinygltf::Model& m, std::string file) : model_(m), file_(std::move(file)), reader_(m, file_) {}
+
+  tl::expected<GltfAsset, ImportError> run() {
+    GltfAsset asset;
+    asset.path = file_;
+    if (auto r = build_parents(); !r) return Unexpected(r.error());
+    if (auto r = build_rest_poses(); !r) return Unexpected(r.error());
+    if (model_.skins.empty()) return error("the file has no skin");
+    for (const auto& anim : model_.animations) asset.clip_names.push_back(anim.name);
+    for (std::size_t s = 0; s < model_.skins.size(); ++s) {
+      auto skin = import_skin(int(s));
+      if (!skin) return Unexpected(skin.error());
+      asset.skins.push_back(std::move(*skin));
+    }
+    asset.warnings = std::move(warnings_);
+    return asset;
+  }
+
+ private:
+  template <typename... Args>
+  Unexpected error(fmt::format_string<Args...> f, Args&&... args) const {
+    return Unexpected(ImportError{file_ + ": " + fmt::format(f, std::forward<Args>(args)...)});
+  }
+
+  tl::expected<void, ImportError> build_parents() {
+    const std::size_t n = model_.nodes.size();
+    parent_.assign(n, -1);
+    for (std::size_t i = 0; i < n; ++i) {
+      for (int c : model_.nodes[i].children) {
+        if (c < 0 || std::size_t(c) >= n)
+          return error("node {}: child index {} out of range (file has {} nodes)", i, c, n);
+        if (std::size_t(c) == i) return error("node {} is its own child (cycle)", i);
+        if (parent_[c] != -1) return error("node {} has two parents ({} and {})", c, parent_[c], i);
+        parent_[c] = int(i);
+      }
+    }
+    for (std::size_t i = 0; i < n; ++i) {  // every upward walk must end within n steps
+      int p = int(i);
+      for (std::size_t steps = 0; p != -1; ++steps) {
+        if (steps > n) return error("node hierarchy has a cycle through node {}", i);
+        p = parent_[p];
+      }
+    }
+    return {};
+  }
+
+  tl::expected<void, ImportError> build_rest_poses() {
+    rest_.resize(model_.nodes.size());
+    for (std::size_t i = 0; i < model_.nodes.size(); ++i) {
+      const tinygltf::Node& node = model_.nodes[i];
+      Transform t;
+      auto finite = [](const std::vector<double>& v) {
+        return std::all_of(v.begin(), v.end(), [](double d) { return std::isfinite(d); });
+      };
+      if (!finite(node.matrix) || !finite(node.translation) || !finite(node.rotation) || !finite(node.scale))
+        return error("node {} \"{}\": NaN or infinite transform", i, node.name);
+      if (node.matrix.size() == 16) {
+        float m[16];
+        for (int k = 0; k < 16; ++k) m[k] = float(node.matrix[k]);
+        t = decompose(from_column_major(m));
+      } else if (!node.matrix.empty()) {
+        return error("node {} \"{}\": matrix has {} elements, 16 required", i, node.name, node.matrix.size());
+      } else {
+        if (node.translation.size() == 3)
+          t.translation = {float(node.translation[0]), float(node.translation[1]), float(node.translation[2])};
+        if (node.rotation.size() == 4) {
+          Quat q{float(node.rotation[0]), float(node.rotation[1]), float(node.rotation[2]), float(node.rotation[3])};
+          if (!(length(q) > 1e-6f)) return error("node {} \"{}\": zero rotation quaternion", i, node.name);
+          t.rotation = normalize(q);
+        }
+        if (node.scale.size() == 3) t.scale = {float(node.scale[0]), float(node.scale[1]), float(node.scale[2])};
+      }
+      rest_[i] = t;
+    }
+    return {};
+  }
+
+  int root_of(int node) const {
+    while (parent_[node] != -1) node = parent_[node];
+    return node;
+  }
+
+  tl::expected<SkinAsset, ImportError> import_skin(int s) {
+    const tinygltf::Skin& skin = model_.skins[s];
+    const std::size_t n = model_.nodes.size();
+    if (skin.joints.empty()) return error("skin {}: no joints", s);
+    if (skin.joints.size() > kMaxNodes) return error("skin {}: {} joints (limit {})", s, skin.joints.size(), kMaxNodes);
+    std::vector<int> joint_of_node(n, -1);
+    for (std::size_t j = 0; j < skin.joints.size(); ++j) {
+      const int node = skin.joints[j];
+      if (node < 0 || std::size_t(node) >= n)
+        return error("skin {}: joint {} refers to node {} (file has {} nodes)", s, j, node, n);
+      if (joint_of_node[node] != -1) return error("skin {}: node {} is listed twice as a joint", s, node);
+      joint_of_node[node] = int(j);
+    }
+    const int root = root_of(skin.joints[0]);
+    for (int node : skin.joints)
+      if (root_of(node) != root)
+        return error("skin {}: joints have no common root (node {} and node {} are in different trees)", s,
+                     skin.joints[0], node);
+    if (skin.skeleton >= 0) {
+      if (std::size_t(skin.skeleton) >= n) return error("skin {}: skeleton node {} out of range", s, skin.skeleton);
+      for (int node : skin.joints) {
+        int p = node;
+        while (p != -1 && p != skin.skeleton) p = parent_[p];
+        if (p == -1) return error("skin {}: skeleton node {} is not an ancestor of joint node {}", s, skin.skeleton, node);
+      }
+    }
+    // Evaluated set: joints plus every ancestor up to the scene root.
+    std::vector<char> in_set(n, 0);
+    for (int node : skin.joints)
+      for (int p = node; p != -1 && !in_set[p]; p = parent_[p]) in_set[p] = 1;
+    const auto set_size = std::size_t(std::count(in_set.begin(), in_set.end(), 1));
+    if (set_size > kMaxNodes) return error("skin {}: {} evaluated nodes (limit {})", s, set_size, kMaxNodes);
+
+    SkinAsset out;
+    Skeleton& sk = out.skeleton;
+    sk.skin_name = skin.name;
+    std::vector<int> eval_index(n, -1);
+    // Depth-first pre-order from the root: parents before children, siblings in file order.
+    std::vector<int> stack{root};
+    while (!stack.empty()) {
+      const int node = stack.back();
+      stack.pop_back();
+      eval_index[node] = int(sk.parents.size());
+      sk.parents.push_back(int16_t(parent_[node] == -1 ? -1 : eval_index[parent_[node]]));
+      sk.gltf_nodes.push_back(node);
+      sk.node_joint.push_back(joint_of_node[node]);
+      sk.node_names.push_back(model_.nodes[node].name);
+      sk.rest_pose.push_back(rest_[node]);
+      const auto& ch = model_.nodes[node].children;
+      for (auto it = ch.rbegin(); it != ch.rend(); ++it)
+        if (in_set[*it]) stack.push_back(*it);
+    }
+    sk.joint_nodes.resize(skin.joints.size());
+    for (std::size_t j = 0; j < skin.joints.size(); ++j) sk.joint_nodes[j] = eval_index[skin.joints[j]];
+
+    sk.inverse_binds.assign(skin.joints.size(), Mat34{});
+    if (skin.inverseBindMatrices >= 0) {
+      auto ibm = reader_.read(skin.inverseBindMatrices, TINYGLTF_TYPE_MAT4, Allow::kFloat,
+                              fmt::format("skin {} inverseBindMatrices", s));
+      if (!ibm) return Unexpected(ibm.error());
+      if (ibm->size() != skin.joints.size() * 16)
+        return error("skin {}: inverseBindMatrices has {} matrices for {} joints", s, ibm->size() / 16,
+                     skin.joints.size());
+      for (std::size_t j = 0; j < skin.joints.size(); ++j) {
+        const float* m = ibm->data() + j * 16;
+        if (std::fabs(m[3]) > 1e-3f || std::fabs(m[7]) > 1e-3f || std::fabs(m[11]) > 1e-3f ||
+            std::fabs(m[15] - 1) > 1e-3f)
+          return error("skin {}: inverse bind matrix {} is not affine (last row must be 0 0 0 1)", s, j);
+        sk.inverse_binds[j] = from_column_major(m);
+      }
+    }
+    for (std::size_t a = 0; a < model_.animations.size(); ++a) {
+      auto clip = import_clip(int(a), sk, eval_index);
+      if (!clip) return Unexpected(clip.error());
+      out.clips.push_back(std::move(*clip));
+    }
+    auto mesh = import_mesh(s, skin.joints.size());
+    if (!mesh) return Unexpected(mesh.error());
+    out.mesh = std::move(*mesh);
+    return out;
+  }
+
+  tl::expected<Clip, ImportError> import_clip(int a, const Skeleton& sk, const std::vector<int>& eval_index) {
+    const tinygltf::Animation& anim = model_.animations[a];
+    std::vector<RawNodeChannels> channels(sk.node_count());
+    std::map<std::pair<int, std::string>, int> seen;
+    float duration = 0;
+    for (std::size_t c = 0; c < anim.channels.size(); ++c) {
+      const tinygltf::AnimationChannel& ch = anim.channels[c];
+      const std::string where = fmt::format("animation {} \"{}\" channel {}", a, anim.name, c);
+      if (ch.sampler < 0 || std::size_t(ch.sampler) >= anim.samplers.size())
+        return error("{}: sampler index {} out of range ({} samplers)", where, ch.sampler, anim.samplers.size());
+      if (ch.target_node < 0 || std::size_t(ch.target_node) >= model_.nodes.size())
+        return error("{}: target node {} out of range (file has {} nodes)", where, ch.target_node, model_.nodes.size());
+      const bool trs = ch.target_path == "translation" || ch.target_path == "rotation" || ch.target_path == "scale";
+      if (!trs) {
+        if (ch.target_path == "weights") {
+          add_warning(fmt::format("{}: morph-weight channel skipped", where));
+        } else {
+          add_warning(fmt::format("{}: unsupported target path \"{}\" skipped", where, ch.target_path));
+        }
+        continue;
+      }
+      if (!seen.emplace(std::make_pair(ch.target_node, ch.target_path), int(c)).second)
+        return error("{}: node {} {} is already animated by another channel", where, ch.target_node, ch.target_path);
+      const tinygltf::AnimationSampler& smp = anim.samplers[ch.sampler];
+      Interpolation interp;
+      if (smp.interpolation.empty() || smp.interpolation == "LINEAR") interp = Interpolation::kLinear;
+      else if (smp.interpolation == "STEP") interp = Interpolation::kStep;
+      else if (smp.interpolation == "CUBICSPLINE") interp = Interpolation::kCubicSpline;
+      else return error("{}: unknown interpolation \"{}\"", where, smp.interpolation);
+
+      auto times = reader_.read(smp.input, TINYGLTF_TYPE_SCALAR, Allow::kFloat, where + " input");
+      if (!times) return Unexpected(times.error());
+      for (std::size_t k = 1; k < times->size(); ++k)
+        if (!((*times)[k] > (*times)[k - 1]))
+          return error("{}: key times not strictly increasing at key {} ({} after {})", where, k, (*times)[k],
+                       (*times)[k - 1]);
+      if (times->front() < 0) return error("{}: negative key time {}", where, times->front());
+      if (times->size() > kMaxKeysPerTrack) return error("{}: {} keys (limit {})", where, times->size(), kMaxKeysPerTrack);
+      const bool is_rotation = ch.target_path == "rotation";
+      auto values = reader_.read(smp.output, is_rotation ? TINYGLTF_TYPE_VEC4 : TINYGLTF_TYPE_VEC3,
+                                 is_rotation ? Allow::kFloatOrNormalized : Allow::kFloat, where + " output");
+      if (!values) return Unexpected(values.error());
+      const std::size_t per_key = interp == Interpolation::kCubicSpline ? 3 : 1;
+      const std::size_t out_count = reader_.count(smp.output);
+      if (out_count != times->size() * per_key)
+        return error("{}: output has {} elements for {} keys ({} expected for {})", where, out_count, times->size(),
+                     times->size() * per_key, to_string(interp));
+      if (is_rotation && interp != Interpolation::kCubicSpline) {
+        for (std::size_t k = 0; k < times->size(); ++k) {
+          const float* q = values->data() + 4 * k;
+          if (!(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] > 1e-12f))
+            return error("{}: rotation key {} is a zero quaternion", where, k);
+        }
+      }
+      duration = std::max(duration, times->back());
+      const int ev = eval_index[ch.target_node];
+      if (ev < 0) continue;  // a node this skin does not evaluate
+      RawTrack& raw = ch.target_path == "translation" ? channels[ev].translation
+                      : is_rotation                  ? channels[ev].rotation
+                                                     : channels[ev].scale;
+      raw.interpolation = interp;
+      raw.times = std::move(*times);
+      raw.values = std::move(*values);
+    }
+    Clip clip = build_clip(anim.name, sk.rest_pose, channels);
+    clip.duration = duration;
+    return clip;
+  }
+
+  // The triangles of every mesh node skinned with skin s, concatenated.
+  tl::expected<std::optional<SkinnedMesh>, ImportError> import_mesh(int s, std::size_t joint_count) {
+    std::optional<SkinnedMesh> mesh;
+    for (std::size_t ni = 0; ni < model_.nodes.size(); ++ni) {
+      const tinygltf::Node& node = model_.nodes[ni];
+      if (node.skin != s || node.mesh < 0) continue;
+      if (std::size_t(node.mesh) >= model_.meshes.size())
+        return error("node {}: mesh index {} out of range", ni, node.mesh);
+      const auto& prims = model_.meshes[node.mesh].primitives;
+      for (std::size_t pi = 0; pi < prims.size(); ++pi) {
+        const tinygltf::Primitive& prim = prims[pi];
+        const std::string where = fmt::format("mesh {} primitive {}", node.mesh, pi);
+        if (prim.mode != TINYGLTF_MODE_TRIANGLES && prim.mode != -1) continue;
+        auto attr = [&](const char* name) {
+          auto it = prim.attributes.find(name);
+          return it == prim.attributes.end() ? -1 : it->second;
+        };
+        const int pos = attr("POSITION"), jnt = attr("JOINTS_0"), wgt = attr("WEIGHTS_0");
+        if (pos < 0 || jnt < 0 || wgt < 0) continue;
+        auto p = reader_.read(pos, TINYGLTF_TYPE_VEC3, Allow::kFloat, where + " POSITION");
+        if (!p) return Unexpected(p.error());
+        auto j = reader_.read(jnt, TINYGLTF_TYPE_VEC4, Allow::kUnsignedInt, where + " JOINTS_0");
+        if (!j) return Unexpected(j.error());
+        auto w = reader_.read(wgt, TINYGLTF_TYPE_VEC4, Allow::kFloatOrNormalized, where + " WEIGHTS_0");
+        if (!w) return Unexpected(w.error());
+        const std::size_t nv = p->size() / 3;
+        if (j->size() != nv * 4 || w->size() != nv * 4)
+          return error("{}: POSITION, JOINTS_0 and WEIGHTS_0 counts differ", where);
+        std::vector<uint32_t> idx;
+        if (prim.indices >= 0) {
+          auto raw = reader_.read(prim.indices, TINYGLTF_TYPE_SCALAR, Allow::kUnsignedInt, where + " indices");
+          if (!raw) return Unexpected(raw.error());
+          for (float f : *raw) idx.push_back(uint32_t(f));
+        } else {
+          for (std::size_t v = 0; v < nv; ++v) idx.push_back(uint32_t(v));
+        }
+        if (idx.size() % 3) return error("{}: index count {} is not a multiple of 3", where, idx.size());
+        if (!mesh) mesh.emplace();
+        const auto base = uint32_t(mesh->positions.size());
+        for (uint32_t i : idx) {
+          if (i >= nv) return error("{}: index {} out of range ({} vertices)", where, i, nv);
+          mesh->indices.push_back(base + i);
+        }
+        for (std::size_t v = 0; v < nv; ++v) {
+          mesh->positions.push_back({(*p)[3 * v], (*p)[3 * v + 1], (*p)[3 * v + 2]});
+          std::array<uint16_t, 4> jj{};
+          std::array<float, 4> ww{};
+          for (int k = 0; k < 4; ++k) {
+            const float ji = (*j)[4 * v + k];
+            ww[k] = (*w)[4 * v + k];
+            if (ww[k] != 0 && ji >= float(joint_count))
+              return error("{}: vertex {} uses joint {} (skin {} has {})", where, v, ji, s, joint_count);
+            jj[k] = ji < float(joint_count) ? uint16_t(ji) : 0;
+          }
+          mesh->joints.push_back(jj);
+          mesh->weights.push_back(ww);
+        }
+      }
+    }
+    return mesh;
+  }
+
+  void add_warning(std::string w) {
+    if (std::find(warnings_.begin(), warnings_.end(), w) == warnings_.end()) warnings_.push_back(std::move(w));
+  }
+
+  const tinygltf::Model& model_;
+  std::string file_;
+  AccessorReader reader_;
+  std::vector<int> parent_;
+  std::vector<Transform> rest_;
+  std::vector<std::string> warnings_;
+};
+
+}  // namespace
+
+tl::expected<GltfAsset, ImportError> import_gltf_memory(std::span<const uint8_t> bytes, const std::string& name,
+                                                        const std::string& base_dir) {
+  try {
+    tinygltf::TinyGLTF loader;
+    loader.SetImageLoader(skip_image, nullptr);
+    tinygltf::Model model;
+    std::string err, warn;
+    const bool binary = bytes.size() >= 4 && std::memcmp(bytes.data(), "glTF", 4) == 0;
+    bool ok;
+    if (binary) {
+      ok = loader.LoadBinaryFromMemory(&model, &err, &warn, bytes.data(), unsigned(bytes.size()), base_dir);
+    } else {
+      const auto first = std::find_if(bytes.begin(), bytes.end(), [](uint8_t c) { return !std::isspace(c); });
+      if (first == bytes.end() || *first != '{')
+        return Unexpected(ImportError{name + ": not a glTF file (neither GLB magic nor JSON)"});
+      ok = loader.LoadASCIIFromString(&model, &err, &warn, reinterpret_cast<const char*>(bytes.data()),
+                                      unsigned(bytes.size()), base_dir);
+    }
+    if (!ok) {
+      while (!err.empty() && (err.back() == '\n' || err.back() == ' ')) err.pop_back();
+      return Unexpected(ImportError{name + ": not a valid glTF file: " + (err.empty() ? warn : err)});
+    }
+    return Importer(model, name).run();
+  } catch (const std::exception& e) {
+    return Unexpected(ImportError{name + ": " + e.what()});
+  }
+}
+
+tl::expected<GltfAsset, ImportError> import_gltf_file(const std::string& path) {
+  std::error_code ec;
+  if (!std::filesystem::is_regular_file(path, ec)) return Unexpected(ImportError{path + ": no such file"});
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return Unexpected(ImportError{path + ": cannot open"});
+  std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::string dir = std::filesystem::path(path).parent_path().string();
+  return import_gltf_memory(bytes, path, dir.empty() ? "." : dir);
+}
+
+int find_clip(const GltfAsset& asset, const std::string& key) {
+  for (std::size_t i = 0; i < asset.clip_names.size(); ++i)
+    if (!asset.clip_names[i].empty() && asset.clip_names[i] == key) return int(i);
+  if (key.empty() || !std::all_of(key.begin(), key.end(), [](char c) { return c >= '0' && c <= '9'; })) return -1;
+  if (key.size() > 6) return -1;
+  const int i = std::stoi(key);
+  return i < int(asset.clip_names.size()) ? i : -1;
+}
+
+}  // namespace posecast::anim

@@ -1,0 +1,32 @@
+#include "anim/local_to_model.h"
+
+#include "anim/simd.h"
+
+namespace posecast::anim {
+
+namespace {
+const Mat34 kIdentity{};
+}
+
+bool LocalToModelJob::Validate() const {
+  bool valid = locals.size() >= parents.size();
+  valid &= models.size() >= parents.size();
+  for (std::size_t i = 0; i < parents.size(); ++i) valid &= parents[i] < int(i);
+  return valid;
+}
+
+bool LocalToModelJob::Run() const {
+  if (!Validate()) return false;
+  const Mat34* root_matrix = root != nullptr ? root : &kIdentity;
+  const std::size_t n = parents.size();
+  for (std::size_t i = 0; i < n; ++i) {
+    const Mat34 local = matrix_from_transform(locals[i]);
+    const int p = parents[i];
+    // Parents precede children, so models[p] is final; roots multiply the root.
+    const Mat34& parent = p >= 0 ? models[p] : *root_matrix;
+    simd::multiply(parent, local, models[i]);
+  }
+  return true;
+}
+
+}  // namespace posecast::anim

@@ -1,0 +1,23 @@
+#pragma once
+// PaletteJob: skinning matrices, palette[j] = models[joint_nodes[j]] * inverse_binds[j]
+// (the glTF joint matrix; the skinned mesh node's own transform is not applied).
+// Run() uses the SSE kernel, RunReference() the scalar one; both are tested.
+#include <cstdint>
+#include <span>
+
+#include "anim/math.h"
+
+namespace posecast::anim {
+
+struct PaletteJob {
+  std::span<const Mat34> models;         // per skeleton node
+  std::span<const int32_t> joint_nodes;  // per joint: index into models
+  std::span<const Mat34> inverse_binds;  // per joint
+  std::span<Mat34> palette;              // >= joint count
+
+  bool Validate() const;
+  bool Run() const;
+  bool RunReference() const;
+};
+
+}  // namespace posecast::anim

@@ -1,0 +1,27 @@
+#pragma once
+// SIMD kernels for Mat34 (math.h convention: rows of [m0 m1 m2 t]).
+// The SSE path and the scalar reference path have the same signatures and are
+// both compiled and tested; POSECAST_SIMD_REF selects the scalar path for the
+// jobs (simd::multiply), and tests call both explicitly.
+#include "anim/math.h"
+#include "anim/simd_ref.h"
+#if !defined(POSECAST_SIMD_REF) && (defined(__SSE2__) || defined(_M_X64))
+#include "anim/simd_sse.h"
+#define POSECAST_HAVE_SSE 1
+#endif
+
+namespace posecast::anim::simd {
+
+#if defined(POSECAST_HAVE_SSE)
+inline constexpr bool kUsesSse = true;
+[[gnu::always_inline]] inline void multiply(const Mat34& a, const Mat34& b, Mat34& out) {
+  sse::multiply(a, b, out);
+}
+#else
+inline constexpr bool kUsesSse = false;
+[[gnu::always_inline]] inline void multiply(const Mat34& a, const Mat34& b, Mat34& out) {
+  ref::multiply(a, b, out);
+}
+#endif
+
+}  // namespace posecast::anim::simd

@@ -1,0 +1,27 @@
+// posecast-client: the reference client (make-avatar, info, sample, and the
+// stream commands).
+#include <CLI/CLI.hpp>
+
+#include "client/commands.h"
+#include "client/exit_codes.h"
+
+int main(int argc, char** argv) {
+  using namespace posecast::client;
+  CLI::App app{"posecast reference client: make and inspect avatars, sample glTF clips"};
+  app.require_subcommand(1);
+  int exit_code = kExitOk;
+  add_make_avatar_command(app, exit_code);
+  add_info_command(app, exit_code);
+  add_sample_command(app, exit_code);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::CallForAllHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::ParseError& e) {
+    app.exit(e);
+    return kExitUsage;
+  }
+  return exit_code;
+}
