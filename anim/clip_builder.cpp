@@ -16,93 +16,78 @@ const char* to_string(Interpolation i) {
 
 namespace {
 
+// Key k of a raw track (a single key stands for two), and its time span.
+std::size_t src_key(const RawTrack& raw, std::size_t k) { return std::min(k, raw.times.size() - 1); }
+
+float inv_interval(const RawTrack& raw, std::size_t k, std::size_t count) {
+  if (raw.interpolation != Interpolation::kLinear || k + 1 >= count) return 0.0f;
+  const double dt = double(raw.times[src_key(raw, k + 1)]) - raw.times[src_key(raw, k)];
+  return dt > 0 ? float(1.0 / dt) : 0.0f;
+}
+
 struct Packer {
   Clip& clip;
 
-  // Appends the key times of a track; a single key is stored twice so that
-  // every interval has two ends.
-  uint32_t push_times(const std::vector<float>& t, Interpolation interp) {
-    const auto first = static_cast<uint32_t>(clip.times.size());
-    const std::size_t n = std::max<std::size_t>(t.size(), 2);
-    for (std::size_t k = 0; k < n; ++k) clip.times.push_back(t[std::min(k, t.size() - 1)]);
-    for (std::size_t k = 0; k < n; ++k) {
-      double dt = k + 1 < n ? double(clip.times[first + k + 1]) - clip.times[first + k] : 0.0;
-      clip.inv_dt.push_back(dt > 0 && interp != Interpolation::kStep ? float(1.0 / dt) : 0.0f);
-      clip.theta.push_back(0.0f);
-      clip.sinc_inv.push_back(1.0f);
-    }
-    return first;
-  }
-
-  Track vec_track(const RawTrack& raw, Vec3 rest) {
+  Track vec_track(const RawTrack& given, Vec3 rest) {
+    const RawTrack constant{Interpolation::kLinear, {0.0f}, {rest.x, rest.y, rest.z}};
+    const RawTrack& raw = given.times.empty() ? constant : given;
     Track tr;
-    if (raw.times.empty()) {
-      tr.first_key = push_times({0.0f}, Interpolation::kLinear);
-      tr.key_count = 2;
-      tr.first_value = static_cast<uint32_t>(clip.vec_values.size());
-      clip.vec_values.push_back(rest);
-      clip.vec_values.push_back(rest);
-      return tr;
-    }
-    tr.animated = true;
+    tr.animated = !given.times.empty();
     tr.interpolation = raw.interpolation;
-    tr.first_key = push_times(raw.times, raw.interpolation);
-    tr.key_count = static_cast<uint32_t>(std::max<std::size_t>(raw.times.size(), 2));
-    tr.first_value = static_cast<uint32_t>(clip.vec_values.size());
-    const std::size_t per_key = raw.interpolation == Interpolation::kCubicSpline ? 3 : 1;
+    tr.key_count = uint32_t(std::max<std::size_t>(raw.times.size(), 2));
+    tr.first_key = uint32_t(clip.vec_keys.size());
+    tr.first_tangent = uint32_t(clip.vec_tangents.size());
+    const bool cubic = raw.interpolation == Interpolation::kCubicSpline;
+    const std::size_t per_key = cubic ? 3 : 1;
+    auto vec_at = [&](std::size_t key, std::size_t element) {
+      const float* v = &raw.values[(src_key(raw, key) * per_key + element) * 3];
+      return Vec3{v[0], v[1], v[2]};
+    };
     for (std::size_t k = 0; k < tr.key_count; ++k) {
-      const std::size_t src = std::min<std::size_t>(k, raw.times.size() - 1);
-      for (std::size_t e = 0; e < per_key; ++e) {
-        const float* v = &raw.values[(src * per_key + e) * 3];
-        clip.vec_values.push_back({v[0], v[1], v[2]});
-      }
+      clip.vec_keys.push_back({raw.times[src_key(raw, k)], inv_interval(raw, k, tr.key_count), vec_at(k, cubic ? 1 : 0)});
+      if (cubic) clip.vec_tangents.push_back({vec_at(k, 0), vec_at(k, 2)});
     }
-    clip.interpolation_mask |= uint8_t(1u << unsigned(raw.interpolation));
+    if (tr.animated) clip.interpolation_mask |= uint8_t(1u << unsigned(raw.interpolation));
     return tr;
   }
 
-  Track quat_track(const RawTrack& raw, Quat rest) {
+  Track quat_track(const RawTrack& given, Quat rest) {
+    const RawTrack constant{Interpolation::kLinear, {0.0f}, {rest.x, rest.y, rest.z, rest.w}};
+    const RawTrack& raw = given.times.empty() ? constant : given;
     Track tr;
-    const bool animated = !raw.times.empty();
-    tr.animated = animated;
-    tr.interpolation = animated ? raw.interpolation : Interpolation::kLinear;
-    tr.first_key = animated ? push_times(raw.times, raw.interpolation)
-                            : push_times({0.0f}, Interpolation::kLinear);
-    tr.key_count = static_cast<uint32_t>(std::max<std::size_t>(raw.times.size(), 2));
-    tr.first_value = static_cast<uint32_t>(clip.quat_values.size());
-    if (!animated) {
-      clip.quat_values.push_back(normalize(rest));
-      clip.quat_values.push_back(normalize(rest));
-      return tr;
-    }
-    clip.interpolation_mask |= uint8_t(1u << unsigned(raw.interpolation));
+    tr.animated = !given.times.empty();
+    tr.interpolation = raw.interpolation;
+    tr.key_count = uint32_t(std::max<std::size_t>(raw.times.size(), 2));
+    tr.first_key = uint32_t(clip.quat_keys.size());
+    tr.first_tangent = uint32_t(clip.quat_tangents.size());
     const bool cubic = raw.interpolation == Interpolation::kCubicSpline;
     const std::size_t per_key = cubic ? 3 : 1;
+    auto quat_at = [&](std::size_t key, std::size_t element) {
+      const float* v = &raw.values[(src_key(raw, key) * per_key + element) * 4];
+      return Quat{v[0], v[1], v[2], v[3]};
+    };
     for (std::size_t k = 0; k < tr.key_count; ++k) {
-      const std::size_t src = std::min<std::size_t>(k, raw.times.size() - 1);
-      for (std::size_t e = 0; e < per_key; ++e) {
-        const float* v = &raw.values[(src * per_key + e) * 4];
-        Quat q{v[0], v[1], v[2], v[3]};
-        // Cubic values and tangents are used as given (the spline is linear in
-        // them); linear/step keys are unit and on the predecessor's hemisphere.
-        if (!cubic) {
-          q = normalize(q);
-          if (k > 0 && dot(clip.quat_values.back(), q) < 0) q = scale(q, -1.0f);
-        }
-        clip.quat_values.push_back(q);
+      Quat q = quat_at(k, cubic ? 1 : 0);
+      // Cubic values and tangents are used as given (the spline is linear in
+      // them); linear/step keys are unit and on the predecessor's hemisphere.
+      if (!cubic) {
+        q = normalize(q);
+        if (k > 0 && dot(clip.quat_keys.back().value, q) < 0) q = scale(q, -1.0f);
       }
+      clip.quat_keys.push_back({raw.times[src_key(raw, k)], inv_interval(raw, k, tr.key_count), 0.0f, 1.0f, q});
+      if (cubic) clip.quat_tangents.push_back({quat_at(k, 0), quat_at(k, 2)});
     }
     if (raw.interpolation == Interpolation::kLinear) {
       for (std::size_t k = 0; k + 1 < tr.key_count; ++k) {
-        const Quat a = clip.quat_values[tr.first_value + k];
-        const Quat b = clip.quat_values[tr.first_value + k + 1];
-        const double d = std::clamp(double(a.x) * b.x + double(a.y) * b.y + double(a.z) * b.z +
-                                        double(a.w) * b.w, -1.0, 1.0);
+        QuatKey& key = clip.quat_keys[tr.first_key + k];
+        const Quat a = key.value, b = clip.quat_keys[tr.first_key + k + 1].value;
+        const double d = std::clamp(double(a.x) * b.x + double(a.y) * b.y + double(a.z) * b.z + double(a.w) * b.w, -1.0, 1.0);
         const double th = std::acos(d);
-        clip.theta[tr.first_key + k] = float(th);
-        clip.sinc_inv[tr.first_key + k] = th > 1e-12 ? float(th / std::sin(th)) : 1.0f;
+        key.theta = float(th);
+        key.sinc_inv = th > 1e-12 ? float(th / std::sin(th)) : 1.0f;
       }
     }
+    if (tr.animated) clip.interpolation_mask |= uint8_t(1u << unsigned(raw.interpolation));
     return tr;
   }
 };
@@ -114,14 +99,11 @@ Clip build_clip(std::string name, const std::vector<Transform>& rest_pose,
   Clip clip;
   clip.name = std::move(name);
   Packer p{clip};
-  const std::size_t n = rest_pose.size();
-  clip.translation_tracks.reserve(n);
-  clip.rotation_tracks.reserve(n);
-  clip.scale_tracks.reserve(n);
-  for (std::size_t i = 0; i < n; ++i) {
-    clip.translation_tracks.push_back(p.vec_track(channels[i].translation, rest_pose[i].translation));
-    clip.rotation_tracks.push_back(p.quat_track(channels[i].rotation, rest_pose[i].rotation));
-    clip.scale_tracks.push_back(p.vec_track(channels[i].scale, rest_pose[i].scale));
+  clip.tracks.reserve(rest_pose.size());
+  for (std::size_t i = 0; i < rest_pose.size(); ++i) {
+    clip.tracks.push_back({p.vec_track(channels[i].translation, rest_pose[i].translation),
+                           p.quat_track(channels[i].rotation, rest_pose[i].rotation),
+                           p.vec_track(channels[i].scale, rest_pose[i].scale)});
     for (const RawTrack* t : {&channels[i].translation, &channels[i].rotation, &channels[i].scale})
       if (!t->times.empty()) clip.duration = std::max(clip.duration, t->times.back());
   }

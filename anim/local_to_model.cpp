@@ -20,11 +20,10 @@ bool LocalToModelJob::Run() const {
   const Mat34* root_matrix = root != nullptr ? root : &kIdentity;
   const std::size_t n = parents.size();
   for (std::size_t i = 0; i < n; ++i) {
-    const Mat34 local = matrix_from_transform(locals[i]);
     const int p = parents[i];
     // Parents precede children, so models[p] is final; roots multiply the root.
     const Mat34& parent = p >= 0 ? models[p] : *root_matrix;
-    simd::multiply(parent, local, models[i]);
+    simd::multiply(parent, locals[i], models[i]);
   }
   return true;
 }

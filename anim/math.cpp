@@ -27,29 +27,6 @@ float angle_between(Quat a, Quat b) {
   return 2.0f * std::atan2(s, std::fabs(r.w));
 }
 
-Mat34 matrix_from_transform(const Transform& tr) {
-  const Quat q = tr.rotation;
-  const float xx = q.x * q.x, yy = q.y * q.y, zz = q.z * q.z;
-  const float xy = q.x * q.y, xz = q.x * q.z, yz = q.y * q.z;
-  const float wx = q.w * q.x, wy = q.w * q.y, wz = q.w * q.z;
-  const Vec3 s = tr.scale;
-  Mat34 m;
-  // Column c of R times scale component c (R * S), translation in column 3.
-  m(0, 0) = (1 - 2 * (yy + zz)) * s.x;
-  m(0, 1) = (2 * (xy - wz)) * s.y;
-  m(0, 2) = (2 * (xz + wy)) * s.z;
-  m(0, 3) = tr.translation.x;
-  m(1, 0) = (2 * (xy + wz)) * s.x;
-  m(1, 1) = (1 - 2 * (xx + zz)) * s.y;
-  m(1, 2) = (2 * (yz - wx)) * s.z;
-  m(1, 3) = tr.translation.y;
-  m(2, 0) = (2 * (xz - wy)) * s.x;
-  m(2, 1) = (2 * (yz + wx)) * s.y;
-  m(2, 2) = (1 - 2 * (xx + yy)) * s.z;
-  m(2, 3) = tr.translation.z;
-  return m;
-}
-
 Mat34 multiply(const Mat34& a, const Mat34& b) {
   Mat34 r;
   for (int i = 0; i < 3; ++i) {
@@ -118,36 +95,41 @@ Mat34 from_columns_4x3(const float in[12]) {
   return m;
 }
 
-Quat quat_from_rotation_matrix(const Mat34& m) {
+Quat quat_from_rotation_matrix(const Mat34& r) {
   // The paper's trace method, indices as printed (column-vector), 0-based here.
-  Quat q;
-  const float trace = m(0, 0) + m(1, 1) + m(2, 2) + 1.0f;
-  if (trace > 1e-4f) {  // T > 0, kept away from 0 so S stays finite
-    const float s = 0.5f / std::sqrt(trace);
-    q.w = 0.25f / s;
-    q.x = (m(2, 1) - m(1, 2)) * s;
-    q.y = (m(0, 2) - m(2, 0)) * s;
-    q.z = (m(1, 0) - m(0, 1)) * s;
+  // It is evaluated in double, and the trace branch is taken when T > 1
+  // (w > 1/2) rather than T > 0: near T = 0, S = 0.5 / sqrt(T) amplifies
+  // rounding, while the largest-diagonal branches are well conditioned there.
+  auto m = [&r](int i, int j) { return double(r(i, j)); };
+  double x, y, z, w;
+  const double trace = m(0, 0) + m(1, 1) + m(2, 2) + 1.0;
+  if (trace > 1.0) {
+    const double s = 0.5 / std::sqrt(trace);
+    w = 0.25 / s;
+    x = (m(2, 1) - m(1, 2)) * s;
+    y = (m(0, 2) - m(2, 0)) * s;
+    z = (m(1, 0) - m(0, 1)) * s;
   } else if (m(0, 0) >= m(1, 1) && m(0, 0) >= m(2, 2)) {
-    const float s = std::sqrt(1.0f + m(0, 0) - m(1, 1) - m(2, 2)) * 2.0f;  // s = 4|x|
-    q.x = 0.25f * s;
-    q.y = (m(0, 1) + m(1, 0)) / s;
-    q.z = (m(0, 2) + m(2, 0)) / s;
-    q.w = (m(2, 1) - m(1, 2)) / s;
+    const double s = std::sqrt(1.0 + m(0, 0) - m(1, 1) - m(2, 2)) * 2.0;  // s = 4|x|
+    x = 0.25 * s;
+    y = (m(0, 1) + m(1, 0)) / s;
+    z = (m(0, 2) + m(2, 0)) / s;
+    w = (m(2, 1) - m(1, 2)) / s;
   } else if (m(1, 1) >= m(2, 2)) {
-    const float s = std::sqrt(1.0f + m(1, 1) - m(0, 0) - m(2, 2)) * 2.0f;  // s = 4|y|
-    q.x = (m(0, 1) + m(1, 0)) / s;
-    q.y = 0.25f * s;
-    q.z = (m(1, 2) + m(2, 1)) / s;
-    q.w = (m(0, 2) - m(2, 0)) / s;
+    const double s = std::sqrt(1.0 + m(1, 1) - m(0, 0) - m(2, 2)) * 2.0;  // s = 4|y|
+    x = (m(0, 1) + m(1, 0)) / s;
+    y = 0.25 * s;
+    z = (m(1, 2) + m(2, 1)) / s;
+    w = (m(0, 2) - m(2, 0)) / s;
   } else {
-    const float s = std::sqrt(1.0f + m(2, 2) - m(0, 0) - m(1, 1)) * 2.0f;  // s = 4|z|
-    q.x = (m(0, 2) + m(2, 0)) / s;
-    q.y = (m(1, 2) + m(2, 1)) / s;
-    q.z = 0.25f * s;
-    q.w = (m(1, 0) - m(0, 1)) / s;
+    const double s = std::sqrt(1.0 + m(2, 2) - m(0, 0) - m(1, 1)) * 2.0;  // s = 4|z|
+    x = (m(0, 2) + m(2, 0)) / s;
+    y = (m(1, 2) + m(2, 1)) / s;
+    z = 0.25 * s;
+    w = (m(1, 0) - m(0, 1)) / s;
   }
-  return canonical(normalize(q));
+  const double inv = 1.0 / std::sqrt(x * x + y * y + z * z + w * w);
+  return canonical(Quat{float(x * inv), float(y * inv), float(z * inv), float(w * inv)});
 }
 
 Transform decompose(const Mat34& m) {
@@ -155,16 +137,14 @@ Transform decompose(const Mat34& m) {
   t.translation = {m(0, 3), m(1, 3), m(2, 3)};
   // Basis vectors are the columns in the column-vector convention (the rows
   // of the paper's row-vector matrix).
-  float sx = std::sqrt(m(0, 0) * m(0, 0) + m(1, 0) * m(1, 0) + m(2, 0) * m(2, 0));
-  const float sy = std::sqrt(m(0, 1) * m(0, 1) + m(1, 1) * m(1, 1) + m(2, 1) * m(2, 1));
-  const float sz = std::sqrt(m(0, 2) * m(0, 2) + m(1, 2) * m(1, 2) + m(2, 2) * m(2, 2));
-  if (determinant3(m) < 0) sx = -sx;  // mirrored: put the reflection in x
-  t.scale = {sx, sy, sz};
-  Mat34 r = m;
-  const float inv[3] = {sx != 0 ? 1.0f / sx : 0.0f, sy != 0 ? 1.0f / sy : 0.0f,
-                        sz != 0 ? 1.0f / sz : 0.0f};
+  double len[3];
   for (int c = 0; c < 3; ++c)
-    for (int row = 0; row < 3; ++row) r(row, c) *= inv[c];
+    len[c] = std::sqrt(double(m(0, c)) * m(0, c) + double(m(1, c)) * m(1, c) + double(m(2, c)) * m(2, c));
+  if (determinant3(m) < 0) len[0] = -len[0];  // mirrored: put the reflection in x
+  t.scale = {float(len[0]), float(len[1]), float(len[2])};
+  Mat34 r = m;
+  for (int c = 0; c < 3; ++c)
+    for (int row = 0; row < 3; ++row) r(row, c) = len[c] != 0 ? float(m(row, c) / len[c]) : 0.0f;
   t.rotation = quat_from_rotation_matrix(r);
   return t;
 }

@@ -110,8 +110,30 @@ Quat slerp(Quat a, Quat b, float t);
 float angle_between(Quat a, Quat b);
 
 // ---- Matrices --------------------------------------------------------------
-// M = T * R * S.
-Mat34 matrix_from_transform(const Transform& t);
+// M = T * R * S (inline: model space calls it once per joint per tick).
+[[gnu::always_inline]] inline Mat34 matrix_from_transform(const Transform& tr) {
+  const Quat q = tr.rotation;
+  const float xx = q.x * q.x, yy = q.y * q.y, zz = q.z * q.z;
+  const float xy = q.x * q.y, xz = q.x * q.z, yz = q.y * q.z;
+  const float wx = q.w * q.x, wy = q.w * q.y, wz = q.w * q.z;
+  const Vec3 s = tr.scale;
+  Mat34 m;
+  // Column c of R times scale component c (R * S), translation in column 3.
+  m(0, 0) = (1 - 2 * (yy + zz)) * s.x;
+  m(0, 1) = (2 * (xy - wz)) * s.y;
+  m(0, 2) = (2 * (xz + wy)) * s.z;
+  m(0, 3) = tr.translation.x;
+  m(1, 0) = (2 * (xy + wz)) * s.x;
+  m(1, 1) = (1 - 2 * (xx + zz)) * s.y;
+  m(1, 2) = (2 * (yz - wx)) * s.z;
+  m(1, 3) = tr.translation.y;
+  m(2, 0) = (2 * (xz - wy)) * s.x;
+  m(2, 1) = (2 * (yz + wx)) * s.y;
+  m(2, 2) = (1 - 2 * (xx + yy)) * s.z;
+  m(2, 3) = tr.translation.z;
+  return m;
+}
+
 // world = parent * local (scalar reference; SSE paths live in simd*.h).
 Mat34 multiply(const Mat34& a, const Mat34& b);
 float determinant3(const Mat34& m);
@@ -128,7 +150,7 @@ Mat34 from_columns_4x3(const float in[12]);
 
 // The paper's matrix -> TRS: scale = lengths of the basis vectors, normalise
 // them, then the trace method (branching on the largest diagonal element when
-// the trace is not positive). A negative determinant negates the x scale
+// T = trace + 1 is not above 1, where the trace branch loses precision). A negative determinant negates the x scale
 // first (CONVENTIONS.md 2). Shear is not representable: the result is the TRS
 // of the orthonormalised-by-length basis. Returned rotation has w >= 0.
 Transform decompose(const Mat34& m);

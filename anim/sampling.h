@@ -48,9 +48,42 @@ struct SamplingJob {
   bool Run() const;
 };
 
-// Key interval c of a track at time t: times[first + c] <= t < times[first + c + 1],
-// c in [0, key_count - 2]; before the first key c = 0, after the last c = key_count - 2.
-// `cursor` is a hint; exposed for tests and for the naive-vs-cached benchmark.
-uint32_t find_interval(const float* times, uint32_t key_count, float t, uint32_t cursor);
+// Key interval c of a track at time t: key c <= t < key c + 1, c in
+// [0, key_count - 2]; before the first key c = 0, after the last
+// c = key_count - 2. `cursor` is a hint (any value is safe).
+inline float key_time(float t) { return t; }
+inline float key_time(const VecKey& k) { return k.time; }
+inline float key_time(const QuatKey& k) { return k.time; }
+
+// Seek or loop wrap: binary search, counting the inner keys at or before t.
+template <typename Key>
+[[gnu::noinline]] uint32_t seek_key_interval(const Key* keys, uint32_t key_count, float t) {
+  uint32_t lo = 1, hi = key_count - 1;  // first inner key with time > t, in [1, key_count - 1]
+  while (lo < hi) {
+    const uint32_t mid = lo + (hi - lo) / 2;
+    if (key_time(keys[mid]) <= t) lo = mid + 1; else hi = mid;
+  }
+  return lo - 1;
+}
+
+template <typename Key>
+[[gnu::always_inline]] inline uint32_t find_key_interval(const Key* keys, uint32_t key_count, float t,
+                                                         uint32_t c) {
+  const uint32_t last = key_count - 2;
+  if (c > last) c = 0;
+  if (t >= key_time(keys[c])) {
+    // Forward playback moves at most a key or two per tick: check those first.
+    if (c == last || t < key_time(keys[c + 1])) return c;
+    ++c;
+    if (c == last || t < key_time(keys[c + 1])) return c;
+  } else if (c == 0) {
+    return 0;  // before the first key: hold it
+  }
+  return seek_key_interval(keys, key_count, t);
+}
+
+inline uint32_t find_interval(const float* times, uint32_t key_count, float t, uint32_t cursor) {
+  return find_key_interval(times, key_count, t, cursor);
+}
 
 }  // namespace posecast::anim

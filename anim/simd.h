@@ -1,5 +1,6 @@
 #pragma once
-// SIMD kernels for Mat34 (math.h convention: rows of [m0 m1 m2 t]).
+// SIMD kernels: Mat34 products (math.h convention: rows of [m0 m1 m2 t]) and
+// key interpolation.
 // The SSE path and the scalar reference path have the same signatures and are
 // both compiled and tested; POSECAST_SIMD_REF selects the scalar path for the
 // jobs (simd::multiply), and tests call both explicitly.
@@ -17,10 +18,22 @@ inline constexpr bool kUsesSse = true;
 [[gnu::always_inline]] inline void multiply(const Mat34& a, const Mat34& b, Mat34& out) {
   sse::multiply(a, b, out);
 }
+[[gnu::always_inline]] inline void multiply(const Mat34& parent, const Transform& local, Mat34& out) {
+  sse::multiply(parent, local, out);
+}
+[[gnu::always_inline]] inline Quat slerp_keys(const QuatKey& k0, const QuatKey& k1, float u) {
+  return sse::slerp_keys(k0, k1, u);
+}
 #else
 inline constexpr bool kUsesSse = false;
 [[gnu::always_inline]] inline void multiply(const Mat34& a, const Mat34& b, Mat34& out) {
   ref::multiply(a, b, out);
+}
+[[gnu::always_inline]] inline void multiply(const Mat34& parent, const Transform& local, Mat34& out) {
+  ref::multiply(parent, local, out);
+}
+[[gnu::always_inline]] inline Quat slerp_keys(const QuatKey& k0, const QuatKey& k1, float u) {
+  return ref::slerp_keys(k0, k1, u);
 }
 #endif
 

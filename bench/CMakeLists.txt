@@ -1,1 +1,3 @@
-# placeholder
+add_executable(bench_anim anim_bench.cpp)
+target_include_directories(bench_anim PRIVATE ${PROJECT_SOURCE_DIR})
+target_link_libraries(bench_anim PRIVATE posecast_anim glm::glm benchmark::benchmark)

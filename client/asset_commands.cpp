@@ -84,8 +84,8 @@ void add_info_command(CLI::App& app, int& exit_code) {
       for (auto m : {Interpolation::kLinear, Interpolation::kStep, Interpolation::kCubicSpline})
         if (clips[c].interpolation_mask & (1u << unsigned(m))) modes += std::string(modes.empty() ? "" : ",") + to_string(m);
       std::size_t animated = 0;
-      for (const auto* tracks : {&clips[c].translation_tracks, &clips[c].rotation_tracks, &clips[c].scale_tracks})
-        for (const Track& t : *tracks) animated += t.animated;
+      for (const NodeTracks& t : clips[c].tracks)
+        animated += t.translation.animated + t.rotation.animated + t.scale.animated;
       fmt::print("clip {} {:<16} {:.4f} s  {}  {} animated tracks\n", c,
                  clips[c].name.empty() ? "(unnamed)" : "\"" + clips[c].name + "\"", clips[c].duration,
                  modes.empty() ? "-" : modes, animated);

@@ -1,1 +1,31 @@
-# placeholder
+# One executable and one ctest entry per test file (tests mirror the modules).
+function(posecast_test name)
+  cmake_parse_arguments(T "" "" "SOURCES;LIBS" ${ARGN})
+  add_executable(${name} ${T_SOURCES})
+  target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest GTest::gtest_main)
+  target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
+  target_compile_definitions(${name} PRIVATE
+    POSECAST_SHARED_ASSETS="${PROJECT_SOURCE_DIR}/../shared/assets"
+    POSECAST_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  add_test(NAME ${name} COMMAND ${name})
+  set_tests_properties(${name} PROPERTIES TIMEOUT 300)
+endfunction()
+
+add_library(posecast_test_support STATIC support/reference_eval.cpp support/gltf_fixture.cpp)
+target_include_directories(posecast_test_support PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(posecast_test_support PUBLIC posecast_anim glm::glm TinyGLTF::TinyGLTF nlohmann_json::nlohmann_json GTest::gtest)
+
+set(ANIM_LIBS posecast_anim posecast_test_support glm::glm)
+posecast_test(anim_math_test SOURCES anim/math_test.cpp LIBS ${ANIM_LIBS})
+posecast_test(anim_sampling_test SOURCES anim/sampling_test.cpp LIBS ${ANIM_LIBS})
+posecast_test(anim_model_palette_test SOURCES anim/model_palette_test.cpp LIBS ${ANIM_LIBS})
+posecast_test(anim_gltf_import_test SOURCES anim/gltf_import_test.cpp LIBS ${ANIM_LIBS})
+posecast_test(anim_gltf_errors_test SOURCES anim/gltf_errors_test.cpp LIBS ${ANIM_LIBS})
+
+if(POSECAST_BUILD_APPS)
+  posecast_test(client_sample_command_test SOURCES client/sample_command_test.cpp LIBS ${ANIM_LIBS})
+  target_compile_definitions(client_sample_command_test PRIVATE POSECAST_CLIENT_BIN="$<TARGET_FILE:posecast-client>")
+  add_dependencies(client_sample_command_test posecast-client)
+endif()
+
+add_subdirectory(proto)

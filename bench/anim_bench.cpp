@@ -1,0 +1,162 @@
+// Per-avatar update (sample + local-to-model + palette) against the naive
+// baseline, in the same run. Two cases (issue 2):
+//  * hot:   one avatar updated again and again (its data stays in cache);
+//  * fleet: 2,000 avatars of 64 joints, each with its own sampling state,
+//           buffers and random phase, sharing one clip (memory-bound).
+// Counter s_per_joint = time per joint (lower is better; 20n = 20 ns).
+#include <random>
+
+#include <benchmark/benchmark.h>
+
+#include "anim/local_to_model.h"
+#include "anim/palette.h"
+#include "anim/playback.h"
+#include "anim/pose.h"
+#include "bench/bench_rig.h"
+
+using namespace posecast;
+
+namespace {
+
+constexpr double kTick = 1.0 / 30.0;
+constexpr int kFleet = 2000;
+
+struct Rig {
+  anim::RigDocument doc;
+  anim::SkinAsset asset;
+  bench::NaiveRig naive;
+  explicit Rig(int joints) : doc(bench::make_bench_rig(joints)), asset(bench::import_rig(doc)), naive(doc) {}
+};
+
+const Rig& rig(int joints) {
+  static const Rig r64(64), r256(256);
+  return joints == 64 ? r64 : r256;
+}
+
+void set_joint_counter(benchmark::State& state, std::size_t joints_per_iteration) {
+  state.counters["s_per_joint"] = benchmark::Counter(double(joints_per_iteration) * double(state.iterations()),
+                                                      benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
+}
+
+void BM_Hot_Update(benchmark::State& state) {
+  const Rig& r = rig(int(state.range(0)));
+  const anim::Skeleton& sk = r.asset.skeleton;
+  const anim::Clip& clip = r.asset.clips[0];
+  anim::SkeletonPose pose(sk);
+  anim::PlaybackClock clock;
+  for (auto _ : state) {
+    clock.advance(kTick);
+    anim::update_pose(sk, clip, clock.sample_time(clip.duration), pose);
+    benchmark::DoNotOptimize(pose.palette.data());
+    benchmark::ClobberMemory();
+  }
+  set_joint_counter(state, sk.joint_count());
+}
+
+void BM_Hot_Naive(benchmark::State& state) {
+  const Rig& r = rig(int(state.range(0)));
+  std::vector<glm::mat4> models(r.naive.parents.size()), palette(r.naive.joint_nodes.size());
+  anim::PlaybackClock clock;
+  for (auto _ : state) {
+    clock.advance(kTick);
+    r.naive.update(clock.sample_time(2.0), models, palette);
+    benchmark::DoNotOptimize(palette.data());
+    benchmark::ClobberMemory();
+  }
+  set_joint_counter(state, r.naive.joint_nodes.size());
+}
+
+// Stages alone, hot, to show where the time goes.
+void BM_Hot_Sampling(benchmark::State& state) {
+  const Rig& r = rig(int(state.range(0)));
+  anim::SkeletonPose pose(r.asset.skeleton);
+  anim::PlaybackClock clock;
+  for (auto _ : state) {
+    clock.advance(kTick);
+    anim::SamplingJob{.clip = &r.asset.clips[0], .time = clock.sample_time(2.0), .context = &pose.context, .output = pose.locals}.Run();
+    benchmark::DoNotOptimize(pose.locals.data());
+    benchmark::ClobberMemory();
+  }
+  set_joint_counter(state, r.asset.skeleton.joint_count());
+}
+
+void BM_Hot_LocalToModel(benchmark::State& state) {
+  const Rig& r = rig(int(state.range(0)));
+  anim::SkeletonPose pose(r.asset.skeleton);
+  anim::update_pose(r.asset.skeleton, r.asset.clips[0], 0.5f, pose);
+  for (auto _ : state) {
+    anim::LocalToModelJob{.parents = r.asset.skeleton.parents, .locals = pose.locals, .models = pose.models}.Run();
+    benchmark::DoNotOptimize(pose.models.data());
+    benchmark::ClobberMemory();
+  }
+  set_joint_counter(state, r.asset.skeleton.joint_count());
+}
+
+void BM_Hot_Palette(benchmark::State& state) {
+  const Rig& r = rig(int(state.range(0)));
+  const anim::Skeleton& sk = r.asset.skeleton;
+  anim::SkeletonPose pose(sk);
+  anim::update_pose(sk, r.asset.clips[0], 0.5f, pose);
+  const anim::PaletteJob job{.models = pose.models, .joint_nodes = sk.joint_nodes, .inverse_binds = sk.inverse_binds, .palette = pose.palette};
+  for (auto _ : state) {
+    if (state.range(1)) job.Run(); else job.RunReference();
+    benchmark::DoNotOptimize(pose.palette.data());
+    benchmark::ClobberMemory();
+  }
+  set_joint_counter(state, sk.joint_count());
+}
+
+void BM_Fleet_Update(benchmark::State& state) {
+  const Rig& r = rig(64);
+  const anim::Skeleton& sk = r.asset.skeleton;
+  const anim::Clip& clip = r.asset.clips[0];
+  std::vector<anim::SkeletonPose> poses;
+  std::vector<anim::PlaybackClock> clocks(kFleet);
+  std::mt19937 rng(1);
+  for (int a = 0; a < kFleet; ++a) {
+    poses.emplace_back(sk);
+    clocks[a].time = std::uniform_real_distribution<double>(0, clip.duration)(rng);
+  }
+  for (auto _ : state) {
+    for (int a = 0; a < kFleet; ++a) {
+      clocks[a].advance(kTick);
+      anim::update_pose(sk, clip, clocks[a].sample_time(clip.duration), poses[a]);
+    }
+    benchmark::DoNotOptimize(poses.data());
+    benchmark::ClobberMemory();
+  }
+  set_joint_counter(state, std::size_t(kFleet) * sk.joint_count());
+}
+
+void BM_Fleet_Naive(benchmark::State& state) {
+  const Rig& r = rig(64);
+  struct Avatar { std::vector<glm::mat4> models, palette; anim::PlaybackClock clock; };
+  std::vector<Avatar> fleet(kFleet);
+  std::mt19937 rng(1);
+  for (auto& a : fleet) {
+    a.models.resize(r.naive.parents.size());
+    a.palette.resize(r.naive.joint_nodes.size());
+    a.clock.time = std::uniform_real_distribution<double>(0, 2.0)(rng);
+  }
+  for (auto _ : state) {
+    for (auto& a : fleet) {
+      a.clock.advance(kTick);
+      r.naive.update(a.clock.sample_time(2.0), a.models, a.palette);
+    }
+    benchmark::DoNotOptimize(fleet.data());
+    benchmark::ClobberMemory();
+  }
+  set_joint_counter(state, std::size_t(kFleet) * r.naive.joint_nodes.size());
+}
+
+}  // namespace
+
+BENCHMARK(BM_Hot_Naive)->Arg(64)->Arg(256);
+BENCHMARK(BM_Hot_Update)->Arg(64)->Arg(256);
+BENCHMARK(BM_Hot_Sampling)->Arg(64)->Arg(256);
+BENCHMARK(BM_Hot_LocalToModel)->Arg(64)->Arg(256);
+BENCHMARK(BM_Hot_Palette)->Args({64, 1})->Args({64, 0})->Args({256, 1})->Args({256, 0})->ArgNames({"joints", "sse"});
+BENCHMARK(BM_Fleet_Naive)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_Fleet_Update)->Unit(benchmark::kMillisecond);
+
+BENCHMARK_MAIN();

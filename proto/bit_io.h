@@ -1,0 +1,72 @@
+#pragma once
+// Bit-packed fields (TRS_Q): bit i of the stream is bit (i mod 8) of byte
+// (i / 8); each value is written least significant bit first. The stream ends
+// on a byte boundary (zero padding).
+#include <cstddef>
+#include <cstdint>
+#include <span>
+
+namespace posecast::proto {
+
+class BitWriter {
+ public:
+  explicit BitWriter(std::span<std::byte> out) : out_(out) {}
+
+  // Writes the low `bits` (<= 32) of v.
+  void put(uint32_t v, unsigned bits) {
+    acc_ |= uint64_t(v & mask(bits)) << fill_;
+    fill_ += bits;
+    while (fill_ >= 8) flush_byte();
+  }
+  // Pads to a byte boundary; returns bytes written (0 and !ok() on overflow).
+  std::size_t finish() {
+    if (fill_ > 0) flush_byte();
+    return ok_ ? pos_ : 0;
+  }
+  bool ok() const { return ok_; }
+
+ private:
+  static uint64_t mask(unsigned bits) { return bits >= 32 ? 0xFFFFFFFFull : ((1ull << bits) - 1); }
+  void flush_byte() {
+    if (pos_ < out_.size()) out_[pos_++] = std::byte(uint8_t(acc_));
+    else ok_ = false;
+    acc_ >>= 8;
+    fill_ = fill_ >= 8 ? fill_ - 8 : 0;
+  }
+
+  std::span<std::byte> out_;
+  std::size_t pos_ = 0;
+  uint64_t acc_ = 0;
+  unsigned fill_ = 0;
+  bool ok_ = true;
+};
+
+class BitReader {
+ public:
+  explicit BitReader(std::span<const std::byte> in) : in_(in) {}
+
+  // Reads `bits` (<= 32); false (and stays false) past the end.
+  bool get(unsigned bits, uint32_t& v) {
+    while (fill_ < bits) {
+      if (pos_ >= in_.size()) return ok_ = false;
+      acc_ |= uint64_t(uint8_t(in_[pos_++])) << fill_;
+      fill_ += 8;
+    }
+    v = uint32_t(acc_ & (bits >= 32 ? 0xFFFFFFFFull : ((1ull << bits) - 1)));
+    acc_ >>= bits;
+    fill_ -= bits;
+    return ok_;
+  }
+  bool ok() const { return ok_; }
+  // Bytes consumed, counting a partly read byte as consumed.
+  std::size_t bytes_consumed() const { return pos_; }
+
+ private:
+  std::span<const std::byte> in_;
+  std::size_t pos_ = 0;
+  uint64_t acc_ = 0;
+  unsigned fill_ = 0;
+  bool ok_ = true;
+};
+
+}  // namespace posecast::proto

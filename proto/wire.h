@@ -1,0 +1,69 @@
+#pragma once
+// posecast wire protocol v1: constants, message framing and error values.
+// Byte-level description: proto/PROTOCOL.md. All integers little-endian.
+#include <cstddef>
+#include <cstdint>
+#include <string_view>
+
+namespace posecast::proto {
+
+inline constexpr uint32_t kMagic = 0x54534350;  // "PCST" as bytes 50 43 53 54
+inline constexpr uint16_t kProtocolVersion = 1;
+
+// Every message: u32 body_length, u16 type, u16 reserved (0), then the body.
+inline constexpr std::size_t kHeaderBytes = 8;
+inline constexpr std::size_t kMaxBodyBytes = 1u << 20;      // rejected before allocating
+inline constexpr std::size_t kMaxControlBytes = 64u << 10;  // JSON text of one CONTROL message
+inline constexpr std::size_t kMaxStringBytes = 255;         // names on the wire
+inline constexpr std::size_t kMaxWireNodes = 1024;          // = anim::kMaxNodes
+inline constexpr std::size_t kMaxClips = 1024;
+static_assert(kMaxWireNodes * 48 + 64 < kMaxBodyBytes, "a full MAT43 frame must fit one message");
+
+enum class MessageType : uint16_t {
+  kHello = 1,     // client -> server
+  kWelcome = 2,   // server -> client
+  kControl = 3,   // both: JSON text
+  kSkeleton = 4,  // server -> client, one per subscribed avatar
+  kPose = 5,      // server -> client
+};
+
+enum class Encoding : uint8_t {
+  kMat43F32 = 1,
+  kTrsF32 = 2,
+  kTrsQ = 3,
+  kDeltaReserved = 4,  // reserved for delta frames against a baseline; not in v1
+};
+
+enum class Space : uint8_t { kLocal = 0, kModel = 1, kPalette = 2 };
+
+enum class ProtoError : uint8_t {
+  kTruncated = 1,        // fewer bytes than a field needs
+  kTooLarge,             // length above a stated maximum
+  kBadMagic,
+  kUnsupportedVersion,
+  kUnknownType,          // message type, encoding or space id not defined
+  kBadReserved,          // reserved field not zero
+  kBadCount,             // a count that disagrees with the others or a limit
+  kOutOfRange,           // an index or value outside its range
+  kNonFinite,            // NaN or infinity in a float field
+  kBadString,            // string length above the limit
+  kTrailingBytes,        // body longer than its fields
+  kBadJson,              // CONTROL text is not a JSON object
+  kBadField,             // CONTROL field of the wrong type or value
+  kUnsupportedEncoding,  // an encoding id valid in the spec but not here (delta)
+};
+
+std::string_view to_string(ProtoError e);
+std::string_view to_string(Encoding e);
+std::string_view to_string(Space s);
+bool parse_encoding(std::string_view name, Encoding& out);
+bool parse_space(std::string_view name, Space& out);
+// CONVENTIONS.md 9: TRS encodings carry local space only.
+bool encoding_allows(Encoding e, Space s);
+
+struct MessageHeader {
+  uint32_t body_length = 0;
+  MessageType type = MessageType::kControl;
+};
+
+}  // namespace posecast::proto

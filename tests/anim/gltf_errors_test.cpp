@@ -1,0 +1,159 @@
+// Bad files get a clear error naming the file and the element, never a crash:
+// each case breaks one thing in an otherwise valid fixture.
+#include <cmath>
+#include <cstring>
+#include <functional>
+
+#include <gtest/gtest.h>
+
+#include "anim/gltf_import.h"
+#include "tests/support/gltf_fixture.h"
+
+using namespace posecast::anim;
+using posecast::test::GltfFixture;
+using posecast::test::minimal_skinned_fixture;
+
+namespace {
+
+std::string import_error(const GltfFixture& f) {
+  auto r = import_gltf_memory(f.bytes(), "bad.gltf");
+  return r ? std::string("(imported fine)") : r.error().message;
+}
+
+std::string import_error_bytes(const std::string& s) {
+  const std::vector<uint8_t> b(s.begin(), s.end());
+  auto r = import_gltf_memory(b, "bad.bin");
+  return r ? std::string("(imported fine)") : r.error().message;
+}
+
+// The accessor index of animation 0 sampler `s`'s input or output.
+int sampler_accessor(const GltfFixture& f, int s, const char* which) {
+  return f.doc["animations"][0]["samplers"][s][which].get<int>();
+}
+
+void put_float(GltfFixture& f, int accessor, int element, float v) {
+  const auto& bv = f.doc["bufferViews"][f.doc["accessors"][accessor]["bufferView"].get<int>()];
+  std::memcpy(f.bin.data() + bv["byteOffset"].get<std::size_t>() + 4 * element, &v, 4);
+}
+
+struct Case {
+  const char* name;
+  std::function<void(GltfFixture&)> mutate;
+  const char* expect;  // substring of the message
+};
+
+}  // namespace
+
+TEST(GltfErrors, FixtureItselfImports) {
+  EXPECT_EQ(import_error(minimal_skinned_fixture()), "(imported fine)");
+}
+
+TEST(GltfErrors, MissingFileAndNotGltf) {
+  auto missing = import_gltf_file("/nonexistent/dir/avatar.glb");
+  ASSERT_FALSE(missing);
+  EXPECT_NE(missing.error().message.find("/nonexistent/dir/avatar.glb: no such file"), std::string::npos);
+  EXPECT_NE(import_error_bytes("hello, I am not a model").find("bad.bin: not a glTF file"), std::string::npos);
+  EXPECT_NE(import_error_bytes("{\"asset\": 3").find("bad.bin: not a valid glTF"), std::string::npos);
+  std::string glb("glTF\x02\0\0\0\x10\0\0\0garbage-after-header", 32);
+  EXPECT_NE(import_error_bytes(glb).find("bad.bin"), std::string::npos);
+  EXPECT_NE(import_error_bytes(glb), "(imported fine)");
+  EXPECT_NE(import_error_bytes(std::string("glTF", 4)), "(imported fine)");
+}
+
+TEST(GltfErrors, EachBrokenElementIsNamed) {
+  const Case cases[] = {
+      {"no skin", [](GltfFixture& f) { f.doc.erase("skins"); }, "has no skin"},
+      {"skin joint out of range", [](GltfFixture& f) { f.doc["skins"][0]["joints"][1] = 99; },
+       "skin 0: joint 1 refers to node 99"},
+      {"duplicate joint", [](GltfFixture& f) { f.doc["skins"][0]["joints"][1] = 1; }, "listed twice"},
+      {"ibm accessor out of range", [](GltfFixture& f) { f.doc["skins"][0]["inverseBindMatrices"] = 42; },
+       "accessor index 42 out of range"},
+      {"node child out of range", [](GltfFixture& f) { f.doc["nodes"][2]["children"] = {7}; },
+       "node 2: child index 7 out of range"},
+      {"cycle", [](GltfFixture& f) { f.doc["nodes"][2]["children"] = {0}; }, "cycle"},
+      {"two parents", [](GltfFixture& f) { f.doc["nodes"][0]["children"] = {1, 2}; }, "two parents"},
+      {"no common root",
+       [](GltfFixture& f) {
+         f.doc["nodes"].push_back({{"name", "stray"}});
+         f.doc["scenes"][0]["nodes"].push_back(3);
+         f.doc["skins"][0]["joints"] = {1, 3};
+         f.doc["skins"][0].erase("inverseBindMatrices");
+       },
+       "no common root"},
+      {"skeleton not an ancestor", [](GltfFixture& f) { f.doc["skins"][0]["skeleton"] = 2; }, "not an ancestor"},
+      {"ibm count", [](GltfFixture& f) { f.doc["accessors"][0]["count"] = 1; }, "inverseBindMatrices has 1 matrices for 2 joints"},
+      {"ibm wrong type", [](GltfFixture& f) { f.doc["accessors"][0]["type"] = "VEC4"; f.doc["accessors"][0]["count"] = 8; },
+       "skin 0 inverseBindMatrices: accessor 0: type 4"},
+      {"accessor past bufferView",
+       [](GltfFixture& f) { f.doc["accessors"][sampler_accessor(f, 0, "output")]["count"] = 5; }, "needs 80 bytes of bufferView"},
+      {"bufferView past buffer", [](GltfFixture& f) { f.doc["bufferViews"][1]["byteLength"] = 100000; }, "exceed buffer 0"},
+      {"bad bufferView index", [](GltfFixture& f) { f.doc["accessors"][sampler_accessor(f, 1, "input")]["bufferView"] = 40; },
+       "bufferView 40 out of range"},
+      {"stride smaller than element", [](GltfFixture& f) { f.doc["bufferViews"][2]["byteStride"] = 4; },
+       "byteStride 4 is smaller"},
+      {"output count does not match input",
+       [](GltfFixture& f) { f.doc["animations"][0]["samplers"][1]["output"] = sampler_accessor(f, 0, "input"); },
+       "channel 1"},
+      {"cubic output count",
+       [](GltfFixture& f) { f.doc["animations"][0]["samplers"][1]["interpolation"] = "CUBICSPLINE"; },
+       "output has 2 elements for 2 keys (6 expected for CUBICSPLINE)"},
+      {"times not increasing", [](GltfFixture& f) { put_float(f, sampler_accessor(f, 1, "input"), 1, 0.0f); },
+       "key times not strictly increasing at key 1"},
+      {"NaN key time", [](GltfFixture& f) { put_float(f, sampler_accessor(f, 0, "input"), 1, NAN); },
+       "element 1 holds a NaN"},
+      {"infinite translation", [](GltfFixture& f) { put_float(f, sampler_accessor(f, 1, "output"), 4, INFINITY); },
+       "element 1 holds a NaN or infinite value"},
+      {"NaN inverse bind", [](GltfFixture& f) { put_float(f, 0, 5, NAN); }, "skin 0 inverseBindMatrices: accessor 0: element 0"},
+      {"unsupported component type",
+       [](GltfFixture& f) { f.doc["accessors"][sampler_accessor(f, 1, "input")]["componentType"] = 5123; },
+       "unsupported component type UNSIGNED_SHORT"},
+      {"sparse accessor",
+       [](GltfFixture& f) {
+         f.doc["accessors"][sampler_accessor(f, 1, "output")]["sparse"] = {
+             {"count", 1}, {"indices", {{"bufferView", 1}, {"componentType", 5125}}}, {"values", {{"bufferView", 1}}}};
+       },
+       "sparse accessors are not supported"},
+      {"channel node out of range", [](GltfFixture& f) { f.doc["animations"][0]["channels"][0]["target"]["node"] = 12; },
+       "target node 12 out of range"},
+      {"channel sampler out of range", [](GltfFixture& f) { f.doc["animations"][0]["channels"][0]["sampler"] = 5; },
+       "sampler index 5 out of range"},
+      {"duplicate channel target",
+       [](GltfFixture& f) { f.doc["animations"][0]["channels"][1]["target"] = {{"node", 1}, {"path", "rotation"}}; },
+       "already animated"},
+      {"unknown interpolation", [](GltfFixture& f) { f.doc["animations"][0]["samplers"][0]["interpolation"] = "SMOOTH"; },
+       "unknown interpolation \"SMOOTH\""},
+      {"zero quaternion key", [](GltfFixture& f) { for (int i = 4; i < 8; ++i) put_float(f, sampler_accessor(f, 0, "output"), i, 0); },
+       "rotation key 1 is a zero quaternion"},
+      {"node matrix size", [](GltfFixture& f) { f.doc["nodes"][1]["matrix"] = {1, 0}; },
+       "node 1 \"j0\": matrix has 2 elements"},
+  };
+  for (const Case& c : cases) {
+    GltfFixture f = minimal_skinned_fixture();
+    c.mutate(f);
+    const std::string msg = import_error(f);
+    EXPECT_NE(msg.find("bad.gltf"), std::string::npos) << c.name << ": " << msg;
+    EXPECT_NE(msg.find(c.expect), std::string::npos) << c.name << ": " << msg;
+  }
+}
+
+TEST(GltfErrors, MorphWeightChannelIsSkippedWithWarning) {
+  GltfFixture f = minimal_skinned_fixture();
+  f.doc["animations"][0]["channels"].push_back({{"sampler", 1}, {"target", {{"node", 2}, {"path", "weights"}}}});
+  auto r = import_gltf_memory(f.bytes(), "morph.gltf");
+  ASSERT_TRUE(r) << r.error().message;
+  ASSERT_EQ(r->warnings.size(), 1u);
+  EXPECT_NE(r->warnings[0].find("morph-weight channel skipped"), std::string::npos);
+}
+
+TEST(GltfErrors, TruncatedAndBitFlippedFilesNeverCrash) {
+  // Every prefix and a sweep of single-byte corruptions of a valid file: each
+  // either imports or returns an error; sanitizer builds catch bad reads.
+  const std::string good = minimal_skinned_fixture().to_string();
+  for (std::size_t n = 0; n < good.size(); n += 7) (void)import_error_bytes(good.substr(0, n));
+  for (std::size_t i = 0; i < good.size(); i += 5) {
+    std::string bad = good;
+    bad[i] = char(bad[i] ^ 0x15);
+    (void)import_error_bytes(bad);
+  }
+  SUCCEED();
+}

@@ -1,0 +1,120 @@
+// LocalToModelJob and PaletteJob against GLM (parent * T * R * S, world * inverse
+// bind), and the SSE palette against the scalar reference path.
+#include <random>
+
+#include <glm/glm.hpp>
+#include <glm/gtc/matrix_transform.hpp>
+#include <glm/gtc/quaternion.hpp>
+#include <glm/gtc/type_ptr.hpp>
+#include <gtest/gtest.h>
+
+#include "anim/local_to_model.h"
+#include "anim/palette.h"
+#include "anim/simd.h"
+
+using namespace posecast::anim;
+
+namespace {
+
+struct RandomHierarchy {
+  std::vector<int16_t> parents;
+  std::vector<Transform> locals;
+  std::vector<glm::mat4> glm_locals;
+
+  explicit RandomHierarchy(int n, uint32_t seed) {
+    std::mt19937 rng(seed);
+    std::uniform_real_distribution<float> u(-1, 1), s(0.5f, 1.5f);
+    for (int i = 0; i < n; ++i) {
+      parents.push_back(int16_t(i == 0 ? -1 : std::uniform_int_distribution<int>(-1, i - 1)(rng)));
+      const Quat q = normalize(Quat{u(rng), u(rng), u(rng), u(rng)});
+      const Transform t{{u(rng), u(rng), u(rng)}, q, {s(rng), s(rng), s(rng)}};  // non-uniform: shear in models
+      locals.push_back(t);
+      glm_locals.push_back(glm::translate(glm::mat4(1), {t.translation.x, t.translation.y, t.translation.z}) *
+                           glm::mat4_cast(glm::quat(q.w, q.x, q.y, q.z)) *
+                           glm::scale(glm::mat4(1), {t.scale.x, t.scale.y, t.scale.z}));
+    }
+  }
+};
+
+void expect_matrix_near(const Mat34& m, const glm::mat4& g, float eps) {
+  float cm[16];
+  to_column_major(m, cm);
+  for (int i = 0; i < 16; ++i) EXPECT_NEAR(cm[i], glm::value_ptr(g)[i], eps * std::max(1.0f, std::fabs(cm[i]))) << i;
+}
+
+}  // namespace
+
+TEST(LocalToModelJobValidity, EachInputFailsAlone) {
+  RandomHierarchy h(4, 1);
+  std::vector<Mat34> models(4), small(3);
+  EXPECT_TRUE((LocalToModelJob{.parents = h.parents, .locals = h.locals, .models = models}).Run());
+  EXPECT_FALSE((LocalToModelJob{.parents = h.parents, .locals = {h.locals.data(), 3}, .models = models}).Run());
+  EXPECT_FALSE((LocalToModelJob{.parents = h.parents, .locals = h.locals, .models = small}).Run());
+  std::vector<int16_t> child_first = {1, -1, 0, 0};  // violates parents-before-children
+  EXPECT_FALSE((LocalToModelJob{.parents = child_first, .locals = h.locals, .models = models}).Run());
+}
+
+TEST(LocalToModel, MatchesGlmParentTimesLocal) {
+  RandomHierarchy h(64, 2);
+  std::vector<Mat34> models(64);
+  const Mat34 root = matrix_from_transform({{0, 0, 5}, quat_from_axis_angle({0, 1, 0}, 1.0f), {2, 2, 2}});
+  ASSERT_TRUE((LocalToModelJob{.parents = h.parents, .locals = h.locals, .models = models, .root = &root}).Run());
+  float rc[16];
+  to_column_major(root, rc);
+  std::vector<glm::mat4> ref(64);
+  for (int i = 0; i < 64; ++i) {
+    const glm::mat4 parent = h.parents[i] < 0 ? glm::make_mat4(rc) : ref[h.parents[i]];
+    ref[i] = parent * h.glm_locals[i];
+    expect_matrix_near(models[i], ref[i], 1e-4f);
+  }
+}
+
+TEST(PaletteJobValidity, EachInputFailsAlone) {
+  std::vector<Mat34> models(3), binds(2), palette(2), small(1);
+  std::vector<int32_t> joints = {2, 0}, bad = {3, 0};
+  EXPECT_TRUE((PaletteJob{.models = models, .joint_nodes = joints, .inverse_binds = binds, .palette = palette}).Run());
+  EXPECT_FALSE((PaletteJob{.models = models, .joint_nodes = bad, .inverse_binds = binds, .palette = palette}).Run());
+  EXPECT_FALSE((PaletteJob{.models = models, .joint_nodes = joints, .inverse_binds = small, .palette = palette}).Run());
+  EXPECT_FALSE((PaletteJob{.models = models, .joint_nodes = joints, .inverse_binds = binds, .palette = small}).Run());
+}
+
+TEST(Palette, SseMatchesScalarAndGlm) {
+  RandomHierarchy h(256, 3), binds_src(256, 4);
+  std::vector<Mat34> models(256), binds(256), sse(256), ref(256);
+  ASSERT_TRUE((LocalToModelJob{.parents = h.parents, .locals = h.locals, .models = models}).Run());
+  std::vector<int32_t> joints(256);
+  for (int j = 0; j < 256; ++j) {
+    joints[j] = (j * 37) % 256;
+    binds[j] = inverse_affine(matrix_from_transform(binds_src.locals[j]));
+  }
+  const PaletteJob job{.models = models, .joint_nodes = joints, .inverse_binds = binds, .palette = sse};
+  ASSERT_TRUE(job.Run());
+  ASSERT_TRUE((PaletteJob{.models = models, .joint_nodes = joints, .inverse_binds = binds, .palette = ref}).RunReference());
+  for (int j = 0; j < 256; ++j) {
+    for (int i = 0; i < 12; ++i)
+      EXPECT_NEAR(sse[j].m[i], ref[j].m[i], 1e-6f * std::max(1.0f, std::fabs(ref[j].m[i])));
+    float mc[16], bc[16];
+    to_column_major(models[joints[j]], mc);
+    to_column_major(binds[j], bc);
+    expect_matrix_near(sse[j], glm::make_mat4(mc) * glm::make_mat4(bc), 1e-4f);
+  }
+}
+
+TEST(Simd, SseAndReferenceKernelsAgree) {
+  // Both kernels are compiled on x86; the jobs use simd::multiply (SSE unless POSECAST_SIMD_REF).
+  RandomHierarchy h(32, 5);
+  for (int i = 0; i + 1 < 32; ++i) {
+    const Mat34 a = matrix_from_transform(h.locals[i]), b = matrix_from_transform(h.locals[i + 1]);
+    Mat34 r, s;
+    simd::ref::multiply(a, b, r);
+    simd::multiply(a, b, s);
+    const Mat34 m = multiply(a, b);
+    for (int k = 0; k < 12; ++k) {
+      EXPECT_NEAR(r.m[k], m.m[k], 1e-6f * std::max(1.0f, std::fabs(m.m[k])));
+      EXPECT_NEAR(s.m[k], m.m[k], 1e-6f * std::max(1.0f, std::fabs(m.m[k])));
+    }
+  }
+#if defined(POSECAST_HAVE_SSE)
+  EXPECT_TRUE(simd::kUsesSse);
+#endif
+}

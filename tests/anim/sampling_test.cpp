@@ -1,0 +1,192 @@
+// SamplingJob against hand-computed values: keys, lerp, slerp, step, the glTF
+// Hermite spline, holds before/after the keys, cursor seeks, and time wrapping.
+#include <cmath>
+#include <random>
+
+#include <gtest/gtest.h>
+
+#include "anim/clip.h"
+#include "anim/playback.h"
+#include "anim/sampling.h"
+
+using namespace posecast::anim;
+
+namespace {
+
+struct OneNode {
+  Clip clip;
+  SamplingContext ctx{1};
+  Transform out[1];
+
+  explicit OneNode(RawNodeChannels ch) { clip = build_clip("c", {Transform{}}, {std::move(ch)}); }
+  Transform at(float t) {
+    SamplingJob job{.clip = &clip, .time = t, .context = &ctx, .output = out};
+    EXPECT_TRUE(job.Run());
+    return out[0];
+  }
+};
+
+RawTrack track(Interpolation i, std::vector<float> t, std::vector<float> v) { return {i, std::move(t), std::move(v)}; }
+
+}  // namespace
+
+TEST(SamplingJobValidity, EachInputFailsAlone) {
+  OneNode n(RawNodeChannels{});
+  Transform out[1];
+  SamplingContext ctx(1), small(0);
+  EXPECT_TRUE((SamplingJob{.clip = &n.clip, .time = 0, .context = &ctx, .output = out}).Validate());
+  EXPECT_FALSE((SamplingJob{.clip = nullptr, .time = 0, .context = &ctx, .output = out}).Run());
+  EXPECT_FALSE((SamplingJob{.clip = &n.clip, .time = 0, .context = nullptr, .output = out}).Run());
+  EXPECT_FALSE((SamplingJob{.clip = &n.clip, .time = 0, .context = &small, .output = out}).Run());
+  EXPECT_FALSE((SamplingJob{.clip = &n.clip, .time = 0, .context = &ctx, .output = {}}).Run());
+  EXPECT_FALSE((SamplingJob{.clip = &n.clip, .time = NAN, .context = &ctx, .output = out}).Run());
+}
+
+TEST(Sampling, LinearTranslationAtAndBetweenKeys) {
+  RawNodeChannels ch;
+  ch.translation = track(Interpolation::kLinear, {0.5f, 1.0f, 2.0f}, {0, 0, 0, 2, 4, 6, -2, 0, 1});
+  OneNode n(ch);
+  EXPECT_FLOAT_EQ(n.clip.duration, 2.0f);
+  // Exactly at the keys.
+  EXPECT_EQ(n.at(0.5f).translation.y, 0.0f);
+  EXPECT_EQ(n.at(1.0f).translation.y, 4.0f);
+  EXPECT_EQ(n.at(2.0f).translation.x, -2.0f);
+  // Between: 0.75 is half-way from (0,0,0) to (2,4,6); 1.5 half-way from (2,4,6) to (-2,0,1).
+  EXPECT_FLOAT_EQ(n.at(0.75f).translation.z, 3.0f);
+  EXPECT_FLOAT_EQ(n.at(1.5f).translation.x, 0.0f);
+  EXPECT_FLOAT_EQ(n.at(1.5f).translation.z, 3.5f);
+  // Before the first key its value holds; after the last, the last.
+  EXPECT_EQ(n.at(0.0f).translation.y, 0.0f);
+  EXPECT_EQ(n.at(5.0f).translation.z, 1.0f);
+  // Rest values fill the channels that are not animated.
+  EXPECT_EQ(n.at(1.0f).scale.x, 1.0f);
+  EXPECT_EQ(n.at(1.0f).rotation.w, 1.0f);
+}
+
+TEST(Sampling, StepTakesTheLastKeyAtOrBefore) {
+  RawNodeChannels ch;
+  ch.scale = track(Interpolation::kStep, {0, 1, 2}, {1, 1, 1, 2, 2, 2, 3, 3, 3});
+  OneNode n(ch);
+  EXPECT_EQ(n.at(0.99f).scale.x, 1.0f);
+  EXPECT_EQ(n.at(1.0f).scale.x, 2.0f);
+  EXPECT_EQ(n.at(1.99f).scale.x, 2.0f);
+  EXPECT_EQ(n.at(2.0f).scale.x, 3.0f);
+  EXPECT_EQ(n.at(9.0f).scale.x, 3.0f);
+}
+
+TEST(Sampling, LinearRotationIsShortestArcSlerp) {
+  // 0 -> 120 degrees about Y; at u = 0.25 the closed form is 30 degrees.
+  const float h = 60.0f * kPi / 180.0f;
+  RawNodeChannels ch;
+  ch.rotation = track(Interpolation::kLinear, {0, 1}, {0, 0, 0, 1, 0, std::sin(h), 0, std::cos(h)});
+  OneNode n(ch);
+  for (float u : {0.0f, 0.1f, 0.25f, 0.5f, 0.9f, 1.0f}) {
+    const Quat q = n.at(u).rotation;
+    EXPECT_LT(angle_between(q, quat_from_axis_angle({0, 1, 0}, u * 2 * h)), 1e-5f) << u;
+    EXPECT_NEAR(length(q), 1.0f, 1e-6f);
+  }
+  // The second key given as -q: still the short way (60 degrees at u = 0.5).
+  RawNodeChannels neg;
+  neg.rotation = track(Interpolation::kLinear, {0, 1}, {0, 0, 0, 1, 0, -std::sin(h), 0, -std::cos(h)});
+  OneNode m(neg);
+  EXPECT_LT(angle_between(m.at(0.5f).rotation, quat_from_axis_angle({0, 1, 0}, h)), 1e-5f);
+}
+
+TEST(Sampling, SlerpErrorWithinConventionOnRandomKeys) {
+  // CONVENTIONS.md 7: a faster slerp is allowed where its error is <= 1e-5 rad.
+  std::mt19937 rng(11);
+  std::normal_distribution<float> g;
+  float worst = 0;
+  for (int n = 0; n < 500; ++n) {
+    const Quat a = normalize(Quat{g(rng), g(rng), g(rng), g(rng)});
+    const Quat b = normalize(Quat{g(rng), g(rng), g(rng), g(rng)});
+    RawNodeChannels ch;
+    ch.rotation = track(Interpolation::kLinear, {0, 1}, {a.x, a.y, a.z, a.w, b.x, b.y, b.z, b.w});
+    OneNode node(ch);
+    for (int i = 0; i <= 10; ++i) {
+      const float u = i / 10.0f;
+      // Closed-form slerp in double precision as the reference.
+      double d = double(a.x) * b.x + double(a.y) * b.y + double(a.z) * b.z + double(a.w) * b.w;
+      const double sign = d < 0 ? -1 : 1;
+      d = std::fabs(d);
+      const double th = std::acos(std::min(d, 1.0));
+      const double wa = th < 1e-9 ? 1 - u : std::sin((1 - u) * th) / std::sin(th);
+      const double wb = (th < 1e-9 ? u : std::sin(u * th) / std::sin(th)) * sign;
+      const Quat ref = normalize(Quat{float(wa * a.x + wb * b.x), float(wa * a.y + wb * b.y),
+                                      float(wa * a.z + wb * b.z), float(wa * a.w + wb * b.w)});
+      worst = std::max(worst, angle_between(node.at(u).rotation, ref));
+    }
+  }
+  EXPECT_LE(worst, 1e-5f);
+}
+
+TEST(Sampling, CubicSplineMatchesHandComputedHermite) {
+  // Keys at t = 1 and 3 (td = 2); values 0 and 10 (x), out-tangent of key 0 = 1, in-tangent of key 1 = -2.
+  // At u = 0.5: h00 = 0.5, h10 = 0.125, h01 = 0.5, h11 = -0.125
+  // p = 0.5*0 + 2*0.125*1 + 0.5*10 + 2*(-0.125)*(-2) = 0.25 + 5 + 0.5 = 5.75.
+  RawNodeChannels ch;
+  ch.translation = track(Interpolation::kCubicSpline, {1, 3},
+                         {9, 9, 9, /*v0*/ 0, 0, 0, /*b0*/ 1, 0, 0, /*a1*/ -2, 0, 0, /*v1*/ 10, 0, 0, 9, 9, 9});
+  OneNode n(ch);
+  EXPECT_FLOAT_EQ(n.at(2.0f).translation.x, 5.75f);
+  EXPECT_FLOAT_EQ(n.at(1.0f).translation.x, 0.0f);
+  EXPECT_FLOAT_EQ(n.at(3.0f).translation.x, 10.0f);
+  EXPECT_FLOAT_EQ(n.at(0.0f).translation.x, 0.0f);   // before: first value (not the tangent)
+  EXPECT_FLOAT_EQ(n.at(7.0f).translation.x, 10.0f);  // after: last value
+}
+
+TEST(Sampling, CubicRotationIsRenormalised) {
+  const float s = std::sqrt(0.5f);
+  RawNodeChannels ch;
+  ch.rotation = track(Interpolation::kCubicSpline, {0, 1},
+                      {0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, s, s, 0, 0, 0, 0});
+  OneNode n(ch);
+  // Zero tangents: p(u) = h00 q0 + h01 q1, at u = 0.5 both weights are 0.5 -> normalised midpoint = 45 deg.
+  const Quat q = n.at(0.5f).rotation;
+  EXPECT_NEAR(length(q), 1.0f, 1e-6f);
+  EXPECT_LT(angle_between(q, quat_from_axis_angle({0, 0, 1}, kPi / 4)), 1e-5f);
+}
+
+TEST(Sampling, CursorHandlesForwardBackwardAndRandomSeeks) {
+  std::vector<float> times, values;
+  for (int k = 0; k < 100; ++k) {
+    times.push_back(k * 0.1f);
+    values.insert(values.end(), {float(k), 0, 0});
+  }
+  RawNodeChannels ch;
+  ch.translation = track(Interpolation::kLinear, times, values);
+  OneNode n(ch);
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> u(0, 9.9f);
+  for (int i = 0; i < 500; ++i) {
+    // Alternate small forward steps and random jumps; the value is 10 t everywhere.
+    const float t = (i % 3 == 0) ? u(rng) : std::min(9.9f, float(i % 97) * 0.033f);
+    EXPECT_NEAR(n.at(t).translation.x, t * 10, 1e-3f) << t;
+  }
+}
+
+TEST(Sampling, FindIntervalEdges) {
+  const float t[] = {0, 1, 2, 3};
+  EXPECT_EQ(find_interval(t, 4, -1.0f, 2), 0u);
+  EXPECT_EQ(find_interval(t, 4, 0.5f, 2), 0u);
+  EXPECT_EQ(find_interval(t, 4, 1.0f, 0), 1u);
+  EXPECT_EQ(find_interval(t, 4, 2.5f, 0), 2u);
+  EXPECT_EQ(find_interval(t, 4, 3.0f, 0), 2u);
+  EXPECT_EQ(find_interval(t, 4, 50.0f, 1), 2u);
+  EXPECT_EQ(find_interval(t, 4, 1.5f, 99), 1u);  // a stale cursor is repaired
+}
+
+TEST(Playback, WrapTimeFollowsConventions) {
+  EXPECT_FLOAT_EQ(wrap_time(2.5, 2.0, WrapMode::kLoop), 0.5f);
+  EXPECT_FLOAT_EQ(wrap_time(2.0, 2.0, WrapMode::kLoop), 0.0f);   // t = duration gives the pose at 0
+  EXPECT_FLOAT_EQ(wrap_time(-0.5, 2.0, WrapMode::kLoop), 1.5f);  // floored for negative t
+  EXPECT_FLOAT_EQ(wrap_time(-0.5, 2.0, WrapMode::kClamp), 0.0f);
+  EXPECT_FLOAT_EQ(wrap_time(7.0, 2.0, WrapMode::kClamp), 2.0f);
+  EXPECT_FLOAT_EQ(wrap_time(7.0, 0.0, WrapMode::kLoop), 0.0f);   // zero-length clip
+  PlaybackClock clock{.time = 0.25, .rate = 2.0};
+  clock.advance(0.5);
+  EXPECT_DOUBLE_EQ(clock.time, 1.25);
+  clock.paused = true;
+  clock.advance(0.5);
+  EXPECT_DOUBLE_EQ(clock.time, 1.25);
+}
