@@ -25,6 +25,8 @@ endif()
 if(POSECAST_FUZZ)
   add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer)
   add_link_options(-fsanitize=address,undefined)
+  # clang 14 with libstdc++ 12 chokes on <ranges>, which nlohmann (also inside tinygltf) pulls in.
+  add_compile_definitions(JSON_HAS_RANGES=0)
 endif()
 
 find_package(TinyGLTF REQUIRED)

@@ -12,6 +12,7 @@ function(posecast_test name)
 endfunction()
 
 add_library(posecast_test_support STATIC support/reference_eval.cpp support/gltf_fixture.cpp)
+# Test support may not depend on proto: the anim tests link it alone.
 target_include_directories(posecast_test_support PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(posecast_test_support PUBLIC posecast_anim glm::glm TinyGLTF::TinyGLTF nlohmann_json::nlohmann_json GTest::gtest)
 

@@ -1,1 +1,6 @@
-
+set(PROTO_LIBS posecast_proto posecast_anim posecast_test_support)
+posecast_test(proto_quantize_test SOURCES quantize_test.cpp LIBS ${PROTO_LIBS})
+posecast_test(proto_pose_frame_test SOURCES pose_frame_test.cpp LIBS ${PROTO_LIBS})
+posecast_test(proto_messages_test SOURCES messages_test.cpp LIBS ${PROTO_LIBS})
+posecast_test(proto_control_test SOURCES control_test.cpp LIBS ${PROTO_LIBS})
+posecast_test(proto_protocol_doc_test SOURCES protocol_doc_test.cpp protocol_examples.cpp LIBS ${PROTO_LIBS})

@@ -1,0 +1,184 @@
+#include "proto/control.h"
+
+#include <cmath>
+
+#include "proto/byte_io.h"
+#include "proto/framing.h"
+
+namespace posecast::proto {
+
+using nlohmann::json;
+
+namespace {
+
+json parse_object(std::string_view text) {
+  if (text.size() > kMaxControlBytes) return json();
+  // No exceptions: a parse error gives a discarded value.
+  json j = json::parse(text.begin(), text.end(), nullptr, false);
+  return j.is_object() ? j : json();
+}
+
+bool read_selector(const json& v, AvatarSelector& out) {
+  out = {};
+  if (v.is_string()) {
+    if (v.get_ref<const std::string&>() == "*") return out.all = true;
+    out.names.push_back(v.get<std::string>());
+    return true;
+  }
+  if (v.is_number_unsigned()) {
+    out.names.push_back(std::to_string(v.get<uint64_t>()));
+    return true;
+  }
+  if (!v.is_array() || v.empty() || v.size() > kMaxSelectorNames) return false;
+  for (const json& e : v) {
+    if (e.is_string() && e.get_ref<const std::string&>() == "*") out.all = true;
+    else if (e.is_string()) out.names.push_back(e.get<std::string>());
+    else if (e.is_number_unsigned()) out.names.push_back(std::to_string(e.get<uint64_t>()));
+    else return false;
+  }
+  return true;
+}
+
+}  // namespace
+
+Result<ControlRequest> parse_request(std::string_view text, std::string* why) {
+  auto bad = [&](ProtoError e, std::string msg) {
+    if (why) *why = std::move(msg);
+    return Fail(e);
+  };
+  try {
+    const json j = parse_object(text);
+    if (j.is_null()) return bad(ProtoError::kBadJson, "not a JSON object");
+    ControlRequest r;
+    const auto type = j.find("type");
+    if (type == j.end() || !type->is_string()) return bad(ProtoError::kBadField, "\"type\" must be a string");
+    const std::string& t = type->get_ref<const std::string&>();
+    if (t == "list") r.type = RequestType::kList;
+    else if (t == "subscribe") r.type = RequestType::kSubscribe;
+    else if (t == "unsubscribe") r.type = RequestType::kUnsubscribe;
+    else if (t == "set") r.type = RequestType::kSet;
+    else if (t == "stats") r.type = RequestType::kStats;
+    else return bad(ProtoError::kBadField, "unknown request type \"" + t + "\"");
+    if (const auto id = j.find("id"); id != j.end()) {
+      if (!id->is_number_integer()) return bad(ProtoError::kBadField, "\"id\" must be an integer");
+      r.id = id->get<int64_t>();
+    }
+    if (r.type == RequestType::kSubscribe || r.type == RequestType::kUnsubscribe) {
+      if (const auto a = j.find("avatars"); a != j.end() && !read_selector(*a, r.avatars))
+        return bad(ProtoError::kBadField, "\"avatars\" must be \"*\", a name, an id or a non-empty array of them");
+    }
+    if (r.type == RequestType::kSubscribe) {
+      bool space_given = false;
+      if (const auto e = j.find("encoding"); e != j.end()) {
+        if (!e->is_string() || !parse_encoding(e->get_ref<const std::string&>(), r.encoding))
+          return bad(ProtoError::kBadField, "\"encoding\" must be MAT43_F32, TRS_F32 or TRS_Q");
+      }
+      if (const auto s = j.find("space"); s != j.end()) {
+        if (!s->is_string() || !parse_space(s->get_ref<const std::string&>(), r.space))
+          return bad(ProtoError::kBadField, "\"space\" must be local, model or palette");
+        space_given = true;
+      }
+      // CONVENTIONS.md 9: MAT43 defaults to palette, TRS encodings are local only.
+      if (!space_given) r.space = r.encoding == Encoding::kMat43F32 ? Space::kPalette : Space::kLocal;
+      if (!encoding_allows(r.encoding, r.space))
+        return bad(ProtoError::kBadField, std::string(to_string(r.encoding)) + " carries local space only");
+      if (const auto d = j.find("rate_divisor"); d != j.end()) {
+        if (!d->is_number_unsigned() || d->get<uint64_t>() < 1 || d->get<uint64_t>() > kMaxRateDivisor)
+          return bad(ProtoError::kBadField, "\"rate_divisor\" must be an integer in 1..240");
+        r.rate_divisor = uint32_t(d->get<uint64_t>());
+      }
+    }
+    if (r.type == RequestType::kSet) {
+      const auto a = j.find("avatar");
+      if (a == j.end()) return bad(ProtoError::kBadField, "\"avatar\" is required");
+      if (a->is_string()) r.avatar = a->get<std::string>();
+      else if (a->is_number_unsigned()) r.avatar = std::to_string(a->get<uint64_t>());
+      else return bad(ProtoError::kBadField, "\"avatar\" must be a name or an id");
+      if (const auto c = j.find("clip"); c != j.end()) {
+        if (c->is_string()) r.clip = c->get<std::string>();
+        else if (c->is_number_unsigned()) r.clip = std::to_string(c->get<uint64_t>());
+        else return bad(ProtoError::kBadField, "\"clip\" must be a name or an index");
+      }
+      auto number = [&](const char* key, std::optional<double>& out) {
+        const auto v = j.find(key);
+        if (v == j.end()) return true;
+        if (!v->is_number() || !std::isfinite(v->get<double>())) return false;
+        out = v->get<double>();
+        return true;
+      };
+      if (!number("rate", r.rate) || (r.rate && std::fabs(*r.rate) > 1000))
+        return bad(ProtoError::kBadField, "\"rate\" must be a finite number in -1000..1000");
+      if (!number("seek", r.seek)) return bad(ProtoError::kBadField, "\"seek\" must be a finite number of seconds");
+      if (const auto p = j.find("paused"); p != j.end()) {
+        if (!p->is_boolean()) return bad(ProtoError::kBadField, "\"paused\" must be true or false");
+        r.paused = p->get<bool>();
+      }
+    }
+    return r;
+  } catch (const std::exception& e) {  // defensive: nothing may escape to the caller
+    return bad(ProtoError::kBadJson, e.what());
+  }
+}
+
+std::string to_json_text(const ControlRequest& r) {
+  static const char* kTypes[] = {"list", "subscribe", "unsubscribe", "set", "stats"};
+  json j{{"type", kTypes[int(r.type)]}};
+  if (r.id) j["id"] = *r.id;
+  if (r.type == RequestType::kSubscribe || r.type == RequestType::kUnsubscribe) {
+    if (r.avatars.all) j["avatars"] = "*";
+    else j["avatars"] = r.avatars.names;
+  }
+  if (r.type == RequestType::kSubscribe) {
+    j["encoding"] = std::string(to_string(r.encoding));
+    j["space"] = std::string(to_string(r.space));
+    j["rate_divisor"] = r.rate_divisor;
+  }
+  if (r.type == RequestType::kSet) {
+    j["avatar"] = r.avatar;
+    if (r.clip) j["clip"] = *r.clip;
+    if (r.rate) j["rate"] = *r.rate;
+    if (r.paused) j["paused"] = *r.paused;
+    if (r.seek) j["seek"] = *r.seek;
+  }
+  return j.dump();
+}
+
+json make_error(std::optional<int64_t> id, std::string_view code, std::string_view message) {
+  json j = make_reply("error", id);
+  j["code"] = code;
+  j["message"] = message;
+  return j;
+}
+
+json make_reply(std::string_view type, std::optional<int64_t> id) {
+  json j{{"type", type}};
+  if (id) j["id"] = *id;
+  return j;
+}
+
+Result<json> parse_reply(std::string_view text) {
+  try {
+    json j = parse_object(text);
+    if (j.is_null()) return Fail(ProtoError::kBadJson);
+    const auto t = j.find("type");
+    if (t == j.end() || !t->is_string()) return Fail(ProtoError::kBadField);
+    return j;
+  } catch (const std::exception&) {
+    return Fail(ProtoError::kBadJson);
+  }
+}
+
+Result<std::size_t> encode_control(std::string_view text, std::span<std::byte> out) {
+  if (text.size() > kMaxControlBytes) return Fail(ProtoError::kTooLarge);
+  if (out.size() < kHeaderBytes + text.size()) return Fail(ProtoError::kTooLarge);
+  ByteWriter w(out);
+  write_header(w, MessageType::kControl, uint32_t(text.size()));
+  w.bytes(text.data(), text.size());
+  return w.size();
+}
+
+std::string_view control_text(std::span<const std::byte> body) {
+  return {reinterpret_cast<const char*>(body.data()), body.size()};
+}
+
+}  // namespace posecast::proto

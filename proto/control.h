@@ -1,0 +1,59 @@
+#pragma once
+// CONTROL messages: JSON text (UTF-8) in a frame. Requests from the client are
+// parsed into typed values; unknown fields are ignored, wrong types are
+// errors; nothing throws out of these functions. PROTOCOL.md lists each
+// request, reply and error code.
+#include <optional>
+#include <span>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "proto/result.h"
+
+namespace posecast::proto {
+
+enum class RequestType { kList, kSubscribe, kUnsubscribe, kSet, kStats };
+
+inline constexpr uint32_t kMaxRateDivisor = 240;
+inline constexpr std::size_t kMaxSelectorNames = 4096;
+
+// Avatars by name or decimal id; `all` for "*".
+struct AvatarSelector {
+  bool all = false;
+  std::vector<std::string> names;
+};
+
+struct ControlRequest {
+  RequestType type = RequestType::kList;
+  std::optional<int64_t> id;  // echoed in the reply
+  // subscribe / unsubscribe
+  AvatarSelector avatars{true, {}};
+  Encoding encoding = Encoding::kTrsQ;
+  Space space = Space::kLocal;
+  uint32_t rate_divisor = 1;
+  // set
+  std::string avatar;
+  std::optional<std::string> clip;  // name or index
+  std::optional<double> rate;
+  std::optional<bool> paused;
+  std::optional<double> seek;  // seconds, clip-local
+};
+
+// On failure `why` (if given) says which field was wrong, for the error reply.
+Result<ControlRequest> parse_request(std::string_view text, std::string* why = nullptr);
+std::string to_json_text(const ControlRequest& r);
+
+// Replies (server -> client) and their parse.
+nlohmann::json make_error(std::optional<int64_t> id, std::string_view code, std::string_view message);
+nlohmann::json make_reply(std::string_view type, std::optional<int64_t> id);
+// A reply object with a string "type"; anything else is kBadJson / kBadField.
+Result<nlohmann::json> parse_reply(std::string_view text);
+
+// Frames JSON text as a CONTROL message (header + text).
+Result<std::size_t> encode_control(std::string_view text, std::span<std::byte> out);
+std::string_view control_text(std::span<const std::byte> body);
+
+}  // namespace posecast::proto

@@ -1,0 +1,62 @@
+#pragma once
+// POSE frames: one avatar's pose at one server tick, in one encoding and space.
+// PoseLayout is what both ends know from the SKELETON message; the encoder
+// writes into a caller's buffer (no allocation) and the decoder into the
+// caller's spans.
+#include <span>
+#include <vector>
+
+#include "anim/math.h"
+#include "proto/result.h"
+#include "proto/skeleton_message.h"
+
+namespace posecast::proto {
+
+inline constexpr std::size_t kPoseHeaderBytes = 28;  // body bytes before the payload
+
+struct PoseHeader {
+  uint32_t avatar_id = 0;
+  uint32_t sequence = 0;  // per avatar, +1 per produced frame, wraps
+  uint64_t tick = 0;      // server tick
+  uint16_t clip = 0;      // index into the SKELETON's clips
+  Encoding encoding = Encoding::kTrsQ;
+  Space space = Space::kLocal;
+  float sample_time = 0;  // clip-local seconds
+  uint16_t count = 0;     // entries: nodes (local) or joints (model, palette)
+};
+
+struct PoseLayout {
+  uint16_t node_count = 0, joint_count = 0, clip_count = 0;
+  QuantizationInfo quantization;
+  std::vector<anim::Vec3> rest_translations;  // per node
+
+  static PoseLayout from(const SkeletonMessage& m);
+  uint16_t entry_count(Space s) const { return s == Space::kLocal ? node_count : joint_count; }
+};
+
+// Encoder input: locals per node for TRS encodings and MAT43 local; matrices
+// per entry (model or palette, joints only) for MAT43 model/palette.
+struct PoseInput {
+  std::span<const anim::Transform> locals;
+  std::span<const anim::Mat34> matrices;
+};
+
+// Decoder output: locals are filled for TRS encodings, matrices for MAT43.
+struct PoseOutput {
+  std::span<anim::Transform> locals;
+  std::span<anim::Mat34> matrices;
+};
+
+// Largest message (header + body) for a layout and encoding: size buffers with it.
+std::size_t max_pose_bytes(const PoseLayout& layout, Encoding e);
+// Writes the whole message (framing header + body); returns its size.
+Result<std::size_t> encode_pose(const PoseLayout& layout, const PoseHeader& h, const PoseInput& in,
+                                std::span<std::byte> out);
+Result<PoseHeader> decode_pose_header(std::span<const std::byte> body);
+Result<PoseHeader> decode_pose(const PoseLayout& layout, std::span<const std::byte> body, const PoseOutput& out);
+
+// CONVENTIONS.md 8: sequence numbers compare within half their range.
+inline bool sequence_newer(uint32_t a, uint32_t b) { return a != b && uint32_t(a - b) < 0x80000000u; }
+inline int64_t sequence_delta(uint32_t newer, uint32_t older) { return int32_t(newer - older); }
+
+}  // namespace posecast::proto

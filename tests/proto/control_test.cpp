@@ -1,0 +1,111 @@
+// CONTROL parsing: valid requests, defaults from CONVENTIONS.md 9, wrong types
+// as errors, unknown fields ignored, and garbage never throws.
+#include <random>
+
+#include <gtest/gtest.h>
+
+#include "proto/control.h"
+#include "proto/framing.h"
+
+using namespace posecast::proto;
+
+TEST(Control, SubscribeDefaultsAndFields) {
+  auto r = parse_request(R"({"type":"subscribe"})");
+  ASSERT_TRUE(r);
+  EXPECT_TRUE(r->avatars.all);
+  EXPECT_EQ(r->encoding, Encoding::kTrsQ);  // a client that names no encoding gets TRS_Q
+  EXPECT_EQ(r->space, Space::kLocal);
+  r = parse_request(R"({"type":"subscribe","id":7,"avatars":["demo-1",2],"encoding":"MAT43_F32","rate_divisor":3,"future":{"x":1}})");
+  ASSERT_TRUE(r);
+  EXPECT_EQ(*r->id, 7);
+  EXPECT_EQ(r->avatars.names, (std::vector<std::string>{"demo-1", "2"}));
+  EXPECT_EQ(r->space, Space::kPalette);  // MAT43 defaults to palette
+  EXPECT_EQ(r->rate_divisor, 3u);
+  r = parse_request(R"({"type":"subscribe","encoding":"MAT43_F32","space":"model"})");
+  EXPECT_EQ(r->space, Space::kModel);
+}
+
+TEST(Control, SetListStatsUnsubscribe) {
+  auto r = parse_request(R"({"type":"set","avatar":"demo-0","clip":"wave","rate":0.5,"paused":true,"seek":1.25})");
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->avatar, "demo-0");
+  EXPECT_EQ(*r->clip, "wave");
+  EXPECT_EQ(*r->rate, 0.5);
+  EXPECT_TRUE(*r->paused);
+  EXPECT_EQ(*r->seek, 1.25);
+  EXPECT_EQ(parse_request(R"({"type":"set","avatar":3,"clip":1})")->clip, "1");
+  EXPECT_EQ(parse_request(R"({"type":"list"})")->type, RequestType::kList);
+  EXPECT_EQ(parse_request(R"({"type":"stats","id":-5})")->id, -5);
+  EXPECT_EQ(parse_request(R"({"type":"unsubscribe","avatars":"*"})")->type, RequestType::kUnsubscribe);
+  // Round trip through the client-side writer.
+  ControlRequest req;
+  req.type = RequestType::kSubscribe;
+  req.avatars = {false, {"a", "b"}};
+  req.encoding = Encoding::kTrsF32;
+  req.rate_divisor = 2;
+  auto back = parse_request(to_json_text(req));
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->avatars.names.size(), 2u);
+  EXPECT_EQ(back->encoding, Encoding::kTrsF32);
+  EXPECT_EQ(back->rate_divisor, 2u);
+}
+
+TEST(ControlValidation, WrongTypesAreErrorsWithReasons) {
+  const struct { const char* text; ProtoError e; const char* why; } cases[] = {
+      {"", ProtoError::kBadJson, "not a JSON object"},
+      {"[1,2]", ProtoError::kBadJson, "not a JSON object"},
+      {"{\"type\":", ProtoError::kBadJson, "not a JSON object"},
+      {R"({"id":1})", ProtoError::kBadField, "\"type\""},
+      {R"({"type":5})", ProtoError::kBadField, "\"type\""},
+      {R"({"type":"dance"})", ProtoError::kBadField, "unknown request type"},
+      {R"({"type":"list","id":"x"})", ProtoError::kBadField, "\"id\""},
+      {R"({"type":"subscribe","avatars":[]})", ProtoError::kBadField, "\"avatars\""},
+      {R"({"type":"subscribe","avatars":[{"a":1}]})", ProtoError::kBadField, "\"avatars\""},
+      {R"({"type":"subscribe","encoding":"PNG"})", ProtoError::kBadField, "\"encoding\""},
+      {R"({"type":"subscribe","space":3})", ProtoError::kBadField, "\"space\""},
+      {R"({"type":"subscribe","encoding":"TRS_Q","space":"palette"})", ProtoError::kBadField, "local space only"},
+      {R"({"type":"subscribe","rate_divisor":0})", ProtoError::kBadField, "rate_divisor"},
+      {R"({"type":"subscribe","rate_divisor":2.5})", ProtoError::kBadField, "rate_divisor"},
+      {R"({"type":"set"})", ProtoError::kBadField, "\"avatar\" is required"},
+      {R"({"type":"set","avatar":true})", ProtoError::kBadField, "\"avatar\""},
+      {R"({"type":"set","avatar":"a","rate":"fast"})", ProtoError::kBadField, "\"rate\""},
+      {R"({"type":"set","avatar":"a","rate":1e300})", ProtoError::kBadField, "\"rate\""},
+      {R"({"type":"set","avatar":"a","paused":1})", ProtoError::kBadField, "\"paused\""},
+      {R"({"type":"set","avatar":"a","clip":-1})", ProtoError::kBadField, "\"clip\""},
+  };
+  for (const auto& c : cases) {
+    std::string why;
+    auto r = parse_request(c.text, &why);
+    ASSERT_FALSE(r) << c.text;
+    EXPECT_EQ(r.error(), c.e) << c.text;
+    EXPECT_NE(why.find(c.why), std::string::npos) << c.text << " -> " << why;
+  }
+  EXPECT_EQ(parse_request(std::string(kMaxControlBytes + 1, ' ')).error(), ProtoError::kBadJson);
+}
+
+TEST(ControlValidation, RandomGarbageNeverThrows) {
+  std::mt19937 rng(5);
+  const std::string alphabet = "{}[]\":,.-0123456789eE truefalsnul\\\"typesubscribeavatars*";
+  for (int i = 0; i < 20000; ++i) {
+    std::string s(rng() % 64, ' ');
+    for (char& c : s) c = alphabet[rng() % alphabet.size()];
+    EXPECT_NO_THROW((void)parse_request(s));
+    EXPECT_NO_THROW((void)parse_reply(s));
+  }
+}
+
+TEST(Control, RepliesAndFraming) {
+  const auto e = make_error(9, "unknown_avatar", "no avatar \"x\"");
+  auto parsed = parse_reply(e.dump());
+  ASSERT_TRUE(parsed);
+  EXPECT_EQ((*parsed)["code"], "unknown_avatar");
+  EXPECT_EQ((*parsed)["id"], 9);
+  EXPECT_FALSE(parse_reply(R"({"code":1})"));
+  std::vector<std::byte> buf(64);
+  auto n = encode_control(R"({"type":"list"})", buf);
+  ASSERT_TRUE(n);
+  auto split = split_message(std::span(buf).first(*n));
+  ASSERT_TRUE(split);
+  EXPECT_EQ(split->header.type, MessageType::kControl);
+  EXPECT_EQ(control_text(split->body), R"({"type":"list"})");
+}

@@ -1,0 +1,191 @@
+// POSE frames: round trips in every encoding and space within each encoding's
+// stated error, the TRS_Q size target, and hostile input (truncation at every
+// byte, wrong counts, types, reserved bits, NaN, trailing bytes).
+#include <cmath>
+#include <random>
+
+#include <gtest/gtest.h>
+
+#include "anim/gltf_import.h"
+#include "anim/pose.h"
+#include "anim/rig_document.h"
+#include "proto/describe.h"
+#include "proto/framing.h"
+#include "proto/pose_frame.h"
+
+using namespace posecast;
+using namespace posecast::proto;
+
+namespace {
+
+struct Avatar {
+  anim::GltfAsset asset;
+  SkeletonMessage skeleton;
+  PoseLayout layout;
+  explicit Avatar(const anim::RigDocument& doc) {
+    asset = *anim::import_gltf_memory(anim::write_glb(doc), "t.glb");
+    skeleton = describe_avatar(asset.skins[0], asset.clip_names, 7, "a", "t.glb");
+    layout = PoseLayout::from(skeleton);
+  }
+  const anim::SkinAsset& skin() const { return asset.skins[0]; }
+};
+
+const Avatar& demo() {
+  static const Avatar a(anim::make_demo_humanoid());
+  return a;
+}
+
+std::vector<std::byte> encode(const PoseLayout& layout, const PoseHeader& h, const PoseInput& in) {
+  std::vector<std::byte> buf(max_pose_bytes(layout, h.encoding));
+  auto n = encode_pose(layout, h, in, buf);
+  EXPECT_TRUE(n) << (n ? "" : to_string(n.error()));
+  buf.resize(n ? *n : 0);
+  return buf;
+}
+
+std::span<const std::byte> body_of(const std::vector<std::byte>& msg) {
+  auto s = split_message(msg);
+  EXPECT_TRUE(s);
+  return s ? s->body : std::span<const std::byte>{};
+}
+
+}  // namespace
+
+TEST(PoseFrame, RoundTripEveryEncodingAndSpace) {
+  for (uint64_t seed : {1, 2, 3}) {
+    const Avatar av(anim::make_random_rig(40, seed));
+    const anim::Skeleton& sk = av.skin().skeleton;
+    anim::SkeletonPose pose(sk);
+    std::vector<anim::Mat34> model_joints(sk.joint_count());
+    for (float t : {0.0f, 0.37f, 1.3f}) {
+      ASSERT_TRUE(anim::update_pose(sk, av.skin().clips[0], t, pose));
+      for (std::size_t j = 0; j < sk.joint_count(); ++j) model_joints[j] = pose.models[sk.joint_nodes[j]];
+      const struct { Encoding e; Space s; } combos[] = {{Encoding::kMat43F32, Space::kLocal}, {Encoding::kMat43F32, Space::kModel},
+                                                      {Encoding::kMat43F32, Space::kPalette}, {Encoding::kTrsF32, Space::kLocal},
+                                                      {Encoding::kTrsQ, Space::kLocal}};
+      for (const auto& c : combos) {
+        PoseHeader h{.avatar_id = 7, .sequence = 0xFFFFFFFFu, .tick = 1ull << 40, .clip = 0, .encoding = c.e, .space = c.s,
+                     .sample_time = t};
+        const PoseInput in{pose.locals, c.s == Space::kModel ? std::span<const anim::Mat34>(model_joints)
+                                                             : std::span<const anim::Mat34>(pose.palette)};
+        const auto msg = encode(av.layout, h, in);
+        std::vector<anim::Transform> locals(sk.node_count());
+        std::vector<anim::Mat34> mats(sk.node_count());
+        auto d = decode_pose(av.layout, body_of(msg), {locals, mats});
+        ASSERT_TRUE(d) << to_string(d.error());
+        EXPECT_EQ(d->avatar_id, 7u);
+        EXPECT_EQ(d->sequence, 0xFFFFFFFFu);
+        EXPECT_EQ(d->tick, 1ull << 40);
+        EXPECT_EQ(d->sample_time, t);
+        EXPECT_EQ(d->count, av.layout.entry_count(c.s));
+        const float rot_eps_rad = c.e == Encoding::kTrsQ ? 0.009f * anim::kPi / 180 : 1e-6f;
+        const anim::Vec3 range = av.layout.quantization.translation_max - av.layout.quantization.translation_min;
+        for (std::size_t i = 0; i < d->count; ++i) {
+          if (c.e == Encoding::kMat43F32) {
+            const anim::Mat34 expect = c.s == Space::kLocal ? anim::matrix_from_transform(pose.locals[i])
+                                       : c.s == Space::kModel ? model_joints[i] : pose.palette[i];
+            for (int k = 0; k < 12; ++k) EXPECT_EQ(mats[i].m[k], expect.m[k]);
+            continue;
+          }
+          EXPECT_LE(anim::angle_between(locals[i].rotation, pose.locals[i].rotation), rot_eps_rad + 1e-6f);
+          EXPECT_GE(locals[i].rotation.w, 0.0f);
+          const float tx = c.e == Encoding::kTrsQ ? range.x / 65535 / 2 * 1.01f + 1e-7f : 0;
+          EXPECT_NEAR(locals[i].translation.x, pose.locals[i].translation.x, tx);
+          EXPECT_NEAR(locals[i].translation.y, pose.locals[i].translation.y, c.e == Encoding::kTrsQ ? range.y / 65535 / 2 * 1.01f + 1e-7f : 0);
+          EXPECT_NEAR(locals[i].translation.z, pose.locals[i].translation.z, c.e == Encoding::kTrsQ ? range.z / 65535 / 2 * 1.01f + 1e-7f : 0);
+          const float s_eps = c.e == Encoding::kTrsQ ? std::fabs(pose.locals[i].scale.x) / 2048 + 1e-7f : 0;
+          EXPECT_NEAR(locals[i].scale.x, pose.locals[i].scale.x, s_eps);
+        }
+      }
+    }
+  }
+}
+
+TEST(PoseFrame, TrsQIsAtMostTwelveBytesPerJointForTheWalkingHumanoid) {
+  const Avatar& av = demo();
+  const anim::Skeleton& sk = av.skin().skeleton;
+  anim::SkeletonPose pose(sk);
+  for (float t = 0; t < 1.0f; t += 0.05f) {
+    anim::update_pose(sk, av.skin().clips[0], t, pose);
+    const auto msg = encode(av.layout, {.encoding = Encoding::kTrsQ, .space = Space::kLocal}, {pose.locals, {}});
+    const std::size_t payload = msg.size() - kHeaderBytes - kPoseHeaderBytes;
+    EXPECT_LE(double(payload) / sk.joint_count(), 12.0) << payload;
+  }
+}
+
+TEST(PoseFrameValidation, TruncationAtEveryByteOffset) {
+  const Avatar& av = demo();
+  anim::SkeletonPose pose(av.skin().skeleton);
+  anim::update_pose(av.skin().skeleton, av.skin().clips[0], 0.4f, pose);
+  std::vector<anim::Transform> locals(pose.locals.size());
+  std::vector<anim::Mat34> mats(pose.locals.size());
+  for (Encoding e : {Encoding::kMat43F32, Encoding::kTrsF32, Encoding::kTrsQ}) {
+    const auto msg = encode(av.layout, {.encoding = e, .space = Space::kLocal}, {pose.locals, pose.palette});
+    const auto body = body_of(msg);
+    for (std::size_t n = 0; n < body.size(); ++n)
+      EXPECT_FALSE(decode_pose(av.layout, body.first(n), {locals, mats})) << to_string(e) << " at " << n;
+    for (std::size_t n = 0; n < msg.size(); ++n) EXPECT_FALSE(split_message(std::span(msg).first(n)));
+    // One trailing byte is rejected too.
+    std::vector<std::byte> longer(body.begin(), body.end());
+    longer.push_back(std::byte{0});
+    EXPECT_EQ(decode_pose(av.layout, longer, {locals, mats}).error(), ProtoError::kTrailingBytes);
+  }
+}
+
+TEST(PoseFrameValidation, HostileFields) {
+  const Avatar& av = demo();
+  anim::SkeletonPose pose(av.skin().skeleton);
+  anim::update_pose(av.skin().skeleton, av.skin().clips[0], 0.4f, pose);
+  std::vector<anim::Transform> locals(pose.locals.size());
+  std::vector<anim::Mat34> mats(pose.locals.size());
+  const auto msg = encode(av.layout, {.encoding = Encoding::kTrsF32, .space = Space::kLocal}, {pose.locals, {}});
+  const auto good = body_of(msg);
+  auto mutate = [&](std::size_t offset, std::vector<uint8_t> bytes) {
+    std::vector<std::byte> b(good.begin(), good.end());
+    for (std::size_t i = 0; i < bytes.size(); ++i) b[offset + i] = std::byte(bytes[i]);
+    return decode_pose(av.layout, b, {locals, mats});
+  };
+  EXPECT_EQ(mutate(18, {9}).error(), ProtoError::kUnknownType);           // encoding id
+  EXPECT_EQ(mutate(18, {4}).error(), ProtoError::kUnsupportedEncoding);   // reserved delta id
+  EXPECT_EQ(mutate(19, {7}).error(), ProtoError::kUnknownType);           // space id
+  EXPECT_EQ(mutate(19, {1}).error(), ProtoError::kUnsupportedEncoding);   // TRS in model space
+  EXPECT_EQ(mutate(20, {0, 0, 0xC0, 0x7F}).error(), ProtoError::kNonFinite);  // NaN sample time
+  EXPECT_EQ(mutate(24, {3, 0}).error(), ProtoError::kBadCount);           // count != nodes
+  EXPECT_EQ(mutate(24, {0xFF, 0xFF}).error(), ProtoError::kBadCount);
+  EXPECT_EQ(mutate(26, {1, 0}).error(), ProtoError::kBadReserved);
+  EXPECT_EQ(mutate(16, {0xFF, 0x7F}).error(), ProtoError::kOutOfRange);   // clip index
+  EXPECT_EQ(mutate(kPoseHeaderBytes, {0, 0, 0x80, 0x7F}).error(), ProtoError::kNonFinite);  // +inf translation
+  EXPECT_EQ(mutate(kPoseHeaderBytes + 12, {0, 0, 0, 0x40}).error(), ProtoError::kOutOfRange);  // |q| != 1
+  // Output spans smaller than the frame: refused, not overrun.
+  std::vector<anim::Transform> small(3);
+  EXPECT_EQ(decode_pose(av.layout, good, {small, {}}).error(), ProtoError::kBadCount);
+}
+
+TEST(PoseFrameValidation, TrsQHalfFloatInfinityRejected) {
+  const Avatar av(anim::make_random_rig(8, 4));
+  std::vector<anim::Transform> in(av.layout.node_count);
+  in[0].scale = {1e9f, 1, 1};  // becomes +inf as a half float
+  const auto msg = encode(av.layout, {.encoding = Encoding::kTrsQ, .space = Space::kLocal}, {in, {}});
+  std::vector<anim::Transform> out(in.size());
+  EXPECT_EQ(decode_pose(av.layout, body_of(msg), {out, {}}).error(), ProtoError::kNonFinite);
+}
+
+TEST(PoseFrame, EncoderRefusesWhatItCannotWrite) {
+  const Avatar& av = demo();
+  std::vector<anim::Transform> locals(av.layout.node_count);
+  std::vector<std::byte> tiny(20), buf(max_pose_bytes(av.layout, Encoding::kTrsF32));
+  EXPECT_EQ(encode_pose(av.layout, {.encoding = Encoding::kTrsF32}, {locals, {}}, tiny).error(), ProtoError::kTooLarge);
+  EXPECT_EQ(encode_pose(av.layout, {.encoding = Encoding::kTrsQ, .space = Space::kPalette}, {locals, {}}, buf).error(),
+            ProtoError::kUnsupportedEncoding);
+  EXPECT_EQ(encode_pose(av.layout, {.encoding = Encoding::kTrsF32}, {std::span(locals).first(2), {}}, buf).error(),
+            ProtoError::kBadCount);
+}
+
+TEST(Sequence, WrapAroundComparison) {
+  EXPECT_TRUE(sequence_newer(1, 0));
+  EXPECT_TRUE(sequence_newer(0, 0xFFFFFFFFu));  // wrapped
+  EXPECT_FALSE(sequence_newer(0xFFFFFFFFu, 0));
+  EXPECT_FALSE(sequence_newer(5, 5));
+  EXPECT_EQ(sequence_delta(2, 0xFFFFFFFEu), 4);
+  EXPECT_EQ(sequence_delta(0xFFFFFFFEu, 2), -4);
+}

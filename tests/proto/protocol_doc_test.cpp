@@ -1,0 +1,92 @@
+// PROTOCOL.md stays true to the code: each `<!-- example: NAME -->` hex dump in
+// the document equals what the encoders write today, and decodes to the
+// documented values. POSECAST_PRINT_EXAMPLES=1 prints the blocks to paste.
+#include <cstdlib>
+#include <fstream>
+#include <map>
+#include <sstream>
+
+#include <gtest/gtest.h>
+
+#include "proto/control.h"
+#include "proto/framing.h"
+#include "proto/handshake.h"
+#include "tests/proto/protocol_examples.h"
+
+using namespace posecast;
+using namespace posecast::proto;
+
+namespace {
+
+std::map<std::string, std::vector<std::byte>> examples_in_document() {
+  std::ifstream in(std::string(POSECAST_SOURCE_DIR) + "/proto/PROTOCOL.md");
+  std::map<std::string, std::vector<std::byte>> out;
+  std::string line, current;
+  bool in_block = false;
+  while (std::getline(in, line)) {
+    if (line.rfind("<!-- example: ", 0) == 0) {
+      current = line.substr(14, line.find(" -->") - 14);
+      continue;
+    }
+    if (!current.empty() && line == "```hex") { in_block = true; continue; }
+    if (in_block && line == "```") { in_block = false; current.clear(); continue; }
+    if (in_block) {
+      std::istringstream ls(line.substr(line.find(':') + 1));
+      std::string byte;
+      while (ls >> byte) out[current].push_back(std::byte(std::stoul(byte, nullptr, 16)));
+    }
+  }
+  return out;
+}
+
+}  // namespace
+
+TEST(ProtocolDocument, HexExamplesMatchTheEncoders) {
+  const auto examples = test::protocol_examples();
+  if (std::getenv("POSECAST_PRINT_EXAMPLES")) {
+    for (const auto& e : examples) std::cout << "<!-- example: " << e.name << " -->\n```hex\n" << test::to_hex_block(e.bytes) << "```\n\n";
+  }
+  const auto doc = examples_in_document();
+  for (const auto& e : examples) {
+    ASSERT_TRUE(doc.count(e.name)) << "PROTOCOL.md has no example " << e.name;
+    EXPECT_EQ(doc.at(e.name), e.bytes) << e.name << " differs; the code writes:\n" << test::to_hex_block(e.bytes);
+  }
+}
+
+TEST(ProtocolDocument, HexExamplesDecodeToDocumentedValues) {
+  auto doc = examples_in_document();
+  auto body = [&](const char* name, MessageType type) {
+    auto s = split_message(doc[name]);
+    EXPECT_TRUE(s) << name;
+    EXPECT_EQ(s->header.type, type) << name;
+    return s->body;
+  };
+  Hello hello;
+  ASSERT_TRUE(decode(body("hello", MessageType::kHello), hello));
+  EXPECT_EQ(hello.client_name, "cli");
+  Welcome welcome;
+  ASSERT_TRUE(decode(body("welcome", MessageType::kWelcome), welcome));
+  EXPECT_EQ(welcome.tick_hz, 30);
+  EXPECT_EQ(welcome.server_time_us, 1000000u);
+  auto sub = parse_request(control_text(body("control_subscribe", MessageType::kControl)));
+  ASSERT_TRUE(sub);
+  EXPECT_EQ(sub->encoding, Encoding::kTrsQ);
+  SkeletonMessage sk;
+  ASSERT_TRUE(decode(body("skeleton", MessageType::kSkeleton), sk));
+  EXPECT_EQ(sk.nodes.size(), 3u);
+  EXPECT_EQ(sk.nodes[2].name, "knee");
+  const PoseLayout layout = PoseLayout::from(sk);
+  std::vector<anim::Transform> locals(3);
+  std::vector<anim::Mat34> mats(3);
+  for (const char* name : {"pose_mat43_palette", "pose_trs_f32", "pose_trs_q"}) {
+    auto h = decode_pose(layout, body(name, MessageType::kPose), {locals, mats});
+    ASSERT_TRUE(h) << name << ": " << to_string(h.error());
+    EXPECT_EQ(h->sequence, 41u);
+    EXPECT_EQ(h->tick, 1234u);
+    EXPECT_EQ(h->sample_time, 0.5f);
+  }
+  // The TRS_Q example: hip at 90 degrees about Z and (0, 0.5, 0); knee at rest.
+  EXPECT_NEAR(locals[1].rotation.z, std::sqrt(0.5f), 1e-4f);
+  EXPECT_NEAR(locals[1].translation.y, 0.5f, 2e-5f);
+  EXPECT_EQ(locals[2].translation.y, -0.5f);
+}

@@ -1,0 +1,96 @@
+// TRS_Q codecs against the analytic bounds stated in PROTOCOL.md:
+// rotation <= 0.009 degrees (15 bits), translation <= range / (2^16 - 1) / 2
+// per axis, half floats per IEEE 754 binary16.
+#include <cmath>
+#include <random>
+
+#include <gtest/gtest.h>
+
+#include "proto/quantize.h"
+
+using namespace posecast::proto;
+using namespace posecast::anim;
+
+namespace {
+
+constexpr float kRotationBoundDeg = 0.009f;
+
+float error_deg(Quat q, unsigned bits = kDefaultRotationBits) {
+  const Quat d = decode_smallest_three(encode_smallest_three(q, bits), bits);
+  EXPECT_NEAR(length(d), 1.0f, 1e-6f);
+  EXPECT_GE(d.w, 0.0f);
+  return angle_between(d, normalize(q)) * 180.0f / kPi;
+}
+
+}  // namespace
+
+TEST(SmallestThree, RandomRotationsWithinBound) {
+  std::mt19937 rng(1);
+  std::normal_distribution<float> g;
+  float worst = 0;
+  for (int i = 0; i < 100000; ++i) worst = std::max(worst, error_deg(Quat{g(rng), g(rng), g(rng), g(rng)}));
+  EXPECT_LE(worst, kRotationBoundDeg);
+  RecordProperty("worst_deg", std::to_string(worst));
+}
+
+TEST(SmallestThree, AdversarialRotationsWithinBound) {
+  const float h = std::sqrt(0.5f);
+  std::vector<Quat> cases = {
+      {0, 0, 0, 1}, {0, 0, 0, -1}, {1, 0, 0, 0}, {0, 0, 1, 0},         // identity, half turns (w = 0)
+      {h, h, 0, 0}, {h, -h, 0, 0}, {0, h, 0, h}, {0, 0, -h, h},         // two components at 1/sqrt2: ties
+      {0.5f, 0.5f, 0.5f, 0.5f}, {-0.5f, 0.5f, -0.5f, 0.5f},            // four-way ties
+      {1e-4f, -1e-4f, 2e-5f, 1}, {0, 0, 1e-7f, 1},                      // near identity
+      {h + 1e-4f, h - 1e-4f, 0, 0}, {0.7071f, 0, 0.7071f, 1e-3f},       // just across the tie
+  };
+  std::mt19937 rng(2);
+  std::uniform_real_distribution<float> tiny(-1e-3f, 1e-3f);
+  for (int i = 0; i < 2000; ++i) {  // w ~ 0 and pairs near +-1/sqrt2 with noise
+    cases.push_back({h + tiny(rng), (i % 2 ? -h : h) + tiny(rng), tiny(rng), tiny(rng)});
+    cases.push_back({tiny(rng), 1 + tiny(rng), tiny(rng), tiny(rng)});
+  }
+  for (const Quat& q : cases) EXPECT_LE(error_deg(q), kRotationBoundDeg) << q.x << " " << q.y << " " << q.z << " " << q.w;
+  // q and -q encode to the same bits (largest component made positive).
+  const Quat q = normalize(Quat{0.1f, -0.7f, 0.2f, 0.3f});
+  const SmallestThree a = encode_smallest_three(q, 15), b = encode_smallest_three(scale(q, -1), 15);
+  EXPECT_EQ(a.largest, b.largest);
+  for (int i = 0; i < 3; ++i) EXPECT_EQ(a.c[i], b.c[i]);
+}
+
+TEST(FixedPoint, ErrorWithinHalfStep) {
+  const float lo = -1.25f, hi = 2.5f;
+  const float half_step = (hi - lo) / float((1u << 16) - 1) / 2;
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<float> u(lo, hi);
+  for (int i = 0; i < 10000; ++i) {
+    const float v = u(rng);
+    EXPECT_LE(std::fabs(decode_fixed(encode_fixed(v, lo, hi, 16), lo, hi, 16) - v), half_step * 1.01f);
+  }
+  EXPECT_EQ(decode_fixed(encode_fixed(lo, lo, hi, 16), lo, hi, 16), lo);
+  EXPECT_EQ(decode_fixed(encode_fixed(hi, lo, hi, 16), lo, hi, 16), hi);
+  EXPECT_EQ(encode_fixed(99.0f, lo, hi, 16), 65535u);  // clamped
+  EXPECT_EQ(decode_fixed(0, 3.0f, 3.0f, 16), 3.0f);    // empty range: exact
+}
+
+TEST(HalfFloat, KnownBitPatterns) {
+  // IEEE 754 binary16 reference values.
+  EXPECT_EQ(float_to_half(1.0f), 0x3C00);
+  EXPECT_EQ(float_to_half(-2.0f), 0xC000);
+  EXPECT_EQ(float_to_half(65504.0f), 0x7BFF);
+  EXPECT_EQ(float_to_half(1e6f), 0x7C00);           // overflow -> inf
+  EXPECT_EQ(float_to_half(0.0f), 0x0000);
+  EXPECT_EQ(float_to_half(5.9604645e-8f), 0x0001);  // smallest subnormal
+  EXPECT_EQ(float_to_half(0.1f), 0x2E66);           // 0.0999755859375
+  EXPECT_EQ(float_to_half(1.0f + 1.0f / 2048), 0x3C00);  // tie rounds to even
+  EXPECT_EQ(float_to_half(1.0f + 3.0f / 2048), 0x3C02);
+  EXPECT_EQ(half_to_float(0x3555), 0.333251953125f);
+  EXPECT_EQ(half_to_float(0x0001), 5.9604645e-8f);
+  EXPECT_TRUE(std::isinf(half_to_float(0x7C00)));
+  for (float f : {0.5f, 1.5f, 2.75f, 0.25f, 1000.0f}) EXPECT_EQ(half_to_float(float_to_half(f)), f);
+  // Relative error of a normal half is at most 2^-11.
+  std::mt19937 rng(4);
+  std::uniform_real_distribution<float> u(0.01f, 100.0f);
+  for (int i = 0; i < 10000; ++i) {
+    const float f = u(rng);
+    EXPECT_LE(std::fabs(half_to_float(float_to_half(f)) - f) / f, 1.0f / 2048);
+  }
+}
