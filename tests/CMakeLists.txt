@@ -30,3 +30,6 @@ if(POSECAST_BUILD_APPS)
 endif()
 
 add_subdirectory(proto)
+if(POSECAST_BUILD_APPS)
+  posecast_test(server_test SOURCES server/server_test.cpp LIBS posecast_server posecast_client_lib posecast_test_support)
+endif()

@@ -1,0 +1,51 @@
+#pragma once
+// StreamDecoder: the client's view of a pose stream. Keeps each avatar's
+// SKELETON and decodes its POSE frames with the same decoders the server's
+// tests use; rebuilds model space and palettes from local frames.
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <tl/expected.hpp>
+
+#include "anim/math.h"
+#include "client/connection.h"
+#include "proto/pose_frame.h"
+#include "proto/skeleton_message.h"
+
+namespace posecast::client {
+
+struct AvatarView {
+  proto::SkeletonMessage skeleton;
+  proto::PoseLayout layout;
+  std::vector<int16_t> parents;
+  // The last decoded frame: locals (TRS encodings) or matrices (MAT43, per entry).
+  proto::PoseHeader last{};
+  bool has_frame = false;
+  std::vector<anim::Transform> locals;
+  std::vector<anim::Mat34> matrices;
+  // Joint world matrices and palette of the last frame, when derivable
+  // (local-space frames, or MAT43 model/palette directly).
+  std::vector<anim::Mat34> models, palette;
+
+  void rebuild_from_locals();  // locals -> models (all nodes) -> palette
+};
+
+struct DecodedFrame {
+  AvatarView* avatar;
+  proto::PoseHeader header;
+};
+
+class StreamDecoder {
+ public:
+  // SKELETON: stored (nullopt). POSE: decoded (the frame). CONTROL and others: nullopt.
+  tl::expected<std::optional<DecodedFrame>, std::string> handle(const Message& m);
+  AvatarView* find(uint32_t avatar_id);
+  std::map<uint32_t, AvatarView>& avatars() { return avatars_; }
+
+ private:
+  std::map<uint32_t, AvatarView> avatars_;
+};
+
+}  // namespace posecast::client

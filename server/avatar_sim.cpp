@@ -1,0 +1,100 @@
+#include "server/avatar_sim.h"
+
+#include "proto/describe.h"
+
+namespace posecast::server {
+
+StreamKind stream_kind(proto::Encoding e, proto::Space s) {
+  if (e == proto::Encoding::kTrsF32) return StreamKind::kTrsF32;
+  if (e == proto::Encoding::kTrsQ) return StreamKind::kTrsQ;
+  return s == proto::Space::kLocal ? StreamKind::kMat43Local
+         : s == proto::Space::kModel ? StreamKind::kMat43Model
+                                     : StreamKind::kMat43Palette;
+}
+
+proto::Encoding encoding_of(StreamKind k) {
+  return k == StreamKind::kTrsF32 ? proto::Encoding::kTrsF32
+         : k == StreamKind::kTrsQ ? proto::Encoding::kTrsQ
+                                  : proto::Encoding::kMat43F32;
+}
+
+proto::Space space_of(StreamKind k) {
+  return k == StreamKind::kMat43Model     ? proto::Space::kModel
+         : k == StreamKind::kMat43Palette ? proto::Space::kPalette
+                                          : proto::Space::kLocal;
+}
+
+AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded)
+    : id_(id), name_(loaded.spec.name), source_(loaded.source), asset_(loaded.asset) {
+  const anim::SkinAsset& skin = asset_->skins[loaded.spec.skin];
+  skeleton_ = &skin.skeleton;
+  clips_ = &skin.clips;
+  if (clips_->empty()) {
+    rest_clip_ = anim::build_clip("rest", skeleton_->rest_pose, std::vector<anim::RawNodeChannels>(skeleton_->node_count()));
+  }
+  clip_names_ = asset_->clip_names;
+  clip_ = loaded.clip;
+  clock_.time = loaded.spec.phase;
+  clock_.rate = loaded.spec.rate;
+  clock_.mode = loaded.spec.wrap;
+  current_clip = clip_;
+  current_rate = clock_.rate;
+  pose_ = anim::SkeletonPose(*skeleton_);
+  model_joints_.resize(skeleton_->joint_count());
+  const proto::SkeletonMessage msg = proto::describe_avatar(skin, clip_names_, id_, name_, source_);
+  layout_ = proto::PoseLayout::from(msg);
+  auto bytes = std::make_shared<std::vector<std::byte>>(proto::measure(msg));
+  bytes->resize(proto::encode(msg, *bytes).value_or(0));
+  skeleton_message_ = std::move(bytes);
+  evaluate();
+}
+
+std::size_t AvatarSim::max_frame_bytes(StreamKind k) const {
+  return proto::max_pose_bytes(layout_, encoding_of(k));
+}
+
+void AvatarSim::apply(const AvatarCommand& c) {
+  if (c.clip >= 0 && std::size_t(c.clip) < clips_->size() && c.clip != clip_) {
+    clip_ = c.clip;
+    clock_.time = 0;
+    pose_.context.invalidate();
+  }
+  if (c.set_rate) clock_.rate = c.rate;
+  if (c.set_paused) clock_.paused = c.paused;
+  if (c.seek) clock_.time = c.seek_time;
+  current_clip.store(clip_, std::memory_order_relaxed);
+  current_rate.store(clock_.rate, std::memory_order_relaxed);
+  current_paused.store(clock_.paused, std::memory_order_relaxed);
+}
+
+void AvatarSim::evaluate() {
+  const anim::Clip& clip = clips_->empty() ? rest_clip_ : (*clips_)[clip_];
+  sample_time_ = clock_.sample_time(clip.duration);
+  anim::update_pose(*skeleton_, clip, sample_time_, pose_);
+}
+
+std::size_t AvatarSim::encode(uint64_t tick) {
+  bool any = false;
+  for (const PoseStream& s : streams_) any |= s.subscribers.load(std::memory_order_relaxed) > 0 && s.enabled();
+  if (!any) return 0;
+  ++sequence_;  // CONVENTIONS.md 8: +1 for every tick the avatar's frame is produced
+  std::size_t frames = 0;
+  for (std::size_t k = 0; k < kStreamKinds; ++k) {
+    PoseStream& s = streams_[k];
+    if (s.subscribers.load(std::memory_order_relaxed) == 0 || !s.enabled()) continue;
+    const StreamKind kind = StreamKind(k);
+    if (kind == StreamKind::kMat43Model)
+      for (std::size_t j = 0; j < model_joints_.size(); ++j) model_joints_[j] = pose_.models[skeleton_->joint_nodes[j]];
+    const proto::PoseHeader h{.avatar_id = id_, .sequence = sequence_, .tick = tick, .clip = uint16_t(clip_),
+                              .encoding = encoding_of(kind), .space = space_of(kind), .sample_time = sample_time_};
+    const proto::PoseInput in{pose_.locals, kind == StreamKind::kMat43Model ? std::span<const anim::Mat34>(model_joints_)
+                                                                           : std::span<const anim::Mat34>(pose_.palette)};
+    auto size = proto::encode_pose(layout_, h, in, s.back_buffer());
+    if (!size) continue;  // cannot happen with buffers sized by max_pose_bytes
+    s.publish(*size, sequence_);
+    ++frames;
+  }
+  return frames;
+}
+
+}  // namespace posecast::server

@@ -1,0 +1,80 @@
+#pragma once
+// AvatarSim: one avatar's playback state, pose buffers and outgoing streams.
+// Everything is sized at creation; advance/evaluate/encode run on the tick
+// thread and never allocate. Fields the I/O thread reads are either
+// immutable after construction or atomics.
+#include <array>
+#include <atomic>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "anim/clip.h"
+#include "anim/gltf_import.h"
+#include "anim/playback.h"
+#include "anim/pose.h"
+#include "proto/pose_frame.h"
+#include "server/command_queue.h"
+#include "server/pose_stream.h"
+#include "server/scene.h"
+
+namespace posecast::server {
+
+// The five (encoding, space) combinations CONVENTIONS.md 9 allows.
+enum class StreamKind : uint8_t { kMat43Local, kMat43Model, kMat43Palette, kTrsF32, kTrsQ };
+inline constexpr std::size_t kStreamKinds = 5;
+StreamKind stream_kind(proto::Encoding e, proto::Space s);
+proto::Encoding encoding_of(StreamKind k);
+proto::Space space_of(StreamKind k);
+
+class AvatarSim {
+ public:
+  AvatarSim(uint32_t id, const LoadedAvatar& loaded);
+  AvatarSim(const AvatarSim&) = delete;
+  AvatarSim& operator=(const AvatarSim&) = delete;
+
+  // Tick thread.
+  void apply(const AvatarCommand& c);
+  void advance(double dt) { clock_.advance(dt); }
+  void evaluate();
+  // Encodes every stream that has subscribers; returns frames encoded.
+  std::size_t encode(uint64_t tick);
+
+  // Immutable after construction (any thread).
+  uint32_t id() const { return id_; }
+  const std::string& name() const { return name_; }
+  const std::string& source() const { return source_; }
+  const std::shared_ptr<const std::vector<std::byte>>& skeleton_message() const { return skeleton_message_; }
+  const std::vector<std::string>& clip_names() const { return clip_names_; }
+  std::size_t clip_count() const { return clips_->size(); }
+  std::size_t joint_count() const { return skeleton_->joint_count(); }
+  std::size_t max_frame_bytes(StreamKind k) const;
+  PoseStream& stream(StreamKind k) { return streams_[std::size_t(k)]; }
+
+  // Mirrors of the playback state for `list` (relaxed; tick thread writes).
+  std::atomic<int> current_clip{0};
+  std::atomic<double> current_rate{1};
+  std::atomic<bool> current_paused{false};
+  // Newest frame per stream taken by the I/O thread this fan-out round.
+  std::array<const PoseStream::Slot*, kStreamKinds> io_latest{};
+
+ private:
+  uint32_t id_;
+  std::string name_, source_;
+  std::shared_ptr<const anim::GltfAsset> asset_;
+  const anim::Skeleton* skeleton_;
+  const std::vector<anim::Clip>* clips_;
+  anim::Clip rest_clip_;  // used when the file has no animation
+  std::vector<std::string> clip_names_;
+  int clip_ = 0;
+  anim::PlaybackClock clock_;
+  float sample_time_ = 0;
+  anim::SkeletonPose pose_;
+  std::vector<anim::Mat34> model_joints_;  // models of the joints only, for model-space frames
+  proto::PoseLayout layout_;
+  std::shared_ptr<const std::vector<std::byte>> skeleton_message_;
+  std::array<PoseStream, kStreamKinds> streams_;
+  uint32_t sequence_ = 0;
+};
+
+}  // namespace posecast::server

@@ -1,0 +1,61 @@
+#include "server/listener.h"
+
+#include <fmt/format.h>
+
+#include "server/session_registry.h"
+
+namespace posecast::server {
+
+namespace asio = boost::asio;
+
+Listener::Listener(asio::io_context& io, SessionRegistry& registry, ControlHandler& control, const SessionConfig& config,
+                   std::size_t max_clients)
+    : acceptor_(io), registry_(registry), control_(control), config_(config), max_clients_(max_clients) {}
+
+tl::expected<uint16_t, std::string> Listener::open(const std::string& host, uint16_t port) {
+  // One helper reports every failing step, as Beast's fail(ec, what).
+  auto fail = [](const boost::system::error_code& ec, const char* what) {
+    return tl::unexpected(fmt::format("{}: {}", what, ec.message()));
+  };
+  boost::system::error_code ec;
+  const auto address = asio::ip::make_address(host, ec);
+  if (ec) return fail(ec, "bind address");
+  const asio::ip::tcp::endpoint ep(address, port);
+  acceptor_.open(ep.protocol(), ec);
+  if (ec) return fail(ec, "open");
+  acceptor_.set_option(asio::socket_base::reuse_address(true), ec);
+  if (ec) return fail(ec, "set_option");
+  acceptor_.bind(ep, ec);
+  if (ec) return fail(ec, "bind");
+  acceptor_.listen(asio::socket_base::max_listen_connections, ec);
+  if (ec) return fail(ec, "listen");
+  return acceptor_.local_endpoint().port();
+}
+
+void Listener::start() { accept(); }
+
+void Listener::close() {
+  boost::system::error_code ignored;
+  acceptor_.close(ignored);
+}
+
+void Listener::accept() {
+  acceptor_.async_accept([this](const boost::system::error_code& ec, asio::ip::tcp::socket socket) {
+    if (ec == asio::error::operation_aborted || !acceptor_.is_open()) return;
+    if (ec) {
+      // Out of descriptors and the like: report, keep accepting.
+      fmt::print(stderr, "accept: {}\n", ec.message());
+    } else {
+      auto session = std::make_shared<Session>(std::move(socket), registry_, control_, config_);
+      if (registry_.size() >= max_clients_) {
+        session->reject("server_full", fmt::format("server full ({} clients)", max_clients_));
+      } else {
+        registry_.add(session);
+        session->start();
+      }
+    }
+    accept();
+  });
+}
+
+}  // namespace posecast::server

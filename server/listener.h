@@ -1,0 +1,37 @@
+#pragma once
+// Listener: accepts connections and hands each to a new Session; refuses
+// clients beyond max_clients with a `server_full` error.
+#include <functional>
+#include <memory>
+#include <string>
+
+#include <boost/asio/ip/tcp.hpp>
+#include <tl/expected.hpp>
+
+#include "server/session.h"
+
+namespace posecast::server {
+
+class ControlHandler;
+class SessionRegistry;
+
+class Listener {
+ public:
+  Listener(boost::asio::io_context& io, SessionRegistry& registry, ControlHandler& control, const SessionConfig& config,
+           std::size_t max_clients);
+  // Opens, binds and listens; returns the bound port (the real one for port 0).
+  tl::expected<uint16_t, std::string> open(const std::string& host, uint16_t port);
+  void start();
+  void close();
+
+ private:
+  void accept();
+
+  boost::asio::ip::tcp::acceptor acceptor_;
+  SessionRegistry& registry_;
+  ControlHandler& control_;
+  const SessionConfig& config_;
+  std::size_t max_clients_;
+};
+
+}  // namespace posecast::server

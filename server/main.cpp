@@ -1,0 +1,67 @@
+// posecast-server: plays the scene's avatars at a fixed tick and streams
+// their poses to every subscribed client.
+#include <cstdio>
+#include <iostream>
+
+#include <CLI/CLI.hpp>
+#include <fmt/format.h>
+
+#include "server/scene.h"
+#include "server/server_app.h"
+
+int main(int argc, char** argv) {
+  using namespace posecast::server;
+  CLI::App app{"posecast-server: streams skeletal animation poses to remote avatars.\n"
+               "With no --config it serves the built-in demo avatar (the model `posecast-client make-avatar` writes)."};
+  ServerOptions opt;
+  std::string config;
+  int demo = 4;
+  double stats = 0;
+  app.add_option("--config", config, "Scene file (JSON), see README")->check(CLI::ExistingFile);
+  app.add_option("--demo", demo, "Demo avatar instances when no --config")->check(CLI::Range(1, 100000))->capture_default_str();
+  app.add_option("--hz", opt.hz, "Tick rate")->check(CLI::Range(kMinHz, kMaxHz))->capture_default_str();
+  app.add_option("--port", opt.port, "TCP port (0 = ephemeral)")->capture_default_str();
+  app.add_option("--bind", opt.bind, "Address to listen on")->capture_default_str();
+  app.add_option("--max-clients", opt.max_clients, "Clients beyond this are refused")->check(CLI::Range(1, 100000))->capture_default_str();
+  app.add_option("--stats", stats, "Print a stats line every N seconds (0 = never)")->check(CLI::Range(0.0, 3600.0));
+  app.add_flag("--quiet", [&](int64_t) { opt.log_connections = false; }, "Do not log connects and disconnects");
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::ParseError& e) {
+    app.exit(e);
+    return 2;
+  }
+  opt.stats_interval_s = stats;
+
+  std::vector<AvatarSpec> specs;
+  if (!config.empty()) {
+    auto parsed = read_scene_file(config);
+    if (!parsed) {
+      fmt::print(stderr, "posecast-server: {}\n", parsed.error().message);
+      return 2;
+    }
+    specs = std::move(*parsed);
+  } else {
+    specs = demo_scene(demo);
+  }
+  auto loaded = load_scene(specs);
+  if (!loaded) {
+    fmt::print(stderr, "posecast-server: {}\n", loaded.error().message);
+    return 2;
+  }
+  ServerApp server(*loaded, opt);
+  auto port = server.listen();
+  if (!port) {
+    fmt::print(stderr, "posecast-server: {}:{}: {}\n", opt.bind, opt.port, port.error());
+    return 2;
+  }
+  // CONVENTIONS.md 11: the first stdout line, always, with the real port.
+  fmt::print("listening on {}:{}\n", opt.bind, *port);
+  std::fflush(stdout);
+  fmt::print(stderr, "serving {} avatars at {} Hz\n", server.avatar_count(), opt.hz);
+  server.run();
+  fmt::print(stderr, "posecast-server: stopped\n");
+  return 0;
+}

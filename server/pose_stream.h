@@ -1,0 +1,57 @@
+#pragma once
+// PoseStream: the encoded frames of one (avatar, encoding, space), handed from
+// the tick thread to the I/O thread without locks or allocation: a triple
+// buffer. The tick writes the back slot and publishes it with one atomic
+// exchange; the I/O thread takes the newest published slot with another.
+// Neither side ever waits, and a slow I/O thread only ever sees the latest
+// frame (older ones are skipped, and the subscribers count them as drops).
+#include <array>
+#include <atomic>
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <span>
+
+#include "proto/wire.h"
+
+namespace posecast::server {
+
+class PoseStream {
+ public:
+  struct Slot {
+    std::unique_ptr<std::byte[]> bytes;
+    std::size_t size = 0;
+    uint32_t sequence = 0;
+  };
+
+  PoseStream() = default;
+  PoseStream(const PoseStream&) = delete;
+  PoseStream& operator=(const PoseStream&) = delete;
+
+  // I/O thread, before the first subscriber: allocates the three slots and
+  // makes the stream visible to the tick thread.
+  void enable(std::size_t max_frame_bytes);
+  bool enabled() const { return enabled_.load(std::memory_order_acquire); }
+
+  // Tick thread: the slot to encode into, then publish it.
+  std::span<std::byte> back_buffer() { return {slots_[back_].bytes.get(), capacity_}; }
+  void publish(std::size_t size, uint32_t sequence);
+
+  // I/O thread: the newest published frame, or nullptr if nothing new since
+  // the last call. Valid until the next call.
+  const Slot* take_latest();
+
+  // Subscribers of this stream; the tick encodes only while it is above zero.
+  std::atomic<uint32_t> subscribers{0};
+
+ private:
+  static constexpr uint32_t kNewFlag = 0x4;
+  std::array<Slot, 3> slots_;
+  std::size_t capacity_ = 0;
+  uint32_t back_ = 0;                      // tick thread
+  uint32_t front_ = 1;                     // I/O thread
+  std::atomic<uint32_t> middle_{2};        // index | kNewFlag when unread
+  std::atomic<bool> enabled_{false};
+};
+
+}  // namespace posecast::server

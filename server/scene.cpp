@@ -1,0 +1,139 @@
+#include "server/scene.h"
+
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <set>
+#include <sstream>
+
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+
+#include "anim/rig_document.h"
+
+namespace posecast::server {
+
+namespace {
+
+using Unexpected = tl::unexpected<SceneError>;
+using nlohmann::json;
+
+}  // namespace
+
+tl::expected<std::vector<AvatarSpec>, SceneError> parse_scene(const std::string& text, const std::string& path) {
+  const json doc = json::parse(text, nullptr, false);
+  if (doc.is_discarded()) return Unexpected({path + ": not valid JSON"});
+  if (!doc.is_object() || !doc.contains("avatars") || !doc["avatars"].is_array())
+    return Unexpected({path + ": expected an object with an \"avatars\" array"});
+  const std::filesystem::path dir = std::filesystem::path(path).parent_path();
+  std::vector<AvatarSpec> out;
+  std::set<std::string> names;
+  for (std::size_t i = 0; i < doc["avatars"].size(); ++i) {
+    const json& a = doc["avatars"][i];
+    const std::string where = fmt::format("{}: avatar {}", path, i);
+    if (!a.is_object()) return Unexpected({where + ": must be an object"});
+    AvatarSpec s;
+    auto field_error = [&](const char* field, const char* want) {
+      return Unexpected({fmt::format("{}{}: field \"{}\" must be {}", where,
+                                     s.name.empty() ? "" : " \"" + s.name + "\"", field, want)});
+    };
+    if (!a.contains("name") || !a["name"].is_string() || a["name"].get<std::string>().empty())
+      return Unexpected({where + ": field \"name\" must be a non-empty string"});
+    s.name = a["name"];
+    if (s.name.size() > 255) return field_error("name", "at most 255 bytes");
+    if (!names.insert(s.name).second) return Unexpected({fmt::format("{} \"{}\": duplicate name", where, s.name)});
+    if (!a.contains("file") || !a["file"].is_string()) return field_error("file", "a path, \"builtin:demo\" or \"builtin:random\"");
+    s.file = a["file"];
+    if (s.file.rfind("builtin:", 0) != 0 && std::filesystem::path(s.file).is_relative()) s.file = (dir / s.file).string();
+    if (s.file.rfind("builtin:", 0) == 0 && s.file != kBuiltinDemo && s.file != kBuiltinRandom)
+      return field_error("file", "\"builtin:demo\" or \"builtin:random\" when builtin");
+    if (a.contains("skin")) {
+      if (!a["skin"].is_number_unsigned()) return field_error("skin", "a non-negative integer");
+      s.skin = a["skin"].get<int>();
+    }
+    if (a.contains("clip")) {
+      if (a["clip"].is_string()) s.clip = a["clip"];
+      else if (a["clip"].is_number_unsigned()) s.clip = std::to_string(a["clip"].get<uint64_t>());
+      else return field_error("clip", "a clip name or index");
+    }
+    if (a.contains("rate")) {
+      if (!a["rate"].is_number() || std::fabs(a["rate"].get<double>()) > 1000) return field_error("rate", "a number in -1000..1000");
+      s.rate = a["rate"];
+    }
+    if (a.contains("wrap")) {
+      if (a["wrap"] == "loop") s.wrap = anim::WrapMode::kLoop;
+      else if (a["wrap"] == "clamp") s.wrap = anim::WrapMode::kClamp;
+      else return field_error("wrap", "\"loop\" or \"clamp\"");
+    }
+    if (a.contains("phase")) {
+      if (!a["phase"].is_number()) return field_error("phase", "a number of seconds");
+      s.phase = a["phase"];
+    }
+    if (a.contains("joints")) {
+      if (!a["joints"].is_number_unsigned() || a["joints"].get<int>() < 1 || a["joints"].get<int>() > 1000)
+        return field_error("joints", "an integer in 1..1000");
+      s.joints = a["joints"];
+    }
+    if (a.contains("seed")) {
+      if (!a["seed"].is_number_unsigned()) return field_error("seed", "a non-negative integer");
+      s.seed = a["seed"];
+    }
+    out.push_back(std::move(s));
+  }
+  if (out.empty()) return Unexpected({path + ": \"avatars\" is empty"});
+  if (out.size() > kMaxAvatars) return Unexpected({fmt::format("{}: {} avatars (limit {})", path, out.size(), kMaxAvatars)});
+  return out;
+}
+
+tl::expected<std::vector<AvatarSpec>, SceneError> read_scene_file(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) return Unexpected({path + ": cannot open"});
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return parse_scene(ss.str(), path);
+}
+
+std::vector<AvatarSpec> demo_scene(int count) {
+  std::vector<AvatarSpec> out;
+  for (int i = 0; i < count; ++i) {
+    AvatarSpec s;
+    s.name = "demo-" + std::to_string(i);
+    s.file = kBuiltinDemo;
+    s.phase = count > 0 ? double(i) / count : 0;  // the walk lasts 1 s
+    out.push_back(s);
+  }
+  return out;
+}
+
+tl::expected<std::vector<LoadedAvatar>, SceneError> load_scene(const std::vector<AvatarSpec>& specs) {
+  std::map<std::string, std::shared_ptr<const anim::GltfAsset>> cache;
+  std::vector<LoadedAvatar> out;
+  for (const AvatarSpec& s : specs) {
+    const std::string key = s.file == kBuiltinRandom ? fmt::format("{}:{}:{}", s.file, s.joints, s.seed) : s.file;
+    auto& asset = cache[key];
+    if (!asset) {
+      tl::expected<anim::GltfAsset, anim::ImportError> imported;
+      if (s.file == kBuiltinDemo) imported = anim::import_gltf_memory(anim::write_glb(anim::make_demo_humanoid()), "demo.glb");
+      else if (s.file == kBuiltinRandom)
+        imported = anim::import_gltf_memory(anim::write_glb(anim::make_random_rig(s.joints, s.seed)), "random.glb");
+      else imported = anim::import_gltf_file(s.file);
+      if (!imported) return Unexpected({fmt::format("avatar \"{}\": {}", s.name, imported.error().message)});
+      asset = std::make_shared<const anim::GltfAsset>(std::move(*imported));
+    }
+    if (s.skin < 0 || std::size_t(s.skin) >= asset->skins.size())
+      return Unexpected({fmt::format("avatar \"{}\": field \"skin\": {} has {} skins", s.name, s.file, asset->skins.size())});
+    const auto& clips = asset->skins[s.skin].clips;
+    int clip = 0;
+    if (!clips.empty()) {
+      clip = anim::find_clip(*asset, s.clip);
+      if (clip < 0) return Unexpected({fmt::format("avatar \"{}\": field \"clip\": {} has no clip \"{}\"", s.name, s.file, s.clip)});
+    }
+    const std::string source = s.file == kBuiltinDemo ? "demo.glb"
+                               : s.file == kBuiltinRandom ? fmt::format("random-{}-{}.glb", s.joints, s.seed)
+                                                          : std::filesystem::path(s.file).filename().string();
+    out.push_back({s, asset, clip, source});
+  }
+  return out;
+}
+
+}  // namespace posecast::server

@@ -1,0 +1,51 @@
+#pragma once
+// Scene: which avatars the server plays. Loaded from a JSON file (--config)
+// or made of N demo instances (--demo N). Errors name the file, the avatar
+// and the field.
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <tl/expected.hpp>
+
+#include "anim/gltf_import.h"
+#include "anim/playback.h"
+
+namespace posecast::server {
+
+inline constexpr const char* kBuiltinDemo = "builtin:demo";
+inline constexpr const char* kBuiltinRandom = "builtin:random";
+inline constexpr std::size_t kMaxAvatars = 100000;
+
+struct AvatarSpec {
+  std::string name;
+  std::string file;  // path, "builtin:demo" or "builtin:random"
+  int skin = 0;
+  std::string clip = "0";  // name or index
+  double rate = 1;
+  anim::WrapMode wrap = anim::WrapMode::kLoop;
+  double phase = 0;  // start offset, seconds
+  int joints = 32;   // builtin:random only
+  uint64_t seed = 1;  // builtin:random only
+};
+
+// An avatar ready to simulate: its asset (shared by avatars of one file).
+struct LoadedAvatar {
+  AvatarSpec spec;
+  std::shared_ptr<const anim::GltfAsset> asset;
+  int clip = 0;
+  std::string source;  // file name sent in SKELETON
+};
+
+struct SceneError {
+  std::string message;
+};
+
+tl::expected<std::vector<AvatarSpec>, SceneError> parse_scene(const std::string& json_text, const std::string& path);
+tl::expected<std::vector<AvatarSpec>, SceneError> read_scene_file(const std::string& path);
+// N instances of the built-in avatar, demo-0 .. demo-(N-1), phases spread over the walk.
+std::vector<AvatarSpec> demo_scene(int count);
+// Loads each distinct file once; checks skin and clip.
+tl::expected<std::vector<LoadedAvatar>, SceneError> load_scene(const std::vector<AvatarSpec>& specs);
+
+}  // namespace posecast::server

@@ -1,0 +1,109 @@
+#include "server/server_app.h"
+
+#include <unistd.h>
+
+#include <random>
+
+#include <boost/asio/post.hpp>
+
+#include <fmt/format.h>
+
+namespace posecast::server {
+
+namespace asio = boost::asio;
+
+namespace {
+
+std::vector<std::unique_ptr<AvatarSim>> make_avatars(const std::vector<LoadedAvatar>& loaded) {
+  std::vector<std::unique_ptr<AvatarSim>> out;
+  out.reserve(loaded.size());
+  for (std::size_t i = 0; i < loaded.size(); ++i) out.push_back(std::make_unique<AvatarSim>(uint32_t(i), loaded[i]));
+  return out;
+}
+
+uint64_t random_server_id() {
+  std::random_device rd;
+  return (uint64_t(rd()) << 32) | rd();
+}
+
+}  // namespace
+
+ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions options)
+    : options_(std::move(options)),
+      avatars_(make_avatars(avatars)),
+      tick_(avatars_, commands_, notifier_, stats_, options_.hz, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
+      registry_(avatars_, stats_, options_.log_connections),
+      control_(avatars_, commands_, stats_, tick_, random_server_id()),
+      listener_(io_, registry_, control_, options_.session, options_.max_clients),
+      tick_events_(io_, ::dup(notifier_.fd())),
+      signals_(io_),
+      stats_timer_(io_),
+      stop_deadline_(io_) {}
+
+ServerApp::~ServerApp() { tick_.stop(); }
+
+tl::expected<uint16_t, std::string> ServerApp::listen() { return listener_.open(options_.bind, options_.port); }
+
+void ServerApp::run() {
+  if (options_.handle_signals) {
+    signals_.add(SIGINT);
+    signals_.add(SIGTERM);
+    signals_.async_wait([this](const boost::system::error_code& ec, int) {
+      if (!ec) request_stop();
+    });
+  }
+  listener_.start();
+  tick_.start();
+  wait_for_ticks();
+  if (options_.stats_interval_s > 0) print_stats();
+  io_.run();
+  tick_.stop();
+}
+
+void ServerApp::wait_for_ticks() {
+  tick_events_.async_wait(asio::posix::stream_descriptor::wait_read, [this](const boost::system::error_code& ec) {
+    if (ec || stopping_) return;
+    notifier_.drain();
+    registry_.fan_out();
+    wait_for_ticks();
+  });
+}
+
+void ServerApp::print_stats() {
+  stats_timer_.expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+      std::chrono::duration<double>(options_.stats_interval_s)));
+  stats_timer_.async_wait([this](const boost::system::error_code& ec) {
+    if (ec || stopping_) return;
+    auto r = [](const std::atomic<double>& v) { return v.load(std::memory_order_relaxed); };
+    fmt::print("stats: tick p50 {:.0f} us p99 {:.0f} us max {:.0f} us | late {} skipped {} | clients {} | "
+               "frames/s {:.0f} | {:.3f} MB/s | dropped {} | cpu {:.0f} us/tick | rss {:.1f} MB\n",
+               r(stats_.tick_us_p50), r(stats_.tick_us_p99), r(stats_.tick_us_max), stats_.late_ticks.load(),
+               stats_.skipped_ticks.load(), stats_.clients.load(), r(stats_.frames_per_s), r(stats_.bytes_per_s) / 1e6,
+               stats_.dropped_frames.load(), r(stats_.cpu_us_per_tick), double(resident_bytes()) / 1e6);
+    std::fflush(stdout);
+    print_stats();
+  });
+}
+
+void ServerApp::request_stop() {
+  asio::post(io_, [this] {
+    if (stopping_) return;
+    stopping_ = true;
+    listener_.close();
+    tick_.stop();
+    boost::system::error_code ignored;
+    signals_.cancel(ignored);
+    stats_timer_.cancel();
+    tick_events_.cancel(ignored);
+    registry_.close_all();
+    // Stalled peers never drain: the whole stop has a hard deadline.
+    stop_deadline_.expires_after(options_.session.flush_timeout + std::chrono::milliseconds(200));
+    stop_deadline_.async_wait([this](const boost::system::error_code& ec) {
+      if (!ec) stop_now();
+    });
+  });
+}
+
+void ServerApp::stop_now() { io_.stop(); }
+
+}  // namespace posecast::server

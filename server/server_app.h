@@ -1,0 +1,74 @@
+#pragma once
+// ServerApp: the composition root. It owns the avatars and the components
+// (TickLoop, SessionRegistry, ControlHandler, Listener) and wires them on one
+// I/O io_context; each component keeps its own role. Tests run it in-process.
+#include <chrono>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <boost/asio/io_context.hpp>
+#include <boost/asio/posix/stream_descriptor.hpp>
+#include <boost/asio/signal_set.hpp>
+#include <boost/asio/steady_timer.hpp>
+#include <tl/expected.hpp>
+
+#include "server/avatar_sim.h"
+#include "server/command_queue.h"
+#include "server/control_handler.h"
+#include "server/listener.h"
+#include "server/scene.h"
+#include "server/server_stats.h"
+#include "server/session_registry.h"
+#include "server/tick_loop.h"
+#include "server/tick_notifier.h"
+
+namespace posecast::server {
+
+inline constexpr int kMinHz = 24, kMaxHz = 240;
+
+struct ServerOptions {
+  std::string bind = "127.0.0.1";
+  uint16_t port = 7400;
+  int hz = 30;
+  std::size_t max_clients = 1024;
+  double stats_interval_s = 0;  // 0: no periodic stats line
+  bool handle_signals = true;
+  bool log_connections = true;
+  SessionConfig session;
+};
+
+class ServerApp {
+ public:
+  ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions options);
+  ~ServerApp();
+
+  tl::expected<uint16_t, std::string> listen();
+  // Runs the I/O loop on the calling thread until stopped.
+  void run();
+  // Any thread: graceful stop (stop accepting, flush within a deadline, exit).
+  void request_stop();
+  std::size_t avatar_count() const { return avatars_.size(); }
+
+ private:
+  void wait_for_ticks();
+  void print_stats();
+  void stop_now();
+
+  ServerOptions options_;
+  boost::asio::io_context io_;
+  std::vector<std::unique_ptr<AvatarSim>> avatars_;
+  ServerStats stats_;
+  CommandQueue commands_;
+  TickNotifier notifier_;
+  TickLoop tick_;
+  SessionRegistry registry_;
+  ControlHandler control_;
+  Listener listener_;
+  boost::asio::posix::stream_descriptor tick_events_;
+  boost::asio::signal_set signals_;
+  boost::asio::steady_timer stats_timer_, stop_deadline_;
+  bool stopping_ = false;
+};
+
+}  // namespace posecast::server

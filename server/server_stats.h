@@ -1,0 +1,22 @@
+#pragma once
+// ServerStats: counters shared by the tick thread, the I/O thread and the
+// stats readers. Every field is an atomic written by one thread; the tick
+// thread closes a window every `window_ticks` and publishes its summary, so
+// readers never touch the live histograms.
+#include <atomic>
+#include <cstdint>
+
+namespace posecast::server {
+
+struct ServerStats {
+  // Totals.
+  std::atomic<uint64_t> ticks{0}, late_ticks{0}, skipped_ticks{0};
+  std::atomic<uint64_t> frames_sent{0}, bytes_sent{0}, dropped_frames{0};  // I/O thread
+  std::atomic<uint32_t> clients{0};                                        // I/O thread
+  // Last complete window (tick thread).
+  std::atomic<double> tick_us_p50{0}, tick_us_p99{0}, tick_us_max{0}, tick_jitter_us_p99{0};
+  std::atomic<double> frames_per_s{0}, bytes_per_s{0}, cpu_us_per_tick{0};
+  std::atomic<uint64_t> windows{0};
+};
+
+}  // namespace posecast::server

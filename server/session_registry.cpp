@@ -1,0 +1,43 @@
+#include "server/session_registry.h"
+
+#include <fmt/format.h>
+
+#include "server/session.h"
+
+namespace posecast::server {
+
+void SessionRegistry::add(std::shared_ptr<Session> s) {
+  if (log_) fmt::print(stderr, "client {} connected\n", s->peer());
+  sessions_.push_back(std::move(s));
+  stats_.clients.store(uint32_t(sessions_.size()), std::memory_order_relaxed);
+}
+
+void SessionRegistry::fan_out() {
+  for (auto& a : avatars_) {
+    for (std::size_t k = 0; k < kStreamKinds; ++k) {
+      PoseStream& s = a->stream(StreamKind(k));
+      a->io_latest[k] = s.subscribers.load(std::memory_order_relaxed) > 0 ? s.take_latest() : nullptr;
+    }
+  }
+  const auto now = Session::Clock::now();
+  for (std::size_t i = 0; i < sessions_.size(); ++i) sessions_[i]->on_fanout(now);
+  purge();
+}
+
+void SessionRegistry::purge() {
+  if (!dirty_) return;
+  dirty_ = false;
+  std::erase_if(sessions_, [](const auto& s) { return s->closed(); });
+  stats_.clients.store(uint32_t(sessions_.size()), std::memory_order_relaxed);
+}
+
+void SessionRegistry::close_all() {
+  const auto sessions = sessions_;  // closing may mark the registry dirty
+  for (const auto& s : sessions) s->close_after_flush("server stopping");
+}
+
+void SessionRegistry::log_disconnect(const Session& s, std::string_view reason) {
+  if (log_) fmt::print(stderr, "client {} disconnected: {}\n", s.peer(), reason);
+}
+
+}  // namespace posecast::server

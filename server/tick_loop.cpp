@@ -1,0 +1,116 @@
+#include "server/tick_loop.h"
+
+#include <time.h>
+
+#include <cmath>
+
+#include <boost/asio/post.hpp>
+
+namespace posecast::server {
+
+namespace {
+
+double process_cpu_us() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return double(ts.tv_sec) * 1e6 + double(ts.tv_nsec) / 1e3;
+}
+
+}  // namespace
+
+TickLoop::TickLoop(std::vector<std::unique_ptr<AvatarSim>>& avatars, CommandQueue& commands, TickNotifier& notifier,
+                   ServerStats& stats, int hz, double stats_window_s)
+    : avatars_(avatars),
+      commands_(commands),
+      notifier_(notifier),
+      stats_(stats),
+      hz_(hz),
+      period_(std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(1.0 / hz))),
+      window_ticks_(std::max<uint64_t>(1, uint64_t(std::llround(stats_window_s * hz)))),
+      timer_(io_) {}
+
+TickLoop::~TickLoop() { stop(); }
+
+void TickLoop::start() {
+  start_ = Clock::now();
+  window_start_ = start_;
+  window_cpu_us_ = process_cpu_us();
+  timer_.expires_at(start_ + period_);
+  schedule();
+  thread_ = std::thread([this] { io_.run(); });
+}
+
+void TickLoop::stop() {
+  if (!thread_.joinable()) return;
+  boost::asio::post(io_, [this] { timer_.cancel(); });
+  thread_.join();
+}
+
+void TickLoop::schedule() {
+  timer_.async_wait([this](const boost::system::error_code& ec) {
+    if (!ec) on_tick();
+  });
+}
+
+void TickLoop::on_tick() {
+  const Clock::time_point deadline = timer_.expiry();
+  const Clock::time_point begin = Clock::now();
+  const uint64_t tick = uint64_t((deadline - start_) / period_);
+  tick_.store(tick, std::memory_order_relaxed);
+
+  while (auto c = commands_.pop())
+    if (c->avatar < avatars_.size()) avatars_[c->avatar]->apply(*c);
+  // Time follows the tick number, so a skipped tick still moves the clips on.
+  const double dt = double(tick - last_sim_tick_) * std::chrono::duration<double>(period_).count();
+  last_sim_tick_ = tick;
+  uint64_t frames = 0;
+  for (auto& a : avatars_) {
+    a->advance(dt);
+    a->evaluate();
+    frames += a->encode(tick);
+  }
+  if (frames) notifier_.notify();
+
+  const Clock::time_point end = Clock::now();
+  work_us_.add(uint64_t(std::chrono::duration_cast<std::chrono::microseconds>(end - begin).count()));
+  jitter_us_.add(uint64_t(std::chrono::duration_cast<std::chrono::microseconds>(begin - deadline).count()));
+  stats_.ticks.fetch_add(1, std::memory_order_relaxed);
+  Clock::time_point next = deadline + period_;
+  if (end > next) stats_.late_ticks.fetch_add(1, std::memory_order_relaxed);  // CONVENTIONS.md 10
+  if (next <= end) {
+    // Skip to the first period boundary after now; never burst.
+    const auto behind = uint64_t((end - next) / period_) + 1;
+    next += behind * period_;
+    stats_.skipped_ticks.fetch_add(behind, std::memory_order_relaxed);
+  }
+  if (tick + 1 - window_start_tick_ >= window_ticks_) close_window(end);
+  timer_.expires_at(next);
+  schedule();
+}
+
+void TickLoop::close_window(Clock::time_point now) {
+  const double seconds = std::chrono::duration<double>(now - window_start_).count();
+  const uint64_t frames = stats_.frames_sent.load(std::memory_order_relaxed);
+  const uint64_t bytes = stats_.bytes_sent.load(std::memory_order_relaxed);
+  const double cpu = process_cpu_us();
+  const uint64_t ticks = std::max<uint64_t>(work_us_.total(), 1);
+  stats_.tick_us_p50.store(double(work_us_.percentile(0.5)), std::memory_order_relaxed);
+  stats_.tick_us_p99.store(double(work_us_.percentile(0.99)), std::memory_order_relaxed);
+  stats_.tick_us_max.store(double(work_us_.max()), std::memory_order_relaxed);
+  stats_.tick_jitter_us_p99.store(double(jitter_us_.percentile(0.99)), std::memory_order_relaxed);
+  if (seconds > 0) {
+    stats_.frames_per_s.store(double(frames - window_frames_) / seconds, std::memory_order_relaxed);
+    stats_.bytes_per_s.store(double(bytes - window_bytes_) / seconds, std::memory_order_relaxed);
+  }
+  stats_.cpu_us_per_tick.store((cpu - window_cpu_us_) / double(ticks), std::memory_order_relaxed);
+  stats_.windows.fetch_add(1, std::memory_order_relaxed);
+  work_us_.clear();
+  jitter_us_.clear();
+  window_frames_ = frames;
+  window_bytes_ = bytes;
+  window_cpu_us_ = cpu;
+  window_start_ = now;
+  window_start_tick_ = tick_.load(std::memory_order_relaxed) + 1;
+}
+
+}  // namespace posecast::server

@@ -1,0 +1,64 @@
+#pragma once
+// TickLoop: the fixed-rate simulation on its own thread. Deadlines are
+// absolute (start + k * period, steady_timer::expires_at); an overrun moves
+// the deadline to the first period boundary after now and counts the
+// skipped ticks instead of bursting to catch up. Each tick: apply queued
+// commands, advance / sample / model space / palette for every avatar, encode
+// each subscribed stream once, publish, and wake the I/O thread.
+#include <atomic>
+#include <chrono>
+#include <memory>
+#include <thread>
+#include <vector>
+
+#include <boost/asio/io_context.hpp>
+#include <boost/asio/steady_timer.hpp>
+
+#include "server/avatar_sim.h"
+#include "server/command_queue.h"
+#include "server/histogram.h"
+#include "server/server_stats.h"
+#include "server/tick_notifier.h"
+
+namespace posecast::server {
+
+class TickLoop {
+ public:
+  using Clock = std::chrono::steady_clock;
+
+  TickLoop(std::vector<std::unique_ptr<AvatarSim>>& avatars, CommandQueue& commands, TickNotifier& notifier,
+           ServerStats& stats, int hz, double stats_window_s);
+  ~TickLoop();
+
+  void start();
+  void stop();  // joins the thread
+  int hz() const { return hz_; }
+  uint64_t current_tick() const { return tick_.load(std::memory_order_relaxed); }
+  Clock::time_point start_time() const { return start_; }
+
+ private:
+  void schedule();
+  void on_tick();
+  void close_window(Clock::time_point now);
+
+  std::vector<std::unique_ptr<AvatarSim>>& avatars_;
+  CommandQueue& commands_;
+  TickNotifier& notifier_;
+  ServerStats& stats_;
+  const int hz_;
+  const Clock::duration period_;
+  const uint64_t window_ticks_;
+  boost::asio::io_context io_;
+  boost::asio::steady_timer timer_;
+  std::thread thread_;
+  Clock::time_point start_;
+  std::atomic<uint64_t> tick_{0};
+  uint64_t last_sim_tick_ = 0;
+  // Current window (tick thread only).
+  Histogram work_us_, jitter_us_;
+  uint64_t window_start_tick_ = 0, window_frames_ = 0, window_bytes_ = 0;
+  double window_cpu_us_ = 0;
+  Clock::time_point window_start_;
+};
+
+}  // namespace posecast::server

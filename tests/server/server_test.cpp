@@ -1,0 +1,333 @@
+// posecast-server in-process on 127.0.0.1 port 0: cadence and sequence,
+// agreement with sampling the same glTF locally in every encoding, set-clip /
+// pause, a client that never reads, malformed input, graceful shutdown.
+// Every test is bounded in time and stops by itself.
+#include <sys/socket.h>
+
+#include <chrono>
+#include <cstring>
+#include <cmath>
+#include <thread>
+
+#include <gtest/gtest.h>
+
+#include "anim/gltf_import.h"
+#include "anim/pose.h"
+#include "anim/rig_document.h"
+#include "client/connection.h"
+#include "client/stream_decoder.h"
+#include "proto/framing.h"
+#include "server/control_handler.h"
+#include "server/server_app.h"
+
+using namespace posecast;
+using namespace std::chrono_literals;
+using client::Connection;
+using client::StreamDecoder;
+
+namespace {
+
+struct TestServer {
+  std::unique_ptr<server::ServerApp> app;
+  std::thread thread;
+  uint16_t port = 0;
+
+  explicit TestServer(int avatars = 2, int hz = 60, server::SessionConfig session = {}) {
+    auto loaded = server::load_scene(server::demo_scene(avatars));
+    EXPECT_TRUE(loaded);
+    server::ServerOptions opt;
+    opt.port = 0;
+    opt.hz = hz;
+    opt.handle_signals = false;
+    opt.log_connections = false;
+    opt.session = session;
+    app = std::make_unique<server::ServerApp>(*loaded, opt);
+    port = app->listen().value_or(0);
+    EXPECT_NE(port, 0);
+    thread = std::thread([this] { app->run(); });
+  }
+  // Returns how long the graceful stop took.
+  std::chrono::milliseconds stop() {
+    const auto t0 = std::chrono::steady_clock::now();
+    app->request_stop();
+    if (thread.joinable()) thread.join();
+    return std::chrono::duration_cast<std::chrono::milliseconds>(std::chrono::steady_clock::now() - t0);
+  }
+  ~TestServer() {
+    if (thread.joinable()) stop();
+  }
+};
+
+std::unique_ptr<Connection> connect(uint16_t port) {
+  auto c = std::make_unique<Connection>();
+  EXPECT_TRUE(c->connect("127.0.0.1", port, 2000ms));
+  auto w = c->handshake("test", 2000ms);
+  EXPECT_TRUE(w) << (w ? "" : w.error());
+  return c;
+}
+
+proto::ControlRequest subscribe(proto::Encoding e, proto::Space s, std::vector<std::string> avatars = {}, uint32_t divisor = 1) {
+  proto::ControlRequest r;
+  r.type = proto::RequestType::kSubscribe;
+  r.avatars = avatars.empty() ? proto::AvatarSelector{true, {}} : proto::AvatarSelector{false, avatars};
+  r.encoding = e;
+  r.space = s;
+  r.rate_divisor = divisor;
+  return r;
+}
+
+struct Received {
+  std::map<uint32_t, std::vector<proto::PoseHeader>> frames;
+  std::map<uint32_t, std::vector<std::chrono::steady_clock::time_point>> arrivals;
+};
+
+// Reads until every avatar in `ids` has `n` frames or the deadline passes;
+// `on_frame` sees each decoded frame.
+template <typename F>
+Received collect(Connection& c, StreamDecoder& dec, std::size_t avatars, std::size_t n, std::chrono::milliseconds limit, F on_frame) {
+  Received r;
+  const auto deadline = std::chrono::steady_clock::now() + limit;
+  while (std::chrono::steady_clock::now() < deadline) {
+    auto m = c.read(200ms);
+    if (!m) {
+      if (m.error() == "timeout") continue;
+      ADD_FAILURE() << m.error();
+      break;
+    }
+    auto f = dec.handle(*m);
+    EXPECT_TRUE(f) << (f ? "" : f.error());
+    if (!f || !*f) continue;
+    r.frames[(*f)->header.avatar_id].push_back((*f)->header);
+    r.arrivals[(*f)->header.avatar_id].push_back(std::chrono::steady_clock::now());
+    on_frame(**f);
+    bool done = r.frames.size() >= avatars;
+    for (const auto& [id, v] : r.frames) done &= v.size() >= n;
+    if (done) break;
+  }
+  return r;
+}
+
+Received collect(Connection& c, StreamDecoder& dec, std::size_t avatars, std::size_t n, std::chrono::milliseconds limit) {
+  return collect(c, dec, avatars, n, limit, [](const client::DecodedFrame&) {});
+}
+
+const anim::GltfAsset& demo_asset() {
+  static const anim::GltfAsset a = *anim::import_gltf_memory(anim::write_glb(anim::make_demo_humanoid()), "demo.glb");
+  return a;
+}
+
+}  // namespace
+
+TEST(Server, SixtyFramesPerAvatarAtTheTickCadence) {
+  TestServer s(3, 60);
+  auto c = connect(s.port);
+  ASSERT_TRUE(c->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal)));
+  StreamDecoder dec;
+  const Received r = collect(*c, dec, 3, 70, 5000ms);
+  ASSERT_EQ(r.frames.size(), 3u);
+  for (const auto& [id, frames] : r.frames) {
+    ASSERT_GE(frames.size(), 60u) << "avatar " << id;
+    for (std::size_t i = 1; i < frames.size(); ++i) {
+      EXPECT_EQ(frames[i].sequence, frames[i - 1].sequence + 1) << "avatar " << id << " frame " << i;
+      EXPECT_EQ(frames[i].tick, frames[i - 1].tick + 1) << "avatar " << id << " frame " << i;
+    }
+    // Functional check of the rate: mean inter-arrival within 10 % of the period.
+    const auto& t = r.arrivals.at(id);
+    const double mean = std::chrono::duration<double>(t.back() - t[10]).count() / double(t.size() - 11);
+    EXPECT_NEAR(mean, 1.0 / 60, 0.1 / 60) << "avatar " << id;
+  }
+}
+
+TEST(Server, FramesAgreeWithLocalSamplingInEveryEncoding) {
+  TestServer s(2, 60);
+  const anim::SkinAsset& skin = demo_asset().skins[0];
+  anim::SkeletonPose ref(skin.skeleton);
+  const struct { proto::Encoding e; proto::Space sp; } combos[] = {
+      {proto::Encoding::kTrsQ, proto::Space::kLocal}, {proto::Encoding::kTrsF32, proto::Space::kLocal},
+      {proto::Encoding::kMat43F32, proto::Space::kPalette}, {proto::Encoding::kMat43F32, proto::Space::kModel},
+      {proto::Encoding::kMat43F32, proto::Space::kLocal}};
+  for (const auto& combo : combos) {
+    auto c = connect(s.port);
+    ASSERT_TRUE(c->send_request(subscribe(combo.e, combo.sp, {"demo-1"})));
+    StreamDecoder dec;
+    float worst_rot = 0, worst_mat = 0;
+    const Received r = collect(*c, dec, 1, 20, 3000ms, [&](const client::DecodedFrame& f) {
+      anim::update_pose(skin.skeleton, skin.clips[f.header.clip], f.header.sample_time, ref);
+      if (f.header.space == proto::Space::kLocal && f.header.encoding != proto::Encoding::kMat43F32) {
+        for (std::size_t i = 0; i < ref.locals.size(); ++i)
+          worst_rot = std::max(worst_rot, anim::angle_between(f.avatar->locals[i].rotation, ref.locals[i].rotation));
+      }
+      for (std::size_t j = 0; j < skin.skeleton.joint_count(); ++j)
+        for (int k = 0; k < 12; ++k)
+          worst_mat = std::max(worst_mat, std::fabs(f.avatar->palette[j].m[k] - ref.palette[j].m[k]));
+    });
+    ASSERT_GE(r.frames.size(), 1u) << proto::to_string(combo.e);
+    EXPECT_GE(r.frames.begin()->second.size(), 20u);
+    const bool quantized = combo.e == proto::Encoding::kTrsQ;
+    EXPECT_LE(worst_rot * 180 / anim::kPi, quantized ? 0.009f : 1e-4f) << proto::to_string(combo.e);
+    // TRS_Q: 0.009 deg over a ~0.9 m chain gives well under 1 mm.
+    EXPECT_LE(worst_mat, quantized ? 1e-3f : 1e-5f) << proto::to_string(combo.e) << " " << proto::to_string(combo.sp);
+  }
+}
+
+TEST(Server, SetClipPauseAndDivisorTakeEffect) {
+  TestServer s(1, 60);
+  auto c = connect(s.port);
+  ASSERT_TRUE(c->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal, {"demo-0"}, 2)));
+  StreamDecoder dec;
+  Received r = collect(*c, dec, 1, 5, 2000ms);
+  ASSERT_GE(r.frames[0].size(), 5u);
+  for (std::size_t i = 1; i < r.frames[0].size(); ++i) EXPECT_EQ(r.frames[0][i].sequence - r.frames[0][i - 1].sequence, 2u);
+  EXPECT_EQ(r.frames[0].back().clip, 0);
+
+  proto::ControlRequest set;
+  set.type = proto::RequestType::kSet;
+  set.avatar = "demo-0";
+  set.clip = "wave";
+  set.paused = true;
+  set.seek = 0.75;
+  ASSERT_TRUE(c->send_request(set));
+  auto ok = c->await_reply("ok", 2000ms, [&](const client::Message& m) { (void)dec.handle(m); });
+  ASSERT_TRUE(ok) << ok.error();
+  // Skip frames that were in flight before the command applied.
+  r = collect(*c, dec, 1, 12, 2000ms);
+  ASSERT_GE(r.frames[0].size(), 12u);
+  for (std::size_t i = 4; i < r.frames[0].size(); ++i) {
+    EXPECT_EQ(r.frames[0][i].clip, 1);
+    EXPECT_FLOAT_EQ(r.frames[0][i].sample_time, 0.75f);  // paused at the seek time
+  }
+  set = {};
+  set.type = proto::RequestType::kSet;
+  set.avatar = "demo-0";
+  set.clip = "no-such-clip";
+  ASSERT_TRUE(c->send_request(set));
+  auto err = c->await_reply("ok", 2000ms, [&](const client::Message& m) { (void)dec.handle(m); });
+  ASSERT_FALSE(err);
+  EXPECT_NE(err.error().find("unknown_clip"), std::string::npos);
+}
+
+TEST(Server, ListAndStatsReplies) {
+  TestServer s(2, 60);
+  auto c = connect(s.port);
+  proto::ControlRequest list;
+  list.type = proto::RequestType::kList;
+  ASSERT_TRUE(c->send_request(list));
+  auto avatars = c->await_reply("avatars", 2000ms, [](const client::Message&) {});
+  ASSERT_TRUE(avatars) << avatars.error();
+  ASSERT_EQ((*avatars)["avatars"].size(), 2u);
+  EXPECT_EQ((*avatars)["avatars"][1]["name"], "demo-1");
+  EXPECT_EQ((*avatars)["avatars"][1]["clips"][0], "walk");
+  std::this_thread::sleep_for(1200ms);  // one stats window
+  proto::ControlRequest stats;
+  stats.type = proto::RequestType::kStats;
+  ASSERT_TRUE(c->send_request(stats));
+  auto st = c->await_reply("stats", 2000ms, [](const client::Message&) {});
+  ASSERT_TRUE(st) << st.error();
+  for (const char* f : {"tick_us_p50", "tick_us_p99", "tick_us_max", "late_ticks", "skipped_ticks", "clients", "frames_per_s",
+                        "bytes_per_s", "dropped_frames", "cpu_us_per_tick", "rss_bytes", "ticks", "avatars"})
+    EXPECT_TRUE(st->contains(f)) << f;
+  EXPECT_EQ((*st)["clients"], 1);
+  EXPECT_GE((*st)["ticks"].get<int>(), 60);
+  EXPECT_GT((*st)["rss_bytes"].get<double>(), 0);
+}
+
+TEST(Server, NeverReadingClientDoesNotDisturbOthersAndIsDisconnected) {
+  server::SessionConfig cfg;
+  cfg.write_timeout = 1500ms;
+  TestServer s(8, 60, cfg);
+  // The stalled client: tiny receive buffer, MAT43 (largest frames), never reads.
+  Connection stalled;
+  stalled.set_receive_buffer(4096);
+  ASSERT_TRUE(stalled.connect("127.0.0.1", s.port, 2000ms));
+  ASSERT_TRUE(stalled.handshake("stalled", 2000ms));
+  ASSERT_TRUE(stalled.send_request(subscribe(proto::Encoding::kMat43F32, proto::Space::kModel)));
+  const uint64_t rss_before = server::resident_bytes();
+  auto good = connect(s.port);
+  ASSERT_TRUE(good->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal, {"demo-0"})));
+  StreamDecoder dec;
+  const Received r = collect(*good, dec, 1, 150, 5000ms);  // 2.5 s at 60 Hz: past the stall limit
+  ASSERT_GE(r.frames.at(0).size(), 150u);
+  for (std::size_t i = 1; i < r.frames.at(0).size(); ++i) EXPECT_EQ(r.frames.at(0)[i].sequence, r.frames.at(0)[i - 1].sequence + 1);
+  const auto& t = r.arrivals.at(0);
+  EXPECT_NEAR(std::chrono::duration<double>(t.back() - t[10]).count() / double(t.size() - 11), 1.0 / 60, 0.1 / 60);
+  // The server's memory did not grow with the stalled client's backlog.
+  EXPECT_LT(server::resident_bytes(), rss_before + (16u << 20));
+  // And the stalled client was disconnected: draining its socket ends in EOF.
+  bool closed = false;
+  const auto deadline = std::chrono::steady_clock::now() + 5s;
+  while (std::chrono::steady_clock::now() < deadline) {
+    auto m = stalled.read(500ms);
+    if (!m && m.error() != "timeout") { closed = true; break; }
+  }
+  EXPECT_TRUE(closed);
+  proto::ControlRequest stats;
+  stats.type = proto::RequestType::kStats;
+  ASSERT_TRUE(good->send_request(stats));
+  auto st = good->await_reply("stats", 2000ms, [](const client::Message&) {});
+  ASSERT_TRUE(st);
+  EXPECT_EQ((*st)["clients"], 1);
+}
+
+TEST(Server, MalformedInputGetsAnErrorAndOthersCarryOn) {
+  TestServer s(1, 60);
+  auto good = connect(s.port);
+  ASSERT_TRUE(good->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal)));
+  auto expect_error_then_close = [&](std::vector<std::byte> bytes, const char* code, bool handshake) {
+    Connection bad;
+    ASSERT_TRUE(bad.connect("127.0.0.1", s.port, 2000ms));
+    if (handshake) {
+      ASSERT_TRUE(bad.handshake("bad", 2000ms));
+    }
+    ASSERT_TRUE(bad.send_raw(bytes));
+    auto reply = bad.await_reply("never", 3000ms, [](const client::Message&) {});
+    ASSERT_FALSE(reply);
+    EXPECT_NE(reply.error().find(code), std::string::npos) << reply.error();
+    auto after = bad.read(2000ms);  // then the server closes
+    ASSERT_FALSE(after);
+    EXPECT_NE(after.error(), "timeout");
+  };
+  auto bytes = [](std::string s) {
+    std::vector<std::byte> b(s.size());
+    std::memcpy(b.data(), s.data(), s.size());
+    return b;
+  };
+  expect_error_then_close(bytes(std::string("GET / HTTP/1.1\r\n\r\n")), "", false);                 // not our framing
+  expect_error_then_close(bytes(std::string("\xff\xff\xff\x7f\x03\x00\x00\x00", 8)), "too_large", true);  // 2 GB body
+  expect_error_then_close(bytes(std::string("\x04\x00\x00\x00\x05\x00\x00\x00" "abcd", 12)), "unexpected message type", true);
+  {  // Well-framed but wrong JSON: an error reply, the connection stays.
+    auto c = connect(s.port);
+    std::vector<std::byte> buf(64);
+    buf.resize(*proto::encode_control("{\"type\":\"dance\"}", buf));
+    ASSERT_TRUE(c->send_raw(buf));
+    auto r = c->await_reply("never", 2000ms, [](const client::Message&) {});
+    ASSERT_FALSE(r);
+    EXPECT_NE(r.error().find("bad_field"), std::string::npos);
+    proto::ControlRequest list;
+    list.type = proto::RequestType::kList;
+    ASSERT_TRUE(c->send_request(list));
+    EXPECT_TRUE(c->await_reply("avatars", 2000ms, [](const client::Message&) {}));
+  }
+  StreamDecoder dec;
+  const Received r = collect(*good, dec, 1, 30, 3000ms);
+  EXPECT_GE(r.frames.at(0).size(), 30u);
+}
+
+TEST(Server, GracefulShutdownWithinASecond) {
+  TestServer s(4, 60);
+  auto a = connect(s.port);
+  ASSERT_TRUE(a->send_request(subscribe(proto::Encoding::kMat43F32, proto::Space::kPalette)));
+  Connection stalled;  // a peer that never drains must not hold the stop up
+  stalled.set_receive_buffer(4096);
+  ASSERT_TRUE(stalled.connect("127.0.0.1", s.port, 2000ms));
+  ASSERT_TRUE(stalled.handshake("stalled", 2000ms));
+  ASSERT_TRUE(stalled.send_request(subscribe(proto::Encoding::kMat43F32, proto::Space::kModel)));
+  std::this_thread::sleep_for(500ms);
+  EXPECT_LT(s.stop().count(), 1000);
+  // The reading client sees the stream end cleanly (EOF after what was queued).
+  bool eof = false;
+  for (int i = 0; i < 200 && !eof; ++i) {
+    auto m = a->read(1000ms);
+    if (!m) eof = m.error() == "server closed the connection";
+  }
+  EXPECT_TRUE(eof);
+}
