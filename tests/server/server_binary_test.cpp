@@ -1,0 +1,99 @@
+// The posecast-server binary: first stdout line `listening on HOST:PORT` with
+// the real port (also for --port 0), SIGTERM exits 0 within a second, bad
+// configurations exit 2 with the file named.
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <string>
+#include <thread>
+
+#include <gtest/gtest.h>
+
+#include "client/connection.h"
+
+using namespace std::chrono_literals;
+
+namespace {
+
+struct Child {
+  pid_t pid = -1;
+  FILE* out = nullptr;
+};
+
+Child spawn(const std::vector<std::string>& args) {
+  int fds[2];
+  EXPECT_EQ(pipe(fds), 0);
+  Child c;
+  c.pid = fork();
+  if (c.pid == 0) {
+    dup2(fds[1], 1);
+    close(fds[0]);
+    std::vector<char*> argv;
+    for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+    argv.push_back(nullptr);
+    execv(argv[0], argv.data());
+    _exit(127);
+  }
+  close(fds[1]);
+  c.out = fdopen(fds[0], "r");
+  return c;
+}
+
+int wait_exit(pid_t pid, std::chrono::milliseconds limit, std::chrono::milliseconds* took = nullptr) {
+  const auto t0 = std::chrono::steady_clock::now();
+  int status = 0;
+  while (std::chrono::steady_clock::now() - t0 < limit) {
+    if (waitpid(pid, &status, WNOHANG) == pid) {
+      if (took) *took = std::chrono::duration_cast<std::chrono::milliseconds>(std::chrono::steady_clock::now() - t0);
+      return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+    }
+    std::this_thread::sleep_for(10ms);
+  }
+  kill(pid, SIGKILL);
+  waitpid(pid, &status, 0);
+  return -1;
+}
+
+}  // namespace
+
+TEST(ServerBinary, ListensOnEphemeralPortAndStopsOnSigterm) {
+  Child c = spawn({POSECAST_SERVER_BIN, "--port", "0", "--demo", "3", "--quiet"});
+  char line[256] = {};
+  ASSERT_NE(fgets(line, sizeof line, c.out), nullptr);
+  unsigned port = 0;
+  ASSERT_EQ(sscanf(line, "listening on 127.0.0.1:%u", &port), 1) << line;
+  ASSERT_GT(port, 0u);
+  posecast::client::Connection conn;
+  ASSERT_TRUE(conn.connect("127.0.0.1", uint16_t(port), 2000ms));
+  auto w = conn.handshake("binary-test", 2000ms);
+  ASSERT_TRUE(w) << w.error();
+  EXPECT_EQ(w->tick_hz, 30);
+  kill(c.pid, SIGTERM);
+  std::chrono::milliseconds took{};
+  EXPECT_EQ(wait_exit(c.pid, 3000ms, &took), 0);
+  EXPECT_LT(took.count(), 1000);
+  fclose(c.out);
+}
+
+TEST(ServerBinary, BadOptionsAndScenesExitTwo) {
+  const std::string dir = ::testing::TempDir();
+  const std::string bad = dir + "/bad_scene.json";
+  FILE* f = fopen(bad.c_str(), "w");
+  fputs(R"({"avatars": [{"name": "x", "file": "builtin:demo", "rate": "fast"}]})", f);
+  fclose(f);
+  for (const auto& args : std::vector<std::vector<std::string>>{
+           {POSECAST_SERVER_BIN, "--hz", "10"},
+           {POSECAST_SERVER_BIN, "--config", bad},
+           {POSECAST_SERVER_BIN, "--config", "/nonexistent.json"},
+           {POSECAST_SERVER_BIN, "--bind", "not-an-address", "--port", "0"}}) {
+    Child c = spawn(args);
+    EXPECT_EQ(wait_exit(c.pid, 5000ms), 2) << args[1];
+    fclose(c.out);
+  }
+  Child help = spawn({POSECAST_SERVER_BIN, "--help"});
+  EXPECT_EQ(wait_exit(help.pid, 5000ms), 0);
+  fclose(help.out);
+}
