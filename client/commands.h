@@ -8,5 +8,7 @@ namespace posecast::client {
 void add_make_avatar_command(CLI::App& app, int& exit_code);
 void add_info_command(CLI::App& app, int& exit_code);
 void add_sample_command(CLI::App& app, int& exit_code);
+// verify, watch, render.
+void add_stream_commands(CLI::App& app, int& exit_code);
 
 }  // namespace posecast::client

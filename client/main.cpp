@@ -7,12 +7,13 @@
 
 int main(int argc, char** argv) {
   using namespace posecast::client;
-  CLI::App app{"posecast reference client: make and inspect avatars, sample glTF clips"};
+  CLI::App app{"posecast reference client: make and inspect avatars, sample glTF clips, verify and draw pose streams"};
   app.require_subcommand(1);
   int exit_code = kExitOk;
   add_make_avatar_command(app, exit_code);
   add_info_command(app, exit_code);
   add_sample_command(app, exit_code);
+  add_stream_commands(app, exit_code);
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {

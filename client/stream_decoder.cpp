@@ -23,6 +23,11 @@ AvatarView* StreamDecoder::find(uint32_t id) {
   return it == avatars_.end() ? nullptr : &it->second;
 }
 
+const AvatarView* StreamDecoder::find(uint32_t id) const {
+  auto it = avatars_.find(id);
+  return it == avatars_.end() ? nullptr : &it->second;
+}
+
 tl::expected<std::optional<DecodedFrame>, std::string> StreamDecoder::handle(const Message& m) {
   if (m.type == proto::MessageType::kSkeleton) {
     proto::SkeletonMessage s;

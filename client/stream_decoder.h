@@ -42,6 +42,7 @@ class StreamDecoder {
   // SKELETON: stored (nullopt). POSE: decoded (the frame). CONTROL and others: nullopt.
   tl::expected<std::optional<DecodedFrame>, std::string> handle(const Message& m);
   AvatarView* find(uint32_t avatar_id);
+  const AvatarView* find(uint32_t avatar_id) const;
   std::map<uint32_t, AvatarView>& avatars() { return avatars_; }
 
  private:

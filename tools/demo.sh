@@ -1,10 +1,29 @@
 #!/usr/bin/env bash
-# The README's main job, run by `./dev demo` after the Release build.
+# The README's main job, run by `./dev demo` after the Release build: start
+# the server with the built-in demo avatars, watch one live in ASCII for about
+# ten seconds, then verify the stream against the same avatar sampled locally.
+# Exits with verify's code (0 = every check passed).
 set -euo pipefail
 build=${1:-build}
+seconds=${DEMO_SECONDS:-10}
+server="$build/server/posecast-server"
 client="$build/client/posecast-client"
 mkdir -p out
 "$client" make-avatar out/demo.glb
-"$client" info out/demo.glb
-echo "--- sample: walk at t = 0.25 s, palette space (first joint) ---"
-"$client" sample out/demo.glb --clip walk --times 0.25 | head -c 400; echo " ..."
+
+log=$(mktemp)
+"$server" --port 0 --demo 8 --stats 5 >"$log" 2>&1 &
+server_pid=$!
+trap 'kill -TERM $server_pid 2>/dev/null || true; wait $server_pid 2>/dev/null || true; rm -f "$log"' EXIT
+for _ in $(seq 100); do grep -q '^listening on' "$log" && break; sleep 0.05; done
+port=$(sed -n 's/^listening on .*:\([0-9]*\)$/\1/p' "$log" | head -1)
+[ -n "$port" ] || { cat "$log" >&2; echo "demo: the server did not start" >&2; exit 2; }
+echo "demo: server listening on 127.0.0.1:$port (8 demo avatars at 30 Hz); live view for ${seconds}s" >&2
+
+"$client" render --ascii --port "$port" --avatar demo-0 --file out/demo.glb --seconds "$seconds" --size 72x34
+echo "demo: verifying 90 frames of every avatar against out/demo.glb" >&2
+rc=0
+"$client" verify --port "$port" --frames 90 --against out/demo.glb || rc=$?
+echo "--- server log ---"
+cat "$log"
+exit $rc

@@ -1,0 +1,39 @@
+#include "client/local_reference.h"
+
+#include <fmt/format.h>
+
+namespace posecast::client {
+
+tl::expected<LocalReference, std::string> LocalReference::load(const std::string& path, int skin) {
+  auto asset = anim::import_gltf_file(path);
+  if (!asset) return tl::unexpected(asset.error().message);
+  if (skin < 0 || std::size_t(skin) >= asset->skins.size())
+    return tl::unexpected(fmt::format("{}: skin {} out of range ({} skins)", path, skin, asset->skins.size()));
+  LocalReference r;
+  r.asset_ = std::move(*asset);
+  r.skin_ = skin;
+  const anim::Skeleton& sk = r.skeleton();
+  r.rest_ = anim::build_clip("rest", sk.rest_pose, std::vector<anim::RawNodeChannels>(sk.node_count()));
+  r.pose_ = anim::SkeletonPose(sk);
+  return r;
+}
+
+tl::expected<void, std::string> LocalReference::matches(const proto::SkeletonMessage& s) const {
+  const anim::Skeleton& sk = skeleton();
+  if (s.nodes.size() != sk.node_count() || s.joints.size() != sk.joint_count())
+    return tl::unexpected(fmt::format("stream avatar \"{}\" has {} nodes / {} joints, the file {} / {}", s.avatar_name,
+                                      s.nodes.size(), s.joints.size(), sk.node_count(), sk.joint_count()));
+  for (std::size_t i = 0; i < sk.node_count(); ++i)
+    if (s.nodes[i].parent != sk.parents[i] || s.nodes[i].gltf_node != sk.gltf_nodes[i])
+      return tl::unexpected(fmt::format("stream avatar \"{}\": node {} differs from the file", s.avatar_name, i));
+  return {};
+}
+
+const anim::SkeletonPose& LocalReference::sample(int clip, float time) {
+  const auto& clips = skin().clips;
+  const anim::Clip& c = clip >= 0 && std::size_t(clip) < clips.size() ? clips[clip] : rest_;
+  anim::update_pose(skeleton(), c, time, pose_);
+  return pose_;
+}
+
+}  // namespace posecast::client

@@ -1,0 +1,413 @@
+// Stream commands: watch, verify, render (live or from a file).
+#include <signal.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <iostream>
+
+#include <fmt/format.h>
+
+#include "anim/playback.h"
+#include "client/ascii_renderer.h"
+#include "client/commands.h"
+#include "client/connection.h"
+#include "client/exit_codes.h"
+#include "client/local_reference.h"
+#include "client/png_renderer.h"
+#include "client/stream_decoder.h"
+#include "client/stream_verifier.h"
+
+namespace posecast::client {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using namespace std::chrono_literals;
+
+std::atomic<bool> g_interrupted{false};
+void on_sigint(int) { g_interrupted = true; }
+
+struct StreamOptions {
+  std::string host = "127.0.0.1";
+  uint16_t port = 7400;
+  std::string avatar = "*";
+  std::string encoding = "TRS_Q";
+  std::string space;  // default per encoding (CONVENTIONS.md 9)
+  uint32_t divisor = 1;
+  double timeout_s = 5;
+};
+
+void add_stream_options(CLI::App* cmd, StreamOptions& o) {
+  cmd->add_option("--host", o.host, "Server address")->capture_default_str();
+  cmd->add_option("--port", o.port, "Server port")->capture_default_str();
+  cmd->add_option("--avatar", o.avatar, "Avatar name or id, or * for all")->capture_default_str();
+  cmd->add_option("--encoding", o.encoding, "MAT43_F32 | TRS_F32 | TRS_Q")
+      ->check(CLI::IsMember({"MAT43_F32", "TRS_F32", "TRS_Q"}))->capture_default_str();
+  cmd->add_option("--space", o.space, "local | model | palette (default: palette for MAT43_F32, else local)")
+      ->check(CLI::IsMember({"local", "model", "palette"}));
+  cmd->add_option("--rate-divisor", o.divisor, "Receive every d-th tick")->check(CLI::Range(1, 240));
+}
+
+struct Session {
+  Connection conn;
+  proto::Welcome welcome;
+  std::vector<uint32_t> avatars;
+};
+
+// Connects, handshakes and subscribes; errors are usage/connection errors (exit 2).
+tl::expected<std::unique_ptr<Session>, std::string> open_stream(const StreamOptions& o) {
+  auto s = std::make_unique<Session>();
+  const Millis t(int64_t(o.timeout_s * 1000));
+  if (auto c = s->conn.connect(o.host, o.port, t); !c) return tl::unexpected(c.error());
+  auto w = s->conn.handshake("posecast-client", t);
+  if (!w) return tl::unexpected(w.error());
+  s->welcome = *w;
+  proto::ControlRequest sub;
+  sub.type = proto::RequestType::kSubscribe;
+  sub.avatars = o.avatar == "*" ? proto::AvatarSelector{true, {}} : proto::AvatarSelector{false, {o.avatar}};
+  proto::parse_encoding(o.encoding, sub.encoding);
+  sub.space = sub.encoding == proto::Encoding::kMat43F32 ? proto::Space::kPalette : proto::Space::kLocal;
+  if (!o.space.empty()) proto::parse_space(o.space, sub.space);
+  if (!proto::encoding_allows(sub.encoding, sub.space))
+    return tl::unexpected(fmt::format("{} carries local space only", o.encoding));
+  sub.rate_divisor = o.divisor;
+  if (auto r = s->conn.send_request(sub); !r) return tl::unexpected(r.error());
+  auto reply = s->conn.await_reply("subscribed", t, [](const Message&) {});
+  if (!reply) return tl::unexpected("subscribe: " + reply.error());
+  for (const auto& id : (*reply)["avatars"]) s->avatars.push_back(id.get<uint32_t>());
+  if (s->avatars.empty()) return tl::unexpected(std::string("the server has no avatars"));
+  return s;
+}
+
+bool parse_size(const std::string& s, int& w, int& h) {
+  return std::sscanf(s.c_str(), "%dx%d", &w, &h) == 2 && w >= 8 && h >= 4 && w <= 8192 && h <= 8192;
+}
+
+int usage_error(const std::string& msg) {
+  std::cerr << "posecast-client: " << msg << "\n";
+  return kExitUsage;
+}
+
+// ---- verify ----------------------------------------------------------------
+
+struct VerifyOptions {
+  StreamOptions stream;
+  std::size_t frames = 60;
+  std::string against;
+  int skin = 0;
+  bool json = false;
+  double timeout_s = -1;  // default: frames at the tick rate, twice, plus 5 s
+  VerifyThresholds t;
+};
+
+int run_verify(const VerifyOptions& o) {
+  std::optional<LocalReference> reference;
+  if (!o.against.empty()) {
+    auto r = LocalReference::load(o.against, o.skin);
+    if (!r) return usage_error(r.error());
+    reference = std::move(*r);
+  }
+  auto s = open_stream(o.stream);
+  if (!s) return usage_error(s.error());
+  const int hz = (*s)->welcome.tick_hz;
+  const double timeout = o.timeout_s > 0 ? o.timeout_s : 2.0 * double(o.frames * o.stream.divisor) / hz + 5;
+  StreamVerifier verifier(hz, o.stream.divisor, o.t, reference ? &*reference : nullptr);
+  const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(timeout));
+  std::size_t last_progress = 0;
+  const auto started = Clock::now();
+  while (Clock::now() < deadline && !g_interrupted) {
+    auto m = (*s)->conn.read(200ms);
+    if (!m) {
+      if (m.error() == "timeout") continue;
+      return usage_error(m.error());
+    }
+    verifier.on_message(*m, Clock::now());
+    std::size_t done = 0;
+    for (uint32_t id : (*s)->avatars) done += verifier.frames(id) >= o.frames;
+    if (done == (*s)->avatars.size()) break;
+    const auto elapsed = std::size_t(std::chrono::duration<double>(Clock::now() - started).count());
+    if (elapsed > last_progress) {  // a progress line on stderr once a second
+      last_progress = elapsed;
+      std::cerr << fmt::format("verify: {} of {} avatars complete, {:.0f} s left\n", done, (*s)->avatars.size(),
+                               std::chrono::duration<double>(deadline - Clock::now()).count());
+    }
+  }
+  const VerifyReport rep = verifier.finish(o.frames);
+  if (o.json) std::cout << rep.to_json().dump() << "\n";
+  else std::cout << rep.to_text();
+  return rep.passed ? kExitOk : kExitCheckFailed;
+}
+
+// ---- watch -----------------------------------------------------------------
+
+struct WatchOptions {
+  StreamOptions stream;
+  std::vector<std::string> decompose;
+  double seconds = 0;  // 0: until Ctrl-C
+};
+
+int run_watch(const WatchOptions& o) {
+  auto s = open_stream(o.stream);
+  if (!s) return usage_error(s.error());
+  const int hz = (*s)->welcome.tick_hz;
+  StreamVerifier verifier(hz, o.stream.divisor, {});
+  struct Window { uint64_t frames = 0, bytes = 0; };
+  std::map<uint32_t, Window> window;
+  const bool tty = ::isatty(1);
+  const auto start = Clock::now();
+  auto next_print = start + 1s;
+  int printed_lines = 0;
+  while (!g_interrupted) {
+    if (o.seconds > 0 && Clock::now() - start > std::chrono::duration<double>(o.seconds)) break;
+    auto m = (*s)->conn.read(100ms);
+    if (!m && m.error() != "timeout") return usage_error(m.error());
+    if (m) {
+      if (auto id = verifier.on_message(*m, Clock::now())) {
+        window[*id].frames++;
+        window[*id].bytes += m->body.size() + proto::kHeaderBytes;
+      }
+    }
+    if (Clock::now() < next_print) continue;
+    next_print += 1s;
+    const VerifyReport rep = verifier.finish(0);
+    std::string out;
+    if (tty && printed_lines) out += fmt::format("\x1b[{}A", printed_lines);  // redraw in place
+    printed_lines = 0;
+    for (const auto& r : rep.avatars) {
+      const Window w = window[r.id];
+      out += fmt::format("{:<14} fps {:5.1f}  gaps {:3}  jitter p99 {:6.2f} ms  {:8.1f} kbit/s{}\n", r.name, double(w.frames),
+                         r.gaps, r.jitter_p99_ms, double(w.bytes) * 8 / 1000, tty ? "\x1b[K" : "");
+      ++printed_lines;
+      const AvatarView* v = verifier.decoder().find(r.id);
+      for (const std::string& joint : o.decompose) {
+        if (!v || v->models.empty()) continue;
+        for (std::size_t j = 0; j < v->skeleton.joints.size(); ++j) {
+          if (v->skeleton.nodes[v->skeleton.joints[j].node].name != joint) continue;
+          // The paper's decomposition of the joint's world matrix.
+          const anim::Transform t = anim::decompose(v->models[j]);
+          out += fmt::format("    {:<16} t ({:7.3f} {:7.3f} {:7.3f})  r ({:6.3f} {:6.3f} {:6.3f} {:6.3f})  s ({:5.3f} {:5.3f} {:5.3f}){}\n",
+                             joint, t.translation.x, t.translation.y, t.translation.z, t.rotation.x, t.rotation.y,
+                             t.rotation.z, t.rotation.w, t.scale.x, t.scale.y, t.scale.z, tty ? "\x1b[K" : "");
+          ++printed_lines;
+        }
+      }
+      window[r.id] = {};
+    }
+    std::cout << out << std::flush;
+  }
+  return kExitOk;
+}
+
+// ---- render ----------------------------------------------------------------
+
+struct RenderOptions {
+  StreamOptions stream;
+  std::string offline_file;  // positional: render from a file
+  std::string file;          // --file: fit to the whole clip, mesh source
+  std::string clip = "0";
+  double time = 0;
+  bool ascii = false, once = false, mesh = false;
+  std::string png, view = "front", size;
+  int frames = 1;
+  double seconds = 0;
+};
+
+// Bounds of the joints (and mesh) over every clip of a file, so a view fitted
+// to them never jumps.
+ViewBounds whole_clip_bounds(LocalReference& ref, View view) {
+  ViewBounds b;
+  const std::size_t clips = std::max<std::size_t>(ref.clip_count(), 1);
+  for (std::size_t c = 0; c < clips; ++c) {
+    const float d = ref.clip_count() ? ref.skin().clips[c].duration : 0.0f;
+    for (int i = 0; i <= 48; ++i) {
+      const anim::SkeletonPose& p = ref.sample(int(c), d * float(i) / 48);
+      for (std::size_t j = 0; j < ref.skeleton().joint_count(); ++j) {
+        const anim::Mat34& m = p.models[ref.skeleton().joint_nodes[j]];
+        b.add(project(view, {m(0, 3), m(1, 3), m(2, 3)}));
+      }
+    }
+  }
+  return b;
+}
+
+class Renderer {
+ public:
+  Renderer(const RenderOptions& o, View view, int w, int h) : o_(o), view_(view), w_(w), h_(h), tty_(::isatty(1)) {}
+  ~Renderer() { leave(); }
+
+  void enter() {
+    if (o_.ascii && tty_ && !o_.once) std::cout << "\x1b[?1049h\x1b[?25l" << std::flush, alt_ = true;
+  }
+  void leave() {
+    if (alt_) std::cout << "\x1b[?25h\x1b[?1049l" << std::flush, alt_ = false;
+  }
+  void set_bounds(const ViewBounds& b) { fixed_ = true, bounds_ = b; }
+
+  // Draws one frame; returns false on a write error.
+  bool draw(const PoseDrawing& d, const std::string& status, int index) {
+    if (!fixed_) {  // fitted to what has been seen so far, growing only
+      for (const auto& p : d.joints) bounds_.add(project(view_, p));
+    }
+    if (o_.ascii) {
+      const Viewport vp = Viewport::fit(bounds_, w_, h_, kCellAspect);
+      const std::string frame = render_ascii(d, view_, vp).to_string();
+      if (alt_) std::cout << "\x1b[H" << frame << "\n" << status << "\x1b[J" << std::flush;
+      else std::cout << frame << "\n" << status << "\n\n" << std::flush;
+      return true;
+    }
+    const Viewport vp = Viewport::fit(bounds_, w_, h_, 1.0f);
+    const Image img = render_png(d, view_, vp);
+    const std::string path = o_.frames > 1 ? fmt::format(fmt::runtime(printf_to_fmt(o_.png)), index) : o_.png;
+    if (!img.write_png(path)) {
+      std::cerr << "posecast-client: cannot write " << path << "\n";
+      return false;
+    }
+    std::cerr << "wrote " << path << "\n";
+    return true;
+  }
+
+  // out_%04d.png -> out_{:04d}.png
+  static std::string printf_to_fmt(const std::string& p) {
+    const auto pct = p.find('%');
+    const auto d = p.find('d', pct);
+    if (pct == std::string::npos || d == std::string::npos) return p;
+    return p.substr(0, pct) + "{:" + p.substr(pct + 1, d - pct - 1) + "d}" + p.substr(d + 1);
+  }
+
+ private:
+  const RenderOptions& o_;
+  View view_;
+  int w_, h_;
+  bool tty_, alt_ = false, fixed_ = false;
+  ViewBounds bounds_;
+};
+
+int run_render(const RenderOptions& o) {
+  if (o.ascii == !o.png.empty()) return usage_error("render needs exactly one of --ascii or --png OUT.png");
+  if (o.frames > 1 && o.png.find('%') == std::string::npos && !o.png.empty())
+    return usage_error("--frames N with --png needs a pattern such as out_%04d.png");
+  View view;
+  if (!parse_view(o.view, view)) return usage_error("--view must be front, side, top or three-quarter");
+  int w = o.ascii ? 80 : 640, h = o.ascii ? 40 : 480;
+  if (!o.size.empty() && !parse_size(o.size, w, h)) return usage_error("--size must be WxH, e.g. 80x40");
+  const std::string file = !o.offline_file.empty() ? o.offline_file : o.file;
+  std::optional<LocalReference> ref;
+  if (!file.empty()) {
+    auto r = LocalReference::load(file);
+    if (!r) return usage_error(r.error());
+    ref = std::move(*r);
+  }
+  if (o.mesh && (!ref || !ref->skin().mesh)) return usage_error("--mesh needs --file with a skinned mesh");
+  Renderer renderer(o, view, w, h);
+  if (ref) renderer.set_bounds(whole_clip_bounds(*ref, view));
+  PoseDrawing drawing;
+
+  if (!o.offline_file.empty()) {  // the locally sampled pose
+    const int clip = ref->clip_count() ? anim::find_clip(ref->asset(), o.clip) : -1;
+    if (ref->clip_count() && clip < 0) return usage_error(fmt::format("{}: no clip \"{}\"", file, o.clip));
+    const anim::Skeleton& sk = ref->skeleton();
+    drawing.joint_parents = joint_parents(sk.parents, sk.node_joint, sk.joint_nodes);
+    for (int f = 0; f < std::max(o.frames, 1); ++f) {
+      const double t = o.time + f / 30.0;
+      const float d = clip >= 0 ? ref->skin().clips[clip].duration : 0.0f;
+      const anim::SkeletonPose& p = ref->sample(clip, anim::wrap_time(t, d, anim::WrapMode::kLoop));
+      std::vector<anim::Mat34> joint_models(sk.joint_count());
+      for (std::size_t j = 0; j < sk.joint_count(); ++j) joint_models[j] = p.models[sk.joint_nodes[j]];
+      set_joints(drawing, joint_models);
+      if (o.mesh) set_skinned_mesh(drawing, *ref->skin().mesh, p.palette);
+      if (!renderer.draw(drawing, fmt::format("{} clip {} t {:.3f} s", file, o.clip, t), f)) return kExitUsage;
+    }
+    return kExitOk;
+  }
+
+  auto s = open_stream(o.stream);
+  if (!s) return usage_error(s.error());
+  StreamDecoder decoder;
+  const uint32_t target = (*s)->avatars.front();  // the first avatar subscribed
+  renderer.enter();
+  const auto start = Clock::now();
+  auto last_plain = Clock::time_point{};
+  int drawn = 0;
+  while (!g_interrupted) {
+    if (o.seconds > 0 && Clock::now() - start > std::chrono::duration<double>(o.seconds)) break;
+    auto m = (*s)->conn.read(100ms);
+    if (!m) {
+      if (m.error() == "timeout") continue;
+      renderer.leave();
+      return usage_error(m.error());
+    }
+    auto f = decoder.handle(*m);
+    if (!f) {
+      renderer.leave();
+      return usage_error(f.error());
+    }
+    if (!*f || (*f)->header.avatar_id != target || (*f)->avatar->models.empty()) continue;
+    // Without a terminal, print about one frame a second rather than every tick.
+    if (!o.ascii || ::isatty(1) || o.once || Clock::now() - last_plain >= 1s) {
+      last_plain = Clock::now();
+      const AvatarView& v = *(*f)->avatar;
+      if (drawing.joint_parents.empty()) drawing.joint_parents = joint_parents(v.skeleton);
+      set_joints(drawing, v.models);
+      if (o.mesh) set_skinned_mesh(drawing, *ref->skin().mesh, v.palette);
+      const std::string status = fmt::format("{}  seq {}  tick {}  clip {}  t {:.3f} s   (Ctrl-C to quit)",
+                                             v.skeleton.avatar_name, v.last.sequence, v.last.tick, v.last.clip, v.last.sample_time);
+      if (!renderer.draw(drawing, status, drawn)) return kExitUsage;
+      ++drawn;
+      if (o.once || (!o.ascii && drawn >= o.frames)) break;
+    }
+  }
+  renderer.leave();
+  return kExitOk;
+}
+
+}  // namespace
+
+void add_stream_commands(CLI::App& app, int& exit_code) {
+  ::signal(SIGINT, on_sigint);
+  ::signal(SIGPIPE, SIG_IGN);
+
+  auto vo = std::make_shared<VerifyOptions>();
+  auto* verify = app.add_subcommand("verify", "Receive N frames per avatar and check the stream (exit 0 pass, 1 fail, 2 error)");
+  add_stream_options(verify, vo->stream);
+  verify->add_option("--frames", vo->frames, "Frames per avatar")->check(CLI::Range(1, 1000000))->capture_default_str();
+  verify->add_option("--against", vo->against, "glTF file to sample locally and compare with");
+  verify->add_option("--skin", vo->skin, "Skin of --against")->capture_default_str();
+  verify->add_option("--timeout", vo->timeout_s, "Seconds to wait for the frames (default: 2x their duration + 5)");
+  verify->add_flag("--json", vo->json, "Print the summary as one JSON object");
+  verify->add_option("--max-gaps", vo->t.max_gaps, "Missing frames allowed per avatar")->capture_default_str();
+  verify->add_option("--max-tick-skips", vo->t.max_tick_skips, "Server ticks skipped allowed")->capture_default_str();
+  verify->add_option("--max-jitter-mean-ms", vo->t.max_jitter_mean_ms, "Arrival jitter mean (default: period/4)");
+  verify->add_option("--max-jitter-p99-ms", vo->t.max_jitter_p99_ms, "Arrival jitter p99 (default: one period)");
+  verify->add_option("--max-rotation-deg", vo->t.max_rotation_deg, "vs --against (default 0.01 for TRS_Q, else 0.001)");
+  verify->add_option("--max-translation-mm", vo->t.max_translation_mm, "vs --against (default: the TRS_Q step, else 0.01)");
+  verify->add_option("--max-matrix-error", vo->t.max_matrix_error, "vs --against (default 1e-3 for TRS_Q, else 1e-4)");
+  verify->callback([vo, &exit_code] { exit_code = run_verify(*vo); });
+
+  auto wo = std::make_shared<WatchOptions>();
+  auto* watch = app.add_subcommand("watch", "Print a live status line per avatar (fps, gaps, jitter, kbit/s)");
+  add_stream_options(watch, wo->stream);
+  watch->add_option("--decompose", wo->decompose, "Joints whose decomposed TRS to show (comma-separated)")->delimiter(',');
+  watch->add_option("--seconds", wo->seconds, "Stop after this long (default: until Ctrl-C)");
+  watch->callback([wo, &exit_code] { exit_code = run_watch(*wo); });
+
+  auto ro = std::make_shared<RenderOptions>();
+  auto* render = app.add_subcommand("render", "Draw the pose as ASCII or PNG, live from a server or from FILE");
+  add_stream_options(render, ro->stream);
+  render->add_option("FILE", ro->offline_file, "Render the pose sampled from this glTF instead of a server");
+  render->add_flag("--ascii", ro->ascii, "Draw in the terminal");
+  render->add_option("--png", ro->png, "Write PNG (a pattern like out_%04d.png with --frames)");
+  render->add_option("--view", ro->view, "front | side | top | three-quarter")->capture_default_str();
+  render->add_option("--size", ro->size, "WxH in characters (ASCII, default 80x40) or pixels (PNG, 640x480)");
+  render->add_option("--file", ro->file, "glTF of the streamed avatar: fit the view to its clips, mesh for --mesh");
+  render->add_option("--clip", ro->clip, "With FILE: clip name or index")->capture_default_str();
+  render->add_option("--time", ro->time, "With FILE: time in seconds")->capture_default_str();
+  render->add_option("--frames", ro->frames, "Frames to draw (PNG) or to sample from FILE at 30 Hz")->check(CLI::Range(1, 100000));
+  render->add_flag("--once", ro->once, "Draw a single frame and exit");
+  render->add_flag("--mesh", ro->mesh, "Also draw the skinned mesh (needs --file or FILE)");
+  render->add_option("--seconds", ro->seconds, "Stop after this long (live ASCII)");
+  render->callback([ro, &exit_code] { exit_code = run_render(*ro); });
+}
+
+}  // namespace posecast::client

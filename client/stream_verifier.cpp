@@ -1,0 +1,229 @@
+#include "client/stream_verifier.h"
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+
+#include <fmt/format.h>
+
+#include "proto/byte_io.h"
+#include "proto/framing.h"
+
+namespace posecast::client {
+
+namespace {
+
+double percentile(std::vector<double> v, double p) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[std::min(v.size() - 1, std::size_t(p * double(v.size() - 1) + 0.5))];
+}
+
+double max_element_error(const anim::Mat34& a, const anim::Mat34& b) {
+  double e = 0;
+  for (int k = 0; k < 12; ++k) e = std::max(e, double(std::fabs(a.m[k] - b.m[k])));
+  return e;
+}
+
+// Largest |cos| between the basis vectors once each is normalised.
+double orthogonality(const anim::Mat34& m) {
+  anim::Vec3 c[3];
+  for (int i = 0; i < 3; ++i) {
+    c[i] = {m(0, i), m(1, i), m(2, i)};
+    const float len = anim::length(c[i]);
+    if (len > 0) c[i] = c[i] * (1.0f / len);
+  }
+  return std::max({std::fabs(anim::dot(c[0], c[1])), std::fabs(anim::dot(c[0], c[2])), std::fabs(anim::dot(c[1], c[2]))});
+}
+
+}  // namespace
+
+std::optional<uint32_t> StreamVerifier::on_message(const Message& m, std::chrono::steady_clock::time_point arrival) {
+  auto f = decoder_.handle(m);
+  if (!f) {
+    // Attribute a bad frame to its avatar when its header is readable.
+    auto h = m.type == proto::MessageType::kPose ? proto::decode_pose_header(m.body) : proto::Result<proto::PoseHeader>(tl::unexpect, proto::ProtoError::kTruncated);
+    const bool nan = f.error().find("non_finite") != std::string::npos;
+    if (h && reports_.count(h->avatar_id)) {
+      AvatarReport& r = reports_[h->avatar_id];
+      (nan ? r.non_finite : r.decode_errors)++;
+    } else {
+      stream_errors_.push_back(f.error());
+    }
+    return std::nullopt;
+  }
+  if (m.type == proto::MessageType::kSkeleton) {
+    uint32_t id = 0;
+    proto::ByteReader(m.body).u32(id);  // decoded fine above, so the id is there
+    const AvatarView& v = *decoder_.find(id);
+    AvatarReport& r = reports_[id];
+    r.id = id;
+    r.name = v.skeleton.avatar_name;
+    if (reference_) {
+      if (auto ok = reference_->matches(v.skeleton); !ok) stream_errors_.push_back(ok.error());
+    }
+    return std::nullopt;
+  }
+  if (!*f) return std::nullopt;
+  AvatarReport& r = reports_[(*f)->header.avatar_id];
+  check_frame(r, **f, arrival);
+  encodings_[r.id] = (*f)->header.encoding;
+  return r.id;
+}
+
+uint64_t StreamVerifier::frames(uint32_t avatar) const {
+  auto it = reports_.find(avatar);
+  return it == reports_.end() ? 0 : it->second.frames + it->second.non_finite + it->second.decode_errors;
+}
+
+void StreamVerifier::check_frame(AvatarReport& r, const DecodedFrame& f, std::chrono::steady_clock::time_point arrival) {
+  const proto::PoseHeader& h = f.header;
+  const AvatarView& v = *f.avatar;
+  ++r.frames;
+  if (r.last) {
+    const int64_t step = proto::sequence_delta(h.sequence, r.last->sequence);
+    if (step <= 0) ++r.backwards;
+    else if (step > int64_t(divisor_)) r.gaps += step / int64_t(divisor_) - 1;
+    const int64_t tick_step = int64_t(h.tick - r.last->tick);
+    const int64_t expected = step > 0 ? step : int64_t(divisor_);
+    if (tick_step > expected) r.tick_skips += tick_step - expected;
+    if (step == int64_t(divisor_)) {
+      const double dt_ms = std::chrono::duration<double, std::milli>(arrival - r.last_arrival).count();
+      r.jitter_ms.push_back(std::fabs(dt_ms - 1000.0 * divisor_ / hz_));
+    }
+  }
+  r.last = h;
+  r.last_arrival = arrival;
+
+  const bool trs = h.encoding != proto::Encoding::kMat43F32;
+  if (trs) {
+    for (std::size_t i = 0; i < h.count; ++i)
+      r.max_unit_error = std::max(r.max_unit_error, double(std::fabs(anim::length(v.locals[i].rotation) - 1.0f)));
+  } else if (h.space == proto::Space::kLocal) {
+    for (std::size_t i = 0; i < h.count; ++i) {
+      r.max_orthogonality = std::max(r.max_orthogonality, orthogonality(v.matrices[i]));
+      const anim::Mat34 back = anim::matrix_from_transform(anim::decompose(v.matrices[i]));
+      r.max_recompose_error = std::max(r.max_recompose_error, max_element_error(back, v.matrices[i]));
+    }
+  }
+  if (!reference_ || !reference_->matches(v.skeleton)) return;
+  r.compared = true;
+  const anim::SkeletonPose& ref = reference_->sample(h.clip, h.sample_time);
+  const anim::Skeleton& sk = reference_->skeleton();
+  if (h.space == proto::Space::kLocal) {
+    for (std::size_t i = 0; i < h.count; ++i) {
+      r.max_rotation_deg = std::max(r.max_rotation_deg, double(anim::angle_between(v.locals[i].rotation, ref.locals[i].rotation)) * 180.0 / anim::kPi);
+      r.max_translation_mm = std::max(r.max_translation_mm, double(anim::length(v.locals[i].translation - ref.locals[i].translation)) * 1000.0);
+    }
+  }
+  for (std::size_t j = 0; j < sk.joint_count(); ++j) {
+    if (!v.palette.empty()) r.max_matrix_error = std::max(r.max_matrix_error, max_element_error(v.palette[j], ref.palette[j]));
+    if (!v.models.empty()) {
+      const anim::Mat34& m = ref.models[sk.joint_nodes[j]];
+      r.max_matrix_error = std::max(r.max_matrix_error, max_element_error(v.models[j], m));
+      if (h.space != proto::Space::kLocal) {
+        const anim::Vec3 dt{v.models[j](0, 3) - m(0, 3), v.models[j](1, 3) - m(1, 3), v.models[j](2, 3) - m(2, 3)};
+        r.max_translation_mm = std::max(r.max_translation_mm, double(anim::length(dt)) * 1000.0);
+      }
+    }
+  }
+}
+
+VerifyThresholds StreamVerifier::thresholds_for(const AvatarReport& r) const {
+  VerifyThresholds t = thresholds_;
+  const double period_ms = 1000.0 * divisor_ / hz_;
+  if (t.max_jitter_mean_ms < 0) t.max_jitter_mean_ms = period_ms / 4;
+  if (t.max_jitter_p99_ms < 0) t.max_jitter_p99_ms = period_ms;
+  auto enc = encodings_.find(r.id);
+  const bool quantized = enc != encodings_.end() && enc->second == proto::Encoding::kTrsQ;
+  if (t.max_rotation_deg < 0) t.max_rotation_deg = quantized ? 0.01 : 0.001;
+  if (t.max_matrix_error < 0) t.max_matrix_error = quantized ? 1e-3 : 1e-4;
+  if (t.max_translation_mm < 0) {
+    t.max_translation_mm = 0.01;
+    const AvatarView* v = decoder_.find(r.id);
+    if (quantized && v) {  // half a fixed-point step on the widest axis (PROTOCOL.md), plus float slack
+      const auto& q = v->skeleton.quantization;
+      const double range = std::max({q.translation_max.x - q.translation_min.x, q.translation_max.y - q.translation_min.y,
+                                     q.translation_max.z - q.translation_min.z});
+      t.max_translation_mm = range / double((1u << q.translation_bits) - 1) / 2 * 1000.0 * std::sqrt(3.0) * 1.01 + 1e-3;
+    }
+  }
+  return t;
+}
+
+VerifyReport StreamVerifier::finish(std::size_t expected_frames) const {
+  VerifyReport rep;
+  auto fail = [&](std::string s) {
+    rep.passed = false;
+    rep.failures.push_back(std::move(s));
+  };
+  for (const auto& e : stream_errors_) fail(e);
+  if (reports_.empty()) fail("no avatar was streamed");
+  for (const auto& [id, r0] : reports_) {
+    AvatarReport r = r0;
+    r.jitter_mean_ms = r.jitter_ms.empty() ? 0 : std::accumulate(r.jitter_ms.begin(), r.jitter_ms.end(), 0.0) / double(r.jitter_ms.size());
+    r.jitter_p99_ms = percentile(r.jitter_ms, 0.99);
+    const VerifyThresholds t = thresholds_for(r);
+    const std::string who = fmt::format("avatar {} \"{}\"", r.id, r.name);
+    if (r.frames < expected_frames) fail(fmt::format("{}: {} of {} frames before the timeout", who, r.frames, expected_frames));
+    if (r.gaps > t.max_gaps) fail(fmt::format("{}: {} missing frames (sequence gaps; allowed {})", who, r.gaps, t.max_gaps));
+    if (r.backwards) fail(fmt::format("{}: {} frames out of order or repeated", who, r.backwards));
+    if (r.tick_skips > t.max_tick_skips) fail(fmt::format("{}: server skipped {} ticks (allowed {})", who, r.tick_skips, t.max_tick_skips));
+    if (r.non_finite) fail(fmt::format("{}: {} frames with NaN or infinite values", who, r.non_finite));
+    if (r.decode_errors) fail(fmt::format("{}: {} frames failed to decode", who, r.decode_errors));
+    if (r.jitter_mean_ms > t.max_jitter_mean_ms)
+      fail(fmt::format("{}: arrival jitter mean {:.2f} ms > {:.2f} ms", who, r.jitter_mean_ms, t.max_jitter_mean_ms));
+    if (r.jitter_p99_ms > t.max_jitter_p99_ms)
+      fail(fmt::format("{}: arrival jitter p99 {:.2f} ms > {:.2f} ms", who, r.jitter_p99_ms, t.max_jitter_p99_ms));
+    if (r.max_unit_error > t.max_unit_error) fail(fmt::format("{}: quaternion length off by {:.2e}", who, r.max_unit_error));
+    if (r.max_orthogonality > t.max_orthogonality)
+      fail(fmt::format("{}: local matrix basis not orthogonal (|cos| {:.2e})", who, r.max_orthogonality));
+    if (r.max_recompose_error > t.max_recompose_error)
+      fail(fmt::format("{}: decompose -> recompose error {:.2e}", who, r.max_recompose_error));
+    if (r.compared) {
+      if (r.max_rotation_deg > t.max_rotation_deg)
+        fail(fmt::format("{}: rotation differs from the file by {:.4f} deg (> {:.4f})", who, r.max_rotation_deg, t.max_rotation_deg));
+      if (r.max_translation_mm > t.max_translation_mm)
+        fail(fmt::format("{}: translation differs from the file by {:.4f} mm (> {:.4f})", who, r.max_translation_mm, t.max_translation_mm));
+      if (r.max_matrix_error > t.max_matrix_error)
+        fail(fmt::format("{}: matrices differ from the file by {:.2e} (> {:.2e})", who, r.max_matrix_error, t.max_matrix_error));
+    }
+    rep.avatars.push_back(std::move(r));
+  }
+  return rep;
+}
+
+nlohmann::json VerifyReport::to_json() const {
+  nlohmann::json j{{"passed", passed}, {"failures", failures}, {"avatars", nlohmann::json::array()}};
+  for (const auto& r : avatars) {
+    nlohmann::json a{{"id", r.id}, {"name", r.name}, {"frames", r.frames}, {"gaps", r.gaps}, {"tick_skips", r.tick_skips},
+                     {"non_finite_frames", r.non_finite}, {"decode_errors", r.decode_errors},
+                     {"jitter_mean_ms", r.jitter_mean_ms}, {"jitter_p99_ms", r.jitter_p99_ms},
+                     {"max_quat_unit_error", r.max_unit_error}, {"max_local_orthogonality", r.max_orthogonality},
+                     {"max_recompose_error", r.max_recompose_error}};
+    if (r.compared) {
+      a["max_rotation_error_deg"] = r.max_rotation_deg;
+      a["max_translation_error_mm"] = r.max_translation_mm;
+      a["max_matrix_error"] = r.max_matrix_error;
+    }
+    j["avatars"].push_back(a);
+  }
+  return j;
+}
+
+std::string VerifyReport::to_text() const {
+  std::string s;
+  for (const auto& r : avatars) {
+    s += fmt::format("{:<12} frames {:5}  gaps {}  tick skips {}  jitter mean {:.2f} ms p99 {:.2f} ms  |q|-1 {:.1e}", r.name,
+                     r.frames, r.gaps, r.tick_skips, r.jitter_mean_ms, r.jitter_p99_ms, r.max_unit_error);
+    if (r.compared)
+      s += fmt::format("  vs file: rot {:.4f} deg, trans {:.4f} mm, matrix {:.1e}", r.max_rotation_deg, r.max_translation_mm,
+                       r.max_matrix_error);
+    s += "\n";
+  }
+  for (const auto& f : failures) s += "FAIL: " + f + "\n";
+  s += passed ? "verify: PASS\n" : "verify: FAIL\n";
+  return s;
+}
+
+}  // namespace posecast::client

@@ -1,0 +1,91 @@
+#pragma once
+// StreamVerifier: the checks of `posecast-client verify`, fed message by
+// message (so tests can feed it recorded or corrupted streams):
+//  * sequence continuity (steps of the rate divisor, wrap-aware), server tick
+//    cadence (tick steps equal to the divisor: skipped ticks show as gaps);
+//  * arrival jitter |inter-arrival - period * d| (CONVENTIONS.md 10), mean and p99;
+//  * every value finite, quaternions unit length, local matrices decomposable
+//    (orthogonal basis once scale is removed) and reproduced by decompose ->
+//    recompose;
+//  * with a LocalReference, agreement with sampling the same file at each
+//    frame's clip and sample time: rotation (deg), translation (mm), matrix
+//    elements.
+#include <chrono>
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "client/local_reference.h"
+#include "client/stream_decoder.h"
+
+namespace posecast::client {
+
+// Negative thresholds mean "derive from the encoding" (see thresholds_for).
+struct VerifyThresholds {
+  int64_t max_gaps = 0;             // missing frames per avatar
+  int64_t max_tick_skips = 0;       // server ticks skipped between frames
+  double max_jitter_mean_ms = -1;   // default: a quarter period (x divisor)
+  double max_jitter_p99_ms = -1;    // default: one period (x divisor)
+  double max_unit_error = 1e-3;     // | |q| - 1 |
+  double max_orthogonality = 1e-3;  // |cos| between basis vectors of local matrices
+  double max_recompose_error = 1e-4;
+  double max_rotation_deg = -1;     // --against; default 0.01 (TRS_Q) / 0.001
+  double max_translation_mm = -1;   // --against; default from the TRS_Q bounds / 0.01
+  double max_matrix_error = -1;     // --against; default 1e-3 (TRS_Q) / 1e-4
+};
+
+struct AvatarReport {
+  uint32_t id = 0;
+  std::string name;
+  uint64_t frames = 0;
+  int64_t gaps = 0, tick_skips = 0, backwards = 0;
+  uint64_t non_finite = 0, decode_errors = 0;
+  double jitter_mean_ms = 0, jitter_p99_ms = 0;
+  double max_unit_error = 0, max_orthogonality = 0, max_recompose_error = 0;
+  double max_rotation_deg = 0, max_translation_mm = 0, max_matrix_error = 0;
+  bool compared = false;  // --against was checked
+  // internal
+  std::optional<proto::PoseHeader> last;
+  std::chrono::steady_clock::time_point last_arrival{};
+  std::vector<double> jitter_ms;
+};
+
+struct VerifyReport {
+  bool passed = true;
+  std::vector<std::string> failures;
+  std::vector<AvatarReport> avatars;
+  nlohmann::json to_json() const;
+  std::string to_text() const;
+};
+
+class StreamVerifier {
+ public:
+  StreamVerifier(int tick_hz, uint32_t divisor, VerifyThresholds thresholds, LocalReference* reference = nullptr)
+      : hz_(tick_hz), divisor_(divisor), thresholds_(thresholds), reference_(reference) {}
+
+  // Returns the decoded frame's avatar id when the message was a POSE frame.
+  std::optional<uint32_t> on_message(const Message& m, std::chrono::steady_clock::time_point arrival);
+  uint64_t frames(uint32_t avatar) const;
+  std::size_t avatar_count() const { return reports_.size(); }
+  const std::vector<std::string>& stream_errors() const { return stream_errors_; }
+  VerifyReport finish(std::size_t expected_frames) const;
+  StreamDecoder& decoder() { return decoder_; }
+
+ private:
+  void check_frame(AvatarReport& r, const DecodedFrame& f, std::chrono::steady_clock::time_point arrival);
+  VerifyThresholds thresholds_for(const AvatarReport& r) const;
+
+  int hz_;
+  uint32_t divisor_;
+  VerifyThresholds thresholds_;
+  LocalReference* reference_;
+  StreamDecoder decoder_;
+  std::map<uint32_t, AvatarReport> reports_;
+  std::map<uint32_t, proto::Encoding> encodings_;
+  std::vector<std::string> stream_errors_;
+};
+
+}  // namespace posecast::client

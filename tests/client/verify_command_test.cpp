@@ -1,0 +1,85 @@
+// `posecast-client verify` end to end against the posecast-server binary:
+// exit 0 when the stream matches the file, 1 when it does not, 2 when there
+// is no server. Also the live ASCII renderer's --once frame.
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <string>
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+namespace {
+
+struct Server {
+  pid_t pid = -1;
+  unsigned port = 0;
+  Server() {
+    int fds[2];
+    EXPECT_EQ(pipe(fds), 0);
+    pid = fork();
+    if (pid == 0) {
+      dup2(fds[1], 1);
+      close(fds[0]);
+      execl(POSECAST_SERVER_BIN, POSECAST_SERVER_BIN, "--port", "0", "--demo", "2", "--quiet", (char*)nullptr);
+      _exit(127);
+    }
+    close(fds[1]);
+    FILE* out = fdopen(fds[0], "r");
+    char line[128] = {};
+    EXPECT_NE(fgets(line, sizeof line, out), nullptr);
+    EXPECT_EQ(sscanf(line, "listening on 127.0.0.1:%u", &port), 1);
+    fclose(out);
+  }
+  ~Server() {
+    kill(pid, SIGTERM);
+    int status;
+    waitpid(pid, &status, 0);
+  }
+};
+
+struct Result {
+  int code;
+  std::string out;
+};
+
+Result client(const std::string& args) {
+  FILE* p = popen((std::string(POSECAST_CLIENT_BIN) + " " + args + " 2>/dev/null").c_str(), "r");
+  std::string out;
+  char buf[4096];
+  for (std::size_t n; (n = fread(buf, 1, sizeof buf, p)) > 0;) out.append(buf, n);
+  return {WEXITSTATUS(pclose(p)), out};
+}
+
+std::string tmp(const std::string& name) { return (std::filesystem::path(::testing::TempDir()) / name).string(); }
+
+}  // namespace
+
+TEST(VerifyCommand, PassFailAndConnectionError) {
+  Server s;
+  const std::string demo = tmp("vc_demo.glb"), rig = tmp("vc_rig.glb");
+  ASSERT_EQ(client("make-avatar " + demo).code, 0);
+  ASSERT_EQ(client("make-avatar --random --joints 10 " + rig).code, 0);
+  const std::string port = " --port " + std::to_string(s.port);
+  const Result pass = client("verify --frames 30 --json --against " + demo + port);
+  EXPECT_EQ(pass.code, 0) << pass.out;
+  const auto j = nlohmann::json::parse(pass.out);
+  EXPECT_TRUE(j["passed"].get<bool>());
+  EXPECT_EQ(j["avatars"].size(), 2u);
+  EXPECT_LT(j["avatars"][0]["max_rotation_error_deg"].get<double>(), 0.009);
+  EXPECT_EQ(client("verify --frames 10 --encoding MAT43_F32 --space model --against " + demo + port).code, 0);
+  EXPECT_EQ(client("verify --frames 10 --against " + rig + port).code, 1);  // not the file the server plays
+  EXPECT_EQ(client("verify --frames 10 --port 1").code, 2);                   // nothing listens there
+  EXPECT_EQ(client("verify --frames 10 --avatar nobody" + port).code, 2);     // unknown avatar
+  EXPECT_EQ(client("verify --encoding TRS_Q --space palette" + port).code, 2);
+  const Result ascii = client("render --ascii --once --size 40x20 --file " + demo + port);
+  EXPECT_EQ(ascii.code, 0);
+  EXPECT_EQ(ascii.out.find('\x1b'), std::string::npos);  // no escape codes when stdout is not a terminal
+  EXPECT_GE(std::count(ascii.out.begin(), ascii.out.end(), 'o'), 15);
+  const std::string png = tmp("vc_live.png");
+  EXPECT_EQ(client("render --png " + png + " --mesh --file " + demo + port).code, 0);
+  EXPECT_TRUE(std::filesystem::exists(png));
+}

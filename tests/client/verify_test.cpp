@@ -1,0 +1,170 @@
+// StreamVerifier on streams built by the encoders, as a server would send
+// them: a correct stream passes; an injected gap, a NaN and a wrong pose each
+// fail. Also: MAT43 local frames decomposed back to TRS (the paper's method).
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+
+#include <gtest/gtest.h>
+
+#include "anim/rig_document.h"
+#include "client/stream_verifier.h"
+#include "proto/describe.h"
+#include "proto/framing.h"
+
+using namespace posecast;
+using namespace posecast::client;
+using namespace std::chrono_literals;
+
+namespace {
+
+struct FakeStream {
+  std::string path;
+  std::optional<LocalReference> reference;
+  proto::SkeletonMessage skeleton;
+  proto::PoseLayout layout;
+  std::vector<std::byte> skeleton_bytes;
+
+  FakeStream() {
+    path = (std::filesystem::path(::testing::TempDir()) / "verify_demo.glb").string();
+    const auto glb = anim::write_glb(anim::make_demo_humanoid());
+    std::ofstream(path, std::ios::binary).write(reinterpret_cast<const char*>(glb.data()), std::streamsize(glb.size()));
+    reference = *LocalReference::load(path);
+    skeleton = proto::describe_avatar(reference->skin(), reference->asset().clip_names, 0, "demo-0", "demo.glb");
+    layout = proto::PoseLayout::from(skeleton);
+    skeleton_bytes.resize(proto::measure(skeleton));
+    (void)proto::encode(skeleton, skeleton_bytes);
+  }
+
+  // Frame k: sequence k, tick k, clip 0 sampled at `pose_time` but labelled `label_time`.
+  std::vector<std::byte> frame(uint32_t k, proto::Encoding e, proto::Space s, float label_time, float pose_time) {
+    const anim::SkeletonPose& p = reference->sample(0, pose_time);
+    std::vector<anim::Mat34> joint_models;
+    for (int32_t n : reference->skeleton().joint_nodes) joint_models.push_back(p.models[n]);
+    std::vector<std::byte> buf(proto::max_pose_bytes(layout, e));
+    const proto::PoseHeader h{.avatar_id = 0, .sequence = k, .tick = k, .clip = 0, .encoding = e, .space = s, .sample_time = label_time};
+    const std::span<const anim::Mat34> mats = s == proto::Space::kModel ? std::span<const anim::Mat34>(joint_models)
+                                                                        : std::span<const anim::Mat34>(p.palette);
+    buf.resize(*proto::encode_pose(layout, h, {p.locals, mats}, buf));
+    return buf;
+  }
+
+  VerifyReport run(std::size_t n, proto::Encoding e, proto::Space s, const std::function<void(uint32_t, std::vector<std::byte>&)>& tamper,
+                   const std::function<bool(uint32_t)>& skip = [](uint32_t) { return false; }) {
+    StreamVerifier v(30, 1, {}, &*reference);
+    const auto t0 = std::chrono::steady_clock::now();
+    feed(v, skeleton_bytes, t0);
+    for (uint32_t k = 1; k <= n; ++k) {
+      if (skip(k)) continue;
+      const float t = std::fmod(float(k) / 30.0f, 1.0f);
+      auto bytes = frame(k, e, s, t, t);
+      tamper(k, bytes);
+      feed(v, bytes, t0 + k * std::chrono::microseconds(33333));
+    }
+    return v.finish(n - 2);
+  }
+
+  static void feed(StreamVerifier& v, const std::vector<std::byte>& bytes, std::chrono::steady_clock::time_point at) {
+    auto m = proto::split_message(bytes);
+    ASSERT_TRUE(m);
+    v.on_message({m->header.type, m->body}, at);
+  }
+};
+
+bool has_failure(const VerifyReport& r, const std::string& what) {
+  for (const auto& f : r.failures)
+    if (f.find(what) != std::string::npos) return true;
+  return false;
+}
+
+}  // namespace
+
+TEST(Verify, CorrectStreamPassesInEveryEncoding) {
+  FakeStream fs;
+  for (auto [e, s] : {std::pair{proto::Encoding::kTrsQ, proto::Space::kLocal}, {proto::Encoding::kTrsF32, proto::Space::kLocal},
+                      {proto::Encoding::kMat43F32, proto::Space::kPalette}, {proto::Encoding::kMat43F32, proto::Space::kModel},
+                      {proto::Encoding::kMat43F32, proto::Space::kLocal}}) {
+    const VerifyReport r = fs.run(40, e, s, [](uint32_t, std::vector<std::byte>&) {});
+    EXPECT_TRUE(r.passed) << proto::to_string(e) << " " << proto::to_string(s) << "\n" << r.to_text();
+    ASSERT_EQ(r.avatars.size(), 1u);
+    EXPECT_TRUE(r.avatars[0].compared);
+    EXPECT_EQ(r.avatars[0].gaps, 0);
+  }
+}
+
+TEST(Verify, InjectedGapFails) {
+  FakeStream fs;
+  const VerifyReport r = fs.run(40, proto::Encoding::kTrsQ, proto::Space::kLocal, [](uint32_t, std::vector<std::byte>&) {},
+                                [](uint32_t k) { return k == 20; });
+  EXPECT_FALSE(r.passed);
+  EXPECT_TRUE(has_failure(r, "1 missing frames")) << r.to_text();
+}
+
+TEST(Verify, InjectedNaNFails) {
+  FakeStream fs;
+  const VerifyReport r = fs.run(40, proto::Encoding::kTrsF32, proto::Space::kLocal, [](uint32_t k, std::vector<std::byte>& b) {
+    if (k != 10) return;
+    const float nan = NAN;  // the first node's translation x
+    std::memcpy(b.data() + proto::kHeaderBytes + proto::kPoseHeaderBytes, &nan, 4);
+  });
+  EXPECT_FALSE(r.passed);
+  EXPECT_TRUE(has_failure(r, "NaN or infinite")) << r.to_text();
+}
+
+TEST(Verify, WrongPoseFails) {
+  FakeStream fs;
+  // Frame 15 claims one sample time but carries the pose 0.2 s later.
+  StreamVerifier v(30, 1, {}, &*fs.reference);
+  const auto t0 = std::chrono::steady_clock::now();
+  FakeStream::feed(v, fs.skeleton_bytes, t0);
+  for (uint32_t k = 1; k <= 30; ++k) {
+    const float t = float(k) / 30.0f;
+    FakeStream::feed(v, fs.frame(k, proto::Encoding::kTrsQ, proto::Space::kLocal, std::fmod(t, 1.0f), std::fmod(t + (k == 15 ? 0.2f : 0.0f), 1.0f)),
+                     t0 + k * std::chrono::microseconds(33333));
+  }
+  const VerifyReport r = v.finish(30);
+  EXPECT_FALSE(r.passed);
+  EXPECT_TRUE(has_failure(r, "rotation differs from the file")) << r.to_text();
+}
+
+TEST(Verify, TooFewFramesAndLateArrivalsFail) {
+  FakeStream fs;
+  StreamVerifier v(30, 1, {}, nullptr);
+  const auto t0 = std::chrono::steady_clock::now();
+  FakeStream::feed(v, fs.skeleton_bytes, t0);
+  for (uint32_t k = 1; k <= 10; ++k)  // arrivals 100 ms apart at a 30 Hz tick: jitter 67 ms each
+    FakeStream::feed(v, fs.frame(k, proto::Encoding::kTrsQ, proto::Space::kLocal, 0, 0), t0 + k * 100ms);
+  const VerifyReport r = v.finish(60);
+  EXPECT_FALSE(r.passed);
+  EXPECT_TRUE(has_failure(r, "10 of 60 frames")) << r.to_text();
+  EXPECT_TRUE(has_failure(r, "arrival jitter mean")) << r.to_text();
+}
+
+TEST(Decompose, Mat43LocalFramesDecodeToKnownTrs) {
+  // Known local transforms, including half turns (non-positive trace: every branch).
+  FakeStream fs;
+  std::vector<anim::Transform> locals(fs.layout.node_count);
+  const anim::Quat half_x = anim::quat_from_axis_angle({1, 0, 0}, anim::kPi);
+  const anim::Quat half_y = anim::quat_from_axis_angle({0, 1, 0}, anim::kPi);
+  const anim::Quat half_z = anim::quat_from_axis_angle({0, 0, 1}, anim::kPi);
+  locals[1] = {{0.5f, 1, -2}, half_x, {2, 2, 2}};
+  locals[2] = {{0, 0, 0}, half_y, {1, 0.5f, 3}};
+  locals[3] = {{1, 2, 3}, half_z, {1, 1, 1}};
+  std::vector<std::byte> buf(proto::max_pose_bytes(fs.layout, proto::Encoding::kMat43F32));
+  buf.resize(*proto::encode_pose(fs.layout, {.encoding = proto::Encoding::kMat43F32, .space = proto::Space::kLocal}, {locals, {}}, buf));
+  StreamDecoder dec;
+  auto sk = proto::split_message(fs.skeleton_bytes);
+  ASSERT_TRUE(dec.handle({sk->header.type, sk->body}));
+  auto m = proto::split_message(buf);
+  auto f = dec.handle({m->header.type, m->body});
+  ASSERT_TRUE(f && *f);
+  const auto& back = (*f)->avatar->locals;
+  for (int i = 1; i <= 3; ++i) {
+    EXPECT_LT(anim::angle_between(back[i].rotation, locals[i].rotation), 1e-5f) << i;
+    EXPECT_NEAR(back[i].scale.x, locals[i].scale.x, 1e-5f) << i;
+    EXPECT_NEAR(back[i].scale.y, locals[i].scale.y, 1e-5f) << i;
+    EXPECT_NEAR(back[i].scale.z, locals[i].scale.z, 1e-5f) << i;
+    EXPECT_NEAR(back[i].translation.z, locals[i].translation.z, 1e-6f) << i;
+  }
+}
