@@ -5,3 +5,9 @@ target_link_libraries(bench_anim PRIVATE posecast_anim glm::glm benchmark::bench
 add_executable(bench_proto proto_bench.cpp)
 target_include_directories(bench_proto PRIVATE ${PROJECT_SOURCE_DIR})
 target_link_libraries(bench_proto PRIVATE posecast_proto posecast_anim glm::glm benchmark::benchmark)
+
+# posecast-loadtest: the load test (orchestrator + client fleet process).
+add_executable(posecast-loadtest loadtest/loadtest_main.cpp loadtest/child_process.cpp loadtest/client_fleet.cpp)
+target_include_directories(posecast-loadtest PRIVATE ${PROJECT_SOURCE_DIR})
+target_link_libraries(posecast-loadtest PRIVATE posecast_client_lib posecast_proto CLI11::CLI11 fmt::fmt Threads::Threads)
+add_dependencies(posecast-loadtest posecast-server)

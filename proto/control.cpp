@@ -114,6 +114,12 @@ Result<ControlRequest> parse_request(std::string_view text, std::string* why) {
         r.paused = p->get<bool>();
       }
     }
+    if (r.type == RequestType::kStats) {
+      if (const auto reset = j.find("reset"); reset != j.end()) {
+        if (!reset->is_boolean()) return bad(ProtoError::kBadField, "\"reset\" must be true or false");
+        r.reset = reset->get<bool>();
+      }
+    }
     return r;
   } catch (const std::exception& e) {  // defensive: nothing may escape to the caller
     return bad(ProtoError::kBadJson, e.what());
@@ -140,6 +146,7 @@ std::string to_json_text(const ControlRequest& r) {
     if (r.paused) j["paused"] = *r.paused;
     if (r.seek) j["seek"] = *r.seek;
   }
+  if (r.type == RequestType::kStats && r.reset) j["reset"] = true;
   return j.dump();
 }
 

@@ -40,6 +40,8 @@ struct ControlRequest {
   std::optional<double> rate;
   std::optional<bool> paused;
   std::optional<double> seek;  // seconds, clip-local
+  // stats
+  bool reset = false;  // restart the "since_reset" tick statistics
 };
 
 // On failure `why` (if given) says which field was wrong, for the error reply.

@@ -27,8 +27,8 @@ uint64_t resident_bytes() {
 }
 
 ControlHandler::ControlHandler(std::vector<std::unique_ptr<AvatarSim>>& avatars, CommandQueue& commands,
-                               ServerStats& stats, const TickLoop& tick, uint64_t server_id)
-    : avatars_(avatars), commands_(commands), stats_(stats), tick_(tick), server_id_(server_id) {}
+                               ServerStats& stats, const TickLoop& tick, uint64_t server_id, double window_s)
+    : avatars_(avatars), commands_(commands), stats_(stats), tick_(tick), server_id_(server_id), window_s_(window_s) {}
 
 std::shared_ptr<const std::vector<std::byte>> ControlHandler::welcome_message() const {
   proto::Welcome w;
@@ -73,6 +73,14 @@ json ControlHandler::stats_json() const {
   j["dropped_frames"] = u(stats_.dropped_frames);
   j["cpu_us_per_tick"] = r(stats_.cpu_us_per_tick);
   j["rss_bytes"] = resident_bytes();
+  j["window_s"] = window_s_;
+  j["since_reset"] = {{"ticks", u(stats_.sr_ticks)},
+                      {"tick_us_p50", r(stats_.sr_tick_us_p50)},
+                      {"tick_us_p99", r(stats_.sr_tick_us_p99)},
+                      {"tick_us_max", r(stats_.sr_tick_us_max)},
+                      {"tick_jitter_us_p99", r(stats_.sr_jitter_us_p99)},
+                      {"late_ticks", u(stats_.sr_late)},
+                      {"skipped_ticks", u(stats_.sr_skipped)}};
   return j;
 }
 
@@ -165,6 +173,10 @@ void ControlHandler::handle(Session& session, std::string_view text) {
     case proto::RequestType::kStats: {
       json j = stats_json();
       if (id) j["id"] = *id;
+      if (req->reset) {
+        stats_.sr_ticks.store(0, std::memory_order_relaxed);
+        stats_.reset_requested.store(true, std::memory_order_relaxed);
+      }
       return session.send_json(j);
     }
   }

@@ -20,7 +20,7 @@ class TickLoop;
 class ControlHandler {
  public:
   ControlHandler(std::vector<std::unique_ptr<AvatarSim>>& avatars, CommandQueue& commands, ServerStats& stats,
-                 const TickLoop& tick, uint64_t server_id);
+                 const TickLoop& tick, uint64_t server_id, double window_s);
 
   void handle(Session& session, std::string_view text);
   // The WELCOME message, framed (built per client: it carries the clock).
@@ -35,6 +35,7 @@ class ControlHandler {
   ServerStats& stats_;
   const TickLoop& tick_;
   uint64_t server_id_;
+  double window_s_;
 };
 
 // Resident set size of this process in bytes (Linux /proc/self/statm).

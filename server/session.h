@@ -32,7 +32,9 @@ inline constexpr std::size_t kMaxQueuedReplies = 64;
 // it to megabytes for a client that stops reading, hiding the stall (and the
 // memory) from the server. Part of each client's memory budget.
 inline constexpr int kSendBufferBytes = 128 * 1024;
-inline constexpr std::size_t kMaxSubscriptions = 4096;
+// Each subscription holds two frame buffers (at most 2 x 48 KiB for a 1024-joint MAT43 avatar,
+// 2 x 0.4 KiB for the demo in TRS_Q): the cap bounds one client's memory.
+inline constexpr std::size_t kMaxSubscriptions = 65536;
 
 struct SessionConfig {
   std::chrono::milliseconds handshake_timeout{5000};

@@ -72,20 +72,46 @@ void TickLoop::on_tick() {
   if (frames) notifier_.notify();
 
   const Clock::time_point end = Clock::now();
-  work_us_.add(uint64_t(std::chrono::duration_cast<std::chrono::microseconds>(end - begin).count()));
-  jitter_us_.add(uint64_t(std::chrono::duration_cast<std::chrono::microseconds>(begin - deadline).count()));
+  const auto work_us = uint64_t(std::chrono::duration_cast<std::chrono::microseconds>(end - begin).count());
+  const auto jitter_us = uint64_t(std::chrono::duration_cast<std::chrono::microseconds>(begin - deadline).count());
+  work_us_.add(work_us);
+  jitter_us_.add(jitter_us);
   stats_.ticks.fetch_add(1, std::memory_order_relaxed);
   Clock::time_point next = deadline + period_;
-  if (end > next) stats_.late_ticks.fetch_add(1, std::memory_order_relaxed);  // CONVENTIONS.md 10
+  const bool late = end > next;  // CONVENTIONS.md 10: work ended after the next deadline
+  if (late) stats_.late_ticks.fetch_add(1, std::memory_order_relaxed);
+  uint64_t behind = 0;
   if (next <= end) {
     // Skip to the first period boundary after now; never burst.
-    const auto behind = uint64_t((end - next) / period_) + 1;
+    behind = uint64_t((end - next) / period_) + 1;
     next += behind * period_;
     stats_.skipped_ticks.fetch_add(behind, std::memory_order_relaxed);
   }
+  record_since_reset(work_us, jitter_us, late, behind);
   if (tick + 1 - window_start_tick_ >= window_ticks_) close_window(end);
   timer_.expires_at(next);
   schedule();
+}
+
+void TickLoop::record_since_reset(uint64_t work_us, uint64_t jitter_us, bool late, uint64_t skipped) {
+  if (stats_.reset_requested.exchange(false, std::memory_order_relaxed)) {
+    since_reset_work_us_.clear();
+    since_reset_jitter_us_.clear();
+    since_reset_late_ = since_reset_skipped_ = 0;
+    return;  // this tick belongs to before the reset
+  }
+  since_reset_work_us_.add(work_us);
+  since_reset_jitter_us_.add(jitter_us);
+  since_reset_late_ += late;
+  since_reset_skipped_ += skipped;
+  if (since_reset_work_us_.total() % 8 != 1) return;  // a scan of ~400 buckets, every 8 ticks
+  stats_.sr_ticks.store(since_reset_work_us_.total(), std::memory_order_relaxed);
+  stats_.sr_late.store(since_reset_late_, std::memory_order_relaxed);
+  stats_.sr_skipped.store(since_reset_skipped_, std::memory_order_relaxed);
+  stats_.sr_tick_us_p50.store(double(since_reset_work_us_.percentile(0.5)), std::memory_order_relaxed);
+  stats_.sr_tick_us_p99.store(double(since_reset_work_us_.percentile(0.99)), std::memory_order_relaxed);
+  stats_.sr_tick_us_max.store(double(since_reset_work_us_.max()), std::memory_order_relaxed);
+  stats_.sr_jitter_us_p99.store(double(since_reset_jitter_us_.percentile(0.99)), std::memory_order_relaxed);
 }
 
 void TickLoop::close_window(Clock::time_point now) {

@@ -40,6 +40,7 @@ class TickLoop {
   void schedule();
   void on_tick();
   void close_window(Clock::time_point now);
+  void record_since_reset(uint64_t work_us, uint64_t jitter_us, bool late, uint64_t skipped);
 
   std::vector<std::unique_ptr<AvatarSim>>& avatars_;
   CommandQueue& commands_;
@@ -56,6 +57,8 @@ class TickLoop {
   uint64_t last_sim_tick_ = 0;
   // Current window (tick thread only).
   Histogram work_us_, jitter_us_;
+  Histogram since_reset_work_us_, since_reset_jitter_us_;  // see ServerStats::reset_requested
+  uint64_t since_reset_late_ = 0, since_reset_skipped_ = 0;
   uint64_t window_start_tick_ = 0, window_frames_ = 0, window_bytes_ = 0;
   double window_cpu_us_ = 0;
   Clock::time_point window_start_;

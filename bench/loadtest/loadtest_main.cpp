@@ -1,0 +1,294 @@
+// posecast-loadtest: how many avatars and clients one machine holds.
+//
+// One run: starts posecast-server (N avatars, ephemeral port) or uses an
+// existing one (--host/--port), starts the client fleet as a separate process
+// (this binary in --fleet mode), warms up, resets the server's tick
+// statistics, measures for --seconds and reports tick p50/p99/max, late and
+// skipped ticks, frames received vs expected, arrival jitter, dropped
+// frames, bytes/s, server CPU per tick and memory.
+// --sweep doubles N (then bisects) until the tick p99 exceeds the budget;
+// --sweep-clients does the same for M.
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <thread>
+
+#include <CLI/CLI.hpp>
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+
+#include "bench/loadtest/child_process.h"
+#include "bench/loadtest/client_fleet.h"
+#include "client/connection.h"
+
+using namespace posecast;
+using namespace std::chrono_literals;
+using nlohmann::json;
+
+namespace {
+
+struct Options {
+  int avatars = 100;
+  std::string file;  // glTF for the avatars (default: built-in demo)
+  int clients = 10, per_client = 10;
+  std::string encoding = "TRS_Q";
+  int hz = 30;
+  double seconds = 10, warmup = 1;
+  std::string host;  // set: measure an existing server
+  uint16_t port = 7400;
+  bool json = false, sweep = false, sweep_clients = false;
+  double budget = 0.5;  // fraction of the period for the tick p99
+  int64_t max_late = -1, max_dropped = -1;
+  std::string server_bin;
+};
+
+struct Measurement {
+  int avatars = 0, clients = 0;
+  json server, fleet;
+  bool ok = false;  // the run completed
+  std::string error;
+};
+
+std::string scene_for_file(const std::string& file, int n) {
+  const auto path = std::filesystem::temp_directory_path() / fmt::format("posecast-loadtest-{}.json", getpid());
+  json scene{{"avatars", json::array()}};
+  for (int i = 0; i < n; ++i)  // phases spread (golden ratio) so avatars are not in lockstep
+    scene["avatars"].push_back({{"name", fmt::format("load-{}", i)}, {"file", std::filesystem::absolute(file).string()},
+                                {"phase", std::fmod(i * 0.6180339887, 1.0) * 3.0}});
+  std::ofstream(path) << scene.dump();
+  return path.string();
+}
+
+tl::expected<json, std::string> request_stats(client::Connection& c, bool reset) {
+  proto::ControlRequest r;
+  r.type = proto::RequestType::kStats;
+  r.reset = reset;
+  if (auto s = c.send_request(r); !s) return tl::unexpected(s.error());
+  return c.await_reply("stats", 5000ms, [](const client::Message&) {});
+}
+
+Measurement measure(const Options& o, int avatars, int clients, bool progress) {
+  Measurement m;
+  m.avatars = avatars;
+  m.clients = clients;
+  loadtest::ChildProcess server;
+  std::string host = o.host.empty() ? "127.0.0.1" : o.host;
+  uint16_t port = o.port;
+  std::string scene;
+  if (o.host.empty()) {
+    std::vector<std::string> argv = {o.server_bin, "--port", "0", "--hz", std::to_string(o.hz), "--quiet",
+                                     "--max-clients", std::to_string(clients + 16)};
+    if (o.file.empty()) argv.insert(argv.end(), {"--demo", std::to_string(avatars)});
+    else argv.insert(argv.end(), {"--config", scene = scene_for_file(o.file, avatars)});
+    if (!server.start(argv, true)) return m.error = "cannot start " + o.server_bin, m;
+    auto line = server.read_line(120s);
+    unsigned p = 0;
+    if (!line || std::sscanf(line->c_str(), "listening on %*[^:]:%u", &p) != 1)
+      return m.error = "the server did not start (" + o.server_bin + ")", m;
+    port = uint16_t(p);
+  }
+  client::Connection stats;
+  if (auto c = stats.connect(host, port, 5000ms); !c) return m.error = c.error(), m;
+  if (auto w = stats.handshake("loadtest-stats", 5000ms); !w) return m.error = w.error(), m;
+  if (!o.host.empty()) {  // an existing server: its avatars
+    proto::ControlRequest list;
+    list.type = proto::RequestType::kList;
+    (void)stats.send_request(list);
+    auto l = stats.await_reply("avatars", 5000ms, [](const client::Message&) {});
+    if (!l) return m.error = l.error(), m;
+    m.avatars = avatars = int((*l)["avatars"].size());
+  }
+  loadtest::ChildProcess fleet;
+  if (clients > 0) {
+    const std::vector<std::string> argv = {
+        loadtest::self_dir() + "/posecast-loadtest", "--fleet", "--host", host, "--port", std::to_string(port),
+        "--clients", std::to_string(clients), "--per-client", std::to_string(o.per_client), "--avatars", std::to_string(avatars),
+        "--encoding", o.encoding, "--warmup", std::to_string(o.warmup), "--seconds", std::to_string(o.seconds)};
+    if (!fleet.start(argv, false)) return m.error = "cannot start the client fleet", m;
+  }
+  std::this_thread::sleep_for(std::chrono::duration<double>(o.warmup));
+  if (auto r = request_stats(stats, true); !r) return m.error = r.error(), m;
+  const auto start = std::chrono::steady_clock::now();
+  for (int s = 1; std::chrono::steady_clock::now() - start < std::chrono::duration<double>(o.seconds); ++s) {
+    std::this_thread::sleep_for(1s);
+    if (!progress) continue;
+    auto r = request_stats(stats, false);
+    if (!r) return m.error = r.error(), m;
+    const json& sr = (*r)["since_reset"];
+    std::cerr << fmt::format("loadtest: N={} M={}  {:.0f}/{:.0f} s  tick p99 {:.0f} us  late {}  clients {}  {:.2f} MB/s  dropped {}\n",
+                             avatars, clients, std::min(double(s), o.seconds), o.seconds, sr["tick_us_p99"].get<double>(),
+                             sr["late_ticks"].get<uint64_t>(), (*r)["clients"].get<int>(), (*r)["bytes_per_s"].get<double>() / 1e6,
+                             (*r)["dropped_frames"].get<uint64_t>());
+  }
+  auto final_stats = request_stats(stats, false);
+  if (!final_stats) return m.error = final_stats.error(), m;
+  m.server = *final_stats;
+  if (clients > 0) {
+    const std::string out = fleet.read_all(30s);
+    fleet.wait(5s);
+    m.fleet = json::parse(out, nullptr, false);
+    if (!m.fleet.is_object()) return m.error = "the client fleet gave no result", m;
+  }
+  stats.close();
+  if (o.host.empty()) {
+    const int code = server.stop(3s);
+    if (code != 0) m.error = fmt::format("the server exited with {} on SIGTERM", code);
+    if (!scene.empty()) std::filesystem::remove(scene);
+  }
+  m.ok = m.error.empty();
+  return m;
+}
+
+json to_json(const Options& o, const Measurement& m) {
+  const json& sr = m.server["since_reset"];
+  json j{{"avatars", m.avatars}, {"clients", m.clients}, {"per_client", o.per_client}, {"encoding", o.encoding}, {"hz", o.hz},
+         {"seconds", o.seconds},
+         {"budget_us", o.budget * 1e6 / o.hz},
+         {"ticks", sr["ticks"]},
+         {"tick_us_p50", sr["tick_us_p50"]}, {"tick_us_p99", sr["tick_us_p99"]}, {"tick_us_max", sr["tick_us_max"]},
+         {"tick_jitter_us_p99", sr["tick_jitter_us_p99"]},
+         {"late_ticks", sr["late_ticks"]}, {"skipped_ticks", sr["skipped_ticks"]},
+         {"dropped_frames", m.server["dropped_frames"]}, {"bytes_per_s", m.server["bytes_per_s"]},
+         {"cpu_us_per_tick", m.server["cpu_us_per_tick"]}, {"rss_bytes", m.server["rss_bytes"]}};
+  if (m.fleet.is_object()) j["fleet"] = m.fleet;
+  return j;
+}
+
+void print_text(const json& j) {
+  fmt::print("posecast-loadtest: {} avatars, {} clients x {} avatars {}, {} Hz, {:.0f} s ({} ticks)\n", j["avatars"].get<int>(),
+             j["clients"].get<int>(), j["per_client"].get<int>(), j["encoding"].get<std::string>(), j["hz"].get<int>(),
+             j["seconds"].get<double>(), j["ticks"].get<uint64_t>());
+  fmt::print("  tick      p50 {:.0f} us  p99 {:.0f} us  max {:.0f} us  (budget {:.0f} us)  tick jitter p99 {:.0f} us\n",
+             j["tick_us_p50"].get<double>(), j["tick_us_p99"].get<double>(), j["tick_us_max"].get<double>(),
+             j["budget_us"].get<double>(), j["tick_jitter_us_p99"].get<double>());
+  fmt::print("  late ticks {}  skipped {}  dropped frames {}\n", j["late_ticks"].get<uint64_t>(), j["skipped_ticks"].get<uint64_t>(),
+             j["dropped_frames"].get<uint64_t>());
+  fmt::print("  server    {:.2f} MB/s out  cpu {:.0f} us/tick  rss {:.1f} MB\n", j["bytes_per_s"].get<double>() / 1e6,
+             j["cpu_us_per_tick"].get<double>(), j["rss_bytes"].get<double>() / 1e6);
+  if (j.contains("fleet")) {
+    const json& f = j["fleet"];
+    fmt::print("  clients   {} of {} connected, frames {} of {} expected (min client {:.1f} %), gaps {}, arrival jitter p99 {:.2f} ms, "
+               "client cpu {:.2f} s\n",
+               f["connected"].get<int>(), f["clients"].get<int>(), f["frames"].get<uint64_t>(), f["expected"].get<uint64_t>(),
+               100 * f["min_client_ratio"].get<double>(), f["gaps"].get<uint64_t>(), f["arrival_jitter_us_p99"].get<double>() / 1000,
+               f["cpu_s"].get<double>());
+  }
+}
+
+// A step of a sweep holds when the tick p99 is within budget and nothing was late or dropped.
+bool holds(const Options& o, const Measurement& m, bool clients_matter) {
+  if (!m.ok) return false;
+  const json& sr = m.server["since_reset"];
+  bool ok = sr["tick_us_p99"].get<double>() <= o.budget * 1e6 / o.hz;
+  if (clients_matter) {
+    ok &= sr["late_ticks"].get<uint64_t>() == 0 && m.server["dropped_frames"].get<uint64_t>() == 0;
+    if (m.fleet.is_object()) ok &= m.fleet["gaps"].get<uint64_t>() == 0 && m.fleet["min_client_ratio"].get<double>() >= 0.98;
+  }
+  return ok;
+}
+
+int sweep(Options o, bool over_clients) {
+  o.seconds = std::max(o.seconds, 300.0 / o.hz + 0.5);  // at least 300 ticks per step
+  int lo = 0, hi = 0, n = over_clients ? std::max(o.clients, 1) : std::max(o.avatars, 1);
+  json steps = json::array();
+  auto run = [&](int value) {
+    const Measurement m = over_clients ? measure(o, o.avatars, value, false) : measure(o, value, o.clients, false);
+    const bool ok = holds(o, m, over_clients);
+    const json j = m.ok ? to_json(o, m) : json{{"error", m.error}};
+    steps.push_back({{over_clients ? "clients" : "avatars", value}, {"holds", ok}, {"result", j}});
+    std::cerr << fmt::format("sweep: {}={:<6} tick p99 {:>7.0f} us (budget {:.0f})  late {}  dropped {}  -> {}\n",
+                             over_clients ? "M" : "N", value, m.ok ? j["tick_us_p99"].get<double>() : -1.0, o.budget * 1e6 / o.hz,
+                             m.ok ? j["late_ticks"].get<uint64_t>() : 0, m.ok ? j["dropped_frames"].get<uint64_t>() : 0,
+                             ok ? "holds" : (m.ok ? "over" : m.error));
+    return ok;
+  };
+  for (int guard = 0; guard < 16; ++guard, n *= 2) {  // doubling
+    if (!run(n)) { hi = n; break; }
+    lo = n;
+  }
+  while (hi > 0 && hi - lo > std::max(1, lo / 20)) {  // bisect to 5 %
+    const int mid = lo + (hi - lo) / 2;
+    (run(mid) ? lo : hi) = mid;
+  }
+  const json result{{"sweep", over_clients ? "clients" : "avatars"}, {"largest_holding", lo}, {"encoding", o.encoding}, {"hz", o.hz},
+                    {"budget_fraction", o.budget}, {"steps", steps}};
+  if (o.json) std::cout << result.dump() << "\n";
+  else fmt::print("posecast-loadtest: the largest {} that holds at {} Hz ({} , p99 tick <= {:.0f} % of the period{}): {}\n",
+                  over_clients ? "client count" : "avatar count", o.hz, o.encoding, o.budget * 100,
+                  over_clients ? ", no late tick, no drop" : "", lo);
+  return lo > 0 ? 0 : 1;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"posecast-loadtest: measures tick throughput and fan-out of posecast-server"};
+  Options o;
+  loadtest::FleetOptions fleet;
+  bool fleet_mode = false;
+  app.add_option("--avatars", o.avatars, "Avatars the server plays (N)")->check(CLI::Range(1, 200000))->capture_default_str();
+  app.add_option("--file", o.file, "glTF for the avatars (default: the built-in demo)")->check(CLI::ExistingFile);
+  app.add_option("--clients", o.clients, "Client connections (M), in a separate process")->check(CLI::Range(0, 100000))->capture_default_str();
+  app.add_option("--per-client", o.per_client, "Avatars each client subscribes to (K; 0 = all)")->check(CLI::Range(0, 100000))->capture_default_str();
+  app.add_option("--encoding", o.encoding, "MAT43_F32 | TRS_F32 | TRS_Q")->check(CLI::IsMember({"MAT43_F32", "TRS_F32", "TRS_Q"}))->capture_default_str();
+  app.add_option("--hz", o.hz, "Tick rate")->check(CLI::Range(24, 240))->capture_default_str();
+  app.add_option("--seconds", o.seconds, "Measured seconds per run")->check(CLI::Range(0.5, 3600.0))->capture_default_str();
+  app.add_option("--warmup", o.warmup, "Seconds before measuring")->check(CLI::Range(0.0, 60.0))->capture_default_str();
+  app.add_option("--host", o.host, "Measure an existing server instead of starting one");
+  app.add_option("--port", o.port, "Port of --host")->capture_default_str();
+  app.add_flag("--json", o.json, "Machine-readable output on stdout");
+  app.add_flag("--sweep", o.sweep, "Double N, then bisect, until the tick p99 exceeds the budget");
+  app.add_flag("--sweep-clients", o.sweep_clients, "The same for M, with N fixed (no late tick, no drop)");
+  app.add_option("--budget", o.budget, "Tick p99 budget as a fraction of the period")->check(CLI::Range(0.01, 1.0))->capture_default_str();
+  app.add_option("--max-late", o.max_late, "Exit 1 when more ticks than this were late");
+  app.add_option("--max-dropped", o.max_dropped, "Exit 1 when more frames than this were dropped");
+  app.add_option("--server-bin", o.server_bin, "posecast-server to start (default: beside this binary's build tree)");
+  app.add_flag("--fleet", fleet_mode, "(internal) run as the client fleet process")->group("");
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::ParseError& e) {
+    app.exit(e);
+    return 2;
+  }
+  loadtest::raise_file_limit();
+  if (fleet_mode) {
+    fleet.host = o.host.empty() ? "127.0.0.1" : o.host;
+    fleet.port = o.port;
+    fleet.clients = o.clients;
+    fleet.per_client = o.per_client;
+    fleet.avatars = o.avatars;
+    fleet.encoding = o.encoding;
+    fleet.warmup_s = o.warmup;
+    fleet.seconds = o.seconds;
+    try {
+      std::cout << loadtest::run_fleet(fleet).dump() << std::endl;
+    } catch (const std::exception& e) {
+      std::cerr << "posecast-loadtest fleet: " << e.what() << "\n";
+      return 2;
+    }
+    return 0;
+  }
+  if (o.server_bin.empty()) o.server_bin = loadtest::self_dir() + "/../server/posecast-server";
+  if (o.host.empty() && !std::filesystem::exists(o.server_bin)) {
+    std::cerr << "posecast-loadtest: no server binary at " << o.server_bin << " (use --server-bin)\n";
+    return 2;
+  }
+  if (o.sweep || o.sweep_clients) return sweep(o, o.sweep_clients);
+  const Measurement m = measure(o, o.avatars, o.clients, true);
+  if (!m.ok) {
+    std::cerr << "posecast-loadtest: " << m.error << "\n";
+    return 2;
+  }
+  const json j = to_json(o, m);
+  if (o.json) std::cout << j.dump() << "\n";
+  else print_text(j);
+  bool missed = false;
+  if (o.max_late >= 0 && j["late_ticks"].get<int64_t>() > o.max_late) missed = true;
+  if (o.max_dropped >= 0 && j["dropped_frames"].get<int64_t>() > o.max_dropped) missed = true;
+  if (missed) std::cerr << "posecast-loadtest: a stated target (--max-late / --max-dropped) was missed\n";
+  return missed ? 1 : 0;
+}
