@@ -11,3 +11,7 @@ add_executable(posecast-loadtest loadtest/loadtest_main.cpp loadtest/child_proce
 target_include_directories(posecast-loadtest PRIVATE ${PROJECT_SOURCE_DIR})
 target_link_libraries(posecast-loadtest PRIVATE posecast_client_lib posecast_proto CLI11::CLI11 fmt::fmt Threads::Threads)
 add_dependencies(posecast-loadtest posecast-server)
+
+add_executable(bench_tick tick_bench.cpp)
+target_include_directories(bench_tick PRIVATE ${PROJECT_SOURCE_DIR})
+target_link_libraries(bench_tick PRIVATE posecast_server glm::glm benchmark::benchmark)

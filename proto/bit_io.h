@@ -12,21 +12,31 @@ class BitWriter {
  public:
   explicit BitWriter(std::span<std::byte> out) : out_(out) {}
 
-  // Writes the low `bits` (<= 32) of v.
+  // Writes the low `bits` (<= 32) of v; whole 32-bit words go out at once.
   void put(uint32_t v, unsigned bits) {
     acc_ |= uint64_t(v & mask(bits)) << fill_;
     fill_ += bits;
-    while (fill_ >= 8) flush_byte();
+    if (fill_ >= 32) flush_word();
   }
   // Pads to a byte boundary; returns bytes written (0 and !ok() on overflow).
   std::size_t finish() {
-    if (fill_ > 0) flush_byte();
+    while (fill_ > 0) flush_byte();
     return ok_ ? pos_ : 0;
   }
   bool ok() const { return ok_; }
 
  private:
   static uint64_t mask(unsigned bits) { return bits >= 32 ? 0xFFFFFFFFull : ((1ull << bits) - 1); }
+  void flush_word() {
+    if (out_.size() - pos_ < 4) {
+      while (fill_ >= 8) flush_byte();
+      return;
+    }
+    for (int i = 0; i < 4; ++i) out_[pos_ + i] = std::byte(uint8_t(acc_ >> (8 * i)));
+    pos_ += 4;
+    acc_ >>= 32;
+    fill_ -= 32;
+  }
   void flush_byte() {
     if (pos_ < out_.size()) out_[pos_++] = std::byte(uint8_t(acc_));
     else ok_ = false;

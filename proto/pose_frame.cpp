@@ -21,18 +21,30 @@ std::size_t trs_q_max_entry_bits(const QuantizationInfo& q) {
 bool is_one(anim::Vec3 s) { return s.x == 1.0f && s.y == 1.0f && s.z == 1.0f; }
 bool same(anim::Vec3 a, anim::Vec3 b) { return a.x == b.x && a.y == b.y && a.z == b.z; }
 
-void write_trs_q(BitWriter& bw, const QuantizationInfo& q, const anim::Transform& t, anim::Vec3 rest) {
+// Per-frame constants of the translation codec (no division per joint).
+struct FixedScales {
+  float scale[3], lo[3], steps;
+  explicit FixedScales(const QuantizationInfo& q) {
+    steps = float((1u << q.translation_bits) - 1);
+    const float lo_[3] = {q.translation_min.x, q.translation_min.y, q.translation_min.z};
+    const float hi_[3] = {q.translation_max.x, q.translation_max.y, q.translation_max.z};
+    for (int i = 0; i < 3; ++i) {
+      lo[i] = lo_[i];
+      scale[i] = hi_[i] > lo_[i] ? steps / (hi_[i] - lo_[i]) : 0.0f;
+    }
+  }
+};
+
+void write_trs_q(BitWriter& bw, const QuantizationInfo& q, const FixedScales& f, const anim::Transform& t, anim::Vec3 rest) {
   const bool has_t = !same(t.translation, rest);
   const bool has_s = !is_one(t.scale);
-  bw.put(has_t, 1);
-  bw.put(has_s, 1);
   const SmallestThree s3 = encode_smallest_three(t.rotation, q.rotation_bits);
-  bw.put(s3.largest, 2);
+  bw.put(uint32_t(has_t) | uint32_t(has_s) << 1 | s3.largest << 2, 4);
   for (uint32_t c : s3.c) bw.put(c, q.rotation_bits);
   if (has_t) {
-    bw.put(encode_fixed(t.translation.x, q.translation_min.x, q.translation_max.x, q.translation_bits), q.translation_bits);
-    bw.put(encode_fixed(t.translation.y, q.translation_min.y, q.translation_max.y, q.translation_bits), q.translation_bits);
-    bw.put(encode_fixed(t.translation.z, q.translation_min.z, q.translation_max.z, q.translation_bits), q.translation_bits);
+    bw.put(encode_fixed_scaled(t.translation.x, f.lo[0], f.scale[0], f.steps), q.translation_bits);
+    bw.put(encode_fixed_scaled(t.translation.y, f.lo[1], f.scale[1], f.steps), q.translation_bits);
+    bw.put(encode_fixed_scaled(t.translation.z, f.lo[2], f.scale[2], f.steps), q.translation_bits);
   }
   if (has_s) {
     bw.put(float_to_half(t.scale.x), kHalfBits);
@@ -111,7 +123,9 @@ Result<std::size_t> encode_pose(const PoseLayout& layout, const PoseHeader& h, c
   std::size_t size = 0;
   if (h.encoding == Encoding::kTrsQ) {
     BitWriter bw(out.subspan(w.size()));
-    for (uint16_t i = 0; i < count; ++i) write_trs_q(bw, layout.quantization, in.locals[i], layout.rest_translations[i]);
+    const FixedScales scales(layout.quantization);
+    for (uint16_t i = 0; i < count; ++i)
+      write_trs_q(bw, layout.quantization, scales, in.locals[i], layout.rest_translations[i]);
     const std::size_t bytes = bw.finish();
     if (!bw.ok()) return Fail(ProtoError::kTooLarge);
     size = w.size() + bytes;

@@ -8,32 +8,12 @@ namespace posecast::proto {
 
 namespace {
 
-uint32_t quantize_unit(float v, float range, unsigned bits) {  // v in [-range, range]
-  const float steps = float((1u << bits) - 1);
-  const float n = (std::clamp(v, -range, range) + range) / (2 * range);
-  return uint32_t(n * steps + 0.5f);  // n >= 0: rounds to nearest
-}
-
 float dequantize_unit(uint32_t q, float range, unsigned bits) {
   const float steps = float((1u << bits) - 1);
   return float(std::min<uint32_t>(q, (1u << bits) - 1)) / steps * (2 * range) - range;
 }
 
 }  // namespace
-
-SmallestThree encode_smallest_three(anim::Quat q, unsigned bits) {
-  q = anim::normalize(q);
-  const float v[4] = {q.x, q.y, q.z, q.w};
-  uint32_t largest = 0;
-  for (uint32_t i = 1; i < 4; ++i)
-    if (std::fabs(v[i]) > std::fabs(v[largest])) largest = i;
-  const float sign = v[largest] < 0 ? -1.0f : 1.0f;
-  SmallestThree s;
-  s.largest = largest;
-  for (uint32_t i = 0, k = 0; i < 4; ++i)
-    if (i != largest) s.c[k++] = quantize_unit(v[i] * sign, kSmallestThreeRange, bits);
-  return s;
-}
 
 anim::Quat decode_smallest_three(const SmallestThree& s, unsigned bits) {
   float v[4];

@@ -1,6 +1,8 @@
 #pragma once
 // TRS_Q scalar codecs (PROTOCOL.md "TRS_Q"): smallest-three rotations, fixed
 // point translations within announced bounds, IEEE half-float scales.
+#include <algorithm>
+#include <cmath>
 #include <cstdint>
 
 #include "anim/math.h"
@@ -19,16 +21,39 @@ struct SmallestThree {
 };
 
 // q is made unit and flipped so the largest component is positive (q ~ -q),
-// so no sign bit is needed.
-SmallestThree encode_smallest_three(anim::Quat q, unsigned bits);
+// so no sign bit is needed. Inline and branch-light: it runs per joint per tick.
+inline SmallestThree encode_smallest_three(anim::Quat q, unsigned bits) {
+  static constexpr uint8_t kOthers[4][3] = {{1, 2, 3}, {0, 2, 3}, {0, 1, 3}, {0, 1, 2}};
+  const float inv_len = 1.0f / std::sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w);
+  const float v[4] = {q.x * inv_len, q.y * inv_len, q.z * inv_len, q.w * inv_len};
+  const float a[4] = {std::fabs(v[0]), std::fabs(v[1]), std::fabs(v[2]), std::fabs(v[3])};
+  // Ties go to the lower index (PROTOCOL.md).
+  const uint32_t i01 = a[1] > a[0] ? 1 : 0, i23 = a[3] > a[2] ? 3 : 2;
+  const uint32_t largest = a[i23] > a[i01] ? i23 : i01;
+  const float sign = v[largest] < 0 ? -1.0f : 1.0f;
+  const float steps = float((1u << bits) - 1);
+  const float scale = sign * steps / (2 * kSmallestThreeRange);
+  const float bias = steps * 0.5f + 0.5f;  // (c + range) / (2 range) * steps, rounded
+  SmallestThree s;
+  s.largest = largest;
+  for (int k = 0; k < 3; ++k) {
+    const float c = std::clamp(v[kOthers[largest][k]] * scale + bias, 0.0f, steps);
+    s.c[k] = uint32_t(c);
+  }
+  return s;
+}
 // Always returns a unit quaternion with w >= 0.
 anim::Quat decode_smallest_three(const SmallestThree& s, unsigned bits);
 
 // v in [lo, hi] -> [0, 2^bits - 1]; values outside are clamped.
 uint32_t encode_fixed(float v, float lo, float hi, unsigned bits);
+// The same with the scale (2^bits - 1) / (hi - lo) precomputed (0 when hi <= lo).
+inline uint32_t encode_fixed_scaled(float v, float lo, float scale, float steps) {
+  return uint32_t(std::clamp((v - lo) * scale + 0.5f, 0.0f, steps));
+}
 float decode_fixed(uint32_t q, float lo, float hi, unsigned bits);
 
-uint16_t float_to_half(float f);  // round to nearest even; overflow -> inf
+uint16_t float_to_half(float f);  // round to nearest even; overflow -> inf (fast path inline below)
 float half_to_float(uint16_t h);
 
 }  // namespace posecast::proto

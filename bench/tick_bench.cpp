@@ -1,0 +1,96 @@
+// One full server tick (advance + sample + model space + palette + TRS_Q
+// encode of every avatar, as TickLoop runs it) for 1, 100 and 1,000 avatars
+// of the demo humanoid and of 64/256-joint rigs, against the naive baseline
+// (bench_rig.h) for the same avatars in the same run. s_per_joint = time per
+// joint per tick.
+#include <benchmark/benchmark.h>
+
+#include "bench/bench_rig.h"
+#include "server/avatar_sim.h"
+#include "server/scene.h"
+
+using namespace posecast;
+
+namespace {
+
+struct Fleet {
+  anim::RigDocument doc;
+  std::shared_ptr<const anim::GltfAsset> asset;
+  std::vector<std::unique_ptr<server::AvatarSim>> avatars;
+  bench::NaiveRig naive;
+
+  Fleet(anim::RigDocument d, int count) : doc(std::move(d)), naive(doc) {
+    asset = std::make_shared<const anim::GltfAsset>(*anim::import_gltf_memory(anim::write_glb(doc), "bench.glb"));
+    for (int i = 0; i < count; ++i) {
+      server::LoadedAvatar la;
+      la.spec.name = "a" + std::to_string(i);
+      la.spec.phase = double(i) * 0.618;
+      la.asset = asset;
+      la.source = "bench.glb";
+      avatars.push_back(std::make_unique<server::AvatarSim>(uint32_t(i), la));
+      server::PoseStream& s = avatars.back()->stream(server::StreamKind::kTrsQ);
+      s.enable(avatars.back()->max_frame_bytes(server::StreamKind::kTrsQ));
+      s.subscribers = 1;  // one subscriber: every avatar is encoded once per tick
+    }
+  }
+  std::size_t joints() const { return asset->skins[0].skeleton.joint_count(); }
+};
+
+Fleet& fleet(int rig, int count) {
+  static std::map<std::pair<int, int>, std::unique_ptr<Fleet>> cache;
+  auto& f = cache[{rig, count}];
+  if (!f) f = std::make_unique<Fleet>(rig == 0 ? anim::make_demo_humanoid() : bench::make_bench_rig(rig == 1 ? 64 : 256), count);
+  return *f;
+}
+
+void label(benchmark::State& state, int rig) {
+  static const char* names[] = {"demo", "64j", "256j"};
+  state.SetLabel(names[rig]);
+}
+
+void set_counter(benchmark::State& state, std::size_t joints) {
+  state.counters["s_per_joint"] = benchmark::Counter(double(joints) * double(state.iterations()),
+                                                     benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
+}
+
+void BM_Tick(benchmark::State& state) {
+  Fleet& f = fleet(int(state.range(0)), int(state.range(1)));
+  uint64_t tick = 0;
+  for (auto _ : state) {
+    ++tick;
+    for (auto& a : f.avatars) {
+      a->advance(1.0 / 30);
+      a->evaluate();
+      a->encode(tick);
+    }
+    benchmark::ClobberMemory();
+  }
+  set_counter(state, f.joints() * f.avatars.size());
+  label(state, int(state.range(0)));
+}
+
+void BM_TickNaive(benchmark::State& state) {
+  Fleet& f = fleet(int(state.range(0)), int(state.range(1)));
+  struct Buffers { std::vector<glm::mat4> models, palette; double t; };
+  std::vector<Buffers> bufs(f.avatars.size());
+  for (std::size_t i = 0; i < bufs.size(); ++i)
+    bufs[i] = {std::vector<glm::mat4>(f.naive.parents.size()), std::vector<glm::mat4>(f.naive.joint_nodes.size()), double(i) * 0.618};
+  const double duration = f.asset->skins[0].clips[0].duration;
+  for (auto _ : state) {
+    for (auto& b : bufs) {
+      b.t += 1.0 / 30;
+      f.naive.update(float(std::fmod(b.t, duration)), b.models, b.palette);
+      benchmark::DoNotOptimize(b.palette.data());
+    }
+    benchmark::ClobberMemory();
+  }
+  set_counter(state, f.joints() * f.avatars.size());
+  label(state, int(state.range(0)));
+}
+
+}  // namespace
+
+BENCHMARK(BM_Tick)->ArgsProduct({{0, 1, 2}, {1, 100, 1000}})->ArgNames({"rig", "avatars"})->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_TickNaive)->ArgsProduct({{0, 1, 2}, {1, 100, 1000}})->ArgNames({"rig", "avatars"})->Unit(benchmark::kMicrosecond);
+
+BENCHMARK_MAIN();
