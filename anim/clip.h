@@ -3,18 +3,18 @@
 // translation, a rotation and a scale track (a node without a channel gets a
 // constant track holding its rest value), so sampling needs no lookup.
 //
-// Key data lives in pools shared by all tracks of a kind, one struct per key
-// holding everything one interval reads (time, 1/dt, slerp constants, value),
-// so sampling an interval touches one or two adjacent cache lines. Cubic
-// tangents sit in a pool of their own, since most tracks are linear.
-// Build-time guarantees (clip_builder.cpp) that keep sampling branch-light:
-//  * every track has at least two keys (a single key is stored twice), so
-//    interval c always reads keys c and c + 1;
-//  * inv_dt = 1 / (t[k+1] - t[k]) for LINEAR (0 for STEP, the last key, and a
-//    zero-length interval);
+// Key times are stored once per distinct time array ("time track"): glTF
+// exporters usually give many channels the same input accessor, so the
+// interval search and the interpolation fraction are computed once per time
+// track per sample, and each value track only interpolates. Build-time
+// guarantees (clip_builder.cpp) that keep sampling branch-light:
+//  * every time track has at least two keys (a single key is stored twice),
+//    so interval c always reads keys c and c + 1;
+//  * inv_dt[k] = 1 / (t[k+1] - t[k]) (0 on the last key and zero-length intervals);
 //  * LINEAR rotation keys are unit and sign-aligned to their predecessor, and
 //    theta (angle of the interval starting at the key) and
-//    sinc_inv = theta / sin(theta) are precomputed, so slerp needs no trig.
+//    sinc_inv = theta / sin(theta) are precomputed, so slerp needs no trig;
+//  * CUBICSPLINE tangents sit in pools of their own, since most tracks are linear.
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -27,13 +27,13 @@ enum class Interpolation : uint8_t { kLinear = 0, kStep = 1, kCubicSpline = 2 };
 
 const char* to_string(Interpolation i);
 
-struct VecKey {
-  float time, inv_dt;
-  Vec3 value;
+struct TimeTrack {
+  uint32_t first_key = 0;  // into times / inv_dt
+  uint32_t key_count = 0;  // >= 2
 };
 
 struct alignas(16) QuatKey {
-  float time, inv_dt, theta, sinc_inv;
+  float theta = 0, sinc_inv = 1, pad_[2] = {};
   Quat value;
 };
 
@@ -46,8 +46,8 @@ struct QuatTangents {
 };
 
 struct Track {
-  uint32_t first_key = 0;      // into vec_keys or quat_keys
-  uint32_t key_count = 0;      // >= 2
+  uint32_t time_track = 0;     // into Clip::time_tracks
+  uint32_t first_value = 0;    // into vec_values or quat_keys (key_count entries)
   uint32_t first_tangent = 0;  // CUBICSPLINE only: into vec_tangents or quat_tangents
   Interpolation interpolation = Interpolation::kLinear;
   bool animated = false;       // false: a constant track made from the rest pose
@@ -62,7 +62,9 @@ struct Clip {
   std::string name;
   float duration = 0;
   std::vector<NodeTracks> tracks;  // per evaluated node
-  std::vector<VecKey> vec_keys;    // translation and scale keys
+  std::vector<TimeTrack> time_tracks;
+  std::vector<float> times, inv_dt;
+  std::vector<Vec3> vec_values;    // translation and scale keys
   std::vector<QuatKey> quat_keys;  // rotation keys
   std::vector<VecTangents> vec_tangents;
   std::vector<QuatTangents> quat_tangents;
@@ -70,6 +72,8 @@ struct Clip {
   uint8_t interpolation_mask = 0;
 
   std::size_t node_count() const { return tracks.size(); }
+  uint32_t key_count(const Track& t) const { return time_tracks[t.time_track].key_count; }
+  const float* key_times(const Track& t) const { return times.data() + time_tracks[t.time_track].first_key; }
 };
 
 // One animation channel's samples before they are packed into a Clip.

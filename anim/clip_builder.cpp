@@ -1,5 +1,6 @@
 #include <algorithm>
 #include <cmath>
+#include <map>
 
 #include "anim/clip.h"
 
@@ -16,17 +17,28 @@ const char* to_string(Interpolation i) {
 
 namespace {
 
-// Key k of a raw track (a single key stands for two), and its time span.
+// Key k of a raw track (a single key stands for two).
 std::size_t src_key(const RawTrack& raw, std::size_t k) { return std::min(k, raw.times.size() - 1); }
-
-float inv_interval(const RawTrack& raw, std::size_t k, std::size_t count) {
-  if (raw.interpolation != Interpolation::kLinear || k + 1 >= count) return 0.0f;
-  const double dt = double(raw.times[src_key(raw, k + 1)]) - raw.times[src_key(raw, k)];
-  return dt > 0 ? float(1.0 / dt) : 0.0f;
-}
 
 struct Packer {
   Clip& clip;
+  std::map<std::vector<float>, uint32_t> time_index;  // dedup of identical time arrays
+
+  // The time track of a raw track's key times (padded to two keys), shared
+  // with every other track that has the same times.
+  uint32_t time_track(const RawTrack& raw) {
+    std::vector<float> t(std::max<std::size_t>(raw.times.size(), 2));
+    for (std::size_t k = 0; k < t.size(); ++k) t[k] = raw.times[src_key(raw, k)];
+    auto [it, fresh] = time_index.emplace(t, uint32_t(clip.time_tracks.size()));
+    if (!fresh) return it->second;
+    clip.time_tracks.push_back({uint32_t(clip.times.size()), uint32_t(t.size())});
+    for (std::size_t k = 0; k < t.size(); ++k) {
+      const double dt = k + 1 < t.size() ? double(t[k + 1]) - t[k] : 0.0;
+      clip.times.push_back(t[k]);
+      clip.inv_dt.push_back(dt > 0 ? float(1.0 / dt) : 0.0f);
+    }
+    return it->second;
+  }
 
   Track vec_track(const RawTrack& given, Vec3 rest) {
     const RawTrack constant{Interpolation::kLinear, {0.0f}, {rest.x, rest.y, rest.z}};
@@ -34,8 +46,8 @@ struct Packer {
     Track tr;
     tr.animated = !given.times.empty();
     tr.interpolation = raw.interpolation;
-    tr.key_count = uint32_t(std::max<std::size_t>(raw.times.size(), 2));
-    tr.first_key = uint32_t(clip.vec_keys.size());
+    tr.time_track = time_track(raw);
+    tr.first_value = uint32_t(clip.vec_values.size());
     tr.first_tangent = uint32_t(clip.vec_tangents.size());
     const bool cubic = raw.interpolation == Interpolation::kCubicSpline;
     const std::size_t per_key = cubic ? 3 : 1;
@@ -43,8 +55,8 @@ struct Packer {
       const float* v = &raw.values[(src_key(raw, key) * per_key + element) * 3];
       return Vec3{v[0], v[1], v[2]};
     };
-    for (std::size_t k = 0; k < tr.key_count; ++k) {
-      clip.vec_keys.push_back({raw.times[src_key(raw, k)], inv_interval(raw, k, tr.key_count), vec_at(k, cubic ? 1 : 0)});
+    for (std::size_t k = 0; k < clip.time_tracks[tr.time_track].key_count; ++k) {
+      clip.vec_values.push_back(vec_at(k, cubic ? 1 : 0));
       if (cubic) clip.vec_tangents.push_back({vec_at(k, 0), vec_at(k, 2)});
     }
     if (tr.animated) clip.interpolation_mask |= uint8_t(1u << unsigned(raw.interpolation));
@@ -57,16 +69,17 @@ struct Packer {
     Track tr;
     tr.animated = !given.times.empty();
     tr.interpolation = raw.interpolation;
-    tr.key_count = uint32_t(std::max<std::size_t>(raw.times.size(), 2));
-    tr.first_key = uint32_t(clip.quat_keys.size());
+    tr.time_track = time_track(raw);
+    tr.first_value = uint32_t(clip.quat_keys.size());
     tr.first_tangent = uint32_t(clip.quat_tangents.size());
+    const uint32_t n = clip.time_tracks[tr.time_track].key_count;
     const bool cubic = raw.interpolation == Interpolation::kCubicSpline;
     const std::size_t per_key = cubic ? 3 : 1;
     auto quat_at = [&](std::size_t key, std::size_t element) {
       const float* v = &raw.values[(src_key(raw, key) * per_key + element) * 4];
       return Quat{v[0], v[1], v[2], v[3]};
     };
-    for (std::size_t k = 0; k < tr.key_count; ++k) {
+    for (std::size_t k = 0; k < n; ++k) {
       Quat q = quat_at(k, cubic ? 1 : 0);
       // Cubic values and tangents are used as given (the spline is linear in
       // them); linear/step keys are unit and on the predecessor's hemisphere.
@@ -74,13 +87,15 @@ struct Packer {
         q = normalize(q);
         if (k > 0 && dot(clip.quat_keys.back().value, q) < 0) q = scale(q, -1.0f);
       }
-      clip.quat_keys.push_back({raw.times[src_key(raw, k)], inv_interval(raw, k, tr.key_count), 0.0f, 1.0f, q});
+      QuatKey key;
+      key.value = q;
+      clip.quat_keys.push_back(key);
       if (cubic) clip.quat_tangents.push_back({quat_at(k, 0), quat_at(k, 2)});
     }
     if (raw.interpolation == Interpolation::kLinear) {
-      for (std::size_t k = 0; k + 1 < tr.key_count; ++k) {
-        QuatKey& key = clip.quat_keys[tr.first_key + k];
-        const Quat a = key.value, b = clip.quat_keys[tr.first_key + k + 1].value;
+      for (std::size_t k = 0; k + 1 < n; ++k) {
+        QuatKey& key = clip.quat_keys[tr.first_value + k];
+        const Quat a = key.value, b = clip.quat_keys[tr.first_value + k + 1].value;
         const double d = std::clamp(double(a.x) * b.x + double(a.y) * b.y + double(a.z) * b.z + double(a.w) * b.w, -1.0, 1.0);
         const double th = std::acos(d);
         key.theta = float(th);

@@ -8,8 +8,8 @@
 namespace posecast::anim {
 
 void SamplingContext::resize(std::size_t max_nodes) {
-  cursors_ = std::make_unique<uint32_t[]>(max_nodes * 3);
-  max_nodes_ = max_nodes;
+  max_time_tracks_ = max_nodes * 3;
+  intervals_ = std::make_unique<Interval[]>(max_time_tracks_);
   clip_ = nullptr;
 }
 
@@ -29,37 +29,39 @@ struct Hermite {
   }
 };
 
-[[gnu::always_inline]] inline Vec3 sample_vec(const Clip& clip, const Track& tr, float t, uint32_t& cursor) {
-  const VecKey* keys = clip.vec_keys.data() + tr.first_key;
-  const uint32_t c = cursor = find_key_interval(keys, tr.key_count, t, cursor);
-  const VecKey& k0 = keys[c];
-  const VecKey& k1 = keys[c + 1];
+using Interval = SamplingContext::Interval;
+
+[[gnu::always_inline]] inline Vec3 sample_vec(const Clip& clip, const Track& tr, const Interval* intervals, float t) {
+  const Interval& iv = intervals[tr.time_track];
+  const Vec3* v = clip.vec_values.data() + tr.first_value;
+  const uint32_t c = iv.cursor;
   if (tr.interpolation == Interpolation::kLinear) [[likely]] {
-    const float u = std::clamp((t - k0.time) * k0.inv_dt, 0.0f, 1.0f);
-    const Vec3 a = k0.value, b = k1.value;
+    const float u = iv.u;
+    const Vec3 a = v[c], b = v[c + 1];
     // a(1-u) + bu is exact at u = 0 and u = 1, so samples at keys equal the keys.
     return {a.x * (1 - u) + b.x * u, a.y * (1 - u) + b.y * u, a.z * (1 - u) + b.z * u};
   }
-  if (tr.interpolation == Interpolation::kStep) return t >= k1.time ? k1.value : k0.value;
-  const Hermite h(t, k0.time, k1.time);
+  if (tr.interpolation == Interpolation::kStep) return v[iv.step];
+  const float* times = clip.key_times(tr);
+  const Hermite h(t, times[c], times[c + 1]);
   const VecTangents* tan = clip.vec_tangents.data() + tr.first_tangent;
-  return k0.value * h.h00 + tan[c].out * h.h10 + k1.value * h.h01 + tan[c + 1].in * h.h11;
+  return v[c] * h.h00 + tan[c].out * h.h10 + v[c + 1] * h.h01 + tan[c + 1].in * h.h11;
 }
 
-[[gnu::always_inline]] inline Quat sample_quat(const Clip& clip, const Track& tr, float t, uint32_t& cursor) {
-  const QuatKey* keys = clip.quat_keys.data() + tr.first_key;
-  const uint32_t c = cursor = find_key_interval(keys, tr.key_count, t, cursor);
-  const QuatKey& k0 = keys[c];
-  const QuatKey& k1 = keys[c + 1];
+[[gnu::always_inline]] inline Quat sample_quat(const Clip& clip, const Track& tr, const Interval* intervals, float t) {
+  const Interval& iv = intervals[tr.time_track];
+  const QuatKey* keys = clip.quat_keys.data() + tr.first_value;
+  const uint32_t c = iv.cursor;
   if (tr.interpolation == Interpolation::kLinear) [[likely]] {
     // Slerp without trig: sin(u th) / sin(th) = u sinc(u th) / sinc(th),
     // with th and 1 / sinc(th) precomputed per interval (clip.h).
-    return simd::slerp_keys(k0, k1, std::clamp((t - k0.time) * k0.inv_dt, 0.0f, 1.0f));
+    return simd::slerp_keys(keys[c], keys[c + 1], iv.u);
   }
-  if (tr.interpolation == Interpolation::kStep) return t >= k1.time ? k1.value : k0.value;
-  const Hermite h(t, k0.time, k1.time);
+  if (tr.interpolation == Interpolation::kStep) return keys[iv.step].value;
+  const float* times = clip.key_times(tr);
+  const Hermite h(t, times[c], times[c + 1]);
   const QuatTangents* tan = clip.quat_tangents.data() + tr.first_tangent;
-  const Quat a = k0.value, b0 = tan[c].out, a1 = tan[c + 1].in, b = k1.value;
+  const Quat a = keys[c].value, b0 = tan[c].out, a1 = tan[c + 1].in, b = keys[c + 1].value;
   const Quat q{a.x * h.h00 + b0.x * h.h10 + b.x * h.h01 + a1.x * h.h11,
                a.y * h.h00 + b0.y * h.h10 + b.y * h.h01 + a1.y * h.h11,
                a.z * h.h00 + b0.z * h.h10 + b.z * h.h01 + a1.z * h.h11,
@@ -73,7 +75,7 @@ struct Hermite {
 bool SamplingJob::Validate() const {
   bool valid = clip != nullptr && context != nullptr;
   if (!valid) return false;
-  valid &= context->max_nodes() >= clip->node_count();
+  valid &= context->max_time_tracks() >= clip->time_tracks.size();
   valid &= output.size() >= clip->node_count();
   valid &= std::isfinite(time);
   return valid;
@@ -81,19 +83,27 @@ bool SamplingJob::Validate() const {
 
 bool SamplingJob::Run() const {
   if (!Validate()) return false;
-  const std::size_t n = clip->node_count();
-  uint32_t* cursors = context->cursors_.get();
+  const Clip& c = *clip;
+  Interval* intervals = context->intervals_.get();
   if (context->clip_ != clip) {
-    std::memset(cursors, 0, n * 3 * sizeof(uint32_t));
+    std::memset(static_cast<void*>(intervals), 0, c.time_tracks.size() * sizeof(Interval));
     context->clip_ = clip;
   }
-  const Clip& c = *clip;
-  for (std::size_t i = 0; i < n; ++i) {
+  // Once per distinct time array: the interval and the fraction into it.
+  for (std::size_t k = 0; k < c.time_tracks.size(); ++k) {
+    const TimeTrack& tt = c.time_tracks[k];
+    const float* times = c.times.data() + tt.first_key;
+    Interval& iv = intervals[k];
+    const uint32_t i = iv.cursor = find_interval(times, tt.key_count, time, iv.cursor);
+    iv.u = std::clamp((time - times[i]) * c.inv_dt[tt.first_key + i], 0.0f, 1.0f);
+    iv.step = time >= times[i + 1] ? i + 1 : i;
+  }
+  for (std::size_t i = 0; i < c.node_count(); ++i) {
     const NodeTracks& tracks = c.tracks[i];
     Transform& out = output[i];
-    out.translation = sample_vec(c, tracks.translation, time, cursors[3 * i]);
-    out.rotation = sample_quat(c, tracks.rotation, time, cursors[3 * i + 1]);
-    out.scale = sample_vec(c, tracks.scale, time, cursors[3 * i + 2]);
+    out.translation = sample_vec(c, tracks.translation, intervals, time);
+    out.rotation = sample_quat(c, tracks.rotation, intervals, time);
+    out.scale = sample_vec(c, tracks.scale, intervals, time);
   }
   return true;
 }

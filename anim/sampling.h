@@ -3,10 +3,11 @@
 // one per skeleton node. Like ozz's SamplingJob, the caller owns everything:
 // the job holds spans, Validate() checks them, Run() never allocates.
 //
-// SamplingContext keeps one key cursor per track, so forward playback costs
-// amortised O(1) per track (the cursor moves at most a key or two per tick)
-// and a seek or loop wrap costs O(log k) (binary search). It is sized once
-// (resize) and rebinds itself when the clip changes.
+// SamplingContext keeps one key cursor per time track (tracks with the same
+// key times share one), so forward playback costs amortised O(1) per track
+// (the cursor moves at most a key or two per tick) and a seek or loop wrap
+// costs O(log k) (binary search). It is sized once (resize) and rebinds
+// itself when the clip changes.
 #include <cstdint>
 #include <memory>
 #include <span>
@@ -25,16 +26,25 @@ class SamplingContext {
   SamplingContext(SamplingContext&&) = default;
   SamplingContext& operator=(SamplingContext&&) = default;
 
-  // One allocation for 3 cursors per node. Only outside the tick.
+  // One allocation: a cursor and a scratch interval for each of up to
+  // 3 * max_nodes time tracks. Only outside the tick.
   void resize(std::size_t max_nodes);
-  std::size_t max_nodes() const { return max_nodes_; }
+  std::size_t max_nodes() const { return max_time_tracks_ / 3; }
+  std::size_t max_time_tracks() const { return max_time_tracks_; }
   // Forget cached cursors (e.g. the avatar switched clips).
   void invalidate() { clip_ = nullptr; }
 
+  // Per time track, for the sample being computed.
+  struct Interval {
+    uint32_t cursor;  // interval index, kept between samples
+    uint32_t step;    // the key STEP takes at this time (cursor or cursor + 1)
+    float u;          // (t - t_c) / (t_c+1 - t_c), clamped to [0, 1]
+  };
+
  private:
   friend struct SamplingJob;
-  std::unique_ptr<uint32_t[]> cursors_;
-  std::size_t max_nodes_ = 0;
+  std::unique_ptr<Interval[]> intervals_;
+  std::size_t max_time_tracks_ = 0;
   const Clip* clip_ = nullptr;
 };
 
@@ -48,42 +58,31 @@ struct SamplingJob {
   bool Run() const;
 };
 
-// Key interval c of a track at time t: key c <= t < key c + 1, c in
-// [0, key_count - 2]; before the first key c = 0, after the last
-// c = key_count - 2. `cursor` is a hint (any value is safe).
-inline float key_time(float t) { return t; }
-inline float key_time(const VecKey& k) { return k.time; }
-inline float key_time(const QuatKey& k) { return k.time; }
-
 // Seek or loop wrap: binary search, counting the inner keys at or before t.
-template <typename Key>
-[[gnu::noinline]] uint32_t seek_key_interval(const Key* keys, uint32_t key_count, float t) {
+[[gnu::noinline]] inline uint32_t seek_interval(const float* times, uint32_t key_count, float t) {
   uint32_t lo = 1, hi = key_count - 1;  // first inner key with time > t, in [1, key_count - 1]
   while (lo < hi) {
     const uint32_t mid = lo + (hi - lo) / 2;
-    if (key_time(keys[mid]) <= t) lo = mid + 1; else hi = mid;
+    if (times[mid] <= t) lo = mid + 1; else hi = mid;
   }
   return lo - 1;
 }
 
-template <typename Key>
-[[gnu::always_inline]] inline uint32_t find_key_interval(const Key* keys, uint32_t key_count, float t,
-                                                         uint32_t c) {
+// Key interval c of a track at time t: times[c] <= t < times[c + 1], c in
+// [0, key_count - 2]; before the first key c = 0, after the last
+// c = key_count - 2. `cursor` is a hint (any value is safe): forward
+// playback moves it at most a key or two, which is checked first.
+[[gnu::always_inline]] inline uint32_t find_interval(const float* times, uint32_t key_count, float t, uint32_t c) {
   const uint32_t last = key_count - 2;
   if (c > last) c = 0;
-  if (t >= key_time(keys[c])) {
-    // Forward playback moves at most a key or two per tick: check those first.
-    if (c == last || t < key_time(keys[c + 1])) return c;
+  if (t >= times[c]) {
+    if (c == last || t < times[c + 1]) return c;
     ++c;
-    if (c == last || t < key_time(keys[c + 1])) return c;
+    if (c == last || t < times[c + 1]) return c;
   } else if (c == 0) {
     return 0;  // before the first key: hold it
   }
-  return seek_key_interval(keys, key_count, t);
-}
-
-inline uint32_t find_interval(const float* times, uint32_t key_count, float t, uint32_t cursor) {
-  return find_key_interval(times, key_count, t, cursor);
+  return seek_interval(times, key_count, t);
 }
 
 }  // namespace posecast::anim

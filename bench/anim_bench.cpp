@@ -25,12 +25,14 @@ struct Rig {
   anim::RigDocument doc;
   anim::SkinAsset asset;
   bench::NaiveRig naive;
-  explicit Rig(int joints) : doc(bench::make_bench_rig(joints)), asset(bench::import_rig(doc)), naive(doc) {}
+  Rig(int joints, bool shared_times)
+      : doc(bench::make_bench_rig(joints, 42, shared_times)), asset(bench::import_rig(doc)), naive(doc) {}
 };
 
-const Rig& rig(int joints) {
-  static const Rig r64(64), r256(256);
-  return joints == 64 ? r64 : r256;
+// Rigs whose tracks share key times (the usual export), and rigs whose tracks all differ.
+const Rig& rig(int joints, bool shared_times = true) {
+  static const Rig r64(64, true), r256(256, true), d64(64, false), d256(256, false);
+  return shared_times ? (joints == 64 ? r64 : r256) : (joints == 64 ? d64 : d256);
 }
 
 void set_joint_counter(benchmark::State& state, std::size_t joints_per_iteration) {
@@ -39,7 +41,7 @@ void set_joint_counter(benchmark::State& state, std::size_t joints_per_iteration
 }
 
 void BM_Hot_Update(benchmark::State& state) {
-  const Rig& r = rig(int(state.range(0)));
+  const Rig& r = rig(int(state.range(0)), state.range(1) != 0);
   const anim::Skeleton& sk = r.asset.skeleton;
   const anim::Clip& clip = r.asset.clips[0];
   anim::SkeletonPose pose(sk);
@@ -54,7 +56,7 @@ void BM_Hot_Update(benchmark::State& state) {
 }
 
 void BM_Hot_Naive(benchmark::State& state) {
-  const Rig& r = rig(int(state.range(0)));
+  const Rig& r = rig(int(state.range(0)), state.range(1) != 0);
   std::vector<glm::mat4> models(r.naive.parents.size()), palette(r.naive.joint_nodes.size());
   anim::PlaybackClock clock;
   for (auto _ : state) {
@@ -151,8 +153,8 @@ void BM_Fleet_Naive(benchmark::State& state) {
 
 }  // namespace
 
-BENCHMARK(BM_Hot_Naive)->Arg(64)->Arg(256);
-BENCHMARK(BM_Hot_Update)->Arg(64)->Arg(256);
+BENCHMARK(BM_Hot_Naive)->ArgsProduct({{64, 256}, {1, 0}})->ArgNames({"joints", "shared_times"});
+BENCHMARK(BM_Hot_Update)->ArgsProduct({{64, 256}, {1, 0}})->ArgNames({"joints", "shared_times"});
 BENCHMARK(BM_Hot_Sampling)->Arg(64)->Arg(256);
 BENCHMARK(BM_Hot_LocalToModel)->Arg(64)->Arg(256);
 BENCHMARK(BM_Hot_Palette)->Args({64, 1})->Args({64, 0})->Args({256, 1})->Args({256, 0})->ArgNames({"joints", "sse"});

@@ -23,7 +23,10 @@
 
 namespace posecast::bench {
 
-inline anim::RigDocument make_bench_rig(int joints, uint64_t seed = 42) {
+// shared_times: every track keyed at the same instants (as exporters usually
+// write, one input accessor for many channels); false: each track's keys are
+// offset by its own fraction of a frame, so no two tracks share key times.
+inline anim::RigDocument make_bench_rig(int joints, uint64_t seed = 42, bool shared_times = true) {
   anim::RigDocument doc = anim::make_random_rig(joints, seed);
   doc.animations.clear();
   anim::RigAnimation a{"bench", {}};
@@ -35,8 +38,9 @@ inline anim::RigDocument make_bench_rig(int joints, uint64_t seed = 42) {
       anim::RigChannel c;
       c.node = int(n);
       c.path = path;
+      const float offset = shared_times ? 0.0f : float((n * 3 + int(path)) % 31) / (31.0f * 30.0f);
       for (int k = 0; k < kKeys; ++k) {
-        const float t = k / 30.0f, ph = float(n) * 0.37f + t * 3.0f;
+        const float t = k / 30.0f + (k > 0 ? offset : 0.0f), ph = float(n) * 0.37f + t * 3.0f;
         c.times.push_back(t);
         if (path == anim::RigPath::kRotation) {
           const anim::Quat q = anim::multiply(anim::quat_from_axis_angle({std::sin(ph), 1, std::cos(ph)}, 0.6f * std::sin(ph)), r.rotation);
