@@ -40,15 +40,23 @@ struct Packer {
     return it->second;
   }
 
-  Track vec_track(const RawTrack& given, Vec3 rest) {
-    const RawTrack constant{Interpolation::kLinear, {0.0f}, {rest.x, rest.y, rest.z}};
-    const RawTrack& raw = given.times.empty() ? constant : given;
+  // The fields every track kind sets the same way; `raw` is the channel, or a
+  // one-key constant made from the rest value when there is none.
+  Track begin_track(const RawTrack& given, const RawTrack& raw, std::size_t values, std::size_t tangents) {
     Track tr;
     tr.animated = !given.times.empty();
     tr.interpolation = raw.interpolation;
     tr.time_track = time_track(raw);
-    tr.first_value = uint32_t(clip.vec_values.size());
-    tr.first_tangent = uint32_t(clip.vec_tangents.size());
+    tr.first_value = uint32_t(values);
+    tr.first_tangent = uint32_t(tangents);
+    if (tr.animated) clip.interpolation_mask |= uint8_t(1u << unsigned(raw.interpolation));
+    return tr;
+  }
+
+  Track vec_track(const RawTrack& given, Vec3 rest) {
+    const RawTrack constant{Interpolation::kLinear, {0.0f}, {rest.x, rest.y, rest.z}};
+    const RawTrack& raw = given.times.empty() ? constant : given;
+    const Track tr = begin_track(given, raw, clip.vec_values.size(), clip.vec_tangents.size());
     const bool cubic = raw.interpolation == Interpolation::kCubicSpline;
     const std::size_t per_key = cubic ? 3 : 1;
     auto vec_at = [&](std::size_t key, std::size_t element) {
@@ -59,19 +67,13 @@ struct Packer {
       clip.vec_values.push_back(vec_at(k, cubic ? 1 : 0));
       if (cubic) clip.vec_tangents.push_back({vec_at(k, 0), vec_at(k, 2)});
     }
-    if (tr.animated) clip.interpolation_mask |= uint8_t(1u << unsigned(raw.interpolation));
     return tr;
   }
 
   Track quat_track(const RawTrack& given, Quat rest) {
     const RawTrack constant{Interpolation::kLinear, {0.0f}, {rest.x, rest.y, rest.z, rest.w}};
     const RawTrack& raw = given.times.empty() ? constant : given;
-    Track tr;
-    tr.animated = !given.times.empty();
-    tr.interpolation = raw.interpolation;
-    tr.time_track = time_track(raw);
-    tr.first_value = uint32_t(clip.quat_keys.size());
-    tr.first_tangent = uint32_t(clip.quat_tangents.size());
+    const Track tr = begin_track(given, raw, clip.quat_keys.size(), clip.quat_tangents.size());
     const uint32_t n = clip.time_tracks[tr.time_track].key_count;
     const bool cubic = raw.interpolation == Interpolation::kCubicSpline;
     const std::size_t per_key = cubic ? 3 : 1;
@@ -102,7 +104,6 @@ struct Packer {
         key.sinc_inv = th > 1e-12 ? float(th / std::sin(th)) : 1.0f;
       }
     }
-    if (tr.animated) clip.interpolation_mask |= uint8_t(1u << unsigned(raw.interpolation));
     return tr;
   }
 };
@@ -113,7 +114,7 @@ Clip build_clip(std::string name, const std::vector<Transform>& rest_pose,
                 const std::vector<RawNodeChannels>& channels) {
   Clip clip;
   clip.name = std::move(name);
-  Packer p{clip};
+  Packer p{clip, {}};
   clip.tracks.reserve(rest_pose.size());
   for (std::size_t i = 0; i < rest_pose.size(); ++i) {
     clip.tracks.push_back({p.vec_track(channels[i].translation, rest_pose[i].translation),

@@ -197,8 +197,11 @@ void Session::start_write() {
   write_in_flight_ = true;
   write_started_ = Clock::now();
   registry_.stats().frames_sent.fetch_add(frames, std::memory_order_relaxed);
-  // One gathered write per session per tick (CONVENTIONS.md 12).
-  asio::async_write(socket_, gather_, [self = shared_from_this()](const boost::system::error_code& ec, std::size_t n) {
+  // One gathered write per session per tick (CONVENTIONS.md 12). A span, not
+  // the vector: the write operation copies its buffer sequence, and copying
+  // a vector would allocate on every write.
+  asio::async_write(socket_, std::span<const asio::const_buffer>(gather_),
+                    [self = shared_from_this()](const boost::system::error_code& ec, std::size_t n) {
     self->on_write(ec, n);
   });
 }

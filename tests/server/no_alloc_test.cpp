@@ -1,0 +1,94 @@
+// The tick and the tick -> I/O hand-off allocate nothing in steady state:
+// global operator new is counted while a server streams to a subscribed
+// client (read by a raw socket loop that itself never allocates).
+#include <poll.h>
+#include <sys/socket.h>
+
+#include <atomic>
+#include <chrono>
+#include <cstdlib>
+#include <new>
+#include <thread>
+
+#include <gtest/gtest.h>
+
+#include "client/connection.h"
+#include "server/server_app.h"
+
+namespace {
+std::atomic<uint64_t> g_allocations{0};
+}
+
+void* operator new(std::size_t n) {
+  g_allocations.fetch_add(1, std::memory_order_relaxed);
+  if (void* p = std::malloc(n ? n : 1)) return p;
+  throw std::bad_alloc();
+}
+void* operator new[](std::size_t n) { return operator new(n); }
+void* operator new(std::size_t n, std::align_val_t a) {
+  g_allocations.fetch_add(1, std::memory_order_relaxed);
+  if (void* p = std::aligned_alloc(std::size_t(a), (n + std::size_t(a) - 1) / std::size_t(a) * std::size_t(a))) return p;
+  throw std::bad_alloc();
+}
+void* operator new[](std::size_t n, std::align_val_t a) { return operator new(n, a); }
+void operator delete(void* p) noexcept { std::free(p); }
+void operator delete[](void* p) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
+void operator delete(void* p, std::align_val_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::align_val_t) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
+
+using namespace posecast;
+using namespace std::chrono_literals;
+
+TEST(ServerAllocation, TickAndFanOutAllocateNothingInSteadyState) {
+  auto loaded = server::load_scene(server::demo_scene(8));
+  ASSERT_TRUE(loaded);
+  server::ServerOptions opt;
+  opt.port = 0;
+  opt.hz = 60;
+  opt.handle_signals = false;
+  opt.log_connections = false;
+  server::ServerApp app(*loaded, opt);
+  const uint16_t port = *app.listen();
+  std::thread io([&] { app.run(); });
+
+  client::Connection c;
+  ASSERT_TRUE(c.connect("127.0.0.1", port, 2000ms));
+  ASSERT_TRUE(c.handshake("alloc-test", 2000ms));
+  for (const char* enc : {"TRS_Q", "MAT43_F32"}) {  // two streams per avatar, both encoded every tick
+    proto::ControlRequest sub;
+    sub.type = proto::RequestType::kSubscribe;
+    proto::parse_encoding(enc, sub.encoding);
+    sub.space = sub.encoding == proto::Encoding::kMat43F32 ? proto::Space::kPalette : proto::Space::kLocal;
+    if (std::string(enc) == "MAT43_F32") sub.avatars = {false, {"demo-0", "demo-1"}};
+    ASSERT_TRUE(c.send_request(sub));
+  }
+  // Drain the socket without allocating: a fixed buffer and poll.
+  static char sink[1 << 16];
+  std::atomic<bool> stop{false};
+  std::atomic<uint64_t> received{0};
+  std::thread reader([&] {
+    pollfd p{c.native_handle(), POLLIN, 0};
+    while (!stop) {
+      if (poll(&p, 1, 50) > 0) {
+        const ssize_t n = ::recv(c.native_handle(), sink, sizeof sink, 0);
+        if (n <= 0) break;
+        received += uint64_t(n);
+      }
+    }
+  });
+  std::this_thread::sleep_for(1000ms);  // warm-up: subscriptions, first handler allocations
+  const uint64_t before = g_allocations.load();
+  const uint64_t bytes_before = received.load();
+  std::this_thread::sleep_for(1000ms);  // ~60 ticks, each encoding 10 streams and writing to the client
+  const uint64_t during = g_allocations.load() - before;
+  EXPECT_GT(received.load() - bytes_before, 50u * 8 * 150) << "the client should have been streamed to";
+  EXPECT_EQ(during, 0u) << "allocations during steady-state streaming";
+  stop = true;
+  reader.join();
+  app.request_stop();
+  io.join();
+}
