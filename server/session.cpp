@@ -116,7 +116,6 @@ void Session::subscribe(AvatarSim& avatar, StreamKind kind, uint32_t divisor) {
   stream.enable(max_bytes);
   stream.subscribers.fetch_add(1, std::memory_order_relaxed);
   subs_.push_back(std::move(s));
-  gather_.reserve(subs_.size() + kMaxQueuedReplies + 8);
   send_bytes(avatar.skeleton_message());
 }
 
@@ -172,7 +171,10 @@ void Session::on_fanout(Clock::time_point now) {
 
 void Session::start_write() {
   if (closed_ || write_in_flight_) return;
+  // Only here, with no write in flight, may the gather array grow: the write
+  // in flight holds a span over it. Steady state never grows it.
   gather_.clear();
+  gather_.reserve(queue_.size() + subs_.size());
   inflight_msgs_.clear();
   while (!queue_.empty()) {
     if (queue_.front().is_reply) --queued_replies_;
