@@ -195,6 +195,7 @@ int run_watch(const WatchOptions& o) {
       }
       window[r.id] = {};
     }
+    verifier.clear_jitter_samples();  // jitter p99 per one-second window
     std::cout << out << std::flush;
   }
   return kExitOk;

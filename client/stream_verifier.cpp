@@ -129,6 +129,10 @@ void StreamVerifier::check_frame(AvatarReport& r, const DecodedFrame& f, std::ch
   }
 }
 
+void StreamVerifier::clear_jitter_samples() {
+  for (auto& [id, r] : reports_) r.jitter_ms.clear();
+}
+
 VerifyThresholds StreamVerifier::thresholds_for(const AvatarReport& r) const {
   VerifyThresholds t = thresholds_;
   const double period_ms = 1000.0 * divisor_ / hz_;

@@ -72,6 +72,9 @@ class StreamVerifier {
   std::size_t avatar_count() const { return reports_.size(); }
   const std::vector<std::string>& stream_errors() const { return stream_errors_; }
   VerifyReport finish(std::size_t expected_frames) const;
+  // Starts a new window of jitter samples (watch reports per second and would
+  // otherwise keep every sample of a long session).
+  void clear_jitter_samples();
   StreamDecoder& decoder() { return decoder_; }
 
  private:

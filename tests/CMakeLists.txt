@@ -43,10 +43,14 @@ if(POSECAST_BUILD_APPS)
   target_compile_definitions(client_verify_command_test PRIVATE POSECAST_SERVER_BIN="$<TARGET_FILE:posecast-server>"
     POSECAST_CLIENT_BIN="$<TARGET_FILE:posecast-client>")
   add_dependencies(client_verify_command_test posecast-server posecast-client)
+  # Cadence and memory checks run alone: two at once on a 2-core CI machine would
+  # measure each other.
+  set_tests_properties(server_test server_no_alloc_test client_verify_command_test server_binary_test
+                       PROPERTIES RUN_SERIAL TRUE)
   if(POSECAST_BUILD_BENCH)
     # A few seconds of the load test with tiny N and M, so the tool cannot rot.
     add_test(NAME loadtest_smoke COMMAND posecast-loadtest --avatars 20 --clients 4 --per-client 5 --seconds 2
              --warmup 0.5 --max-late 1000 --max-dropped 1000)
-    set_tests_properties(loadtest_smoke PROPERTIES TIMEOUT 60)
+    set_tests_properties(loadtest_smoke PROPERTIES TIMEOUT 60 RUN_SERIAL TRUE)
   endif()
 endif()
