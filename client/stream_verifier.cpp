@@ -60,7 +60,9 @@ std::optional<uint32_t> StreamVerifier::on_message(const Message& m, std::chrono
     r.id = id;
     r.name = v.skeleton.avatar_name;
     if (reference_) {
-      if (auto ok = reference_->matches(v.skeleton); !ok) stream_errors_.push_back(ok.error());
+      auto ok = reference_->matches(v.skeleton);
+      r.matches_reference = ok.has_value();
+      if (!ok) stream_errors_.push_back(ok.error());
     }
     return std::nullopt;
   }
@@ -106,7 +108,7 @@ void StreamVerifier::check_frame(AvatarReport& r, const DecodedFrame& f, std::ch
       r.max_recompose_error = std::max(r.max_recompose_error, max_element_error(back, v.matrices[i]));
     }
   }
-  if (!reference_ || !reference_->matches(v.skeleton)) return;
+  if (!reference_ || !r.matches_reference) return;
   r.compared = true;
   const anim::SkeletonPose& ref = reference_->sample(h.clip, h.sample_time);
   const anim::Skeleton& sk = reference_->skeleton();

@@ -47,6 +47,7 @@ struct AvatarReport {
   double max_unit_error = 0, max_orthogonality = 0, max_recompose_error = 0;
   double max_rotation_deg = 0, max_translation_mm = 0, max_matrix_error = 0;
   bool compared = false;  // --against was checked
+  bool matches_reference = false;  // the SKELETON matches the --against file (checked once)
   // internal
   std::optional<proto::PoseHeader> last;
   std::chrono::steady_clock::time_point last_arrival{};

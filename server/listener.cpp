@@ -10,7 +10,7 @@ namespace asio = boost::asio;
 
 Listener::Listener(asio::io_context& io, SessionRegistry& registry, ControlHandler& control, const SessionConfig& config,
                    std::size_t max_clients)
-    : acceptor_(io), registry_(registry), control_(control), config_(config), max_clients_(max_clients) {}
+    : acceptor_(io), retry_(io), registry_(registry), control_(control), config_(config), max_clients_(max_clients) {}
 
 tl::expected<uint16_t, std::string> Listener::open(const std::string& host, uint16_t port) {
   // One helper reports every failing step, as Beast's fail(ec, what).
@@ -37,22 +37,28 @@ void Listener::start() { accept(); }
 void Listener::close() {
   boost::system::error_code ignored;
   acceptor_.close(ignored);
+  retry_.cancel();
 }
 
 void Listener::accept() {
   acceptor_.async_accept([this](const boost::system::error_code& ec, asio::ip::tcp::socket socket) {
     if (ec == asio::error::operation_aborted || !acceptor_.is_open()) return;
     if (ec) {
-      // Out of descriptors and the like: report, keep accepting.
-      fmt::print(stderr, "accept: {}\n", ec.message());
+      // Out of descriptors and the like: report, and retry after a pause
+      // rather than spinning (and logging) as fast as accept fails.
+      fmt::print(stderr, "accept: {} (retrying in 100 ms)\n", ec.message());
+      retry_.expires_after(std::chrono::milliseconds(100));
+      retry_.async_wait([this](const boost::system::error_code& e) {
+        if (!e) accept();
+      });
+      return;
+    }
+    auto session = std::make_shared<Session>(std::move(socket), registry_, control_, config_);
+    if (registry_.size() >= max_clients_) {
+      session->reject("server_full", fmt::format("server full ({} clients)", max_clients_));
     } else {
-      auto session = std::make_shared<Session>(std::move(socket), registry_, control_, config_);
-      if (registry_.size() >= max_clients_) {
-        session->reject("server_full", fmt::format("server full ({} clients)", max_clients_));
-      } else {
-        registry_.add(session);
-        session->start();
-      }
+      registry_.add(session);
+      session->start();
     }
     accept();
   });

@@ -6,6 +6,7 @@
 #include <string>
 
 #include <boost/asio/ip/tcp.hpp>
+#include <boost/asio/steady_timer.hpp>
 #include <tl/expected.hpp>
 
 #include "server/session.h"
@@ -28,6 +29,7 @@ class Listener {
   void accept();
 
   boost::asio::ip::tcp::acceptor acceptor_;
+  boost::asio::steady_timer retry_;  // after an accept error (e.g. out of descriptors)
   SessionRegistry& registry_;
   ControlHandler& control_;
   const SessionConfig& config_;
