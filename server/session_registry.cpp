@@ -1,5 +1,6 @@
 #include "server/session_registry.h"
 
+#include <boost/asio/post.hpp>
 #include <fmt/format.h>
 
 #include "server/session.h"
@@ -22,6 +23,12 @@ void SessionRegistry::fan_out() {
   const auto now = Session::Clock::now();
   for (std::size_t i = 0; i < sessions_.size(); ++i) sessions_[i]->on_fanout(now);
   purge();
+}
+
+void SessionRegistry::remove_later() {
+  if (dirty_) return;  // a purge is already on its way
+  dirty_ = true;
+  boost::asio::post(io_, [this] { purge(); });
 }
 
 void SessionRegistry::purge() {
