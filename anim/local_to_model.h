@@ -1,7 +1,8 @@
 #pragma once
 // LocalToModelJob: local TRS -> model-space matrices in one forward pass,
 // models[i] = models[parents[i]] * matrix(locals[i]), roots use `root`
-// (identity by default). Requires parents[i] < i (Skeleton guarantees it).
+// (identity by default). Requires parents[i] < i (Skeleton guarantees it);
+// Run() returns false at the first parent that does not precede its child.
 #include <cstdint>
 #include <span>
 
