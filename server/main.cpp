@@ -1,5 +1,6 @@
 // posecast-server: plays the scene's avatars at a fixed tick and streams
 // their poses to every subscribed client.
+#include <csignal>
 #include <cstdio>
 #include <iostream>
 
@@ -11,6 +12,8 @@
 
 int main(int argc, char** argv) {
   using namespace posecast::server;
+  // Writing stats to a stdout nobody reads any more must fail quietly, not kill the server.
+  std::signal(SIGPIPE, SIG_IGN);
   CLI::App app{"posecast-server: streams skeletal animation poses to remote avatars.\n"
                "With no --config it serves the built-in demo avatar (the model `posecast-client make-avatar` writes)."};
   ServerOptions opt;

@@ -24,7 +24,7 @@ struct Server {
     if (pid == 0) {
       dup2(fds[1], 1);
       close(fds[0]);
-      execl(POSECAST_SERVER_BIN, POSECAST_SERVER_BIN, "--port", "0", "--demo", "2", "--quiet", (char*)nullptr);
+      execl(POSECAST_SERVER_BIN, POSECAST_SERVER_BIN, "--port", "0", "--demo", "2", "--quiet", "--stats", "0.5", (char*)nullptr);
       _exit(127);
     }
     close(fds[1]);
@@ -82,4 +82,32 @@ TEST(VerifyCommand, PassFailAndConnectionError) {
   const std::string png = tmp("vc_live.png");
   EXPECT_EQ(client("render --png " + png + " --mesh --file " + demo + port).code, 0);
   EXPECT_TRUE(std::filesystem::exists(png));
+}
+
+TEST(ClientCommands, WatchInfoAndOfflineRenderFrames) {
+  Server s;
+  const std::string port = " --port " + std::to_string(s.port);
+  const Result watch = client("watch --seconds 2.5 --avatar demo-1 --decompose hips" + port);
+  EXPECT_EQ(watch.code, 0);
+  EXPECT_NE(watch.out.find("demo-1"), std::string::npos) << watch.out;
+  EXPECT_NE(watch.out.find("fps"), std::string::npos) << watch.out;
+  EXPECT_NE(watch.out.find("hips"), std::string::npos) << watch.out;  // the decomposed TRS line
+  EXPECT_EQ(watch.out.find('\x1b'), std::string::npos);              // not a terminal: no escape codes
+
+  const std::string demo = tmp("cc_demo.glb");
+  ASSERT_EQ(client("make-avatar " + demo).code, 0);
+  const Result info = client("info " + demo);
+  EXPECT_EQ(info.code, 0);
+  EXPECT_NE(info.out.find("22 joints, 1 helper nodes"), std::string::npos) << info.out;
+  EXPECT_NE(info.out.find("\"walk\""), std::string::npos) << info.out;
+  EXPECT_EQ(client("info /nonexistent.glb").code, 2);
+
+  const std::string pattern = tmp("cc_frame_%02d.png");
+  EXPECT_EQ(client("render " + demo + " --clip wave --png " + pattern + " --frames 3 --size 160x120 --mesh").code, 0);
+  for (int i = 0; i < 3; ++i) EXPECT_TRUE(std::filesystem::exists(tmp("cc_frame_0" + std::to_string(i) + ".png"))) << i;
+  EXPECT_EQ(client("render " + demo + " --png " + tmp("x.png") + " --frames 2").code, 2);  // --frames needs a pattern
+  EXPECT_EQ(client("render " + demo + " --ascii --view sideways").code, 2);
+  const Result ascii = client("render " + demo + " --ascii --size 30x16 --view top");
+  EXPECT_EQ(ascii.code, 0);
+  EXPECT_GE(std::count(ascii.out.begin(), ascii.out.end(), 'o'), 10);
 }
