@@ -23,7 +23,8 @@ struct Fleet {
     asset = std::make_shared<const anim::GltfAsset>(*anim::import_gltf_memory(anim::write_glb(doc), "bench.glb"));
     for (int i = 0; i < count; ++i) {
       server::LoadedAvatar la;
-      la.spec.name = "a" + std::to_string(i);
+      la.spec.name = "a";
+      la.spec.name += std::to_string(i);  // not "a" + ...: GCC 12 warns falsely (-Wrestrict)
       la.spec.phase = double(i) * 0.618;
       la.asset = asset;
       la.source = "bench.glb";

@@ -19,6 +19,10 @@ namespace {
 std::atomic<uint64_t> g_allocations{0};
 }
 
+// These replace the global operators (malloc underneath, free in delete), which
+// GCC's -Wmismatched-new-delete cannot tell from a real mismatch.
+#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
+
 void* operator new(std::size_t n) {
   g_allocations.fetch_add(1, std::memory_order_relaxed);
   if (void* p = std::malloc(n ? n : 1)) return p;
