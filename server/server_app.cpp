@@ -102,11 +102,9 @@ void ServerApp::request_stop() {
     // Stalled peers never drain: the whole stop has a hard deadline.
     stop_deadline_.expires_after(options_.session.flush_timeout + std::chrono::milliseconds(200));
     stop_deadline_.async_wait([this](const boost::system::error_code& ec) {
-      if (!ec) stop_now();
+      if (!ec) io_.stop();
     });
   });
 }
-
-void ServerApp::stop_now() { io_.stop(); }
 
 }  // namespace posecast::server

@@ -53,7 +53,6 @@ class ServerApp {
  private:
   void wait_for_ticks();
   void print_stats();
-  void stop_now();
 
   ServerOptions options_;
   boost::asio::io_context io_;

@@ -149,7 +149,6 @@ void Session::on_fanout(Clock::time_point now) {
     if (slot == nullptr || slot->sequence % s.divisor != 0) continue;
     if (s.has_pending) {  // latest wins: the unsent older frame is dropped
       ++window_dropped_;
-      ++dropped_total_;
       registry_.stats().dropped_frames.fetch_add(1, std::memory_order_relaxed);
     }
     std::memcpy(s.pending.data(), slot->bytes.get(), slot->size);

@@ -69,7 +69,6 @@ class Session : public std::enable_shared_from_this<Session> {
   void close_after_flush(std::string_view reason);
   bool closed() const { return closed_; }
   const std::string& peer() const { return peer_; }
-  uint64_t dropped_frames() const { return dropped_total_; }
 
  private:
   struct Subscription {
@@ -114,7 +113,7 @@ class Session : public std::enable_shared_from_this<Session> {
   bool closing_ = false, closed_ = false;
 
   Clock::time_point window_start_ = Clock::now();
-  uint64_t window_produced_ = 0, window_dropped_ = 0, dropped_total_ = 0;
+  uint64_t window_produced_ = 0, window_dropped_ = 0;
 };
 
 }  // namespace posecast::server
