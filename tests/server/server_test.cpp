@@ -139,6 +139,9 @@ TEST(Server, SixtyFramesPerAvatarAtTheTickCadence) {
     EXPECT_LE(skipped, 2u) << "avatar " << id;
     // Functional check of the rate: mean inter-arrival within 10 % of the period.
     const auto& t = r.arrivals.at(id);
+    // No drift: tick numbers follow wall time (absolute deadlines), within two ticks over the run.
+    const double elapsed_ticks = std::chrono::duration<double>(t.back() - t.front()).count() * 60;
+    EXPECT_NEAR(double(frames.back().tick - frames.front().tick), elapsed_ticks, 2.0) << "avatar " << id;
     const double mean = std::chrono::duration<double>(t.back() - t[10]).count() / double(t.size() - 11);
     EXPECT_NEAR(mean, 1.0 / 60, 0.1 / 60) << "avatar " << id;
   }
