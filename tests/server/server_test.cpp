@@ -360,3 +360,22 @@ TEST(Server, HandshakeTimeoutAndMaxClients) {
   ASSERT_FALSE(w);
   EXPECT_NE(w.error().find("server full"), std::string::npos) << w.error();
 }
+
+TEST(Server, OverrunsSkipTicksInsteadOfBursting) {
+  // 8,000 avatars at 240 Hz: each tick's work (~8 ms here) exceeds the 4.2 ms period.
+  TestServer s(8000, 240);
+  auto c = connect(s.port);
+  std::this_thread::sleep_for(1500ms);
+  proto::ControlRequest stats;
+  stats.type = proto::RequestType::kStats;
+  ASSERT_TRUE(c->send_request(stats));
+  auto st = c->await_reply("stats", 5000ms, [](const client::Message&) {});
+  ASSERT_TRUE(st) << st.error();
+  const double ran = (*st)["ticks"].get<double>(), skipped = (*st)["skipped_ticks"].get<double>();
+  const double expected = (*st)["uptime_s"].get<double>() * 240;
+  EXPECT_GT((*st)["late_ticks"].get<uint64_t>(), 0u);
+  EXPECT_GT(skipped, 0);
+  EXPECT_LT(ran, expected * 0.9);  // it did not try to run every deadline (no burst)
+  // Every deadline was either run or counted as skipped: tick numbers keep wall time.
+  EXPECT_NEAR(ran + skipped, expected, expected * 0.05 + 3);
+}
