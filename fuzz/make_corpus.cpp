@@ -23,9 +23,12 @@ void write(const std::filesystem::path& dir, const std::string& name, std::span<
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (argc != 3) {
-    std::fprintf(stderr, "usage: fuzz_make_corpus FRAME_DIR CONTROL_DIR\n");
-    return 2;
+  const bool help = argc == 2 && (std::string(argv[1]) == "--help" || std::string(argv[1]) == "-h");
+  if (argc != 3 || help) {
+    std::fprintf(help ? stdout : stderr,
+                 "usage: fuzz_make_corpus FRAME_DIR CONTROL_DIR\n"
+                 "Writes the seed corpora of frame_decoder_fuzz and control_parser_fuzz (see fuzz/README.md).\n");
+    return help ? 0 : 2;
   }
   const std::filesystem::path frames = argv[1], control = argv[2];
   std::filesystem::create_directories(frames);

@@ -376,6 +376,9 @@ TEST(Server, OverrunsSkipTicksInsteadOfBursting) {
   EXPECT_GT((*st)["late_ticks"].get<uint64_t>(), 0u);
   EXPECT_GT(skipped, 0);
   EXPECT_LT(ran, expected * 0.9);  // it did not try to run every deadline (no burst)
-  // Every deadline was either run or counted as skipped: tick numbers keep wall time.
-  EXPECT_NEAR(ran + skipped, expected, expected * 0.05 + 3);
+  // Every deadline was either run or counted as skipped: tick numbers keep wall time. The
+  // deadlines passed during the tick still running are counted when it ends: allow one tick's work.
+  const double in_flight = (*st)["tick_us_max"].get<double>() / (1e6 / 240);
+  EXPECT_LE(ran + skipped, expected + 2);
+  EXPECT_GE(ran + skipped, expected - in_flight - expected * 0.02 - 2);
 }
