@@ -94,4 +94,8 @@ struct RawNodeChannels {
 Clip build_clip(std::string name, const std::vector<Transform>& rest_pose,
                 const std::vector<RawNodeChannels>& channels);
 
+// A clip of constant tracks holding the rest pose: what a file without
+// animation plays.
+Clip build_rest_clip(const std::vector<Transform>& rest_pose);
+
 }  // namespace posecast::anim

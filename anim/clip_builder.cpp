@@ -126,4 +126,8 @@ Clip build_clip(std::string name, const std::vector<Transform>& rest_pose,
   return clip;
 }
 
+Clip build_rest_clip(const std::vector<Transform>& rest_pose) {
+  return build_clip("rest", rest_pose, std::vector<RawNodeChannels>(rest_pose.size()));
+}
+
 }  // namespace posecast::anim

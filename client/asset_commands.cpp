@@ -142,7 +142,7 @@ void add_sample_command(CLI::App& app, int& exit_code) {
     const Clip* clip = nullptr;
     Clip rest;  // no animation: a clip of constant rest-pose tracks
     if (skin.clips.empty()) {
-      rest = build_clip("rest", sk.rest_pose, std::vector<RawNodeChannels>(sk.node_count()));
+      rest = build_rest_clip(sk.rest_pose);
       clip = &rest;
     } else {
       const int c = find_clip(*asset, opt->clip);

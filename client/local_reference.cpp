@@ -13,7 +13,7 @@ tl::expected<LocalReference, std::string> LocalReference::load(const std::string
   r.asset_ = std::move(*asset);
   r.skin_ = skin;
   const anim::Skeleton& sk = r.skeleton();
-  r.rest_ = anim::build_clip("rest", sk.rest_pose, std::vector<anim::RawNodeChannels>(sk.node_count()));
+  r.rest_ = anim::build_rest_clip(sk.rest_pose);
   r.pose_ = anim::SkeletonPose(sk);
   return r;
 }

@@ -30,7 +30,7 @@ AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded)
   skeleton_ = &skin.skeleton;
   clips_ = &skin.clips;
   if (clips_->empty()) {
-    rest_clip_ = anim::build_clip("rest", skeleton_->rest_pose, std::vector<anim::RawNodeChannels>(skeleton_->node_count()));
+    rest_clip_ = anim::build_rest_clip(skeleton_->rest_pose);
   }
   clip_names_ = asset_->clip_names;
   clip_ = loaded.clip;
