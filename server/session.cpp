@@ -33,7 +33,7 @@ Session::Session(asio::ip::tcp::socket socket, SessionRegistry& registry, Contro
 void Session::start() {
   handshake_timer_.expires_after(config_.handshake_timeout);
   handshake_timer_.async_wait([self = shared_from_this()](const boost::system::error_code& ec) {
-    if (!ec && !self->welcomed_) self->protocol_error("bad_hello", "no HELLO within the handshake timeout");
+    if (!ec && !self->welcomed_) self->reject("bad_hello", "no HELLO within the handshake timeout");
   });
   read_header();
 }
@@ -50,7 +50,7 @@ void Session::read_header() {
     // Clients send HELLO and CONTROL only: the body limit is the control limit,
     // checked before anything is allocated.
     auto h = proto::read_header(self->header_, proto::kMaxControlBytes);
-    if (!h) return self->protocol_error("protocol_error", fmt::format("bad message header: {}", proto::to_string(h.error())));
+    if (!h) return self->reject("protocol_error", fmt::format("bad message header: {}", proto::to_string(h.error())));
     self->read_body(h->body_length, h->type);
   });
 }
@@ -68,11 +68,11 @@ void Session::read_body(std::size_t length, proto::MessageType type) {
 void Session::handle_message(proto::MessageType type) {
   if (!welcomed_) {
     proto::Hello hello;
-    if (type != proto::MessageType::kHello) return protocol_error("bad_hello", "the first message must be HELLO");
+    if (type != proto::MessageType::kHello) return reject("bad_hello", "the first message must be HELLO");
     if (auto r = proto::decode(body_, hello); !r)
-      return protocol_error("bad_hello", fmt::format("bad HELLO: {}", proto::to_string(r.error())));
+      return reject("bad_hello", fmt::format("bad HELLO: {}", proto::to_string(r.error())));
     if (!proto::negotiate_version(hello))
-      return protocol_error("unsupported_version", fmt::format("server speaks version {}, client {}..{}",
+      return reject("unsupported_version", fmt::format("server speaks version {}, client {}..{}",
                                                                proto::kProtocolVersion, hello.version_min, hello.version_max));
     welcomed_ = true;
     handshake_timer_.cancel();
@@ -80,13 +80,8 @@ void Session::handle_message(proto::MessageType type) {
     return;
   }
   if (type != proto::MessageType::kControl)
-    return protocol_error("protocol_error", fmt::format("unexpected message type {} from a client", int(type)));
+    return reject("protocol_error", fmt::format("unexpected message type {} from a client", int(type)));
   control_.handle(*this, proto::control_text(body_));
-}
-
-void Session::protocol_error(std::string_view code, std::string_view message) {
-  send_json(proto::make_error(std::nullopt, code, message));
-  close_after_flush(message);
 }
 
 void Session::send_json(const nlohmann::json& j) {

@@ -50,7 +50,8 @@ class Session : public std::enable_shared_from_this<Session> {
           const SessionConfig& config);
 
   void start();
-  // Refuses the client (e.g. server full): sends the error, then closes.
+  // Refuses the client (server full, bad handshake, malformed input): sends
+  // the error, then closes once it is flushed.
   void reject(std::string_view code, std::string_view message);
 
   // I/O thread, once per tick notification: collect new frames, send.
@@ -90,7 +91,6 @@ class Session : public std::enable_shared_from_this<Session> {
   void handle_message(proto::MessageType type);
   void start_write();
   void on_write(const boost::system::error_code& ec, std::size_t bytes);
-  void protocol_error(std::string_view code, std::string_view message);
   void release_subscription(Subscription& s);
 
   boost::asio::ip::tcp::socket socket_;
