@@ -30,7 +30,7 @@ struct FixedScales {
     const float hi_[3] = {q.translation_max.x, q.translation_max.y, q.translation_max.z};
     for (int i = 0; i < 3; ++i) {
       lo[i] = lo_[i];
-      scale[i] = hi_[i] > lo_[i] ? steps / (hi_[i] - lo_[i]) : 0.0f;
+      scale[i] = fixed_scale(lo_[i], hi_[i], steps);
     }
   }
 };

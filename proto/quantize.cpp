@@ -27,12 +27,6 @@ anim::Quat decode_smallest_three(const SmallestThree& s, unsigned bits) {
   return anim::canonical(anim::normalize(anim::Quat{v[0], v[1], v[2], v[3]}));
 }
 
-uint32_t encode_fixed(float v, float lo, float hi, unsigned bits) {
-  if (!(hi > lo)) return 0;
-  const float n = (std::clamp(v, lo, hi) - lo) / (hi - lo);
-  return uint32_t(n * float((1u << bits) - 1) + 0.5f);
-}
-
 float decode_fixed(uint32_t q, float lo, float hi, unsigned bits) {
   if (!(hi > lo)) return lo;
   const uint32_t top = (1u << bits) - 1;

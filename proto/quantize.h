@@ -45,11 +45,17 @@ inline SmallestThree encode_smallest_three(anim::Quat q, unsigned bits) {
 // Always returns a unit quaternion with w >= 0.
 anim::Quat decode_smallest_three(const SmallestThree& s, unsigned bits);
 
-// v in [lo, hi] -> [0, 2^bits - 1]; values outside are clamped.
-uint32_t encode_fixed(float v, float lo, float hi, unsigned bits);
-// The same with the scale (2^bits - 1) / (hi - lo) precomputed (0 when hi <= lo).
+// v in [lo, hi] -> [0, steps], steps = 2^bits - 1, with the scale
+// steps / (hi - lo) precomputed (0 when hi <= lo); values outside are clamped.
+// The TRS_Q encoder calls this once per axis with per-frame constants.
 inline uint32_t encode_fixed_scaled(float v, float lo, float scale, float steps) {
   return uint32_t(std::clamp((v - lo) * scale + 0.5f, 0.0f, steps));
+}
+inline float fixed_scale(float lo, float hi, float steps) { return hi > lo ? steps / (hi - lo) : 0.0f; }
+// The same computing the constants (for tests and single values).
+inline uint32_t encode_fixed(float v, float lo, float hi, unsigned bits) {
+  const float steps = float((1u << bits) - 1);
+  return encode_fixed_scaled(v, lo, fixed_scale(lo, hi, steps), steps);
 }
 float decode_fixed(uint32_t q, float lo, float hi, unsigned bits);
 
