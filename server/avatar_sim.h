@@ -46,6 +46,8 @@ class AvatarSim {
   const std::string& source() const { return source_; }
   const std::shared_ptr<const std::vector<std::byte>>& skeleton_message() const { return skeleton_message_; }
   const std::vector<std::string>& clip_names() const { return clip_names_; }
+  // Clip by name, else by decimal index (anim::find_clip); -1 if neither.
+  int find_clip(const std::string& name_or_index) const { return anim::find_clip(*asset_, name_or_index); }
   std::size_t clip_count() const { return clips_->size(); }
   std::size_t joint_count() const { return skeleton_->joint_count(); }
   std::size_t max_frame_bytes(StreamKind k) const;

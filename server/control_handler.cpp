@@ -150,16 +150,7 @@ void ControlHandler::handle(Session& session, std::string_view text) {
       AvatarCommand c;
       c.avatar = a->id();
       if (req->clip) {
-        int clip = -1;
-        for (std::size_t i = 0; i < a->clip_names().size(); ++i)
-          if (!a->clip_names()[i].empty() && a->clip_names()[i] == *req->clip) clip = int(i);
-        if (clip < 0) {
-          int index = -1;
-          const auto [p, ec] = std::from_chars(req->clip->data(), req->clip->data() + req->clip->size(), index);
-          if (ec == std::errc() && p == req->clip->data() + req->clip->size() && index >= 0 &&
-              std::size_t(index) < a->clip_count())
-            clip = index;
-        }
+        const int clip = a->find_clip(*req->clip);
         if (clip < 0)
           return session.send_json(proto::make_error(id, "unknown_clip", fmt::format("avatar \"{}\" has no clip \"{}\"", a->name(), *req->clip)));
         c.clip = clip;
