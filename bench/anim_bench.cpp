@@ -13,6 +13,7 @@
 #include "anim/playback.h"
 #include "anim/pose.h"
 #include "bench/bench_rig.h"
+#include "bench/per_joint_counter.h"
 
 using namespace posecast;
 
@@ -35,11 +36,6 @@ const Rig& rig(int joints, bool shared_times = true) {
   return shared_times ? (joints == 64 ? r64 : r256) : (joints == 64 ? d64 : d256);
 }
 
-void set_joint_counter(benchmark::State& state, std::size_t joints_per_iteration) {
-  state.counters["s_per_joint"] = benchmark::Counter(double(joints_per_iteration) * double(state.iterations()),
-                                                      benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
-}
-
 void BM_Hot_Update(benchmark::State& state) {
   const Rig& r = rig(int(state.range(0)), state.range(1) != 0);
   const anim::Skeleton& sk = r.asset.skeleton;
@@ -52,7 +48,7 @@ void BM_Hot_Update(benchmark::State& state) {
     benchmark::DoNotOptimize(pose.palette.data());
     benchmark::ClobberMemory();
   }
-  set_joint_counter(state, sk.joint_count());
+  bench::set_per_joint_time(state, sk.joint_count());
 }
 
 void BM_Hot_Naive(benchmark::State& state) {
@@ -65,7 +61,7 @@ void BM_Hot_Naive(benchmark::State& state) {
     benchmark::DoNotOptimize(palette.data());
     benchmark::ClobberMemory();
   }
-  set_joint_counter(state, r.naive.joint_nodes.size());
+  bench::set_per_joint_time(state, r.naive.joint_nodes.size());
 }
 
 // Stages alone, hot, to show where the time goes.
@@ -79,7 +75,7 @@ void BM_Hot_Sampling(benchmark::State& state) {
     benchmark::DoNotOptimize(pose.locals.data());
     benchmark::ClobberMemory();
   }
-  set_joint_counter(state, r.asset.skeleton.joint_count());
+  bench::set_per_joint_time(state, r.asset.skeleton.joint_count());
 }
 
 void BM_Hot_LocalToModel(benchmark::State& state) {
@@ -91,7 +87,7 @@ void BM_Hot_LocalToModel(benchmark::State& state) {
     benchmark::DoNotOptimize(pose.models.data());
     benchmark::ClobberMemory();
   }
-  set_joint_counter(state, r.asset.skeleton.joint_count());
+  bench::set_per_joint_time(state, r.asset.skeleton.joint_count());
 }
 
 void BM_Hot_Palette(benchmark::State& state) {
@@ -105,7 +101,7 @@ void BM_Hot_Palette(benchmark::State& state) {
     benchmark::DoNotOptimize(pose.palette.data());
     benchmark::ClobberMemory();
   }
-  set_joint_counter(state, sk.joint_count());
+  bench::set_per_joint_time(state, sk.joint_count());
 }
 
 void BM_Fleet_Update(benchmark::State& state) {
@@ -127,7 +123,7 @@ void BM_Fleet_Update(benchmark::State& state) {
     benchmark::DoNotOptimize(poses.data());
     benchmark::ClobberMemory();
   }
-  set_joint_counter(state, std::size_t(kFleet) * sk.joint_count());
+  bench::set_per_joint_time(state, std::size_t(kFleet) * sk.joint_count());
 }
 
 void BM_Fleet_Naive(benchmark::State& state) {
@@ -148,7 +144,7 @@ void BM_Fleet_Naive(benchmark::State& state) {
     benchmark::DoNotOptimize(fleet.data());
     benchmark::ClobberMemory();
   }
-  set_joint_counter(state, std::size_t(kFleet) * r.naive.joint_nodes.size());
+  bench::set_per_joint_time(state, std::size_t(kFleet) * r.naive.joint_nodes.size());
 }
 
 }  // namespace

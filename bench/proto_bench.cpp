@@ -5,6 +5,7 @@
 
 #include "anim/pose.h"
 #include "bench/bench_rig.h"
+#include "bench/per_joint_counter.h"
 #include "proto/describe.h"
 #include "proto/framing.h"
 #include "proto/pose_frame.h"
@@ -58,8 +59,7 @@ void BM_Encode(benchmark::State& state) {
   state.counters["bytes_per_frame"] = double(size);
   state.counters["bytes_per_joint"] = double(size - kHeaderBytes - kPoseHeaderBytes) / double(s.layout.joint_count);
   state.counters["kbit_per_s_30hz"] = double(size) * 8 * 30 / 1000;
-  state.counters["s_per_joint"] = benchmark::Counter(double(entries) * double(state.iterations()),
-                                                     benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
+  bench::set_per_joint_time(state, entries);
   label(state, int(state.range(0)), e);
 }
 
@@ -77,8 +77,7 @@ void BM_Decode(benchmark::State& state) {
     benchmark::DoNotOptimize(r);
     benchmark::DoNotOptimize(locals.data());
   }
-  state.counters["s_per_joint"] = benchmark::Counter(double(s.layout.entry_count(h.space)) * double(state.iterations()),
-                                                     benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
+  bench::set_per_joint_time(state, s.layout.entry_count(h.space));
   label(state, int(state.range(0)), e);
 }
 

@@ -6,6 +6,7 @@
 #include <benchmark/benchmark.h>
 
 #include "bench/bench_rig.h"
+#include "bench/per_joint_counter.h"
 #include "server/avatar_sim.h"
 #include "server/scene.h"
 
@@ -49,11 +50,6 @@ void label(benchmark::State& state, int rig) {
   state.SetLabel(names[rig]);
 }
 
-void set_counter(benchmark::State& state, std::size_t joints) {
-  state.counters["s_per_joint"] = benchmark::Counter(double(joints) * double(state.iterations()),
-                                                     benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
-}
-
 void BM_Tick(benchmark::State& state) {
   Fleet& f = fleet(int(state.range(0)), int(state.range(1)));
   uint64_t tick = 0;
@@ -66,7 +62,7 @@ void BM_Tick(benchmark::State& state) {
     }
     benchmark::ClobberMemory();
   }
-  set_counter(state, f.joints() * f.avatars.size());
+  bench::set_per_joint_time(state, f.joints() * f.avatars.size());
   label(state, int(state.range(0)));
 }
 
@@ -85,7 +81,7 @@ void BM_TickNaive(benchmark::State& state) {
     }
     benchmark::ClobberMemory();
   }
-  set_counter(state, f.joints() * f.avatars.size());
+  bench::set_per_joint_time(state, f.joints() * f.avatars.size());
   label(state, int(state.range(0)));
 }
 
