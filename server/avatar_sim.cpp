@@ -74,14 +74,14 @@ void AvatarSim::evaluate() {
 }
 
 std::size_t AvatarSim::encode(uint64_t tick) {
-  bool any = false;
-  for (const PoseStream& s : streams_) any |= s.subscribers.load(std::memory_order_relaxed) > 0 && s.enabled();
-  if (!any) return 0;
-  ++sequence_;  // CONVENTIONS.md 8: +1 for every tick the avatar's frame is produced
   std::size_t frames = 0;
+  bool produced = false;
   for (std::size_t k = 0; k < kStreamKinds; ++k) {
     PoseStream& s = streams_[k];
     if (s.subscribers.load(std::memory_order_relaxed) == 0 || !s.enabled()) continue;
+    // CONVENTIONS.md 8: +1 for every tick the avatar's frame is produced, once
+    // however many streams carry it.
+    if (!produced) ++sequence_, produced = true;
     const StreamKind kind = StreamKind(k);
     if (kind == StreamKind::kMat43Model)
       for (std::size_t j = 0; j < model_joints_.size(); ++j) model_joints_[j] = pose_.models[skeleton_->joint_nodes[j]];
