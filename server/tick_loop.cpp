@@ -4,7 +4,6 @@
 
 #include <cmath>
 
-#include <boost/asio/post.hpp>
 
 namespace posecast::server {
 
@@ -42,13 +41,16 @@ void TickLoop::start() {
 
 void TickLoop::stop() {
   if (!thread_.joinable()) return;
-  boost::asio::post(io_, [this] { timer_.cancel(); });
+  stopping_.store(true, std::memory_order_release);
+  // Wakes a thread waiting on the timer; a tick already running sees the flag.
+  io_.stop();
   thread_.join();
 }
 
 void TickLoop::schedule() {
+  if (stopping_.load(std::memory_order_acquire)) return;
   timer_.async_wait([this](const boost::system::error_code& ec) {
-    if (!ec) on_tick();
+    if (!ec && !stopping_.load(std::memory_order_acquire)) on_tick();
   });
 }
 

@@ -31,7 +31,9 @@ class TickLoop {
   ~TickLoop();
 
   void start();
-  void stop();  // joins the thread
+  // Any thread but the tick's: the tick in progress (if any) finishes, no
+  // further tick starts, and the thread is joined. Idempotent.
+  void stop();
   int hz() const { return hz_; }
   uint64_t current_tick() const { return tick_.load(std::memory_order_relaxed); }
   Clock::time_point start_time() const { return start_; }
@@ -52,6 +54,10 @@ class TickLoop {
   boost::asio::io_context io_;
   boost::asio::steady_timer timer_;
   std::thread thread_;
+  // Checked by the tick before it reschedules: a timer cancel alone races with
+  // a wait that has already completed (its handler queued), which would then
+  // reschedule and keep the loop alive forever.
+  std::atomic<bool> stopping_{false};
   Clock::time_point start_;
   std::atomic<uint64_t> tick_{0};
   uint64_t last_sim_tick_ = 0;

@@ -4,6 +4,9 @@
 // full; Histogram percentiles agree with a sorted array within a bucket.
 #include <algorithm>
 #include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <random>
 #include <thread>
@@ -13,6 +16,7 @@
 #include "server/command_queue.h"
 #include "server/histogram.h"
 #include "server/pose_stream.h"
+#include "server/tick_loop.h"
 
 using namespace posecast::server;
 
@@ -86,4 +90,35 @@ TEST(Histogram, PercentilesWithinOneBucketOfSorted) {
   EXPECT_EQ(h.total(), values.size());
   for (uint64_t v : {0ull, 1ull, 63ull, 64ull, 65ull, 1000ull, 123456ull})
     EXPECT_GE(Histogram::upper_edge(Histogram::bucket(v)), v) << v;
+}
+
+// Defect: stop() used to post a timer cancel; when the tick's wait had already
+// completed (its handler queued), the cancel found nothing, the handler
+// rescheduled and join() waited forever. Stopping at every phase of the period
+// many times must always return; a hang aborts the test with a message.
+TEST(TickLoop, StopAlwaysReturnsWhateverThePhaseOfTheTick) {
+  std::vector<std::unique_ptr<AvatarSim>> avatars;
+  CommandQueue commands;
+  TickNotifier notifier;
+  ServerStats stats;
+  std::mt19937 rng(7);
+  std::uniform_int_distribution<int> delay_us(0, 9000);
+  constexpr int kCycles = 400;
+  for (int i = 0; i < kCycles; ++i) {
+    TickLoop tick(avatars, commands, notifier, stats, 240, 1.0);
+    tick.start();
+    std::this_thread::sleep_for(std::chrono::microseconds(delay_us(rng)));
+    std::atomic<bool> stopped{false};
+    std::thread watchdog([&] {
+      for (int ms = 0; ms < 2000 && !stopped; ++ms) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+      if (!stopped) {
+        std::fprintf(stderr, "TickLoop::stop() hung in cycle %d\n", i);
+        std::abort();
+      }
+    });
+    tick.stop();
+    stopped = true;
+    watchdog.join();
+  }
+  EXPECT_GT(stats.ticks.load(), 0u);
 }
