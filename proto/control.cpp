@@ -11,8 +11,8 @@ using nlohmann::json;
 
 namespace {
 
-json parse_object(std::string_view text) {
-  if (text.size() > kMaxControlBytes) return json();
+json parse_object(std::string_view text, std::size_t max_bytes) {
+  if (text.size() > max_bytes) return json();
   // No exceptions: a parse error gives a discarded value.
   json j = json::parse(text.begin(), text.end(), nullptr, false);
   return j.is_object() ? j : json();
@@ -47,7 +47,7 @@ Result<ControlRequest> parse_request(std::string_view text, std::string* why) {
     return Fail(e);
   };
   try {
-    const json j = parse_object(text);
+    const json j = parse_object(text, kMaxControlBytes);
     if (j.is_null()) return bad(ProtoError::kBadJson, "not a JSON object");
     ControlRequest r;
     const auto type = j.find("type");
@@ -87,6 +87,10 @@ Result<ControlRequest> parse_request(std::string_view text, std::string* why) {
           return bad(ProtoError::kBadField, "\"rate_divisor\" must be an integer in 1..240");
         r.rate_divisor = uint32_t(d->get<uint64_t>());
       }
+      if (const auto k = j.find("resend_skeleton"); k != j.end()) {
+        if (!k->is_boolean()) return bad(ProtoError::kBadField, "\"resend_skeleton\" must be true or false");
+        r.resend_skeleton = k->get<bool>();
+      }
     }
     if (r.type == RequestType::kSet) {
       const auto a = j.find("avatar");
@@ -114,6 +118,13 @@ Result<ControlRequest> parse_request(std::string_view text, std::string* why) {
         r.paused = p->get<bool>();
       }
     }
+    if (r.type == RequestType::kList) {
+      if (const auto o = j.find("offset"); o != j.end()) {
+        if (!o->is_number_unsigned() || o->get<uint64_t>() > UINT32_MAX)
+          return bad(ProtoError::kBadField, "\"offset\" must be a non-negative integer");
+        r.offset = uint32_t(o->get<uint64_t>());
+      }
+    }
     if (r.type == RequestType::kStats) {
       if (const auto reset = j.find("reset"); reset != j.end()) {
         if (!reset->is_boolean()) return bad(ProtoError::kBadField, "\"reset\" must be true or false");
@@ -138,7 +149,9 @@ std::string to_json_text(const ControlRequest& r) {
     j["encoding"] = std::string(to_string(r.encoding));
     j["space"] = std::string(to_string(r.space));
     j["rate_divisor"] = r.rate_divisor;
+    if (r.resend_skeleton) j["resend_skeleton"] = true;
   }
+  if (r.type == RequestType::kList && r.offset) j["offset"] = r.offset;
   if (r.type == RequestType::kSet) {
     j["avatar"] = r.avatar;
     if (r.clip) j["clip"] = *r.clip;
@@ -165,7 +178,7 @@ json make_reply(std::string_view type, std::optional<int64_t> id) {
 
 Result<json> parse_reply(std::string_view text) {
   try {
-    json j = parse_object(text);
+    json j = parse_object(text, kMaxReplyBytes);
     if (j.is_null()) return Fail(ProtoError::kBadJson);
     const auto t = j.find("type");
     if (t == j.end() || !t->is_string()) return Fail(ProtoError::kBadField);
@@ -175,8 +188,8 @@ Result<json> parse_reply(std::string_view text) {
   }
 }
 
-Result<std::size_t> encode_control(std::string_view text, std::span<std::byte> out) {
-  if (text.size() > kMaxControlBytes) return Fail(ProtoError::kTooLarge);
+Result<std::size_t> encode_control(std::string_view text, std::span<std::byte> out, std::size_t max_text_bytes) {
+  if (text.size() > max_text_bytes) return Fail(ProtoError::kTooLarge);
   if (out.size() < kHeaderBytes + text.size()) return Fail(ProtoError::kTooLarge);
   ByteWriter w(out);
   write_header(w, MessageType::kControl, uint32_t(text.size()));

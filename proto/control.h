@@ -34,6 +34,9 @@ struct ControlRequest {
   Encoding encoding = Encoding::kTrsQ;
   Space space = Space::kLocal;
   uint32_t rate_divisor = 1;
+  bool resend_skeleton = false;  // also for avatars already subscribed
+  // list
+  uint32_t offset = 0;  // first avatar of the page
   // set
   std::string avatar;
   std::optional<std::string> clip;  // name or index
@@ -51,11 +54,13 @@ std::string to_json_text(const ControlRequest& r);
 // Replies (server -> client) and their parse.
 nlohmann::json make_error(std::optional<int64_t> id, std::string_view code, std::string_view message);
 nlohmann::json make_reply(std::string_view type, std::optional<int64_t> id);
-// A reply object with a string "type"; anything else is kBadJson / kBadField.
+// A reply object with a string "type" (up to kMaxReplyBytes); anything else is kBadJson / kBadField.
 Result<nlohmann::json> parse_reply(std::string_view text);
 
-// Frames JSON text as a CONTROL message (header + text).
-Result<std::size_t> encode_control(std::string_view text, std::span<std::byte> out);
+// Frames JSON text as a CONTROL message (header + text). Requests are limited
+// to kMaxControlBytes; the server passes kMaxReplyBytes for its replies.
+Result<std::size_t> encode_control(std::string_view text, std::span<std::byte> out,
+                                   std::size_t max_text_bytes = kMaxControlBytes);
 std::string_view control_text(std::span<const std::byte> body);
 
 }  // namespace posecast::proto

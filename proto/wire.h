@@ -13,7 +13,10 @@ inline constexpr uint16_t kProtocolVersion = 1;
 // Every message: u32 body_length, u16 type, u16 reserved (0), then the body.
 inline constexpr std::size_t kHeaderBytes = 8;
 inline constexpr std::size_t kMaxBodyBytes = 1u << 20;      // rejected before allocating
-inline constexpr std::size_t kMaxControlBytes = 64u << 10;  // JSON text of one CONTROL message
+inline constexpr std::size_t kMaxControlBytes = 64u << 10;  // JSON text of one CONTROL request (client -> server)
+// JSON text of one CONTROL reply (server -> client): long replies (`list`) are
+// paged well below it, so it binds only for `subscribed` on huge scenes.
+inline constexpr std::size_t kMaxReplyBytes = kMaxBodyBytes;
 inline constexpr std::size_t kMaxStringBytes = 255;         // names on the wire
 inline constexpr std::size_t kMaxWireNodes = 1024;          // = anim::kMaxNodes
 inline constexpr std::size_t kMaxClips = 1024;

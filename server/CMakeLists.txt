@@ -1,5 +1,5 @@
 # posecast_server: the server's components, linked by posecast-server and the tests.
-add_library(posecast_server STATIC scene.cpp avatar_sim.cpp pose_stream.cpp tick_loop.cpp session.cpp
+add_library(posecast_server STATIC scene.cpp avatar_sim.cpp pose_stream.cpp tick_loop.cpp session.cpp subscription_set.cpp peer.cpp
   session_registry.cpp control_handler.cpp listener.cpp server_app.cpp)
 target_include_directories(posecast_server PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(posecast_server PUBLIC posecast_proto posecast_anim Boost::headers Threads::Threads fmt::fmt

@@ -61,7 +61,12 @@ void AvatarSim::apply(const AvatarCommand& c) {
   }
   if (c.set_rate) clock_.rate = c.rate;
   if (c.set_paused) clock_.paused = c.paused;
-  if (c.seek) clock_.time = c.seek_time;
+  if (c.seek) {
+    // Reduced here, in double: a clock left at 1e300 would never advance
+    // (t + rate * dt == t), and one at 1e12 would advance in coarse steps.
+    const double duration = clips_->empty() ? 0.0 : (*clips_)[clip_].duration;
+    clock_.time = duration > 0 ? double(anim::wrap_time(c.seek_time, duration, clock_.mode)) : 0.0;
+  }
   current_clip.store(clip_, std::memory_order_relaxed);
   current_rate.store(clock_.rate, std::memory_order_relaxed);
   current_paused.store(clock_.paused, std::memory_order_relaxed);

@@ -10,7 +10,7 @@
 #include "anim/gltf_import.h"
 #include "proto/control.h"
 #include "proto/handshake.h"
-#include "server/session.h"
+#include "server/peer.h"
 #include "server/tick_loop.h"
 
 namespace posecast::server {
@@ -84,93 +84,127 @@ json ControlHandler::stats_json() const {
   return j;
 }
 
-void ControlHandler::handle(Session& session, std::string_view text) {
+void ControlHandler::handle(Peer& peer, std::string_view text) {
   std::string why;
   auto req = proto::parse_request(text, &why);
   if (!req) {
     // A well-framed but wrong request gets an error; the connection stays.
     const auto code = req.error() == proto::ProtoError::kBadJson ? "bad_json" : "bad_field";
-    return session.send_json(proto::make_error(std::nullopt, code, why));
+    return peer.send_json(proto::make_error(std::nullopt, code, why));
   }
-  const auto id = req->id;
-  auto select = [&](const proto::AvatarSelector& sel, std::vector<AvatarSim*>& out) -> bool {
-    if (sel.all)
-      for (const auto& a : avatars_) out.push_back(a.get());
-    for (const std::string& name : sel.names) {
-      AvatarSim* a = find(name);
-      if (!a) {
-        session.send_json(proto::make_error(id, "unknown_avatar", fmt::format("no avatar \"{}\"", name)));
-        return false;
-      }
-      out.push_back(a);
-    }
-    return true;
-  };
   switch (req->type) {
-    case proto::RequestType::kList: {
-      json reply = proto::make_reply("avatars", id);
-      reply["avatars"] = json::array();
-      for (const auto& a : avatars_) {
-        reply["avatars"].push_back({{"id", a->id()},
-                                    {"name", a->name()},
-                                    {"source", a->source()},
-                                    {"clip", a->current_clip.load(std::memory_order_relaxed)},
-                                    {"clips", a->clip_names()},
-                                    {"rate", a->current_rate.load(std::memory_order_relaxed)},
-                                    {"paused", a->current_paused.load(std::memory_order_relaxed)},
-                                    {"joints", a->joint_count()}});
-      }
-      return session.send_json(reply);
-    }
-    case proto::RequestType::kSubscribe: {
-      std::vector<AvatarSim*> targets;
-      if (!select(req->avatars, targets)) return;
-      if (session.subscribed_ids().size() + targets.size() > kMaxSubscriptions)
-        return session.send_json(proto::make_error(id, "bad_field", "too many subscriptions"));
-      json reply = proto::make_reply("subscribed", id);
-      reply["avatars"] = json::array();
-      for (AvatarSim* a : targets) reply["avatars"].push_back(a->id());
-      // The reply goes first, then each SKELETON, then frames (ordered queue).
-      session.send_json(reply);
-      for (AvatarSim* a : targets) session.subscribe(*a, stream_kind(req->encoding, req->space), req->rate_divisor);
-      return;
-    }
-    case proto::RequestType::kUnsubscribe: {
-      std::vector<AvatarSim*> targets;
-      if (!select(req->avatars, targets)) return;
-      json reply = proto::make_reply("unsubscribed", id);
-      reply["avatars"] = json::array();
-      for (AvatarSim* a : targets)
-        if (session.unsubscribe(a->id())) reply["avatars"].push_back(a->id());
-      return session.send_json(reply);
-    }
-    case proto::RequestType::kSet: {
-      AvatarSim* a = find(req->avatar);
-      if (!a) return session.send_json(proto::make_error(id, "unknown_avatar", fmt::format("no avatar \"{}\"", req->avatar)));
-      AvatarCommand c;
-      c.avatar = a->id();
-      if (req->clip) {
-        const int clip = a->find_clip(*req->clip);
-        if (clip < 0)
-          return session.send_json(proto::make_error(id, "unknown_clip", fmt::format("avatar \"{}\" has no clip \"{}\"", a->name(), *req->clip)));
-        c.clip = clip;
-      }
-      if (req->rate) c.set_rate = true, c.rate = *req->rate;
-      if (req->paused) c.set_paused = true, c.paused = *req->paused;
-      if (req->seek) c.seek = true, c.seek_time = *req->seek;
-      if (!commands_.push(c)) return session.send_json(proto::make_error(id, "too_many_requests", "command queue full"));
-      return session.send_json(proto::make_reply("ok", id));
-    }
-    case proto::RequestType::kStats: {
-      json j = stats_json();
-      if (id) j["id"] = *id;
-      if (req->reset) {
-        stats_.sr_ticks.store(0, std::memory_order_relaxed);
-        stats_.reset_requested.store(true, std::memory_order_relaxed);
-      }
-      return session.send_json(j);
-    }
+    case proto::RequestType::kList: return on_list(peer, *req);
+    case proto::RequestType::kSubscribe: return on_subscribe(peer, *req);
+    case proto::RequestType::kUnsubscribe: return on_unsubscribe(peer, *req);
+    case proto::RequestType::kSet: return on_set(peer, *req);
+    case proto::RequestType::kStats: return on_stats(peer, *req);
   }
+}
+
+bool ControlHandler::select(Peer& peer, const proto::ControlRequest& req, std::vector<AvatarSim*>& out) const {
+  if (req.avatars.all)
+    for (const auto& a : avatars_) out.push_back(a.get());
+  for (const std::string& name : req.avatars.names) {
+    AvatarSim* a = find(name);
+    if (!a) {
+      peer.send_json(proto::make_error(req.id, "unknown_avatar", fmt::format("no avatar \"{}\"", name)));
+      return false;
+    }
+    out.push_back(a);
+  }
+  return true;
+}
+
+void ControlHandler::on_list(Peer& peer, const proto::ControlRequest& req) const {
+  json reply = proto::make_reply("avatars", req.id);
+  reply["avatars"] = json::array();
+  reply["total"] = avatars_.size();
+  reply["offset"] = req.offset;
+  std::size_t bytes = 0, i = req.offset;
+  for (; i < avatars_.size() && bytes < kListPageBytes; ++i) {
+    const AvatarSim& a = *avatars_[i];
+    json entry = {{"id", a.id()},
+                  {"name", a.name()},
+                  {"source", a.source()},
+                  {"clip", a.current_clip.load(std::memory_order_relaxed)},
+                  {"clips", a.clip_names()},
+                  {"rate", a.current_rate.load(std::memory_order_relaxed)},
+                  {"paused", a.current_paused.load(std::memory_order_relaxed)},
+                  {"joints", a.joint_count()}};
+    bytes += entry.dump().size() + 1;
+    reply["avatars"].push_back(std::move(entry));
+  }
+  reply["next"] = i < avatars_.size() ? json(i) : json(nullptr);
+  peer.send_json(reply);
+}
+
+void ControlHandler::on_subscribe(Peer& peer, const proto::ControlRequest& req) const {
+  std::vector<AvatarSim*> targets;
+  if (!select(peer, req, targets)) return;
+  SubscriptionSet& subs = peer.subscriptions();
+  if (subs.subscription_count() + targets.size() > kMaxSubscriptions)
+    return peer.send_json(proto::make_error(req.id, "bad_field", "too many subscriptions"));
+  const StreamKind kind = stream_kind(req.encoding, req.space);
+  // Budgets first, for the whole request: either every avatar is subscribed or none.
+  const std::size_t cost = subs.subscribe_cost(targets, kind);
+  if (!subs.account().fits_client(cost))
+    return peer.send_json(proto::make_error(req.id, "client_budget", fmt::format(
+        "subscribing would hold {} more bytes for this client (holding {}, limit {})", cost, subs.account().held(),
+        subs.account().limit())));
+  if (!subs.account().fits_server(cost))
+    return peer.send_json(proto::make_error(req.id, "memory_budget", fmt::format(
+        "the server's memory budget ({} bytes) is reached; try again later", subs.account().server_limit())));
+  json reply = proto::make_reply("subscribed", req.id);
+  reply["avatars"] = json::array();
+  for (AvatarSim* a : targets) reply["avatars"].push_back(a->id());
+  // The reply goes first, then each SKELETON, then frames (ordered queue).
+  // Replying can close the peer (its limits): then nothing is subscribed.
+  peer.send_json(reply);
+  for (AvatarSim* a : targets) {
+    if (peer.closed()) return;
+    const auto added = subs.subscribe(*a, kind, req.rate_divisor);
+    if (added == SubscriptionSet::Subscribed::kAdded || (added == SubscriptionSet::Subscribed::kUpdated && req.resend_skeleton))
+      peer.send_bytes(a->skeleton_message());
+  }
+}
+
+void ControlHandler::on_unsubscribe(Peer& peer, const proto::ControlRequest& req) const {
+  std::vector<AvatarSim*> targets;
+  if (!select(peer, req, targets)) return;
+  json reply = proto::make_reply("unsubscribed", req.id);
+  reply["avatars"] = json::array();
+  for (AvatarSim* a : targets)
+    if (peer.subscriptions().unsubscribe(a->id())) reply["avatars"].push_back(a->id());
+  peer.send_json(reply);
+}
+
+void ControlHandler::on_set(Peer& peer, const proto::ControlRequest& req) const {
+  AvatarSim* a = find(req.avatar);
+  if (!a) return peer.send_json(proto::make_error(req.id, "unknown_avatar", fmt::format("no avatar \"{}\"", req.avatar)));
+  AvatarCommand c;
+  c.avatar = a->id();
+  if (req.clip) {
+    const int clip = a->find_clip(*req.clip);
+    if (clip < 0)
+      return peer.send_json(proto::make_error(req.id, "unknown_clip",
+                                              fmt::format("avatar \"{}\" has no clip \"{}\"", a->name(), *req.clip)));
+    c.clip = clip;
+  }
+  if (req.rate) c.set_rate = true, c.rate = *req.rate;
+  if (req.paused) c.set_paused = true, c.paused = *req.paused;
+  if (req.seek) c.seek = true, c.seek_time = *req.seek;
+  if (!commands_.push(c)) return peer.send_json(proto::make_error(req.id, "too_many_requests", "command queue full"));
+  peer.send_json(proto::make_reply("ok", req.id));
+}
+
+void ControlHandler::on_stats(Peer& peer, const proto::ControlRequest& req) const {
+  json j = stats_json();
+  if (req.id) j["id"] = *req.id;
+  if (req.reset) {
+    stats_.sr_ticks.store(0, std::memory_order_relaxed);
+    stats_.reset_requested.store(true, std::memory_order_relaxed);
+  }
+  peer.send_json(j);
 }
 
 }  // namespace posecast::server

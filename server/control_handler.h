@@ -1,6 +1,7 @@
 #pragma once
-// ControlHandler: executes a client's CONTROL requests (list, subscribe,
-// unsubscribe, set, stats) against the avatars, and builds the replies.
+// ControlHandler: executes a peer's CONTROL requests (list, subscribe,
+// unsubscribe, set, stats) against the avatars, and builds the replies; one
+// function per request type. Talks to Peers, whatever their transport.
 // I/O thread only; `set` reaches the tick thread through the CommandQueue.
 #include <memory>
 #include <string_view>
@@ -8,27 +9,39 @@
 
 #include <nlohmann/json.hpp>
 
+#include "proto/control.h"
 #include "server/avatar_sim.h"
 #include "server/command_queue.h"
 #include "server/server_stats.h"
 
 namespace posecast::server {
 
-class Session;
+class Peer;
 class TickLoop;
+
+// A `list` reply holds avatars until its JSON passes this many bytes, then
+// names the next page's offset: pages stay far below kMaxReplyBytes.
+inline constexpr std::size_t kListPageBytes = 60u << 10;
 
 class ControlHandler {
  public:
   ControlHandler(std::vector<std::unique_ptr<AvatarSim>>& avatars, CommandQueue& commands, ServerStats& stats,
                  const TickLoop& tick, uint64_t server_id, double window_s);
 
-  void handle(Session& session, std::string_view text);
+  void handle(Peer& peer, std::string_view text);
   // The WELCOME message, framed (built per client: it carries the clock).
   std::shared_ptr<const std::vector<std::byte>> welcome_message() const;
   nlohmann::json stats_json() const;
 
  private:
   AvatarSim* find(const std::string& name_or_id) const;
+  // Appends the selected avatars; false after an unknown_avatar error reply.
+  bool select(Peer& peer, const proto::ControlRequest& req, std::vector<AvatarSim*>& out) const;
+  void on_list(Peer& peer, const proto::ControlRequest& req) const;
+  void on_subscribe(Peer& peer, const proto::ControlRequest& req) const;
+  void on_unsubscribe(Peer& peer, const proto::ControlRequest& req) const;
+  void on_set(Peer& peer, const proto::ControlRequest& req) const;
+  void on_stats(Peer& peer, const proto::ControlRequest& req) const;
 
   std::vector<std::unique_ptr<AvatarSim>>& avatars_;
   CommandQueue& commands_;

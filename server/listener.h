@@ -1,6 +1,7 @@
 #pragma once
 // Listener: accepts connections and hands each to a new Session; refuses
-// clients beyond max_clients with a `server_full` error.
+// clients beyond max_clients with `server_full`, and beyond max_per_address
+// from one source address with `address_limit`.
 #include <functional>
 #include <memory>
 #include <string>
@@ -19,7 +20,7 @@ class SessionRegistry;
 class Listener {
  public:
   Listener(boost::asio::io_context& io, SessionRegistry& registry, ControlHandler& control, const SessionConfig& config,
-           std::size_t max_clients);
+           std::size_t max_clients, std::size_t max_per_address);
   // Opens, binds and listens; returns the bound port (the real one for port 0).
   tl::expected<uint16_t, std::string> open(const std::string& host, uint16_t port);
   void start();
@@ -34,6 +35,7 @@ class Listener {
   ControlHandler& control_;
   const SessionConfig& config_;
   std::size_t max_clients_;
+  std::size_t max_per_address_;  // 0: no cap
 };
 
 }  // namespace posecast::server

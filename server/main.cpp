@@ -1,5 +1,7 @@
 // posecast-server: plays the scene's avatars at a fixed tick and streams
 // their poses to every subscribed client.
+#include <chrono>
+#include <cmath>
 #include <csignal>
 #include <cstdio>
 #include <iostream>
@@ -27,6 +29,23 @@ int main(int argc, char** argv) {
   app.add_option("--bind", opt.bind, "Address to listen on")->capture_default_str();
   app.add_option("--max-clients", opt.max_clients, "Clients beyond this are refused")->check(CLI::Range(1, 100000))->capture_default_str();
   app.add_option("--stats", stats, "Print a stats line every N seconds (0 = never)")->check(CLI::Range(0.0, 3600.0));
+  app.add_option("--max-per-address", opt.max_per_address, "Connections from one source address beyond this are refused (0 = no cap)")
+      ->capture_default_str();
+  app.add_option("--client-budget", opt.session.limits.client_budget_bytes,
+                 "Bytes one client may make the server hold (replies, SKELETONs, frame slots, buffers); "
+                 "a client over it is disconnected. Units: 512KiB, 4MiB, ...")
+      ->transform(CLI::AsSizeValue(false))
+      ->check(CLI::Range(kMinClientBudgetBytes, std::size_t(1) << 40))
+      ->capture_default_str();
+  app.add_option("--memory-budget", opt.memory_budget_bytes,
+                 "Bytes all clients together may make the server hold; past it new subscriptions are refused")
+      ->transform(CLI::AsSizeValue(false))
+      ->check(CLI::Range(kMinClientBudgetBytes, std::size_t(1) << 44))
+      ->capture_default_str();
+  double idle_s = double(opt.session.idle_timeout.count()) / 1000;
+  app.add_option("--idle-timeout", idle_s, "Seconds a client with no subscription may stay silent before it is closed (0 = never)")
+      ->check(CLI::Range(0.0, 86400.0))
+      ->capture_default_str();
   app.add_flag("--quiet", [&](int64_t) { opt.log_connections = false; }, "Do not log connects and disconnects");
   try {
     app.parse(argc, argv);
@@ -37,6 +56,7 @@ int main(int argc, char** argv) {
     return 2;
   }
   opt.stats_interval_s = stats;
+  opt.session.idle_timeout = std::chrono::milliseconds(std::llround(idle_s * 1000));
 
   std::vector<AvatarSpec> specs;
   if (!config.empty()) {

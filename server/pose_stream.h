@@ -11,6 +11,7 @@
 #include <cstdint>
 #include <memory>
 #include <span>
+#include <utility>
 
 #include "proto/wire.h"
 
@@ -52,6 +53,29 @@ class PoseStream {
   uint32_t front_ = 1;                     // I/O thread
   std::atomic<uint32_t> middle_{2};        // index | kNewFlag when unread
   std::atomic<bool> enabled_{false};
+};
+
+// One count of a stream's subscribers, held for as long as this lives: a
+// subscription that ends by any path (unsubscribe, a close, an error while
+// replying) stops costing the tick its encode. Move-only.
+class StreamSubscriber {
+ public:
+  StreamSubscriber() = default;
+  explicit StreamSubscriber(PoseStream& s) : stream_(&s) { s.subscribers.fetch_add(1, std::memory_order_relaxed); }
+  StreamSubscriber(StreamSubscriber&& o) noexcept : stream_(std::exchange(o.stream_, nullptr)) {}
+  StreamSubscriber& operator=(StreamSubscriber&& o) noexcept {
+    if (this != &o) reset(), stream_ = std::exchange(o.stream_, nullptr);
+    return *this;
+  }
+  ~StreamSubscriber() { reset(); }
+  void reset() {
+    if (stream_) stream_->subscribers.fetch_sub(1, std::memory_order_relaxed);
+    stream_ = nullptr;
+  }
+  bool active() const { return stream_ != nullptr; }
+
+ private:
+  PoseStream* stream_ = nullptr;
 };
 
 }  // namespace posecast::server

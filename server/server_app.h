@@ -32,6 +32,8 @@ struct ServerOptions {
   uint16_t port = 7400;
   int hz = 30;
   std::size_t max_clients = 1024;
+  std::size_t max_per_address = 256;  // connections from one source address; 0 = no cap
+  std::size_t memory_budget_bytes = kDefaultMemoryBudgetBytes;
   double stats_interval_s = 0;  // 0: no periodic stats line
   bool handle_signals = true;
   bool log_connections = true;

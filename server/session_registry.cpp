@@ -8,7 +8,8 @@
 namespace posecast::server {
 
 void SessionRegistry::add(std::shared_ptr<Session> s) {
-  if (log_) fmt::print(stderr, "client {} connected\n", s->peer());
+  if (log_) fmt::print(stderr, "client {} connected\n", s->name());
+  ++per_address_[s->address()];
   sessions_.push_back(std::move(s));
   stats_.clients.store(uint32_t(sessions_.size()), std::memory_order_relaxed);
 }
@@ -25,6 +26,11 @@ void SessionRegistry::fan_out() {
   purge();
 }
 
+std::size_t SessionRegistry::connections_from(const boost::asio::ip::address& a) const {
+  const auto it = per_address_.find(a);
+  return it == per_address_.end() ? 0 : it->second;
+}
+
 void SessionRegistry::remove_later() {
   if (dirty_) return;  // a purge is already on its way
   dirty_ = true;
@@ -34,7 +40,11 @@ void SessionRegistry::remove_later() {
 void SessionRegistry::purge() {
   if (!dirty_) return;
   dirty_ = false;
-  std::erase_if(sessions_, [](const auto& s) { return s->closed(); });
+  std::erase_if(sessions_, [this](const std::shared_ptr<Session>& s) {
+    if (!s->closed()) return false;
+    if (auto it = per_address_.find(s->address()); it != per_address_.end() && --it->second == 0) per_address_.erase(it);
+    return true;
+  });
   stats_.clients.store(uint32_t(sessions_.size()), std::memory_order_relaxed);
 }
 
@@ -44,7 +54,7 @@ void SessionRegistry::close_all() {
 }
 
 void SessionRegistry::log_disconnect(const Session& s, std::string_view reason) {
-  if (log_) fmt::print(stderr, "client {} disconnected: {}\n", s.peer(), reason);
+  if (log_) fmt::print(stderr, "client {} disconnected: {}\n", s.name(), reason);
 }
 
 }  // namespace posecast::server

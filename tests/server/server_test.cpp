@@ -242,7 +242,7 @@ TEST(Server, ListAndStatsReplies) {
 
 TEST(Server, NeverReadingClientDoesNotDisturbOthersAndIsDisconnected) {
   server::SessionConfig cfg;
-  cfg.write_timeout = 1500ms;
+  cfg.limits.write_timeout = 1500ms;
   TestServer s(8, 60, cfg);
   // The stalled client: tiny receive buffer, MAT43 (largest frames), never reads.
   Connection stalled;

@@ -1,0 +1,134 @@
+#include "server/subscription_set.h"
+
+#include <cstring>
+
+#include <fmt/format.h>
+
+namespace posecast::server {
+
+SubscriptionSet::SubscriptionSet(MemoryBudget& server_budget, const PeerLimits& limits, ServerStats& stats)
+    : account_(server_budget, limits.client_budget_bytes), limits_(limits), stats_(stats) {}
+
+std::optional<std::string> SubscriptionSet::queue(Bytes message, bool is_reply) {
+  const std::size_t size = message->size();
+  queue_.push_back({std::move(message), is_reply});
+  queued_replies_ += is_reply;
+  const bool within_budget = account_.charge(size);
+  if (queued_replies_ > kMaxQueuedReplies) return "too many requests: reply queue full";
+  if (!within_budget)
+    return fmt::format("over the client memory budget ({} bytes held, limit {})", account_.held(), account_.limit());
+  return std::nullopt;
+}
+
+std::size_t SubscriptionSet::slot_bytes(const AvatarSim& avatar, StreamKind kind) {
+  constexpr std::size_t kIndexEntryBytes = 64;  // its entry in active_, roughly
+  return sizeof(Subscription) + kIndexEntryBytes + 2 * avatar.max_frame_bytes(kind);
+}
+
+std::size_t SubscriptionSet::subscribe_cost(std::span<AvatarSim* const> avatars, StreamKind kind) const {
+  std::size_t cost = 0;
+  for (const AvatarSim* a : avatars) {
+    const auto it = active_.find(a->id());
+    if (it == active_.end()) cost += a->skeleton_message()->size();
+    if (it == active_.end() || it->second->kind != kind) cost += slot_bytes(*a, kind);
+  }
+  return cost;
+}
+
+SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, StreamKind kind, uint32_t divisor) {
+  if (released_) return Subscribed::kClosed;
+  const auto it = active_.find(avatar.id());
+  if (it != active_.end() && it->second->kind == kind) {
+    it->second->divisor = divisor;  // same slots, same stream: nothing to allocate
+    return Subscribed::kUpdated;
+  }
+  // Another kind for this avatar: the old subscription ends (its slots are
+  // freed once no batch holds them) and a new one takes its place.
+  const bool existed = unsubscribe(avatar.id());
+  auto s = std::make_unique<Subscription>();
+  s->avatar = &avatar;
+  s->kind = kind;
+  s->divisor = divisor;
+  const std::size_t max_bytes = avatar.max_frame_bytes(kind);
+  s->pending.resize(max_bytes);
+  s->inflight.resize(max_bytes);
+  PoseStream& stream = avatar.stream(kind);
+  stream.enable(max_bytes);
+  s->subscriber = StreamSubscriber(stream);
+  // The caller checked the budgets with subscribe_cost; released in erase_inactive.
+  account_.charge(slot_bytes(avatar, kind));
+  active_[avatar.id()] = s.get();
+  subs_.push_back(std::move(s));
+  return existed ? Subscribed::kUpdated : Subscribed::kAdded;
+}
+
+bool SubscriptionSet::unsubscribe(uint32_t avatar_id) {
+  const auto it = active_.find(avatar_id);
+  if (it == active_.end()) return false;
+  it->second->subscriber.reset();
+  active_.erase(it);
+  return true;
+}
+
+void SubscriptionSet::erase_inactive() {
+  if (subs_.size() == active_.size()) return;
+  std::erase_if(subs_, [this](const std::unique_ptr<Subscription>& s) {
+    if (s->subscriber.active() || s->in_batch) return false;
+    account_.release(slot_bytes(*s->avatar, s->kind));
+    return true;
+  });
+}
+
+std::vector<uint32_t> SubscriptionSet::subscribed_ids() const {
+  std::vector<uint32_t> ids;
+  ids.reserve(active_.size());
+  for (const auto& s : subs_)
+    if (s->subscriber.active()) ids.push_back(s->avatar->id());  // in subscribe order
+  return ids;
+}
+
+void SubscriptionSet::offer_frames() {
+  for (auto& sp : subs_) {
+    Subscription& s = *sp;
+    if (!s.subscriber.active()) continue;
+    const PoseStream::Slot* slot = s.avatar->io_latest[std::size_t(s.kind)];
+    if (slot == nullptr || slot->sequence % s.divisor != 0) continue;
+    if (s.has_pending) {  // latest wins: the unsent older frame is dropped
+      ++window_dropped_;
+      stats_.dropped_frames.fetch_add(1, std::memory_order_relaxed);
+    }
+    std::memcpy(s.pending.data(), slot->bytes.get(), slot->size);
+    s.pending_size = slot->size;
+    s.has_pending = true;
+    ++window_produced_;
+  }
+}
+
+std::optional<std::string> SubscriptionSet::slow_verdict(Clock::time_point now) {
+  if (writing_ && now - write_started_ > limits_.write_timeout)
+    return fmt::format("write stalled for more than {} ms", limits_.write_timeout.count());
+  if (now - window_start_ >= limits_.write_timeout) {
+    if (window_produced_ > 0 && window_dropped_ * 2 > window_produced_)
+      return fmt::format("too slow: dropped {} of {} frames in {} ms", window_dropped_, window_produced_,
+                         limits_.write_timeout.count());
+    window_start_ = now;
+    window_produced_ = window_dropped_ = 0;
+  }
+  return std::nullopt;
+}
+
+void SubscriptionSet::write_done() {
+  writing_ = false;
+  for (const Queued& m : batch_messages_) account_.release(m.bytes->size());
+  batch_messages_.clear();
+  for (auto& s : subs_) s->in_batch = false;
+  erase_inactive();
+}
+
+void SubscriptionSet::release_all() {
+  released_ = true;
+  for (auto& [id, s] : active_) s->subscriber.reset();
+  active_.clear();
+}
+
+}  // namespace posecast::server

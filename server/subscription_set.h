@@ -1,0 +1,151 @@
+#pragma once
+// SubscriptionSet: what one peer (a client, whatever its transport) is sent,
+// and the rules that keep a slow or hostile peer from costing the server or
+// the other peers. No socket in it: a transport takes the next batch of
+// buffers, writes them with one gathered write, and reports completion.
+//  * An ordered queue of control replies and SKELETONs, never dropped:
+//    bounded by kMaxQueuedReplies replies and by the peer's byte budget.
+//  * Per subscription one latest-wins POSE slot: a newer frame replaces an
+//    unsent one (counted as dropped). Slots are sized at subscribe time, so a
+//    fan-out only copies bytes.
+//  * Every byte it holds is charged to the peer's ClientBytes account.
+//  * Slow-peer verdicts: a write in flight for longer than write_timeout, or
+//    more than half of the frames dropped over that window.
+// I/O thread only.
+#include <chrono>
+#include <cstddef>
+#include <cstdint>
+#include <deque>
+#include <memory>
+#include <optional>
+#include <span>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include "server/avatar_sim.h"
+#include "server/memory_budget.h"
+#include "server/server_stats.h"
+
+namespace posecast::server {
+
+inline constexpr std::size_t kMaxQueuedReplies = 64;
+// A peer holds at most this many subscriptions (each costs its slots, so the
+// byte budget usually binds first).
+inline constexpr std::size_t kMaxSubscriptions = 65536;
+
+struct PeerLimits {
+  std::chrono::milliseconds write_timeout{5000};  // also the drop-ratio window
+  std::size_t client_budget_bytes = kDefaultClientBudgetBytes;
+};
+
+class SubscriptionSet {
+ public:
+  using Clock = std::chrono::steady_clock;
+  using Bytes = std::shared_ptr<const std::vector<std::byte>>;
+
+  SubscriptionSet(MemoryBudget& server_budget, const PeerLimits& limits, ServerStats& stats);
+  SubscriptionSet(const SubscriptionSet&) = delete;
+  SubscriptionSet& operator=(const SubscriptionSet&) = delete;
+
+  // Queues a message in order. Returns why the peer must be closed (reply
+  // queue or byte budget exceeded), or nothing.
+  std::optional<std::string> queue(Bytes message, bool is_reply);
+
+  // What subscribing to these avatars in `kind` would newly cost: frame slots
+  // of avatars not yet subscribed in that kind, and their SKELETONs.
+  std::size_t subscribe_cost(std::span<AvatarSim* const> avatars, StreamKind kind) const;
+  enum class Subscribed { kAdded, kUpdated, kClosed };
+  // Adds a subscription, or updates the peer's subscription to that avatar
+  // (kind and divisor). The caller queues the SKELETON for kAdded; the caller
+  // checks the budgets first with subscribe_cost.
+  Subscribed subscribe(AvatarSim& avatar, StreamKind kind, uint32_t divisor);
+  bool unsubscribe(uint32_t avatar_id);
+  std::vector<uint32_t> subscribed_ids() const;
+  std::size_t subscription_count() const { return active_.size(); }
+
+  // Fan-out: take each subscription's newest frame (AvatarSim::io_latest).
+  void offer_frames();
+  // Why the peer is too slow to keep, or nothing. Also rolls the drop window.
+  std::optional<std::string> slow_verdict(Clock::time_point now);
+
+  // Write side. take_batch hands every queued message and pending frame to
+  // `push` (as spans that stay valid until write_done) and returns how many
+  // buffers it gave; nothing while a batch is in flight.
+  template <typename Push>
+  std::size_t take_batch(Push&& push);
+  bool writing() const { return writing_; }
+  void write_done();
+
+  // On close: every subscription stops at once (the tick stops encoding for
+  // it); later subscribes are refused. Buffers are freed with the set.
+  void release_all();
+
+  ClientBytes& account() { return account_; }
+  std::size_t queued_messages() const { return queue_.size(); }
+
+ private:
+  struct Subscription {
+    AvatarSim* avatar = nullptr;
+    StreamKind kind = StreamKind::kTrsQ;
+    uint32_t divisor = 1;
+    StreamSubscriber subscriber;  // inactive once unsubscribed or closed
+    std::vector<std::byte> pending, inflight;
+    std::size_t pending_size = 0, inflight_size = 0;
+    bool has_pending = false;
+    bool in_batch = false;  // its inflight buffer belongs to the batch being written
+  };
+  struct Queued {
+    Bytes bytes;
+    bool is_reply = false;
+  };
+  static std::size_t slot_bytes(const AvatarSim& avatar, StreamKind kind);
+  // Frees subscriptions that ended and are in no batch; runs after each write.
+  void erase_inactive();
+
+  ClientBytes account_;
+  const PeerLimits& limits_;
+  ServerStats& stats_;
+  std::deque<Queued> queue_;
+  std::size_t queued_replies_ = 0;
+  std::vector<Queued> batch_messages_;
+  std::vector<std::unique_ptr<Subscription>> subs_;       // in subscribe order; ended ones until erased
+  std::unordered_map<uint32_t, Subscription*> active_;  // avatar id -> its one live subscription
+  bool writing_ = false, released_ = false;
+  Clock::time_point write_started_{};
+  Clock::time_point window_start_ = Clock::now();
+  uint64_t window_produced_ = 0, window_dropped_ = 0;
+};
+
+template <typename Push>
+std::size_t SubscriptionSet::take_batch(Push&& push) {
+  if (writing_) return 0;
+  std::size_t buffers = 0;
+  batch_messages_.clear();
+  while (!queue_.empty()) {
+    if (queue_.front().is_reply) --queued_replies_;
+    batch_messages_.push_back(std::move(queue_.front()));
+    queue_.pop_front();
+    push(std::span<const std::byte>(*batch_messages_.back().bytes));
+    ++buffers;
+  }
+  uint64_t frames = 0;
+  for (auto& sp : subs_) {
+    Subscription& s = *sp;
+    if (!s.subscriber.active() || !s.has_pending) continue;
+    std::swap(s.pending, s.inflight);
+    s.inflight_size = s.pending_size;
+    s.has_pending = false;
+    s.in_batch = true;
+    push(std::span<const std::byte>(s.inflight.data(), s.inflight_size));
+    ++frames;
+  }
+  buffers += frames;
+  if (buffers == 0) return 0;
+  writing_ = true;
+  write_started_ = Clock::now();
+  stats_.frames_sent.fetch_add(frames, std::memory_order_relaxed);
+  return buffers;
+}
+
+}  // namespace posecast::server
