@@ -27,8 +27,15 @@ uint64_t resident_bytes() {
 }
 
 ControlHandler::ControlHandler(std::vector<std::unique_ptr<AvatarSim>>& avatars, CommandQueue& commands,
-                               ServerStats& stats, const TickLoop& tick, uint64_t server_id, double window_s)
-    : avatars_(avatars), commands_(commands), stats_(stats), tick_(tick), server_id_(server_id), window_s_(window_s) {}
+                               ServerStats& stats, const MemoryBudget& memory, const TickLoop& tick, uint64_t server_id,
+                               double window_s)
+    : avatars_(avatars),
+      commands_(commands),
+      stats_(stats),
+      memory_(memory),
+      tick_(tick),
+      server_id_(server_id),
+      window_s_(window_s) {}
 
 std::shared_ptr<const std::vector<std::byte>> ControlHandler::welcome_message() const {
   proto::Welcome w;
@@ -73,6 +80,8 @@ json ControlHandler::stats_json() const {
   j["dropped_frames"] = u(stats_.dropped_frames);
   j["cpu_us_per_tick"] = r(stats_.cpu_us_per_tick);
   j["rss_bytes"] = resident_bytes();
+  j["client_bytes"] = memory_.used;
+  j["memory_budget_bytes"] = memory_.limit;
   j["window_s"] = window_s_;
   j["since_reset"] = {{"ticks", u(stats_.sr_ticks)},
                       {"tick_us_p50", r(stats_.sr_tick_us_p50)},

@@ -12,6 +12,7 @@
 #include "proto/control.h"
 #include "server/avatar_sim.h"
 #include "server/command_queue.h"
+#include "server/memory_budget.h"
 #include "server/server_stats.h"
 
 namespace posecast::server {
@@ -26,7 +27,7 @@ inline constexpr std::size_t kListPageBytes = 60u << 10;
 class ControlHandler {
  public:
   ControlHandler(std::vector<std::unique_ptr<AvatarSim>>& avatars, CommandQueue& commands, ServerStats& stats,
-                 const TickLoop& tick, uint64_t server_id, double window_s);
+                 const MemoryBudget& memory, const TickLoop& tick, uint64_t server_id, double window_s);
 
   void handle(Peer& peer, std::string_view text);
   // The WELCOME message, framed (built per client: it carries the clock).
@@ -46,6 +47,7 @@ class ControlHandler {
   std::vector<std::unique_ptr<AvatarSim>>& avatars_;
   CommandQueue& commands_;
   ServerStats& stats_;
+  const MemoryBudget& memory_;
   const TickLoop& tick_;
   uint64_t server_id_;
   double window_s_;

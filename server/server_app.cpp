@@ -33,7 +33,7 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
       avatars_(make_avatars(avatars)),
       tick_(avatars_, commands_, notifier_, stats_, options_.hz, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
       registry_(io_, avatars_, stats_, options_.memory_budget_bytes, options_.log_connections),
-      control_(avatars_, commands_, stats_, tick_, random_server_id(), options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
+      control_(avatars_, commands_, stats_, registry_.memory_budget(), tick_, random_server_id(), options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
       listener_(io_, registry_, control_, options_.session, options_.max_clients, options_.max_per_address),
       tick_events_(io_, ::dup(notifier_.fd())),
       signals_(io_),

@@ -382,3 +382,120 @@ TEST(Server, OverrunsSkipTicksInsteadOfBursting) {
   EXPECT_LE(ran + skipped, expected + 2);
   EXPECT_GE(ran + skipped, expected - in_flight - expected * 0.02 - 2);
 }
+
+namespace {
+
+// A server with one 1,000-joint avatar (48 KB MAT43 frames) beside the demo ones.
+std::vector<server::LoadedAvatar> big_and_demo_scene() {
+  std::vector<server::AvatarSpec> specs = server::demo_scene(2);
+  server::AvatarSpec big;
+  big.name = "big";
+  big.file = server::kBuiltinRandom;
+  big.joints = 1000;
+  specs.push_back(big);
+  return *server::load_scene(specs);
+}
+
+}  // namespace
+
+// Defect: pipelined subscribes from a client that never reads made the server
+// queue a SKELETON and new frame slots per request, 28 MB -> 3 GB and
+// bad_alloc with six such clients. Every byte is now charged to the client.
+TEST(Server, PipelinedSubscribeAttackStaysWithinTheMemoryBudget) {
+  server::ServerOptions opt;
+  opt.port = 0;
+  opt.hz = 60;
+  opt.handle_signals = false;
+  opt.log_connections = false;
+  opt.memory_budget_bytes = std::size_t(32) << 20;
+  opt.session.limits.client_budget_bytes = std::size_t(4) << 20;
+  server::ServerApp app(big_and_demo_scene(), opt);
+  const uint16_t port = *app.listen();
+  std::thread io([&] { app.run(); });
+  const uint64_t rss_before = server::resident_bytes();
+
+  // Eight attackers: every kind of the big avatar in turn, 4,000 requests each, never reading.
+  const char* kinds[] = {R"("encoding":"MAT43_F32","space":"model")", R"("encoding":"MAT43_F32","space":"local")",
+                         R"("encoding":"TRS_F32")", R"("encoding":"MAT43_F32")", R"("encoding":"TRS_Q")"};
+  std::vector<std::byte> burst;
+  for (int i = 0; i < 4000; ++i) {
+    const std::string text = std::string(R"({"type":"subscribe","avatars":["big","big"],)") + kinds[i % 5] + "}";
+    std::vector<std::byte> m(proto::kHeaderBytes + text.size());
+    ASSERT_TRUE(proto::encode_control(text, m));
+    burst.insert(burst.end(), m.begin(), m.end());
+  }
+  std::vector<std::unique_ptr<Connection>> attackers;
+  std::vector<std::thread> senders;
+  for (int i = 0; i < 8; ++i) {
+    attackers.push_back(std::make_unique<Connection>());
+    attackers.back()->set_receive_buffer(4096);
+    ASSERT_TRUE(attackers.back()->connect("127.0.0.1", port, 2000ms));
+    ASSERT_TRUE(attackers.back()->handshake("attacker", 2000ms));
+  }
+  for (auto& a : attackers) senders.emplace_back([&, c = a.get()] { (void)c->send_raw(burst); });
+
+  auto good = connect(port);
+  ASSERT_TRUE(good->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal, {"demo-0"})));
+  StreamDecoder dec;
+  uint64_t rss_max = 0;
+  const Received r = collect(*good, dec, 1, 180, 6000ms, [&](const client::DecodedFrame&) {
+    rss_max = std::max(rss_max, server::resident_bytes());
+  });
+  for (auto& t : senders) t.join();
+  ASSERT_GE(r.frames.at(0).size(), 180u) << "the server stayed alive and kept streaming";
+  for (std::size_t i = 1; i < r.frames.at(0).size(); ++i)
+    EXPECT_EQ(r.frames.at(0)[i].sequence, r.frames.at(0)[i - 1].sequence + 1) << "frame " << i;
+#if !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)  // their allocators keep freed memory
+  EXPECT_LT(rss_max, rss_before + opt.memory_budget_bytes + (20u << 20))
+      << "RSS " << rss_max / 1e6 << " MB, before " << rss_before / 1e6 << " MB";
+#endif
+  proto::ControlRequest stats;
+  stats.type = proto::RequestType::kStats;
+  ASSERT_TRUE(good->send_request(stats));
+  auto st = good->await_reply("stats", 2000ms, [](const client::Message&) {});
+  ASSERT_TRUE(st);
+  EXPECT_LE((*st)["client_bytes"].get<uint64_t>(), opt.memory_budget_bytes);
+  std::fprintf(stderr, "RSS before %.1f MB, max %.1f MB\n", rss_before / 1e6, rss_max / 1e6);
+  attackers.clear();
+  app.request_stop();
+  io.join();
+}
+
+// Defect: clients that sent HELLO and then nothing held --max-clients slots forever.
+TEST(Server, IdleClientsAreClosedAndConnectionsPerAddressAreCapped) {
+  server::SessionConfig cfg;
+  cfg.idle_timeout = 400ms;
+  server::ServerOptions opt;
+  opt.port = 0;
+  opt.hz = 60;
+  opt.handle_signals = false;
+  opt.log_connections = false;
+  opt.session = cfg;
+  opt.max_per_address = 3;
+  auto loaded = server::load_scene(server::demo_scene(1));
+  server::ServerApp app(*loaded, opt);
+  const uint16_t port = *app.listen();
+  std::thread io([&] { app.run(); });
+  {
+    auto idle = connect(port);
+    auto subscribed = connect(port);
+    ASSERT_TRUE(subscribed->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal)));
+    auto third = connect(port);
+    Connection fourth;  // over the per-address cap
+    ASSERT_TRUE(fourth.connect("127.0.0.1", port, 2000ms));
+    auto w = fourth.handshake("fourth", 2000ms);
+    ASSERT_FALSE(w);
+    EXPECT_NE(w.error().find("too many connections from 127.0.0.1"), std::string::npos) << w.error();
+    const auto t0 = std::chrono::steady_clock::now();
+    auto r = idle->await_reply("never", 3000ms, [](const client::Message&) {});
+    ASSERT_FALSE(r);
+    EXPECT_NE(r.error().find("idle"), std::string::npos) << r.error();
+    EXPECT_LT(std::chrono::steady_clock::now() - t0, 1500ms);
+    // The subscribed client is kept although it sends nothing.
+    StreamDecoder dec;
+    const Received frames = collect(*subscribed, dec, 1, 60, 3000ms);
+    EXPECT_GE(frames.frames.at(0).size(), 60u);
+  }
+  app.request_stop();
+  io.join();
+}

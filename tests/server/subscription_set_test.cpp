@@ -1,0 +1,185 @@
+// The peer policy without a socket: byte accounting against hand-computed
+// sizes, re-subscribe reuse, nothing subscribed after a close, latest-wins with
+// drop counting, the reply-queue bound and the slow-peer verdicts with an
+// injected clock.
+#include <chrono>
+#include <cstring>
+
+#include <gtest/gtest.h>
+
+#include "server/scene.h"
+#include "server/subscription_set.h"
+
+using namespace posecast::server;
+using namespace std::chrono_literals;
+
+namespace {
+
+struct Fixture {
+  std::vector<LoadedAvatar> loaded = *load_scene(demo_scene(2));
+  AvatarSim a{0, loaded[0]}, b{1, loaded[1]};
+  MemoryBudget server_budget;
+  PeerLimits limits;
+  ServerStats stats;
+};
+
+SubscriptionSet::Bytes message(std::size_t n) { return std::make_shared<const std::vector<std::byte>>(n); }
+
+// Takes a batch as a transport would; returns the spans it was given.
+std::vector<std::span<const std::byte>> take(SubscriptionSet& s) {
+  std::vector<std::span<const std::byte>> out;
+  s.take_batch([&](std::span<const std::byte> b) { out.push_back(b); });
+  return out;
+}
+
+}  // namespace
+
+TEST(SubscriptionSet, ChargesWhatItHoldsAndReleasesEverything) {
+  Fixture f;
+  {
+    SubscriptionSet s(f.server_budget, f.limits, f.stats);
+    ASSERT_FALSE(s.queue(message(1000), true));
+    EXPECT_EQ(s.account().held(), 1000u);
+    EXPECT_EQ(f.server_budget.used, 1000u);
+    ASSERT_EQ(s.subscribe(f.a, StreamKind::kMat43Model, 1), SubscriptionSet::Subscribed::kAdded);
+    // Two frame slots of the largest MAT43 frame: 48 bytes a joint plus headers.
+    const std::size_t slots = 2 * f.a.max_frame_bytes(StreamKind::kMat43Model);
+    EXPECT_GE(slots, 2 * 48 * f.a.joint_count());
+    EXPECT_GE(s.account().held(), 1000 + slots);
+    EXPECT_EQ(f.server_budget.used, s.account().held());
+    // Written: the message is released, the subscription's slots stay.
+    EXPECT_EQ(take(s).size(), 1u);
+    s.write_done();
+    EXPECT_GE(s.account().held(), slots);
+    EXPECT_LT(s.account().held(), slots + 1000);
+    // Unsubscribed and written once more: nothing is held.
+    EXPECT_TRUE(s.unsubscribe(f.a.id()));
+    ASSERT_FALSE(s.queue(message(10), true));
+    EXPECT_EQ(take(s).size(), 1u);
+    s.write_done();
+    EXPECT_EQ(s.account().held(), 0u);
+    ASSERT_FALSE(s.queue(message(500), true));
+    ASSERT_EQ(s.subscribe(f.b, StreamKind::kTrsQ, 1), SubscriptionSet::Subscribed::kAdded);
+  }
+  EXPECT_EQ(f.server_budget.used, 0u) << "a destroyed peer returns every byte";
+}
+
+TEST(SubscriptionSet, ResubscribingTheSameKindReusesTheSubscription) {
+  Fixture f;
+  SubscriptionSet s(f.server_budget, f.limits, f.stats);
+  AvatarSim* const avatars[] = {&f.a};
+  // Its SKELETON and two frame slots, plus a little bookkeeping.
+  const std::size_t payload = f.a.skeleton_message()->size() + 2 * f.a.max_frame_bytes(StreamKind::kTrsQ);
+  const std::size_t first_cost = s.subscribe_cost(avatars, StreamKind::kTrsQ);
+  EXPECT_GE(first_cost, payload);
+  EXPECT_LT(first_cost, payload + 512);
+  ASSERT_EQ(s.subscribe(f.a, StreamKind::kTrsQ, 1), SubscriptionSet::Subscribed::kAdded);
+  const std::size_t held = s.account().held();
+  ASSERT_FALSE(s.queue(message(8), true));
+  take(s);  // a write stuck in flight: nothing can be freed meanwhile
+  for (uint32_t d = 1; d <= 1000; ++d) ASSERT_EQ(s.subscribe(f.a, StreamKind::kTrsQ, 1 + d % 7), SubscriptionSet::Subscribed::kUpdated);
+  EXPECT_EQ(s.account().held(), held + 8) << "a same-kind re-subscribe allocates nothing";
+  EXPECT_EQ(s.subscribe_cost(avatars, StreamKind::kTrsQ), 0u);
+  EXPECT_EQ(s.subscribed_ids(), std::vector<uint32_t>{0});
+  EXPECT_EQ(f.a.stream(StreamKind::kTrsQ).subscribers.load(), 1u);
+}
+
+TEST(SubscriptionSet, KindChangesWhileAWriteStallsAreChargedUntilWritten) {
+  Fixture f;
+  SubscriptionSet s(f.server_budget, f.limits, f.stats);
+  ASSERT_FALSE(s.queue(message(8), true));
+  take(s);
+  const StreamKind kinds[] = {StreamKind::kMat43Model, StreamKind::kTrsQ};
+  std::size_t expected_slots = 0;
+  for (int i = 0; i < 10; ++i) {
+    s.subscribe(f.a, kinds[i % 2], 1);
+    expected_slots += 2 * f.a.max_frame_bytes(kinds[i % 2]);
+  }
+  EXPECT_GE(s.account().held(), expected_slots) << "ended subscriptions still in a batch stay charged";
+  EXPECT_EQ(s.subscription_count(), 1u);
+  EXPECT_EQ(f.a.stream(StreamKind::kMat43Model).subscribers.load(), 0u);
+  EXPECT_EQ(f.a.stream(StreamKind::kTrsQ).subscribers.load(), 1u);
+  s.write_done();
+  EXPECT_LT(s.account().held(), 2 * f.a.max_frame_bytes(StreamKind::kTrsQ) + 256);
+}
+
+TEST(SubscriptionSet, NothingIsSubscribedAfterRelease) {
+  Fixture f;
+  SubscriptionSet s(f.server_budget, f.limits, f.stats);
+  s.subscribe(f.a, StreamKind::kTrsQ, 1);
+  s.subscribe(f.b, StreamKind::kMat43Palette, 1);
+  EXPECT_EQ(f.a.stream(StreamKind::kTrsQ).subscribers.load(), 1u);
+  s.release_all();
+  EXPECT_EQ(f.a.stream(StreamKind::kTrsQ).subscribers.load(), 0u);
+  EXPECT_EQ(f.b.stream(StreamKind::kMat43Palette).subscribers.load(), 0u);
+  EXPECT_EQ(s.subscribe(f.a, StreamKind::kTrsQ, 1), SubscriptionSet::Subscribed::kClosed);
+  EXPECT_EQ(f.a.stream(StreamKind::kTrsQ).subscribers.load(), 0u) << "the tick would encode for nobody";
+  EXPECT_EQ(s.subscription_count(), 0u);
+}
+
+TEST(SubscriptionSet, LatestFrameWinsAndReplacedFramesCountAsDropped) {
+  Fixture f;
+  SubscriptionSet s(f.server_budget, f.limits, f.stats);
+  s.subscribe(f.a, StreamKind::kTrsQ, 2);
+  PoseStream::Slot slot;
+  slot.bytes = std::make_unique<std::byte[]>(16);
+  slot.size = 16;
+  auto offer = [&](uint32_t sequence, std::byte fill) {
+    slot.sequence = sequence;
+    std::memset(slot.bytes.get(), int(fill), slot.size);
+    f.a.io_latest[std::size_t(StreamKind::kTrsQ)] = &slot;
+    s.offer_frames();
+  };
+  offer(1, std::byte{1});  // not a multiple of the divisor: not this subscriber's
+  EXPECT_TRUE(take(s).empty());
+  offer(2, std::byte{2});
+  offer(4, std::byte{4});  // replaces the unsent frame 2
+  EXPECT_EQ(f.stats.dropped_frames.load(), 1u);
+  const auto batch = take(s);
+  ASSERT_EQ(batch.size(), 1u);
+  EXPECT_EQ(batch[0].size(), 16u);
+  EXPECT_EQ(batch[0][0], std::byte{4});
+  EXPECT_EQ(f.stats.frames_sent.load(), 1u);
+  offer(6, std::byte{6});  // while the batch is in flight: pending, not dropped
+  EXPECT_EQ(f.stats.dropped_frames.load(), 1u);
+  EXPECT_TRUE(take(s).empty()) << "one batch in flight at a time";
+  s.write_done();
+  ASSERT_EQ(take(s).size(), 1u);
+}
+
+TEST(SubscriptionSet, TooManyQueuedRepliesOrBytesCloseThePeer) {
+  Fixture f;
+  SubscriptionSet s(f.server_budget, f.limits, f.stats);
+  for (std::size_t i = 0; i < kMaxQueuedReplies; ++i) ASSERT_FALSE(s.queue(message(10), true));
+  EXPECT_TRUE(s.queue(message(10), true));
+  f.limits.client_budget_bytes = 1000;
+  SubscriptionSet small(f.server_budget, f.limits, f.stats);
+  ASSERT_FALSE(small.queue(message(600), false));
+  const auto why = small.queue(message(600), false);
+  ASSERT_TRUE(why);
+  EXPECT_NE(why->find("memory budget"), std::string::npos) << *why;
+}
+
+TEST(SubscriptionSet, SlowPeerVerdicts) {
+  Fixture f;
+  f.limits.write_timeout = 100ms;
+  SubscriptionSet s(f.server_budget, f.limits, f.stats);
+  ASSERT_FALSE(s.queue(message(10), true));
+  take(s);
+  const auto start = SubscriptionSet::Clock::now();
+  EXPECT_FALSE(s.slow_verdict(start + 50ms));
+  const auto stalled = s.slow_verdict(start + 200ms);
+  ASSERT_TRUE(stalled);
+  EXPECT_NE(stalled->find("write stalled"), std::string::npos);
+
+  SubscriptionSet dropper(f.server_budget, f.limits, f.stats);
+  dropper.subscribe(f.a, StreamKind::kTrsQ, 1);
+  PoseStream::Slot slot;
+  slot.bytes = std::make_unique<std::byte[]>(8);
+  slot.size = 8;
+  f.a.io_latest[std::size_t(StreamKind::kTrsQ)] = &slot;
+  for (uint32_t seq = 1; seq <= 10; ++seq) slot.sequence = seq, dropper.offer_frames();  // 9 of 10 replaced
+  const auto too_slow = dropper.slow_verdict(SubscriptionSet::Clock::now() + 150ms);
+  ASSERT_TRUE(too_slow);
+  EXPECT_NE(too_slow->find("dropped 9 of 10"), std::string::npos) << *too_slow;
+}
