@@ -13,12 +13,17 @@
 #include <boost/asio/ip/tcp.hpp>
 #include <tl/expected.hpp>
 
+#include "client/client_error.h"
 #include "proto/control.h"
 #include "proto/handshake.h"
 
 namespace posecast::client {
 
 using Millis = std::chrono::milliseconds;
+
+ClientError protocol_error(std::string_view what, proto::ProtoError e);
+// A CONTROL error reply {"type":"error","code":…,"message":…} as a kServerError.
+ClientError server_error(const nlohmann::json& reply);
 
 struct Message {
   proto::MessageType type;
@@ -28,22 +33,22 @@ struct Message {
 class Connection {
  public:
   Connection();
-  tl::expected<void, std::string> connect(const std::string& host, uint16_t port, Millis timeout);
-  tl::expected<proto::Welcome, std::string> handshake(const std::string& client_name, Millis timeout);
-  tl::expected<void, std::string> send_request(const proto::ControlRequest& r);
-  tl::expected<void, std::string> send_raw(std::span<const std::byte> bytes);
-  // The next message, or an error ("timeout" when nothing came in time).
-  tl::expected<Message, std::string> read(Millis timeout);
-  // Reads until a CONTROL reply of `type` (or an error reply) arrives; other
-  // messages are passed to `other`.
+  ClientResult<void> connect(const std::string& host, uint16_t port, Millis timeout);
+  ClientResult<proto::Welcome> handshake(const std::string& client_name, Millis timeout);
+  ClientResult<void> send_request(const proto::ControlRequest& r);
+  ClientResult<void> send_raw(std::span<const std::byte> bytes);
+  // The next message, or an error (kTimeout when nothing came in time).
+  ClientResult<Message> read(Millis timeout);
+  // Reads until a CONTROL reply of `type` arrives (an error reply is a
+  // kServerError); other messages are passed to `other`.
   template <typename F>
-  tl::expected<nlohmann::json, std::string> await_reply(std::string_view type, Millis timeout, F&& other);
+  ClientResult<nlohmann::json> await_reply(std::string_view type, Millis timeout, F&& other);
   void set_receive_buffer(int bytes);
   void close();
   int native_handle();
 
  private:
-  tl::expected<void, std::string> read_exact(std::byte* p, std::size_t n, std::chrono::steady_clock::time_point deadline);
+  ClientResult<void> read_exact(std::byte* p, std::size_t n, std::chrono::steady_clock::time_point deadline);
 
   boost::asio::io_context io_;
   boost::asio::ip::tcp::socket socket_;
@@ -52,18 +57,17 @@ class Connection {
 };
 
 template <typename F>
-tl::expected<nlohmann::json, std::string> Connection::await_reply(std::string_view type, Millis timeout, F&& other) {
+ClientResult<nlohmann::json> Connection::await_reply(std::string_view type, Millis timeout, F&& other) {
   const auto deadline = std::chrono::steady_clock::now() + timeout;
   for (;;) {
     const auto left = std::chrono::duration_cast<Millis>(deadline - std::chrono::steady_clock::now());
-    if (left.count() <= 0) return tl::unexpected(std::string("timeout waiting for ") + std::string(type));
+    if (left.count() <= 0) return ClientFail(ClientError{ClientErrorCode::kTimeout, "timeout waiting for " + std::string(type)});
     auto m = read(left);
-    if (!m) return tl::unexpected(m.error());
+    if (!m) return ClientFail(std::move(m.error()));
     if (m->type == proto::MessageType::kControl) {
       auto j = proto::parse_reply(proto::control_text(m->body));
-      if (!j) return tl::unexpected(std::string("bad reply: ") + std::string(proto::to_string(j.error())));
-      if ((*j)["type"] == "error")
-        return tl::unexpected(j->value("code", std::string("error")) + ": " + j->value("message", std::string()));
+      if (!j) return ClientFail(protocol_error("bad reply", j.error()));
+      if ((*j)["type"] == "error") return ClientFail(server_error(*j));
       if ((*j)["type"] == type) return *j;
     }
     other(*m);

@@ -36,7 +36,7 @@ struct StreamOptions {
   std::string encoding = "TRS_Q";
   std::string space;  // default per encoding (CONVENTIONS.md 9)
   uint32_t divisor = 1;
-  double timeout_s = 5;
+  double timeout_s = 5;  // connect, handshake and subscribe, each
 };
 
 void add_stream_options(CLI::App* cmd, StreamOptions& o) {
@@ -56,14 +56,9 @@ struct Session {
   std::vector<uint32_t> avatars;
 };
 
-// Connects, handshakes and subscribes; errors are usage/connection errors (exit 2).
-tl::expected<std::unique_ptr<Session>, std::string> open_stream(const StreamOptions& o) {
-  auto s = std::make_unique<Session>();
-  const Millis t(int64_t(o.timeout_s * 1000));
-  if (auto c = s->conn.connect(o.host, o.port, t); !c) return tl::unexpected(c.error());
-  auto w = s->conn.handshake("posecast-client", t);
-  if (!w) return tl::unexpected(w.error());
-  s->welcome = *w;
+// The subscribe request the options describe, or a usage error, found before
+// anything connects.
+tl::expected<proto::ControlRequest, std::string> subscribe_request(const StreamOptions& o) {
   proto::ControlRequest sub;
   sub.type = proto::RequestType::kSubscribe;
   sub.avatars = o.avatar == "*" ? proto::AvatarSelector{true, {}} : proto::AvatarSelector{false, {o.avatar}};
@@ -73,11 +68,31 @@ tl::expected<std::unique_ptr<Session>, std::string> open_stream(const StreamOpti
   if (!proto::encoding_allows(sub.encoding, sub.space))
     return tl::unexpected(fmt::format("{} carries local space only", o.encoding));
   sub.rate_divisor = o.divisor;
-  if (auto r = s->conn.send_request(sub); !r) return tl::unexpected(r.error());
-  auto reply = s->conn.await_reply("subscribed", t, [](const Message&) {});
-  if (!reply) return tl::unexpected("subscribe: " + reply.error());
-  for (const auto& id : (*reply)["avatars"]) s->avatars.push_back(id.get<uint32_t>());
-  if (s->avatars.empty()) return tl::unexpected(std::string("the server has no avatars"));
+  return sub;
+}
+
+// Connects, handshakes and subscribes, each step within `timeout`.
+ClientResult<std::unique_ptr<Session>> open_stream(const StreamOptions& o, const proto::ControlRequest& sub, Millis timeout) {
+  auto s = std::make_unique<Session>();
+  if (auto c = s->conn.connect(o.host, o.port, timeout); !c) return ClientFail(std::move(c.error()));
+  auto w = s->conn.handshake("posecast-client", timeout);
+  if (!w) return ClientFail(std::move(w.error()));
+  s->welcome = *w;
+  if (auto r = s->conn.send_request(sub); !r) return ClientFail(std::move(r.error()));
+  auto reply = s->conn.await_reply("subscribed", timeout, [](const Message&) {});
+  if (!reply) {
+    reply.error().message = "subscribe: " + reply.error().message;
+    return ClientFail(std::move(reply.error()));
+  }
+  const auto ids = reply->find("avatars");
+  if (ids == reply->end() || !ids->is_array())
+    return ClientFail(ClientError{ClientErrorCode::kBadReply, "subscribe: the reply has no \"avatars\" array"});
+  for (const auto& id : *ids) {
+    if (!id.is_number_unsigned() || id.get<uint64_t>() > UINT32_MAX)
+      return ClientFail(ClientError{ClientErrorCode::kBadReply, "subscribe: an avatar id is not a u32"});
+    s->avatars.push_back(id.get<uint32_t>());
+  }
+  if (s->avatars.empty()) return ClientFail(ClientError{ClientErrorCode::kNoAvatars, "the server has no avatars"});
   return s;
 }
 
@@ -88,6 +103,11 @@ bool parse_size(const std::string& s, int& w, int& h) {
 int usage_error(const std::string& msg) {
   std::cerr << "posecast-client: " << msg << "\n";
   return kExitUsage;
+}
+
+int stream_error(const ClientError& e) {
+  std::cerr << "posecast-client: " << e.message << "\n";
+  return exit_code_for(e.code);
 }
 
 // ---- verify ----------------------------------------------------------------
@@ -109,8 +129,10 @@ int run_verify(const VerifyOptions& o) {
     if (!r) return usage_error(r.error());
     reference = std::move(*r);
   }
-  auto s = open_stream(o.stream);
-  if (!s) return usage_error(s.error());
+  const auto sub = subscribe_request(o.stream);
+  if (!sub) return usage_error(sub.error());
+  auto s = open_stream(o.stream, *sub, Millis(int64_t(o.stream.timeout_s * 1000)));
+  if (!s) return stream_error(s.error());
   const int hz = (*s)->welcome.tick_hz;
   const double timeout = o.timeout_s > 0 ? o.timeout_s : 2.0 * double(o.frames * o.stream.divisor) / hz + 5;
   StreamVerifier verifier(hz, o.stream.divisor, o.t, reference ? &*reference : nullptr);
@@ -120,8 +142,8 @@ int run_verify(const VerifyOptions& o) {
   while (Clock::now() < deadline && !g_interrupted) {
     auto m = (*s)->conn.read(200ms);
     if (!m) {
-      if (m.error() == "timeout") continue;
-      return usage_error(m.error());
+      if (m.error().code == ClientErrorCode::kTimeout) continue;
+      return stream_error(m.error());
     }
     verifier.on_message(*m, Clock::now());
     std::size_t done = 0;
@@ -149,8 +171,10 @@ struct WatchOptions {
 };
 
 int run_watch(const WatchOptions& o) {
-  auto s = open_stream(o.stream);
-  if (!s) return usage_error(s.error());
+  const auto sub = subscribe_request(o.stream);
+  if (!sub) return usage_error(sub.error());
+  auto s = open_stream(o.stream, *sub, Millis(int64_t(o.stream.timeout_s * 1000)));
+  if (!s) return stream_error(s.error());
   const int hz = (*s)->welcome.tick_hz;
   StreamVerifier verifier(hz, o.stream.divisor, {});
   struct Window { uint64_t frames = 0, bytes = 0; };
@@ -162,7 +186,7 @@ int run_watch(const WatchOptions& o) {
   while (!g_interrupted) {
     if (o.seconds > 0 && Clock::now() - start > std::chrono::duration<double>(o.seconds)) break;
     auto m = (*s)->conn.read(100ms);
-    if (!m && m.error() != "timeout") return usage_error(m.error());
+    if (!m && m.error().code != ClientErrorCode::kTimeout) return stream_error(m.error());
     if (m) {
       if (auto id = verifier.on_message(*m, Clock::now())) {
         window[*id].frames++;
@@ -323,8 +347,10 @@ int run_render(const RenderOptions& o) {
     return kExitOk;
   }
 
-  auto s = open_stream(o.stream);
-  if (!s) return usage_error(s.error());
+  const auto sub = subscribe_request(o.stream);
+  if (!sub) return usage_error(sub.error());
+  auto s = open_stream(o.stream, *sub, Millis(int64_t(o.stream.timeout_s * 1000)));
+  if (!s) return stream_error(s.error());
   StreamDecoder decoder;
   const uint32_t target = (*s)->avatars.front();  // the first avatar subscribed
   renderer.enter();
@@ -335,14 +361,14 @@ int run_render(const RenderOptions& o) {
     if (o.seconds > 0 && Clock::now() - start > std::chrono::duration<double>(o.seconds)) break;
     auto m = (*s)->conn.read(100ms);
     if (!m) {
-      if (m.error() == "timeout") continue;
+      if (m.error().code == ClientErrorCode::kTimeout) continue;
       renderer.leave();
-      return usage_error(m.error());
+      return stream_error(m.error());
     }
     auto f = decoder.handle(*m);
     if (!f) {
       renderer.leave();
-      return usage_error(f.error());
+      return stream_error(f.error());
     }
     if (!*f || (*f)->header.avatar_id != target || (*f)->avatar->models.empty()) continue;
     // Without a terminal, print about one frame a second rather than every tick.

@@ -28,10 +28,10 @@ const AvatarView* StreamDecoder::find(uint32_t id) const {
   return it == avatars_.end() ? nullptr : &it->second;
 }
 
-tl::expected<std::optional<DecodedFrame>, std::string> StreamDecoder::handle(const Message& m) {
+ClientResult<std::optional<DecodedFrame>> StreamDecoder::handle(const Message& m) {
   if (m.type == proto::MessageType::kSkeleton) {
     proto::SkeletonMessage s;
-    if (auto r = proto::decode(m.body, s); !r) return tl::unexpected(fmt::format("bad SKELETON: {}", proto::to_string(r.error())));
+    if (auto r = proto::decode(m.body, s); !r) return ClientFail(protocol_error("bad SKELETON", r.error()));
     AvatarView& v = avatars_[s.avatar_id];
     v = AvatarView{};
     v.layout = proto::PoseLayout::from(s);
@@ -43,11 +43,11 @@ tl::expected<std::optional<DecodedFrame>, std::string> StreamDecoder::handle(con
   }
   if (m.type != proto::MessageType::kPose) return std::nullopt;
   auto h = proto::decode_pose_header(m.body);
-  if (!h) return tl::unexpected(fmt::format("bad POSE header: {}", proto::to_string(h.error())));
+  if (!h) return ClientFail(protocol_error("bad POSE header", h.error()));
   AvatarView* v = find(h->avatar_id);
-  if (!v) return tl::unexpected(fmt::format("POSE for avatar {} before its SKELETON", h->avatar_id));
+  if (!v) return ClientFail(ClientError{ClientErrorCode::kProtocol, fmt::format("POSE for avatar {} before its SKELETON", h->avatar_id)});
   auto d = proto::decode_pose(v->layout, m.body, {v->locals, v->matrices});
-  if (!d) return tl::unexpected(fmt::format("bad POSE for avatar {}: {}", h->avatar_id, proto::to_string(d.error())));
+  if (!d) return ClientFail(protocol_error(fmt::format("bad POSE for avatar {}", h->avatar_id), d.error()));
   v->last = *d;
   v->has_frame = true;
   if (d->space == proto::Space::kLocal) {

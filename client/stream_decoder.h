@@ -40,7 +40,8 @@ struct DecodedFrame {
 class StreamDecoder {
  public:
   // SKELETON: stored (nullopt). POSE: decoded (the frame). CONTROL and others: nullopt.
-  tl::expected<std::optional<DecodedFrame>, std::string> handle(const Message& m);
+  // A message the decoders refuse is a kProtocol error carrying their ProtoError.
+  ClientResult<std::optional<DecodedFrame>> handle(const Message& m);
   AvatarView* find(uint32_t avatar_id);
   const AvatarView* find(uint32_t avatar_id) const;
   std::map<uint32_t, AvatarView>& avatars() { return avatars_; }

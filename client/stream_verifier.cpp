@@ -43,12 +43,12 @@ std::optional<uint32_t> StreamVerifier::on_message(const Message& m, std::chrono
   if (!f) {
     // Attribute a bad frame to its avatar when its header is readable.
     auto h = m.type == proto::MessageType::kPose ? proto::decode_pose_header(m.body) : proto::Result<proto::PoseHeader>(tl::unexpect, proto::ProtoError::kTruncated);
-    const bool nan = f.error().find("non_finite") != std::string::npos;
+    const bool nan = f.error().proto == proto::ProtoError::kNonFinite;
     if (h && reports_.count(h->avatar_id)) {
       AvatarReport& r = reports_[h->avatar_id];
       (nan ? r.non_finite : r.decode_errors)++;
     } else {
-      stream_errors_.push_back(f.error());
+      stream_errors_.push_back(f.error().message);
     }
     return std::nullopt;
   }

@@ -44,6 +44,9 @@ if(POSECAST_BUILD_APPS)
   target_compile_definitions(client_verify_command_test PRIVATE POSECAST_SERVER_BIN="$<TARGET_FILE:posecast-server>"
     POSECAST_CLIENT_BIN="$<TARGET_FILE:posecast-client>")
   add_dependencies(client_verify_command_test posecast-server posecast-client)
+  # Threads and loopback peers; each wait inside is bounded, the whole well under a minute.
+  posecast_test(client_error_test SOURCES client/client_error_test.cpp LIBS posecast_client_lib)
+  set_tests_properties(client_error_test PROPERTIES TIMEOUT 60)
   # Cadence and memory checks run alone: two at once on a 2-core CI machine would
   # measure each other.
   set_tests_properties(server_test server_no_alloc_test client_verify_command_test server_binary_test

@@ -141,6 +141,41 @@ TEST(Verify, TooFewFramesAndLateArrivalsFail) {
   EXPECT_TRUE(has_failure(r, "arrival jitter mean")) << r.to_text();
 }
 
+TEST(Verify, NonFiniteComesFromTheDecodersError) {
+  // A NaN is refused by the frame decoder with ProtoError::kNonFinite; the
+  // verifier counts it as non-finite. A frame refused for another reason (cut
+  // short by a byte: kTruncated) counts as a decode error instead.
+  FakeStream fs;
+  auto nan_frame = fs.frame(2, proto::Encoding::kTrsF32, proto::Space::kLocal, 0, 0);
+  const float nan = NAN;  // the first node's translation x
+  std::memcpy(nan_frame.data() + proto::kHeaderBytes + proto::kPoseHeaderBytes, &nan, 4);
+  const auto nan_body = std::span<const std::byte>(nan_frame).subspan(proto::kHeaderBytes);
+  const auto good = fs.frame(3, proto::Encoding::kTrsF32, proto::Space::kLocal, 0, 0);
+  const auto cut_body = std::span<const std::byte>(good).subspan(proto::kHeaderBytes, good.size() - proto::kHeaderBytes - 1);
+
+  StreamDecoder dec;
+  auto sk = proto::split_message(fs.skeleton_bytes);
+  ASSERT_TRUE(dec.handle({sk->header.type, sk->body}));
+  auto refused = dec.handle({proto::MessageType::kPose, nan_body});
+  ASSERT_FALSE(refused);
+  EXPECT_EQ(refused.error().code, ClientErrorCode::kProtocol);
+  EXPECT_EQ(refused.error().proto, proto::ProtoError::kNonFinite);
+  auto cut = dec.handle({proto::MessageType::kPose, cut_body});
+  ASSERT_FALSE(cut);
+  EXPECT_EQ(cut.error().proto, proto::ProtoError::kTruncated);
+
+  StreamVerifier v(30, 1, {}, nullptr);
+  const auto t0 = std::chrono::steady_clock::now();
+  FakeStream::feed(v, fs.skeleton_bytes, t0);
+  v.on_message({proto::MessageType::kPose, nan_body}, t0 + 33ms);
+  v.on_message({proto::MessageType::kPose, cut_body}, t0 + 66ms);
+  const VerifyReport r = v.finish(0);
+  ASSERT_EQ(r.avatars.size(), 1u);
+  EXPECT_EQ(r.avatars[0].non_finite, 1u);
+  EXPECT_EQ(r.avatars[0].decode_errors, 1u);
+  EXPECT_FALSE(r.passed);
+}
+
 TEST(Decompose, Mat43LocalFramesDecodeToKnownTrs) {
   // Known local transforms, including half turns (non-positive trace: every branch).
   FakeStream fs;
