@@ -131,6 +131,14 @@ void StreamVerifier::check_frame(AvatarReport& r, const DecodedFrame& f, std::ch
   }
 }
 
+void StreamVerifier::begin_epoch() {
+  ++reconnects_;
+  // A new server numbers sequences and ticks afresh and describes its avatars
+  // again; comparing across the break would report gaps that are not drops.
+  for (auto& [id, r] : reports_) r.last.reset();
+  decoder_.avatars().clear();
+}
+
 void StreamVerifier::clear_jitter_samples() {
   for (auto& [id, r] : reports_) r.jitter_ms.clear();
 }
@@ -159,6 +167,7 @@ VerifyThresholds StreamVerifier::thresholds_for(const AvatarReport& r) const {
 
 VerifyReport StreamVerifier::finish(std::size_t expected_frames) const {
   VerifyReport rep;
+  rep.reconnects = reconnects_;
   auto fail = [&](std::string s) {
     rep.passed = false;
     rep.failures.push_back(std::move(s));
@@ -200,7 +209,7 @@ VerifyReport StreamVerifier::finish(std::size_t expected_frames) const {
 }
 
 nlohmann::json VerifyReport::to_json() const {
-  nlohmann::json j{{"passed", passed}, {"failures", failures}, {"avatars", nlohmann::json::array()}};
+  nlohmann::json j{{"passed", passed}, {"failures", failures}, {"reconnects", reconnects}, {"avatars", nlohmann::json::array()}};
   for (const auto& r : avatars) {
     nlohmann::json a{{"id", r.id}, {"name", r.name}, {"frames", r.frames}, {"gaps", r.gaps}, {"tick_skips", r.tick_skips},
                      {"non_finite_frames", r.non_finite}, {"decode_errors", r.decode_errors},
@@ -227,6 +236,7 @@ std::string VerifyReport::to_text() const {
                        r.max_matrix_error);
     s += "\n";
   }
+  if (reconnects) s += fmt::format("reconnects {} (each starts a new stream: gaps and jitter are not counted across it)\n", reconnects);
   for (const auto& f : failures) s += "FAIL: " + f + "\n";
   s += passed ? "verify: PASS\n" : "verify: FAIL\n";
   return s;

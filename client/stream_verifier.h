@@ -2,7 +2,8 @@
 // StreamVerifier: the checks of `posecast-client verify`, fed message by
 // message (so tests can feed it recorded or corrupted streams):
 //  * sequence continuity (steps of the rate divisor, wrap-aware), server tick
-//    cadence (tick steps equal to the divisor: skipped ticks show as gaps);
+//    cadence (tick steps equal to the divisor: skipped ticks show as gaps),
+//    within each stream epoch (one per connection, see begin_epoch);
 //  * arrival jitter |inter-arrival - period * d| (CONVENTIONS.md 10), mean and p99;
 //  * every value finite, quaternions unit length, local matrices decomposable
 //    (orthogonal basis once scale is removed) and reproduced by decompose ->
@@ -56,6 +57,7 @@ struct AvatarReport {
 
 struct VerifyReport {
   bool passed = true;
+  uint64_t reconnects = 0;  // stream epochs after the first (--reconnect)
   std::vector<std::string> failures;
   std::vector<AvatarReport> avatars;
   nlohmann::json to_json() const;
@@ -76,6 +78,10 @@ class StreamVerifier {
   // Starts a new window of jitter samples (watch reports per second and would
   // otherwise keep every sample of a long session).
   void clear_jitter_samples();
+  // The connection was replaced (--reconnect): a new stream epoch. Sequence,
+  // tick and arrival expectations restart with each avatar's next frame, the
+  // avatars' SKELETONs are expected again, and frame counts carry on.
+  void begin_epoch();
   StreamDecoder& decoder() { return decoder_; }
 
  private:
@@ -90,6 +96,7 @@ class StreamVerifier {
   std::map<uint32_t, AvatarReport> reports_;
   std::map<uint32_t, proto::Encoding> encodings_;
   std::vector<std::string> stream_errors_;
+  uint64_t reconnects_ = 0;
 };
 
 }  // namespace posecast::client

@@ -25,6 +25,9 @@ struct FakeStream {
   proto::SkeletonMessage skeleton;
   proto::PoseLayout layout;
   std::vector<std::byte> skeleton_bytes;
+  // Where frame k's sequence and tick numbers start (a restarted server starts elsewhere).
+  uint32_t sequence_base = 0;
+  uint64_t tick_base = 0;
 
   FakeStream() {
     path = (std::filesystem::path(::testing::TempDir()) / "verify_demo.glb").string();
@@ -37,13 +40,13 @@ struct FakeStream {
     (void)proto::encode(skeleton, skeleton_bytes);
   }
 
-  // Frame k: sequence k, tick k, clip 0 sampled at `pose_time` but labelled `label_time`.
+  // Frame k: sequence base + k, tick base + k, clip 0 sampled at `pose_time` but labelled `label_time`.
   std::vector<std::byte> frame(uint32_t k, proto::Encoding e, proto::Space s, float label_time, float pose_time) {
     const anim::SkeletonPose& p = reference->sample(0, pose_time);
     std::vector<anim::Mat34> joint_models;
     for (int32_t n : reference->skeleton().joint_nodes) joint_models.push_back(p.models[n]);
     std::vector<std::byte> buf(proto::max_pose_bytes(layout, e));
-    const proto::PoseHeader h{.avatar_id = 0, .sequence = k, .tick = k, .clip = 0, .encoding = e, .space = s, .sample_time = label_time};
+    const proto::PoseHeader h{.avatar_id = 0, .sequence = sequence_base + k, .tick = tick_base + k, .clip = 0, .encoding = e, .space = s, .sample_time = label_time};
     const std::span<const anim::Mat34> mats = s == proto::Space::kModel ? std::span<const anim::Mat34>(joint_models)
                                                                         : std::span<const anim::Mat34>(p.palette);
     buf.resize(*proto::encode_pose(layout, h, {p.locals, mats}, buf));
@@ -174,6 +177,48 @@ TEST(Verify, NonFiniteComesFromTheDecodersError) {
   EXPECT_EQ(r.avatars[0].non_finite, 1u);
   EXPECT_EQ(r.avatars[0].decode_errors, 1u);
   EXPECT_FALSE(r.passed);
+}
+
+TEST(Verify, AReconnectStartsANewEpochWithoutGaps) {
+  // 20 frames from one server (sequence and tick 1000..1019), then 20 from a
+  // restarted one that counts from its own start (3..22), 2 s later. Across
+  // begin_epoch that is no gap, no frame out of order, no skipped tick and no
+  // jitter; the frames add up and the reconnect is counted.
+  auto stream = [](FakeStream& fs, bool new_epoch) {
+    StreamVerifier v(30, 1, {}, &*fs.reference);
+    const auto t0 = std::chrono::steady_clock::now();
+    FakeStream::feed(v, fs.skeleton_bytes, t0);
+    fs.sequence_base = 999;
+    fs.tick_base = 999;
+    for (uint32_t k = 1; k <= 40; ++k) {
+      if (k == 21) {
+        if (new_epoch) v.begin_epoch();
+        fs.sequence_base = uint32_t(3 - 21);  // wraps: frame 21 is sequence 3
+        fs.tick_base = uint64_t(3 - 21);
+        FakeStream::feed(v, fs.skeleton_bytes, t0 + k * 33333us);  // described again after the resubscribe
+      }
+      const float t = std::fmod(float(k) / 30.0f, 1.0f);
+      FakeStream::feed(v, fs.frame(k, proto::Encoding::kTrsQ, proto::Space::kLocal, t, t), t0 + k * 33333us + (k > 20 ? 2s : 0s));
+    }
+    return v.finish(40);
+  };
+  FakeStream fs;
+  const VerifyReport r = stream(fs, true);
+  EXPECT_TRUE(r.passed) << r.to_text();
+  EXPECT_EQ(r.reconnects, 1u);
+  ASSERT_EQ(r.avatars.size(), 1u);
+  EXPECT_EQ(r.avatars[0].frames, 40u);
+  EXPECT_EQ(r.avatars[0].gaps, 0);
+  EXPECT_EQ(r.avatars[0].tick_skips, 0);
+  EXPECT_EQ(r.avatars[0].backwards, 0);
+  EXPECT_TRUE(r.avatars[0].compared);
+  EXPECT_EQ(r.to_json()["reconnects"], 1);
+
+  // The same stream without the epoch break is a failure (the check is real).
+  FakeStream plain;
+  const VerifyReport broken = stream(plain, false);
+  EXPECT_FALSE(broken.passed) << broken.to_text();
+  EXPECT_EQ(broken.reconnects, 0u);
 }
 
 TEST(Decompose, Mat43LocalFramesDecodeToKnownTrs) {
