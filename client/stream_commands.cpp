@@ -6,11 +6,13 @@
 #include <chrono>
 #include <cstdio>
 #include <iostream>
+#include <thread>
 
 #include <fmt/format.h>
 
 #include "anim/playback.h"
 #include "client/ascii_renderer.h"
+#include "client/backoff.h"
 #include "client/commands.h"
 #include "client/connection.h"
 #include "client/exit_codes.h"
@@ -37,6 +39,7 @@ struct StreamOptions {
   std::string space;  // default per encoding (CONVENTIONS.md 9)
   uint32_t divisor = 1;
   double timeout_s = 5;  // connect, handshake and subscribe, each
+  bool reconnect = false;
 };
 
 void add_stream_options(CLI::App* cmd, StreamOptions& o) {
@@ -50,14 +53,19 @@ void add_stream_options(CLI::App* cmd, StreamOptions& o) {
   cmd->add_option("--rate-divisor", o.divisor, "Receive every d-th tick")->check(CLI::Range(1, 240));
 }
 
+void add_reconnect_flag(CLI::App* cmd, StreamOptions& o) {
+  cmd->add_flag("--reconnect", o.reconnect,
+                "On a lost or refused connection, connect again (backoff 0.1 s doubling to 5 s) and resubscribe");
+}
+
 struct Session {
   Connection conn;
   proto::Welcome welcome;
   std::vector<uint32_t> avatars;
 };
 
-// The subscribe request the options describe, or a usage error, found before
-// anything connects.
+// The subscribe request the options describe, or a usage error. Built once,
+// so a reconnect resubscribes with exactly the same request.
 tl::expected<proto::ControlRequest, std::string> subscribe_request(const StreamOptions& o) {
   proto::ControlRequest sub;
   sub.type = proto::RequestType::kSubscribe;
@@ -96,6 +104,32 @@ ClientResult<std::unique_ptr<Session>> open_stream(const StreamOptions& o, const
   return s;
 }
 
+// open_stream, and with --reconnect again after each lost or refused
+// connection, waiting as `backoff` says, until `deadline` or Ctrl-C. Returns
+// the last error when it gives up.
+ClientResult<std::unique_ptr<Session>> open_stream_retrying(const StreamOptions& o, const proto::ControlRequest& sub,
+                                                            Backoff& backoff, Clock::time_point deadline) {
+  const Millis setup(int64_t(o.timeout_s * 1000));
+  for (bool retried = false;; retried = true) {
+    const auto left = std::chrono::duration_cast<Millis>(deadline - Clock::now());
+    auto s = open_stream(o, sub, std::clamp(left, Millis(1), setup));
+    if (s) {
+      if (retried) std::cerr << fmt::format("posecast-client: connected to server {:016x}\n", (*s)->welcome.server_id);
+      backoff.reset();
+      return s;
+    }
+    if (!o.reconnect || !is_connection_lost(s.error().code)) return s;
+    const Millis wait = backoff.next();
+    if (Clock::now() + wait >= deadline) return s;
+    std::cerr << fmt::format("posecast-client: reconnecting in {} ms: {}\n", wait.count(), s.error().message);
+    // Sleep in slices so that Ctrl-C ends the wait.
+    for (const auto until = Clock::now() + wait; Clock::now() < until;) {
+      if (g_interrupted) return s;
+      std::this_thread::sleep_for(std::min<Clock::duration>(until - Clock::now(), 50ms));
+    }
+  }
+}
+
 bool parse_size(const std::string& s, int& w, int& h) {
   return std::sscanf(s.c_str(), "%dx%d", &w, &h) == 2 && w >= 8 && h >= 4 && w <= 8192 && h <= 8192;
 }
@@ -122,6 +156,12 @@ struct VerifyOptions {
   VerifyThresholds t;
 };
 
+using Seconds = std::chrono::duration<double>;
+
+// The "plus 5 s" of the default --timeout; it is also all the default allows
+// before the first WELCOME, since the tick rate is not known until then.
+constexpr Seconds kVerifySlack{5.0};
+
 int run_verify(const VerifyOptions& o) {
   std::optional<LocalReference> reference;
   if (!o.against.empty()) {
@@ -131,19 +171,31 @@ int run_verify(const VerifyOptions& o) {
   }
   const auto sub = subscribe_request(o.stream);
   if (!sub) return usage_error(sub.error());
-  auto s = open_stream(o.stream, *sub, Millis(int64_t(o.stream.timeout_s * 1000)));
-  if (!s) return stream_error(s.error());
-  const int hz = (*s)->welcome.tick_hz;
-  const double timeout = o.timeout_s > 0 ? o.timeout_s : 2.0 * double(o.frames * o.stream.divisor) / hz + 5;
-  StreamVerifier verifier(hz, o.stream.divisor, o.t, reference ? &*reference : nullptr);
-  const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(timeout));
-  std::size_t last_progress = 0;
   const auto started = Clock::now();
+  auto until = [&](Seconds d) { return started + std::chrono::duration_cast<Clock::duration>(d); };
+  Backoff backoff;
+  auto s = open_stream_retrying(o.stream, *sub, backoff, until(o.timeout_s > 0 ? Seconds(o.timeout_s) : kVerifySlack));
+  if (!s) return stream_error(s.error());
+  // One tick rate for the whole run: a restarted server that changed it
+  // would make the cadence checks compare with the wrong period.
+  const int hz = (*s)->welcome.tick_hz;
+  const Seconds timeout = o.timeout_s > 0 ? Seconds(o.timeout_s) : Seconds(2.0 * double(o.frames * o.stream.divisor) / hz) + kVerifySlack;
+  StreamVerifier verifier(hz, o.stream.divisor, o.t, reference ? &*reference : nullptr);
+  const auto deadline = until(timeout);
+  std::size_t last_progress = 0;
   while (Clock::now() < deadline && !g_interrupted) {
     auto m = (*s)->conn.read(200ms);
     if (!m) {
       if (m.error().code == ClientErrorCode::kTimeout) continue;
-      return stream_error(m.error());
+      if (!o.stream.reconnect || !is_connection_lost(m.error().code)) return stream_error(m.error());
+      std::cerr << "posecast-client: connection lost: " << m.error().message << "\n";
+      s = open_stream_retrying(o.stream, *sub, backoff, deadline);
+      if (!s && g_interrupted) break;  // report what came so far, as Ctrl-C does while streaming
+      if (!s) return stream_error(s.error());
+      if ((*s)->welcome.tick_hz != hz)
+        return usage_error(fmt::format("the server came back at {} Hz instead of {} Hz", (*s)->welcome.tick_hz, hz));
+      verifier.begin_epoch();
+      continue;
     }
     verifier.on_message(*m, Clock::now());
     std::size_t done = 0;
@@ -173,20 +225,28 @@ struct WatchOptions {
 int run_watch(const WatchOptions& o) {
   const auto sub = subscribe_request(o.stream);
   if (!sub) return usage_error(sub.error());
-  auto s = open_stream(o.stream, *sub, Millis(int64_t(o.stream.timeout_s * 1000)));
+  const auto start = Clock::now();
+  const auto deadline = o.seconds > 0 ? start + std::chrono::duration_cast<Clock::duration>(Seconds(o.seconds)) : Clock::time_point::max();
+  Backoff backoff;
+  auto s = open_stream_retrying(o.stream, *sub, backoff, deadline);
   if (!s) return stream_error(s.error());
   const int hz = (*s)->welcome.tick_hz;
   StreamVerifier verifier(hz, o.stream.divisor, {});
   struct Window { uint64_t frames = 0, bytes = 0; };
   std::map<uint32_t, Window> window;
   const bool tty = ::isatty(1);
-  const auto start = Clock::now();
   auto next_print = start + 1s;
   int printed_lines = 0;
-  while (!g_interrupted) {
-    if (o.seconds > 0 && Clock::now() - start > std::chrono::duration<double>(o.seconds)) break;
+  while (!g_interrupted && Clock::now() < deadline) {
     auto m = (*s)->conn.read(100ms);
-    if (!m && m.error().code != ClientErrorCode::kTimeout) return stream_error(m.error());
+    if (!m && m.error().code != ClientErrorCode::kTimeout) {
+      if (!o.stream.reconnect || !is_connection_lost(m.error().code)) return stream_error(m.error());
+      std::cerr << "posecast-client: connection lost: " << m.error().message << "\n";
+      s = open_stream_retrying(o.stream, *sub, backoff, deadline);
+      if (!s) return g_interrupted ? kExitOk : stream_error(s.error());
+      verifier.begin_epoch();
+      continue;
+    }
     if (m) {
       if (auto id = verifier.on_message(*m, Clock::now())) {
         window[*id].frames++;
@@ -398,6 +458,7 @@ void add_stream_commands(CLI::App& app, int& exit_code) {
   auto vo = std::make_shared<VerifyOptions>();
   auto* verify = app.add_subcommand("verify", "Receive N frames per avatar and check the stream (exit 0 pass, 1 fail, 2 error)");
   add_stream_options(verify, vo->stream);
+  add_reconnect_flag(verify, vo->stream);
   verify->add_option("--frames", vo->frames, "Frames per avatar")->check(CLI::Range(1, 1000000))->capture_default_str();
   verify->add_option("--against", vo->against, "glTF file to sample locally and compare with");
   verify->add_option("--skin", vo->skin, "Skin of --against")->capture_default_str();
@@ -415,6 +476,7 @@ void add_stream_commands(CLI::App& app, int& exit_code) {
   auto wo = std::make_shared<WatchOptions>();
   auto* watch = app.add_subcommand("watch", "Print a live status line per avatar (fps, gaps, jitter, kbit/s)");
   add_stream_options(watch, wo->stream);
+  add_reconnect_flag(watch, wo->stream);
   watch->add_option("--decompose", wo->decompose, "Joints whose decomposed TRS to show (comma-separated)")->delimiter(',');
   watch->add_option("--seconds", wo->seconds, "Stop after this long (default: until Ctrl-C)");
   watch->callback([wo, &exit_code] { exit_code = run_watch(*wo); });

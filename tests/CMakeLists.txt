@@ -47,10 +47,16 @@ if(POSECAST_BUILD_APPS)
   # Threads and loopback peers; each wait inside is bounded, the whole well under a minute.
   posecast_test(client_error_test SOURCES client/client_error_test.cpp LIBS posecast_client_lib)
   set_tests_properties(client_error_test PROPERTIES TIMEOUT 60)
+  # Kills and restarts the server binary; about 10 s when it passes, every wait bounded.
+  posecast_test(client_reconnect_test SOURCES client/reconnect_test.cpp LIBS nlohmann_json::nlohmann_json)
+  target_compile_definitions(client_reconnect_test PRIVATE POSECAST_SERVER_BIN="$<TARGET_FILE:posecast-server>"
+    POSECAST_CLIENT_BIN="$<TARGET_FILE:posecast-client>")
+  add_dependencies(client_reconnect_test posecast-server posecast-client)
+  set_tests_properties(client_reconnect_test PROPERTIES TIMEOUT 120)
   # Cadence and memory checks run alone: two at once on a 2-core CI machine would
   # measure each other.
   set_tests_properties(server_test server_no_alloc_test client_verify_command_test server_binary_test
-                       PROPERTIES RUN_SERIAL TRUE)
+                       client_reconnect_test PROPERTIES RUN_SERIAL TRUE)
   if(POSECAST_BUILD_BENCH)
     # A few seconds of the load test with tiny N and M, so the tool cannot rot.
     add_test(NAME loadtest_smoke COMMAND posecast-loadtest --avatars 20 --clients 4 --per-client 5 --seconds 2

@@ -1,6 +1,6 @@
 // The client's typed errors: the exit code each one maps to (CONVENTIONS.md
-// 11, written out here as a table), which ones count as a lost connection,
-// and the codes a Connection
+// 11, written out here as a table), which ones --reconnect retries, the
+// reconnect backoff against its closed form, and the codes a Connection
 // returns for what a peer on 127.0.0.1 does (refuse, stay silent, close,
 // send a bad header, send a CONTROL error). The peer writes its bytes by hand
 // from PROTOCOL.md §2, not with proto's encoders.
@@ -17,6 +17,7 @@
 
 #include <gtest/gtest.h>
 
+#include "client/backoff.h"
 #include "client/client_error.h"
 #include "client/connection.h"
 
@@ -28,15 +29,38 @@ TEST(ClientError, ExitCodes) {
   struct Row {
     ClientErrorCode code;
     int exit;       // CONVENTIONS.md 11: 1 a check failed, 2 usage, input or connection error
-    bool lost;      // the connection is gone or never came up
+    bool retried;   // --reconnect tries again
   };
   for (const Row& r : {Row{ClientErrorCode::kTimeout, 2, true}, Row{ClientErrorCode::kConnect, 2, true},
                        Row{ClientErrorCode::kClosed, 2, true}, Row{ClientErrorCode::kIo, 2, true},
                        Row{ClientErrorCode::kProtocol, 1, false}, Row{ClientErrorCode::kBadReply, 1, false},
                        Row{ClientErrorCode::kServerError, 2, false}, Row{ClientErrorCode::kNoAvatars, 2, false}}) {
     EXPECT_EQ(exit_code_for(r.code), r.exit) << to_string(r.code);
-    EXPECT_EQ(is_connection_lost(r.code), r.lost) << to_string(r.code);
+    EXPECT_EQ(is_connection_lost(r.code), r.retried) << to_string(r.code);
   }
+}
+
+TEST(Backoff, DoublesFromTheFirstDelayToTheCapWithJitter) {
+  for (uint64_t seed = 1; seed <= 20; ++seed) {
+    Backoff b(seed);
+    // Nominal delays 100, 200, 400, ..., capped at 5000 ms; each wait in [d/2, d].
+    int64_t nominal = 100;
+    for (int attempt = 0; attempt < 12; ++attempt) {
+      const int64_t w = b.next().count();
+      EXPECT_GE(w, nominal / 2) << "seed " << seed << " attempt " << attempt;
+      EXPECT_LE(w, nominal) << "seed " << seed << " attempt " << attempt;
+      nominal = std::min<int64_t>(nominal * 2, 5000);
+    }
+    b.reset();
+    const int64_t w = b.next().count();
+    EXPECT_GE(w, 50);
+    EXPECT_LE(w, 100);
+  }
+  // Jitter: two clients that lost the same server wait different times.
+  Backoff a(1), c(2);
+  bool differ = false;
+  for (int i = 0; i < 8; ++i) differ |= a.next() != c.next();
+  EXPECT_TRUE(differ);
 }
 
 namespace {
