@@ -61,11 +61,11 @@ std::string scene_for_file(const std::string& file, int n) {
   return path.string();
 }
 
-tl::expected<json, std::string> request_stats(client::Connection& c, bool reset) {
+client::ClientResult<json> request_stats(client::Connection& c, bool reset) {
   proto::ControlRequest r;
   r.type = proto::RequestType::kStats;
   r.reset = reset;
-  if (auto s = c.send_request(r); !s) return tl::unexpected(s.error());
+  if (auto s = c.send_request(r); !s) return client::ClientFail(std::move(s.error()));
   return c.await_reply("stats", 5000ms, [](const client::Message&) {});
 }
 
@@ -79,7 +79,10 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
   std::string scene;
   if (o.host.empty()) {
     std::vector<std::string> argv = {o.server_bin, "--port", "0", "--hz", std::to_string(o.hz), "--quiet",
-                                     "--max-clients", std::to_string(clients + 16)};
+                                     "--max-clients", std::to_string(clients + 16),
+                                     // The fleet connects from one address, and a load test measures the
+                                     // tick and the fan-out, not the per-client safety limits.
+                                     "--max-per-address", "0", "--client-budget", "1GiB", "--memory-budget", "16GiB"};
     if (o.file.empty()) argv.insert(argv.end(), {"--demo", std::to_string(avatars)});
     else argv.insert(argv.end(), {"--config", scene = scene_for_file(o.file, avatars)});
     if (!server.start(argv, true)) return m.error = "cannot start " + o.server_bin, m;
@@ -90,15 +93,15 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
     port = uint16_t(p);
   }
   client::Connection stats;
-  if (auto c = stats.connect(host, port, 5000ms); !c) return m.error = c.error(), m;
-  if (auto w = stats.handshake("loadtest-stats", 5000ms); !w) return m.error = w.error(), m;
+  if (auto c = stats.connect(host, port, 5000ms); !c) return m.error = c.error().message, m;
+  if (auto w = stats.handshake("loadtest-stats", 5000ms); !w) return m.error = w.error().message, m;
   if (!o.host.empty()) {  // an existing server: its avatars
     proto::ControlRequest list;
     list.type = proto::RequestType::kList;
     (void)stats.send_request(list);
     auto l = stats.await_reply("avatars", 5000ms, [](const client::Message&) {});
-    if (!l) return m.error = l.error(), m;
-    m.avatars = avatars = int((*l)["avatars"].size());
+    if (!l) return m.error = l.error().message, m;
+    m.avatars = avatars = int((*l)["total"].get<uint64_t>());
   }
   loadtest::ChildProcess fleet;
   if (clients > 0) {
@@ -109,13 +112,13 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
     if (!fleet.start(argv, false)) return m.error = "cannot start the client fleet", m;
   }
   std::this_thread::sleep_for(std::chrono::duration<double>(o.warmup));
-  if (auto r = request_stats(stats, true); !r) return m.error = r.error(), m;
+  if (auto r = request_stats(stats, true); !r) return m.error = r.error().message, m;
   const auto start = std::chrono::steady_clock::now();
   for (int s = 1; std::chrono::steady_clock::now() - start < std::chrono::duration<double>(o.seconds); ++s) {
     std::this_thread::sleep_for(1s);
     if (!progress) continue;
     auto r = request_stats(stats, false);
-    if (!r) return m.error = r.error(), m;
+    if (!r) return m.error = r.error().message, m;
     const json& sr = (*r)["since_reset"];
     std::cerr << fmt::format("loadtest: N={} M={}  {:.0f}/{:.0f} s  tick p99 {:.0f} us  late {}  clients {}  {:.2f} MB/s  dropped {}\n",
                              avatars, clients, std::min(double(s), o.seconds), o.seconds, sr["tick_us_p99"].get<double>(),
@@ -123,7 +126,7 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
                              (*r)["dropped_frames"].get<uint64_t>());
   }
   auto final_stats = request_stats(stats, false);
-  if (!final_stats) return m.error = final_stats.error(), m;
+  if (!final_stats) return m.error = final_stats.error().message, m;
   m.server = *final_stats;
   if (clients > 0) {
     const std::string out = fleet.read_all(30s);

@@ -63,7 +63,7 @@ std::unique_ptr<Connection> connect(uint16_t port) {
   auto c = std::make_unique<Connection>();
   EXPECT_TRUE(c->connect("127.0.0.1", port, 2000ms));
   auto w = c->handshake("test", 2000ms);
-  EXPECT_TRUE(w) << (w ? "" : w.error());
+  EXPECT_TRUE(w) << (w ? std::string() : w.error().message);
   return c;
 }
 
@@ -91,12 +91,12 @@ Received collect(Connection& c, StreamDecoder& dec, std::size_t avatars, std::si
   while (std::chrono::steady_clock::now() < deadline) {
     auto m = c.read(200ms);
     if (!m) {
-      if (m.error() == "timeout") continue;
+      if (m.error().code == client::ClientErrorCode::kTimeout) continue;
       ADD_FAILURE() << m.error();
       break;
     }
     auto f = dec.handle(*m);
-    EXPECT_TRUE(f) << (f ? "" : f.error());
+    EXPECT_TRUE(f) << (f ? std::string() : f.error().message);
     if (!f || !*f) continue;
     r.frames[(*f)->header.avatar_id].push_back((*f)->header);
     r.arrivals[(*f)->header.avatar_id].push_back(std::chrono::steady_clock::now());
@@ -212,7 +212,7 @@ TEST(Server, SetClipPauseAndDivisorTakeEffect) {
   ASSERT_TRUE(c->send_request(set));
   auto err = c->await_reply("ok", 2000ms, [&](const client::Message& m) { (void)dec.handle(m); });
   ASSERT_FALSE(err);
-  EXPECT_NE(err.error().find("unknown_clip"), std::string::npos);
+  EXPECT_EQ(err.error().server_code, "unknown_clip");
 }
 
 TEST(Server, ListAndStatsReplies) {
@@ -266,7 +266,7 @@ TEST(Server, NeverReadingClientDoesNotDisturbOthersAndIsDisconnected) {
   const auto deadline = std::chrono::steady_clock::now() + 5s;
   while (std::chrono::steady_clock::now() < deadline) {
     auto m = stalled.read(500ms);
-    if (!m && m.error() != "timeout") { closed = true; break; }
+    if (!m && m.error().code != client::ClientErrorCode::kTimeout) { closed = true; break; }
   }
   EXPECT_TRUE(closed);
   proto::ControlRequest stats;
@@ -290,10 +290,10 @@ TEST(Server, MalformedInputGetsAnErrorAndOthersCarryOn) {
     ASSERT_TRUE(bad.send_raw(bytes));
     auto reply = bad.await_reply("never", 3000ms, [](const client::Message&) {});
     ASSERT_FALSE(reply);
-    EXPECT_NE(reply.error().find(code), std::string::npos) << reply.error();
+    EXPECT_NE(reply.error().message.find(code), std::string::npos) << reply.error();
     auto after = bad.read(2000ms);  // then the server closes
     ASSERT_FALSE(after);
-    EXPECT_NE(after.error(), "timeout");
+    EXPECT_NE(after.error().code, client::ClientErrorCode::kTimeout);
   };
   auto bytes = [](std::string s) {
     std::vector<std::byte> b(s.size());
@@ -310,7 +310,7 @@ TEST(Server, MalformedInputGetsAnErrorAndOthersCarryOn) {
     ASSERT_TRUE(c->send_raw(buf));
     auto r = c->await_reply("never", 2000ms, [](const client::Message&) {});
     ASSERT_FALSE(r);
-    EXPECT_NE(r.error().find("bad_field"), std::string::npos);
+    EXPECT_EQ(r.error().server_code, "bad_field");
     proto::ControlRequest list;
     list.type = proto::RequestType::kList;
     ASSERT_TRUE(c->send_request(list));
@@ -336,7 +336,7 @@ TEST(Server, GracefulShutdownWithinASecond) {
   bool eof = false;
   for (int i = 0; i < 200 && !eof; ++i) {
     auto m = a->read(1000ms);
-    if (!m) eof = m.error() == "server closed the connection";
+    if (!m) eof = m.error().code == client::ClientErrorCode::kClosed;
   }
   EXPECT_TRUE(eof);
 }
@@ -350,7 +350,7 @@ TEST(Server, HandshakeTimeoutAndMaxClients) {
     ASSERT_TRUE(silent.connect("127.0.0.1", s.port, 2000ms));
     auto r = silent.await_reply("never", 3000ms, [](const client::Message&) {});
     ASSERT_FALSE(r);
-    EXPECT_NE(r.error().find("bad_hello"), std::string::npos) << r.error();
+    EXPECT_EQ(r.error().server_code, "bad_hello") << r.error();
   }
   std::this_thread::sleep_for(100ms);  // let the server drop the silent session
   auto a = connect(s.port), b = connect(s.port);
@@ -358,7 +358,7 @@ TEST(Server, HandshakeTimeoutAndMaxClients) {
   ASSERT_TRUE(third.connect("127.0.0.1", s.port, 2000ms));
   auto w = third.handshake("third", 2000ms);
   ASSERT_FALSE(w);
-  EXPECT_NE(w.error().find("server full"), std::string::npos) << w.error();
+  EXPECT_EQ(w.error().server_code, "server_full") << w.error();
 }
 
 TEST(Server, OverrunsSkipTicksInsteadOfBursting) {
@@ -485,11 +485,11 @@ TEST(Server, IdleClientsAreClosedAndConnectionsPerAddressAreCapped) {
     ASSERT_TRUE(fourth.connect("127.0.0.1", port, 2000ms));
     auto w = fourth.handshake("fourth", 2000ms);
     ASSERT_FALSE(w);
-    EXPECT_NE(w.error().find("too many connections from 127.0.0.1"), std::string::npos) << w.error();
+    EXPECT_EQ(w.error().server_code, "address_limit") << w.error();
     const auto t0 = std::chrono::steady_clock::now();
     auto r = idle->await_reply("never", 3000ms, [](const client::Message&) {});
     ASSERT_FALSE(r);
-    EXPECT_NE(r.error().find("idle"), std::string::npos) << r.error();
+    EXPECT_EQ(r.error().server_code, "idle") << r.error();
     EXPECT_LT(std::chrono::steady_clock::now() - t0, 1500ms);
     // The subscribed client is kept although it sends nothing.
     StreamDecoder dec;
