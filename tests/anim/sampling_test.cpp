@@ -190,3 +190,29 @@ TEST(Playback, WrapTimeFollowsConventions) {
   clock.advance(0.5);
   EXPECT_DOUBLE_EQ(clock.time, 1.25);
 }
+
+// Issue 9 item 4: the remainder is exact in double, but a time a hair below a
+// multiple of the duration rounds up to the duration when converted to float;
+// CONVENTIONS.md 6 puts a looped time in [0, duration), and the server samples
+// and emits that float.
+TEST(Playback, LoopedTimeStaysBelowDurationAfterFloatConversion) {
+  const float below_two = 1.99999988079071044921875f;  // 2 - 2^-23, the float before 2
+  for (int k = 1; k <= 1000; ++k) {
+    const double t = k * 2.0 - 1e-9;  // remainder 2 - 1e-9, nearest float 2.0
+    const float wrapped = wrap_time(t, 2.0, WrapMode::kLoop);
+    ASSERT_EQ(wrapped, below_two) << "k = " << k;
+    ASSERT_EQ(wrap_time(wrapped, 2.0, WrapMode::kLoop), wrapped) << "k = " << k;  // idempotent
+  }
+  // Float clip durations that are not powers of two, at the double just below k * duration.
+  for (const float duration : {1.7f, 0.1f, 1.0f / 3.0f, 123.456f, 2.0f}) {
+    for (int k = 1; k <= 2000; ++k) {
+      const double t = std::nextafter(k * double(duration), 0.0);
+      const float wrapped = wrap_time(t, duration, WrapMode::kLoop);
+      ASSERT_GE(wrapped, 0.0f) << duration << " k = " << k;
+      ASSERT_LT(wrapped, duration) << duration << " k = " << k;
+      ASSERT_EQ(wrap_time(wrapped, duration, WrapMode::kLoop), wrapped) << duration << " k = " << k;
+    }
+  }
+  // Clamp holds the end, so it may return the duration itself.
+  EXPECT_EQ(wrap_time(2.0 - 1e-9, 2.0, WrapMode::kClamp), 2.0f);
+}
