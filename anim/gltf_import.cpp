@@ -1,16 +1,17 @@
 #include "anim/gltf_import.h"
 
 #include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
-#include <fstream>
-#include <iterator>
 #include <map>
+#include <optional>
 
 #include <fmt/format.h>
 #include <tiny_gltf.h>
 
+#include "anim/file_read.h"
 #include "anim/limits.h"
 
 namespace posecast::anim {
@@ -18,6 +19,110 @@ namespace posecast::anim {
 namespace {
 
 using Unexpected = tl::unexpected<ImportError>;
+
+// Confines external URIs (buffers, images) to the glTF file's own folder and
+// caps what they read. tinygltf percent-decodes a URI, joins it to the base
+// folder and, failing that, to the working directory, then calls these
+// callbacks: they are the one place it touches files, so no spelling of a URI
+// gets past them. A refused URI fails the whole import, also for an image
+// tinygltf would only warn about.
+class AssetFolder {
+ public:
+  explicit AssetFolder(const std::string& base_dir)
+      : prefix_(base_dir.ends_with('/') ? base_dir : base_dir + "/"),
+        root_(std::filesystem::weakly_canonical(std::filesystem::absolute(base_dir))) {}
+  AssetFolder(const AssetFolder&) = delete;
+  AssetFolder& operator=(const AssetFolder&) = delete;
+
+  tinygltf::FsCallbacks callbacks() {
+    return {&AssetFolder::file_exists, &AssetFolder::expand_path, &AssetFolder::read_file, &AssetFolder::write_file,
+            this};
+  }
+  // Why the first refused URI was refused, naming it.
+  const std::optional<std::string>& refusal() const { return refusal_; }
+
+ private:
+  static bool file_exists(const std::string& path, void* self) {
+    auto& folder = *static_cast<AssetFolder*>(self);
+    const auto uri = folder.uri_of(path);
+    if (!uri) return false;  // the working-directory fallback: never allowed
+    const auto resolved = folder.resolve(*uri);
+    if (!resolved) return folder.refuse(*uri, resolved.error());
+    const auto checked = check_regular_file(resolved->string(), folder.budget_left());
+    if (!checked && checked.error().kind != FileReadErrorKind::kNotFound)
+      return folder.refuse(*uri, checked.error().message);
+    return bool(checked);  // a missing file: tinygltf reports "File not found" with the URI
+  }
+
+  // The default expands `~` and `$VAR` with wordexp: a URI is not a shell word.
+  static std::string expand_path(const std::string& path, void*) { return path; }
+
+  static bool read_file(std::vector<unsigned char>* out, std::string* err, const std::string& path, void* self) {
+    auto& folder = *static_cast<AssetFolder*>(self);
+    const auto uri = folder.uri_of(path);
+    if (!uri) return false;
+    const auto resolved = folder.resolve(*uri);  // again: the tree may have changed since file_exists
+    if (!resolved) return folder.refuse(*uri, resolved.error());
+    auto bytes = read_regular_file(resolved->string(), folder.budget_left());
+    if (!bytes) {
+      if (err) *err = bytes.error().message;
+      return folder.refuse(*uri, bytes.error().message);
+    }
+    folder.external_bytes_ += bytes->size();
+    *out = std::move(*bytes);
+    return true;
+  }
+
+  static bool write_file(std::string*, const std::string&, const std::vector<unsigned char>&, void*) { return false; }
+
+  // The URI part of a path tinygltf joined to the base folder; nullopt for
+  // any other path.
+  std::optional<std::string> uri_of(const std::string& path) const {
+    if (!path.starts_with(prefix_)) return std::nullopt;
+    return path.substr(prefix_.size());
+  }
+
+  // The file a (percent-decoded) URI names, or why it is refused.
+  tl::expected<std::filesystem::path, std::string> resolve(const std::string& uri) const {
+    if (uri.empty()) return tl::unexpected(std::string("is empty"));
+    if (uri.find('\0') != std::string::npos) return tl::unexpected(std::string("holds a NUL byte"));
+    if (uri.front() == '/') return tl::unexpected(std::string("is an absolute path"));
+    // RFC 3986 3.1: a scheme is a letter, then letters, digits, '+', '-' or
+    // '.', then ':'. tinygltf has already taken the data: URIs it decodes.
+    const std::size_t colon = uri.find(':');
+    if (colon != std::string::npos && uri.find('/') > colon && std::isalpha(static_cast<unsigned char>(uri[0])) &&
+        std::all_of(uri.begin(), uri.begin() + std::ptrdiff_t(colon), [](char c) {
+          return std::isalnum(static_cast<unsigned char>(c)) || c == '+' || c == '-' || c == '.';
+        }))
+      return tl::unexpected(fmt::format("has the URL scheme \"{}:\" (only data: URIs and relative paths are read)",
+                                        uri.substr(0, colon)));
+    const std::filesystem::path relative(uri);
+    for (const auto& segment : relative)
+      if (segment == "..") return tl::unexpected(std::string("has a \"..\" segment"));
+    std::error_code ec;
+    const std::filesystem::path resolved = std::filesystem::weakly_canonical(root_ / relative, ec);
+    if (ec) return tl::unexpected(fmt::format("cannot be resolved: {}", ec.message()));
+    // Symlinks are followed by the canonicalisation, so one that leaves the
+    // folder shows here.
+    const std::filesystem::path inside = resolved.lexically_relative(root_);
+    if (inside.empty() || *inside.begin() == "..")
+      return tl::unexpected(fmt::format("resolves to {}, outside the asset's folder {}", resolved.string(),
+                                        root_.string()));
+    return resolved;
+  }
+
+  std::uint64_t budget_left() const { return kMaxExternalBytes - external_bytes_; }
+
+  bool refuse(const std::string& uri, const std::string& why) {
+    if (!refusal_) refusal_ = fmt::format("uri \"{}\" refused: {}", uri, why);
+    return false;
+  }
+
+  std::string prefix_;  // the base folder as tinygltf joins it
+  std::filesystem::path root_;  // the base folder, canonical
+  std::uint64_t external_bytes_ = 0;
+  std::optional<std::string> refusal_;
+};
 
 // Skips decoding embedded textures: we never use them and stb_image would
 // dominate load time on textured samples.
@@ -482,22 +587,29 @@ class Importer {
 
 tl::expected<GltfAsset, ImportError> import_gltf_memory(std::span<const uint8_t> bytes, const std::string& name,
                                                         const std::string& base_dir) {
+  if (bytes.size() > kMaxGltfFileBytes)
+    return Unexpected(ImportError{
+        fmt::format("{}: {} bytes, limit {}", name, bytes.size(), format_byte_limit(kMaxGltfFileBytes))});
+  const std::string dir = base_dir.empty() ? "." : base_dir;
   try {
     tinygltf::TinyGLTF loader;
     loader.SetImageLoader(skip_image, nullptr);
+    AssetFolder folder(dir);
+    loader.SetFsCallbacks(folder.callbacks());
     tinygltf::Model model;
     std::string err, warn;
     const bool binary = bytes.size() >= 4 && std::memcmp(bytes.data(), "glTF", 4) == 0;
     bool ok;
     if (binary) {
-      ok = loader.LoadBinaryFromMemory(&model, &err, &warn, bytes.data(), unsigned(bytes.size()), base_dir);
+      ok = loader.LoadBinaryFromMemory(&model, &err, &warn, bytes.data(), unsigned(bytes.size()), dir);
     } else {
       const auto first = std::find_if(bytes.begin(), bytes.end(), [](uint8_t c) { return !std::isspace(c); });
       if (first == bytes.end() || *first != '{')
         return Unexpected(ImportError{name + ": not a glTF file (neither GLB magic nor JSON)"});
       ok = loader.LoadASCIIFromString(&model, &err, &warn, reinterpret_cast<const char*>(bytes.data()),
-                                      unsigned(bytes.size()), base_dir);
+                                      unsigned(bytes.size()), dir);
     }
+    if (folder.refusal()) return Unexpected(ImportError{name + ": " + *folder.refusal()});
     if (!ok) {
       while (!err.empty() && (err.back() == '\n' || err.back() == ' ')) err.pop_back();
       return Unexpected(ImportError{name + ": not a valid glTF file: " + (err.empty() ? warn : err)});
@@ -509,13 +621,9 @@ tl::expected<GltfAsset, ImportError> import_gltf_memory(std::span<const uint8_t>
 }
 
 tl::expected<GltfAsset, ImportError> import_gltf_file(const std::string& path) {
-  std::error_code ec;
-  if (!std::filesystem::is_regular_file(path, ec)) return Unexpected(ImportError{path + ": no such file"});
-  std::ifstream in(path, std::ios::binary);
-  if (!in) return Unexpected(ImportError{path + ": cannot open"});
-  std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  const std::string dir = std::filesystem::path(path).parent_path().string();
-  return import_gltf_memory(bytes, path, dir.empty() ? "." : dir);
+  auto bytes = read_regular_file(path, kMaxGltfFileBytes);
+  if (!bytes) return Unexpected(ImportError{bytes.error().message});
+  return import_gltf_memory(*bytes, path, std::filesystem::path(path).parent_path().string());
 }
 
 int find_clip(const GltfAsset& asset, const std::string& key) {

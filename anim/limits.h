@@ -11,4 +11,15 @@ inline constexpr std::size_t kMaxNodes = 1024;
 inline constexpr std::size_t kMaxKeysPerTrack = 1u << 24;
 static_assert(kMaxNodes < 32768, "parent indices are int16_t");
 
+// Bytes of one .gltf or .glb file, checked before it is read. data: URIs are
+// part of that text, so this caps them too before tinygltf decodes them (to at
+// most 3/4 of it). 256 MiB holds a 1024-joint rig with hours of keys; the
+// Khronos samples are a few MiB.
+inline constexpr std::uint64_t kMaxGltfFileBytes = std::uint64_t(256) << 20;
+// Bytes of all external files (buffers, images) one import reads, together:
+// the same budget as the file itself, so a small .gltf cannot fan out into
+// many large reads.
+inline constexpr std::uint64_t kMaxExternalBytes = std::uint64_t(256) << 20;
+static_assert(kMaxGltfFileBytes < (std::uint64_t(1) << 32), "tinygltf takes the size as unsigned int");
+
 }  // namespace posecast::anim

@@ -1,12 +1,18 @@
 // Bad files get a clear error naming the file and the element, never a crash:
 // each case breaks one thing in an otherwise valid fixture.
+#include <sys/stat.h>
+#include <unistd.h>
+
 #include <cmath>
 #include <cstring>
+#include <filesystem>
+#include <fstream>
 #include <functional>
 
 #include <gtest/gtest.h>
 
 #include "anim/gltf_import.h"
+#include "anim/limits.h"
 #include "tests/support/gltf_fixture.h"
 
 using namespace posecast::anim;
@@ -156,4 +162,117 @@ TEST(GltfErrors, TruncatedAndBitFlippedFilesNeverCrash) {
     (void)import_error_bytes(bad);
   }
   SUCCEED();
+}
+
+namespace {
+
+namespace fs = std::filesystem;
+
+void write_file(const fs::path& p, const std::vector<uint8_t>& bytes) {
+  std::ofstream out(p, std::ios::binary);
+  out.write(reinterpret_cast<const char*>(bytes.data()), std::streamsize(bytes.size()));
+}
+
+// A fresh <tmp>/<name>/ holding models/ (the asset's folder) and, outside it,
+// secret.bin with exactly the fixture's buffer bytes, so a .gltf that reaches
+// it would import fine if nothing stopped it.
+struct ExternalBufferFolder {
+  fs::path root, models;
+  GltfFixture fixture = minimal_skinned_fixture();
+
+  explicit ExternalBufferFolder(const std::string& name) : root(fs::path(::testing::TempDir()) / name), models(root / "models") {
+    fs::remove_all(root);
+    fs::create_directories(models);
+    write_file(root / "secret.bin", fixture.bin);
+  }
+  ~ExternalBufferFolder() { fs::remove_all(root); }
+
+  // Writes models/avatar.gltf whose buffer 0 has `uri`; returns the import result's message.
+  std::string import_with_uri(const std::string& uri) const {
+    nlohmann::json doc = fixture.doc;
+    doc["buffers"] = {{{"byteLength", fixture.bin.size()}, {"uri", uri}}};
+    const std::string text = doc.dump();
+    write_file(models / "avatar.gltf", {text.begin(), text.end()});
+    auto r = import_gltf_file((models / "avatar.gltf").string());
+    return r ? std::string("(imported fine)") : r.error().message;
+  }
+};
+
+void expect_refused(const std::string& msg, const std::string& uri_shown, const std::string& why) {
+  EXPECT_NE(msg.find("avatar.gltf"), std::string::npos) << msg;
+  EXPECT_NE(msg.find("uri \"" + uri_shown + "\" refused"), std::string::npos) << msg;
+  EXPECT_NE(msg.find(why), std::string::npos) << msg;
+}
+
+}  // namespace
+
+// Issue 9 item 7: external URIs resolve only inside the .gltf's own folder.
+TEST(GltfExternalUri, SiblingFilesStillLoad) {
+  ExternalBufferFolder f("uri_siblings");
+  write_file(f.models / "avatar.bin", f.fixture.bin);
+  EXPECT_EQ(f.import_with_uri("avatar.bin"), "(imported fine)");
+  fs::create_directories(f.models / "sub dir");
+  write_file(f.models / "sub dir" / "a b.bin", f.fixture.bin);
+  EXPECT_EQ(f.import_with_uri("sub%20dir/a%20b.bin"), "(imported fine)");  // percent-encoded, RFC 3986
+  EXPECT_EQ(f.import_with_uri("./sub%20dir/a%20b.bin"), "(imported fine)");
+  fs::create_symlink("avatar.bin", f.models / "inside-link.bin");  // a symlink that stays inside
+  EXPECT_EQ(f.import_with_uri("inside-link.bin"), "(imported fine)");
+}
+
+TEST(GltfExternalUri, EscapesAreRefusedWithTheUriNamed) {
+  ExternalBufferFolder f("uri_escapes");
+  expect_refused(f.import_with_uri("../secret.bin"), "../secret.bin", "\"..\"");
+  expect_refused(f.import_with_uri("sub/../../secret.bin"), "sub/../../secret.bin", "\"..\"");
+  expect_refused(f.import_with_uri("%2e%2e/secret.bin"), "../secret.bin", "\"..\"");  // decoded before the check
+  expect_refused(f.import_with_uri("%2E%2E%2Fsecret.bin"), "../secret.bin", "\"..\"");
+  const std::string absolute = (f.root / "secret.bin").string();
+  expect_refused(f.import_with_uri(absolute), absolute, "absolute path");
+  expect_refused(f.import_with_uri("file://" + absolute), "file://" + absolute, "scheme");
+  fs::create_symlink("../secret.bin", f.models / "link.bin");
+  expect_refused(f.import_with_uri("link.bin"), "link.bin", "outside the asset's folder");
+  fs::create_directory_symlink("..", f.models / "up");
+  expect_refused(f.import_with_uri("up/secret.bin"), "up/secret.bin", "outside the asset's folder");
+}
+
+TEST(GltfExternalUri, WorkingDirectoryIsNotSearched) {
+  // tinygltf falls back to the working directory for a URI it cannot find
+  // next to the file; that is outside the asset's folder as well.
+  ExternalBufferFolder f("uri_cwd");
+  const std::string name = "posecast_uri_cwd_secret.bin";
+  write_file(fs::current_path() / name, f.fixture.bin);
+  const std::string msg = f.import_with_uri(name);
+  fs::remove(fs::current_path() / name);
+  EXPECT_NE(msg, "(imported fine)");
+  EXPECT_NE(msg.find(name), std::string::npos) << msg;
+}
+
+TEST(GltfExternalUri, SpecialAndOversizedBufferFilesAreRefusedUnread) {
+  ExternalBufferFolder f("uri_special");
+  ASSERT_EQ(mkfifo((f.models / "fifo.bin").c_str(), 0600), 0);  // would block a reader forever
+  expect_refused(f.import_with_uri("fifo.bin"), "fifo.bin", "not a regular file (FIFO)");
+  fs::create_directory(f.models / "dir.bin");
+  expect_refused(f.import_with_uri("dir.bin"), "dir.bin", "is a directory");
+  // A sparse file one byte over the budget: refused from its size, never read.
+  const fs::path huge = f.models / "huge.bin";
+  write_file(huge, {});
+  fs::resize_file(huge, kMaxExternalBytes + 1);
+  expect_refused(f.import_with_uri("huge.bin"), "huge.bin", "268435457 bytes, limit 256 MiB");
+}
+
+// Issue 9 item 6: the .gltf/.glb itself is stat'ed before it is opened.
+TEST(GltfFileRead, NonRegularAndOversizedFilesAreNamed) {
+  ExternalBufferFolder f("file_special");
+  const fs::path fifo = f.models / "fifo.glb";
+  ASSERT_EQ(mkfifo(fifo.c_str(), 0600), 0);
+  const auto message = [](const fs::path& p) {
+    auto r = import_gltf_file(p.string());
+    return r ? std::string("(imported fine)") : r.error().message;
+  };
+  EXPECT_EQ(message(fifo), fifo.string() + ": not a regular file (FIFO)");
+  EXPECT_EQ(message(f.models), f.models.string() + ": is a directory");
+  EXPECT_EQ(message("/dev/zero"), "/dev/zero: not a regular file (character device)");
+  const fs::path huge = f.models / "huge.glb";
+  write_file(huge, {});
+  fs::resize_file(huge, kMaxGltfFileBytes + 1);
+  EXPECT_EQ(message(huge), huge.string() + ": 268435457 bytes, limit 256 MiB");
 }
