@@ -45,7 +45,8 @@ int main(int argc, char** argv) {
       fmt::print(stderr, "posecast-server: {}\n", parsed.error().message);
       return 2;
     }
-    specs = std::move(*parsed);
+    for (const std::string& w : parsed->warnings) fmt::print(stderr, "posecast-server: warning: {}\n", w);
+    specs = std::move(parsed->avatars);
   } else {
     specs = demo_scene(demo);
   }

@@ -1,14 +1,18 @@
 #include "server/scene.h"
 
+#include <algorithm>
+#include <array>
 #include <filesystem>
-#include <fstream>
+#include <limits>
 #include <map>
+#include <optional>
 #include <set>
-#include <sstream>
+#include <string_view>
 
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
+#include "anim/file_read.h"
 #include "anim/rig_document.h"
 
 namespace posecast::server {
@@ -18,22 +22,44 @@ namespace {
 using Unexpected = tl::unexpected<SceneError>;
 using nlohmann::json;
 
+// Every field an avatar may have (README's table); others draw a warning.
+constexpr std::array<std::string_view, 9> kAvatarFields = {"name",  "file",  "skin",   "clip", "rate",
+                                                           "wrap", "phase", "joints", "seed"};
+
+bool is_avatar_field(const std::string& key) {
+  return std::find(kAvatarFields.begin(), kAvatarFields.end(), key) != kAvatarFields.end();
+}
+
+// nlohmann's get<int>() narrows modulo 2^32 (2^32 + 5 reads as 5), so an
+// integer field is read as unsigned 64-bit and range-checked before it is
+// narrowed. JSON integers beyond 2^64 - 1 parse as floats and fail the check.
+std::optional<uint64_t> unsigned_in_range(const json& value, uint64_t lowest, uint64_t highest) {
+  if (!value.is_number_unsigned()) return std::nullopt;
+  const auto n = value.get<uint64_t>();
+  if (n < lowest || n > highest) return std::nullopt;
+  return n;
+}
+
 }  // namespace
 
-tl::expected<std::vector<AvatarSpec>, SceneError> parse_scene(const std::string& text, const std::string& path) {
+tl::expected<SceneFile, SceneError> parse_scene(const std::string& text, const std::string& path) {
   const json doc = json::parse(text, nullptr, false);
   if (doc.is_discarded()) return Unexpected({path + ": not valid JSON"});
   if (!doc.is_object() || !doc.contains("avatars") || !doc["avatars"].is_array())
     return Unexpected({path + ": expected an object with an \"avatars\" array"});
   const std::filesystem::path dir = std::filesystem::path(path).parent_path();
-  std::vector<AvatarSpec> out;
+  SceneFile file;
+  for (const auto& field : doc.items())
+    if (field.key() != "avatars")
+      file.warnings.push_back(fmt::format("{}: unknown field \"{}\" ignored", path, field.key()));
+  std::vector<AvatarSpec>& out = file.avatars;
   std::set<std::string> names;
   for (std::size_t i = 0; i < doc["avatars"].size(); ++i) {
     const json& a = doc["avatars"][i];
     const std::string where = fmt::format("{}: avatar {}", path, i);
     if (!a.is_object()) return Unexpected({where + ": must be an object"});
     AvatarSpec s;
-    auto field_error = [&](const char* field, const char* want) {
+    auto field_error = [&](const char* field, const std::string& want) {
       return Unexpected({fmt::format("{}{}: field \"{}\" must be {}", where,
                                      s.name.empty() ? "" : " \"" + s.name + "\"", field, want)});
     };
@@ -42,14 +68,19 @@ tl::expected<std::vector<AvatarSpec>, SceneError> parse_scene(const std::string&
     s.name = a["name"];
     if (s.name.size() > 255) return field_error("name", "at most 255 bytes");
     if (!names.insert(s.name).second) return Unexpected({fmt::format("{} \"{}\": duplicate name", where, s.name)});
+    for (const auto& field : a.items())
+      if (!is_avatar_field(field.key()))
+        file.warnings.push_back(fmt::format("{} \"{}\": unknown field \"{}\" ignored", where, s.name, field.key()));
     if (!a.contains("file") || !a["file"].is_string()) return field_error("file", "a path, \"builtin:demo\" or \"builtin:random\"");
     s.file = a["file"];
     if (s.file.rfind("builtin:", 0) != 0 && std::filesystem::path(s.file).is_relative()) s.file = (dir / s.file).string();
     if (s.file.rfind("builtin:", 0) == 0 && s.file != kBuiltinDemo && s.file != kBuiltinRandom)
       return field_error("file", "\"builtin:demo\" or \"builtin:random\" when builtin");
     if (a.contains("skin")) {
-      if (!a["skin"].is_number_unsigned()) return field_error("skin", "a non-negative integer");
-      s.skin = a["skin"].get<int>();
+      constexpr auto kMaxSkin = uint64_t(std::numeric_limits<int>::max());
+      const auto skin = unsigned_in_range(a["skin"], 0, kMaxSkin);
+      if (!skin) return field_error("skin", fmt::format("an integer in 0..{}", kMaxSkin));
+      s.skin = int(*skin);
     }
     if (a.contains("clip")) {
       if (a["clip"].is_string()) s.clip = a["clip"];
@@ -70,27 +101,25 @@ tl::expected<std::vector<AvatarSpec>, SceneError> parse_scene(const std::string&
       s.phase = a["phase"];
     }
     if (a.contains("joints")) {
-      if (!a["joints"].is_number_unsigned() || a["joints"].get<int>() < 1 || a["joints"].get<int>() > 1000)
-        return field_error("joints", "an integer in 1..1000");
-      s.joints = a["joints"];
+      const auto joints = unsigned_in_range(a["joints"], 1, kMaxRandomJoints);
+      if (!joints) return field_error("joints", fmt::format("an integer in 1..{}", kMaxRandomJoints));
+      s.joints = int(*joints);
     }
     if (a.contains("seed")) {
       if (!a["seed"].is_number_unsigned()) return field_error("seed", "a non-negative integer");
-      s.seed = a["seed"];
+      s.seed = a["seed"].get<uint64_t>();
     }
     out.push_back(std::move(s));
   }
   if (out.empty()) return Unexpected({path + ": \"avatars\" is empty"});
   if (out.size() > kMaxAvatars) return Unexpected({fmt::format("{}: {} avatars (limit {})", path, out.size(), kMaxAvatars)});
-  return out;
+  return file;
 }
 
-tl::expected<std::vector<AvatarSpec>, SceneError> read_scene_file(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) return Unexpected({path + ": cannot open"});
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return parse_scene(ss.str(), path);
+tl::expected<SceneFile, SceneError> read_scene_file(const std::string& path) {
+  auto bytes = anim::read_regular_file(path, kMaxSceneFileBytes);
+  if (!bytes) return Unexpected({bytes.error().message});
+  return parse_scene(std::string(bytes->begin(), bytes->end()), path);
 }
 
 std::vector<AvatarSpec> demo_scene(int count) {

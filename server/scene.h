@@ -16,6 +16,11 @@ namespace posecast::server {
 inline constexpr const char* kBuiltinDemo = "builtin:demo";
 inline constexpr const char* kBuiltinRandom = "builtin:random";
 inline constexpr std::size_t kMaxAvatars = 100000;
+// builtin:random joints; with its helper nodes the rig stays under anim::kMaxNodes.
+inline constexpr uint64_t kMaxRandomJoints = 1000;
+// A scene file is read whole before it is parsed; kMaxAvatars avatars with
+// every field set fit (about 13 MB).
+inline constexpr std::uint64_t kMaxSceneFileBytes = std::uint64_t(16) << 20;
 
 struct AvatarSpec {
   std::string name;
@@ -41,8 +46,15 @@ struct SceneError {
   std::string message;
 };
 
-tl::expected<std::vector<AvatarSpec>, SceneError> parse_scene(const std::string& json_text, const std::string& path);
-tl::expected<std::vector<AvatarSpec>, SceneError> read_scene_file(const std::string& path);
+// A parsed scene file. Warnings (unknown fields, which are ignored) name the
+// file, the avatar and the field; the caller prints them, loading goes on.
+struct SceneFile {
+  std::vector<AvatarSpec> avatars;
+  std::vector<std::string> warnings;
+};
+
+tl::expected<SceneFile, SceneError> parse_scene(const std::string& json_text, const std::string& path);
+tl::expected<SceneFile, SceneError> read_scene_file(const std::string& path);
 // N instances of the built-in avatar, demo-0 .. demo-(N-1), phases spread over the walk.
 std::vector<AvatarSpec> demo_scene(int count);
 // Loads each distinct file once; checks skin and clip.

@@ -1,18 +1,42 @@
 // Scene files: the shipped example loads; each bad field is named with the
 // file and the avatar.
+#include <sys/stat.h>
+
+#include <filesystem>
+#include <fstream>
+
 #include <gtest/gtest.h>
 
 #include "server/scene.h"
 
 using namespace posecast::server;
+namespace fs = std::filesystem;
+
+namespace {
+
+std::string parse_error(const std::string& json) {
+  auto r = parse_scene(json, "/x/s.json");
+  return r ? std::string("(parsed fine)") : r.error().message;
+}
+
+// A fresh folder under the test's temporary directory.
+fs::path fresh_dir(const std::string& name) {
+  const fs::path dir = fs::path(::testing::TempDir()) / name;
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  return dir;
+}
+
+}  // namespace
 
 TEST(Scene, ShippedExampleLoads) {
   auto specs = read_scene_file(std::string(POSECAST_SOURCE_DIR) + "/scenes/example.json");
   ASSERT_TRUE(specs) << specs.error().message;
-  ASSERT_EQ(specs->size(), 5u);
-  EXPECT_EQ((*specs)[1].rate, 0.5);
-  EXPECT_EQ((*specs)[3].wrap, posecast::anim::WrapMode::kClamp);
-  auto loaded = load_scene(*specs);
+  EXPECT_TRUE(specs->warnings.empty());
+  ASSERT_EQ(specs->avatars.size(), 5u);
+  EXPECT_EQ(specs->avatars[1].rate, 0.5);
+  EXPECT_EQ(specs->avatars[3].wrap, posecast::anim::WrapMode::kClamp);
+  auto loaded = load_scene(specs->avatars);
   ASSERT_TRUE(loaded) << loaded.error().message;
   EXPECT_EQ((*loaded)[2].clip, 1);   // "wave"
   EXPECT_EQ((*loaded)[4].asset->skins[0].skeleton.joint_count(), 48u);
@@ -47,11 +71,92 @@ TEST(Scene, ErrorsNameFileAvatarAndField) {
     EXPECT_NE(r.error().message.find("/x/s.json"), std::string::npos) << r.error().message;
     EXPECT_NE(r.error().message.find(c.expect), std::string::npos) << r.error().message;
   }
-  auto missing = load_scene(*parse_scene(R"({"avatars": [{"name": "ghost", "file": "nowhere.glb"}]})", "/x/s.json"));
+  auto missing = load_scene(parse_scene(R"({"avatars": [{"name": "ghost", "file": "nowhere.glb"}]})", "/x/s.json")->avatars);
   ASSERT_FALSE(missing);
   EXPECT_NE(missing.error().message.find("avatar \"ghost\": /x/nowhere.glb: no such file"), std::string::npos)
       << missing.error().message;
-  auto clip = load_scene(*parse_scene(R"({"avatars": [{"name": "b", "file": "builtin:demo", "clip": "dance"}]})", "s.json"));
+  auto clip = load_scene(parse_scene(R"({"avatars": [{"name": "b", "file": "builtin:demo", "clip": "dance"}]})", "s.json")->avatars);
   ASSERT_FALSE(clip);
   EXPECT_NE(clip.error().message.find("avatar \"b\": field \"clip\""), std::string::npos) << clip.error().message;
+}
+
+// Issue 9 item 11: integers are range-checked as unsigned 64-bit before they
+// are narrowed; 2^32 used to load skin 0 and 2^32 + 5 five joints.
+TEST(Scene, HugeIntegersAreRefusedNotWrapped) {
+  const struct { const char* field; const char* value; const char* expect; } cases[] = {
+      {"skin", "4294967296", "avatar 0 \"a\": field \"skin\" must be an integer in 0..2147483647"},
+      {"skin", "18446744073709551615", "field \"skin\" must be an integer in 0..2147483647"},
+      {"skin", "2147483648", "field \"skin\" must be an integer in 0..2147483647"},
+      {"joints", "4294967301", "avatar 0 \"a\": field \"joints\" must be an integer in 1..1000"},
+      {"joints", "1001", "field \"joints\" must be an integer in 1..1000"},
+      {"joints", "0", "field \"joints\" must be an integer in 1..1000"},
+  };
+  for (const auto& c : cases) {
+    const std::string json = std::string(R"({"avatars": [{"name": "a", "file": "builtin:random", ")") + c.field +
+                             "\": " + c.value + "}]}";
+    EXPECT_NE(parse_error(json).find(c.expect), std::string::npos) << json << ": " << parse_error(json);
+  }
+  auto ok = parse_scene(R"({"avatars": [{"name": "a", "file": "builtin:random", "skin": 2147483647, "joints": 1000,
+                            "seed": 18446744073709551615}]})", "/x/s.json");
+  ASSERT_TRUE(ok) << ok.error().message;
+  EXPECT_EQ(ok->avatars[0].skin, 2147483647);
+  EXPECT_EQ(ok->avatars[0].joints, 1000);
+  EXPECT_EQ(ok->avatars[0].seed, 18446744073709551615u);
+}
+
+TEST(Scene, UnknownFieldsWarnAndLoadingGoesOn) {
+  auto r = parse_scene(R"({"avatars": [{"name": "a", "file": "builtin:demo", "colour": "red"},
+                                       {"name": "b", "file": "builtin:demo", "rat": 2}],
+                           "version": 2})", "/x/s.json");
+  ASSERT_TRUE(r) << r.error().message;
+  ASSERT_EQ(r->avatars.size(), 2u);
+  EXPECT_EQ(r->avatars[1].rate, 1.0);  // the misspelt field changed nothing
+  const std::vector<std::string> expected = {
+      "/x/s.json: unknown field \"version\" ignored",
+      "/x/s.json: avatar 0 \"a\": unknown field \"colour\" ignored",
+      "/x/s.json: avatar 1 \"b\": unknown field \"rat\" ignored",
+  };
+  EXPECT_EQ(r->warnings, expected);
+}
+
+// Issue 9 items 6 and 11: scene files and avatar files that are not regular
+// files are named as such before anything opens them (a FIFO would block).
+TEST(Scene, SceneFileThatIsNotARegularFileIsNamed) {
+  const fs::path dir = fresh_dir("scene_special");
+  const fs::path fifo = dir / "fifo.json";
+  ASSERT_EQ(mkfifo(fifo.c_str(), 0600), 0);
+  const auto message = [](const fs::path& p) {
+    auto r = read_scene_file(p.string());
+    return r ? std::string("(parsed fine)") : r.error().message;
+  };
+  EXPECT_EQ(message(fifo), fifo.string() + ": not a regular file (FIFO)");
+  EXPECT_EQ(message(dir), dir.string() + ": is a directory");
+  EXPECT_EQ(message("/dev/zero"), "/dev/zero: not a regular file (character device)");
+  EXPECT_EQ(message(dir / "none.json"), (dir / "none.json").string() + ": no such file");
+  // A sparse file one byte over the limit: refused from its size, never read.
+  const fs::path huge = dir / "huge.json";
+  std::ofstream(huge).put('{');
+  fs::resize_file(huge, kMaxSceneFileBytes + 1);
+  EXPECT_EQ(message(huge), huge.string() + ": 16777217 bytes, limit 16 MiB");
+  fs::remove_all(dir);
+}
+
+TEST(Scene, AvatarFileThatIsNotARegularFileIsNamed) {
+  const fs::path dir = fresh_dir("scene_avatar_special");
+  ASSERT_EQ(mkfifo((dir / "fifo.glb").c_str(), 0600), 0);
+  fs::create_directory(dir / "folder.glb");
+  const struct { const char* file; std::string expect; } cases[] = {
+      {"fifo.glb", (dir / "fifo.glb").string() + ": not a regular file (FIFO)"},
+      {"folder.glb", (dir / "folder.glb").string() + ": is a directory"},
+      {"/dev/null", "/dev/null: not a regular file (character device)"},
+  };
+  for (const auto& c : cases) {
+    auto scene = parse_scene(std::string(R"({"avatars": [{"name": "x", "file": ")") + c.file + "\"}]}",
+                             (dir / "s.json").string());
+    ASSERT_TRUE(scene) << scene.error().message;
+    auto loaded = load_scene(scene->avatars);
+    ASSERT_FALSE(loaded) << c.file;
+    EXPECT_EQ(loaded.error().message, "avatar \"x\": " + c.expect);
+  }
+  fs::remove_all(dir);
 }
