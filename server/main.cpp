@@ -10,8 +10,20 @@
 #include "server/scene.h"
 #include "server/server_app.h"
 
+namespace {
+
+// Set by SIGINT/SIGTERM until ServerApp's signal_set owns them: loading a big
+// scene takes seconds, and a stop then must exit 0, not kill the process.
+volatile std::sig_atomic_t stop_before_serving = 0;
+
+extern "C" void note_stop(int) { stop_before_serving = 1; }
+
+}  // namespace
+
 int main(int argc, char** argv) {
   using namespace posecast::server;
+  std::signal(SIGINT, note_stop);
+  std::signal(SIGTERM, note_stop);
   // Writing stats to a stdout nobody reads any more must fail quietly, not kill the server.
   std::signal(SIGPIPE, SIG_IGN);
   CLI::App app{"posecast-server: streams skeletal animation poses to remote avatars.\n"
@@ -56,6 +68,12 @@ int main(int argc, char** argv) {
     return 2;
   }
   ServerApp server(*loaded, opt);
+  // The server's signal_set took SIGINT/SIGTERM over in its constructor and
+  // queues any that come from now on, so none falls between the two.
+  if (stop_before_serving) {
+    fmt::print(stderr, "posecast-server: stopped before serving\n");
+    return 0;
+  }
   auto port = server.listen();
   if (!port) {
     fmt::print(stderr, "posecast-server: {}:{}: {}\n", opt.bind, opt.port, port.error());

@@ -38,7 +38,15 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
       tick_events_(io_, ::dup(notifier_.fd())),
       signals_(io_),
       stats_timer_(io_),
-      stop_deadline_(io_) {}
+      stop_deadline_(io_) {
+  // Registered here, not in run(): from now on a signal is queued for the
+  // async_wait in run(), so main can check for a stop that came earlier
+  // without one slipping through in between.
+  if (options_.handle_signals) {
+    signals_.add(SIGINT);
+    signals_.add(SIGTERM);
+  }
+}
 
 ServerApp::~ServerApp() { tick_.stop(); }
 
@@ -46,8 +54,6 @@ tl::expected<uint16_t, std::string> ServerApp::listen() { return listener_.open(
 
 void ServerApp::run() {
   if (options_.handle_signals) {
-    signals_.add(SIGINT);
-    signals_.add(SIGTERM);
     signals_.async_wait([this](const boost::system::error_code& ec, int) {
       if (!ec) request_stop();
     });

@@ -1,7 +1,10 @@
 // The posecast-server binary: first stdout line `listening on HOST:PORT` with
 // the real port (also for --port 0), SIGTERM exits 0 within a second, bad
-// configurations exit 2 with the file named.
+// configurations exit 2 with the file named, a SIGTERM while the scene loads
+// exits 0 as well.
+#include <poll.h>
 #include <signal.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -96,4 +99,43 @@ TEST(ServerBinary, BadOptionsAndScenesExitTwo) {
   Child help = spawn({POSECAST_SERVER_BIN, "--help"});
   EXPECT_EQ(wait_exit(help.pid, 5000ms), 0);
   fclose(help.out);
+}
+
+// Issue 9 item 6: a FIFO or a device as --config is refused (exit 2) before it
+// is opened; the FIFO used to block forever and /dev/zero to grow the server
+// until bad_alloc.
+TEST(ServerBinary, ConfigThatIsNotARegularFileExitsTwo) {
+  const std::string fifo = ::testing::TempDir() + "/config_fifo.json";
+  unlink(fifo.c_str());
+  ASSERT_EQ(mkfifo(fifo.c_str(), 0600), 0);
+  for (const std::string& config : {fifo, std::string("/dev/zero")}) {
+    Child c = spawn({POSECAST_SERVER_BIN, "--config", config, "--port", "0"});
+    EXPECT_EQ(wait_exit(c.pid, 5000ms), 2) << config;
+    fclose(c.out);
+  }
+  unlink(fifo.c_str());
+}
+
+// Issue 9 item 11: a SIGTERM that arrives while a big scene loads, before the
+// server listens, used to kill it with the default action (status 143).
+TEST(ServerBinary, SigtermDuringSceneLoadExitsZero) {
+  const std::string scene = ::testing::TempDir() + "/slow_scene.json";
+  FILE* f = fopen(scene.c_str(), "w");
+  ASSERT_NE(f, nullptr);
+  fputs("{\"avatars\": [", f);
+  constexpr int kAvatars = 40;  // distinct seeds: each is generated and imported (0.05-0.2 s apiece)
+  for (int i = 0; i < kAvatars; ++i)
+    fprintf(f, "%s{\"name\": \"r%d\", \"file\": \"builtin:random\", \"joints\": 1000, \"seed\": %d}", i ? "," : "", i, i + 1);
+  fputs("]}", f);
+  fclose(f);
+  Child c = spawn({POSECAST_SERVER_BIN, "--config", scene, "--port", "0", "--quiet"});
+  std::this_thread::sleep_for(300ms);
+  pollfd pfd{fileno(c.out), POLLIN, 0};
+  ASSERT_EQ(poll(&pfd, 1, 0), 0) << "the scene loaded in under 300 ms; make it bigger";
+  kill(c.pid, SIGTERM);
+  EXPECT_EQ(wait_exit(c.pid, 120000ms), 0);
+  char line[256] = {};
+  EXPECT_EQ(fgets(line, sizeof line, c.out), nullptr) << "listened after the stop: " << line;
+  fclose(c.out);
+  unlink(scene.c_str());
 }
