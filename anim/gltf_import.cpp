@@ -20,6 +20,20 @@ namespace {
 
 using Unexpected = tl::unexpected<ImportError>;
 
+// RFC 3986 3.1: a scheme is a letter, then letters, digits, '+', '-' or '.',
+// then ':' before any '/'.
+std::optional<std::string> url_scheme(const std::string& uri) {
+  const std::size_t colon = uri.find(':');
+  if (colon == std::string::npos || colon == 0 || uri.find('/') < colon) return std::nullopt;
+  const auto scheme_char = [](char c) {
+    return std::isalnum(static_cast<unsigned char>(c)) || c == '+' || c == '-' || c == '.';
+  };
+  if (!std::isalpha(static_cast<unsigned char>(uri[0])) ||
+      !std::all_of(uri.begin(), uri.begin() + std::ptrdiff_t(colon), scheme_char))
+    return std::nullopt;
+  return uri.substr(0, colon);
+}
+
 // Confines external URIs (buffers, images) to the glTF file's own folder and
 // caps what they read. tinygltf percent-decodes a URI, joins it to the base
 // folder and, failing that, to the working directory, then calls these
@@ -87,27 +101,25 @@ class AssetFolder {
     if (uri.empty()) return tl::unexpected(std::string("is empty"));
     if (uri.find('\0') != std::string::npos) return tl::unexpected(std::string("holds a NUL byte"));
     if (uri.front() == '/') return tl::unexpected(std::string("is an absolute path"));
-    // RFC 3986 3.1: a scheme is a letter, then letters, digits, '+', '-' or
-    // '.', then ':'. tinygltf has already taken the data: URIs it decodes.
-    const std::size_t colon = uri.find(':');
-    if (colon != std::string::npos && uri.find('/') > colon && std::isalpha(static_cast<unsigned char>(uri[0])) &&
-        std::all_of(uri.begin(), uri.begin() + std::ptrdiff_t(colon), [](char c) {
-          return std::isalnum(static_cast<unsigned char>(c)) || c == '+' || c == '-' || c == '.';
-        }))
-      return tl::unexpected(fmt::format("has the URL scheme \"{}:\" (only data: URIs and relative paths are read)",
-                                        uri.substr(0, colon)));
+    if (const auto scheme = url_scheme(uri)) {
+      // tinygltf has already decoded the data: URIs of the types it knows.
+      if (*scheme == "data")
+        return tl::unexpected(std::string("is a data: URI tinygltf does not decode (it takes base64 with "
+                                          "application/octet-stream, application/gltf-buffer, text/plain or an image type)"));
+      return tl::unexpected(
+          fmt::format("has the URL scheme \"{}:\" (only data: URIs and relative paths are read)", *scheme));
+    }
     const std::filesystem::path relative(uri);
     for (const auto& segment : relative)
       if (segment == "..") return tl::unexpected(std::string("has a \"..\" segment"));
     std::error_code ec;
     const std::filesystem::path resolved = std::filesystem::weakly_canonical(root_ / relative, ec);
     if (ec) return tl::unexpected(fmt::format("cannot be resolved: {}", ec.message()));
-    // Symlinks are followed by the canonicalisation, so one that leaves the
-    // folder shows here.
+    // With ".." and absolute paths refused, only a symlink, followed by the
+    // canonicalisation, can lead out of the folder.
     const std::filesystem::path inside = resolved.lexically_relative(root_);
     if (inside.empty() || *inside.begin() == "..")
-      return tl::unexpected(fmt::format("resolves to {}, outside the asset's folder {}", resolved.string(),
-                                        root_.string()));
+      return tl::unexpected(fmt::format("a symlink leads outside the asset's folder {}", root_.string()));
     return resolved;
   }
 

@@ -228,6 +228,7 @@ TEST(GltfExternalUri, EscapesAreRefusedWithTheUriNamed) {
   const std::string absolute = (f.root / "secret.bin").string();
   expect_refused(f.import_with_uri(absolute), absolute, "absolute path");
   expect_refused(f.import_with_uri("file://" + absolute), "file://" + absolute, "scheme");
+  expect_refused(f.import_with_uri("data:application/json,{}"), "data:application/json,{}", "data: URI tinygltf does not decode");
   fs::create_symlink("../secret.bin", f.models / "link.bin");
   expect_refused(f.import_with_uri("link.bin"), "link.bin", "outside the asset's folder");
   fs::create_directory_symlink("..", f.models / "up");
