@@ -114,7 +114,9 @@ TEST(Simd, SseAndReferenceKernelsAgree) {
       EXPECT_NEAR(s.m[k], m.m[k], 1e-6f * std::max(1.0f, std::fabs(m.m[k])));
     }
   }
-#if defined(POSECAST_HAVE_SSE)
+#if defined(POSECAST_SIMD_REF)
+  EXPECT_FALSE(simd::kUsesSse);  // ./dev test's build-simdref stage really runs the jobs on ref::
+#elif defined(POSECAST_HAVE_SSE)
   EXPECT_TRUE(simd::kUsesSse);
 #endif
 }
