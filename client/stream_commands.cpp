@@ -58,7 +58,8 @@ void add_reconnect_flag(CLI::App* cmd, StreamOptions& o) {
                 "On a lost or refused connection, connect again (backoff 0.1 s doubling to 5 s) and resubscribe");
 }
 
-struct Session {
+// An open, subscribed stream: the connection, the server's WELCOME and the avatars subscribed.
+struct Subscription {
   Connection conn;
   proto::Welcome welcome;
   std::vector<uint32_t> avatars;
@@ -80,8 +81,8 @@ tl::expected<proto::ControlRequest, std::string> subscribe_request(const StreamO
 }
 
 // Connects, handshakes and subscribes, each step within `timeout`.
-ClientResult<std::unique_ptr<Session>> open_stream(const StreamOptions& o, const proto::ControlRequest& sub, Millis timeout) {
-  auto s = std::make_unique<Session>();
+ClientResult<std::unique_ptr<Subscription>> open_stream(const StreamOptions& o, const proto::ControlRequest& sub, Millis timeout) {
+  auto s = std::make_unique<Subscription>();
   if (auto c = s->conn.connect(o.host, o.port, timeout); !c) return ClientFail(std::move(c.error()));
   auto w = s->conn.handshake("posecast-client", timeout);
   if (!w) return ClientFail(std::move(w.error()));
@@ -107,7 +108,7 @@ ClientResult<std::unique_ptr<Session>> open_stream(const StreamOptions& o, const
 // open_stream, and with --reconnect again after each lost or refused
 // connection, waiting as `backoff` says, until `deadline` or Ctrl-C. Returns
 // the last error when it gives up.
-ClientResult<std::unique_ptr<Session>> open_stream_retrying(const StreamOptions& o, const proto::ControlRequest& sub,
+ClientResult<std::unique_ptr<Subscription>> open_stream_retrying(const StreamOptions& o, const proto::ControlRequest& sub,
                                                             Backoff& backoff, Clock::time_point deadline) {
   const Millis setup(int64_t(o.timeout_s * 1000));
   for (bool retried = false;; retried = true) {
@@ -266,11 +267,11 @@ int run_watch(const WatchOptions& o) {
       ++printed_lines;
       const AvatarView* v = verifier.decoder().find(r.id);
       for (const std::string& joint : o.decompose) {
-        if (!v || v->models.empty()) continue;
+        if (!v || !v->has_joint_models) continue;
         for (std::size_t j = 0; j < v->skeleton.joints.size(); ++j) {
           if (v->skeleton.nodes[v->skeleton.joints[j].node].name != joint) continue;
           // The paper's decomposition of the joint's world matrix.
-          const anim::Transform t = anim::decompose(v->models[j]);
+          const anim::Transform t = anim::decompose(v->joint_models[j]);
           out += fmt::format("    {:<16} t ({:7.3f} {:7.3f} {:7.3f})  r ({:6.3f} {:6.3f} {:6.3f} {:6.3f})  s ({:5.3f} {:5.3f} {:5.3f}){}\n",
                              joint, t.translation.x, t.translation.y, t.translation.z, t.rotation.x, t.rotation.y,
                              t.rotation.z, t.rotation.w, t.scale.x, t.scale.y, t.scale.z, tty ? "\x1b[K" : "");
@@ -430,13 +431,13 @@ int run_render(const RenderOptions& o) {
       renderer.leave();
       return stream_error(f.error());
     }
-    if (!*f || (*f)->header.avatar_id != target || (*f)->avatar->models.empty()) continue;
+    if (!*f || (*f)->header.avatar_id != target || !(*f)->avatar->has_joint_models) continue;
     // Without a terminal, print about one frame a second rather than every tick.
     if (!o.ascii || ::isatty(1) || o.once || Clock::now() - last_plain >= 1s) {
       last_plain = Clock::now();
       const AvatarView& v = *(*f)->avatar;
       if (drawing.joint_parents.empty()) drawing.joint_parents = joint_parents(v.skeleton);
-      set_joints(drawing, v.models);
+      set_joints(drawing, v.joint_models);
       if (o.mesh) set_skinned_mesh(drawing, *ref->skin().mesh, v.palette);
       const std::string status = fmt::format("{}  seq {}  tick {}  clip {}  t {:.3f} s   (Ctrl-C to quit)",
                                              v.skeleton.avatar_name, v.last.sequence, v.last.tick, v.last.clip, v.last.sample_time);

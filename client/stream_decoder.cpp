@@ -1,21 +1,20 @@
 #include "client/stream_decoder.h"
 
+#include <algorithm>
+
 #include <fmt/format.h>
 
 #include "anim/local_to_model.h"
+#include "anim/palette.h"
 
 namespace posecast::client {
 
-void AvatarView::rebuild_from_locals() {
-  const std::size_t n = skeleton.nodes.size();
-  std::vector<anim::Mat34> node_models(n);
-  anim::LocalToModelJob{.parents = parents, .locals = locals, .models = node_models}.Run();
-  models.resize(skeleton.joints.size());
-  palette.resize(skeleton.joints.size());
-  for (std::size_t j = 0; j < skeleton.joints.size(); ++j) {
-    models[j] = node_models[skeleton.joints[j].node];
-    palette[j] = anim::multiply(models[j], skeleton.joints[j].inverse_bind);
-  }
+bool AvatarView::rebuild_from_locals() {
+  if (!anim::LocalToModelJob{.parents = parents, .locals = locals, .models = node_models}.Run()) return false;
+  for (std::size_t j = 0; j < joint_nodes.size(); ++j) joint_models[j] = node_models[std::size_t(joint_nodes[j])];
+  has_joint_models = true;
+  return anim::PaletteJob{.models = node_models, .joint_nodes = joint_nodes, .inverse_binds = inverse_binds,
+                          .palette = palette}.Run();
 }
 
 AvatarView* StreamDecoder::find(uint32_t id) {
@@ -36,8 +35,16 @@ ClientResult<std::optional<DecodedFrame>> StreamDecoder::handle(const Message& m
     v = AvatarView{};
     v.layout = proto::PoseLayout::from(s);
     for (const auto& n : s.nodes) v.parents.push_back(n.parent);
+    for (std::size_t j = 0; j < s.joints.size(); ++j) {
+      v.joint_nodes.push_back(int32_t(s.joints[j].node));
+      v.joint_indices.push_back(int32_t(j));
+      v.inverse_binds.push_back(s.joints[j].inverse_bind);
+    }
     v.locals.resize(s.nodes.size());
     v.matrices.resize(s.nodes.size());
+    v.node_models.resize(s.nodes.size());
+    v.joint_models.resize(s.joints.size());
+    v.palette.resize(s.joints.size());
     v.skeleton = std::move(s);
     return std::nullopt;
   }
@@ -50,18 +57,23 @@ ClientResult<std::optional<DecodedFrame>> StreamDecoder::handle(const Message& m
   if (!d) return ClientFail(protocol_error(fmt::format("bad POSE for avatar {}", h->avatar_id), d.error()));
   v->last = *d;
   v->has_frame = true;
+  bool derived = true;
   if (d->space == proto::Space::kLocal) {
     if (d->encoding == proto::Encoding::kMat43F32)
       for (std::size_t i = 0; i < d->count; ++i) v->locals[i] = anim::decompose(v->matrices[i]);
-    v->rebuild_from_locals();
+    derived = v->rebuild_from_locals();
   } else if (d->space == proto::Space::kModel) {
-    v->models.assign(v->matrices.begin(), v->matrices.begin() + d->count);
-    v->palette.resize(d->count);
-    for (std::size_t j = 0; j < d->count; ++j) v->palette[j] = anim::multiply(v->models[j], v->skeleton.joints[j].inverse_bind);
+    std::copy_n(v->matrices.begin(), d->count, v->joint_models.begin());
+    v->has_joint_models = true;
+    derived = anim::PaletteJob{.models = v->joint_models, .joint_nodes = v->joint_indices,
+                               .inverse_binds = v->inverse_binds, .palette = v->palette}.Run();
   } else {
-    v->palette.assign(v->matrices.begin(), v->matrices.begin() + d->count);
-    v->models.clear();
+    std::copy_n(v->matrices.begin(), d->count, v->palette.begin());
+    v->has_joint_models = false;
   }
+  if (!derived)
+    return ClientFail(ClientError{ClientErrorCode::kProtocol,
+                                  fmt::format("avatar {}: its SKELETON does not describe a hierarchy", h->avatar_id)});
   return DecodedFrame{v, *d};
 }
 

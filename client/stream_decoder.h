@@ -19,17 +19,24 @@ namespace posecast::client {
 struct AvatarView {
   proto::SkeletonMessage skeleton;
   proto::PoseLayout layout;
+  // From the SKELETON, for the jobs: per node its parent; per joint its node,
+  // its own index (model-space frames are already per joint) and inverse bind.
   std::vector<int16_t> parents;
+  std::vector<int32_t> joint_nodes, joint_indices;
+  std::vector<anim::Mat34> inverse_binds;
   // The last decoded frame: locals (TRS encodings) or matrices (MAT43, per entry).
   proto::PoseHeader last{};
   bool has_frame = false;
   std::vector<anim::Transform> locals;
   std::vector<anim::Mat34> matrices;
-  // Joint world matrices and palette of the last frame, when derivable
-  // (local-space frames, or MAT43 model/palette directly).
-  std::vector<anim::Mat34> models, palette;
+  // World matrices per node (local-space frames), per joint (local and model
+  // frames: `has_joint_models`), and the palette of the last frame. All sized
+  // at the SKELETON, so decoding a frame allocates nothing.
+  std::vector<anim::Mat34> node_models, joint_models, palette;
+  bool has_joint_models = false;
 
-  void rebuild_from_locals();  // locals -> models (all nodes) -> palette
+  // locals -> node_models -> joint_models and palette; false if the jobs refuse the skeleton.
+  bool rebuild_from_locals();
 };
 
 struct DecodedFrame {

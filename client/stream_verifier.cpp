@@ -120,11 +120,11 @@ void StreamVerifier::check_frame(AvatarReport& r, const DecodedFrame& f, std::ch
   }
   for (std::size_t j = 0; j < sk.joint_count(); ++j) {
     if (!v.palette.empty()) r.max_matrix_error = std::max(r.max_matrix_error, max_element_error(v.palette[j], ref.palette[j]));
-    if (!v.models.empty()) {
+    if (v.has_joint_models) {
       const anim::Mat34& m = ref.models[sk.joint_nodes[j]];
-      r.max_matrix_error = std::max(r.max_matrix_error, max_element_error(v.models[j], m));
+      r.max_matrix_error = std::max(r.max_matrix_error, max_element_error(v.joint_models[j], m));
       if (h.space != proto::Space::kLocal) {
-        const anim::Vec3 dt{v.models[j](0, 3) - m(0, 3), v.models[j](1, 3) - m(1, 3), v.models[j](2, 3) - m(2, 3)};
+        const anim::Vec3 dt{v.joint_models[j](0, 3) - m(0, 3), v.joint_models[j](1, 3) - m(1, 3), v.joint_models[j](2, 3) - m(2, 3)};
         r.max_translation_mm = std::max(r.max_translation_mm, double(anim::length(dt)) * 1000.0);
       }
     }

@@ -73,7 +73,6 @@ class StreamVerifier {
   std::optional<uint32_t> on_message(const Message& m, std::chrono::steady_clock::time_point arrival);
   uint64_t frames(uint32_t avatar) const;
   std::size_t avatar_count() const { return reports_.size(); }
-  const std::vector<std::string>& stream_errors() const { return stream_errors_; }
   VerifyReport finish(std::size_t expected_frames) const;
   // Starts a new window of jitter samples (watch reports per second and would
   // otherwise keep every sample of a long session).

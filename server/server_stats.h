@@ -16,7 +16,6 @@ struct ServerStats {
   // Last complete window (tick thread).
   std::atomic<double> tick_us_p50{0}, tick_us_p99{0}, tick_us_max{0}, tick_jitter_us_p99{0};
   std::atomic<double> frames_per_s{0}, bytes_per_s{0}, cpu_us_per_tick{0};
-  std::atomic<uint64_t> windows{0};
   // Since the last reset (stats request with "reset": true), for load tests:
   // published by the tick thread every few ticks.
   std::atomic<bool> reset_requested{false};

@@ -131,7 +131,6 @@ void TickLoop::close_window(Clock::time_point now) {
     stats_.bytes_per_s.store(double(bytes - window_bytes_) / seconds, std::memory_order_relaxed);
   }
   stats_.cpu_us_per_tick.store((cpu - window_cpu_us_) / double(ticks), std::memory_order_relaxed);
-  stats_.windows.fetch_add(1, std::memory_order_relaxed);
   work_us_.clear();
   jitter_us_.clear();
   window_frames_ = frames;

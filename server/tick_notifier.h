@@ -18,7 +18,6 @@ class TickNotifier {
   TickNotifier(const TickNotifier&) = delete;
   TickNotifier& operator=(const TickNotifier&) = delete;
 
-  bool valid() const { return fd_ >= 0; }
   int fd() const { return fd_; }
   void notify() {
     const uint64_t one = 1;
