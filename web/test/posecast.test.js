@@ -211,7 +211,7 @@ test('pose_trs_q: 3 entries in 25 payload bytes, first byte 0c, values within th
   near(mat(r.palette, 1), PALETTE_BOTH, 5e-4, 'palette[1]');
 });
 
-test('the test encoder reproduces the other POSE examples from the prose values', () => {
+test('the test encoder reproduces pose_trs_f32 from the prose values', () => {
   const sk = withSkeleton().skeleton(1);
   assert.deepEqual(frame(MSG.POSE, poseTrsF32Body(POSE_HEADER, POSE_LOCALS.map((e) => ({ ...e, r: e.r.map(Math.fround) })))),
     EX.get('pose_trs_f32'));
