@@ -1,11 +1,14 @@
 // Writes the seed corpora: messages the encoders produce (every type, every
-// encoding and space of the demo avatar) for the frame fuzzer, and control
-// requests for the parser fuzzer.
+// encoding and space of the demo avatar) for the frame fuzzer, control
+// requests for the parser fuzzer, and generated avatars (GLB, and the same as
+// JSON .gltf with the buffer in a data: URI) for the glTF import fuzzer.
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <string>
 #include <vector>
+
+#include <nlohmann/json.hpp>
 
 #include "anim/pose.h"
 #include "fuzz/fuzz_layout.h"
@@ -20,26 +23,73 @@ void write(const std::filesystem::path& dir, const std::string& name, std::span<
   std::ofstream(dir / name, std::ios::binary).write(reinterpret_cast<const char*>(bytes.data()), std::streamsize(bytes.size()));
 }
 
+void write(const std::filesystem::path& dir, const std::string& name, const std::vector<uint8_t>& bytes) {
+  write(dir, name, std::as_bytes(std::span(bytes)));
+}
+
+std::string base64(std::span<const uint8_t> in) {
+  static constexpr char kAlphabet[] = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+  std::string out;
+  for (std::size_t i = 0; i < in.size(); i += 3) {
+    const uint32_t n = uint32_t(in[i]) << 16 | (i + 1 < in.size() ? uint32_t(in[i + 1]) << 8 : 0u) |
+                       (i + 2 < in.size() ? uint32_t(in[i + 2]) : 0u);
+    out += kAlphabet[n >> 18 & 63];
+    out += kAlphabet[n >> 12 & 63];
+    out += i + 1 < in.size() ? kAlphabet[n >> 6 & 63] : '=';
+    out += i + 2 < in.size() ? kAlphabet[n & 63] : '=';
+  }
+  return out;
+}
+
+uint32_t read_u32le(const std::vector<uint8_t>& b, std::size_t at) {
+  return uint32_t(b[at]) | uint32_t(b[at + 1]) << 8 | uint32_t(b[at + 2]) << 16 | uint32_t(b[at + 3]) << 24;
+}
+
+// The GLB our writer emits (header, JSON chunk, BIN chunk) as a .gltf whose
+// one buffer is a data: URI, so the fuzzer also starts from the JSON path.
+std::vector<uint8_t> glb_to_gltf(const std::vector<uint8_t>& glb) {
+  const std::size_t json_len = read_u32le(glb, 12);
+  const std::size_t bin_at = 20 + json_len;
+  const std::size_t bin_len = read_u32le(glb, bin_at);
+  auto doc = nlohmann::json::parse(glb.begin() + 20, glb.begin() + std::ptrdiff_t(bin_at));
+  doc["buffers"][0]["uri"] =
+      "data:application/octet-stream;base64," + base64(std::span(glb).subspan(bin_at + 8, bin_len));
+  const std::string text = doc.dump();
+  return {text.begin(), text.end()};
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
   const bool help = argc == 2 && (std::string(argv[1]) == "--help" || std::string(argv[1]) == "-h");
-  if (argc != 3 || help) {
+  if (argc != 4 || help) {
     std::fprintf(help ? stdout : stderr,
-                 "usage: fuzz_make_corpus FRAME_DIR CONTROL_DIR\n"
-                 "Writes the seed corpora of frame_decoder_fuzz and control_parser_fuzz (see fuzz/README.md).\n");
+                 "usage: fuzz_make_corpus FRAME_DIR CONTROL_DIR GLTF_DIR\n"
+                 "Writes the seed corpora of frame_decoder_fuzz, control_parser_fuzz and gltf_import_fuzz\n"
+                 "(see fuzz/README.md).\n");
     return help ? 0 : 2;
   }
-  const std::filesystem::path frames = argv[1], control = argv[2];
+  const std::filesystem::path frames = argv[1], control = argv[2], gltf = argv[3];
   std::filesystem::create_directories(frames);
   std::filesystem::create_directories(control);
+  std::filesystem::create_directories(gltf);
+  // Small rigs keep each execution fast; the seeds cover helpers, non-uniform
+  // scales and all three interpolations (make_random_rig), plus a skinned mesh.
+  const std::vector<uint8_t> demo = anim::write_glb(anim::make_demo_humanoid());
+  write(gltf, "demo.glb", demo);
+  write(gltf, "demo.gltf", glb_to_gltf(demo));
+  for (const int joints : {1, 3, 8}) {
+    const std::vector<uint8_t> rig = anim::write_glb(anim::make_random_rig(joints, uint64_t(joints)));
+    write(gltf, "random_" + std::to_string(joints) + ".glb", rig);
+    write(gltf, "random_" + std::to_string(joints) + ".gltf", glb_to_gltf(rig));
+  }
   std::vector<std::byte> buf(1 << 20);
   write(frames, "hello", std::span(buf).first(*proto::encode(proto::Hello{1, 1, "fuzz"}, buf)));
   write(frames, "welcome", std::span(buf).first(*proto::encode(proto::Welcome{}, buf)));
   const proto::SkeletonMessage& sk = fuzz::demo_skeleton();
   const std::size_t sk_size = *proto::encode(sk, buf);
   write(frames, "skeleton", std::span(buf).first(sk_size));
-  const auto asset = *anim::import_gltf_memory(anim::write_glb(anim::make_demo_humanoid()), "demo.glb");
+  const auto asset = *anim::import_gltf_memory(demo, "demo.glb");
   anim::SkeletonPose pose(asset.skins[0].skeleton);
   anim::update_pose(asset.skins[0].skeleton, asset.skins[0].clips[0], 0.3f, pose);
   const proto::PoseLayout layout = proto::PoseLayout::from(sk);
