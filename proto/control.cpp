@@ -11,11 +11,44 @@ using nlohmann::json;
 
 namespace {
 
-json parse_object(std::string_view text) {
-  if (text.size() > kMaxControlBytes) return json();
+// True when no object or array in `text` lies deeper than kMaxJsonDepth (the
+// top level being 1). nlohmann's parser keeps its own stack on the heap, but
+// copying, comparing and dumping a tree recurse once per level, so a deep tree
+// must never be built. Its parser callback sees the depth, yet returning false
+// only discards that value and parsing goes on, giving a request with a field
+// silently missing; this one pass fails the whole message instead, in O(n)
+// with no recursion. It counts brackets outside strings as the parser's lexer
+// does; on text that is not JSON the count can differ only after the first
+// error, where the parser stops anyway.
+bool nesting_within_limit(std::string_view text) {
+  std::size_t depth = 0;
+  bool in_string = false, escaped = false;
+  for (const char c : text) {
+    if (in_string) {
+      if (escaped) escaped = false;
+      else if (c == '\\') escaped = true;
+      else if (c == '"') in_string = false;
+    } else if (c == '"') {
+      in_string = true;
+    } else if (c == '[' || c == '{') {
+      if (++depth > kMaxJsonDepth) return false;
+    } else if ((c == ']' || c == '}') && depth > 0) {
+      --depth;
+    }
+  }
+  return true;
+}
+
+// The parsed object, or why the text is not one (for the error reply).
+tl::expected<json, std::string> parse_object(std::string_view text) {
+  if (text.size() > kMaxControlBytes || !nesting_within_limit(text))
+    return tl::unexpected(text.size() > kMaxControlBytes
+                              ? "not a JSON object (longer than " + std::to_string(kMaxControlBytes) + " bytes)"
+                              : "not a JSON object (nested deeper than " + std::to_string(kMaxJsonDepth) + " levels)");
   // No exceptions: a parse error gives a discarded value.
   json j = json::parse(text.begin(), text.end(), nullptr, false);
-  return j.is_object() ? j : json();
+  if (!j.is_object()) return tl::unexpected(std::string("not a JSON object"));
+  return j;  // moved (C++20 implicit move into the expected): never copy a tree
 }
 
 bool read_selector(const json& v, AvatarSelector& out) {
@@ -47,8 +80,9 @@ Result<ControlRequest> parse_request(std::string_view text, std::string* why) {
     return Fail(e);
   };
   try {
-    const json j = parse_object(text);
-    if (j.is_null()) return bad(ProtoError::kBadJson, "not a JSON object");
+    const auto parsed = parse_object(text);
+    if (!parsed) return bad(ProtoError::kBadJson, parsed.error());
+    const json& j = *parsed;
     ControlRequest r;
     const auto type = j.find("type");
     if (type == j.end() || !type->is_string()) return bad(ProtoError::kBadField, "\"type\" must be a string");
@@ -165,11 +199,11 @@ json make_reply(std::string_view type, std::optional<int64_t> id) {
 
 Result<json> parse_reply(std::string_view text) {
   try {
-    json j = parse_object(text);
-    if (j.is_null()) return Fail(ProtoError::kBadJson);
-    const auto t = j.find("type");
-    if (t == j.end() || !t->is_string()) return Fail(ProtoError::kBadField);
-    return j;
+    auto j = parse_object(text);
+    if (!j) return Fail(ProtoError::kBadJson);
+    const auto t = j->find("type");
+    if (t == j->end() || !t->is_string()) return Fail(ProtoError::kBadField);
+    return Result<json>(std::move(*j));
   } catch (const std::exception&) {
     return Fail(ProtoError::kBadJson);
   }

@@ -19,6 +19,11 @@ enum class RequestType { kList, kSubscribe, kUnsubscribe, kSet, kStats };
 
 inline constexpr uint32_t kMaxRateDivisor = 240;
 inline constexpr std::size_t kMaxSelectorNames = 4096;
+// Objects and arrays nested in one CONTROL message, the top-level object
+// being depth 1. Requests need 2 ({"avatars":[...]}); the limit leaves room
+// for fields a later version adds while keeping the stack any JSON step
+// (copy, dump, compare) uses per message small.
+inline constexpr std::size_t kMaxJsonDepth = 32;
 
 // Avatars by name or decimal id; `all` for "*".
 struct AvatarSelector {

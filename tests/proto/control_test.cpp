@@ -1,5 +1,8 @@
 // CONTROL parsing: valid requests, defaults from CONVENTIONS.md 9, wrong types
 // as errors, unknown fields ignored, and garbage never throws.
+#include <pthread.h>
+
+#include <functional>
 #include <random>
 
 #include <gtest/gtest.h>
@@ -92,6 +95,78 @@ TEST(ControlValidation, RandomGarbageNeverThrows) {
     EXPECT_NO_THROW((void)parse_request(s));
     EXPECT_NO_THROW((void)parse_reply(s));
   }
+}
+
+namespace {
+
+// Runs `f` on a thread with a 256 KiB stack (a server I/O thread has 2 MiB or
+// less; sanitizers make frames bigger), so a parse whose stack use grows
+// with the input's nesting crashes the test instead of passing by luck.
+void run_on_small_stack(const std::function<void()>& f) {
+  constexpr std::size_t kStackBytes = 256u << 10;
+  pthread_attr_t attr;
+  ASSERT_EQ(pthread_attr_init(&attr), 0);
+  ASSERT_EQ(pthread_attr_setstacksize(&attr, kStackBytes), 0);
+  pthread_t thread;
+  auto body = [](void* arg) -> void* {
+    (*static_cast<const std::function<void()>*>(arg))();
+    return nullptr;
+  };
+  ASSERT_EQ(pthread_create(&thread, &attr, body, const_cast<std::function<void()>*>(&f)), 0);
+  pthread_join(thread, nullptr);
+  pthread_attr_destroy(&attr);
+}
+
+// `depth` levels of `open` ... `close` around `core`, e.g. {"a":{"a":1}}.
+std::string nest(std::size_t depth, std::string_view open, std::string_view core, std::string_view close) {
+  std::string s;
+  for (std::size_t i = 0; i < depth; ++i) s += open;
+  s += core;
+  for (std::size_t i = 0; i < depth; ++i) s += close;
+  return s;
+}
+
+}  // namespace
+
+// Issue 9, item 9: one 64 KiB request of nested arrays or objects overflowed
+// the server's stack (the parsed tree was copied recursively, once per level).
+// Whatever the nesting, the answer is bad_json, on a small stack.
+TEST(ControlValidation, DeepNestingIsBadJsonNotACrash) {
+  const std::size_t arrays = (kMaxControlBytes - 8) / 2;  // {"a":[[...]]} filling 64 KiB
+  const std::size_t objects = (kMaxControlBytes - 2) / 6;  // {"a":{"a":...1...}}
+  const std::string inputs[] = {
+      std::string(kMaxControlBytes, '['),  // unclosed
+      "{\"a\":" + nest(arrays, "[", "", "]") + "}",
+      nest(objects, "{\"a\":", "1", "}"),
+      R"({"type":"list","id":1,"x":)" + nest(arrays - 16, "[", "", "]") + "}",
+  };
+  for (const std::string& text : inputs) {
+    ASSERT_LE(text.size(), kMaxControlBytes);
+    run_on_small_stack([&] {
+      std::string why;
+      const auto r = parse_request(text, &why);
+      ASSERT_FALSE(r);
+      EXPECT_EQ(r.error(), ProtoError::kBadJson);
+      EXPECT_NE(why.find("nest"), std::string::npos) << why;
+      const auto reply = parse_reply(text);  // the client's side reads the same way
+      ASSERT_FALSE(reply);
+      EXPECT_EQ(reply.error(), ProtoError::kBadJson);
+    });
+  }
+}
+
+// The limit counts objects and arrays, the top-level object being depth 1;
+// brackets inside strings (also after an escaped quote) do not count.
+TEST(ControlValidation, NestingLimitIsExact) {
+  // kMaxJsonDepth levels in all: the top object plus kMaxJsonDepth - 1 arrays.
+  const std::string at_limit = R"({"type":"list","x":)" + nest(kMaxJsonDepth - 1, "[", "", "]") + "}";
+  const std::string past_limit = R"({"type":"list","x":)" + nest(kMaxJsonDepth, "[", "", "]") + "}";
+  EXPECT_TRUE(parse_request(at_limit));
+  EXPECT_TRUE(parse_reply(at_limit));
+  EXPECT_EQ(parse_request(past_limit).error(), ProtoError::kBadJson);
+  EXPECT_EQ(parse_reply(past_limit).error(), ProtoError::kBadJson);
+  const std::string brackets_in_string = R"({"type":"list","x":"\")" + std::string(1000, '[') + R"("})";
+  EXPECT_TRUE(parse_request(brackets_in_string));
 }
 
 TEST(Control, RepliesAndFraming) {
