@@ -10,9 +10,21 @@ namespace posecast::proto {
 
 namespace {
 
-std::string clipped(std::string s) {
-  if (s.size() > kMaxStringBytes) s.resize(kMaxStringBytes);
-  return s;
+// A name from a file or an option as a str8: decoders accept only UTF-8
+// (file names need not be), so each byte that starts no well-formed sequence
+// becomes U+FFFD, and a name over kMaxStringBytes is cut before the first
+// character that would not fit whole.
+std::string clipped(std::string_view s) {
+  static constexpr std::string_view kReplacement = "\xef\xbf\xbd";  // U+FFFD
+  std::string out;
+  for (std::size_t at = 0; at < s.size();) {
+    const std::size_t n = utf8_sequence_length(s, at);
+    const std::string_view piece = n ? s.substr(at, n) : kReplacement;
+    if (out.size() + piece.size() > kMaxStringBytes) break;
+    out += piece;
+    at += n ? n : 1;
+  }
+  return out;
 }
 
 }  // namespace
@@ -46,8 +58,8 @@ SkeletonMessage describe_avatar(const anim::SkinAsset& skin, const std::vector<s
   const anim::Skeleton& sk = skin.skeleton;
   SkeletonMessage m;
   m.avatar_id = avatar_id;
-  m.avatar_name = clipped(std::move(avatar_name));
-  m.source = clipped(std::move(source));
+  m.avatar_name = clipped(avatar_name);
+  m.source = clipped(source);
   m.skin_name = clipped(sk.skin_name);
   for (std::size_t i = 0; i < sk.node_count(); ++i)
     m.nodes.push_back({sk.parents[i], sk.gltf_nodes[i], int16_t(sk.node_joint[i]), clipped(sk.node_names[i]), sk.rest_pose[i]});

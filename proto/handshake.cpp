@@ -6,7 +6,7 @@ namespace posecast::proto {
 
 namespace {
 
-bool string_ok(const std::string& s) { return s.size() <= kMaxStringBytes; }
+bool string_ok(std::string_view s) { return s.size() <= kMaxStringBytes && is_utf8(s); }
 
 template <typename Body>
 Result<std::size_t> framed(MessageType type, std::size_t body_size, std::span<std::byte> out, Body body) {
@@ -53,6 +53,7 @@ Result<void> decode(std::span<const std::byte> body, Hello& m) {
   if (magic != kMagic) return Fail(ProtoError::kBadMagic);
   if (!r.u16(m.version_min) || !r.u16(m.version_max) || !r.str8(name)) return Fail(ProtoError::kTruncated);
   if (m.version_min > m.version_max) return Fail(ProtoError::kOutOfRange);
+  if (!is_utf8(name)) return Fail(ProtoError::kBadString);
   if (r.remaining()) return Fail(ProtoError::kTrailingBytes);
   m.client_name.assign(name);
   return {};
@@ -69,6 +70,7 @@ Result<void> decode(std::span<const std::byte> body, Welcome& m) {
     return Fail(ProtoError::kTruncated);
   if (m.version != kProtocolVersion) return Fail(ProtoError::kUnsupportedVersion);
   if (m.tick_hz == 0) return Fail(ProtoError::kOutOfRange);
+  if (!is_utf8(name)) return Fail(ProtoError::kBadString);
   if (r.remaining()) return Fail(ProtoError::kTrailingBytes);
   m.server_name.assign(name);
   return {};

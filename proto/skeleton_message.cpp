@@ -27,12 +27,16 @@ bool read_floats(ByteReader& r, float* out, int n, ProtoError& err) {
   return true;
 }
 
-bool read_string(ByteReader& r, std::string& s) {
+// A str8 that is UTF-8 (PROTOCOL.md §1); `err` says which check failed.
+bool read_string(ByteReader& r, std::string& s, ProtoError& err) {
   std::string_view v;
-  if (!r.str8(v)) return false;
+  if (!r.str8(v)) return err = ProtoError::kTruncated, false;
+  if (!is_utf8(v)) return err = ProtoError::kBadString, false;
   s.assign(v);
   return true;
 }
+
+bool string_ok(std::string_view s) { return s.size() <= kMaxStringBytes && is_utf8(s); }
 
 }  // namespace
 
@@ -51,11 +55,11 @@ Result<std::size_t> encode(const SkeletonMessage& m, std::span<std::byte> out) {
   if (m.nodes.size() > kMaxWireNodes || m.joints.size() > m.nodes.size() || m.clips.size() > kMaxClips)
     return Fail(ProtoError::kBadCount);
   for (const std::string* s : {&m.avatar_name, &m.source, &m.skin_name})
-    if (s->size() > kMaxStringBytes) return Fail(ProtoError::kBadString);
+    if (!string_ok(*s)) return Fail(ProtoError::kBadString);
   for (const auto& node : m.nodes)
-    if (node.name.size() > kMaxStringBytes) return Fail(ProtoError::kBadString);
+    if (!string_ok(node.name)) return Fail(ProtoError::kBadString);
   for (const auto& c : m.clips)
-    if (c.name.size() > kMaxStringBytes) return Fail(ProtoError::kBadString);
+    if (!string_ok(c.name)) return Fail(ProtoError::kBadString);
   const std::size_t size = measure(m);
   if (size - kHeaderBytes > kMaxBodyBytes) return Fail(ProtoError::kTooLarge);
   if (out.size() < size) return Fail(ProtoError::kTooLarge);
@@ -98,9 +102,9 @@ Result<std::size_t> encode(const SkeletonMessage& m, std::span<std::byte> out) {
 Result<void> decode(std::span<const std::byte> body, SkeletonMessage& m) {
   ByteReader r(body);
   ProtoError err = ProtoError::kTruncated;
-  if (!r.u32(m.avatar_id) || !read_string(r, m.avatar_name) || !read_string(r, m.source) ||
-      !read_string(r, m.skin_name))
-    return Fail(ProtoError::kTruncated);
+  if (!r.u32(m.avatar_id)) return Fail(ProtoError::kTruncated);
+  if (!read_string(r, m.avatar_name, err) || !read_string(r, m.source, err) || !read_string(r, m.skin_name, err))
+    return Fail(err);
   uint16_t node_count;
   if (!r.u16(node_count)) return Fail(ProtoError::kTruncated);
   if (node_count == 0 || node_count > kMaxWireNodes) return Fail(ProtoError::kBadCount);
@@ -108,8 +112,8 @@ Result<void> decode(std::span<const std::byte> body, SkeletonMessage& m) {
   m.nodes.assign(node_count, {});
   for (std::size_t i = 0; i < node_count; ++i) {
     SkeletonNode& n = m.nodes[i];
-    if (!r.i16(n.parent) || !r.i32(n.gltf_node) || !r.i16(n.joint) || !read_string(r, n.name))
-      return Fail(ProtoError::kTruncated);
+    if (!r.i16(n.parent) || !r.i32(n.gltf_node) || !r.i16(n.joint)) return Fail(ProtoError::kTruncated);
+    if (!read_string(r, n.name, err)) return Fail(err);
     if (n.parent < -1 || n.parent >= int(i) || n.gltf_node < 0 || n.joint < -1) return Fail(ProtoError::kOutOfRange);
     float t[10];
     if (!read_floats(r, t, 10, err)) return Fail(err);
@@ -136,7 +140,9 @@ Result<void> decode(std::span<const std::byte> body, SkeletonMessage& m) {
   if (std::size_t(clip_count) * kClipMinBytes > r.remaining()) return Fail(ProtoError::kTruncated);
   m.clips.assign(clip_count, {});
   for (auto& c : m.clips) {
-    if (!r.u16(c.index) || !read_string(r, c.name) || !r.f32(c.duration)) return Fail(ProtoError::kTruncated);
+    if (!r.u16(c.index)) return Fail(ProtoError::kTruncated);
+    if (!read_string(r, c.name, err)) return Fail(err);
+    if (!r.f32(c.duration)) return Fail(ProtoError::kTruncated);
     if (!std::isfinite(c.duration)) return Fail(ProtoError::kNonFinite);
     if (c.duration < 0) return Fail(ProtoError::kOutOfRange);
   }

@@ -46,12 +46,20 @@ enum class ProtoError : uint8_t {
   kBadCount,             // a count that disagrees with the others or a limit
   kOutOfRange,           // an index or value outside its range
   kNonFinite,            // NaN or infinity in a float field
-  kBadString,            // string length above the limit
+  kBadString,            // string length above the limit, or not UTF-8
   kTrailingBytes,        // body longer than its fields
   kBadJson,              // CONTROL text is not a JSON object
   kBadField,             // CONTROL field of the wrong type or value
   kUnsupportedEncoding,  // an encoding id valid in the spec but not here (delta)
 };
+
+// Well-formed UTF-8 (the Unicode Standard, table 3-7): no overlong forms, no
+// surrogates (U+D800..U+DFFF), nothing above U+10FFFF. Every str8 on the wire
+// must pass; decoders reject one that does not as kBadString.
+bool is_utf8(std::string_view s);
+// Bytes (1..4) of the well-formed sequence that starts at s[at], or 0 when
+// none starts there (also when at >= s.size()). is_utf8 walks these.
+std::size_t utf8_sequence_length(std::string_view s, std::size_t at);
 
 std::string_view to_string(ProtoError e);
 std::string_view to_string(Encoding e);

@@ -1,4 +1,7 @@
 // Framing, HELLO / WELCOME and SKELETON: round trips and *_validation cases.
+#include <algorithm>
+#include <cstring>
+
 #include <gtest/gtest.h>
 
 #include "anim/gltf_import.h"
@@ -148,4 +151,96 @@ TEST(SkeletonMessageValidation, EveryPrefixAndBadFields) {
   too_long.nodes[2].name = std::string(256, 'n');
   std::vector<std::byte> buf(measure(too_long));
   EXPECT_EQ(encode(too_long, buf).error(), ProtoError::kBadString);
+}
+
+namespace {
+
+// Well-formed and ill-formed UTF-8 by hand, from the Unicode Standard's
+// table 3-7 (well-formed byte sequences) and its boundary cases.
+const std::string kValidUtf8[] = {
+    "", "abc", "\xc3\xa9" /* é */, "\xe2\x82\xac" /* € */, "\xf0\x9f\x98\x80" /* U+1F600 */,
+    "\xc2\x80" /* U+0080, first 2-byte */, "\xed\x9f\xbf" /* U+D7FF, below the surrogates */,
+    "\xee\x80\x80" /* U+E000, above them */, "\xef\xbf\xbf" /* U+FFFF */, "\xf4\x8f\xbf\xbf" /* U+10FFFF, last */,
+};
+const std::string kInvalidUtf8[] = {
+    "\x80", "\xbf" /* lone continuation bytes */, "\xc0\x80", "\xc1\xbf" /* overlong 2-byte */,
+    "\xe0\x80\x80", "\xe0\x9f\xbf" /* overlong 3-byte (U+07FF) */, "\xf0\x80\x80\x80",
+    "\xf0\x8f\xbf\xbf" /* overlong 4-byte (U+FFFF) */, "\xed\xa0\x80", "\xed\xbf\xbf" /* surrogates D800, DFFF */,
+    "\xf4\x90\x80\x80" /* U+110000 */, "\xf5\x80\x80\x80", "\xfe", "\xff", "\xc3" /* truncated */,
+    "\xe2\x82", "\xf0\x9f\x98", "\xc3\x41" /* lead byte, then ASCII */, "ok\xe9", /* Latin-1 é */
+};
+
+// `bytes` with every occurrence of `from` replaced by `to` (same length).
+std::vector<std::byte> patched(std::span<const std::byte> bytes, std::string_view from, std::string_view to) {
+  std::vector<std::byte> out(bytes.begin(), bytes.end());
+  EXPECT_EQ(from.size(), to.size());
+  const auto f = std::as_bytes(std::span(from.data(), from.size()));
+  std::size_t hits = 0;
+  for (auto it = out.begin(); (it = std::search(it, out.end(), f.begin(), f.end())) != out.end(); it += f.size(), ++hits)
+    std::memcpy(&*it, to.data(), to.size());
+  EXPECT_GT(hits, 0u) << from;
+  return out;
+}
+
+}  // namespace
+
+TEST(StringValidation, Utf8WellFormedByTable) {
+  for (const std::string& s : kValidUtf8) EXPECT_TRUE(is_utf8(s)) << testing::PrintToString(s);
+  for (const std::string& s : kInvalidUtf8) EXPECT_FALSE(is_utf8(s)) << testing::PrintToString(s);
+}
+
+// Issue 9, item 5: a non-UTF-8 client_name was accepted. Every str8 a decoder
+// reads is UTF-8 or the message is bad_string; the encoders refuse to write one.
+TEST(StringValidation, DecodersRejectNonUtf8Strings) {
+  for (const std::string& bad : kInvalidUtf8) {
+    const std::string marker(bad.size(), '~');  // same length, patched to `bad` in the encoded bytes
+    const auto hello = encoded(Hello{1, 1, "n" + marker});
+    Hello h;
+    EXPECT_EQ(decode(patched(split_message(hello)->body, marker, bad), h).error(), ProtoError::kBadString);
+    std::vector<std::byte> buf(1024);
+    EXPECT_EQ(encode(Hello{1, 1, bad}, buf).error(), ProtoError::kBadString);
+
+    Welcome welcome;
+    welcome.server_name = marker;
+    const auto wmsg = encoded(welcome);
+    Welcome w;
+    EXPECT_EQ(decode(patched(split_message(wmsg)->body, marker, bad), w).error(), ProtoError::kBadString);
+    welcome.server_name = bad;
+    EXPECT_EQ(encode(welcome, buf).error(), ProtoError::kBadString);
+
+    // Each string field of SKELETON in turn.
+    for (int field = 0; field < 5; ++field) {
+      SkeletonMessage m = demo_skeleton();
+      std::string* s[] = {&m.avatar_name, &m.source, &m.skin_name, &m.nodes[4].name, &m.clips[1].name};
+      *s[field] = marker;
+      const auto smsg = encoded(m);
+      SkeletonMessage back;
+      EXPECT_EQ(decode(patched(split_message(smsg)->body, marker, bad), back).error(), ProtoError::kBadString)
+          << field << " " << testing::PrintToString(bad);
+      *s[field] = bad;
+      std::vector<std::byte> big(measure(m));
+      EXPECT_EQ(encode(m, big).error(), ProtoError::kBadString);
+    }
+  }
+  for (const std::string& good : kValidUtf8) {
+    Hello h;
+    EXPECT_TRUE(decode(split_message(encoded(Hello{1, 1, good}))->body, h)) << testing::PrintToString(good);
+    EXPECT_EQ(h.client_name, good);
+  }
+}
+
+// Names the server takes from files and options are made UTF-8 before they
+// go on the wire: an ill-formed byte becomes U+FFFD, and a name over 255 bytes
+// is cut at a character boundary, never inside one.
+TEST(StringValidation, DescribeMakesNamesUtf8) {
+  const auto asset = *anim::import_gltf_memory(anim::write_glb(anim::make_demo_humanoid()), "demo.glb");
+  const std::string euro = "\xe2\x82\xac";
+  std::string long_name = "a", expected = "a";
+  for (int i = 0; i < 200; ++i) long_name += euro;  // 601 bytes
+  for (int i = 0; i < 84; ++i) expected += euro;    // 253 bytes: an 85th euro would end at byte 256
+  const SkeletonMessage m = describe_avatar(asset.skins[0], asset.clip_names, 1, long_name, "caf\xe9.glb");
+  EXPECT_EQ(m.source, "caf\xef\xbf\xbd.glb");
+  EXPECT_EQ(m.avatar_name, expected);
+  SkeletonMessage back;
+  EXPECT_TRUE(decode(split_message(encoded(m))->body, back));
 }
