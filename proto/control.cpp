@@ -51,22 +51,49 @@ tl::expected<json, std::string> parse_object(std::string_view text) {
   return j;  // moved (C++20 implicit move into the expected): never copy a tree
 }
 
+// The value of a JSON number that is an integer in [lo, hi]: an integer
+// literal, or a number without fraction (2.0, 2e0), which is what many JSON
+// writers emit for integers. The bounds stay within 2^53 so every double in
+// range is an exact integer and the cast below cannot overflow.
+template <int64_t lo, int64_t hi>
+std::optional<int64_t> integer_in(const json& v) {
+  static_assert(-kMaxRequestId <= lo && lo <= hi && hi <= kMaxRequestId, "doubles hold these bounds exactly");
+  if (v.is_number_unsigned()) {
+    const uint64_t u = v.get<uint64_t>();
+    if (u > uint64_t(hi) || int64_t(u) < lo) return std::nullopt;
+    return int64_t(u);
+  }
+  if (v.is_number_integer()) {
+    const int64_t i = v.get<int64_t>();
+    if (i < lo || i > hi) return std::nullopt;
+    return i;
+  }
+  if (v.is_number_float()) {
+    const double d = v.get<double>();  // finite: nlohmann parses no NaN or infinity
+    if (!(d >= double(lo) && d <= double(hi)) || std::trunc(d) != d) return std::nullopt;
+    return int64_t(d);
+  }
+  return std::nullopt;
+}
+
+// An avatar named by a string, or by its id as a decimal string.
+std::optional<std::string> avatar_name(const json& v) {
+  if (v.is_string()) return v.get<std::string>();
+  if (const auto id = integer_in<0, kMaxAvatarId>(v)) return std::to_string(*id);
+  return std::nullopt;
+}
+
 bool read_selector(const json& v, AvatarSelector& out) {
   out = {};
-  if (v.is_string()) {
-    if (v.get_ref<const std::string&>() == "*") return out.all = true;
-    out.names.push_back(v.get<std::string>());
-    return true;
-  }
-  if (v.is_number_unsigned()) {
-    out.names.push_back(std::to_string(v.get<uint64_t>()));
+  if (v.is_string() && v.get_ref<const std::string&>() == "*") return out.all = true;
+  if (auto name = avatar_name(v)) {
+    out.names.push_back(std::move(*name));
     return true;
   }
   if (!v.is_array() || v.empty() || v.size() > kMaxSelectorNames) return false;
   for (const json& e : v) {
     if (e.is_string() && e.get_ref<const std::string&>() == "*") out.all = true;
-    else if (e.is_string()) out.names.push_back(e.get<std::string>());
-    else if (e.is_number_unsigned()) out.names.push_back(std::to_string(e.get<uint64_t>()));
+    else if (auto name = avatar_name(e)) out.names.push_back(std::move(*name));
     else return false;
   }
   return true;
@@ -94,8 +121,8 @@ Result<ControlRequest> parse_request(std::string_view text, std::string* why) {
     else if (t == "stats") r.type = RequestType::kStats;
     else return bad(ProtoError::kBadField, "unknown request type \"" + t + "\"");
     if (const auto id = j.find("id"); id != j.end()) {
-      if (!id->is_number_integer()) return bad(ProtoError::kBadField, "\"id\" must be an integer");
-      r.id = id->get<int64_t>();
+      r.id = integer_in<-kMaxRequestId, kMaxRequestId>(*id);
+      if (!r.id) return bad(ProtoError::kBadField, "\"id\" must be an integer in -(2^53-1)..2^53-1");
     }
     if (r.type == RequestType::kSubscribe || r.type == RequestType::kUnsubscribe) {
       if (const auto a = j.find("avatars"); a != j.end() && !read_selector(*a, r.avatars))
@@ -117,20 +144,20 @@ Result<ControlRequest> parse_request(std::string_view text, std::string* why) {
       if (!encoding_allows(r.encoding, r.space))
         return bad(ProtoError::kBadField, std::string(to_string(r.encoding)) + " carries local space only");
       if (const auto d = j.find("rate_divisor"); d != j.end()) {
-        if (!d->is_number_unsigned() || d->get<uint64_t>() < 1 || d->get<uint64_t>() > kMaxRateDivisor)
-          return bad(ProtoError::kBadField, "\"rate_divisor\" must be an integer in 1..240");
-        r.rate_divisor = uint32_t(d->get<uint64_t>());
+        const auto divisor = integer_in<1, kMaxRateDivisor>(*d);
+        if (!divisor) return bad(ProtoError::kBadField, "\"rate_divisor\" must be an integer in 1..240");
+        r.rate_divisor = uint32_t(*divisor);
       }
     }
     if (r.type == RequestType::kSet) {
       const auto a = j.find("avatar");
       if (a == j.end()) return bad(ProtoError::kBadField, "\"avatar\" is required");
-      if (a->is_string()) r.avatar = a->get<std::string>();
-      else if (a->is_number_unsigned()) r.avatar = std::to_string(a->get<uint64_t>());
-      else return bad(ProtoError::kBadField, "\"avatar\" must be a name or an id");
+      auto name = avatar_name(*a);
+      if (!name) return bad(ProtoError::kBadField, "\"avatar\" must be a name or an id");
+      r.avatar = std::move(*name);
       if (const auto c = j.find("clip"); c != j.end()) {
         if (c->is_string()) r.clip = c->get<std::string>();
-        else if (c->is_number_unsigned()) r.clip = std::to_string(c->get<uint64_t>());
+        else if (const auto index = integer_in<0, kMaxClipIndex>(*c)) r.clip = std::to_string(*index);
         else return bad(ProtoError::kBadField, "\"clip\" must be a name or an index");
       }
       auto number = [&](const char* key, std::optional<double>& out) {

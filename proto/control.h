@@ -18,6 +18,12 @@ namespace posecast::proto {
 enum class RequestType { kList, kSubscribe, kUnsubscribe, kSet, kStats };
 
 inline constexpr uint32_t kMaxRateDivisor = 240;
+// Request ids: the integers every JSON implementation holds exactly
+// (JavaScript's safe integers, |id| <= 2^53 - 1), so an echoed id is the same.
+inline constexpr int64_t kMaxRequestId = (int64_t(1) << 53) - 1;
+// Avatar ids are u32 on the wire (SKELETON, POSE), clip indices u16.
+inline constexpr int64_t kMaxAvatarId = UINT32_MAX;
+inline constexpr int64_t kMaxClipIndex = UINT16_MAX;
 inline constexpr std::size_t kMaxSelectorNames = 4096;
 // Objects and arrays nested in one CONTROL message, the top-level object
 // being depth 1. Requests need 2 ({"avatars":[...]}); the limit leaves room
@@ -33,7 +39,7 @@ struct AvatarSelector {
 
 struct ControlRequest {
   RequestType type = RequestType::kList;
-  std::optional<int64_t> id;  // echoed in the reply
+  std::optional<int64_t> id;  // echoed in the reply; |id| <= kMaxRequestId
   // subscribe / unsubscribe
   AvatarSelector avatars{true, {}};
   Encoding encoding = Encoding::kTrsQ;

@@ -69,6 +69,20 @@ TEST(ControlValidation, WrongTypesAreErrorsWithReasons) {
       {R"({"type":"subscribe","encoding":"TRS_Q","space":"palette"})", ProtoError::kBadField, "local space only"},
       {R"({"type":"subscribe","rate_divisor":0})", ProtoError::kBadField, "rate_divisor"},
       {R"({"type":"subscribe","rate_divisor":2.5})", ProtoError::kBadField, "rate_divisor"},
+      {R"({"type":"subscribe","rate_divisor":241.0})", ProtoError::kBadField, "rate_divisor"},
+      {R"({"type":"subscribe","rate_divisor":-2.0})", ProtoError::kBadField, "rate_divisor"},
+      {R"({"type":"subscribe","rate_divisor":0.0})", ProtoError::kBadField, "rate_divisor"},
+      {R"({"type":"subscribe","rate_divisor":1e300})", ProtoError::kBadField, "rate_divisor"},
+      {R"({"type":"subscribe","avatars":[1.5]})", ProtoError::kBadField, "\"avatars\""},
+      {R"({"type":"subscribe","avatars":-1})", ProtoError::kBadField, "\"avatars\""},
+      {R"({"type":"subscribe","avatars":4294967296})", ProtoError::kBadField, "\"avatars\""},
+      {R"({"type":"set","avatar":2.5})", ProtoError::kBadField, "\"avatar\""},
+      {R"({"type":"set","avatar":"a","clip":65536})", ProtoError::kBadField, "\"clip\""},
+      {R"({"type":"set","avatar":"a","clip":0.5})", ProtoError::kBadField, "\"clip\""},
+      {R"({"type":"list","id":1.5})", ProtoError::kBadField, "\"id\""},
+      {R"({"type":"list","id":9007199254740992})", ProtoError::kBadField, "\"id\""},
+      {R"({"type":"list","id":18446744073709551615})", ProtoError::kBadField, "\"id\""},
+      {R"({"type":"list","id":-9007199254740992.0})", ProtoError::kBadField, "\"id\""},
       {R"({"type":"set"})", ProtoError::kBadField, "\"avatar\" is required"},
       {R"({"type":"set","avatar":true})", ProtoError::kBadField, "\"avatar\""},
       {R"({"type":"set","avatar":"a","rate":"fast"})", ProtoError::kBadField, "\"rate\""},
@@ -95,6 +109,31 @@ TEST(ControlValidation, RandomGarbageNeverThrows) {
     EXPECT_NO_THROW((void)parse_request(s));
     EXPECT_NO_THROW((void)parse_reply(s));
   }
+}
+
+// Issue 9, item 5: many JSON writers emit integers as 2.0; every integer field
+// takes a number without fraction in its range (PROTOCOL.md §4), written either way.
+TEST(Control, IntegralFloatsAreIntegers) {
+  auto r = parse_request(R"({"type":"subscribe","id":7.0,"avatars":[1.0,"demo-2",3e0],"rate_divisor":2.0})");
+  ASSERT_TRUE(r);
+  EXPECT_EQ(*r->id, 7);
+  EXPECT_EQ(r->avatars.names, (std::vector<std::string>{"1", "demo-2", "3"}));
+  EXPECT_EQ(r->rate_divisor, 2u);
+  EXPECT_EQ(parse_request(R"({"type":"subscribe","rate_divisor":240.0})")->rate_divisor, 240u);
+  EXPECT_EQ(parse_request(R"({"type":"subscribe","rate_divisor":1E1})")->rate_divisor, 10u);
+  EXPECT_EQ(parse_request(R"({"type":"subscribe","avatars":4.0})")->avatars.names, std::vector<std::string>{"4"});
+  r = parse_request(R"({"type":"set","avatar":5.0,"clip":2.0})");
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->avatar, "5");
+  EXPECT_EQ(*r->clip, "2");
+  // id: the integers every JSON implementation holds exactly, |id| <= 2^53 - 1.
+  EXPECT_EQ(parse_request(R"({"type":"list","id":9007199254740991})")->id, 9007199254740991);
+  EXPECT_EQ(parse_request(R"({"type":"list","id":-9007199254740991.0})")->id, -9007199254740991);
+  EXPECT_EQ(parse_request(R"({"type":"list","id":-0.0})")->id, 0);
+  // Avatar ids are u32 and clip indices u16 on the wire (SKELETON, POSE).
+  EXPECT_EQ(parse_request(R"({"type":"subscribe","avatars":4294967295})")->avatars.names,
+            std::vector<std::string>{"4294967295"});
+  EXPECT_EQ(*parse_request(R"({"type":"set","avatar":"a","clip":65535})")->clip, "65535");
 }
 
 namespace {
