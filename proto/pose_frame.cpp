@@ -23,9 +23,9 @@ bool same(anim::Vec3 a, anim::Vec3 b) { return a.x == b.x && a.y == b.y && a.z =
 
 // Per-frame constants of the translation codec (no division per joint).
 struct FixedScales {
-  float scale[3], lo[3], steps;
+  double scale[3], lo[3], steps;  // double: see encode_fixed_scaled
   explicit FixedScales(const QuantizationInfo& q) {
-    steps = float((1u << q.translation_bits) - 1);
+    steps = double((1u << q.translation_bits) - 1);
     const float lo_[3] = {q.translation_min.x, q.translation_min.y, q.translation_min.z};
     const float hi_[3] = {q.translation_max.x, q.translation_max.y, q.translation_max.z};
     for (int i = 0; i < 3; ++i) {

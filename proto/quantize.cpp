@@ -30,7 +30,7 @@ anim::Quat decode_smallest_three(const SmallestThree& s, unsigned bits) {
 float decode_fixed(uint32_t q, float lo, float hi, unsigned bits) {
   if (!(hi > lo)) return lo;
   const uint32_t top = (1u << bits) - 1;
-  return lo + (hi - lo) * (float(std::min(q, top)) / float(top));
+  return float(double(lo) + double(std::min(q, top)) / double(top) * (double(hi) - double(lo)));
 }
 
 uint16_t float_to_half(float f) {

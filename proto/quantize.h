@@ -46,17 +46,22 @@ inline SmallestThree encode_smallest_three(anim::Quat q, unsigned bits) {
 anim::Quat decode_smallest_three(const SmallestThree& s, unsigned bits);
 
 // v in [lo, hi] -> [0, steps], steps = 2^bits - 1, with the scale
-// steps / (hi - lo) precomputed (0 when hi <= lo); values outside are clamped.
-// The TRS_Q encoder calls this once per axis with per-frame constants.
-inline uint32_t encode_fixed_scaled(float v, float lo, float scale, float steps) {
-  return uint32_t(std::clamp((v - lo) * scale + 0.5f, 0.0f, steps));
+// steps / (hi - lo) precomputed (0 when hi <= lo); values outside are clamped
+// (NaN to 0). The TRS_Q encoder calls this once per axis with per-frame
+// constants. In double, rounding moves k's midpoints by under 2^-28 of a step
+// even at 24 bits, so the decode lies within the half step PROTOCOL.md states;
+// in float the product near 2^16 steps is off by up to 0.4 % of a step.
+inline uint32_t encode_fixed_scaled(float v, double lo, double scale, double steps) {
+  return uint32_t(std::min(steps, std::max(0.0, (double(v) - lo) * scale + 0.5)));
 }
-inline float fixed_scale(float lo, float hi, float steps) { return hi > lo ? steps / (hi - lo) : 0.0f; }
+inline double fixed_scale(double lo, double hi, double steps) { return hi > lo ? steps / (hi - lo) : 0.0; }
 // The same computing the constants (for tests and single values).
 inline uint32_t encode_fixed(float v, float lo, float hi, unsigned bits) {
-  const float steps = float((1u << bits) - 1);
+  const double steps = double((1u << bits) - 1);
   return encode_fixed_scaled(v, lo, fixed_scale(lo, hi, steps), steps);
 }
+// PROTOCOL.md's lo + k / (2^bits - 1) * (hi - lo) in double, rounded once to
+// the nearest float.
 float decode_fixed(uint32_t q, float lo, float hi, unsigned bits);
 
 uint16_t float_to_half(float f);  // round to nearest even; overflow -> inf (fast path inline below)

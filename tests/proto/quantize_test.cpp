@@ -71,6 +71,53 @@ TEST(FixedPoint, ErrorWithinHalfStep) {
   EXPECT_EQ(decode_fixed(0, 3.0f, 3.0f, 16), 3.0f);    // empty range: exact
 }
 
+// Issue 9, item 5: the encoder rounded in float and missed the stated bound
+// by up to 0.35 % of a step. The reference is PROTOCOL.md's formula in double:
+// with steps = 2^B - 1, the chosen k decodes to lo + k / steps * (hi - lo),
+// which lies within (hi - lo) / steps / 2 of v; the f32 decoder returns that
+// value rounded to the nearest float (half an ulp more at most).
+TEST(FixedPoint, EncoderMeetsStatedBoundInDouble) {
+  const struct { float lo, hi; } ranges[] = {
+      {-1.0f, 1.0f}, {-1.25f, 2.5f}, {-0.7500008f, 0.7500008f} /* a demo-like padded box */,
+      {1000.0f, 1001.5f} /* far from 0: floats coarser than a 16-bit step */, {-3e-4f, 5e-4f}, {0.0f, 1e4f}};
+  std::mt19937 rng(4);
+  double worst_ratio = 0;
+  for (const unsigned bits : {8u, 12u, 16u, 20u, 24u}) {
+    for (const auto [lo, hi] : ranges) {
+      const double steps = double((1u << bits) - 1);
+      const double range = double(hi) - double(lo);
+      const double bound = range / steps / 2;
+      auto check = [&](float v) {
+        if (!(v >= lo && v <= hi)) return;  // the bound is stated for values within the bounds
+        const uint32_t k = encode_fixed(v, lo, hi, bits);
+        ASSERT_LE(k, uint32_t(steps));
+        const double decoded = double(lo) + double(k) / steps * range;  // the spec's formula
+        const double err = std::fabs(decoded - double(v));
+        worst_ratio = std::max(worst_ratio, err / bound);
+        EXPECT_LE(err, bound + 1e-12 * range) << "B=" << bits << " [" << lo << ", " << hi << "] v=" << v << " k=" << k;
+        const float f = decode_fixed(k, lo, hi, bits);
+        const double half_ulp = (double(std::nextafter(std::fabs(f), INFINITY)) - std::fabs(f)) / 2;
+        EXPECT_LE(std::fabs(double(f) - decoded), half_ulp + 1e-12 * range) << "B=" << bits << " k=" << k;
+      };
+      std::uniform_real_distribution<float> u(lo, hi);
+      for (int i = 0; i < 4000; ++i) check(u(rng));
+      // Worst cases: the midpoints between two steps (and the floats either
+      // side of them), where rounding decides, and both ends.
+      std::uniform_int_distribution<uint32_t> step(0, uint32_t(steps) - 1);
+      for (int i = 0; i < 4000; ++i) {
+        const uint32_t k = i < 64 ? uint32_t(steps) - 1 - uint32_t(i) : step(rng);  // also the top, where float k is coarsest
+        const float mid = float(double(lo) + (double(k) + 0.5) / steps * range);
+        check(mid);
+        check(std::nextafter(mid, INFINITY));
+        check(std::nextafter(mid, -INFINITY));
+      }
+      check(lo);
+      check(hi);
+    }
+  }
+  RecordProperty("worst_error_over_bound", std::to_string(worst_ratio));
+}
+
 TEST(HalfFloat, KnownBitPatterns) {
   // IEEE 754 binary16 reference values.
   EXPECT_EQ(float_to_half(1.0f), 0x3C00);
