@@ -3,6 +3,7 @@
 // documented values. POSECAST_PRINT_EXAMPLES=1 prints the blocks to paste.
 #include <cstdlib>
 #include <fstream>
+#include <iterator>
 #include <map>
 #include <sstream>
 
@@ -89,4 +90,37 @@ TEST(ProtocolDocument, HexExamplesDecodeToDocumentedValues) {
   EXPECT_NEAR(locals[1].rotation.z, std::sqrt(0.5f), 1e-4f);
   EXPECT_NEAR(locals[1].translation.y, 0.5f, 2e-5f);
   EXPECT_EQ(locals[2].translation.y, -0.5f);
+}
+
+// Issue 9, item 5: the MAT43 palette example's prose named the translation
+// (0, 1, 0) where its bytes hold (1, 0.5, 0). By hand: the hip's world
+// T(0, 0.5, 0) * Rz(90 deg) times its inverse bind T(0, -1, 0) moves the origin
+// to (0, 0.5, 0) + Rz(90 deg) (0, -1, 0) = (1, 0.5, 0).
+TEST(ProtocolDocument, PaletteExampleProseMatchesItsBytes) {
+  std::ifstream in(std::string(POSECAST_SOURCE_DIR) + "/proto/PROTOCOL.md");
+  const std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::size_t para = text.find("POSE, MAT43_F32, palette space");
+  ASSERT_NE(para, std::string::npos);
+  const std::size_t open = text.find("translation (", para);
+  ASSERT_NE(open, std::string::npos);
+  std::string triple = text.substr(open + 13, text.find(')', open) - open - 13);
+  for (const std::string_view approx : {"\u2248", "\u2212"}) {  // "about", minus sign
+    for (std::size_t at; (at = triple.find(approx)) != std::string::npos;)
+      triple.replace(at, approx.size(), approx == "\u2212" ? "-" : "");
+  }
+  std::istringstream values(triple);
+  float prose[3];
+  char comma;
+  ASSERT_TRUE(values >> prose[0] >> comma >> prose[1] >> comma >> prose[2]) << triple;
+  const float by_hand[3] = {1.0f, 0.5f, 0.0f};
+  auto doc = examples_in_document();
+  SkeletonMessage sk;
+  ASSERT_TRUE(decode(split_message(doc["skeleton"])->body, sk));
+  std::vector<anim::Transform> locals(3);
+  std::vector<anim::Mat34> mats(3);
+  ASSERT_TRUE(decode_pose(PoseLayout::from(sk), split_message(doc["pose_mat43_palette"])->body, {locals, mats}));
+  for (int r = 0; r < 3; ++r) {
+    EXPECT_EQ(prose[r], by_hand[r]) << "PROTOCOL.md says translation (" << triple << ")";
+    EXPECT_NEAR(mats[0](r, 3), by_hand[r], 1e-6f);  // the bytes agree with the maths
+  }
 }
