@@ -114,5 +114,11 @@ int main(int argc, char** argv) {
     const std::string_view t(r);
     write(control, "request_" + std::to_string(i++), std::as_bytes(std::span(t.data(), t.size())));
   }
+  // A whole CONTROL message of nested arrays (issue 9: it overflowed the
+  // stack). Its size also makes libFuzzer try inputs up to 64 KiB at once
+  // rather than growing its length limit from a few bytes.
+  const std::string deep = "{\"a\":" + std::string((proto::kMaxControlBytes - 6) / 2, '[') +
+                           std::string((proto::kMaxControlBytes - 6) / 2, ']') + "}";
+  write(control, "deep_nesting", std::as_bytes(std::span(deep.data(), deep.size())));
   return 0;
 }
