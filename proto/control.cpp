@@ -41,10 +41,10 @@ bool nesting_within_limit(std::string_view text) {
 
 // The parsed object, or why the text is not one (for the error reply).
 tl::expected<json, std::string> parse_object(std::string_view text) {
-  if (text.size() > kMaxControlBytes || !nesting_within_limit(text))
-    return tl::unexpected(text.size() > kMaxControlBytes
-                              ? "not a JSON object (longer than " + std::to_string(kMaxControlBytes) + " bytes)"
-                              : "not a JSON object (nested deeper than " + std::to_string(kMaxJsonDepth) + " levels)");
+  if (text.size() > kMaxControlBytes)
+    return tl::unexpected("not a JSON object (longer than " + std::to_string(kMaxControlBytes) + " bytes)");
+  if (!nesting_within_limit(text))
+    return tl::unexpected("not a JSON object (nested deeper than " + std::to_string(kMaxJsonDepth) + " levels)");
   // No exceptions: a parse error gives a discarded value.
   json j = json::parse(text.begin(), text.end(), nullptr, false);
   if (!j.is_object()) return tl::unexpected(std::string("not a JSON object"));

@@ -6,8 +6,6 @@ namespace posecast::proto {
 
 namespace {
 
-bool string_ok(std::string_view s) { return s.size() <= kMaxStringBytes && is_utf8(s); }
-
 template <typename Body>
 Result<std::size_t> framed(MessageType type, std::size_t body_size, std::span<std::byte> out, Body body) {
   if (out.size() < kHeaderBytes + body_size) return Fail(ProtoError::kTooLarge);
@@ -23,7 +21,7 @@ std::size_t measure(const Hello& m) { return kHeaderBytes + 4 + 2 + 2 + 1 + m.cl
 std::size_t measure(const Welcome& m) { return kHeaderBytes + 4 + 2 + 2 + 8 + 8 + 8 + 1 + m.server_name.size(); }
 
 Result<std::size_t> encode(const Hello& m, std::span<std::byte> out) {
-  if (!string_ok(m.client_name)) return Fail(ProtoError::kBadString);
+  if (!is_str8(m.client_name)) return Fail(ProtoError::kBadString);
   return framed(MessageType::kHello, measure(m) - kHeaderBytes, out, [&](ByteWriter& w) {
     w.u32(kMagic);
     w.u16(m.version_min);
@@ -33,7 +31,7 @@ Result<std::size_t> encode(const Hello& m, std::span<std::byte> out) {
 }
 
 Result<std::size_t> encode(const Welcome& m, std::span<std::byte> out) {
-  if (!string_ok(m.server_name)) return Fail(ProtoError::kBadString);
+  if (!is_str8(m.server_name)) return Fail(ProtoError::kBadString);
   return framed(MessageType::kWelcome, measure(m) - kHeaderBytes, out, [&](ByteWriter& w) {
     w.u32(kMagic);
     w.u16(m.version);

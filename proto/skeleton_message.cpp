@@ -36,8 +36,6 @@ bool read_string(ByteReader& r, std::string& s, ProtoError& err) {
   return true;
 }
 
-bool string_ok(std::string_view s) { return s.size() <= kMaxStringBytes && is_utf8(s); }
-
 }  // namespace
 
 std::size_t measure(const SkeletonMessage& m) {
@@ -55,11 +53,11 @@ Result<std::size_t> encode(const SkeletonMessage& m, std::span<std::byte> out) {
   if (m.nodes.size() > kMaxWireNodes || m.joints.size() > m.nodes.size() || m.clips.size() > kMaxClips)
     return Fail(ProtoError::kBadCount);
   for (const std::string* s : {&m.avatar_name, &m.source, &m.skin_name})
-    if (!string_ok(*s)) return Fail(ProtoError::kBadString);
+    if (!is_str8(*s)) return Fail(ProtoError::kBadString);
   for (const auto& node : m.nodes)
-    if (!string_ok(node.name)) return Fail(ProtoError::kBadString);
+    if (!is_str8(node.name)) return Fail(ProtoError::kBadString);
   for (const auto& c : m.clips)
-    if (!string_ok(c.name)) return Fail(ProtoError::kBadString);
+    if (!is_str8(c.name)) return Fail(ProtoError::kBadString);
   const std::size_t size = measure(m);
   if (size - kHeaderBytes > kMaxBodyBytes) return Fail(ProtoError::kTooLarge);
   if (out.size() < size) return Fail(ProtoError::kTooLarge);

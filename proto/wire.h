@@ -60,6 +60,8 @@ bool is_utf8(std::string_view s);
 // Bytes (1..4) of the well-formed sequence that starts at s[at], or 0 when
 // none starts there (also when at >= s.size()). is_utf8 walks these.
 std::size_t utf8_sequence_length(std::string_view s, std::size_t at);
+// What an encoder may write as a str8: at most kMaxStringBytes, UTF-8.
+inline bool is_str8(std::string_view s) { return s.size() <= kMaxStringBytes && is_utf8(s); }
 
 std::string_view to_string(ProtoError e);
 std::string_view to_string(Encoding e);

@@ -103,10 +103,11 @@ TEST(ProtocolDocument, PaletteExampleProseMatchesItsBytes) {
   ASSERT_NE(para, std::string::npos);
   const std::size_t open = text.find("translation (", para);
   ASSERT_NE(open, std::string::npos);
-  std::string triple = text.substr(open + 13, text.find(')', open) - open - 13);
-  for (const std::string_view approx : {"\u2248", "\u2212"}) {  // "about", minus sign
-    for (std::size_t at; (at = triple.find(approx)) != std::string::npos;)
-      triple.replace(at, approx.size(), approx == "\u2212" ? "-" : "");
+  std::string triple;  // "(x, y, z)" with "about" signs dropped and minus signs as '-'
+  for (std::size_t i = open + 13; i < text.size() && text[i] != ')';) {
+    if (text.compare(i, 3, "\u2248") == 0) i += 3;
+    else if (text.compare(i, 3, "\u2212") == 0) triple += '-', i += 3;
+    else triple += text[i++];
   }
   std::istringstream values(triple);
   float prose[3];
