@@ -8,8 +8,8 @@
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, std::size_t size) {
   const std::string_view text(reinterpret_cast<const char*>(data), size);
-  std::string why;
-  auto r = posecast::proto::parse_request(text, &why);
+  posecast::proto::RequestFailure failure;
+  auto r = posecast::proto::parse_request(text, &failure);
   if (r) (void)posecast::proto::to_json_text(*r);  // a parsed request must serialise
   return 0;
 }

@@ -18,7 +18,18 @@ namespace posecast::proto {
 enum class RequestType { kList, kSubscribe, kUnsubscribe, kSet, kStats };
 
 inline constexpr uint32_t kMaxRateDivisor = 240;
+// Request ids: the integers every JSON implementation holds exactly
+// (JavaScript's safe integers, |id| <= 2^53 - 1), so an echoed id is the same.
+inline constexpr int64_t kMaxRequestId = (int64_t(1) << 53) - 1;
+// Avatar ids are u32 on the wire (SKELETON, POSE), clip indices u16.
+inline constexpr int64_t kMaxAvatarId = UINT32_MAX;
+inline constexpr int64_t kMaxClipIndex = UINT16_MAX;
 inline constexpr std::size_t kMaxSelectorNames = 4096;
+// Objects and arrays nested in one CONTROL message, the top-level object
+// being depth 1. Requests need 2 ({"avatars":[...]}); the limit leaves room
+// for fields a later version adds while keeping the stack any JSON step
+// (copy, dump, compare) uses per message small.
+inline constexpr std::size_t kMaxJsonDepth = 32;
 
 // Avatars by name or decimal id; `all` for "*".
 struct AvatarSelector {
@@ -28,7 +39,7 @@ struct AvatarSelector {
 
 struct ControlRequest {
   RequestType type = RequestType::kList;
-  std::optional<int64_t> id;  // echoed in the reply
+  std::optional<int64_t> id;  // echoed in the reply; |id| <= kMaxRequestId
   // subscribe / unsubscribe
   AvatarSelector avatars{true, {}};
   Encoding encoding = Encoding::kTrsQ;
@@ -47,8 +58,13 @@ struct ControlRequest {
   bool reset = false;  // restart the "since_reset" tick statistics
 };
 
-// On failure `why` (if given) says which field was wrong, for the error reply.
-Result<ControlRequest> parse_request(std::string_view text, std::string* why = nullptr);
+// Why a request was refused, for its error reply: which field was wrong, and
+// the request's id when it had a valid one (the error echoes it).
+struct RequestFailure {
+  std::string why;
+  std::optional<int64_t> id;
+};
+Result<ControlRequest> parse_request(std::string_view text, RequestFailure* failure = nullptr);
 std::string to_json_text(const ControlRequest& r);
 
 // Replies (server -> client) and their parse.

@@ -6,8 +6,6 @@ namespace posecast::proto {
 
 namespace {
 
-bool string_ok(const std::string& s) { return s.size() <= kMaxStringBytes; }
-
 template <typename Body>
 Result<std::size_t> framed(MessageType type, std::size_t body_size, std::span<std::byte> out, Body body) {
   if (out.size() < kHeaderBytes + body_size) return Fail(ProtoError::kTooLarge);
@@ -23,7 +21,7 @@ std::size_t measure(const Hello& m) { return kHeaderBytes + 4 + 2 + 2 + 1 + m.cl
 std::size_t measure(const Welcome& m) { return kHeaderBytes + 4 + 2 + 2 + 8 + 8 + 8 + 1 + m.server_name.size(); }
 
 Result<std::size_t> encode(const Hello& m, std::span<std::byte> out) {
-  if (!string_ok(m.client_name)) return Fail(ProtoError::kBadString);
+  if (!is_str8(m.client_name)) return Fail(ProtoError::kBadString);
   return framed(MessageType::kHello, measure(m) - kHeaderBytes, out, [&](ByteWriter& w) {
     w.u32(kMagic);
     w.u16(m.version_min);
@@ -33,7 +31,7 @@ Result<std::size_t> encode(const Hello& m, std::span<std::byte> out) {
 }
 
 Result<std::size_t> encode(const Welcome& m, std::span<std::byte> out) {
-  if (!string_ok(m.server_name)) return Fail(ProtoError::kBadString);
+  if (!is_str8(m.server_name)) return Fail(ProtoError::kBadString);
   return framed(MessageType::kWelcome, measure(m) - kHeaderBytes, out, [&](ByteWriter& w) {
     w.u32(kMagic);
     w.u16(m.version);
@@ -53,6 +51,7 @@ Result<void> decode(std::span<const std::byte> body, Hello& m) {
   if (magic != kMagic) return Fail(ProtoError::kBadMagic);
   if (!r.u16(m.version_min) || !r.u16(m.version_max) || !r.str8(name)) return Fail(ProtoError::kTruncated);
   if (m.version_min > m.version_max) return Fail(ProtoError::kOutOfRange);
+  if (!is_utf8(name)) return Fail(ProtoError::kBadString);
   if (r.remaining()) return Fail(ProtoError::kTrailingBytes);
   m.client_name.assign(name);
   return {};
@@ -69,6 +68,7 @@ Result<void> decode(std::span<const std::byte> body, Welcome& m) {
     return Fail(ProtoError::kTruncated);
   if (m.version != kProtocolVersion) return Fail(ProtoError::kUnsupportedVersion);
   if (m.tick_hz == 0) return Fail(ProtoError::kOutOfRange);
+  if (!is_utf8(name)) return Fail(ProtoError::kBadString);
   if (r.remaining()) return Fail(ProtoError::kTrailingBytes);
   m.server_name.assign(name);
   return {};

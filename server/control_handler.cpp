@@ -94,12 +94,12 @@ json ControlHandler::stats_json() const {
 }
 
 void ControlHandler::handle(Peer& peer, std::string_view text) {
-  std::string why;
-  auto req = proto::parse_request(text, &why);
+  proto::RequestFailure failure;
+  auto req = proto::parse_request(text, &failure);
   if (!req) {
     // A well-framed but wrong request gets an error; the connection stays.
     const auto code = req.error() == proto::ProtoError::kBadJson ? "bad_json" : "bad_field";
-    return peer.send_json(proto::make_error(std::nullopt, code, why));
+    return peer.send_json(proto::make_error(failure.id, code, failure.why));
   }
   switch (req->type) {
     case proto::RequestType::kList: return on_list(peer, *req);

@@ -1,5 +1,8 @@
 // CONTROL parsing: valid requests, defaults from CONVENTIONS.md 9, wrong types
 // as errors, unknown fields ignored, and garbage never throws.
+#include <pthread.h>
+
+#include <functional>
 #include <random>
 
 #include <gtest/gtest.h>
@@ -66,6 +69,20 @@ TEST(ControlValidation, WrongTypesAreErrorsWithReasons) {
       {R"({"type":"subscribe","encoding":"TRS_Q","space":"palette"})", ProtoError::kBadField, "local space only"},
       {R"({"type":"subscribe","rate_divisor":0})", ProtoError::kBadField, "rate_divisor"},
       {R"({"type":"subscribe","rate_divisor":2.5})", ProtoError::kBadField, "rate_divisor"},
+      {R"({"type":"subscribe","rate_divisor":241.0})", ProtoError::kBadField, "rate_divisor"},
+      {R"({"type":"subscribe","rate_divisor":-2.0})", ProtoError::kBadField, "rate_divisor"},
+      {R"({"type":"subscribe","rate_divisor":0.0})", ProtoError::kBadField, "rate_divisor"},
+      {R"({"type":"subscribe","rate_divisor":1e300})", ProtoError::kBadField, "rate_divisor"},
+      {R"({"type":"subscribe","avatars":[1.5]})", ProtoError::kBadField, "\"avatars\""},
+      {R"({"type":"subscribe","avatars":-1})", ProtoError::kBadField, "\"avatars\""},
+      {R"({"type":"subscribe","avatars":4294967296})", ProtoError::kBadField, "\"avatars\""},
+      {R"({"type":"set","avatar":2.5})", ProtoError::kBadField, "\"avatar\""},
+      {R"({"type":"set","avatar":"a","clip":65536})", ProtoError::kBadField, "\"clip\""},
+      {R"({"type":"set","avatar":"a","clip":0.5})", ProtoError::kBadField, "\"clip\""},
+      {R"({"type":"list","id":1.5})", ProtoError::kBadField, "\"id\""},
+      {R"({"type":"list","id":9007199254740992})", ProtoError::kBadField, "\"id\""},
+      {R"({"type":"list","id":18446744073709551615})", ProtoError::kBadField, "\"id\""},
+      {R"({"type":"list","id":-9007199254740992.0})", ProtoError::kBadField, "\"id\""},
       {R"({"type":"set"})", ProtoError::kBadField, "\"avatar\" is required"},
       {R"({"type":"set","avatar":true})", ProtoError::kBadField, "\"avatar\""},
       {R"({"type":"set","avatar":"a","rate":"fast"})", ProtoError::kBadField, "\"rate\""},
@@ -74,11 +91,11 @@ TEST(ControlValidation, WrongTypesAreErrorsWithReasons) {
       {R"({"type":"set","avatar":"a","clip":-1})", ProtoError::kBadField, "\"clip\""},
   };
   for (const auto& c : cases) {
-    std::string why;
-    auto r = parse_request(c.text, &why);
+    RequestFailure failure;
+    auto r = parse_request(c.text, &failure);
     ASSERT_FALSE(r) << c.text;
     EXPECT_EQ(r.error(), c.e) << c.text;
-    EXPECT_NE(why.find(c.why), std::string::npos) << c.text << " -> " << why;
+    EXPECT_NE(failure.why.find(c.why), std::string::npos) << c.text << " -> " << failure.why;
   }
   EXPECT_EQ(parse_request(std::string(kMaxControlBytes + 1, ' ')).error(), ProtoError::kBadJson);
 }
@@ -92,6 +109,103 @@ TEST(ControlValidation, RandomGarbageNeverThrows) {
     EXPECT_NO_THROW((void)parse_request(s));
     EXPECT_NO_THROW((void)parse_reply(s));
   }
+}
+
+// Issue 9, item 5: many JSON writers emit integers as 2.0; every integer field
+// takes a number without fraction in its range (PROTOCOL.md §4), written either way.
+TEST(Control, IntegralFloatsAreIntegers) {
+  auto r = parse_request(R"({"type":"subscribe","id":7.0,"avatars":[1.0,"demo-2",3e0],"rate_divisor":2.0})");
+  ASSERT_TRUE(r);
+  EXPECT_EQ(*r->id, 7);
+  EXPECT_EQ(r->avatars.names, (std::vector<std::string>{"1", "demo-2", "3"}));
+  EXPECT_EQ(r->rate_divisor, 2u);
+  EXPECT_EQ(parse_request(R"({"type":"subscribe","rate_divisor":240.0})")->rate_divisor, 240u);
+  EXPECT_EQ(parse_request(R"({"type":"subscribe","rate_divisor":1E1})")->rate_divisor, 10u);
+  EXPECT_EQ(parse_request(R"({"type":"subscribe","avatars":4.0})")->avatars.names, std::vector<std::string>{"4"});
+  r = parse_request(R"({"type":"set","avatar":5.0,"clip":2.0})");
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->avatar, "5");
+  EXPECT_EQ(*r->clip, "2");
+  // id: the integers every JSON implementation holds exactly, |id| <= 2^53 - 1.
+  EXPECT_EQ(parse_request(R"({"type":"list","id":9007199254740991})")->id, 9007199254740991);
+  EXPECT_EQ(parse_request(R"({"type":"list","id":-9007199254740991.0})")->id, -9007199254740991);
+  EXPECT_EQ(parse_request(R"({"type":"list","id":-0.0})")->id, 0);
+  // Avatar ids are u32 and clip indices u16 on the wire (SKELETON, POSE).
+  EXPECT_EQ(parse_request(R"({"type":"subscribe","avatars":4294967295})")->avatars.names,
+            std::vector<std::string>{"4294967295"});
+  EXPECT_EQ(*parse_request(R"({"type":"set","avatar":"a","clip":65535})")->clip, "65535");
+}
+
+namespace {
+
+// Runs `f` on a thread with a 256 KiB stack (a server I/O thread has 2 MiB or
+// less; sanitizers make frames bigger), so a parse whose stack use grows
+// with the input's nesting crashes the test instead of passing by luck.
+void run_on_small_stack(const std::function<void()>& f) {
+  constexpr std::size_t kStackBytes = 256u << 10;
+  pthread_attr_t attr;
+  ASSERT_EQ(pthread_attr_init(&attr), 0);
+  ASSERT_EQ(pthread_attr_setstacksize(&attr, kStackBytes), 0);
+  pthread_t thread;
+  auto body = [](void* arg) -> void* {
+    (*static_cast<const std::function<void()>*>(arg))();
+    return nullptr;
+  };
+  ASSERT_EQ(pthread_create(&thread, &attr, body, const_cast<std::function<void()>*>(&f)), 0);
+  pthread_join(thread, nullptr);
+  pthread_attr_destroy(&attr);
+}
+
+// `depth` levels of `open` ... `close` around `core`, e.g. {"a":{"a":1}}.
+std::string nest(std::size_t depth, std::string_view open, std::string_view core, std::string_view close) {
+  std::string s;
+  for (std::size_t i = 0; i < depth; ++i) s += open;
+  s += core;
+  for (std::size_t i = 0; i < depth; ++i) s += close;
+  return s;
+}
+
+}  // namespace
+
+// Issue 9, item 9: one 64 KiB request of nested arrays or objects overflowed
+// the server's stack (the parsed tree was copied recursively, once per level).
+// Whatever the nesting, the answer is bad_json, on a small stack.
+TEST(ControlValidation, DeepNestingIsBadJsonNotACrash) {
+  const std::size_t arrays = (kMaxControlBytes - 8) / 2;  // {"a":[[...]]} filling 64 KiB
+  const std::size_t objects = (kMaxControlBytes - 2) / 6;  // {"a":{"a":...1...}}
+  const std::string inputs[] = {
+      std::string(kMaxControlBytes, '['),  // unclosed
+      "{\"a\":" + nest(arrays, "[", "", "]") + "}",
+      nest(objects, "{\"a\":", "1", "}"),
+      R"({"type":"list","id":1,"x":)" + nest(arrays - 16, "[", "", "]") + "}",
+  };
+  for (const std::string& text : inputs) {
+    ASSERT_LE(text.size(), kMaxControlBytes);
+    run_on_small_stack([&] {
+      RequestFailure failure;
+      const auto r = parse_request(text, &failure);
+      ASSERT_FALSE(r);
+      EXPECT_EQ(r.error(), ProtoError::kBadJson);
+      EXPECT_NE(failure.why.find("nest"), std::string::npos) << failure.why;
+      const auto reply = parse_reply(text);  // the client's side reads the same way
+      ASSERT_FALSE(reply);
+      EXPECT_EQ(reply.error(), ProtoError::kBadJson);
+    });
+  }
+}
+
+// The limit counts objects and arrays, the top-level object being depth 1;
+// brackets inside strings (also after an escaped quote) do not count.
+TEST(ControlValidation, NestingLimitIsExact) {
+  // kMaxJsonDepth levels in all: the top object plus kMaxJsonDepth - 1 arrays.
+  const std::string at_limit = R"({"type":"list","x":)" + nest(kMaxJsonDepth - 1, "[", "", "]") + "}";
+  const std::string past_limit = R"({"type":"list","x":)" + nest(kMaxJsonDepth, "[", "", "]") + "}";
+  EXPECT_TRUE(parse_request(at_limit));
+  EXPECT_TRUE(parse_reply(at_limit));
+  EXPECT_EQ(parse_request(past_limit).error(), ProtoError::kBadJson);
+  EXPECT_EQ(parse_reply(past_limit).error(), ProtoError::kBadJson);
+  const std::string brackets_in_string = R"({"type":"list","x":"\")" + std::string(1000, '[') + R"("})";
+  EXPECT_TRUE(parse_request(brackets_in_string));
 }
 
 TEST(Control, RepliesAndFraming) {
@@ -108,4 +222,17 @@ TEST(Control, RepliesAndFraming) {
   ASSERT_TRUE(split);
   EXPECT_EQ(split->header.type, MessageType::kControl);
   EXPECT_EQ(control_text(split->body), R"({"type":"list"})");
+}
+
+// Defect: errors about a field did not echo the request's id, every other reply did.
+TEST(ControlParse, AFailureKeepsTheRequestIdForTheErrorReply) {
+  RequestFailure failure;
+  ASSERT_FALSE(parse_request(R"({"type":"subscribe","id":42,"encoding":"MP3"})", &failure));
+  EXPECT_EQ(failure.id, 42);
+  failure = {};
+  ASSERT_FALSE(parse_request(R"({"type":"dance","id":7})", &failure));
+  EXPECT_EQ(failure.id, 7);
+  failure = {};
+  ASSERT_FALSE(parse_request(R"({"type":"list","id":"seven"})", &failure));
+  EXPECT_FALSE(failure.id) << "an id that is not an integer cannot be echoed";
 }
