@@ -501,3 +501,29 @@ TEST(Server, IdleClientsAreClosedAndConnectionsPerAddressAreCapped) {
   app.request_stop();
   io.join();
 }
+
+// Defect: `set` kept any finite seek as the clock's time; at 1e300 adding a
+// tick's dt changed nothing and the avatar froze for every client.
+TEST(Server, AFarSeekIsReducedAndTheAvatarKeepsMoving) {
+  TestServer s(1, 60);
+  auto c = connect(s.port);
+  ASSERT_TRUE(c->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal, {"demo-0"})));
+  StreamDecoder dec;
+  for (double seek : {1e300, -1e12, 1e12 + 0.25}) {
+    proto::ControlRequest set;
+    set.type = proto::RequestType::kSet;
+    set.avatar = "demo-0";
+    set.seek = seek;
+    ASSERT_TRUE(c->send_request(set));
+    ASSERT_TRUE(c->await_reply("ok", 2000ms, [&](const client::Message& m) { (void)dec.handle(m); }));
+    const Received r = collect(*c, dec, 1, 20, 2000ms);
+    ASSERT_GE(r.frames.at(0).size(), 20u);
+    // 1 s walk at 60 Hz: each frame a sixtieth further (mod 1), from the fifth on (after the command).
+    for (std::size_t i = 5; i < r.frames.at(0).size(); ++i) {
+      const float t0 = r.frames.at(0)[i - 1].sample_time, t1 = r.frames.at(0)[i].sample_time;
+      EXPECT_GE(t1, 0.0f);
+      EXPECT_LT(t1, 1.0f);
+      EXPECT_NEAR(std::fmod(t1 - t0 + 1.0f, 1.0f), 1.0f / 60, 1e-3f) << "seek " << seek << " frame " << i;
+    }
+  }
+}
