@@ -376,6 +376,7 @@ class SeqChecker:
         self.gaps = 0
         self.max_interval = 0.0
         self.t_last = None
+        self.gap_times = []
 
     def pose(self, body):
         avatar, seq = struct.unpack_from("<II", body, 0)
@@ -386,6 +387,8 @@ class SeqChecker:
         prev = self.last.get(avatar)
         if prev is not None and ((seq - prev) & 0xFFFFFFFF) != 1:
             self.gaps += 1
+            if len(self.gap_times) < 20:
+                self.gap_times.append((round(now, 2), (seq - prev) & 0xFFFFFFFF))
         self.last[avatar] = seq
         self.frames += 1
 
@@ -442,7 +445,8 @@ def mode_pipeline(a):
         json.dump({"avatars": [
             {"name": "big", "file": "builtin:random", "joints": a.joints, "seed": 7},
             {"name": "demo", "file": "builtin:demo"},
-        ]}, f)
+        ] + [{"name": f"big-{i}", "file": "builtin:random", "joints": a.joints, "seed": 8 + i}
+             for i in range(1, a.big_avatars)]}, f)
     cmd = [a.server_bin, "--config", scene, "--port", "0", "--stats", "1"]
     if a.budgets:
         cmd += ["--memory-budget", a.memory_budget, "--client-budget", a.client_budget]
@@ -464,8 +468,17 @@ def mode_pipeline(a):
 
     reader = Conn(port)
     reader.handshake()
-    reader.send(control({"type": "subscribe", "id": 1, "avatars": "big", "encoding": "TRS_Q"}))
-    reader.s.setblocking(False)
+    # A second, independent reader: the reference client's verify (C++), which
+    # checks sequence continuity itself.
+    verify = None
+    if a.client_bin:
+        hz = 30
+        verify = subprocess.Popen([a.client_bin, "verify", "--port", str(port), "--avatar", "big", "--encoding", "TRS_Q",
+                                   "--frames", str(int((a.seconds - 2) * hz)), "--timeout", str(a.seconds + 10),
+                                   "--max-tick-skips", "1000000", "--max-gaps", "1000000",
+                                   "--max-jitter-mean-ms", "1000", "--max-jitter-p99-ms", "10000", "--json"],
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        time.sleep(0.5)
 
     combos = [("MAT43_F32", "palette"), ("MAT43_F32", "model"), ("MAT43_F32", "local"),
               ("TRS_F32", "local"), ("TRS_Q", "local")]
@@ -473,12 +486,19 @@ def mode_pipeline(a):
     for i in range(a.clients):
         c = Conn(port, rcvbuf=4096)
         c.handshake()
-        reqs = b"".join(control({"type": "subscribe", "id": k, "avatars": "big" if k % 4 else [0, "big"],
+        names = ["big"] + [f"big-{j}" for j in range(1, a.big_avatars)]
+        reqs = b"".join(control({"type": "subscribe", "id": k,
+                                 # Odd requests: --dup copies of the big avatar's id (0) in one array.
+                                 "avatars": [0] * a.dup if k % 2 else names[(k // 2) % len(names)],
                                  "encoding": combos[k % 5][0], "space": combos[k % 5][1]})
                         for k in range(a.requests))
         c.s.setblocking(False)
         attackers.append({"c": c, "data": memoryview(reqs), "sent": 0, "cut": None})
 
+    # Subscribe the reader last, just before the loop that reads it, so its
+    # own setup time cannot show as a gap.
+    reader.send(control({"type": "subscribe", "id": 1, "avatars": "big", "encoding": "TRS_Q"}))
+    reader.s.setblocking(False)
     chk = SeqChecker()
     rbuf = bytearray()
     peak = base
@@ -536,7 +556,7 @@ def mode_pipeline(a):
             break
         if reader_err:
             break
-    alive = srv.poll() is None
+    alive = srv.poll() is None and killed is None
     stats = None
     if alive:
         st = proc_status(srv.pid)
@@ -548,6 +568,15 @@ def mode_pipeline(a):
     for at in attackers:
         at["c"].close()
     reader.close()
+    verify_res = None
+    if verify:
+        try:
+            vout, _ = verify.communicate(timeout=a.seconds + 15)
+            vj = json.loads(vout)
+            verify_res = {"exit": verify.returncode, "summary": _verify_digest(vj)}
+        except Exception as e:  # noqa: BLE001
+            verify.kill()
+            verify_res = {"error": str(e)[:200]}
     if alive:
         srv.send_signal(signal.SIGTERM)
         try:
@@ -567,23 +596,35 @@ def mode_pipeline(a):
                 reasons[r] = reasons.get(r, 0) + 1
     res = {
         "mode": "pipeline", "label": a.label, "server": a.server_bin,
-        "clients": a.clients, "requests": a.requests, "joints": a.joints,
+        "clients": a.clients, "requests": a.requests, "joints": a.joints, "dup": a.dup,
+        "big_avatars": a.big_avatars,
         "budgets": [a.memory_budget, a.client_budget] if a.budgets else None,
         "as_limit": a.as_limit, "seconds": round(time.monotonic() - t0, 1),
         "rss_start_mib": round(base / 2**20, 1), "rss_peak_mib": round(peak / 2**20, 1),
         "alive_at_end": alive, "killed_by_script": killed, "exit": rc,
         "stats_reply": {k: stats.get(k) for k in ("rss_bytes", "clients", "late_ticks", "skipped_ticks",
                                                   "dropped_frames", "error")} if stats else None,
-        "reader": {"frames": chk.frames, "gaps": chk.gaps, "max_interval_ms": round(chk.max_interval * 1000, 1),
+        "reader": {"frames": chk.frames, "gaps": chk.gaps,
+                   "gaps_at_s_step": [(round(t - t0, 2), d) for t, d in chk.gap_times], "max_interval_ms": round(chk.max_interval * 1000, 1),
                    "error": reader_err},
+        "verify_reader": verify_res,
         "attackers": [{"bytes_sent": at["sent"], "of": len(at["data"]), "cut": at["cut"]} for at in attackers],
         "disconnect_reasons": reasons,
         "rss_mib_every_0_5s": [round(r / 2**20, 1) for _, r in samples][:120],
     }
     print(json.dumps(res), flush=True)
-    ok = alive and chk.gaps == 0 and reader_err is None and (not a.budgets or
+    ok = alive and chk.gaps == 0 and reader_err is None and (verify_res is None or
+                                                             verify_res.get("exit") == 0) and (not a.budgets or
                                                             peak <= _size(a.memory_budget) + 20 * 2**20 + base)
     return 0 if ok else 1
+
+
+def _verify_digest(vj):
+    """The continuity figures from `posecast-client verify --json`."""
+    av = (vj.get("avatars") or [{}])[0]
+    return {"passed": vj.get("passed"), "failures": vj.get("failures"), "reconnects": vj.get("reconnects"),
+            "frames": av.get("frames"), "gaps": av.get("gaps"), "tick_skips": av.get("tick_skips"),
+            "jitter_p99_ms": av.get("jitter_p99_ms")}
 
 
 def _size(s):
@@ -612,6 +653,12 @@ def main():
     p.add_argument("--clients", type=int, default=8)
     p.add_argument("--requests", type=int, default=4000)
     p.add_argument("--joints", type=int, default=1000)
+    p.add_argument("--dup", type=int, default=1000,
+                   help="pipeline: odd requests name the big avatar this many times in one array (duplicates)")
+    p.add_argument("--big-avatars", type=int, default=1,
+                   help="pipeline: that many 1000-joint avatars; requests cycle through them (so SKELETONs queue)")
+    p.add_argument("--client-bin", default="build/client/posecast-client",
+                   help="pipeline: also read with `posecast-client verify` (empty: no)")
     p.add_argument("--memory-budget", default="32MiB")
     p.add_argument("--client-budget", default="4MiB")
     p.add_argument("--no-budgets", dest="budgets", action="store_false",

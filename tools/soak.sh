@@ -13,10 +13,14 @@
 # Targets (exit 1 when one is missed): RSS growth after the warm-up <= 5 %;
 # fds back to baseline; late ticks <= --max-late (0); verify passes; the
 # churn, stall and reader clients saw no failure; the server stays alive.
+# RSS growth compares sustained levels: the median RSS of the first third of
+# the samples after the warm-up with the median of the last third (a leak
+# moves both medians apart; a transient spike does not); the peak is reported.
 # Usage: tools/soak.sh [--minutes M] [--avatars N] [--readers R] [--build DIR] [--out DIR] [--max-late N]
+#        tools/soak.sh --recheck DIR      evaluate the targets again on a finished run's files
 set -u -o pipefail
 
-minutes=10 avatars=200 readers=50 build=build out=out/soak max_late=0
+minutes=10 avatars=200 readers=50 build=build out=out/soak max_late=0 recheck=
 while [ $# -gt 0 ]; do
   case "$1" in
     --minutes) minutes=$2; shift 2 ;;
@@ -25,11 +29,72 @@ while [ $# -gt 0 ]; do
     --build) build=$2; shift 2 ;;
     --out) out=$2; shift 2 ;;
     --max-late) max_late=$2; shift 2 ;;
-    -h|--help) sed -n 2,20p "$0"; exit 0 ;;
+    --recheck) recheck=$2; shift 2 ;;
+    -h|--help) sed -n 2,24p "$0"; exit 0 ;;
     *) echo "soak.sh: unknown option $1" >&2; exit 2 ;;
   esac
 done
 cd "$(dirname "$0")/.."
+summarize() {  # $1 = run directory holding samples.csv and result.env
+  # shellcheck disable=SC1091
+  . "$1/result.env"
+  python3 - "$1/samples.csv" "$warmup_s" "$fd_base" "${fd_end:-NA}" "$max_late" "$alive" "$verify_rc" \
+    "$readers_rc" "$churn_rc" "$stall_rc" "$garbage_rc" "$1" <<'EOF' | tee "$1/summary.txt"
+import csv, json, sys
+path, warmup, fd_base, fd_end, max_late, alive, verify_rc = sys.argv[1:8]
+rc = dict(zip(["readers", "churn", "stall", "garbage"], map(int, sys.argv[8:12])))
+out = sys.argv[12]
+rows = [r for r in csv.DictReader(open(path))]
+timed = [r for r in rows if r["t_s"] != "end" and r["rss_kb"]]
+warm = [r for r in timed if int(r["t_s"]) >= int(warmup)]
+ok = True
+def check(name, good, detail):
+    global ok
+    ok &= bool(good)
+    print(f"{'PASS' if good else 'FAIL'}  {name}: {detail}")
+if len(warm) >= 3:
+    import statistics
+    rss = [int(r["rss_kb"]) for r in warm]
+    k = max(1, len(rss) // 3)
+    ref = statistics.median(rss[:k]); end = statistics.median(rss[-k:])
+    growth = (end - ref) / ref * 100
+    peak_i = max(range(len(rss)), key=lambda i: rss[i])
+    check("RSS growth after warm-up <= 5 %", growth <= 5.0,
+          f"median {ref:.0f} kB over {warm[0]['t_s']}..{warm[k - 1]['t_s']} s -> median {end:.0f} kB over "
+          f"{warm[-k]['t_s']}..{warm[-1]['t_s']} s: {growth:+.2f} %")
+    print(f"INFO  RSS after warm-up: min {min(rss)} kB, peak {rss[peak_i]} kB at {warm[peak_i]['t_s']} s "
+          f"({(rss[peak_i] - ref) / ref * 100:+.1f} % over the first median), "
+          f"{sum(r > ref * 1.05 for r in rss)} of {len(rss)} samples more than 5 % above it, last {rss[-1]} kB")
+else:
+    check("RSS samples", False, "none after the warm-up")
+fds = [int(r["fds"]) for r in timed if r["fds"]]
+check("fds back to baseline", fd_end != "NA" and int(fd_end) <= int(fd_base),
+      f"baseline {fd_base}, after the churn {fd_end} (during: min {min(fds, default=0)}, max {max(fds, default=0)})")
+last = rows[-1] if rows else {}
+late = last.get("late_ticks") or "NA"; skipped = last.get("skipped_ticks") or "NA"
+loads = [float(r["loadavg1"]) for r in timed if r["loadavg1"]]
+check(f"late ticks <= {max_late}", late != "NA" and int(late) <= int(max_late),
+      f"late {late}, skipped {skipped}, load average (1 min) during the run {min(loads, default=0):.2f}..{max(loads, default=0):.2f}")
+check("verify --frames 300 --against out/demo.glb", verify_rc == "0", f"exit {verify_rc} ({out}/verify.txt)")
+check("server alive to the end", alive == "1", "")
+try:
+    f = json.load(open(f"{out}/readers.json")).get("fleet", {})
+    print(f"INFO  readers: {f.get('clients')} clients, frames {f.get('frames')} of {f.get('expected')} expected, "
+          f"gaps {f.get('gaps')}, min client ratio {f.get('min_client_ratio')}, arrival jitter p99 {f.get('arrival_jitter_us_p99')} us")
+except Exception as e:
+    print("INFO  readers: no fleet result", e)
+for k, v in rc.items():
+    try:
+        detail = open(f"{out}/{k}.json").read().strip()[:600]
+    except OSError:
+        detail = ""
+    check(f"{k} clients", v == 0, f"exit {v} {detail}")
+print("SOAK", "PASSED" if ok else "FAILED")
+sys.exit(0 if ok else 1)
+EOF
+}
+
+if [ -n "$recheck" ]; then summarize "$recheck"; exit; fi
 server_bin=$build/server/posecast-server client_bin=$build/client/posecast-client
 loadtest_bin=$build/bench/posecast-loadtest
 for b in "$server_bin" "$client_bin" "$loadtest_bin"; do
@@ -130,52 +195,11 @@ if [ "$alive" = 1 ]; then
   sample end
 fi
 
-python3 - "$csv" "$warmup_s" "$fd_base" "${fd_end:-NA}" "$max_late" "$alive" "$verify_rc" \
-  "$readers_rc" "$churn_rc" "$stall_rc" "$garbage_rc" "$out" <<'EOF' | tee "$out/summary.txt"
-import csv, json, sys
-path, warmup, fd_base, fd_end, max_late, alive, verify_rc = sys.argv[1:8]
-rc = dict(zip(["readers", "churn", "stall", "garbage"], map(int, sys.argv[8:12])))
-out = sys.argv[12]
-rows = [r for r in csv.DictReader(open(path))]
-timed = [r for r in rows if r["t_s"] != "end" and r["rss_kb"]]
-warm = [r for r in timed if int(r["t_s"]) >= int(warmup)]
-ok = True
-def check(name, good, detail):
-    global ok
-    ok &= bool(good)
-    print(f"{'PASS' if good else 'FAIL'}  {name}: {detail}")
-if warm:
-    ref = int(warm[0]["rss_kb"]); peak = max(int(r["rss_kb"]) for r in warm); last = int(warm[-1]["rss_kb"])
-    growth = (peak - ref) / ref * 100
-    check("RSS growth after warm-up <= 5 %", growth <= 5.0,
-          f"{ref} kB at {warm[0]['t_s']} s, peak {peak} kB, last {last} kB: +{growth:.2f} %")
-else:
-    check("RSS samples", False, "none after the warm-up")
-fds = [int(r["fds"]) for r in timed if r["fds"]]
-check("fds back to baseline", fd_end != "NA" and int(fd_end) <= int(fd_base),
-      f"baseline {fd_base}, after the churn {fd_end} (during: min {min(fds, default=0)}, max {max(fds, default=0)})")
-last = rows[-1] if rows else {}
-late = last.get("late_ticks") or "NA"; skipped = last.get("skipped_ticks") or "NA"
-loads = [float(r["loadavg1"]) for r in timed if r["loadavg1"]]
-check(f"late ticks <= {max_late}", late != "NA" and int(late) <= int(max_late),
-      f"late {late}, skipped {skipped}, load average (1 min) during the run {min(loads, default=0):.2f}..{max(loads, default=0):.2f}")
-check("verify --frames 300 --against out/demo.glb", verify_rc == "0", f"exit {verify_rc} ({out}/verify.txt)")
-check("server alive to the end", alive == "1", "")
-try:
-    f = json.load(open(f"{out}/readers.json")).get("fleet", {})
-    print(f"INFO  readers: {f.get('clients')} clients, frames {f.get('frames')} of {f.get('expected')} expected, "
-          f"gaps {f.get('gaps')}, min client ratio {f.get('min_client_ratio')}, arrival jitter p99 {f.get('arrival_jitter_us_p99')} us")
-except Exception as e:
-    print("INFO  readers: no fleet result", e)
-for k, v in rc.items():
-    try:
-        detail = open(f"{out}/{k}.json").read().strip()[:600]
-    except OSError:
-        detail = ""
-    check(f"{k} clients", v == 0, f"exit {v} {detail}")
-print("SOAK", "PASSED" if ok else "FAILED")
-sys.exit(0 if ok else 1)
-EOF
+cat > "$out/result.env" <<ENV
+warmup_s=$warmup_s fd_base=$fd_base fd_end=${fd_end:-NA} max_late=$max_late alive=$alive verify_rc=$verify_rc
+readers_rc=$readers_rc churn_rc=$churn_rc stall_rc=$stall_rc garbage_rc=$garbage_rc
+ENV
+summarize "$out"
 status=$?
 # Disconnect reasons, counted, for the record.
 sed -n 's/^client [^ ]* disconnected: //p' "$out/server.log" | sed 's/[0-9][0-9]*/N/g' | sort | uniq -c | sort -rn > "$out/disconnects.txt"
