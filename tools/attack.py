@@ -489,7 +489,9 @@ def mode_pipeline(a):
         names = ["big"] + [f"big-{j}" for j in range(1, a.big_avatars)]
         reqs = b"".join(control({"type": "subscribe", "id": k,
                                  # Odd requests: --dup copies of the big avatar's id (0) in one array.
-                                 "avatars": [0] * a.dup if k % 2 else names[(k // 2) % len(names)],
+                                 # --dup 0: every request names the next big avatar (distinct SKELETONs).
+                                 "avatars": names[k % len(names)] if a.dup == 0 else
+                                 [0] * a.dup if k % 2 else names[(k // 2) % len(names)],
                                  "encoding": combos[k % 5][0], "space": combos[k % 5][1]})
                         for k in range(a.requests))
         c.s.setblocking(False)
@@ -654,7 +656,8 @@ def main():
     p.add_argument("--requests", type=int, default=4000)
     p.add_argument("--joints", type=int, default=1000)
     p.add_argument("--dup", type=int, default=1000,
-                   help="pipeline: odd requests name the big avatar this many times in one array (duplicates)")
+                   help="pipeline: odd requests name the big avatar this many times in one array (duplicates); "
+                        "0: every request names the next of --big-avatars instead")
     p.add_argument("--big-avatars", type=int, default=1,
                    help="pipeline: that many 1000-joint avatars; requests cycle through them (so SKELETONs queue)")
     p.add_argument("--client-bin", default="build/client/posecast-client",

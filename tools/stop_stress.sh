@@ -42,7 +42,9 @@ for ((i = 1; i <= n; i++)); do
   t0=$(date +%s%N)
   kill -TERM "$pid"
   exited=0
-  for _ in $(seq 200); do
+  # Poll by the clock, not by a count: on a loaded machine 200 polls of
+  # 10 ms took 3.3 s, which would have stretched the 2 s limit.
+  while (( $(date +%s%N) - t0 < 2000000000 )); do
     kill -0 "$pid" 2>/dev/null || { exited=1; break; }
     sleep 0.01
   done
