@@ -104,8 +104,10 @@ void ServerApp::request_stop() {
     signals_.cancel(ignored);
     stats_timer_.cancel();
     tick_events_.cancel(ignored);
-    registry_.close_all();
-    // Stalled peers never drain: the whole stop has a hard deadline.
+    // Once every session has flushed and closed, nothing is left to run and
+    // io_.run() returns; stalled peers never drain, so the whole stop also has
+    // a hard deadline.
+    registry_.close_all([this] { stop_deadline_.cancel(); });
     stop_deadline_.expires_after(options_.session.flush_timeout + std::chrono::milliseconds(200));
     stop_deadline_.async_wait([this](const boost::system::error_code& ec) {
       if (!ec) io_.stop();

@@ -1,5 +1,7 @@
 #include "server/session_registry.h"
 
+#include <utility>
+
 #include <boost/asio/post.hpp>
 #include <fmt/format.h>
 
@@ -46,11 +48,14 @@ void SessionRegistry::purge() {
     return true;
   });
   stats_.clients.store(uint32_t(sessions_.size()), std::memory_order_relaxed);
+  if (on_all_closed_ && sessions_.empty()) std::exchange(on_all_closed_, nullptr)();
 }
 
-void SessionRegistry::close_all() {
+void SessionRegistry::close_all(std::function<void()> on_all_closed) {
+  on_all_closed_ = std::move(on_all_closed);
   const auto sessions = sessions_;  // closing may mark the registry dirty
   for (const auto& s : sessions) s->close_after_flush("server stopping");
+  remove_later();  // a purge even when none is left to close
 }
 
 void SessionRegistry::log_disconnect(const Session& s, std::string_view reason) {

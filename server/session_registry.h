@@ -2,6 +2,7 @@
 // SessionRegistry: the live sessions, their count per source address, the
 // server-wide memory budget they draw on, and the per-tick fan-out from the
 // avatars' streams to them. I/O thread only.
+#include <functional>
 #include <map>
 #include <memory>
 #include <string_view>
@@ -35,8 +36,9 @@ class SessionRegistry {
   // (deferred so a fan-out in progress can keep iterating).
   void remove_later();
   void purge();
-  // Graceful stop: every session sends what it has queued, then closes.
-  void close_all();
+  // Graceful stop: every session sends what it has queued, then closes;
+  // `on_all_closed` runs once the last one has left the registry.
+  void close_all(std::function<void()> on_all_closed);
   void log_disconnect(const Session& s, std::string_view reason);
   ServerStats& stats() { return stats_; }
   MemoryBudget& memory_budget() { return budget_; }
@@ -48,6 +50,7 @@ class SessionRegistry {
   MemoryBudget budget_;
   std::vector<std::shared_ptr<Session>> sessions_;
   std::map<boost::asio::ip::address, std::size_t> per_address_;
+  std::function<void()> on_all_closed_;
   bool dirty_ = false;
   bool log_;
 };

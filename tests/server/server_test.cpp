@@ -527,3 +527,18 @@ TEST(Server, AFarSeekIsReducedAndTheAvatarKeepsMoving) {
     }
   }
 }
+
+// Defect: with nothing left to send, a stop still waited for its 0.7 s hard
+// deadline; it now ends as soon as the last client has closed.
+TEST(Server, AStopEndsOnceTheLastClientHasClosed) {
+  {
+    TestServer idle(1, 60);
+    EXPECT_LT(idle.stop().count(), 300);
+  }
+  TestServer s(1, 60);
+  auto c = connect(s.port);
+  ASSERT_TRUE(c->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal)));
+  StreamDecoder dec;
+  ASSERT_GE(collect(*c, dec, 1, 10, 2000ms).frames.at(0).size(), 10u);
+  EXPECT_LT(s.stop().count(), 300) << "a reading client flushes at once";
+}
