@@ -29,7 +29,6 @@ class SamplingContext {
   // One allocation: a cursor and a scratch interval for each of up to
   // 3 * max_nodes time tracks. Only outside the tick.
   void resize(std::size_t max_nodes);
-  std::size_t max_nodes() const { return max_time_tracks_ / 3; }
   std::size_t max_time_tracks() const { return max_time_tracks_; }
   // Forget cached cursors (e.g. the avatar switched clips).
   void invalidate() { clip_ = nullptr; }

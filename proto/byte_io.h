@@ -95,7 +95,6 @@ class ByteReader {
   }
 
   std::size_t remaining() const { return in_.size() - pos_; }
-  std::size_t position() const { return pos_; }
   bool ok() const { return ok_; }
 
  private:
