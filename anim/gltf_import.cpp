@@ -7,6 +7,7 @@
 #include <filesystem>
 #include <map>
 #include <optional>
+#include <sstream>
 
 #include <fmt/format.h>
 #include <tiny_gltf.h>
@@ -595,40 +596,82 @@ class Importer {
   std::vector<std::string> warnings_;
 };
 
-}  // namespace
-
-tl::expected<GltfAsset, ImportError> import_gltf_memory(std::span<const uint8_t> bytes, const std::string& name,
-                                                        const std::string& base_dir) {
+// Parses a glTF (.glb or .gltf) with the confined file callbacks; every
+// reader of glTF bytes goes through here.
+tl::expected<tinygltf::Model, ImportError> load_model(std::span<const uint8_t> bytes, const std::string& name,
+                                                      const std::string& base_dir) {
   if (bytes.size() > kMaxGltfFileBytes)
     return Unexpected(ImportError{
         fmt::format("{}: {} bytes, limit {}", name, bytes.size(), format_byte_limit(kMaxGltfFileBytes))});
   const std::string dir = base_dir.empty() ? "." : base_dir;
+  tinygltf::TinyGLTF loader;
+  loader.SetImageLoader(skip_image, nullptr);
+  AssetFolder folder(dir);
+  loader.SetFsCallbacks(folder.callbacks());
+  tinygltf::Model model;
+  std::string err, warn;
+  const bool binary = bytes.size() >= 4 && std::memcmp(bytes.data(), "glTF", 4) == 0;
+  bool ok;
+  if (binary) {
+    ok = loader.LoadBinaryFromMemory(&model, &err, &warn, bytes.data(), unsigned(bytes.size()), dir);
+  } else {
+    const auto first = std::find_if(bytes.begin(), bytes.end(), [](uint8_t c) { return !std::isspace(c); });
+    if (first == bytes.end() || *first != '{')
+      return Unexpected(ImportError{name + ": not a glTF file (neither GLB magic nor JSON)"});
+    ok = loader.LoadASCIIFromString(&model, &err, &warn, reinterpret_cast<const char*>(bytes.data()),
+                                    unsigned(bytes.size()), dir);
+  }
+  if (folder.refusal()) return Unexpected(ImportError{name + ": " + *folder.refusal()});
+  if (!ok) {
+    while (!err.empty() && (err.back() == '\n' || err.back() == ' ')) err.pop_back();
+    return Unexpected(ImportError{name + ": not a valid glTF file: " + (err.empty() ? warn : err)});
+  }
+  return model;
+}
+
+// Images are never decoded (skip_image), so a .gltf's textures cannot be
+// carried over: the GLB keeps geometry, skins, animations and material factors.
+void drop_textures(tinygltf::Model& m) {
+  m.images.clear();
+  m.textures.clear();
+  m.samplers.clear();
+  for (tinygltf::Material& mat : m.materials) {
+    mat.pbrMetallicRoughness.baseColorTexture = {};
+    mat.pbrMetallicRoughness.metallicRoughnessTexture = {};
+    mat.normalTexture = {};
+    mat.occlusionTexture = {};
+    mat.emissiveTexture = {};
+  }
+}
+
+}  // namespace
+
+tl::expected<GltfAsset, ImportError> import_gltf_memory(std::span<const uint8_t> bytes, const std::string& name,
+                                                        const std::string& base_dir) {
   try {
-    tinygltf::TinyGLTF loader;
-    loader.SetImageLoader(skip_image, nullptr);
-    AssetFolder folder(dir);
-    loader.SetFsCallbacks(folder.callbacks());
-    tinygltf::Model model;
-    std::string err, warn;
-    const bool binary = bytes.size() >= 4 && std::memcmp(bytes.data(), "glTF", 4) == 0;
-    bool ok;
-    if (binary) {
-      ok = loader.LoadBinaryFromMemory(&model, &err, &warn, bytes.data(), unsigned(bytes.size()), dir);
-    } else {
-      const auto first = std::find_if(bytes.begin(), bytes.end(), [](uint8_t c) { return !std::isspace(c); });
-      if (first == bytes.end() || *first != '{')
-        return Unexpected(ImportError{name + ": not a glTF file (neither GLB magic nor JSON)"});
-      ok = loader.LoadASCIIFromString(&model, &err, &warn, reinterpret_cast<const char*>(bytes.data()),
-                                      unsigned(bytes.size()), dir);
-    }
-    if (folder.refusal()) return Unexpected(ImportError{name + ": " + *folder.refusal()});
-    if (!ok) {
-      while (!err.empty() && (err.back() == '\n' || err.back() == ' ')) err.pop_back();
-      return Unexpected(ImportError{name + ": not a valid glTF file: " + (err.empty() ? warn : err)});
-    }
-    return Importer(model, name).run();
+    auto model = load_model(bytes, name, base_dir);
+    if (!model) return Unexpected(model.error());
+    return Importer(*model, name).run();
   } catch (const std::exception& e) {
     return Unexpected(ImportError{name + ": " + e.what()});
+  }
+}
+
+tl::expected<std::vector<uint8_t>, ImportError> read_as_glb(const std::string& path) {
+  auto bytes = read_regular_file(path, kMaxGltfFileBytes);
+  if (!bytes) return Unexpected(ImportError{bytes.error().message});
+  if (bytes->size() >= 4 && std::memcmp(bytes->data(), "glTF", 4) == 0) return std::move(*bytes);
+  try {
+    auto model = load_model(*bytes, path, std::filesystem::path(path).parent_path().string());
+    if (!model) return Unexpected(model.error());
+    drop_textures(*model);
+    std::ostringstream out;
+    if (!tinygltf::TinyGLTF().WriteGltfSceneToStream(&*model, out, false, true))
+      return Unexpected(ImportError{path + ": could not be written as GLB"});
+    const std::string glb = std::move(out).str();
+    return std::vector<uint8_t>(glb.begin(), glb.end());
+  } catch (const std::exception& e) {
+    return Unexpected(ImportError{path + ": " + e.what()});
   }
 }
 

@@ -49,6 +49,11 @@ tl::expected<GltfAsset, ImportError> import_gltf_memory(std::span<const uint8_t>
                                                         const std::string& name,
                                                         const std::string& base_dir = ".");
 
+// The file as GLB bytes, for a viewer that builds the mesh: a .glb as it is,
+// a .gltf (external buffers read as import reads them) repacked into one GLB
+// without its textures, which import never decodes.
+tl::expected<std::vector<uint8_t>, ImportError> read_as_glb(const std::string& path);
+
 // Index of a clip by name, else by a decimal index ("2"); -1 if neither.
 int find_clip(const GltfAsset& asset, const std::string& name_or_index);
 

@@ -1,5 +1,6 @@
 # posecast_server: the server's components, linked by posecast-server and the tests.
 add_library(posecast_server STATIC scene.cpp avatar_sim.cpp pose_stream.cpp tick_loop.cpp session.cpp subscription_set.cpp peer.cpp
+  tcp_session.cpp ws_session.cpp http_server.cpp static_files.cpp avatar_files.cpp metrics.cpp
   session_registry.cpp control_handler.cpp listener.cpp server_app.cpp)
 target_include_directories(posecast_server PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(posecast_server PUBLIC posecast_proto posecast_anim Boost::headers Threads::Threads fmt::fmt
@@ -8,3 +9,4 @@ target_compile_definitions(posecast_server PUBLIC BOOST_ASIO_NO_DEPRECATED)
 
 add_executable(posecast-server main.cpp)
 target_link_libraries(posecast-server PRIVATE posecast_server CLI11::CLI11)
+target_compile_definitions(posecast-server PRIVATE POSECAST_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

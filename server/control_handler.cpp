@@ -125,11 +125,15 @@ bool ControlHandler::select(Peer& peer, const proto::ControlRequest& req, std::v
 }
 
 void ControlHandler::on_list(Peer& peer, const proto::ControlRequest& req) const {
-  json reply = proto::make_reply("avatars", req.id);
+  peer.send_json(list_json(req.id, req.offset));
+}
+
+json ControlHandler::list_json(std::optional<int64_t> id, std::size_t offset) const {
+  json reply = proto::make_reply("avatars", id);
   reply["avatars"] = json::array();
   reply["total"] = avatars_.size();
-  reply["offset"] = req.offset;
-  std::size_t bytes = 0, i = req.offset;
+  reply["offset"] = offset;
+  std::size_t bytes = 0, i = offset;
   for (; i < avatars_.size() && bytes < kListPageBytes; ++i) {
     const AvatarSim& a = *avatars_[i];
     json entry = {{"id", a.id()},
@@ -144,7 +148,7 @@ void ControlHandler::on_list(Peer& peer, const proto::ControlRequest& req) const
     reply["avatars"].push_back(std::move(entry));
   }
   reply["next"] = i < avatars_.size() ? json(i) : json(nullptr);
-  peer.send_json(reply);
+  return reply;
 }
 
 void ControlHandler::on_subscribe(Peer& peer, const proto::ControlRequest& req) const {

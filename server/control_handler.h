@@ -33,6 +33,9 @@ class ControlHandler {
   // The WELCOME message, framed (built per client: it carries the clock).
   std::shared_ptr<const std::vector<std::byte>> welcome_message() const;
   nlohmann::json stats_json() const;
+  // The `list` reply's page from `offset` (also GET /avatars).
+  nlohmann::json list_json(std::optional<int64_t> id, std::size_t offset) const;
+  const std::vector<std::unique_ptr<AvatarSim>>& avatars() const { return avatars_; }
 
  private:
   AvatarSim* find(const std::string& name_or_id) const;

@@ -2,21 +2,13 @@
 
 #include <fmt/format.h>
 
-#include "server/session_registry.h"
 
 namespace posecast::server {
 
 namespace asio = boost::asio;
 
-Listener::Listener(asio::io_context& io, SessionRegistry& registry, ControlHandler& control, const SessionConfig& config,
-                   std::size_t max_clients, std::size_t max_per_address)
-    : acceptor_(io),
-      retry_(io),
-      registry_(registry),
-      control_(control),
-      config_(config),
-      max_clients_(max_clients),
-      max_per_address_(max_per_address) {}
+Listener::Listener(asio::io_context& io, OnAccept on_accept)
+    : acceptor_(io), retry_(io), on_accept_(std::move(on_accept)) {}
 
 tl::expected<uint16_t, std::string> Listener::open(const std::string& host, uint16_t port) {
   // One helper reports every failing step, as Beast's fail(ec, what).
@@ -59,16 +51,7 @@ void Listener::accept() {
       });
       return;
     }
-    auto session = std::make_shared<Session>(std::move(socket), registry_, control_, config_);
-    if (registry_.size() >= max_clients_) {
-      session->reject("server_full", fmt::format("server full ({} clients)", max_clients_));
-    } else if (max_per_address_ > 0 && registry_.connections_from(session->address()) >= max_per_address_) {
-      session->reject("address_limit", fmt::format("too many connections from {} (limit {})",
-                                                   session->address().to_string(), max_per_address_));
-    } else {
-      registry_.add(session);
-      session->start();
-    }
+    on_accept_(std::move(socket));
     accept();
   });
 }

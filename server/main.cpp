@@ -1,6 +1,9 @@
 // posecast-server: plays the scene's avatars at a fixed tick and streams
 // their poses to every subscribed client.
+#include <charconv>
 #include <chrono>
+#include <filesystem>
+#include <optional>
 #include <cmath>
 #include <csignal>
 #include <cstdio>
@@ -19,6 +22,25 @@ namespace {
 volatile std::sig_atomic_t stop_before_serving = 0;
 
 extern "C" void note_stop(int) { stop_before_serving = 1; }
+
+std::optional<uint16_t> parse_port(const std::string& v) {
+  unsigned port = 0;
+  const auto [end, err] = std::from_chars(v.data(), v.data() + v.size(), port);
+  if (err != std::errc() || end != v.data() + v.size() || port > 65535) return std::nullopt;
+  return uint16_t(port);
+}
+
+// The viewer's files: beside an installed binary (PREFIX/bin/../share/posecast/web),
+// else the source tree this binary was built from.
+std::filesystem::path default_web_root() {
+  std::error_code ec;
+  const auto exe = std::filesystem::read_symlink("/proc/self/exe", ec);
+  if (!ec) {
+    const auto installed = exe.parent_path().parent_path() / "share" / "posecast" / "web";
+    if (std::filesystem::is_directory(installed, ec)) return installed;
+  }
+  return std::filesystem::path(POSECAST_SOURCE_DIR) / "web";
+}
 
 }  // namespace
 
@@ -58,6 +80,17 @@ int main(int argc, char** argv) {
   app.add_option("--idle-timeout", idle_s, "Seconds a client with no subscription may stay silent before it is closed (0 = never)")
       ->check(CLI::Range(0.0, 86400.0))
       ->capture_default_str();
+  std::string http_port = std::to_string(kDefaultHttpPort);
+  app.add_option("--http-port", http_port,
+                 "HTTP and WebSocket port: the browser viewer at /, /stream, /avatars, /metrics (0 = ephemeral, off = none)")
+      ->check([](const std::string& v) -> std::string {
+        return v == "off" || parse_port(v) ? "" : "a port number 0..65535 or off";
+      })
+      ->capture_default_str();
+  app.add_option("--allow-origin", opt.http.allowed_origins,
+                 "Origin allowed to open /stream from a browser (repeatable; * = any). Default: the page's own host");
+  std::string web_root = default_web_root().string();
+  app.add_option("--web-root", web_root, "Folder of the browser viewer's files")->capture_default_str();
   app.add_flag("--quiet", [&](int64_t) { opt.log_connections = false; }, "Do not log connects and disconnects");
   try {
     app.parse(argc, argv);
@@ -68,6 +101,8 @@ int main(int argc, char** argv) {
     return 2;
   }
   opt.stats_interval_s = stats;
+  if (http_port != "off") opt.http_port = *parse_port(http_port);
+  opt.web_root = web_root;
   opt.session.idle_timeout = std::chrono::milliseconds(std::llround(idle_s * 1000));
 
   std::vector<AvatarSpec> specs;
@@ -99,9 +134,12 @@ int main(int argc, char** argv) {
     fmt::print(stderr, "posecast-server: {}:{}: {}\n", opt.bind, opt.port, port.error());
     return 2;
   }
-  // CONVENTIONS.md 11: the first stdout line, always, with the real port.
+  // CONVENTIONS.md 11: the first stdout line, always, with the real port;
+  // the HTTP port, when there is one, on the second.
   fmt::print("listening on {}:{}\n", opt.bind, *port);
+  if (opt.http_port) fmt::print("http on {}:{}\n", opt.bind, server.http_port());
   std::fflush(stdout);
+  for (const std::string& w : server.warnings()) fmt::print(stderr, "posecast-server: warning: {}\n", w);
   fmt::print(stderr, "serving {} avatars at {} Hz\n", server.avatar_count(), opt.hz);
   server.run();
   fmt::print(stderr, "posecast-server: stopped\n");

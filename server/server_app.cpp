@@ -8,6 +8,8 @@
 
 #include <fmt/format.h>
 
+#include "server/tcp_session.h"
+
 namespace posecast::server {
 
 namespace asio = boost::asio;
@@ -32,9 +34,16 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
     : options_(std::move(options)),
       avatars_(make_avatars(avatars)),
       tick_(avatars_, commands_, notifier_, stats_, options_.hz, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
-      registry_(io_, avatars_, stats_, options_.memory_budget_bytes, options_.log_connections),
+      registry_(io_, avatars_, stats_, options_.memory_budget_bytes,
+                AdmissionLimits{options_.max_clients, options_.max_per_address}, options_.log_connections),
       control_(avatars_, commands_, stats_, registry_.memory_budget(), tick_, random_server_id(), options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
-      listener_(io_, registry_, control_, options_.session, options_.max_clients, options_.max_per_address),
+      listener_(io_,
+                [this](asio::ip::tcp::socket s) {
+                  registry_.admit(std::make_shared<TcpSession>(std::move(s), registry_, control_, options_.session));
+                }),
+      http_content_{StaticFiles{}, AvatarFiles(avatars), control_, registry_, options_.hz},
+      http_(http_content_, options_.http, options_.session),
+      http_listener_(io_, [this](asio::ip::tcp::socket s) { http_.serve(std::move(s)); }),
       tick_events_(io_, ::dup(notifier_.fd())),
       signals_(io_),
       stats_timer_(io_),
@@ -50,7 +59,15 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
 
 ServerApp::~ServerApp() { tick_.stop(); }
 
-tl::expected<uint16_t, std::string> ServerApp::listen() { return listener_.open(options_.bind, options_.port); }
+tl::expected<uint16_t, std::string> ServerApp::listen() {
+  auto tcp = listener_.open(options_.bind, options_.port);
+  if (!tcp || !options_.http_port) return tcp;
+  auto http = http_listener_.open(options_.bind, *options_.http_port);
+  if (!http) return tl::unexpected(fmt::format("HTTP port {}: {}", *options_.http_port, http.error()));
+  http_port_ = *http;
+  if (!options_.web_root.empty()) warnings_ = http_content_.files.scan(options_.web_root);
+  return tcp;
+}
 
 void ServerApp::run() {
   if (options_.handle_signals) {
@@ -59,6 +76,7 @@ void ServerApp::run() {
     });
   }
   listener_.start();
+  if (options_.http_port) http_listener_.start();
   tick_.start();
   wait_for_ticks();
   if (options_.stats_interval_s > 0) print_stats();
@@ -99,6 +117,8 @@ void ServerApp::request_stop() {
     if (stopping_) return;
     stopping_ = true;
     listener_.close();
+    http_listener_.close();
+    http_.close_all();
     tick_.stop();
     boost::system::error_code ignored;
     signals_.cancel(ignored);

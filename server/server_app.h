@@ -3,6 +3,8 @@
 // (TickLoop, SessionRegistry, ControlHandler, Listener) and wires them on one
 // I/O io_context; each component keeps its own role. Tests run it in-process.
 #include <chrono>
+#include <filesystem>
+#include <optional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -16,6 +18,7 @@
 #include "server/avatar_sim.h"
 #include "server/command_queue.h"
 #include "server/control_handler.h"
+#include "server/http_server.h"
 #include "server/listener.h"
 #include "server/scene.h"
 #include "server/server_stats.h"
@@ -38,14 +41,26 @@ struct ServerOptions {
   bool handle_signals = true;
   bool log_connections = true;
   SessionConfig session;
+  // HTTP/WebSocket endpoint (the binary's default is kDefaultHttpPort);
+  // nullopt: none. Same bind address as TCP.
+  std::optional<uint16_t> http_port;
+  std::filesystem::path web_root;  // the browser viewer's files; empty: none served
+  HttpConfig http;
 };
+
+inline constexpr uint16_t kDefaultHttpPort = 7480;
 
 class ServerApp {
  public:
   ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions options);
   ~ServerApp();
 
+  // Opens the TCP port, then the HTTP port when there is one; returns the
+  // bound TCP port (the real one for port 0).
   tl::expected<uint16_t, std::string> listen();
+  uint16_t http_port() const { return http_port_; }  // bound by listen(); 0 when off
+  // Warnings from setting up the viewer's files, for the log.
+  const std::vector<std::string>& warnings() const { return warnings_; }
   // Runs the I/O loop on the calling thread until stopped.
   void run();
   // Any thread: graceful stop (stop accepting, flush within a deadline, exit).
@@ -66,6 +81,11 @@ class ServerApp {
   SessionRegistry registry_;
   ControlHandler control_;
   Listener listener_;
+  HttpContent http_content_;
+  HttpServer http_;
+  Listener http_listener_;
+  std::vector<std::string> warnings_;
+  uint16_t http_port_ = 0;
   boost::asio::posix::stream_descriptor tick_events_;
   boost::asio::signal_set signals_;
   boost::asio::steady_timer stats_timer_, stop_deadline_;

@@ -3,16 +3,35 @@
 // stats readers. Every field is an atomic written by one thread; the tick
 // thread closes a window every `window_ticks` and publishes its summary, so
 // readers never touch the live histograms.
+#include <array>
 #include <atomic>
 #include <cstdint>
 
 namespace posecast::server {
+
+// Tick work time since start, in cumulative-from-zero buckets for
+// Prometheus (GET /metrics): upper bounds in microseconds, the last +Inf.
+// Bounds span 24..240 Hz periods (4.2..41.7 ms) around their halves.
+inline constexpr std::array<uint64_t, 12> kTickBucketBoundsUs = {100,  250,   500,   1000,  2000,  4000,
+                                                                 8000, 12500, 16667, 25000, 41667, 100000};
+
+struct TickHistogram {
+  std::array<std::atomic<uint64_t>, kTickBucketBoundsUs.size() + 1> counts{};  // per bucket, not cumulative
+  std::atomic<uint64_t> sum_us{0};
+  void add(uint64_t us) {  // tick thread only: one writer, so no read-modify-write
+    std::size_t b = 0;
+    while (b < kTickBucketBoundsUs.size() && us > kTickBucketBoundsUs[b]) ++b;
+    counts[b].store(counts[b].load(std::memory_order_relaxed) + 1, std::memory_order_relaxed);
+    sum_us.store(sum_us.load(std::memory_order_relaxed) + us, std::memory_order_relaxed);
+  }
+};
 
 struct ServerStats {
   // Totals.
   std::atomic<uint64_t> ticks{0}, late_ticks{0}, skipped_ticks{0};
   std::atomic<uint64_t> frames_sent{0}, bytes_sent{0}, dropped_frames{0};  // I/O thread
   std::atomic<uint32_t> clients{0};                                        // I/O thread
+  TickHistogram tick_work;                                                 // tick thread
   // Last complete window (tick thread).
   std::atomic<double> tick_us_p50{0}, tick_us_p99{0}, tick_us_max{0}, tick_jitter_us_p99{0};
   std::atomic<double> frames_per_s{0}, bytes_per_s{0}, cpu_us_per_tick{0};

@@ -1,20 +1,29 @@
 #pragma once
-// Session: one TCP client, a Peer. Owns its socket, lives through
-// shared_from_this(), keeps exactly one write in flight: the Peer's
-// SubscriptionSet decides what is sent and when a client is too slow or too
-// costly to keep; the Session only reads, writes and keeps the deadlines:
-//  * no HELLO within handshake_timeout: refused;
+// Session: one connected client, a Peer, whatever its transport. It owns the
+// protocol's lifecycle, the same for every transport:
+//  * HELLO first, within handshake_timeout, else refused; then WELCOME, then
+//    CONTROL requests only (executed by the ControlHandler);
 //  * no subscription and nothing received for idle_timeout: closed, so
-//    silent clients cannot hold the server's slots.
+//    silent clients cannot hold the server's slots;
+//  * one write in flight: the Peer's SubscriptionSet decides what is sent
+//    and when a client is too slow or too costly to keep;
+//  * refusals send their error, then close once it is flushed (bounded by
+//    flush_timeout).
+// A transport (TcpSession, WsSession) derives from it and only moves bytes:
+// it reads whole messages and hands them to on_message, writes the gathered
+// batch, and shuts its socket down. Lives through shared_from_this().
 #include <chrono>
 #include <memory>
+#include <span>
 #include <string>
+#include <string_view>
 #include <vector>
 
-#include <boost/asio/ip/tcp.hpp>
+#include <boost/asio/any_io_executor.hpp>
+#include <boost/asio/buffer.hpp>
+#include <boost/asio/ip/address.hpp>
 #include <boost/asio/steady_timer.hpp>
 
-#include "proto/control.h"
 #include "proto/wire.h"
 #include "server/peer.h"
 
@@ -35,12 +44,13 @@ struct SessionConfig {
   PeerLimits limits;
 };
 
+enum class Transport : uint8_t { kTcp, kWebSocket };
+inline constexpr std::size_t kTransports = 2;
+const char* to_string(Transport t);
+
 class Session : public Peer, public std::enable_shared_from_this<Session> {
  public:
   using Clock = std::chrono::steady_clock;
-
-  Session(boost::asio::ip::tcp::socket socket, SessionRegistry& registry, ControlHandler& control,
-          const SessionConfig& config);
 
   void start();
   // Refuses the client (server full, bad handshake, malformed input): sends
@@ -51,32 +61,47 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   void on_fanout(Clock::time_point now);
 
   // Immediate close (reason logged); or send what is queued first, within flush_timeout.
-  void close(std::string_view reason) override;
+  void close(std::string_view reason) final;
   void close_after_flush(std::string_view reason);
-  bool closed() const override { return closed_; }
-  const std::string& name() const override { return peer_; }
+  bool closed() const final { return closed_; }
+  const std::string& name() const final { return peer_; }
+  const std::string& client_name() const { return client_name_; }  // from HELLO; empty before it
   const boost::asio::ip::address& address() const { return address_; }
+  Transport transport() const { return transport_; }
+
+ protected:
+  Session(Transport transport, const boost::asio::any_io_executor& executor, const boost::asio::ip::address& address,
+          std::string peer, SessionRegistry& registry, ControlHandler& control, const SessionConfig& config);
+
+  // Transport hooks. read_message: read the next whole message and call
+  // on_message (or close/reject on error). write_gathered: write gather()
+  // and call on_write when all of it is out. shutdown_transport: close the
+  // socket now. finish_flush: every queued byte went out while closing.
+  virtual void read_message() = 0;
+  virtual void write_gathered() = 0;
+  virtual void shutdown_transport() = 0;
+  virtual void finish_flush() { close("closed after flush"); }
+
+  // One received message, framing header already checked; then reads the next.
+  void on_message(proto::MessageType type, std::span<const std::byte> body);
+  void on_write(const boost::system::error_code& ec, std::size_t bytes);
+  std::span<const boost::asio::const_buffer> gather() const { return gather_; }
+  SessionRegistry& registry() { return registry_; }
 
  private:
-  void start_write() override;
-  void read_header();
-  void read_body(std::size_t length, proto::MessageType type);
-  void handle_message(proto::MessageType type);
+  void start_write() final;
   void arm_read_deadline(std::chrono::milliseconds timeout);
-  void on_write(const boost::system::error_code& ec, std::size_t bytes);
 
-  boost::asio::ip::tcp::socket socket_;
+  const Transport transport_;
   SessionRegistry& registry_;
   ControlHandler& control_;
   const SessionConfig& config_;
   boost::asio::ip::address address_;
-  std::string peer_;
+  std::string peer_, client_name_;
   // Before WELCOME the handshake deadline, after it the idle deadline.
   boost::asio::steady_timer read_deadline_, flush_timer_;
-  std::array<std::byte, proto::kHeaderBytes> header_{};
-  std::vector<std::byte> body_;  // charged to the peer's budget at its capacity
   bool welcomed_ = false;
-  std::vector<boost::asio::const_buffer> gather_;  // charged likewise
+  std::vector<boost::asio::const_buffer> gather_;  // charged to the peer's budget at its capacity
   bool closing_ = false, closed_ = false;
 };
 

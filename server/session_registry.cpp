@@ -9,11 +9,19 @@
 
 namespace posecast::server {
 
-void SessionRegistry::add(std::shared_ptr<Session> s) {
-  if (log_) fmt::print(stderr, "client {} connected\n", s->name());
+void SessionRegistry::admit(const std::shared_ptr<Session>& s) {
+  if (sessions_.size() >= limits_.max_clients)
+    return s->reject("server_full", fmt::format("server full ({} clients)", limits_.max_clients));
+  if (const auto it = per_address_.find(s->address());
+      limits_.max_per_address > 0 && it != per_address_.end() && it->second >= limits_.max_per_address)
+    return s->reject("address_limit", fmt::format("too many connections from {} (limit {})", s->address().to_string(),
+                                                  limits_.max_per_address));
+  if (log_) fmt::print(stderr, "client {} connected ({})\n", s->name(), to_string(s->transport()));
   ++per_address_[s->address()];
-  sessions_.push_back(std::move(s));
+  ++per_transport_[std::size_t(s->transport())];
+  sessions_.push_back(s);
   stats_.clients.store(uint32_t(sessions_.size()), std::memory_order_relaxed);
+  s->start();
 }
 
 void SessionRegistry::fan_out() {
@@ -28,11 +36,6 @@ void SessionRegistry::fan_out() {
   purge();
 }
 
-std::size_t SessionRegistry::connections_from(const boost::asio::ip::address& a) const {
-  const auto it = per_address_.find(a);
-  return it == per_address_.end() ? 0 : it->second;
-}
-
 void SessionRegistry::remove_later() {
   if (dirty_) return;  // a purge is already on its way
   dirty_ = true;
@@ -45,6 +48,7 @@ void SessionRegistry::purge() {
   std::erase_if(sessions_, [this](const std::shared_ptr<Session>& s) {
     if (!s->closed()) return false;
     if (auto it = per_address_.find(s->address()); it != per_address_.end() && --it->second == 0) per_address_.erase(it);
+    --per_transport_[std::size_t(s->transport())];
     return true;
   });
   stats_.clients.store(uint32_t(sessions_.size()), std::memory_order_relaxed);

@@ -1,7 +1,10 @@
 #pragma once
-// SessionRegistry: the live sessions, their count per source address, the
-// server-wide memory budget they draw on, and the per-tick fan-out from the
-// avatars' streams to them. I/O thread only.
+// SessionRegistry: the live sessions of every transport, their count per
+// source address and per transport, who is admitted (max_clients,
+// max_per_address: one policy, whatever the transport), the server-wide
+// memory budget they draw on, and the per-tick fan-out from the avatars'
+// streams to them. I/O thread only.
+#include <array>
 #include <functional>
 #include <map>
 #include <memory>
@@ -14,22 +17,27 @@
 #include "server/avatar_sim.h"
 #include "server/memory_budget.h"
 #include "server/server_stats.h"
+#include "server/session.h"
 
 namespace posecast::server {
 
-class Session;
+struct AdmissionLimits {
+  std::size_t max_clients = 1024;
+  std::size_t max_per_address = 256;  // connections from one source address; 0 = no cap
+};
 
 class SessionRegistry {
  public:
   SessionRegistry(boost::asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars, ServerStats& stats,
-                  std::size_t memory_budget_bytes, bool log_connections)
-      : io_(io), avatars_(avatars), stats_(stats), log_(log_connections) {
+                  std::size_t memory_budget_bytes, AdmissionLimits limits, bool log_connections)
+      : io_(io), avatars_(avatars), stats_(stats), limits_(limits), log_(log_connections) {
     budget_.limit = memory_budget_bytes;
   }
 
-  void add(std::shared_ptr<Session> s);
+  // Adds and starts a new session, or refuses it (`server_full`,
+  // `address_limit`: the error is sent, then it closes).
+  void admit(const std::shared_ptr<Session>& s);
   std::size_t size() const { return sessions_.size(); }
-  std::size_t connections_from(const boost::asio::ip::address& a) const;
   // Takes each subscribed stream's newest frame once, then offers it to every session.
   void fan_out();
   // A closed session leaves the registry on the next turn of the I/O loop
@@ -41,6 +49,7 @@ class SessionRegistry {
   void close_all(std::function<void()> on_all_closed);
   void log_disconnect(const Session& s, std::string_view reason);
   ServerStats& stats() { return stats_; }
+  std::size_t clients(Transport t) const { return per_transport_[std::size_t(t)]; }
   MemoryBudget& memory_budget() { return budget_; }
 
  private:
@@ -49,7 +58,9 @@ class SessionRegistry {
   ServerStats& stats_;
   MemoryBudget budget_;
   std::vector<std::shared_ptr<Session>> sessions_;
+  AdmissionLimits limits_;
   std::map<boost::asio::ip::address, std::size_t> per_address_;
+  std::array<std::size_t, kTransports> per_transport_{};
   std::function<void()> on_all_closed_;
   bool dirty_ = false;
   bool log_;

@@ -78,6 +78,7 @@ void TickLoop::on_tick() {
   const auto jitter_us = uint64_t(std::chrono::duration_cast<std::chrono::microseconds>(begin - deadline).count());
   work_us_.add(work_us);
   jitter_us_.add(jitter_us);
+  stats_.tick_work.add(work_us);
   stats_.ticks.fetch_add(1, std::memory_order_relaxed);
   Clock::time_point next = deadline + period_;
   const bool late = end > next;  // CONVENTIONS.md 10: work ended after the next deadline

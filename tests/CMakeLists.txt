@@ -32,6 +32,7 @@ endif()
 add_subdirectory(proto)
 if(POSECAST_BUILD_APPS)
   posecast_test(server_test SOURCES server/server_test.cpp LIBS posecast_server posecast_client_lib posecast_test_support)
+  posecast_test(server_ws_test SOURCES server/ws_test.cpp LIBS posecast_server posecast_client_lib)
   posecast_test(server_scene_test SOURCES server/scene_test.cpp LIBS posecast_server)
   posecast_test(server_subscription_set_test SOURCES server/subscription_set_test.cpp LIBS posecast_server)
   posecast_test(server_control_handler_test SOURCES server/control_handler_test.cpp LIBS posecast_server)
@@ -57,7 +58,7 @@ if(POSECAST_BUILD_APPS)
   set_tests_properties(client_reconnect_test PROPERTIES TIMEOUT 120)
   # Cadence and memory checks run alone: two at once on a 2-core CI machine would
   # measure each other.
-  set_tests_properties(server_test server_no_alloc_test client_verify_command_test server_binary_test
+  set_tests_properties(server_test server_ws_test server_no_alloc_test client_verify_command_test server_binary_test
                        client_reconnect_test PROPERTIES RUN_SERIAL TRUE)
   if(POSECAST_BUILD_BENCH)
     # A few seconds of the load test with tiny N and M, so the tool cannot rot.

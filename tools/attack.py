@@ -447,7 +447,7 @@ def mode_pipeline(a):
             {"name": "demo", "file": "builtin:demo"},
         ] + [{"name": f"big-{i}", "file": "builtin:random", "joints": a.joints, "seed": 8 + i}
              for i in range(1, a.big_avatars)]}, f)
-    cmd = [a.server_bin, "--config", scene, "--port", "0", "--stats", "1"]
+    cmd = [a.server_bin, "--config", scene, "--port", "0", "--http-port", "off", "--stats", "1"]
     if a.budgets:
         cmd += ["--memory-budget", a.memory_budget, "--client-budget", a.client_budget]
     if a.as_limit:

@@ -125,7 +125,7 @@ trap 'exit 130' INT TERM
 } > "$out/run.txt"
 cat "$out/run.txt"
 
-"$server_bin" --demo "$avatars" --port 0 --stats 10 > "$out/server.stdout" 2> "$out/server.log" &
+"$server_bin" --demo "$avatars" --port 0 --http-port off --stats 10 > "$out/server.stdout" 2> "$out/server.log" &
 server_pid=$!
 port=
 for _ in $(seq 100); do

@@ -26,7 +26,7 @@ trap '[ -n "$pid" ] && kill -9 "$pid" 2>/dev/null; rm -rf "$tmp"' EXIT
 hangs=0 bad_exit=0 no_start=0 worst_ms=0 total_ms=0
 t_start=$(date +%s)
 for ((i = 1; i <= n; i++)); do
-  "$server_bin" --demo "$demo" --port 0 --quiet > "$tmp/out" 2> "$tmp/err" &
+  "$server_bin" --demo "$demo" --port 0 --http-port off --quiet > "$tmp/out" 2> "$tmp/err" &
   pid=$!
   started=0
   for _ in $(seq 500); do

@@ -78,7 +78,7 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
   uint16_t port = o.port;
   std::string scene;
   if (o.host.empty()) {
-    std::vector<std::string> argv = {o.server_bin, "--port", "0", "--hz", std::to_string(o.hz), "--quiet",
+    std::vector<std::string> argv = {o.server_bin, "--port", "0", "--http-port", "off", "--hz", std::to_string(o.hz), "--quiet",
                                      "--max-clients", std::to_string(clients + 16),
                                      // The fleet connects from one address, and a load test measures the
                                      // tick and the fan-out, not the per-client safety limits.

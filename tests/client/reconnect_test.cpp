@@ -64,7 +64,7 @@ struct Server {
     int fds[2];
     EXPECT_EQ(pipe(fds), 0);
     const int devnull = open("/dev/null", O_WRONLY);
-    pid = spawn({POSECAST_SERVER_BIN, "--port", std::to_string(want_port), "--demo", "2", "--quiet"}, fds[1], devnull);
+    pid = spawn({POSECAST_SERVER_BIN, "--port", std::to_string(want_port), "--http-port", "off", "--demo", "2", "--quiet"}, fds[1], devnull);
     close(fds[1]);
     close(devnull);
     FILE* out = fdopen(fds[0], "r");

@@ -24,7 +24,7 @@ struct Server {
     if (pid == 0) {
       dup2(fds[1], 1);
       close(fds[0]);
-      execl(POSECAST_SERVER_BIN, POSECAST_SERVER_BIN, "--port", "0", "--demo", "2", "--quiet", "--stats", "0.5", (char*)nullptr);
+      execl(POSECAST_SERVER_BIN, POSECAST_SERVER_BIN, "--port", "0", "--http-port", "off", "--demo", "2", "--quiet", "--stats", "0.5", (char*)nullptr);
       _exit(127);
     }
     close(fds[1]);

@@ -63,7 +63,7 @@ int wait_exit(pid_t pid, std::chrono::milliseconds limit, std::chrono::milliseco
 }  // namespace
 
 TEST(ServerBinary, ListensOnEphemeralPortAndStopsOnSigterm) {
-  Child c = spawn({POSECAST_SERVER_BIN, "--port", "0", "--demo", "3", "--quiet"});
+  Child c = spawn({POSECAST_SERVER_BIN, "--port", "0", "--http-port", "off", "--demo", "3", "--quiet"});
   char line[256] = {};
   ASSERT_NE(fgets(line, sizeof line, c.out), nullptr);
   unsigned port = 0;
@@ -109,7 +109,7 @@ TEST(ServerBinary, ConfigThatIsNotARegularFileExitsTwo) {
   unlink(fifo.c_str());
   ASSERT_EQ(mkfifo(fifo.c_str(), 0600), 0);
   for (const std::string& config : {fifo, std::string("/dev/zero")}) {
-    Child c = spawn({POSECAST_SERVER_BIN, "--config", config, "--port", "0"});
+    Child c = spawn({POSECAST_SERVER_BIN, "--config", config, "--port", "0", "--http-port", "off"});
     EXPECT_EQ(wait_exit(c.pid, 5000ms), 2) << config;
     fclose(c.out);
   }
@@ -128,7 +128,7 @@ TEST(ServerBinary, SigtermDuringSceneLoadExitsZero) {
     fprintf(f, "%s{\"name\": \"r%d\", \"file\": \"builtin:random\", \"joints\": 1000, \"seed\": %d}", i ? "," : "", i, i + 1);
   fputs("]}", f);
   fclose(f);
-  Child c = spawn({POSECAST_SERVER_BIN, "--config", scene, "--port", "0", "--quiet"});
+  Child c = spawn({POSECAST_SERVER_BIN, "--config", scene, "--port", "0", "--http-port", "off", "--quiet"});
   std::this_thread::sleep_for(300ms);
   pollfd pfd{fileno(c.out), POLLIN, 0};
   ASSERT_EQ(poll(&pfd, 1, 0), 0) << "the scene loaded in under 300 ms; make it bigger";

@@ -19,45 +19,15 @@
 #include "proto/framing.h"
 #include "server/control_handler.h"
 #include "server/server_app.h"
+#include "tests/support/test_server.h"
 
 using namespace posecast;
 using namespace std::chrono_literals;
 using client::Connection;
 using client::StreamDecoder;
+using test::TestServer;
 
 namespace {
-
-struct TestServer {
-  std::unique_ptr<server::ServerApp> app;
-  std::thread thread;
-  uint16_t port = 0;
-
-  explicit TestServer(int avatars = 2, int hz = 60, server::SessionConfig session = {}, std::size_t max_clients = 1024) {
-    auto loaded = server::load_scene(server::demo_scene(avatars));
-    EXPECT_TRUE(loaded);
-    server::ServerOptions opt;
-    opt.port = 0;
-    opt.hz = hz;
-    opt.handle_signals = false;
-    opt.log_connections = false;
-    opt.session = session;
-    opt.max_clients = max_clients;
-    app = std::make_unique<server::ServerApp>(*loaded, opt);
-    port = app->listen().value_or(0);
-    EXPECT_NE(port, 0);
-    thread = std::thread([this] { app->run(); });
-  }
-  // Returns how long the graceful stop took.
-  std::chrono::milliseconds stop() {
-    const auto t0 = std::chrono::steady_clock::now();
-    app->request_stop();
-    if (thread.joinable()) thread.join();
-    return std::chrono::duration_cast<std::chrono::milliseconds>(std::chrono::steady_clock::now() - t0);
-  }
-  ~TestServer() {
-    if (thread.joinable()) stop();
-  }
-};
 
 std::unique_ptr<Connection> connect(uint16_t port) {
   auto c = std::make_unique<Connection>();

@@ -1,0 +1,41 @@
+#pragma once
+// AvatarFiles: each avatar's glTF as GLB bytes, for GET /avatars/NAME.glb.
+// Only files named in the scene are served: the URL selects an avatar by
+// name, and the path read is the one the scene gave for it. Built-in
+// avatars are written by the code `make-avatar` uses. Bytes are made on the
+// first request and shared by every avatar of the same file.
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <tl/expected.hpp>
+
+#include "server/scene.h"
+
+namespace posecast::server {
+
+class AvatarFiles {
+ public:
+  using Glb = std::shared_ptr<const std::vector<uint8_t>>;
+  explicit AvatarFiles(const std::vector<LoadedAvatar>& avatars);
+
+  enum class Miss { kUnknownAvatar, kUnreadable };
+  struct Failure {
+    Miss miss;
+    std::string message;
+  };
+  tl::expected<Glb, Failure> glb(const std::string& avatar_name);
+
+ private:
+  struct Source {
+    std::string file;  // a path or a builtin: name
+    int joints = 0;
+    uint64_t seed = 0;
+    auto operator<=>(const Source&) const = default;
+  };
+  std::map<std::string, Source> by_name_;
+  std::map<Source, Glb> made_;
+};
+
+}  // namespace posecast::server
