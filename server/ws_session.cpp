@@ -33,7 +33,7 @@ WsSession::WsSession(beast::tcp_stream&& stream, Remote remote, SessionRegistry&
                      const SessionConfig& config)
     : Session(Transport::kWebSocket, stream.get_executor(), remote.address, std::move(remote.name) + " ws", registry,
               control, config),
-      ws_(std::move(stream)) {
+      ws_(CorkedStream(std::move(stream))) {
   boost::system::error_code ec;
   auto& socket = beast::get_lowest_layer(ws_).socket();
   socket.set_option(asio::ip::tcp::no_delay(true), ec);  // CONVENTIONS.md 12
@@ -89,17 +89,28 @@ void WsSession::on_read(const boost::system::error_code& ec) {
 }
 
 void WsSession::write_gathered() {
+  ws_.next_layer().cork();
   write_index_ = 0;
-  written_bytes_ = 0;
   write_next();
 }
 
 void WsSession::write_next() {
-  ws_.async_write(gather()[write_index_], [self = self()](const boost::system::error_code& ec, std::size_t n) {
-    self->written_bytes_ += n;
-    if (!ec && !self->closed() && ++self->write_index_ < self->gather().size()) return self->write_next();
-    self->on_write(ec, self->written_bytes_);
+  // Corked: each write only frames and copies the message.
+  ws_.async_write(gather()[write_index_], [self = self()](const boost::system::error_code& ec, std::size_t) {
+    if (ec || self->closed()) return self->on_write(ec, 0);
+    if (++self->write_index_ < self->gather().size()) return self->write_next();
+    self->flush_batch();
   });
+}
+
+void WsSession::flush_batch() {
+  CorkedStream& corked = ws_.next_layer();
+  if (corked.capacity() > charged_batch_bytes_) {
+    if (!subscriptions().account().charge(corked.capacity() - charged_batch_bytes_))
+      return close("over the client memory budget (write buffers)");
+    charged_batch_bytes_ = corked.capacity();
+  }
+  corked.flush([self = self()](const boost::system::error_code& ec, std::size_t n) { self->on_write(ec, n); });
 }
 
 void WsSession::finish_flush() {

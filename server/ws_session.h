@@ -4,13 +4,14 @@
 // included, the same bytes as on TCP, in both directions (PROTOCOL.md §11).
 // Made by HttpSession on an upgrade of /stream; admitted by the registry
 // once the opening handshake is done. Writes the gathered batch one message
-// after another, one write in flight, as Beast's stream requires.
+// after another into its CorkedStream, which sends them with one write.
 #include <boost/beast/core/flat_buffer.hpp>
 #include <boost/beast/core/tcp_stream.hpp>
 #include <boost/beast/http/empty_body.hpp>
 #include <boost/beast/http/message.hpp>
 #include <boost/beast/websocket/stream.hpp>
 
+#include "server/corked_stream.h"
 #include "server/session.h"
 
 namespace posecast::server {
@@ -34,14 +35,15 @@ class WsSession final : public Session {
   void on_read(const boost::system::error_code& ec);
   void write_gathered() override;
   void write_next();
+  void flush_batch();
   void shutdown_transport() override;
   void finish_flush() override;
   std::shared_ptr<WsSession> self() { return std::static_pointer_cast<WsSession>(shared_from_this()); }
 
-  boost::beast::websocket::stream<boost::beast::tcp_stream> ws_;
+  boost::beast::websocket::stream<CorkedStream> ws_;
   boost::beast::flat_buffer read_buffer_;  // charged to the peer's budget at its capacity
-  std::size_t charged_read_bytes_ = 0;
-  std::size_t write_index_ = 0, written_bytes_ = 0;
+  std::size_t charged_read_bytes_ = 0, charged_batch_bytes_ = 0;
+  std::size_t write_index_ = 0;
 };
 
 }  // namespace posecast::server

@@ -3,6 +3,7 @@
 #include <sys/resource.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <chrono>
 #include <cstring>
@@ -15,6 +16,9 @@
 #include <boost/asio/read.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <boost/asio/write.hpp>
+#include <boost/beast/core/flat_buffer.hpp>
+#include <boost/beast/websocket.hpp>
+#include <fmt/format.h>
 
 #include "proto/control.h"
 #include "proto/framing.h"
@@ -25,6 +29,8 @@
 namespace posecast::loadtest {
 
 namespace asio = boost::asio;
+namespace beast = boost::beast;
+namespace websocket = beast::websocket;
 using Clock = std::chrono::steady_clock;
 
 namespace {
@@ -37,44 +43,31 @@ struct Shared {
   int hz = 0;
 };
 
-class FleetClient : public std::enable_shared_from_this<FleetClient> {
+// What every fleet client counts, whatever its transport: frames per
+// avatar in the window, sequence gaps, arrival jitter.
+class FleetClient {
  public:
-  FleetClient(asio::io_context& io, Shared& shared, std::vector<uint32_t> avatars, bool all)
-      : socket_(io), shared_(shared), buffer_(64 * 1024), all_(all) {
+  FleetClient(Shared& shared, std::vector<uint32_t> avatars, bool all, std::string encoding)
+      : shared_(shared), all_(all), encoding_(std::move(encoding)) {
     for (uint32_t a : avatars) tracks_.push_back({a});
   }
-
-  void start(const asio::ip::tcp::resolver::results_type& endpoints, const std::string& encoding) {
-    encoding_ = encoding;
-    asio::async_connect(socket_, endpoints, [self = shared_from_this()](const boost::system::error_code& ec, const auto&) {
-      if (ec) return self->fail();
-      boost::system::error_code ignored;
-      self->socket_.set_option(asio::ip::tcp::no_delay(true), ignored);
-      self->send_hello_and_subscribe();
-      self->read();
-    });
-  }
+  virtual ~FleetClient() = default;
+  virtual void start(const asio::ip::tcp::resolver::results_type& endpoints) = 0;
 
   uint64_t frames() const { return frames_; }
   std::size_t subscribed() const { return tracks_.size(); }
   bool ok() const { return !failed_; }
 
- private:
-  struct Track {
-    uint32_t avatar;
-    uint32_t last_seq = 0;
-    bool has_last = false;
-    Clock::time_point last_arrival{};
-  };
-
+ protected:
   void fail() {
     if (!failed_) ++shared_.errors;
     failed_ = true;
   }
 
-  void send_hello_and_subscribe() {
-    out_.resize(256);
-    std::size_t n = *proto::encode(proto::Hello{1, 1, "loadtest"}, out_);
+  // HELLO, then the subscribe request: the two messages a client sends.
+  std::array<std::vector<std::byte>, 2> hello_and_subscribe() const {
+    std::vector<std::byte> hello(256);
+    hello.resize(*proto::encode(proto::Hello{1, 1, "loadtest"}, hello));
     proto::ControlRequest sub;
     sub.type = proto::RequestType::kSubscribe;
     sub.avatars.all = all_;
@@ -83,46 +76,34 @@ class FleetClient : public std::enable_shared_from_this<FleetClient> {
     proto::parse_encoding(encoding_, sub.encoding);
     sub.space = sub.encoding == proto::Encoding::kMat43F32 ? proto::Space::kPalette : proto::Space::kLocal;
     const std::string text = proto::to_json_text(sub);
-    out_.resize(n + proto::kHeaderBytes + text.size());
-    n += *proto::encode_control(text, std::span(out_).subspan(n));
-    asio::async_write(socket_, asio::buffer(out_.data(), n), [self = shared_from_this()](const boost::system::error_code& ec, std::size_t) {
-      if (ec) self->fail();
-    });
+    std::vector<std::byte> control(proto::kHeaderBytes + text.size());
+    control.resize(*proto::encode_control(text, control));
+    return {std::move(hello), std::move(control)};
   }
 
-  void read() {
-    socket_.async_read_some(asio::buffer(buffer_.data() + filled_, buffer_.size() - filled_),
-                            [self = shared_from_this()](const boost::system::error_code& ec, std::size_t n) {
-                              if (ec) return self->fail();
-                              self->filled_ += n;
-                              const auto now = Clock::now();
-                              if (now >= self->shared_.measure_start && now < self->shared_.measure_end) self->shared_.bytes += n;
-                              self->parse(now);
-                              self->read();
-                            });
-  }
-
-  void parse(Clock::time_point now) {
-    std::size_t pos = 0;
+  // One whole message as received.
+  void on_message(const proto::MessageHeader& h, std::span<const std::byte> body, Clock::time_point now) {
     const bool measuring = now >= shared_.measure_start && now < shared_.measure_end;
-    while (filled_ - pos >= proto::kHeaderBytes) {
-      auto h = proto::read_header(std::span(buffer_).subspan(pos, proto::kHeaderBytes));
-      if (!h) return fail();
-      if (h->body_length + proto::kHeaderBytes > buffer_.size()) buffer_.resize(h->body_length + proto::kHeaderBytes);
-      if (filled_ - pos < proto::kHeaderBytes + h->body_length) break;
-      if (h->type == proto::MessageType::kPose) {
-        auto ph = proto::decode_pose_header(std::span(buffer_).subspan(pos + proto::kHeaderBytes, h->body_length));
-        if (!ph) return fail();
-        on_frame(*ph, now, measuring);
-      } else if (h->type == proto::MessageType::kControl) {
-        const auto text = proto::control_text(std::span(buffer_).subspan(pos + proto::kHeaderBytes, h->body_length));
-        if (text.find("\"error\"") != std::string_view::npos) fail();
-      }
-      pos += proto::kHeaderBytes + h->body_length;
+    if (h.type == proto::MessageType::kPose) {
+      auto ph = proto::decode_pose_header(body);
+      if (!ph) return fail();
+      on_frame(*ph, now, measuring);
+    } else if (h.type == proto::MessageType::kControl) {
+      if (proto::control_text(body).find("\"error\"") != std::string_view::npos) fail();
     }
-    std::memmove(buffer_.data(), buffer_.data() + pos, filled_ - pos);
-    filled_ -= pos;
   }
+
+  void count_bytes(std::size_t n, Clock::time_point now) {
+    if (now >= shared_.measure_start && now < shared_.measure_end) shared_.bytes += n;
+  }
+
+ private:
+  struct Track {
+    uint32_t avatar;
+    uint32_t last_seq = 0;
+    bool has_last = false;
+    Clock::time_point last_arrival{};
+  };
 
   void on_frame(const proto::PoseHeader& h, Clock::time_point now, bool measuring) {
     // Subscribed to all: avatar ids index the tracks directly.
@@ -144,15 +125,118 @@ class FleetClient : public std::enable_shared_from_this<FleetClient> {
     t->has_last = true;
   }
 
-  asio::ip::tcp::socket socket_;
   Shared& shared_;
-  std::vector<std::byte> buffer_, out_;
-  std::size_t filled_ = 0;
   std::vector<Track> tracks_;
+  bool all_;
   std::string encoding_;
   uint64_t frames_ = 0;
-  bool all_;
   bool failed_ = false;
+};
+
+// Over raw TCP: splits the byte stream into messages.
+class TcpFleetClient final : public FleetClient, public std::enable_shared_from_this<TcpFleetClient> {
+ public:
+  TcpFleetClient(asio::io_context& io, Shared& shared, std::vector<uint32_t> avatars, bool all, std::string encoding)
+      : FleetClient(shared, std::move(avatars), all, std::move(encoding)), socket_(io), buffer_(64 * 1024) {}
+
+  void start(const asio::ip::tcp::resolver::results_type& endpoints) override {
+    asio::async_connect(socket_, endpoints, [self = shared_from_this()](const boost::system::error_code& ec, const auto&) {
+      if (ec) return self->fail();
+      boost::system::error_code ignored;
+      self->socket_.set_option(asio::ip::tcp::no_delay(true), ignored);
+      auto [hello, control] = self->hello_and_subscribe();
+      self->out_ = std::move(hello);
+      self->out_.insert(self->out_.end(), control.begin(), control.end());
+      asio::async_write(self->socket_, asio::buffer(self->out_),
+                        [self](const boost::system::error_code& e, std::size_t) {
+                          if (e) self->fail();
+                        });
+      self->read();
+    });
+  }
+
+ private:
+  void read() {
+    socket_.async_read_some(asio::buffer(buffer_.data() + filled_, buffer_.size() - filled_),
+                            [self = shared_from_this()](const boost::system::error_code& ec, std::size_t n) {
+                              if (ec) return self->fail();
+                              self->filled_ += n;
+                              const auto now = Clock::now();
+                              self->count_bytes(n, now);
+                              self->parse(now);
+                              self->read();
+                            });
+  }
+
+  void parse(Clock::time_point now) {
+    std::size_t pos = 0;
+    while (filled_ - pos >= proto::kHeaderBytes) {
+      auto h = proto::read_header(std::span(buffer_).subspan(pos, proto::kHeaderBytes));
+      if (!h) return fail();
+      if (h->body_length + proto::kHeaderBytes > buffer_.size()) buffer_.resize(h->body_length + proto::kHeaderBytes);
+      if (filled_ - pos < proto::kHeaderBytes + h->body_length) break;
+      on_message(*h, std::span(buffer_).subspan(pos + proto::kHeaderBytes, h->body_length), now);
+      pos += proto::kHeaderBytes + h->body_length;
+    }
+    std::memmove(buffer_.data(), buffer_.data() + pos, filled_ - pos);
+    filled_ -= pos;
+  }
+
+  asio::ip::tcp::socket socket_;
+  std::vector<std::byte> buffer_, out_;
+  std::size_t filled_ = 0;
+};
+
+// Over WebSocket (/stream on the HTTP port): one protocol message per
+// binary WebSocket message.
+class WsFleetClient final : public FleetClient, public std::enable_shared_from_this<WsFleetClient> {
+ public:
+  WsFleetClient(asio::io_context& io, Shared& shared, std::vector<uint32_t> avatars, bool all, std::string encoding)
+      : FleetClient(shared, std::move(avatars), all, std::move(encoding)), ws_(io) {}
+
+  void start(const asio::ip::tcp::resolver::results_type& endpoints) override {
+    asio::async_connect(ws_.next_layer(), endpoints, [self = shared_from_this()](const boost::system::error_code& ec,
+                                                                                 const asio::ip::tcp::endpoint& ep) {
+      if (ec) return self->fail();
+      boost::system::error_code ignored;
+      self->ws_.next_layer().set_option(asio::ip::tcp::no_delay(true), ignored);
+      self->ws_.binary(true);
+      self->ws_.async_handshake(fmt::format("{}:{}", ep.address().to_string(), ep.port()), "/stream",
+                                [self](const boost::system::error_code& e) {
+                                  if (e) return self->fail();
+                                  self->out_ = self->hello_and_subscribe();
+                                  self->send(0);
+                                  self->read();
+                                });
+    });
+  }
+
+ private:
+  void send(std::size_t i) {
+    if (i == out_.size()) return;
+    ws_.async_write(asio::buffer(out_[i]), [self = shared_from_this(), i](const boost::system::error_code& ec, std::size_t) {
+      if (ec) return self->fail();
+      self->send(i + 1);
+    });
+  }
+
+  void read() {
+    buffer_.clear();
+    ws_.async_read(buffer_, [self = shared_from_this()](const boost::system::error_code& ec, std::size_t n) {
+      if (ec) return self->fail();
+      const auto now = Clock::now();
+      self->count_bytes(n, now);
+      const auto data = self->buffer_.cdata();
+      auto split = proto::split_message({static_cast<const std::byte*>(data.data()), data.size()});
+      if (!split || split->total != data.size()) return self->fail();
+      self->on_message(split->header, split->body, now);
+      self->read();
+    });
+  }
+
+  websocket::stream<asio::ip::tcp::socket> ws_;
+  beast::flat_buffer buffer_;
+  std::array<std::vector<std::byte>, 2> out_;
 };
 
 double cpu_seconds() {
@@ -168,6 +252,7 @@ nlohmann::json run_fleet(const FleetOptions& o) {
   Shared shared;
   asio::ip::tcp::resolver resolver(io);
   const auto endpoints = resolver.resolve(o.host, std::to_string(o.port));
+  const auto ws_endpoints = o.ws_port ? resolver.resolve(o.host, std::to_string(o.ws_port)) : endpoints;
   // The tick rate from one handshake, before the fleet starts.
   {
     asio::ip::tcp::socket s(io);
@@ -191,8 +276,10 @@ nlohmann::json run_fleet(const FleetOptions& o) {
   for (int c = 0; c < o.clients; ++c) {
     std::vector<uint32_t> avatars;
     for (int k = 0; k < per; ++k) avatars.push_back(uint32_t((c * per + k) % std::max(o.avatars, 1)));
-    clients.push_back(std::make_shared<FleetClient>(io, shared, std::move(avatars), o.per_client == 0 || per == o.avatars));
-    clients.back()->start(endpoints, o.encoding);
+    const bool all = o.per_client == 0 || per == o.avatars;
+    if (o.ws_port) clients.push_back(std::make_shared<WsFleetClient>(io, shared, std::move(avatars), all, o.encoding));
+    else clients.push_back(std::make_shared<TcpFleetClient>(io, shared, std::move(avatars), all, o.encoding));
+    clients.back()->start(o.ws_port ? ws_endpoints : endpoints);
   }
   asio::steady_timer end(io);
   end.expires_at(shared.measure_end);

@@ -38,6 +38,8 @@ struct Options {
   double seconds = 10, warmup = 1;
   std::string host;  // set: measure an existing server
   uint16_t port = 7400;
+  std::string transport = "tcp";  // of the fleet; stats always over TCP
+  uint16_t http_port = 7480;      // of --host, for --transport ws
   bool json = false, sweep = false, sweep_clients = false;
   double budget = 0.5;  // fraction of the period for the tick p99
   int64_t max_late = -1, max_dropped = -1;
@@ -75,10 +77,11 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
   m.clients = clients;
   loadtest::ChildProcess server;
   std::string host = o.host.empty() ? "127.0.0.1" : o.host;
-  uint16_t port = o.port;
+  uint16_t port = o.port, http_port = o.http_port;
   std::string scene;
   if (o.host.empty()) {
-    std::vector<std::string> argv = {o.server_bin, "--port", "0", "--http-port", "off", "--hz", std::to_string(o.hz), "--quiet",
+    std::vector<std::string> argv = {o.server_bin, "--port", "0", "--http-port", o.transport == "ws" ? "0" : "off",
+                                     "--hz", std::to_string(o.hz), "--quiet",
                                      "--max-clients", std::to_string(clients + 16),
                                      // The fleet connects from one address, and a load test measures the
                                      // tick and the fan-out, not the per-client safety limits.
@@ -91,6 +94,12 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
     if (!line || std::sscanf(line->c_str(), "listening on %*[^:]:%u", &p) != 1)
       return m.error = "the server did not start (" + o.server_bin + ")", m;
     port = uint16_t(p);
+    if (o.transport == "ws") {
+      auto http = server.read_line(10s);
+      if (!http || std::sscanf(http->c_str(), "http on %*[^:]:%u", &p) != 1)
+        return m.error = "the server printed no `http on` line", m;
+      http_port = uint16_t(p);
+    }
   }
   client::Connection stats;
   if (auto c = stats.connect(host, port, 5000ms); !c) return m.error = c.error().message, m;
@@ -108,7 +117,8 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
     const std::vector<std::string> argv = {
         loadtest::self_dir() + "/posecast-loadtest", "--fleet", "--host", host, "--port", std::to_string(port),
         "--clients", std::to_string(clients), "--per-client", std::to_string(o.per_client), "--avatars", std::to_string(avatars),
-        "--encoding", o.encoding, "--warmup", std::to_string(o.warmup), "--seconds", std::to_string(o.seconds)};
+        "--encoding", o.encoding, "--warmup", std::to_string(o.warmup), "--seconds", std::to_string(o.seconds),
+        "--transport", o.transport, "--http-port", std::to_string(http_port)};
     if (!fleet.start(argv, false)) return m.error = "cannot start the client fleet", m;
   }
   std::this_thread::sleep_for(std::chrono::duration<double>(o.warmup));
@@ -146,7 +156,8 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
 
 json to_json(const Options& o, const Measurement& m) {
   const json& sr = m.server["since_reset"];
-  json j{{"avatars", m.avatars}, {"clients", m.clients}, {"per_client", o.per_client}, {"encoding", o.encoding}, {"hz", o.hz},
+  json j{{"avatars", m.avatars}, {"clients", m.clients}, {"per_client", o.per_client}, {"encoding", o.encoding},
+         {"transport", o.transport}, {"hz", o.hz},
          {"seconds", o.seconds},
          {"budget_us", o.budget * 1e6 / o.hz},
          {"ticks", sr["ticks"]},
@@ -160,8 +171,9 @@ json to_json(const Options& o, const Measurement& m) {
 }
 
 void print_text(const json& j) {
-  fmt::print("posecast-loadtest: {} avatars, {} clients x {} avatars {}, {} Hz, {:.0f} s ({} ticks)\n", j["avatars"].get<int>(),
-             j["clients"].get<int>(), j["per_client"].get<int>(), j["encoding"].get<std::string>(), j["hz"].get<int>(),
+  fmt::print("posecast-loadtest: {} avatars, {} clients x {} avatars {} over {}, {} Hz, {:.0f} s ({} ticks)\n",
+             j["avatars"].get<int>(), j["clients"].get<int>(), j["per_client"].get<int>(), j["encoding"].get<std::string>(),
+             j["transport"].get<std::string>(), j["hz"].get<int>(),
              j["seconds"].get<double>(), j["ticks"].get<uint64_t>());
   fmt::print("  tick      p50 {:.0f} us  p99 {:.0f} us  max {:.0f} us  (budget {:.0f} us)  tick jitter p99 {:.0f} us\n",
              j["tick_us_p50"].get<double>(), j["tick_us_p99"].get<double>(), j["tick_us_max"].get<double>(),
@@ -215,7 +227,8 @@ int sweep(Options o, bool over_clients) {
     const int mid = lo + (hi - lo) / 2;
     (run(mid) ? lo : hi) = mid;
   }
-  const json result{{"sweep", over_clients ? "clients" : "avatars"}, {"largest_holding", lo}, {"encoding", o.encoding}, {"hz", o.hz},
+  const json result{{"sweep", over_clients ? "clients" : "avatars"}, {"largest_holding", lo}, {"encoding", o.encoding},
+                    {"transport", o.transport}, {"hz", o.hz},
                     {"budget_fraction", o.budget}, {"steps", steps}};
   if (o.json) std::cout << result.dump() << "\n";
   else fmt::print("posecast-loadtest: the largest {} that holds at {} Hz ({} , p99 tick <= {:.0f} % of the period{}): {}\n",
@@ -241,6 +254,10 @@ int main(int argc, char** argv) {
   app.add_option("--warmup", o.warmup, "Seconds before measuring")->check(CLI::Range(0.0, 60.0))->capture_default_str();
   app.add_option("--host", o.host, "Measure an existing server instead of starting one");
   app.add_option("--port", o.port, "Port of --host")->capture_default_str();
+  app.add_option("--transport", o.transport, "How the fleet connects: tcp, or ws (WebSocket /stream on the HTTP port)")
+      ->check(CLI::IsMember({"tcp", "ws"}))
+      ->capture_default_str();
+  app.add_option("--http-port", o.http_port, "HTTP port of --host, for --transport ws")->capture_default_str();
   app.add_flag("--json", o.json, "Machine-readable output on stdout");
   app.add_flag("--sweep", o.sweep, "Double N, then bisect, until the tick p99 exceeds the budget");
   app.add_flag("--sweep-clients", o.sweep_clients, "The same for M, with N fixed (no late tick, no drop)");
@@ -261,6 +278,7 @@ int main(int argc, char** argv) {
   if (fleet_mode) {
     fleet.host = o.host.empty() ? "127.0.0.1" : o.host;
     fleet.port = o.port;
+    if (o.transport == "ws") fleet.ws_port = o.http_port;
     fleet.clients = o.clients;
     fleet.per_client = o.per_client;
     fleet.avatars = o.avatars;
