@@ -81,6 +81,21 @@ TEST(ServerBinary, ListensOnEphemeralPortAndStopsOnSigterm) {
   fclose(c.out);
 }
 
+TEST(ServerBinary, PrintsTheHttpPortOnTheSecondLine) {
+  Child c = spawn({POSECAST_SERVER_BIN, "--port", "0", "--http-port", "0", "--demo", "1", "--quiet"});
+  char line[256] = {};
+  ASSERT_NE(fgets(line, sizeof line, c.out), nullptr);
+  unsigned port = 0, http = 0;
+  ASSERT_EQ(sscanf(line, "listening on 127.0.0.1:%u", &port), 1) << line;
+  ASSERT_NE(fgets(line, sizeof line, c.out), nullptr);
+  ASSERT_EQ(sscanf(line, "http on 127.0.0.1:%u", &http), 1) << line;
+  EXPECT_GT(http, 0u);
+  EXPECT_NE(http, port);
+  kill(c.pid, SIGTERM);
+  EXPECT_EQ(wait_exit(c.pid, 3000ms), 0);
+  fclose(c.out);
+}
+
 TEST(ServerBinary, BadOptionsAndScenesExitTwo) {
   const std::string dir = ::testing::TempDir();
   const std::string bad = dir + "/bad_scene.json";
@@ -91,7 +106,9 @@ TEST(ServerBinary, BadOptionsAndScenesExitTwo) {
            {POSECAST_SERVER_BIN, "--hz", "10"},
            {POSECAST_SERVER_BIN, "--config", bad},
            {POSECAST_SERVER_BIN, "--config", "/nonexistent.json"},
-           {POSECAST_SERVER_BIN, "--bind", "not-an-address", "--port", "0"}}) {
+           {POSECAST_SERVER_BIN, "--bind", "not-an-address", "--port", "0"},
+           {POSECAST_SERVER_BIN, "--port", "0", "--http-port", "65536"},
+           {POSECAST_SERVER_BIN, "--port", "0", "--http-port", "on"}}) {
     Child c = spawn(args);
     EXPECT_EQ(wait_exit(c.pid, 5000ms), 2) << args[1];
     fclose(c.out);
