@@ -231,7 +231,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
 
 void HttpServer::serve(asio::ip::tcp::socket socket) {
   std::erase_if(live_, [](const std::weak_ptr<HttpSession>& w) { return w.expired(); });
-  if (closed_ || live_.size() >= kMaxHttpConnections) {
+  if (closed_ || live_.size() >= http_.max_connections) {
     boost::system::error_code ignored;
     socket.close(ignored);  // too many open: the client retries later
     return;

@@ -3,9 +3,10 @@
 // the avatars' list and glTF files, Prometheus metrics, and the WebSocket
 // upgrade of /stream, which becomes a WsSession. Requests are GET or HEAD
 // with no body and at most kMaxHttpHeaderBytes of header; each must arrive
-// within the request timeout; at most kMaxHttpConnections plain HTTP
-// connections are open at once (WebSocket clients count as clients, under
-// the registry's limits). Shaped like Beast's advanced_server.
+// within the request timeout; at most `max_connections` plain HTTP
+// connections (the server's --max-clients) are open at once, so a burst of
+// viewers opening /stream together is not cut; WebSocket clients then count
+// as clients, under the registry's limits. Shaped like Beast's advanced_server.
 #include <chrono>
 #include <list>
 #include <memory>
@@ -24,7 +25,6 @@ class ControlHandler;
 class SessionRegistry;
 class HttpSession;
 
-inline constexpr std::size_t kMaxHttpConnections = 256;
 inline constexpr std::uint32_t kMaxHttpHeaderBytes = 8 * 1024;
 
 struct HttpConfig {
@@ -33,6 +33,7 @@ struct HttpConfig {
   // A request with no Origin (not a browser) is always allowed.
   std::vector<std::string> allowed_origins;
   std::chrono::milliseconds request_timeout{5000};
+  std::size_t max_connections = 1024;  // plain HTTP connections open at once
 };
 
 // What requests are answered from.

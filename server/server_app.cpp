@@ -23,6 +23,11 @@ std::vector<std::unique_ptr<AvatarSim>> make_avatars(const std::vector<LoadedAva
   return out;
 }
 
+ServerOptions with_http_limits(ServerOptions o) {
+  o.http.max_connections = o.max_clients;
+  return o;
+}
+
 uint64_t random_server_id() {
   std::random_device rd;
   return (uint64_t(rd()) << 32) | rd();
@@ -31,7 +36,7 @@ uint64_t random_server_id() {
 }  // namespace
 
 ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions options)
-    : options_(std::move(options)),
+    : options_(with_http_limits(std::move(options))),
       avatars_(make_avatars(avatars)),
       tick_(avatars_, commands_, notifier_, stats_, options_.hz, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
       registry_(io_, avatars_, stats_, options_.memory_budget_bytes,

@@ -10,6 +10,8 @@
 namespace posecast::server {
 
 void SessionRegistry::admit(const std::shared_ptr<Session>& s) {
+  // A WebSocket whose handshake ends after a stop began.
+  if (stopping_) return s->close("server stopping");
   if (sessions_.size() >= limits_.max_clients)
     return s->reject("server_full", fmt::format("server full ({} clients)", limits_.max_clients));
   if (const auto it = per_address_.find(s->address());
@@ -56,6 +58,7 @@ void SessionRegistry::purge() {
 }
 
 void SessionRegistry::close_all(std::function<void()> on_all_closed) {
+  stopping_ = true;
   on_all_closed_ = std::move(on_all_closed);
   const auto sessions = sessions_;  // closing may mark the registry dirty
   for (const auto& s : sessions) s->close_after_flush("server stopping");

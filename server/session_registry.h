@@ -62,7 +62,7 @@ class SessionRegistry {
   std::map<boost::asio::ip::address, std::size_t> per_address_;
   std::array<std::size_t, kTransports> per_transport_{};
   std::function<void()> on_all_closed_;
-  bool dirty_ = false;
+  bool dirty_ = false, stopping_ = false;
   bool log_;
 };
 

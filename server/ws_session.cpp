@@ -31,8 +31,8 @@ WsSession::WsSession(beast::tcp_stream&& stream, SessionRegistry& registry, Cont
 
 WsSession::WsSession(beast::tcp_stream&& stream, Remote remote, SessionRegistry& registry, ControlHandler& control,
                      const SessionConfig& config)
-    : Session(Transport::kWebSocket, stream.get_executor(), remote.address, std::move(remote.name) + " ws", registry,
-              control, config),
+    : Session(Transport::kWebSocket, stream.get_executor(), remote.address, std::move(remote.name), registry, control,
+              config),
       ws_(CorkedStream(std::move(stream))) {
   boost::system::error_code ec;
   auto& socket = beast::get_lowest_layer(ws_).socket();
