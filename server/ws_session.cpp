@@ -1,5 +1,7 @@
 #include "server/ws_session.h"
 
+#include <boost/asio/bind_allocator.hpp>
+#include <boost/asio/recycling_allocator.hpp>
 #include <boost/beast/websocket.hpp>
 #include <fmt/format.h>
 
@@ -95,12 +97,16 @@ void WsSession::write_gathered() {
 }
 
 void WsSession::write_next() {
-  // Corked: each write only frames and copies the message.
-  ws_.async_write(gather()[write_index_], [self = self()](const boost::system::error_code& ec, std::size_t) {
-    if (ec || self->closed()) return self->on_write(ec, 0);
-    if (++self->write_index_ < self->gather().size()) return self->write_next();
-    self->flush_batch();
-  });
+  // Corked: each write only frames and copies the message. Beast allocates
+  // each write's state with the handler's allocator: a recycling one reuses
+  // the last write's memory instead of a malloc per message.
+  ws_.async_write(gather()[write_index_],
+                  asio::bind_allocator(asio::recycling_allocator<void>(),
+                                       [self = self()](const boost::system::error_code& ec, std::size_t) {
+                                         if (ec || self->closed()) return self->on_write(ec, 0);
+                                         if (++self->write_index_ < self->gather().size()) return self->write_next();
+                                         self->flush_batch();
+                                       }));
 }
 
 void WsSession::flush_batch() {
