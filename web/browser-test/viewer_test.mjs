@@ -1,0 +1,376 @@
+// The viewer in a real browser, end to end:
+//   node web/browser-test/viewer_test.mjs SERVER_BIN CLIENT_BIN OUT_DIR
+// starts `SERVER_BIN --port 0 --http-port 0 --demo 4 --quiet` on loopback, opens its page in
+// headless Chromium (CHROMIUM, default /usr/bin/chromium, driven by puppeteer-core) and
+// checks, against references that share no code with the page:
+//   - the page loads with no console error or warning, no failed request, no page error;
+//   - every avatar decodes ≥ 60 frames;
+//   - /avatars/demo-0.glb is byte for byte what `CLIENT_BIN make-avatar` writes, and the
+//     page's newest TRS_Q frame of demo-0 agrees with `CLIENT_BIN sample` of that file at the
+//     frame's clip and sample time: each joint's local TRS within PROTOCOL.md §6's stated
+//     TRS_Q error, each joint's world matrix within that error carried down the hierarchy;
+//   - after choosing each other encoding and space in the panel (a new subscribe), the
+//     frames come in that encoding and space and agree with `sample` to f32 precision;
+//   - two screenshots of the 3D view, more than a second apart and half a walk cycle apart
+//     (the walk loops in exactly 1 s, so a whole second apart would show the same pose), are
+//     not blank, and they differ where the avatars are: against a third shot with meshes and
+//     skeletons switched off in the panel, the pixels that changed lie on the avatars.
+// Writes viewer.png (the whole page), view-a.png, view-b.png and view-empty.png to OUT_DIR.
+// Everything is bounded (OVERALL_MS); the server and the browser are ended on every path.
+// Exit 0: passed; 1: a check failed; 2: usage or set-up error (cannot start or launch).
+import { spawn, execFile } from 'node:child_process';
+import { mkdirSync, readFileSync, writeFileSync } from 'node:fs';
+import { get } from 'node:http';
+import { join } from 'node:path';
+import { decodePng } from './png.mjs';
+
+const OVERALL_MS = 60000;
+const VIEWPORT = { width: 960, height: 540 };
+const MIN_FRAMES = 60;
+const SHOT_GAP_MS = 1000;
+const AVATARS = 4;
+
+class Failure extends Error { constructor(message, code = 1) { super(message); this.code = code; } }
+const fail = (message) => { throw new Failure(message); };
+const setupError = (message) => new Failure(message, 2);
+
+let server = null, browser = null;
+function cleanUp() {
+  if (browser) { const p = browser.process(); if (p && p.exitCode === null) p.kill('SIGKILL'); browser = null; }
+  if (server && server.exitCode === null) server.kill('SIGKILL');
+}
+process.on('exit', cleanUp);
+for (const sig of ['SIGINT', 'SIGTERM', 'SIGHUP']) process.on(sig, () => { cleanUp(); process.exit(2); });
+
+const started = Date.now();
+const log = (msg) => console.error(`web_browser_test: [${((Date.now() - started) / 1000).toFixed(1)} s] ${msg}`);
+
+function run(file, args, timeoutMs = 10000) {
+  return new Promise((resolve, reject) => {
+    execFile(file, args, { timeout: timeoutMs, maxBuffer: 64 << 20 }, (err, stdout, stderr) => {
+      if (err) reject(setupError(`${file} ${args.join(' ')}: ${err.message}${stderr ? `\n${stderr}` : ''}`));
+      else resolve(stdout);
+    });
+  });
+}
+
+function httpGet(url) {
+  return new Promise((resolve, reject) => {
+    const req = get(url, (res) => {
+      const chunks = [];
+      res.on('data', (c) => chunks.push(c));
+      res.on('end', () => resolve({ status: res.statusCode, type: res.headers['content-type'], body: Buffer.concat(chunks) }));
+    });
+    req.on('error', (e) => reject(setupError(`GET ${url}: ${e.message}`)));
+    req.setTimeout(5000, () => req.destroy(new Error('timed out')));
+  });
+}
+
+/** Starts the server; resolves with the HTTP base URL once it printed `http on HOST:PORT`. */
+function startServer(bin) {
+  return new Promise((resolve, reject) => {
+    server = spawn(bin, ['--port', '0', '--http-port', '0', '--demo', String(AVATARS), '--quiet'], { stdio: ['ignore', 'pipe', 'pipe'] });
+    let out = '', err = '';
+    const timer = setTimeout(() => reject(setupError(`${bin} printed no "http on" line in 10 s:\n${out}${err}`)), 10000);
+    server.stdout.on('data', (c) => {
+      out += c;
+      const m = /^http on (\S+):(\d+)$/m.exec(out);
+      if (m) { clearTimeout(timer); resolve(`http://${m[1]}:${m[2]}`); }
+    });
+    server.stderr.on('data', (c) => { err += c; });
+    server.on('error', (e) => { clearTimeout(timer); reject(setupError(`${bin}: ${e.message}`)); });
+    server.on('exit', (code, sig) => { clearTimeout(timer); reject(setupError(`${bin} exited (${code ?? sig}) before serving:\n${out}${err}`)); });
+  });
+}
+
+// ---------------------------------------------------------------------------------------
+// The references: posecast-client sample, and the glTF's own node hierarchy.
+
+async function sample(client, file, clip, time, space) {
+  const text = await run(client, ['sample', file, '--clip', String(clip), '--times', String(time), '--space', space]);
+  return JSON.parse(text);
+}
+
+/** Parent of every glTF node (−1 for roots), from the GLB's JSON chunk. */
+function gltfParents(glb) {
+  const json = JSON.parse(glb.toString('utf8', 20, 20 + glb.readUInt32LE(12)));
+  const parent = new Array(json.nodes.length).fill(-1);
+  json.nodes.forEach((n, i) => (n.children || []).forEach((c) => { parent[c] = i; }));
+  return { json, parent };
+}
+
+/** 2·atan2(|vector part of conj(q)·p|, |its w|): the angle between two rotations, exact near 0. */
+function rotationAngle(q, p) {
+  const [x, y, z, w] = q, [a, b, c, d] = p;
+  const rx = w * a - x * d - y * c + z * b, ry = w * b + x * c - y * d - z * a, rz = w * c - x * b + y * a - z * d;
+  return 2 * Math.atan2(Math.hypot(rx, ry, rz), Math.abs(w * d + x * a + y * b + z * c));
+}
+
+/**
+ * Checks a TRS_Q frame of the demo avatar against `sample` of the file (PROTOCOL.md §6):
+ * rotation ≤ 2·√12·e rad (e = half a step, √2/(2^R − 1)/2), translation per axis ≤ half a step
+ * of the bounds plus half an f32 ulp, scale 1 (the demo avatar scales nothing: has_scale 0
+ * decodes to exactly 1). World matrices: each node on a joint's path from the scene root adds
+ * its rotation error to the angle below it, and its translation error plus the angle above it
+ * times its offset to the position error: |Δworld.t| ≤ Σ (√3·eₜ + Θ(parent)·|t|), and each
+ * element of the rotation part differs by at most the summed angle Θ; f32 arithmetic adds
+ * well under 1e-6 on the demo's ~1 m scale, allowed as 2e-6.
+ */
+function checkTrsQ(frame, sk, refLocal, refModel, gltf, name) {
+  const R = sk.rotationBits, B = sk.translationBits;
+  const rotBound = 2 * Math.sqrt(12) * (Math.SQRT2 / (2 ** R - 1) / 2);
+  const tStep = sk.translationMin.map((lo, a) => (sk.translationMax[a] - lo) / (2 ** B - 1));
+  const tBound = (a, v) => tStep[a] / 2 + Math.abs(v) * 2 ** -24 + 1e-9;
+  const joints = refLocal.joints;
+  const pageJointNames = sk.joints.map((node) => sk.nodes[node].name);
+  if (JSON.stringify(pageJointNames) !== JSON.stringify(joints)) fail(`${name}: joints ${pageJointNames} in the page, ${joints} in the file`);
+  let worst = { rot: 0, t: 0, world: 0 };
+  const refTrs = refLocal.frames[0].trs;
+  sk.joints.forEach((node, j) => {
+    const got = frame.local[node], ref = refTrs[j];
+    const angle = rotationAngle(got.r, ref.r);
+    if (!(angle <= rotBound)) fail(`${name} ${joints[j]}: rotation off by ${angle} rad, TRS_Q allows ${rotBound}`);
+    worst.rot = Math.max(worst.rot, angle / rotBound);
+    for (let a = 0; a < 3; a++) {
+      const d = Math.abs(got.t[a] - ref.t[a]);
+      if (!(d <= tBound(a, ref.t[a]))) fail(`${name} ${joints[j]}: translation[${a}] ${got.t[a]} vs ${ref.t[a]}, TRS_Q allows ${tBound(a, ref.t[a])}`);
+      worst.t = Math.max(worst.t, d / tBound(a, ref.t[a]));
+      if (ref.s[a] !== 1) fail(`${name} ${joints[j]}: the file scales (${ref.s}); this check assumes scale 1`);
+      if (got.s[a] !== 1) fail(`${name} ${joints[j]}: scale ${got.s}, has_scale 0 decodes to exactly 1`);
+    }
+  });
+  // The error carried down each joint's path: angle Θ and position bound per glTF node.
+  const { json, parent } = gltf;
+  const animated = new Set(json.animations.flatMap((an) => an.channels.map((c) => c.target.node)));
+  const jointOf = new Map(json.skins[0].joints.map((node, j) => [node, j]));
+  const theta = new Map(), pos = new Map();
+  const eT = Math.sqrt(3) * Math.max(...tStep) / 2;
+  function bound(node) {
+    if (theta.has(node)) return;
+    const p = parent[node];
+    if (p >= 0) bound(p);
+    let t;
+    if (jointOf.has(node)) t = refTrs[jointOf.get(node)].t;
+    else if (animated.has(node)) fail(`${name}: helper node ${node} is animated; this bound needs its sampled translation`);
+    else t = json.nodes[node].translation || [0, 0, 0];
+    const thetaParent = p >= 0 ? theta.get(p) : 0, posParent = p >= 0 ? pos.get(p) : 0;
+    theta.set(node, thetaParent + rotBound);
+    pos.set(node, posParent + eT + thetaParent * Math.hypot(...t));
+  }
+  json.skins[0].joints.forEach((node, j) => {
+    bound(node);
+    const ref = refModel.frames[0].matrices[j], got = frame.world.slice(j * 16, j * 16 + 16);
+    for (let k = 0; k < 16; k++) {
+      if (k % 4 === 3) continue; // the fourth row is 0 0 0 1 by construction
+      const allowed = (k >= 12 ? pos.get(node) : theta.get(node)) + 2e-6;
+      const d = Math.abs(got[k] - ref[k]);
+      if (!(d <= allowed)) fail(`${name} ${joints[j]}: world[${k}] ${got[k]} vs ${ref[k]} (sample --space model), allowed ${allowed}`);
+      worst.world = Math.max(worst.world, d / allowed);
+    }
+  });
+  return worst;
+}
+
+/** Exact encodings: world matrices equal `sample`'s to f32 precision (1e-5 on ~1 m values). */
+function checkExact(frame, refModel, name) {
+  let worst = 0;
+  refModel.frames[0].matrices.forEach((ref, j) => {
+    for (let k = 0; k < 16; k++) {
+      const d = Math.abs(frame.world[j * 16 + k] - ref[k]);
+      if (!(d <= 1e-5)) fail(`${name} ${refModel.joints[j]}: world[${k}] ${frame.world[j * 16 + k]} vs ${ref[k]}`);
+      worst = Math.max(worst, d);
+    }
+  });
+  return worst;
+}
+
+// ---------------------------------------------------------------------------------------
+// The page.
+
+async function pageFrame(page, name) {
+  return page.evaluate((n) => {
+    const a = window.posecast.avatars[n], f = a.lastFrame;
+    return {
+      sequence: f.sequence, clip: f.clip, sampleTime: f.sampleTime, encoding: f.encoding, space: f.space,
+      world: Array.from(f.world), local: f.local, skeleton: a.skeleton, framesDecoded: a.framesDecoded,
+    };
+  }, name);
+}
+
+async function choose(page, encoding, space) {
+  const before = await page.evaluate(() => Object.fromEntries(Object.entries(window.posecast.avatars).map(([n, a]) => [n, a.framesDecoded])));
+  await page.select('#encoding', encoding);
+  await page.select('#space', space);
+  // Every avatar: five frames in the new encoding and space after the change.
+  await page.waitForFunction((enc, sp, b) => Object.entries(window.posecast.avatars).every(([n, a]) =>
+    a.lastFrame && a.lastFrame.encoding === enc && a.lastFrame.space === sp && a.framesDecoded >= b[n] + 5),
+  { timeout: 5000, polling: 50 }, encoding, space, before);
+}
+
+async function shotOfView(page, file) {
+  const box = await (await page.$('#scene')).boundingBox();
+  const png = Buffer.from(await page.screenshot({ type: 'png', clip: box }));
+  writeFileSync(file, png);
+  const img = decodePng(png);
+  if (img.error) fail(`${file}: ${img.error}`);
+  return img;
+}
+
+async function twoAnimationFrames(page) {
+  await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
+}
+
+/** Pixels where any channel of a and b differs by more than `tol`. */
+function differing(a, b, tol = 24) {
+  const n = a.width * a.height, mask = new Uint8Array(n);
+  let count = 0;
+  for (let i = 0; i < n; i++) {
+    const o = i * 4;
+    if (Math.abs(a.rgba[o] - b.rgba[o]) > tol || Math.abs(a.rgba[o + 1] - b.rgba[o + 1]) > tol || Math.abs(a.rgba[o + 2] - b.rgba[o + 2]) > tol) {
+      mask[i] = 1; count++;
+    }
+  }
+  return { mask, count };
+}
+
+function dilate(mask, w, h, r) {
+  const out = new Uint8Array(mask.length);
+  for (let y = 0; y < h; y++) for (let x = 0; x < w; x++) {
+    if (!mask[y * w + x]) continue;
+    for (let dy = -r; dy <= r; dy++) for (let dx = -r; dx <= r; dx++) {
+      const xx = x + dx, yy = y + dy;
+      if (xx >= 0 && yy >= 0 && xx < w && yy < h) out[yy * w + xx] = 1;
+    }
+  }
+  return out;
+}
+
+async function main() {
+  const [serverBin, clientBin, outDir] = process.argv.slice(2);
+  if (!serverBin || !clientBin || !outDir) throw setupError('usage: node viewer_test.mjs SERVER_BIN CLIENT_BIN OUT_DIR');
+  mkdirSync(outDir, { recursive: true });
+  const glbFile = join(outDir, 'demo.glb');
+  await run(clientBin, ['make-avatar', glbFile]);
+  const glb = readFileSync(glbFile);
+
+  const base = await startServer(serverBin);
+  log(`server up, ${base}`);
+  const served = await httpGet(`${base}/avatars/demo-0.glb`);
+  if (served.status !== 200) fail(`GET /avatars/demo-0.glb: HTTP ${served.status}`);
+  if (!served.body.equals(glb)) fail(`GET /avatars/demo-0.glb (${served.body.length} bytes) is not what make-avatar writes (${glb.length} bytes)`);
+
+  let puppeteer;
+  try {
+    puppeteer = (await import('puppeteer-core')).default;
+  } catch (e) {
+    throw setupError(`puppeteer-core is not installed (cd web && npm ci): ${e.message}`);
+  }
+  try {
+    browser = await puppeteer.launch({
+      executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
+      headless: true, // puppeteer passes --headless=new
+      // Root has no user namespace sandbox here; SwiftShader is WebGL where there is no GPU.
+      args: ['--no-sandbox', '--use-angle=swiftshader', '--enable-unsafe-swiftshader', `--window-size=${VIEWPORT.width},${VIEWPORT.height}`],
+      defaultViewport: VIEWPORT,
+      timeout: 15000,
+    });
+  } catch (e) {
+    throw setupError(`cannot launch Chromium: ${e.message}`);
+  }
+  const page = await browser.newPage();
+  const problems = [];
+  page.on('console', (m) => { if (m.type() === 'error' || m.type() === 'warn') problems.push(`console ${m.type()}: ${m.text()}`); });
+  page.on('pageerror', (e) => problems.push(`page error: ${e.message}`));
+  page.on('requestfailed', (r) => problems.push(`request failed: ${r.url()} ${r.failure() && r.failure().errorText}`));
+  page.on('response', (r) => { if (r.status() >= 400) problems.push(`HTTP ${r.status()}: ${r.url()}`); });
+  const noProblems = (when) => { if (problems.length) fail(`${when}:\n  ${problems.join('\n  ')}`); };
+
+  await page.goto(`${base}/`, { waitUntil: 'load', timeout: 10000 });
+  try {
+    await page.waitForFunction((n, min) => {
+      const p = window.posecast;
+      if (!p || p.errors.length) return p && p.errors.length > 0;
+      const a = Object.values(p.avatars);
+      return p.ready && a.length === n && a.every((x) => x.framesDecoded >= min);
+    }, { timeout: 30000, polling: 100 }, AVATARS, MIN_FRAMES);
+  } catch (e) {
+    const st = await page.evaluate(() => JSON.stringify(window.posecast, (k, v) => (k === 'world' || k === 'skeleton' ? undefined : v))).catch(() => '?');
+    noProblems('while waiting for the avatars');
+    fail(`the avatars did not all decode ${MIN_FRAMES} frames in 30 s: ${st}`);
+  }
+  const errors = await page.evaluate(() => window.posecast.errors);
+  if (errors.length) fail(`window.posecast.errors: ${errors.join('; ')}`);
+  noProblems('after loading');
+  log(`${AVATARS} avatars, each ≥ ${MIN_FRAMES} frames decoded`);
+
+  // TRS_Q, the default: the stated error.
+  const f = await pageFrame(page, 'demo-0');
+  if (f.encoding !== 'TRS_Q' || f.space !== 'local') fail(`the default stream is ${f.encoding} ${f.space}, not TRS_Q local`);
+  const [refLocal, refModel] = await Promise.all([
+    sample(clientBin, glbFile, f.clip, f.sampleTime, 'local'), sample(clientBin, glbFile, f.clip, f.sampleTime, 'model')]);
+  const worst = checkTrsQ(f, f.skeleton, refLocal, refModel, gltfParents(glb), 'demo-0 TRS_Q');
+  log(`demo-0 sequence ${f.sequence}, clip ${f.clip} at ${f.sampleTime} s: within the TRS_Q bounds ` +
+    `(worst: rotation ${(worst.rot * 100).toFixed(0)} %, translation ${(worst.t * 100).toFixed(0)} %, world ${(worst.world * 100).toFixed(0)} % of the allowed)`);
+
+  // Every other encoding and space, chosen in the panel.
+  for (const [encoding, space] of [['TRS_F32', 'local'], ['MAT43_F32', 'local'], ['MAT43_F32', 'model'], ['MAT43_F32', 'palette']]) {
+    await choose(page, encoding, space);
+    const g = await pageFrame(page, 'demo-1');
+    const ref = await sample(clientBin, glbFile, g.clip, g.sampleTime, 'model');
+    const d = checkExact(g, ref, `demo-1 ${encoding} ${space}`);
+    log(`${encoding} ${space}: demo-1 at ${g.sampleTime} s agrees with sample (worst ${d.toExponential(1)})`);
+  }
+  await choose(page, 'TRS_Q', 'local');
+
+  // Screenshots: the second one at least SHOT_GAP_MS after the first and half a cycle of
+  // demo-0's clip on from it.
+  const tA = await page.evaluate(() => window.posecast.avatars['demo-0'].lastFrame.sampleTime);
+  const a = await shotOfView(page, join(outDir, 'view-a.png'));
+  await new Promise((r) => setTimeout(r, SHOT_GAP_MS));
+  await page.waitForFunction((t) => {
+    const av = window.posecast.avatars['demo-0'], f = av.lastFrame;
+    const d = av.skeleton.clips.find((c) => c.index === f.clip).duration;
+    const cycles = ((((f.sampleTime - t) % d) + d) % d) / d;
+    return cycles > 0.4 && cycles < 0.6;
+  }, { timeout: 3000, polling: 10 }, tA);
+  const b = await shotOfView(page, join(outDir, 'view-b.png'));
+  await page.click('#show-mesh'); await page.click('#show-skeleton');
+  await twoAnimationFrames(page);
+  const empty = await shotOfView(page, join(outDir, 'view-empty.png'));
+  await page.click('#show-mesh'); await page.click('#show-skeleton');
+  // The whole page once the panel's 2 s windows hold TRS_Q frames only (README's picture).
+  await new Promise((r) => setTimeout(r, 2200));
+  await page.screenshot({ path: join(outDir, 'viewer.png'), type: 'png' });
+
+  const n = a.width * a.height;
+  const fgA = differing(a, empty), fgB = differing(b, empty), moved = differing(a, b);
+  for (const [name, fg] of [['view-a', fgA], ['view-b', fgB]]) {
+    if (fg.count < n * 0.005) fail(`${name}.png is blank: ${fg.count} of ${n} pixels show an avatar`);
+  }
+  if (moved.count < n * 0.001) fail(`the avatars did not move between the shots: ${moved.count} pixels changed`);
+  const where = dilate(fgA.mask.map((v, i) => v | fgB.mask[i]), a.width, a.height, 2);
+  let outside = 0;
+  for (let i = 0; i < n; i++) if (moved.mask[i] && !where[i]) outside++;
+  if (outside > moved.count * 0.02) fail(`${outside} of the ${moved.count} changed pixels are away from the avatars`);
+  log(`screenshots: avatars cover ${(100 * fgA.count / n).toFixed(1)} % / ${(100 * fgB.count / n).toFixed(1)} % of the view, ` +
+    `${moved.count} pixels changed between them, ${outside} of them away from the avatars`);
+
+  noProblems('at the end');
+  const final = await page.evaluate(() => window.posecast.errors);
+  if (final.length) fail(`window.posecast.errors: ${final.join('; ')}`);
+}
+
+const watchdog = setTimeout(() => { console.error(`web_browser_test: FAIL: not done in ${OVERALL_MS / 1000} s`); cleanUp(); process.exit(1); }, OVERALL_MS);
+main().then(async () => {
+  clearTimeout(watchdog);
+  await browser.close().catch(() => {});
+  browser = null;
+  console.error(`web_browser_test: PASS in ${((Date.now() - started) / 1000).toFixed(1)} s`);
+  cleanUp();
+  process.exit(0);
+}, (e) => {
+  clearTimeout(watchdog);
+  console.error(`web_browser_test: FAIL: ${e instanceof Failure ? e.message : e.stack}`);
+  cleanUp();
+  process.exit(e instanceof Failure ? e.code : 1);
+});
