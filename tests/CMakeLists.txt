@@ -59,6 +59,16 @@ if(POSECAST_BUILD_APPS)
   # measure each other.
   set_tests_properties(server_test server_no_alloc_test client_verify_command_test server_binary_test
                        client_reconnect_test PROPERTIES RUN_SERIAL TRUE)
+  # The browser viewer in headless Chromium against the real server and `posecast-client
+  # sample` (web/browser-test/viewer_test.mjs; ./dev setup installs Chromium and web/'s npm
+  # packages). Not under the sanitizers: it checks the page, and an instrumented server only
+  # makes its 60 s budget tighter. Alone: Chromium's software WebGL takes both CI cores.
+  find_program(POSECAST_NODE node)
+  if(POSECAST_NODE AND NOT POSECAST_SANITIZE AND NOT POSECAST_TSAN)
+    add_test(NAME web_browser_test COMMAND ${POSECAST_NODE} ${PROJECT_SOURCE_DIR}/web/browser-test/viewer_test.mjs
+             $<TARGET_FILE:posecast-server> $<TARGET_FILE:posecast-client> ${CMAKE_BINARY_DIR}/browser-test)
+    set_tests_properties(web_browser_test PROPERTIES TIMEOUT 90 RUN_SERIAL TRUE)
+  endif()
   if(POSECAST_BUILD_BENCH)
     # A few seconds of the load test with tiny N and M, so the tool cannot rot.
     add_test(NAME loadtest_smoke COMMAND posecast-loadtest --avatars 20 --clients 4 --per-client 5 --seconds 2
