@@ -23,6 +23,8 @@
 //   serverStats    the last `stats` reply (PROTOCOL.md §7), or null
 //   avatars        {NAME: {
 //     id, framesDecoded, meshLoaded,
+//     draws, lateDraws  frames drawn, and how many of them found the jitter buffer empty
+//                  (the render clock past the newest frame: the pose held, not moving)
 //     stats        {frames, dropped, fps, kbitPerS, jitterMeanMs, jitterP99Ms} (refreshed
 //                  twice a second)
 //     skeleton     {nodes: [{name, parent, joint, gltfNode}], joints: [node index],
@@ -193,7 +195,7 @@ class Avatar {
     this.lastWorld = null;
     this.late = false;       // the last drawn frame held the newest pose: the stream is behind
     this.exposed = {
-      id: null, framesDecoded: 0, meshLoaded: false, stats: null, skeleton: null, lastFrame: null,
+      id: null, framesDecoded: 0, meshLoaded: false, draws: 0, lateDraws: 0, stats: null, skeleton: null, lastFrame: null,
     };
     state.avatars[name] = this.exposed;
     this.load();
@@ -278,6 +280,8 @@ class Avatar {
     if (!this.nodeObjects) return SAMPLED.EMPTY;
     const s = this.buffer.sample(r, this.shown);
     if (s === SAMPLED.EMPTY) return s;
+    this.exposed.draws++;
+    if (s === SAMPLED.HELD_NEWEST) this.exposed.lateDraws++;
     const L = this.shown;
     for (let i = 0; i < this.nodeObjects.length; i++) {
       const o = this.nodeObjects[i], k = i * 10;
