@@ -34,13 +34,24 @@ class Failure extends Error { constructor(message, code = 1) { super(message); t
 const fail = (message) => { throw new Failure(message); };
 const setupError = (message) => new Failure(message, 2);
 
-let server = null, browser = null;
-function cleanUp() {
+let server = null, browser = null, serverExit = null;
+/** The last resort, synchronous (process 'exit'): kill whatever is still running. */
+function killAll() {
   if (browser) { const p = browser.process(); if (p && p.exitCode === null) p.kill('SIGKILL'); browser = null; }
   if (server && server.exitCode === null) server.kill('SIGKILL');
 }
-process.on('exit', cleanUp);
-for (const sig of ['SIGINT', 'SIGTERM', 'SIGHUP']) process.on(sig, () => { cleanUp(); process.exit(2); });
+/** Closes the browser (so it removes its profile) and stops the server, each within a bound. */
+async function shutDown() {
+  const within = (p, ms) => Promise.race([p.catch(() => {}), new Promise((r) => setTimeout(r, ms))]);
+  if (browser) { await within(browser.close(), 3000); }
+  if (server && server.exitCode === null) {
+    server.kill('SIGTERM'); // the server stops within a second on SIGTERM (README)
+    await within(new Promise((r) => server.once('exit', r)), 2000);
+  }
+  killAll();
+}
+process.on('exit', killAll);
+for (const sig of ['SIGINT', 'SIGTERM', 'SIGHUP']) process.on(sig, () => { killAll(); process.exit(2); });
 
 const started = Date.now();
 const log = (msg) => console.error(`web_browser_test: [${((Date.now() - started) / 1000).toFixed(1)} s] ${msg}`);
@@ -79,7 +90,11 @@ function startServer(bin) {
     });
     server.stderr.on('data', (c) => { err += c; });
     server.on('error', (e) => { clearTimeout(timer); reject(setupError(`${bin}: ${e.message}`)); });
-    server.on('exit', (code, sig) => { clearTimeout(timer); reject(setupError(`${bin} exited (${code ?? sig}) before serving:\n${out}${err}`)); });
+    server.on('exit', (code, sig) => {
+      clearTimeout(timer);
+      serverExit = `${bin} exited (${code ?? sig}):\n${out}${err}`;
+      reject(setupError(`${bin} exited (${code ?? sig}) before serving:\n${out}${err}`));
+    });
   });
 }
 
@@ -279,11 +294,20 @@ async function main() {
   }
   const page = await browser.newPage();
   const problems = [];
-  page.on('console', (m) => { if (m.type() === 'error' || m.type() === 'warn') problems.push(`console ${m.type()}: ${m.text()}`); });
+  // Every console error fails; a warning fails when a script of the page logged it (Chromium's
+  // own notes, such as a GPU driver's, carry no script URL and are only shown).
+  page.on('console', (m) => {
+    const from = m.location() && m.location().url;
+    if (m.type() === 'error' || (m.type() === 'warn' && from)) problems.push(`console ${m.type()}: ${m.text()} (${from || 'browser'})`);
+    else if (m.type() === 'warn') log(`browser warning: ${m.text()}`);
+  });
   page.on('pageerror', (e) => problems.push(`page error: ${e.message}`));
   page.on('requestfailed', (r) => problems.push(`request failed: ${r.url()} ${r.failure() && r.failure().errorText}`));
   page.on('response', (r) => { if (r.status() >= 400) problems.push(`HTTP ${r.status()}: ${r.url()}`); });
-  const noProblems = (when) => { if (problems.length) fail(`${when}:\n  ${problems.join('\n  ')}`); };
+  const noProblems = (when) => {
+    if (serverExit) problems.push(serverExit);
+    if (problems.length) fail(`${when}:\n  ${problems.join('\n  ')}`);
+  };
 
   await page.goto(`${base}/`, { waitUntil: 'load', timeout: 10000 });
   try {
@@ -360,17 +384,15 @@ async function main() {
   if (final.length) fail(`window.posecast.errors: ${final.join('; ')}`);
 }
 
-const watchdog = setTimeout(() => { console.error(`web_browser_test: FAIL: not done in ${OVERALL_MS / 1000} s`); cleanUp(); process.exit(1); }, OVERALL_MS);
+const watchdog = setTimeout(() => { console.error(`web_browser_test: FAIL: not done in ${OVERALL_MS / 1000} s`); killAll(); process.exit(1); }, OVERALL_MS);
 main().then(async () => {
+  await shutDown();
   clearTimeout(watchdog);
-  await browser.close().catch(() => {});
-  browser = null;
   console.error(`web_browser_test: PASS in ${((Date.now() - started) / 1000).toFixed(1)} s`);
-  cleanUp();
   process.exit(0);
-}, (e) => {
-  clearTimeout(watchdog);
+}, async (e) => {
   console.error(`web_browser_test: FAIL: ${e instanceof Failure ? e.message : e.stack}`);
-  cleanUp();
+  await shutDown();
+  clearTimeout(watchdog);
   process.exit(e instanceof Failure ? e.code : 1);
 });
