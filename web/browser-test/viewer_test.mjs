@@ -23,6 +23,7 @@ import { mkdirSync, readFileSync, writeFileSync } from 'node:fs';
 import { get } from 'node:http';
 import { join } from 'node:path';
 import { decodePng } from './png.mjs';
+import { gltfHierarchy, compareTrsQ, compareExact } from './reference.mjs';
 
 const OVERALL_MS = 60000;
 const VIEWPORT = { width: 960, height: 540 };
@@ -99,104 +100,11 @@ function startServer(bin) {
 }
 
 // ---------------------------------------------------------------------------------------
-// The references: posecast-client sample, and the glTF's own node hierarchy.
+// The reference: posecast-client sample (reference.mjs says how near a pose must be).
 
 async function sample(client, file, clip, time, space) {
   const text = await run(client, ['sample', file, '--clip', String(clip), '--times', String(time), '--space', space]);
   return JSON.parse(text);
-}
-
-/** Parent of every glTF node (−1 for roots), from the GLB's JSON chunk. */
-function gltfParents(glb) {
-  const json = JSON.parse(glb.toString('utf8', 20, 20 + glb.readUInt32LE(12)));
-  const parent = new Array(json.nodes.length).fill(-1);
-  json.nodes.forEach((n, i) => (n.children || []).forEach((c) => { parent[c] = i; }));
-  return { json, parent };
-}
-
-/** 2·atan2(|vector part of conj(q)·p|, |its w|): the angle between two rotations, exact near 0. */
-function rotationAngle(q, p) {
-  const [x, y, z, w] = q, [a, b, c, d] = p;
-  const rx = w * a - x * d - y * c + z * b, ry = w * b + x * c - y * d - z * a, rz = w * c - x * b + y * a - z * d;
-  return 2 * Math.atan2(Math.hypot(rx, ry, rz), Math.abs(w * d + x * a + y * b + z * c));
-}
-
-/**
- * Checks a TRS_Q frame of the demo avatar against `sample` of the file (PROTOCOL.md §6):
- * rotation ≤ 2·√12·e rad (e = half a step, √2/(2^R − 1)/2), translation per axis ≤ half a step
- * of the bounds plus half an f32 ulp, scale 1 (the demo avatar scales nothing: has_scale 0
- * decodes to exactly 1). World matrices: each node on a joint's path from the scene root adds
- * its rotation error to the angle below it, and its translation error plus the angle above it
- * times its offset to the position error: |Δworld.t| ≤ Σ (√3·eₜ + Θ(parent)·|t|), and each
- * element of the rotation part differs by at most the summed angle Θ; f32 arithmetic adds
- * well under 1e-6 on the demo's ~1 m scale, allowed as 2e-6.
- */
-function checkTrsQ(frame, sk, refLocal, refModel, gltf, name) {
-  const R = sk.rotationBits, B = sk.translationBits;
-  const rotBound = 2 * Math.sqrt(12) * (Math.SQRT2 / (2 ** R - 1) / 2);
-  const tStep = sk.translationMin.map((lo, a) => (sk.translationMax[a] - lo) / (2 ** B - 1));
-  const tBound = (a, v) => tStep[a] / 2 + Math.abs(v) * 2 ** -24 + 1e-9;
-  const joints = refLocal.joints;
-  const pageJointNames = sk.joints.map((node) => sk.nodes[node].name);
-  if (JSON.stringify(pageJointNames) !== JSON.stringify(joints)) fail(`${name}: joints ${pageJointNames} in the page, ${joints} in the file`);
-  let worst = { rot: 0, t: 0, world: 0 };
-  const refTrs = refLocal.frames[0].trs;
-  sk.joints.forEach((node, j) => {
-    const got = frame.local[node], ref = refTrs[j];
-    const angle = rotationAngle(got.r, ref.r);
-    if (!(angle <= rotBound)) fail(`${name} ${joints[j]}: rotation off by ${angle} rad, TRS_Q allows ${rotBound}`);
-    worst.rot = Math.max(worst.rot, angle / rotBound);
-    for (let a = 0; a < 3; a++) {
-      const d = Math.abs(got.t[a] - ref.t[a]);
-      if (!(d <= tBound(a, ref.t[a]))) fail(`${name} ${joints[j]}: translation[${a}] ${got.t[a]} vs ${ref.t[a]}, TRS_Q allows ${tBound(a, ref.t[a])}`);
-      worst.t = Math.max(worst.t, d / tBound(a, ref.t[a]));
-      if (ref.s[a] !== 1) fail(`${name} ${joints[j]}: the file scales (${ref.s}); this check assumes scale 1`);
-      if (got.s[a] !== 1) fail(`${name} ${joints[j]}: scale ${got.s}, has_scale 0 decodes to exactly 1`);
-    }
-  });
-  // The error carried down each joint's path: angle Θ and position bound per glTF node.
-  const { json, parent } = gltf;
-  const animated = new Set(json.animations.flatMap((an) => an.channels.map((c) => c.target.node)));
-  const jointOf = new Map(json.skins[0].joints.map((node, j) => [node, j]));
-  const theta = new Map(), pos = new Map();
-  const eT = Math.sqrt(3) * Math.max(...tStep) / 2;
-  function bound(node) {
-    if (theta.has(node)) return;
-    const p = parent[node];
-    if (p >= 0) bound(p);
-    let t;
-    if (jointOf.has(node)) t = refTrs[jointOf.get(node)].t;
-    else if (animated.has(node)) fail(`${name}: helper node ${node} is animated; this bound needs its sampled translation`);
-    else t = json.nodes[node].translation || [0, 0, 0];
-    const thetaParent = p >= 0 ? theta.get(p) : 0, posParent = p >= 0 ? pos.get(p) : 0;
-    theta.set(node, thetaParent + rotBound);
-    pos.set(node, posParent + eT + thetaParent * Math.hypot(...t));
-  }
-  json.skins[0].joints.forEach((node, j) => {
-    bound(node);
-    const ref = refModel.frames[0].matrices[j], got = frame.world.slice(j * 16, j * 16 + 16);
-    for (let k = 0; k < 16; k++) {
-      if (k % 4 === 3) continue; // the fourth row is 0 0 0 1 by construction
-      const allowed = (k >= 12 ? pos.get(node) : theta.get(node)) + 2e-6;
-      const d = Math.abs(got[k] - ref[k]);
-      if (!(d <= allowed)) fail(`${name} ${joints[j]}: world[${k}] ${got[k]} vs ${ref[k]} (sample --space model), allowed ${allowed}`);
-      worst.world = Math.max(worst.world, d / allowed);
-    }
-  });
-  return worst;
-}
-
-/** Exact encodings: world matrices equal `sample`'s to f32 precision (1e-5 on ~1 m values). */
-function checkExact(frame, refModel, name) {
-  let worst = 0;
-  refModel.frames[0].matrices.forEach((ref, j) => {
-    for (let k = 0; k < 16; k++) {
-      const d = Math.abs(frame.world[j * 16 + k] - ref[k]);
-      if (!(d <= 1e-5)) fail(`${name} ${refModel.joints[j]}: world[${k}] ${frame.world[j * 16 + k]} vs ${ref[k]}`);
-      worst = Math.max(worst, d);
-    }
-  });
-  return worst;
 }
 
 // ---------------------------------------------------------------------------------------
@@ -332,7 +240,9 @@ async function main() {
   if (f.encoding !== 'TRS_Q' || f.space !== 'local') fail(`the default stream is ${f.encoding} ${f.space}, not TRS_Q local`);
   const [refLocal, refModel] = await Promise.all([
     sample(clientBin, glbFile, f.clip, f.sampleTime, 'local'), sample(clientBin, glbFile, f.clip, f.sampleTime, 'model')]);
-  const worst = checkTrsQ(f, f.skeleton, refLocal, refModel, gltfParents(glb), 'demo-0 TRS_Q');
+  const q = compareTrsQ(f, refLocal.frames[0], refModel.frames[0], refLocal.joints, gltfHierarchy(glb));
+  if (q.error) fail(`demo-0 TRS_Q: ${q.error}`);
+  const { worst } = q;
   log(`demo-0 sequence ${f.sequence}, clip ${f.clip} at ${f.sampleTime} s: within the TRS_Q bounds ` +
     `(worst: rotation ${(worst.rot * 100).toFixed(0)} %, translation ${(worst.t * 100).toFixed(0)} %, world ${(worst.world * 100).toFixed(0)} % of the allowed)`);
 
@@ -341,8 +251,9 @@ async function main() {
     await choose(page, encoding, space);
     const g = await pageFrame(page, 'demo-1');
     const ref = await sample(clientBin, glbFile, g.clip, g.sampleTime, 'model');
-    const d = checkExact(g, ref, `demo-1 ${encoding} ${space}`);
-    log(`${encoding} ${space}: demo-1 at ${g.sampleTime} s agrees with sample (worst ${d.toExponential(1)})`);
+    const d = compareExact(g.world, ref.frames[0], ref.joints);
+    if (d.error) fail(`demo-1 ${encoding} ${space}: ${d.error}`);
+    log(`${encoding} ${space}: demo-1 at ${g.sampleTime} s agrees with sample (worst ${d.worst.toExponential(1)})`);
   }
   await choose(page, 'TRS_Q', 'local');
 
