@@ -3,7 +3,8 @@
 // starts `SERVER_BIN --port 0 --http-port 0 --demo 4 --quiet` on loopback, opens its page in
 // headless Chromium (CHROMIUM, default /usr/bin/chromium, driven by puppeteer-core) and
 // checks, against references that share no code with the page:
-//   - the page loads with no console error or warning, no failed request, no page error;
+//   - the page loads with no console error, no warning from its scripts, no failed request
+//     and no page error;
 //   - every avatar decodes ≥ 60 frames;
 //   - /avatars/demo-0.glb is byte for byte what `CLIENT_BIN make-avatar` writes, and the
 //     page's newest TRS_Q frame of demo-0 agrees with `CLIENT_BIN sample` of that file at the
