@@ -19,8 +19,10 @@ export function decomposeAffine(out, oo, M, mo) {
   let ax = M[mo], ay = M[mo + 1], az = M[mo + 2];
   let bx = M[mo + 4], by = M[mo + 5], bz = M[mo + 6];
   let cx = M[mo + 8], cy = M[mo + 9], cz = M[mo + 10];
-  let sx = Math.hypot(ax, ay, az);
-  const sy = Math.hypot(bx, by, bz), sz = Math.hypot(cx, cy, cz);
+  // Math.sqrt of the sum, not Math.hypot: hypot's overflow care costs several times as much in
+  // V8, and joint axes are nowhere near 1e154.
+  let sx = Math.sqrt(ax * ax + ay * ay + az * az);
+  const sy = Math.sqrt(bx * bx + by * by + bz * bz), sz = Math.sqrt(cx * cx + cy * cy + cz * cz);
   const det = ax * (by * cz - bz * cy) - bx * (ay * cz - az * cy) + cx * (ay * bz - az * by);
   if (det < 0) sx = -sx;
   // A zero-length axis (a collapsed joint) keeps its direction undefined: take the identity
@@ -44,7 +46,7 @@ export function decomposeAffine(out, oo, M, mo) {
     const s = 2 * Math.sqrt(1 + cz - ax - by);
     w = (ay - bx) / s; x = (cx + az) / s; y = (cy + bz) / s; z = 0.25 * s;
   }
-  let n = 1 / Math.hypot(x, y, z, w);
+  let n = 1 / Math.sqrt(x * x + y * y + z * z + w * w);
   if (w < 0) n = -n;
   out[oo] = M[mo + 12]; out[oo + 1] = M[mo + 13]; out[oo + 2] = M[mo + 14];
   out[oo + 3] = x * n; out[oo + 4] = y * n; out[oo + 5] = z * n; out[oo + 6] = w * n;
@@ -193,7 +195,7 @@ export function interpolateTRS(out, oo, A, ao, B, bo, u) {
     ka = Math.sin((1 - u) * theta) / sin; kb = Math.sin(u * theta) / sin;
   }
   const x = ka * ax + kb * bx, y = ka * ay + kb * by, z = ka * az + kb * bz, w = ka * aw + kb * bw;
-  let n = 1 / Math.hypot(x, y, z, w);
+  let n = 1 / Math.sqrt(x * x + y * y + z * z + w * w);
   if (w < 0) n = -n;
   out[oo + 3] = x * n; out[oo + 4] = y * n; out[oo + 5] = z * n; out[oo + 6] = w * n;
 }
