@@ -93,9 +93,18 @@ void SubscriptionSet::offer_frames() {
     if (!s.subscriber.active()) continue;
     const PoseStream::Slot* slot = s.avatar->io_latest[std::size_t(s.kind)];
     if (slot == nullptr || slot->sequence % s.divisor != 0) continue;
-    if (s.has_pending) {  // latest wins: the unsent older frame is dropped
-      ++window_dropped_;
-      stats_.dropped_frames.fetch_add(1, std::memory_order_relaxed);
+    // Frames of this subscription that never reached it: the tick published
+    // more than one between two fan-outs (after a late tick), so only the
+    // newest was taken. Sequences are u32 and wrap.
+    uint64_t dropped = s.has_offered ? (slot->sequence - s.last_offered) / s.divisor : 1;
+    dropped = dropped > 0 ? dropped - 1 : 0;
+    dropped += s.has_pending;  // latest wins: the unsent older frame is dropped
+    s.last_offered = slot->sequence;
+    s.has_offered = true;
+    if (dropped) {
+      window_dropped_ += dropped;
+      window_produced_ += dropped - s.has_pending;
+      stats_.dropped_frames.fetch_add(dropped, std::memory_order_relaxed);
     }
     std::memcpy(s.pending.data(), slot->bytes.get(), slot->size);
     s.pending_size = slot->size;

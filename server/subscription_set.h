@@ -93,6 +93,8 @@ class SubscriptionSet {
     std::vector<std::byte> pending, inflight;
     std::size_t pending_size = 0, inflight_size = 0;
     bool has_pending = false;
+    uint32_t last_offered = 0;  // sequence of the last frame offered to it
+    bool has_offered = false;
     bool in_batch = false;  // its inflight buffer belongs to the batch being written
   };
   struct Queued {

@@ -147,6 +147,31 @@ TEST(SubscriptionSet, LatestFrameWinsAndReplacedFramesCountAsDropped) {
   ASSERT_EQ(take(s).size(), 1u);
 }
 
+// Regression: after a late tick the tick published frames 4 and 6 before
+// the I/O thread woke; only 8 was taken, and the two frames nobody was sent
+// were not counted anywhere.
+TEST(SubscriptionSet, FramesPublishedBetweenTwoFanOutsCountAsDropped) {
+  Fixture f;
+  SubscriptionSet s(f.server_budget, f.limits, f.stats);
+  s.subscribe(f.a, StreamKind::kTrsQ, 2);
+  PoseStream::Slot slot;
+  slot.bytes = std::make_unique<std::byte[]>(8);
+  slot.size = 8;
+  f.a.io_latest[std::size_t(StreamKind::kTrsQ)] = &slot;
+  slot.sequence = 2;
+  s.offer_frames();
+  ASSERT_EQ(take(s).size(), 1u);
+  s.write_done();
+  slot.sequence = 8;  // 4 and 6 were this subscription's too
+  s.offer_frames();
+  EXPECT_EQ(f.stats.dropped_frames.load(), 2u);
+  ASSERT_EQ(take(s).size(), 1u);
+  s.write_done();
+  slot.sequence = 10;
+  s.offer_frames();
+  EXPECT_EQ(f.stats.dropped_frames.load(), 2u);
+}
+
 TEST(SubscriptionSet, TooManyQueuedRepliesOrBytesCloseThePeer) {
   Fixture f;
   SubscriptionSet s(f.server_budget, f.limits, f.stats);
