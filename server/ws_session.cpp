@@ -1,7 +1,5 @@
 #include "server/ws_session.h"
 
-#include <boost/asio/bind_allocator.hpp>
-#include <boost/asio/recycling_allocator.hpp>
 #include <boost/beast/websocket.hpp>
 #include <fmt/format.h>
 
@@ -91,32 +89,14 @@ void WsSession::on_read(const boost::system::error_code& ec) {
 }
 
 void WsSession::write_gathered() {
-  ws_.next_layer().cork();
-  write_index_ = 0;
-  write_next();
-}
-
-void WsSession::write_next() {
-  // Corked: each write only frames and copies the message. Beast allocates
-  // each write's state with the handler's allocator: a recycling one reuses
-  // the last write's memory instead of a malloc per message.
-  ws_.async_write(gather()[write_index_],
-                  asio::bind_allocator(asio::recycling_allocator<void>(),
-                                       [self = self()](const boost::system::error_code& ec, std::size_t) {
-                                         if (ec || self->closed()) return self->on_write(ec, 0);
-                                         if (++self->write_index_ < self->gather().size()) return self->write_next();
-                                         self->flush_batch();
-                                       }));
-}
-
-void WsSession::flush_batch() {
-  CorkedStream& corked = ws_.next_layer();
-  if (corked.capacity() > charged_batch_bytes_) {
-    if (!subscriptions().account().charge(corked.capacity() - charged_batch_bytes_))
+  CorkedStream& batch = ws_.next_layer();
+  for (const asio::const_buffer& b : gather()) batch.append_binary({static_cast<const std::byte*>(b.data()), b.size()});
+  if (batch.capacity() > charged_batch_bytes_) {
+    if (!subscriptions().account().charge(batch.capacity() - charged_batch_bytes_))
       return close("over the client memory budget (write buffers)");
-    charged_batch_bytes_ = corked.capacity();
+    charged_batch_bytes_ = batch.capacity();
   }
-  corked.flush([self = self()](const boost::system::error_code& ec, std::size_t n) { self->on_write(ec, n); });
+  batch.flush([self = self()](const boost::system::error_code& ec, std::size_t n) { self->on_write(ec, n); });
 }
 
 void WsSession::finish_flush() {

@@ -3,8 +3,8 @@
 // WebSocket message carries exactly one protocol message, framing header
 // included, the same bytes as on TCP, in both directions (PROTOCOL.md §11).
 // Made by HttpSession on an upgrade of /stream; admitted by the registry
-// once the opening handshake is done. Writes the gathered batch one message
-// after another into its CorkedStream, which sends them with one write.
+// once the opening handshake is done. Frames the gathered batch into its
+// CorkedStream, which sends it with one write.
 #include <boost/beast/core/flat_buffer.hpp>
 #include <boost/beast/core/tcp_stream.hpp>
 #include <boost/beast/http/empty_body.hpp>
@@ -34,8 +34,6 @@ class WsSession final : public Session {
   void read_message() override;
   void on_read(const boost::system::error_code& ec);
   void write_gathered() override;
-  void write_next();
-  void flush_batch();
   void shutdown_transport() override;
   void finish_flush() override;
   std::shared_ptr<WsSession> self() { return std::static_pointer_cast<WsSession>(shared_from_this()); }
@@ -43,7 +41,6 @@ class WsSession final : public Session {
   boost::beast::websocket::stream<CorkedStream> ws_;
   boost::beast::flat_buffer read_buffer_;  // charged to the peer's budget at its capacity
   std::size_t charged_read_bytes_ = 0, charged_batch_bytes_ = 0;
-  std::size_t write_index_ = 0;
 };
 
 }  // namespace posecast::server

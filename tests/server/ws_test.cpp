@@ -27,6 +27,7 @@
 #include "proto/control.h"
 #include "proto/framing.h"
 #include "proto/handshake.h"
+#include "server/corked_stream.h"
 #include "tests/support/test_server.h"
 
 using namespace posecast;
@@ -351,4 +352,38 @@ TEST(Http, RefusesPathsOutsideTheSceneBadMethodsAndOversizedRequests) {
   EXPECT_EQ(body_of(head), "");
   // The server still serves after all of that.
   EXPECT_EQ(status_line(get(s.http_port, "/avatars")), "HTTP/1.1 200 OK");
+}
+
+// The frames the server writes itself, against RFC 6455 §5.7's examples of
+// unmasked binary frames: 256 bytes (16-bit length), 64 KiB (64-bit length),
+// and a 5-byte one (7-bit length), all in one write.
+TEST(WebSocket, BatchedFramesMatchTheRfcExamples) {
+  asio::io_context io;
+  asio::ip::tcp::acceptor acceptor(io, {asio::ip::make_address("127.0.0.1"), 0});
+  asio::ip::tcp::socket reader(io);
+  reader.connect(acceptor.local_endpoint());
+  server::CorkedStream batch(beast::tcp_stream(acceptor.accept()));
+  const std::vector<std::byte> five(5, std::byte{'a'}), small(256, std::byte{1}), big(65536, std::byte{2});
+  batch.append_binary(five);
+  batch.append_binary(small);
+  batch.append_binary(big);
+  std::size_t flushed = 0;
+  batch.flush([&](const boost::system::error_code& ec, std::size_t n) {
+    EXPECT_FALSE(ec);
+    flushed = n;
+  });
+  io.run();
+  const std::size_t total = (2 + 5) + (4 + 256) + (10 + 65536);
+  EXPECT_EQ(flushed, total);
+  std::vector<uint8_t> got(total);
+  set_receive_timeout(reader, kReadTimeout);
+  asio::read(reader, asio::buffer(got));
+  const std::vector<uint8_t> h5 = {0x82, 0x05}, h256 = {0x82, 0x7E, 0x01, 0x00},
+                             h64k = {0x82, 0x7F, 0x00, 0x00, 0x00, 0x00, 0x00, 0x01, 0x00, 0x00};
+  EXPECT_TRUE(std::equal(h5.begin(), h5.end(), got.begin()));
+  EXPECT_EQ(got[2], 'a');
+  EXPECT_TRUE(std::equal(h256.begin(), h256.end(), got.begin() + 7));
+  EXPECT_EQ(got[7 + 4], 1);
+  EXPECT_TRUE(std::equal(h64k.begin(), h64k.end(), got.begin() + 7 + 260));
+  EXPECT_EQ(got.back(), 2);
 }
