@@ -44,6 +44,7 @@ pkg_check_modules(STB REQUIRED IMPORTED_TARGET stb)
 
 add_subdirectory(anim)
 add_subdirectory(proto)
+add_subdirectory(vmc)
 if(POSECAST_BUILD_APPS)
   find_package(Boost 1.81 REQUIRED CONFIG)
   find_package(CLI11 REQUIRED)

@@ -51,6 +51,8 @@ class AvatarSim {
   std::size_t clip_count() const { return clips_->size(); }
   std::size_t joint_count() const { return skeleton_->joint_count(); }
   std::size_t max_frame_bytes(StreamKind k) const;
+  const anim::Skeleton& skeleton() const { return *skeleton_; }
+  const proto::PoseLayout& layout() const { return layout_; }
   PoseStream& stream(StreamKind k) { return streams_[std::size_t(k)]; }
 
   // Mirrors of the playback state for `list` (relaxed; tick thread writes).

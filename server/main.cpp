@@ -91,6 +91,14 @@ int main(int argc, char** argv) {
                  "Origin allowed to open /stream from a browser (repeatable; * = any). Default: the page's own host");
   std::string web_root = default_web_root().string();
   app.add_option("--web-root", web_root, "Folder of the browser viewer's files")->capture_default_str();
+  std::vector<std::string> vmc_out;
+  app.add_option("--vmc-out", vmc_out,
+                 "Send poses to a VMC receiver as OSC over UDP: HOST[:PORT][@AVATAR] (repeatable; port 39539; "
+                 "without @AVATAR every avatar)")
+      ->check([](const std::string& v) -> std::string { auto t = parse_vmc_target(v); return t ? "" : t.error(); });
+  app.add_option("--vmc-rate-divisor", opt.vmc_rate_divisor, "Send VMC every D-th tick")
+      ->check(CLI::Range(1u, kMaxVmcRateDivisor))
+      ->capture_default_str();
   app.add_flag("--quiet", [&](int64_t) { opt.log_connections = false; }, "Do not log connects and disconnects");
   try {
     app.parse(argc, argv);
@@ -103,6 +111,7 @@ int main(int argc, char** argv) {
   opt.stats_interval_s = stats;
   if (http_port != "off") opt.http_port = *parse_port(http_port);
   opt.web_root = web_root;
+  for (const std::string& v : vmc_out) opt.vmc_out.push_back(*parse_vmc_target(v));
   opt.session.idle_timeout = std::chrono::milliseconds(std::llround(idle_s * 1000));
 
   std::vector<AvatarSpec> specs;
@@ -128,6 +137,10 @@ int main(int argc, char** argv) {
   if (stop_before_serving) {
     fmt::print(stderr, "posecast-server: stopped before serving\n");
     return 0;
+  }
+  if (auto vmc = server.open_vmc(); !vmc) {
+    fmt::print(stderr, "posecast-server: {}\n", vmc.error());
+    return 2;
   }
   auto port = server.listen();
   if (!port) {

@@ -23,8 +23,10 @@ using Unexpected = tl::unexpected<SceneError>;
 using nlohmann::json;
 
 // Every field an avatar may have (README's table); others draw a warning.
-constexpr std::array<std::string_view, 9> kAvatarFields = {"name",  "file",  "skin",   "clip", "rate",
-                                                           "wrap", "phase", "joints", "seed"};
+constexpr std::array<std::string_view, 10> kAvatarFields = {"name",  "file",  "skin",   "clip", "rate",
+                                                            "wrap", "phase", "joints", "seed", "vmc_bones"};
+// HumanBodyBones has 55 bones; each may be named once.
+constexpr std::size_t kMaxVmcBones = 55;
 
 bool is_avatar_field(const std::string& key) {
   return std::find(kAvatarFields.begin(), kAvatarFields.end(), key) != kAvatarFields.end();
@@ -108,6 +110,15 @@ tl::expected<SceneFile, SceneError> parse_scene(const std::string& text, const s
     if (a.contains("seed")) {
       if (!a["seed"].is_number_unsigned()) return field_error("seed", "a non-negative integer");
       s.seed = a["seed"].get<uint64_t>();
+    }
+    if (a.contains("vmc_bones")) {
+      const json& m = a["vmc_bones"];
+      const char* want = "an object of glTF node name -> HumanBodyBones name strings";
+      if (!m.is_object() || m.size() > kMaxVmcBones) return field_error("vmc_bones", fmt::format("{}, at most {}", want, kMaxVmcBones));
+      for (const auto& entry : m.items()) {
+        if (!entry.value().is_string()) return field_error("vmc_bones", want);
+        s.vmc_bones[entry.key()] = entry.value().get<std::string>();
+      }
     }
     out.push_back(std::move(s));
   }

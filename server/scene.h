@@ -2,6 +2,7 @@
 // Scene: which avatars the server plays. Loaded from a JSON file (--config)
 // or made of N demo instances (--demo N). Errors name the file, the avatar
 // and the field.
+#include <map>
 #include <memory>
 #include <string>
 #include <vector>
@@ -32,6 +33,7 @@ struct AvatarSpec {
   double phase = 0;  // start offset, seconds
   int joints = 32;   // builtin:random only
   uint64_t seed = 1;  // builtin:random only
+  std::map<std::string, std::string> vmc_bones;  // glTF node name -> HumanBodyBones name; empty: built-in or automatic
 };
 
 // An avatar ready to simulate: its asset (shared by avatars of one file).

@@ -49,6 +49,7 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
       http_content_{StaticFiles{}, AvatarFiles(avatars), control_, registry_, options_.hz},
       http_(http_content_, options_.http, options_.session),
       http_listener_(io_, [this](asio::ip::tcp::socket s) { http_.serve(std::move(s)); }),
+      vmc_(io_, avatars_, avatars, options_.hz),
       tick_events_(io_, ::dup(notifier_.fd())),
       signals_(io_),
       stats_timer_(io_),
@@ -94,6 +95,7 @@ void ServerApp::wait_for_ticks() {
     if (ec || stopping_) return;
     notifier_.drain();
     registry_.fan_out();
+    vmc_.on_fanout();  // reads the frames the fan-out took (io_latest)
     wait_for_ticks();
   });
 }
@@ -124,6 +126,7 @@ void ServerApp::request_stop() {
     listener_.close();
     http_listener_.close();
     http_.close_all();
+    vmc_.close();
     tick_.stop();
     boost::system::error_code ignored;
     signals_.cancel(ignored);

@@ -25,6 +25,7 @@
 #include "server/session_registry.h"
 #include "server/tick_loop.h"
 #include "server/tick_notifier.h"
+#include "server/vmc_output.h"
 
 namespace posecast::server {
 
@@ -46,6 +47,8 @@ struct ServerOptions {
   std::optional<uint16_t> http_port;
   std::filesystem::path web_root;  // the browser viewer's files; empty: none served
   HttpConfig http;
+  std::vector<VmcTarget> vmc_out;  // --vmc-out
+  uint32_t vmc_rate_divisor = 1;
 };
 
 inline constexpr uint16_t kDefaultHttpPort = 7480;
@@ -58,7 +61,11 @@ class ServerApp {
   // Opens the TCP port, then the HTTP port when there is one; returns the
   // bound TCP port (the real one for port 0).
   tl::expected<uint16_t, std::string> listen();
-  uint16_t http_port() const { return http_port_; }  // bound by listen(); 0 when off
+  uint16_t http_port() const { return http_port_; }
+  // Before run(): the VMC outputs (bone maps, addresses, socket); an error
+  // names the output or the avatar. Nothing to do without --vmc-out.
+  tl::expected<void, std::string> open_vmc() { return vmc_.open(options_.vmc_out, options_.vmc_rate_divisor); }
+  const VmcOutputStats& vmc_stats() const { return vmc_.stats(); }  // I/O thread, or after run()  // bound by listen(); 0 when off
   // Warnings from setting up the viewer's files, for the log.
   const std::vector<std::string>& warnings() const { return warnings_; }
   // Runs the I/O loop on the calling thread until stopped.
@@ -84,6 +91,7 @@ class ServerApp {
   HttpContent http_content_;
   HttpServer http_;
   Listener http_listener_;
+  VmcOutput vmc_;
   std::vector<std::string> warnings_;
   uint16_t http_port_ = 0;
   boost::asio::posix::stream_descriptor tick_events_;

@@ -30,9 +30,13 @@ if(POSECAST_BUILD_APPS)
 endif()
 
 add_subdirectory(proto)
+posecast_test(vmc_test SOURCES vmc/vmc_test.cpp LIBS posecast_vmc posecast_anim)
 if(POSECAST_BUILD_APPS)
   posecast_test(server_test SOURCES server/server_test.cpp LIBS posecast_server posecast_client_lib posecast_test_support)
   posecast_test(server_ws_test SOURCES server/ws_test.cpp LIBS posecast_server posecast_client_lib)
+  # Loopback UDP to an in-process server; every wait bounded (10 s), about 2 s when it passes.
+  posecast_test(server_vmc_output_test SOURCES server/vmc_output_test.cpp LIBS posecast_server)
+  set_tests_properties(server_vmc_output_test PROPERTIES TIMEOUT 60)
   posecast_test(server_scene_test SOURCES server/scene_test.cpp LIBS posecast_server)
   posecast_test(server_subscription_set_test SOURCES server/subscription_set_test.cpp LIBS posecast_server)
   posecast_test(server_control_handler_test SOURCES server/control_handler_test.cpp LIBS posecast_server)

@@ -160,3 +160,23 @@ TEST(Scene, AvatarFileThatIsNotARegularFileIsNamed) {
   }
   fs::remove_all(dir);
 }
+
+namespace posecast::server {
+namespace {
+
+TEST(Scene, VmcBonesMapJointNamesToHumanBodyBones) {
+  auto r = parse_scene(R"({"avatars": [{"name": "a", "file": "builtin:demo",
+                           "vmc_bones": {"mixamorig:Hips": "Hips", "mixamorig:Spine": "Spine"}}]})", "/x/s.json");
+  ASSERT_TRUE(r) << r.error().message;
+  EXPECT_TRUE(r->warnings.empty());
+  const std::map<std::string, std::string> want{{"mixamorig:Hips", "Hips"}, {"mixamorig:Spine", "Spine"}};
+  EXPECT_EQ(r->avatars[0].vmc_bones, want);
+  for (const char* bad : {R"("vmc_bones": ["Hips"])", R"("vmc_bones": {"hips": 1})", R"("vmc_bones": "Hips")"}) {
+    auto e = parse_scene(std::string(R"({"avatars": [{"name": "a", "file": "builtin:demo", )") + bad + "}]}", "/x/s.json");
+    ASSERT_FALSE(e) << bad;
+    EXPECT_NE(e.error().message.find("\"vmc_bones\""), std::string::npos) << e.error().message;
+  }
+}
+
+}  // namespace
+}  // namespace posecast::server

@@ -1,0 +1,145 @@
+#include "server/vmc_output.h"
+
+#include <charconv>
+
+#include <boost/asio/ip/address.hpp>
+#include <fmt/format.h>
+
+#include "proto/pose_frame.h"
+#include "proto/wire.h"
+
+namespace posecast::server {
+
+namespace asio = boost::asio;
+using asio::ip::udp;
+
+tl::expected<VmcTarget, std::string> parse_vmc_target(const std::string& text) {
+  VmcTarget t;
+  std::string rest = text;
+  if (const auto at = rest.find('@'); at != std::string::npos) {
+    t.avatar = rest.substr(at + 1);
+    rest.resize(at);
+    if (t.avatar.empty()) return tl::unexpected(fmt::format("\"{}\": empty avatar after @", text));
+  }
+  std::string port;
+  if (!rest.empty() && rest.front() == '[') {
+    const auto close = rest.find(']');
+    if (close == std::string::npos) return tl::unexpected(fmt::format("\"{}\": missing ]", text));
+    t.host = rest.substr(1, close - 1);
+    if (close + 1 < rest.size()) {
+      if (rest[close + 1] != ':') return tl::unexpected(fmt::format("\"{}\": expected :PORT after ]", text));
+      port = rest.substr(close + 2);
+      if (port.empty()) return tl::unexpected(fmt::format("\"{}\": empty port", text));
+    }
+  } else if (const auto colon = rest.rfind(':'); colon != std::string::npos) {
+    t.host = rest.substr(0, colon);
+    port = rest.substr(colon + 1);
+    if (port.empty()) return tl::unexpected(fmt::format("\"{}\": empty port", text));
+  } else {
+    t.host = rest;
+  }
+  if (t.host.empty()) return tl::unexpected(fmt::format("\"{}\": expected HOST[:PORT][@AVATAR]", text));
+  if (!port.empty()) {
+    unsigned value = 0;
+    const auto [end, err] = std::from_chars(port.data(), port.data() + port.size(), value);
+    if (err != std::errc() || end != port.data() + port.size() || value == 0 || value > 65535)
+      return tl::unexpected(fmt::format("\"{}\": port must be 1..65535", text));
+    t.port = uint16_t(value);
+  }
+  return t;
+}
+
+VmcOutput::VmcOutput(asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars,
+                     const std::vector<LoadedAvatar>& loaded, int hz)
+    : io_(io), avatars_(avatars), hz_(hz), socket_v4_(io), socket_v6_(io) {
+  for (const LoadedAvatar& a : loaded) explicit_maps_.push_back(a.spec.vmc_bones);
+}
+
+VmcOutput::~VmcOutput() { close(); }
+
+tl::expected<void, std::string> VmcOutput::open(const std::vector<VmcTarget>& targets, uint32_t rate_divisor) {
+  if (targets.empty()) return {};
+  if (targets.size() > kMaxVmcTargets) return tl::unexpected(fmt::format("{} VMC outputs (limit {})", targets.size(), kMaxVmcTargets));
+  if (rate_divisor < 1 || rate_divisor > kMaxVmcRateDivisor)
+    return tl::unexpected(fmt::format("VMC rate divisor {} (must be 1..{})", rate_divisor, kMaxVmcRateDivisor));
+  divisor_ = rate_divisor;
+  udp::resolver resolver(io_);
+  std::vector<Channel*> by_avatar(avatars_.size(), nullptr);
+  for (const VmcTarget& t : targets) {
+    boost::system::error_code ec;
+    const auto results = resolver.resolve(t.host, std::to_string(t.port), udp::resolver::numeric_service, ec);
+    if (ec || results.empty())
+      return tl::unexpected(fmt::format("VMC output {}:{}: {}", t.host, t.port, ec ? ec.message() : "no address"));
+    const udp::endpoint destination = results.begin()->endpoint();
+    udp::socket& socket = destination.address().is_v4() ? socket_v4_ : socket_v6_;
+    if (!socket.is_open()) {
+      socket.open(destination.protocol(), ec);
+      if (!ec) socket.non_blocking(true, ec);  // the I/O thread never waits on UDP
+      if (ec) return tl::unexpected(fmt::format("VMC output {}:{}: socket: {}", t.host, t.port, ec.message()));
+    }
+    bool matched = false;
+    for (std::size_t i = 0; i < avatars_.size(); ++i) {
+      AvatarSim& avatar = *avatars_[i];
+      if (!t.avatar.empty() && avatar.name() != t.avatar) continue;
+      matched = true;
+      if (by_avatar[i] == nullptr) {
+        auto rig = vmc::build_vmc_rig(avatar.skeleton(), explicit_maps_[i]);
+        if (!rig) return tl::unexpected(fmt::format("VMC output: avatar \"{}\": {}", avatar.name(), rig.error().message));
+        auto c = std::make_unique<Channel>();
+        c->avatar = &avatar;
+        c->rig = std::move(*rig);
+        c->locals.resize(avatar.skeleton().node_count());
+        c->bones.resize(c->rig.bones.size());
+        c->writer = std::make_unique<vmc::VmcBundleWriter>(c->rig);
+        if (!c->writer->valid()) return tl::unexpected(fmt::format("VMC output: avatar \"{}\": liblo could not build the bundles", avatar.name()));
+        by_avatar[i] = c.get();
+        channels_.push_back(std::move(c));
+      }
+      by_avatar[i]->destinations.push_back(destination);
+    }
+    if (!matched) return tl::unexpected(fmt::format("VMC output {}:{}: no avatar \"{}\"", t.host, t.port, t.avatar));
+  }
+  // Subscribed last, once nothing can fail: the tick starts encoding TRS_F32 for them.
+  for (auto& c : channels_) {
+    PoseStream& stream = c->avatar->stream(StreamKind::kTrsF32);
+    stream.enable(c->avatar->max_frame_bytes(StreamKind::kTrsF32));
+    c->subscriber = StreamSubscriber(stream);
+  }
+  return {};
+}
+
+void VmcOutput::on_fanout() {
+  for (auto& cp : channels_) {
+    Channel& c = *cp;
+    if (!c.subscriber.active()) continue;
+    const PoseStream::Slot* slot = c.avatar->io_latest[std::size_t(StreamKind::kTrsF32)];
+    if (slot == nullptr || slot->sequence % divisor_ != 0 || slot->size < proto::kHeaderBytes) continue;
+    const std::span<const std::byte> body(slot->bytes.get() + proto::kHeaderBytes, slot->size - proto::kHeaderBytes);
+    const auto header = proto::decode_pose(c.avatar->layout(), body, proto::PoseOutput{c.locals, {}});
+    if (!header) continue;  // our own encoder's frame: cannot fail
+    const vmc::VmcPoseJob job{.rig = &c.rig, .locals = c.locals, .root = &c.root_pose, .bones = c.bones};
+    if (!job.Run()) continue;
+    if (!c.writer->write(c.root_pose, c.bones, float(double(header->tick) / hz_))) continue;
+    ++stats_.frames;
+    for (const udp::endpoint& to : c.destinations) {
+      udp::socket& socket = to.address().is_v4() ? socket_v4_ : socket_v6_;
+      for (std::size_t d = 0; d < c.writer->datagram_count(); ++d) {
+        boost::system::error_code ec;
+        const auto bytes = c.writer->datagram(d);
+        socket.send_to(asio::buffer(bytes.data(), bytes.size()), to, 0, ec);
+        if (!ec) ++stats_.datagrams_sent;
+        else if (ec == asio::error::would_block || ec == asio::error::try_again) ++stats_.datagrams_dropped;
+        else ++stats_.send_errors;
+      }
+    }
+  }
+}
+
+void VmcOutput::close() {
+  for (auto& c : channels_) c->subscriber.reset();
+  boost::system::error_code ignored;
+  socket_v4_.close(ignored);
+  socket_v6_.close(ignored);
+}
+
+}  // namespace posecast::server

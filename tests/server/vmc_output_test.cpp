@@ -1,0 +1,242 @@
+// VMC output on loopback: an in-process server sends one demo avatar to a
+// UDP socket this test bound on 127.0.0.1 port 0. Every datagram is parsed
+// here (OSC 1.0 bundle framing, then liblo's message parser) and checked
+// against the VMC spec (addresses, type tags, <= 1,200 bytes, the bone set)
+// and against sampling the same avatar with anim/, converted to Unity
+// coordinates by the closed form (-x, y, z) / (x, -y, -z, w).
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <map>
+#include <set>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <boost/asio/io_context.hpp>
+#include <boost/asio/ip/udp.hpp>
+#include <gtest/gtest.h>
+#include <lo/lo_lowlevel.h>
+
+#include "anim/gltf_import.h"
+#include "anim/pose.h"
+#include "anim/rig_document.h"
+#include "server/server_app.h"
+
+namespace {
+
+namespace asio = boost::asio;
+using asio::ip::udp;
+using namespace posecast;
+
+// The demo avatar's joints and the HumanBodyBones names VMC receivers expect for them.
+const std::map<std::string, std::string> kDemoBones = {
+    {"hips", "Hips"}, {"spine", "Spine"}, {"chest", "Chest"}, {"chest_upper", "UpperChest"}, {"neck", "Neck"},
+    {"head", "Head"}, {"shoulder.L", "LeftShoulder"}, {"upper_arm.L", "LeftUpperArm"}, {"forearm.L", "LeftLowerArm"},
+    {"hand.L", "LeftHand"}, {"shoulder.R", "RightShoulder"}, {"upper_arm.R", "RightUpperArm"},
+    {"forearm.R", "RightLowerArm"}, {"hand.R", "RightHand"}, {"thigh.L", "LeftUpperLeg"}, {"shin.L", "LeftLowerLeg"},
+    {"foot.L", "LeftFoot"}, {"toe.L", "LeftToes"}, {"thigh.R", "RightUpperLeg"}, {"shin.R", "RightLowerLeg"},
+    {"foot.R", "RightFoot"}, {"toe.R", "RightToes"}};
+
+struct BoneValues {
+  float v[7];  // position xyz, rotation xyzw
+};
+struct VmcFrame {
+  float time = 0;
+  BoneValues root{};
+  std::map<std::string, BoneValues> bones;
+  int ok = 0;
+};
+
+struct Receiver {
+  asio::io_context io;
+  udp::socket socket{io, udp::endpoint(asio::ip::make_address("127.0.0.1"), 0)};
+  std::vector<std::size_t> datagram_sizes;
+  std::vector<std::string> errors;
+  std::vector<VmcFrame> frames;
+  VmcFrame current;
+  bool in_frame = false;
+
+  uint16_t port() const { return socket.local_endpoint().port(); }
+
+  void parse_message(const std::byte* data, std::size_t size) {
+    int result = 0;
+    lo_message m = lo_message_deserialise(const_cast<std::byte*>(data), size, &result);
+    if (m == nullptr) return errors.push_back("liblo refused a message: " + std::to_string(result));
+    const std::string address(reinterpret_cast<const char*>(data));
+    const std::string types = lo_message_get_types(m);
+    lo_arg** argv = lo_message_get_argv(m);
+    auto values = [&] {
+      BoneValues b{};
+      for (int i = 0; i < 7; ++i) b.v[i] = argv[1 + i]->f;
+      return b;
+    };
+    if (address == "/VMC/Ext/Root/Pos") {
+      if (types != "sfffffff" || std::strcmp(&argv[0]->s, "root") != 0) errors.push_back("root: " + types);
+      else current = VmcFrame{}, current.root = values(), in_frame = true;
+    } else if (address == "/VMC/Ext/Bone/Pos") {
+      if (types != "sfffffff") errors.push_back("bone: " + types);
+      else if (in_frame && !current.bones.emplace(&argv[0]->s, values()).second) errors.push_back(std::string("bone twice: ") + &argv[0]->s);
+    } else if (address == "/VMC/Ext/OK") {
+      if (types != "i") errors.push_back("OK: " + types);
+      else current.ok = argv[0]->i;
+    } else if (address == "/VMC/Ext/T") {
+      if (types != "f") errors.push_back("T: " + types);
+      else if (in_frame) current.time = argv[0]->f, frames.push_back(current), in_frame = false;
+    } else {
+      errors.push_back("unexpected address " + address);
+    }
+    lo_message_free(m);
+  }
+
+  void parse_datagram(const std::byte* d, std::size_t n) {
+    datagram_sizes.push_back(n);
+    if (n < 16 || std::memcmp(d, "#bundle\0", 8) != 0) return errors.push_back("not a bundle");
+    std::size_t at = 16;
+    while (at + 4 <= n) {
+      const auto* p = reinterpret_cast<const unsigned char*>(d + at);
+      const std::size_t size = (std::size_t(p[0]) << 24) | (std::size_t(p[1]) << 16) | (std::size_t(p[2]) << 8) | p[3];
+      if (size % 4 != 0 || at + 4 + size > n) return errors.push_back("bad element size");
+      parse_message(d + at + 4, size);
+      at += 4 + size;
+    }
+    if (at != n) errors.push_back("trailing bytes");
+  }
+
+  // Until `want` whole frames arrived or the deadline passed.
+  void receive(std::size_t want, std::chrono::seconds limit) {
+    socket.non_blocking(true);
+    std::byte buffer[65536];
+    const auto deadline = std::chrono::steady_clock::now() + limit;
+    while (frames.size() < want && std::chrono::steady_clock::now() < deadline) {
+      udp::endpoint from;
+      boost::system::error_code ec;
+      const std::size_t n = socket.receive_from(asio::buffer(buffer), from, 0, ec);
+      if (ec == asio::error::would_block) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(1));
+        continue;
+      }
+      ASSERT_FALSE(ec) << ec.message();
+      parse_datagram(buffer, n);
+    }
+  }
+};
+
+struct RunningServer {
+  std::unique_ptr<server::ServerApp> app;
+  std::thread thread;
+  RunningServer(int avatars, int hz, std::vector<server::VmcTarget> targets, uint32_t divisor) {
+    auto loaded = server::load_scene(server::demo_scene(avatars));
+    EXPECT_TRUE(loaded);
+    server::ServerOptions opt;
+    opt.port = 0;
+    opt.hz = hz;
+    opt.handle_signals = false;
+    opt.log_connections = false;
+    opt.vmc_out = std::move(targets);
+    opt.vmc_rate_divisor = divisor;
+    app = std::make_unique<server::ServerApp>(*loaded, opt);
+    auto vmc = app->open_vmc();
+    EXPECT_TRUE(vmc) << vmc.error();
+    EXPECT_TRUE(app->listen());
+    thread = std::thread([this] { app->run(); });
+  }
+  ~RunningServer() {
+    app->request_stop();
+    thread.join();
+  }
+};
+
+float wrap01(double t) { return float(t - std::floor(t)); }
+
+TEST(VmcOutput, DemoAvatarAgreesWithSampling) {
+  constexpr int kHz = 60;
+  Receiver rx;
+  // demo-1 of 2 starts half a walk cycle in (server::demo_scene's phases).
+  RunningServer server(2, kHz, {{"127.0.0.1", rx.port(), "demo-1"}}, 1);
+  rx.receive(30, std::chrono::seconds(10));
+  ASSERT_GE(rx.frames.size(), 30u);
+  EXPECT_TRUE(rx.errors.empty()) << rx.errors.front();
+  for (std::size_t n : rx.datagram_sizes) EXPECT_LE(n, 1200u);
+  // 22 bones of about 80 bytes: more than one datagram per frame.
+  EXPECT_GT(rx.datagram_sizes.size(), rx.frames.size());
+
+  auto asset = anim::import_gltf_memory(anim::write_glb(anim::make_demo_humanoid()), "demo.glb");
+  ASSERT_TRUE(asset);
+  const anim::Skeleton& sk = asset->skins[0].skeleton;
+  anim::SkeletonPose pose(sk);
+  // TRS_F32 carries f32 exactly; what remains is the double clock rounded to a f32 sample time.
+  constexpr float kTolerance = 1e-4f;
+  for (const VmcFrame& f : rx.frames) {
+    EXPECT_EQ(f.ok, 1);
+    std::set<std::string> names;
+    for (const auto& [name, v] : f.bones) names.insert(name);
+    std::set<std::string> expected;
+    for (const auto& [joint, bone] : kDemoBones) expected.insert(bone);
+    ASSERT_EQ(names, expected);
+    // /VMC/Ext/T is the server tick in seconds; tick k samples at phase + k / hz.
+    const double tick = std::round(double(f.time) * kHz);
+    ASSERT_TRUE(anim::update_pose(sk, asset->skins[0].clips[0], wrap01(0.5 + tick / kHz), pose));
+    // The Avatar helper above the hips is the root: identity in the demo.
+    for (int i = 0; i < 6; ++i) EXPECT_NEAR(f.root.v[i], 0, kTolerance);
+    EXPECT_NEAR(std::fabs(f.root.v[6]), 1, kTolerance);
+    for (std::size_t node = 0; node < sk.node_count(); ++node) {
+      const auto it = kDemoBones.find(sk.node_names[node]);
+      if (it == kDemoBones.end()) continue;
+      const BoneValues& got = f.bones.at(it->second);
+      const anim::Transform& l = pose.locals[node];
+      const float want[7] = {-l.translation.x, l.translation.y, l.translation.z,
+                             l.rotation.x, -l.rotation.y, -l.rotation.z, l.rotation.w};
+      // q and -q are the same rotation.
+      const float sign = (got.v[3] * want[3] + got.v[4] * want[4] + got.v[5] * want[5] + got.v[6] * want[6]) < 0 ? -1.f : 1.f;
+      for (int i = 0; i < 7; ++i)
+        EXPECT_NEAR(got.v[i], (i >= 3 ? sign : 1.f) * want[i], kTolerance)
+            << it->second << " component " << i << " at tick " << tick;
+    }
+  }
+}
+
+TEST(VmcOutput, RateDivisorSendsEveryDthTick) {
+  constexpr int kHz = 60;
+  Receiver rx;
+  RunningServer server(1, kHz, {{"127.0.0.1", rx.port(), ""}}, 3);
+  rx.receive(10, std::chrono::seconds(10));
+  ASSERT_GE(rx.frames.size(), 10u);
+  EXPECT_TRUE(rx.errors.empty()) << rx.errors.front();
+  for (std::size_t i = 1; i < rx.frames.size(); ++i) {
+    const double step = std::round(double(rx.frames[i].time - rx.frames[i - 1].time) * kHz);
+    EXPECT_EQ(std::fmod(step, 3.0), 0.0) << "frame " << i;
+    EXPECT_GT(step, 0);
+  }
+}
+
+TEST(VmcOutput, TargetsParseAndOpenErrorsAreNamed) {
+  auto t = server::parse_vmc_target("127.0.0.1:39540@walker");
+  ASSERT_TRUE(t);
+  EXPECT_EQ(t->host, "127.0.0.1");
+  EXPECT_EQ(t->port, 39540);
+  EXPECT_EQ(t->avatar, "walker");
+  t = server::parse_vmc_target("localhost");
+  ASSERT_TRUE(t);
+  EXPECT_EQ(t->port, 39539);  // VMC's default receiver port
+  EXPECT_TRUE(t->avatar.empty());
+  t = server::parse_vmc_target("[::1]:4000");
+  ASSERT_TRUE(t);
+  EXPECT_EQ(t->host, "::1");
+  EXPECT_EQ(t->port, 4000);
+  for (const char* bad : {"", ":39539", "host:", "host:0", "host:70000", "host:12ab", "host@", "[::1", "[::1]x"})
+    EXPECT_FALSE(server::parse_vmc_target(bad)) << bad;
+
+  auto loaded = server::load_scene(server::demo_scene(1));
+  ASSERT_TRUE(loaded);
+  server::ServerOptions opt;
+  opt.port = 0;
+  opt.handle_signals = false;
+  opt.vmc_out = {{"127.0.0.1", 39539, "nobody"}};
+  server::ServerApp app(*loaded, opt);
+  auto r = app.open_vmc();
+  ASSERT_FALSE(r);
+  EXPECT_NE(r.error().find("nobody"), std::string::npos) << r.error();
+}
+
+}  // namespace

@@ -1,0 +1,273 @@
+// VMC: the glTF -> Unity conversion against closed-form rotations, the bone
+// maps against the names the rigs use, and the OSC bundles against the OSC
+// 1.0 layout (parsed here: "#bundle", time tag, sized elements) and liblo's
+// own message parser.
+#include <cmath>
+#include <cstring>
+#include <map>
+#include <string>
+#include <vector>
+
+#include <gtest/gtest.h>
+#include <lo/lo_lowlevel.h>
+
+#include "anim/gltf_import.h"
+#include "anim/rig_document.h"
+#include "vmc/bone_map.h"
+#include "vmc/humanoid_bones.h"
+#include "vmc/osc_bundles.h"
+#include "vmc/vmc_pose.h"
+
+namespace {
+
+using posecast::anim::Quat;
+using posecast::anim::Vec3;
+namespace vmc = posecast::vmc;
+
+// Rotation matrix of a unit quaternion applied to v, written out (not anim::rotate).
+Vec3 rotate_closed_form(Quat q, Vec3 v) {
+  const float x = q.x, y = q.y, z = q.z, w = q.w;
+  return {(1 - 2 * (y * y + z * z)) * v.x + 2 * (x * y - w * z) * v.y + 2 * (x * z + w * y) * v.z,
+          2 * (x * y + w * z) * v.x + (1 - 2 * (x * x + z * z)) * v.y + 2 * (y * z - w * x) * v.z,
+          2 * (x * z - w * y) * v.x + 2 * (y * z + w * x) * v.y + (1 - 2 * (x * x + y * y)) * v.z};
+}
+
+void expect_near(Vec3 a, Vec3 b, float tol = 1e-6f) {
+  EXPECT_NEAR(a.x, b.x, tol);
+  EXPECT_NEAR(a.y, b.y, tol);
+  EXPECT_NEAR(a.z, b.z, tol);
+}
+
+TEST(VmcCoordinates, WorkedExampleNinetyDegreesAboutY) {
+  const float s = std::sqrt(0.5f);
+  const Quat q_gltf{0, s, 0, s};  // +90 degrees about +y, right-handed
+  // Right-handed: +x turns towards -z.
+  expect_near(rotate_closed_form(q_gltf, {1, 0, 0}), {0, 0, -1});
+  // Unity: the point is (-1, 0, 0), the result (0, 0, -1) mirrored in x is (0, 0, -1).
+  EXPECT_EQ(vmc::to_unity(Vec3{1, 0, 0}).x, -1.0f);
+  const Quat q_unity = vmc::to_unity(q_gltf);
+  EXPECT_FLOAT_EQ(q_unity.x, 0);
+  EXPECT_FLOAT_EQ(q_unity.y, -s);
+  EXPECT_FLOAT_EQ(q_unity.z, 0);
+  EXPECT_FLOAT_EQ(q_unity.w, s);
+  expect_near(rotate_closed_form(q_unity, {-1, 0, 0}), {0, 0, -1});
+}
+
+TEST(VmcCoordinates, MirrorCommutesWithEveryRotation) {
+  // M (R p) == R' (M p) for M = diag(-1, 1, 1): rotations about x, y, z and a skew axis.
+  const float c = std::cos(0.35f), s = std::sin(0.35f);
+  const float k = 1 / std::sqrt(14.0f);
+  const Quat rotations[] = {{s, 0, 0, c}, {0, s, 0, c}, {0, 0, s, c}, {s * 1 * k, s * 2 * k, s * -3 * k, c}};
+  const Vec3 points[] = {{1, 0, 0}, {0.3f, -1.2f, 2.5f}, {-0.7f, 0.1f, 0.4f}};
+  for (const Quat& q : rotations)
+    for (const Vec3& p : points) {
+      const Vec3 r = rotate_closed_form(q, p);
+      expect_near(Vec3{-r.x, r.y, r.z}, rotate_closed_form(vmc::to_unity(q), Vec3{-p.x, p.y, p.z}));
+    }
+  const Quat q = rotations[3];
+  const Quat back = vmc::from_unity(vmc::to_unity(q));
+  EXPECT_EQ(back.x, q.x);
+  EXPECT_EQ(back.y, q.y);
+  EXPECT_EQ(back.z, q.z);
+}
+
+posecast::anim::Skeleton skeleton_with(const std::vector<std::pair<std::string, int>>& nodes, bool joints = true) {
+  posecast::anim::Skeleton sk;
+  sk.skin_name = "test";
+  for (const auto& [name, parent] : nodes) {
+    sk.node_names.push_back(name);
+    sk.parents.push_back(int16_t(parent));
+    sk.node_joint.push_back(joints ? int32_t(sk.joint_nodes.size()) : -1);
+    if (joints) sk.joint_nodes.push_back(int32_t(sk.node_names.size() - 1));
+    sk.gltf_nodes.push_back(int32_t(sk.node_names.size() - 1));
+    sk.rest_pose.emplace_back();
+  }
+  return sk;
+}
+
+std::map<std::string, std::string> mapping(const vmc::VmcRig& rig, const posecast::anim::Skeleton& sk) {
+  std::map<std::string, std::string> out;
+  for (const auto& b : rig.bones) out[sk.node_names[b.node]] = std::string(vmc::kHumanoidBones[b.humanoid]);
+  return out;
+}
+
+TEST(VmcBoneMap, DemoAvatarMapsEveryJoint) {
+  auto asset = posecast::anim::import_gltf_memory(posecast::anim::write_glb(posecast::anim::make_demo_humanoid()), "demo.glb");
+  ASSERT_TRUE(asset);
+  const auto& sk = asset->skins[0].skeleton;
+  auto rig = vmc::build_vmc_rig(sk);
+  ASSERT_TRUE(rig) << rig.error().message;
+  EXPECT_EQ(rig->source, vmc::BoneMapSource::kDemo);
+  EXPECT_EQ(rig->bones.size(), 22u);
+  ASSERT_EQ(rig->root_chain.size(), 1u);
+  EXPECT_EQ(sk.node_names[rig->root_chain[0]], "Avatar");  // the helper above hips folds into the root
+  const auto m = mapping(*rig, sk);
+  EXPECT_EQ(m.at("hips"), "Hips");
+  EXPECT_EQ(m.at("chest_upper"), "UpperChest");
+  EXPECT_EQ(m.at("upper_arm.L"), "LeftUpperArm");
+  EXPECT_EQ(m.at("forearm.R"), "RightLowerArm");
+  EXPECT_EQ(m.at("shin.L"), "LeftLowerLeg");
+  EXPECT_EQ(m.at("toe.R"), "RightToes");
+  EXPECT_TRUE(rig->skipped.empty());
+  for (const auto& b : rig->bones) EXPECT_EQ(b.chain.size(), 1u);
+}
+
+TEST(VmcBoneMap, MixamoNames) {
+  const auto sk = skeleton_with({{"mixamorig:Hips", -1}, {"mixamorig:Spine", 0}, {"mixamorig:Spine1", 1},
+                                 {"mixamorig:Spine2", 2}, {"mixamorig:LeftShoulder", 3}, {"mixamorig:LeftArm", 4},
+                                 {"mixamorig:LeftForeArm", 5}, {"mixamorig:LeftHand", 6}, {"mixamorig:LeftHandPinky2", 7},
+                                 {"mixamorig:RightUpLeg", 0}, {"mixamorig:RightLeg", 9}, {"mixamorig:RightToeBase", 10},
+                                 {"mixamorig1:Head", 3}});
+  auto rig = vmc::build_vmc_rig(sk);
+  ASSERT_TRUE(rig) << rig.error().message;
+  const auto m = mapping(*rig, sk);
+  EXPECT_EQ(m.at("mixamorig:Spine1"), "Chest");
+  EXPECT_EQ(m.at("mixamorig:Spine2"), "UpperChest");
+  EXPECT_EQ(m.at("mixamorig:LeftArm"), "LeftUpperArm");
+  EXPECT_EQ(m.at("mixamorig:LeftForeArm"), "LeftLowerArm");
+  EXPECT_EQ(m.at("mixamorig:LeftHandPinky2"), "LeftLittleIntermediate");
+  EXPECT_EQ(m.at("mixamorig:RightUpLeg"), "RightUpperLeg");
+  EXPECT_EQ(m.at("mixamorig:RightToeBase"), "RightToes");
+  EXPECT_EQ(m.at("mixamorig1:Head"), "Head");
+  EXPECT_EQ(rig->bones.size(), sk.node_count());
+  EXPECT_TRUE(rig->root_chain.empty());
+}
+
+TEST(VmcBoneMap, PlainNamesAndFoldedHelpers) {
+  // root (unmapped) above hips; "twist" (unmapped) between the upper arm and the lower arm.
+  const auto sk = skeleton_with({{"root", -1}, {"hips", 0}, {"spine", 1}, {"leftUpperArm", 2}, {"twist", 3},
+                                 {"Left_Lower_Arm", 4}, {"HEAD", 2}});
+  auto rig = vmc::build_vmc_rig(sk);
+  ASSERT_TRUE(rig) << rig.error().message;
+  const auto m = mapping(*rig, sk);
+  EXPECT_EQ(m.size(), 5u);
+  EXPECT_EQ(m.at("Left_Lower_Arm"), "LeftLowerArm");
+  EXPECT_EQ(m.at("HEAD"), "Head");
+  EXPECT_EQ(rig->root_chain, std::vector<int32_t>{0});
+  const auto& lower = rig->bones[3];
+  EXPECT_EQ(sk.node_names[lower.node], "Left_Lower_Arm");
+  EXPECT_EQ(lower.chain, (std::vector<int32_t>{4, 5}));  // twist folded in
+  EXPECT_EQ(sk.node_names[rig->bones[lower.parent_bone].node], "leftUpperArm");
+}
+
+TEST(VmcBoneMap, FoldedTransformsCompose) {
+  // Helper above hips: translate (1, 0, 0) and turn 90 degrees about y; hips at (0, 1, 0) local.
+  auto sk = skeleton_with({{"root", -1}, {"hips", 0}, {"twist", 1}, {"spine", 2}});
+  auto rig = vmc::build_vmc_rig(sk);
+  ASSERT_TRUE(rig);
+  const float s = std::sqrt(0.5f);
+  std::vector<posecast::anim::Transform> locals(4);
+  locals[0].translation = {1, 0, 0};
+  locals[0].rotation = {0, s, 0, s};
+  locals[1].translation = {0, 1, 0};
+  locals[2].translation = {0, 0, 2};  // twist: unmapped, between hips and spine
+  locals[2].rotation = {0, s, 0, s};
+  locals[3].translation = {0, 0, 1};
+  vmc::VmcBonePose root;
+  std::vector<vmc::VmcBonePose> bones(rig->bones.size());
+  const vmc::VmcPoseJob job{.rig = &*rig, .locals = locals, .root = &root, .bones = bones};
+  ASSERT_TRUE(job.Run());
+  expect_near(root.position, {-1, 0, 0});
+  EXPECT_NEAR(root.rotation.y, -s, 1e-6f);
+  // spine relative to hips = twist * spine: (0, 0, 2) + R_y(90)(0, 0, 1) = (1, 0, 2); mirrored (-1, 0, 2).
+  expect_near(bones[1].position, {-1, 0, 2});
+  EXPECT_NEAR(bones[1].rotation.y, -s, 1e-6f);
+  EXPECT_NEAR(bones[1].rotation.w, s, 1e-6f);
+  // Validity: each input fails on its own.
+  EXPECT_FALSE((vmc::VmcPoseJob{.rig = nullptr, .locals = locals, .root = &root, .bones = bones}.Validate()));
+  EXPECT_FALSE((vmc::VmcPoseJob{.rig = &*rig, .locals = locals, .root = nullptr, .bones = bones}.Validate()));
+  EXPECT_FALSE((vmc::VmcPoseJob{.rig = &*rig, .locals = std::span(locals).first(3), .root = &root, .bones = bones}.Validate()));
+  EXPECT_FALSE((vmc::VmcPoseJob{.rig = &*rig, .locals = locals, .root = &root, .bones = std::span(bones).first(1)}.Validate()));
+}
+
+TEST(VmcBoneMap, ExplicitMapAndErrors) {
+  const auto sk = skeleton_with({{"pelvis", -1}, {"torso", 0}, {"hips", 1}});
+  auto rig = vmc::build_vmc_rig(sk, {{"pelvis", "Hips"}, {"torso", "Spine"}});
+  ASSERT_TRUE(rig);
+  EXPECT_EQ(rig->source, vmc::BoneMapSource::kExplicit);
+  EXPECT_EQ(mapping(*rig, sk), (std::map<std::string, std::string>{{"pelvis", "Hips"}, {"torso", "Spine"}}));
+  EXPECT_FALSE(vmc::build_vmc_rig(sk, {{"torso", "Spine"}}));           // no Hips
+  EXPECT_FALSE(vmc::build_vmc_rig(sk, {{"pelvis", "Pelvis"}}));          // not a HumanBodyBones name
+  EXPECT_FALSE(vmc::build_vmc_rig(sk, {{"nope", "Hips"}}));              // no such node
+  EXPECT_FALSE(vmc::build_vmc_rig(sk, {{"pelvis", "Hips"}, {"hips", "Hips"}}));  // Hips twice
+  EXPECT_FALSE(vmc::build_vmc_rig(skeleton_with({{"a", -1}, {"b", 0}})));  // automatic, nothing named like Hips
+}
+
+// OSC 1.0: a bundle is "#bundle\0", an 8-byte time tag, then (int32 size, element)*.
+std::vector<std::pair<const std::byte*, std::size_t>> bundle_elements(std::span<const std::byte> d) {
+  std::vector<std::pair<const std::byte*, std::size_t>> out;
+  if (d.size() < 16 || std::memcmp(d.data(), "#bundle\0", 8) != 0) return out;
+  std::size_t at = 16;
+  while (at + 4 <= d.size()) {
+    const auto* p = reinterpret_cast<const unsigned char*>(d.data() + at);
+    const std::size_t n = (std::size_t(p[0]) << 24) | (std::size_t(p[1]) << 16) | (std::size_t(p[2]) << 8) | p[3];
+    if (n % 4 != 0 || at + 4 + n > d.size()) return {};
+    out.emplace_back(d.data() + at + 4, n);
+    at += 4 + n;
+  }
+  return at == d.size() ? out : decltype(out){};
+}
+
+TEST(VmcBundles, LayoutSplitAndValues) {
+  // 40 bones named like Unity's, so the frame needs several datagrams.
+  std::vector<std::pair<std::string, int>> nodes;
+  for (std::size_t i = 0; i < 40; ++i) nodes.emplace_back(std::string(vmc::kHumanoidBones[i]), i == 0 ? -1 : 0);
+  const auto sk = skeleton_with(nodes);
+  auto rig = vmc::build_vmc_rig(sk);
+  ASSERT_TRUE(rig);
+  ASSERT_EQ(rig->bones.size(), 40u);
+  vmc::VmcBundleWriter writer(*rig);
+  ASSERT_TRUE(writer.valid());
+  std::vector<vmc::VmcBonePose> bones(40);
+  for (std::size_t i = 0; i < bones.size(); ++i) bones[i] = {{float(i), -float(i), 0.5f}, {0, 0, 0.6f, 0.8f}};
+  const vmc::VmcBonePose root{{1, 2, 3}, {0.6f, 0, 0, 0.8f}};
+  ASSERT_TRUE(writer.write(root, bones, 12.5f));
+  EXPECT_GE(writer.datagram_count(), 3u);
+  EXPECT_FALSE(writer.write(root, std::span(bones).first(3), 0));  // size mismatch: refused
+  std::vector<std::string> addresses;
+  std::size_t bone = 0;
+  for (std::size_t d = 0; d < writer.datagram_count(); ++d) {
+    const auto bytes = writer.datagram(d);
+    EXPECT_LE(bytes.size(), vmc::kMaxVmcDatagramBytes);
+    const auto elements = bundle_elements(bytes);
+    ASSERT_FALSE(elements.empty()) << "datagram " << d;
+    for (const auto& [data, size] : elements) {
+      int result = 0;
+      lo_message m = lo_message_deserialise(const_cast<std::byte*>(data), size, &result);
+      ASSERT_NE(m, nullptr) << result;
+      const std::string address(reinterpret_cast<const char*>(data));
+      const std::string types = lo_message_get_types(m);
+      lo_arg** argv = lo_message_get_argv(m);
+      addresses.push_back(address);
+      if (address == "/VMC/Ext/Root/Pos") {
+        EXPECT_EQ(types, "sfffffff");
+        EXPECT_STREQ(&argv[0]->s, "root");
+        EXPECT_EQ(argv[1]->f, 1);
+        EXPECT_EQ(argv[3]->f, 3);
+        EXPECT_EQ(argv[4]->f, 0.6f);
+      } else if (address == "/VMC/Ext/Bone/Pos") {
+        EXPECT_EQ(types, "sfffffff");
+        EXPECT_STREQ(&argv[0]->s, std::string(vmc::kHumanoidBones[bone]).c_str());
+        EXPECT_EQ(argv[1]->f, float(bone));
+        EXPECT_EQ(argv[2]->f, -float(bone));
+        EXPECT_EQ(argv[6]->f, 0.6f);
+        EXPECT_EQ(argv[7]->f, 0.8f);
+        ++bone;
+      } else if (address == "/VMC/Ext/OK") {
+        EXPECT_EQ(types, "i");
+        EXPECT_EQ(argv[0]->i, 1);
+      } else if (address == "/VMC/Ext/T") {
+        EXPECT_EQ(types, "f");
+        EXPECT_EQ(argv[0]->f, 12.5f);
+      }
+      lo_message_free(m);
+    }
+  }
+  EXPECT_EQ(bone, 40u);
+  ASSERT_EQ(addresses.size(), 43u);
+  EXPECT_EQ(addresses.front(), "/VMC/Ext/Root/Pos");
+  EXPECT_EQ(addresses[41], "/VMC/Ext/OK");
+  EXPECT_EQ(addresses[42], "/VMC/Ext/T");
+}
+
+}  // namespace
