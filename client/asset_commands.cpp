@@ -16,6 +16,8 @@
 #include "client/commands.h"
 #include "client/exit_codes.h"
 #include "client/json_numbers.h"
+#include "vmc/bone_map.h"
+#include "vmc/humanoid_bones.h"
 
 namespace posecast::client {
 
@@ -49,11 +51,50 @@ void add_make_avatar_command(CLI::App& app, int& exit_code) {
   });
 }
 
+namespace {
+
+// The map the server would use for this file with no scene vmc_bones. True
+// when at least one skin can be sent (it maps Hips).
+bool print_vmc_maps(const GltfAsset& asset) {
+  bool any = false;
+  for (std::size_t s = 0; s < asset.skins.size(); ++s) {
+    const Skeleton& sk = asset.skins[s].skeleton;
+    const auto rig = posecast::vmc::build_vmc_rig(sk);
+    if (!rig) {
+      fmt::print("vmc skin {}: not sendable: {}\n", s, rig.error().message);
+      continue;
+    }
+    any = true;
+    std::string root;
+    for (int32_t n : rig->root_chain) root += fmt::format("{}\"{}\"", root.empty() ? "" : ", ", sk.node_names[n]);
+    fmt::print("vmc skin {}: {} bones ({}), root pose from {}\n", s, rig->bones.size(), to_string(rig->source),
+               root.empty() ? "Hips' parent: none (identity)" : root);
+    std::vector<bool> mapped(sk.node_count(), false);
+    for (const auto& b : rig->bones) {
+      mapped[b.node] = true;
+      std::string folded;
+      for (std::size_t k = 0; k + 1 < b.chain.size(); ++k) folded += fmt::format(" \"{}\"", sk.node_names[b.chain[k]]);
+      fmt::print("  {:<24} -> {}{}\n", sk.node_names[b.node], posecast::vmc::kHumanoidBones[b.humanoid],
+                 folded.empty() ? "" : " (folds in" + folded + ")");
+    }
+    std::string unmapped;
+    for (std::size_t j = 0; j < sk.joint_count(); ++j)
+      if (!mapped[sk.joint_nodes[j]]) unmapped += fmt::format("{}\"{}\"", unmapped.empty() ? "" : ", ", sk.joint_name(j));
+    if (!unmapped.empty()) fmt::print("  unmapped joints: {}\n", unmapped);
+    for (const std::string& why : rig->skipped) fmt::print("  skipped: {}\n", why);
+  }
+  return any;
+}
+
+}  // namespace
+
 void add_info_command(CLI::App& app, int& exit_code) {
   auto* cmd = app.add_subcommand("info", "Print skins, joints and clips of a glTF file");
   auto file = std::make_shared<std::string>();
   cmd->add_option("FILE", *file, "glTF file (.glb or .gltf)")->required();
-  cmd->callback([file, &exit_code] {
+  auto vmc = std::make_shared<bool>(false);
+  cmd->add_flag("--vmc", *vmc, "Also report each skin's VMC bone map (glTF node -> HumanBodyBones); exit 1 if no skin maps Hips");
+  cmd->callback([file, vmc, &exit_code] {
     auto asset = import_gltf_file(*file);
     if (!asset) {
       std::cerr << "posecast-client: " << asset.error().message << "\n";
@@ -90,6 +131,7 @@ void add_info_command(CLI::App& app, int& exit_code) {
                  clips[c].name.empty() ? "(unnamed)" : "\"" + clips[c].name + "\"", clips[c].duration,
                  modes.empty() ? "-" : modes, animated);
     }
+    if (*vmc && !print_vmc_maps(*asset)) exit_code = kExitCheckFailed;
   });
 }
 

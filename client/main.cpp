@@ -13,6 +13,7 @@ int main(int argc, char** argv) {
   add_make_avatar_command(app, exit_code);
   add_info_command(app, exit_code);
   add_sample_command(app, exit_code);
+  add_vmc_commands(app, exit_code);
   add_stream_commands(app, exit_code);
   try {
     app.parse(argc, argv);

@@ -175,7 +175,7 @@ Result<PoseHeader> decode_pose(const PoseLayout& layout, std::span<const std::by
   if (!hr) return hr;
   const PoseHeader h = *hr;
   if (h.count != layout.entry_count(h.space)) return Fail(ProtoError::kBadCount);
-  if (layout.clip_count > 0 && h.clip >= layout.clip_count) return Fail(ProtoError::kOutOfRange);
+  if (layout.clip_count > 0 && h.clip >= layout.clip_count && h.clip != kLiveClip) return Fail(ProtoError::kOutOfRange);
   const bool to_locals = h.encoding != Encoding::kMat43F32;
   if (to_locals ? out.locals.size() < h.count : out.matrices.size() < h.count) return Fail(ProtoError::kBadCount);
   if (layout.rest_translations.size() < layout.node_count) return Fail(ProtoError::kBadCount);

@@ -14,6 +14,11 @@ namespace posecast::proto {
 
 inline constexpr std::size_t kPoseHeaderBytes = 28;  // body bytes before the payload
 
+// POSE clip value of a live frame (PROTOCOL.md §6): the pose came from a live
+// source (a VMC sender), not from sampling a clip; sample_time is 0.
+inline constexpr uint16_t kLiveClip = 0xFFFF;
+static_assert(kLiveClip >= kMaxClips, "a live frame's clip must not be a clip index");
+
 struct PoseHeader {
   uint32_t avatar_id = 0;
   uint32_t sequence = 0;  // per avatar, +1 per produced frame, wraps

@@ -1,6 +1,11 @@
 #include "server/avatar_sim.h"
 
+#include <chrono>
+
+#include "anim/local_to_model.h"
+#include "anim/palette.h"
 #include "proto/describe.h"
+#include "vmc/vmc_pose.h"
 
 namespace posecast::server {
 
@@ -72,7 +77,72 @@ void AvatarSim::apply(const AvatarCommand& c) {
   current_paused.store(clock_.paused, std::memory_order_relaxed);
 }
 
+void AvatarSim::set_live_source(LivePoseSource* source) {
+  live_ = source;
+  live_state.store(LiveState::kWaiting, std::memory_order_relaxed);
+  // Until a sender speaks, the rest pose.
+  for (std::size_t n = 0; n < pose_.locals.size(); ++n) pose_.locals[n] = skeleton_->rest_pose[n];
+  sample_time_ = 0;
+  evaluate();
+}
+
+namespace {
+
+anim::Transform inverse_rigid(const anim::Transform& t) {
+  anim::Transform out;
+  out.rotation = anim::conjugate(t.rotation);
+  out.translation = anim::rotate(out.rotation, t.translation) * -1.0f;
+  return out;
+}
+
+}  // namespace
+
+// The received pose onto the skeleton. Rotations for every mapped bone, the
+// position for Hips (and the root) only: a sender's bone lengths belong to
+// its model, and applying them would stretch this one. Nodes folded into a
+// bone on the way out (vmc::VmcRig) keep their pose; the bone's own local
+// absorbs the difference. Joints the sender never sent keep their rest pose.
+void AvatarSim::evaluate_live() {
+  if (const LivePose* p = live_->take_latest()) {
+    const vmc::VmcRig& rig = live_->rig();
+    if (!rig.root_chain.empty()) {
+      anim::Transform& top = pose_.locals[rig.root_chain.front()];
+      top.translation = p->root.translation;
+      top.rotation = p->root.rotation;
+      for (std::size_t k = 1; k < rig.root_chain.size(); ++k) {
+        pose_.locals[rig.root_chain[k]].translation = {};
+        pose_.locals[rig.root_chain[k]].rotation = {};
+      }
+    }
+    for (std::size_t i = 0; i < rig.bones.size(); ++i) {
+      if (!p->received[i]) continue;
+      const vmc::VmcBone& b = rig.bones[i];
+      anim::Transform wanted = p->bones[i];
+      if (i != 0) wanted.translation = skeleton_->rest_pose[b.node].translation;
+      if (b.chain.size() > 1) {
+        anim::Transform between;
+        for (std::size_t k = 0; k + 1 < b.chain.size(); ++k) between = vmc::compose(between, pose_.locals[b.chain[k]]);
+        wanted = vmc::compose(inverse_rigid(between), wanted);
+      }
+      anim::Transform& local = pose_.locals[b.node];
+      local.translation = wanted.translation;
+      local.rotation = wanted.rotation;
+    }
+    live_received_ns_ = p->received_ns;
+  }
+  const int64_t now = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                          std::chrono::steady_clock::now().time_since_epoch()).count();
+  if (live_received_ns_ != 0)
+    live_state.store(now - live_received_ns_ > kLiveStaleNs ? LiveState::kStale : LiveState::kLive,
+                     std::memory_order_relaxed);
+  const anim::LocalToModelJob l2m{.parents = skeleton_->parents, .locals = pose_.locals, .models = pose_.models};
+  const anim::PaletteJob palette{.models = pose_.models, .joint_nodes = skeleton_->joint_nodes,
+                                 .inverse_binds = skeleton_->inverse_binds, .palette = pose_.palette};
+  (void)(l2m.Run() && palette.Run());  // sized at creation: cannot fail
+}
+
 void AvatarSim::evaluate() {
+  if (live_ != nullptr) return evaluate_live();
   const anim::Clip& clip = clips_->empty() ? rest_clip_ : (*clips_)[clip_];
   sample_time_ = clock_.sample_time(clip.duration);
   anim::update_pose(*skeleton_, clip, sample_time_, pose_);
@@ -90,7 +160,7 @@ std::size_t AvatarSim::encode(uint64_t tick) {
     const StreamKind kind = StreamKind(k);
     if (kind == StreamKind::kMat43Model)
       for (std::size_t j = 0; j < model_joints_.size(); ++j) model_joints_[j] = pose_.models[skeleton_->joint_nodes[j]];
-    const proto::PoseHeader h{.avatar_id = id_, .sequence = sequence_, .tick = tick, .clip = uint16_t(clip_),
+    const proto::PoseHeader h{.avatar_id = id_, .sequence = sequence_, .tick = tick, .clip = live_ ? proto::kLiveClip : uint16_t(clip_),
                               .encoding = encoding_of(kind), .space = space_of(kind), .sample_time = sample_time_};
     const proto::PoseInput in{pose_.locals, kind == StreamKind::kMat43Model ? std::span<const anim::Mat34>(model_joints_)
                                                                            : std::span<const anim::Mat34>(pose_.palette)};

@@ -15,6 +15,7 @@
 #include "anim/pose.h"
 #include "proto/pose_frame.h"
 #include "server/command_queue.h"
+#include "server/live_pose.h"
 #include "server/pose_stream.h"
 #include "server/scene.h"
 
@@ -37,6 +38,9 @@ class AvatarSim {
   void apply(const AvatarCommand& c);
   void advance(double dt) { clock_.advance(dt); }
   void evaluate();
+  // Before the tick starts: the avatar's pose comes from `source` from now on
+  // (its clip is no longer played; frames are flagged live, PROTOCOL.md §6).
+  void set_live_source(LivePoseSource* source);
   // Encodes every stream that has subscribers; returns frames encoded.
   std::size_t encode(uint64_t tick);
 
@@ -59,6 +63,7 @@ class AvatarSim {
   std::atomic<int> current_clip{0};
   std::atomic<double> current_rate{1};
   std::atomic<bool> current_paused{false};
+  std::atomic<LiveState> live_state{LiveState::kClip};
   // Newest frame per stream taken by the I/O thread this fan-out round.
   std::array<const PoseStream::Slot*, kStreamKinds> io_latest{};
 
@@ -79,6 +84,9 @@ class AvatarSim {
   std::shared_ptr<const std::vector<std::byte>> skeleton_message_;
   std::array<PoseStream, kStreamKinds> streams_;
   uint32_t sequence_ = 0;
+  LivePoseSource* live_ = nullptr;
+  int64_t live_received_ns_ = 0;
+  void evaluate_live();
 };
 
 }  // namespace posecast::server

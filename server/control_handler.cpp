@@ -144,6 +144,9 @@ json ControlHandler::list_json(std::optional<int64_t> id, std::size_t offset) co
                   {"rate", a.current_rate.load(std::memory_order_relaxed)},
                   {"paused", a.current_paused.load(std::memory_order_relaxed)},
                   {"joints", a.joint_count()}};
+    // A live avatar (PROTOCOL.md §6): "waiting" for its sender, "live", or "stale" (holding the last pose).
+    if (const LiveState live = a.live_state.load(std::memory_order_relaxed); live != LiveState::kClip)
+      entry["live"] = to_string(live);
     bytes += entry.dump().size() + 1;
     reply["avatars"].push_back(std::move(entry));
   }

@@ -99,6 +99,11 @@ int main(int argc, char** argv) {
   app.add_option("--vmc-rate-divisor", opt.vmc_rate_divisor, "Send VMC every D-th tick")
       ->check(CLI::Range(1u, kMaxVmcRateDivisor))
       ->capture_default_str();
+  std::vector<std::string> vmc_in;
+  app.add_option("--vmc-in", vmc_in,
+                 "Play an avatar from a VMC sender: PORT=AVATAR (repeatable; listens on --bind; "
+                 "one sender per port)")
+      ->check([](const std::string& v) -> std::string { auto t = parse_vmc_input(v); return t ? "" : t.error(); });
   app.add_flag("--quiet", [&](int64_t) { opt.log_connections = false; }, "Do not log connects and disconnects");
   try {
     app.parse(argc, argv);
@@ -112,6 +117,7 @@ int main(int argc, char** argv) {
   if (http_port != "off") opt.http_port = *parse_port(http_port);
   opt.web_root = web_root;
   for (const std::string& v : vmc_out) opt.vmc_out.push_back(*parse_vmc_target(v));
+  for (const std::string& v : vmc_in) opt.vmc_in.push_back(*parse_vmc_input(v));
   opt.session.idle_timeout = std::chrono::milliseconds(std::llround(idle_s * 1000));
 
   std::vector<AvatarSpec> specs;
@@ -154,6 +160,10 @@ int main(int argc, char** argv) {
   std::fflush(stdout);
   for (const std::string& w : server.warnings()) fmt::print(stderr, "posecast-server: warning: {}\n", w);
   fmt::print(stderr, "serving {} avatars at {} Hz\n", server.avatar_count(), opt.hz);
+  for (const VmcTarget& t : opt.vmc_out)
+    fmt::print(stderr, "vmc out: {} to {}:{}\n", t.avatar.empty() ? "every avatar" : "\"" + t.avatar + "\"", t.host, t.port);
+  for (std::size_t i = 0; i < opt.vmc_in.size(); ++i)
+    fmt::print(stderr, "vmc in: {}:{} plays \"{}\"\n", opt.bind, server.vmc_input_port(i), opt.vmc_in[i].avatar);
   server.run();
   fmt::print(stderr, "posecast-server: stopped\n");
   return 0;

@@ -28,6 +28,12 @@ ServerOptions with_http_limits(ServerOptions o) {
   return o;
 }
 
+std::vector<std::map<std::string, std::string>> vmc_bone_maps(const std::vector<LoadedAvatar>& loaded) {
+  std::vector<std::map<std::string, std::string>> out;
+  for (const LoadedAvatar& a : loaded) out.push_back(a.spec.vmc_bones);
+  return out;
+}
+
 uint64_t random_server_id() {
   std::random_device rd;
   return (uint64_t(rd()) << 32) | rd();
@@ -50,6 +56,7 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
       http_(http_content_, options_.http, options_.session),
       http_listener_(io_, [this](asio::ip::tcp::socket s) { http_.serve(std::move(s)); }),
       vmc_(io_, avatars_, avatars, options_.hz),
+      vmc_in_(io_, avatars_, vmc_bone_maps(avatars)),
       tick_events_(io_, ::dup(notifier_.fd())),
       signals_(io_),
       stats_timer_(io_),
@@ -75,6 +82,11 @@ tl::expected<uint16_t, std::string> ServerApp::listen() {
   return tcp;
 }
 
+tl::expected<void, std::string> ServerApp::open_vmc() {
+  if (auto out = vmc_.open(options_.vmc_out, options_.vmc_rate_divisor); !out) return out;
+  return vmc_in_.open(options_.vmc_in, options_.bind);
+}
+
 void ServerApp::run() {
   if (options_.handle_signals) {
     signals_.async_wait([this](const boost::system::error_code& ec, int) {
@@ -83,6 +95,7 @@ void ServerApp::run() {
   }
   listener_.start();
   if (options_.http_port) http_listener_.start();
+  vmc_in_.start();
   tick_.start();
   wait_for_ticks();
   if (options_.stats_interval_s > 0) print_stats();
@@ -127,6 +140,7 @@ void ServerApp::request_stop() {
     http_listener_.close();
     http_.close_all();
     vmc_.close();
+    vmc_in_.close();
     tick_.stop();
     boost::system::error_code ignored;
     signals_.cancel(ignored);

@@ -25,6 +25,7 @@
 #include "server/session_registry.h"
 #include "server/tick_loop.h"
 #include "server/tick_notifier.h"
+#include "server/vmc_input.h"
 #include "server/vmc_output.h"
 
 namespace posecast::server {
@@ -49,6 +50,7 @@ struct ServerOptions {
   HttpConfig http;
   std::vector<VmcTarget> vmc_out;  // --vmc-out
   uint32_t vmc_rate_divisor = 1;
+  std::vector<VmcInputSpec> vmc_in;  // --vmc-in
 };
 
 inline constexpr uint16_t kDefaultHttpPort = 7480;
@@ -64,7 +66,9 @@ class ServerApp {
   uint16_t http_port() const { return http_port_; }
   // Before run(): the VMC outputs (bone maps, addresses, socket); an error
   // names the output or the avatar. Nothing to do without --vmc-out.
-  tl::expected<void, std::string> open_vmc() { return vmc_.open(options_.vmc_out, options_.vmc_rate_divisor); }
+  tl::expected<void, std::string> open_vmc();
+  uint16_t vmc_input_port(std::size_t i) const { return vmc_in_.port(i); }
+  VmcInputStats vmc_input_stats(std::size_t i) const { return vmc_in_.stats(i); }  // after run()
   const VmcOutputStats& vmc_stats() const { return vmc_.stats(); }  // I/O thread, or after run()  // bound by listen(); 0 when off
   // Warnings from setting up the viewer's files, for the log.
   const std::vector<std::string>& warnings() const { return warnings_; }
@@ -92,6 +96,7 @@ class ServerApp {
   HttpServer http_;
   Listener http_listener_;
   VmcOutput vmc_;
+  VmcInput vmc_in_;
   std::vector<std::string> warnings_;
   uint16_t http_port_ = 0;
   boost::asio::posix::stream_descriptor tick_events_;

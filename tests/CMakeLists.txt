@@ -36,7 +36,13 @@ if(POSECAST_BUILD_APPS)
   posecast_test(server_ws_test SOURCES server/ws_test.cpp LIBS posecast_server posecast_client_lib)
   # Loopback UDP to an in-process server; every wait bounded (10 s), about 2 s when it passes.
   posecast_test(server_vmc_output_test SOURCES server/vmc_output_test.cpp LIBS posecast_server)
-  set_tests_properties(server_vmc_output_test PROPERTIES TIMEOUT 60)
+  posecast_test(server_vmc_input_test SOURCES server/vmc_input_test.cpp LIBS posecast_server posecast_client_lib)
+  set_tests_properties(server_vmc_output_test server_vmc_input_test PROPERTIES TIMEOUT 60)
+  # Replaces malloc itself, which the sanitizers' runtimes own.
+  if(NOT POSECAST_SANITIZE AND NOT POSECAST_TSAN)
+    posecast_test(server_vmc_no_alloc_test SOURCES server/vmc_no_alloc_test.cpp LIBS posecast_server)
+    set_tests_properties(server_vmc_no_alloc_test PROPERTIES TIMEOUT 60 RUN_SERIAL TRUE)
+  endif()
   posecast_test(server_scene_test SOURCES server/scene_test.cpp LIBS posecast_server)
   posecast_test(server_subscription_set_test SOURCES server/subscription_set_test.cpp LIBS posecast_server)
   posecast_test(server_control_handler_test SOURCES server/control_handler_test.cpp LIBS posecast_server)
@@ -62,7 +68,8 @@ if(POSECAST_BUILD_APPS)
   set_tests_properties(client_reconnect_test PROPERTIES TIMEOUT 120)
   # Cadence and memory checks run alone: two at once on a 2-core CI machine would
   # measure each other.
-  set_tests_properties(server_test server_ws_test server_no_alloc_test client_verify_command_test server_binary_test
+  set_tests_properties(server_test server_ws_test server_no_alloc_test server_vmc_input_test
+                       client_verify_command_test server_binary_test
                        client_reconnect_test PROPERTIES RUN_SERIAL TRUE)
   # The browser viewer in headless Chromium against the real server and `posecast-client
   # sample` (web/browser-test/viewer_test.mjs; ./dev setup installs Chromium and web/'s npm

@@ -293,6 +293,7 @@ class Avatar {
   }
 
   clipName(index) {
+    if (index === 0xFFFF) return 'live';  // PROTOCOL.md §6: a live source's pose, no clip
     const c = this.skeleton && this.skeleton.clips.find((k) => k.index === index);
     return c ? (c.name || `#${index}`) : '';
   }

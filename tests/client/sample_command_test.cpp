@@ -106,3 +106,13 @@ TEST(SampleCommand, ErrorsExitTwo) {
   EXPECT_EQ(run("sample " + demo_path()).code, 2);
   EXPECT_EQ(run("sample --help").code, 0);
 }
+
+TEST(InfoCommand, VmcReportsTheDemoAvatarsBoneMap) {
+  const CommandResult r = run("info --vmc " + demo_path());
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("vmc skin 0: 22 bones (built-in demo avatar map), root pose from \"Avatar\""), std::string::npos) << r.out;
+  for (const char* line : {"hips                     -> Hips", "upper_arm.L              -> LeftUpperArm",
+                           "shin.R                   -> RightLowerLeg", "chest_upper              -> UpperChest"})
+    EXPECT_NE(r.out.find(line), std::string::npos) << line << "\n" << r.out;
+  EXPECT_EQ(r.out.find("unmapped"), std::string::npos);
+}

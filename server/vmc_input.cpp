@@ -1,0 +1,188 @@
+#include "server/vmc_input.h"
+
+#include <chrono>
+#include <charconv>
+#include <cmath>
+#include <cstring>
+
+#include <boost/asio/ip/address.hpp>
+#include <fmt/format.h>
+#include <lo/lo_lowlevel.h>
+
+#include "vmc/bone_map.h"
+#include "vmc/vmc_pose.h"
+
+namespace posecast::server {
+
+namespace asio = boost::asio;
+using asio::ip::udp;
+
+namespace {
+
+int64_t now_ns() {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+uint32_t read_be32(const std::byte* p) {
+  return (uint32_t(p[0]) << 24) | (uint32_t(p[1]) << 16) | (uint32_t(p[2]) << 8) | uint32_t(p[3]);
+}
+
+constexpr std::size_t kBundleHeaderBytes = 16;  // "#bundle\0" + time tag
+
+}  // namespace
+
+tl::expected<VmcInputSpec, std::string> parse_vmc_input(const std::string& text) {
+  const auto eq = text.find('=');
+  if (eq == std::string::npos || eq == 0 || eq + 1 == text.size())
+    return tl::unexpected(fmt::format("\"{}\": expected PORT=AVATAR", text));
+  unsigned port = 0;
+  const auto [end, err] = std::from_chars(text.data(), text.data() + eq, port);
+  if (err != std::errc() || end != text.data() + eq || port > 65535)
+    return tl::unexpected(fmt::format("\"{}\": port must be 0..65535", text));
+  return VmcInputSpec{uint16_t(port), text.substr(eq + 1)};
+}
+
+VmcInput::VmcInput(asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars,
+                   std::vector<std::map<std::string, std::string>> explicit_maps)
+    : io_(io), avatars_(avatars), explicit_maps_(std::move(explicit_maps)) {}
+
+VmcInput::~VmcInput() { close(); }
+
+tl::expected<void, std::string> VmcInput::open(const std::vector<VmcInputSpec>& inputs, const std::string& bind) {
+  if (inputs.size() > kMaxVmcInputs) return tl::unexpected(fmt::format("{} VMC inputs (limit {})", inputs.size(), kMaxVmcInputs));
+  boost::system::error_code ec;
+  const auto address = asio::ip::make_address(bind, ec);
+  if (ec) return tl::unexpected(fmt::format("VMC input: bind address {}: {}", bind, ec.message()));
+  for (const VmcInputSpec& in : inputs) {
+    AvatarSim* avatar = nullptr;
+    std::size_t index = 0;
+    for (std::size_t i = 0; i < avatars_.size(); ++i)
+      if (avatars_[i]->name() == in.avatar) avatar = avatars_[i].get(), index = i;
+    if (avatar == nullptr) return tl::unexpected(fmt::format("VMC input port {}: no avatar \"{}\"", in.port, in.avatar));
+    for (const auto& p : ports_)
+      if (p->avatar == avatar) return tl::unexpected(fmt::format("VMC input: avatar \"{}\" has two inputs", in.avatar));
+    auto rig = vmc::build_vmc_rig(avatar->skeleton(), explicit_maps_[index]);
+    if (!rig) return tl::unexpected(fmt::format("VMC input: avatar \"{}\": {}", in.avatar, rig.error().message));
+    auto port = std::make_unique<Port>(io_);
+    port->avatar = avatar;
+    port->bone_of.fill(-1);
+    for (std::size_t b = 0; b < rig->bones.size(); ++b) port->bone_of[rig->bones[b].humanoid] = int16_t(b);
+    port->current.bones.resize(rig->bones.size());
+    port->current.received.resize(rig->bones.size(), 0);
+    port->source = std::make_unique<LivePoseSource>(std::move(*rig));
+    port->buffer = std::make_unique<std::byte[]>(kMaxVmcReceiveBytes);
+    const udp::endpoint local(address, in.port);
+    port->socket.open(local.protocol(), ec);
+    if (!ec) port->socket.bind(local, ec);
+    if (ec) return tl::unexpected(fmt::format("VMC input {}:{}: {}", bind, in.port, ec.message()));
+    port->bound_port = port->socket.local_endpoint(ec).port();
+    ports_.push_back(std::move(port));
+  }
+  // Only once every port is open: from here the avatars play their senders.
+  for (auto& p : ports_) p->avatar->set_live_source(p->source.get());
+  return {};
+}
+
+void VmcInput::start() {
+  for (auto& p : ports_) receive(*p);
+}
+
+void VmcInput::close() {
+  closed_ = true;
+  boost::system::error_code ignored;
+  for (auto& p : ports_) p->socket.close(ignored);
+}
+
+void VmcInput::receive(Port& p) {
+  p.socket.async_receive_from(asio::buffer(p.buffer.get(), kMaxVmcReceiveBytes), p.from,
+                              [this, &p](const boost::system::error_code& ec, std::size_t size) {
+                                if (closed_ || ec == asio::error::operation_aborted) return;
+                                if (!ec) on_datagram(p, size);
+                                receive(p);  // a transient error (ICMP) must not end the input
+                              });
+}
+
+void VmcInput::on_datagram(Port& p, std::size_t size) {
+  ++p.stats.datagrams;
+  const int64_t now = now_ns();
+  // One sender per port: another is heard only once the first fell silent.
+  if (p.has_sender && p.from != p.sender && now - p.sender_seen_ns <= kLiveStaleNs) {
+    ++p.stats.rejected;
+    return;
+  }
+  bool changed = false;
+  if (!parse_element(p, p.buffer.get(), size, 0, changed)) ++p.stats.malformed;
+  if (!changed) return;
+  p.sender = p.from;
+  p.has_sender = true;
+  p.sender_seen_ns = now;
+  p.current.received_ns = now;
+  LivePose& back = p.source->back();
+  back.root = p.current.root;
+  std::copy(p.current.bones.begin(), p.current.bones.end(), back.bones.begin());
+  std::copy(p.current.received.begin(), p.current.received.end(), back.received.begin());
+  back.received_ns = now;
+  p.source->publish();
+}
+
+bool VmcInput::parse_element(Port& p, const std::byte* data, std::size_t size, int depth, bool& changed) {
+  if (size >= 8 && std::memcmp(data, "#bundle\0", 8) == 0) {
+    if (depth >= kMaxBundleDepth || size < kBundleHeaderBytes) return false;
+    std::size_t at = kBundleHeaderBytes;
+    while (at < size) {
+      if (size - at < 4) return false;
+      const uint32_t n = read_be32(data + at);
+      at += 4;
+      if (n == 0 || n % 4 != 0 || n > size - at) return false;
+      if (!parse_element(p, data + at, n, depth + 1, changed)) return false;
+      at += n;
+    }
+    return true;
+  }
+  return apply_message(p, data, size, changed);
+}
+
+bool VmcInput::apply_message(Port& p, const std::byte* data, std::size_t size, bool& changed) {
+  int result = 0;
+  // liblo validates the whole message (strings terminated and padded, type
+  // tags, argument sizes within `size`); it does not write to `data`.
+  lo_message m = lo_message_deserialise(const_cast<std::byte*>(data), size, &result);
+  if (m == nullptr) return false;
+  const char* address = reinterpret_cast<const char*>(data);  // validated by liblo: terminated within size
+  const bool root = std::strcmp(address, "/VMC/Ext/Root/Pos") == 0;
+  const bool bone = !root && std::strcmp(address, "/VMC/Ext/Bone/Pos") == 0;
+  bool ok = true;
+  if (root || bone) {
+    // VMC 2.1 appends scale and offset floats to Root/Pos: the first eight arguments are the same.
+    const char* types = lo_message_get_types(m);
+    ok = types != nullptr && std::strncmp(types, "sfffffff", 8) == 0;
+    lo_arg** argv = ok ? lo_message_get_argv(m) : nullptr;
+    ok = ok && argv != nullptr;
+    float v[7] = {};
+    for (int i = 0; ok && i < 7; ++i) ok = std::isfinite(v[i] = argv[1 + i]->f);
+    const anim::Quat q_unity{v[3], v[4], v[5], v[6]};
+    const float len = ok ? anim::length(q_unity) : 0;
+    ok = ok && len > 0.5f && len < 2.0f;  // a rotation, give or take a sender's rounding
+    if (ok) {
+      const anim::Vec3 position = vmc::from_unity(anim::Vec3{v[0], v[1], v[2]});
+      const anim::Quat rotation = anim::normalize(vmc::from_unity(q_unity));
+      if (root) {
+        p.current.root.translation = position;
+        p.current.root.rotation = rotation;
+        changed = true;
+        ++p.stats.bones;
+      } else if (const auto h = vmc::find_humanoid_bone(&argv[0]->s); h && p.bone_of[*h] >= 0) {
+        const auto b = std::size_t(p.bone_of[*h]);
+        p.current.bones[b].translation = position;
+        p.current.bones[b].rotation = rotation;
+        p.current.received[b] = 1;
+        changed = true;
+        ++p.stats.bones;
+      }
+    }
+  }
+  lo_message_free(m);
+  return ok;
+}
+
+}  // namespace posecast::server
