@@ -1,7 +1,7 @@
 # posecast_server: the server's components, linked by posecast-server and the tests.
 add_library(posecast_server STATIC scene.cpp avatar_sim.cpp pose_stream.cpp tick_loop.cpp session.cpp subscription_set.cpp peer.cpp
   tcp_session.cpp ws_session.cpp http_server.cpp static_files.cpp avatar_files.cpp metrics.cpp
-  session_registry.cpp control_handler.cpp listener.cpp server_app.cpp vmc_output.cpp vmc_input.cpp live_pose.cpp)
+  session_registry.cpp control_handler.cpp listener.cpp server_app.cpp vmc_target.cpp vmc_output.cpp vmc_input.cpp live_pose.cpp)
 target_include_directories(posecast_server PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(posecast_server PUBLIC posecast_proto posecast_anim posecast_vmc Boost::headers Threads::Threads fmt::fmt
   nlohmann_json::nlohmann_json)

@@ -129,6 +129,9 @@ int main(int argc, char** argv) {
     }
     for (const std::string& w : parsed->warnings) fmt::print(stderr, "posecast-server: warning: {}\n", w);
     specs = std::move(parsed->avatars);
+    opt.vmc_out.insert(opt.vmc_out.end(), parsed->vmc_out.begin(), parsed->vmc_out.end());
+    for (const AvatarSpec& s : specs)
+      if (s.vmc_in_port) opt.vmc_in.push_back({*s.vmc_in_port, s.name});
   } else {
     specs = demo_scene(demo);
   }

@@ -23,8 +23,10 @@ using Unexpected = tl::unexpected<SceneError>;
 using nlohmann::json;
 
 // Every field an avatar may have (README's table); others draw a warning.
-constexpr std::array<std::string_view, 10> kAvatarFields = {"name",  "file",  "skin",   "clip", "rate",
-                                                            "wrap", "phase", "joints", "seed", "vmc_bones"};
+constexpr std::array<std::string_view, 11> kAvatarFields = {"name",  "file",  "skin",   "clip", "rate",   "wrap",
+                                                            "phase", "joints", "seed", "vmc_bones", "source"};
+// As many as --vmc-out takes (kMaxVmcTargets).
+constexpr std::size_t kMaxSceneVmcOutputs = 64;
 // HumanBodyBones has 55 bones; each may be named once.
 constexpr std::size_t kMaxVmcBones = 55;
 
@@ -52,8 +54,20 @@ tl::expected<SceneFile, SceneError> parse_scene(const std::string& text, const s
   const std::filesystem::path dir = std::filesystem::path(path).parent_path();
   SceneFile file;
   for (const auto& field : doc.items())
-    if (field.key() != "avatars")
+    if (field.key() != "avatars" && field.key() != "vmc_out")
       file.warnings.push_back(fmt::format("{}: unknown field \"{}\" ignored", path, field.key()));
+  if (doc.contains("vmc_out")) {
+    const json& v = doc["vmc_out"];
+    if (!v.is_array() || v.size() > kMaxSceneVmcOutputs)
+      return Unexpected({fmt::format("{}: field \"vmc_out\" must be an array of at most {} \"HOST[:PORT][@AVATAR]\" strings",
+                                     path, kMaxSceneVmcOutputs)});
+    for (const json& t : v) {
+      auto target = t.is_string() ? parse_vmc_target(t.get<std::string>())
+                                  : tl::expected<VmcTarget, std::string>(tl::unexpect, "not a string");
+      if (!target) return Unexpected({fmt::format("{}: field \"vmc_out\": {}", path, target.error())});
+      file.vmc_out.push_back(std::move(*target));
+    }
+  }
   std::vector<AvatarSpec>& out = file.avatars;
   std::set<std::string> names;
   for (std::size_t i = 0; i < doc["avatars"].size(); ++i) {
@@ -110,6 +124,16 @@ tl::expected<SceneFile, SceneError> parse_scene(const std::string& text, const s
     if (a.contains("seed")) {
       if (!a["seed"].is_number_unsigned()) return field_error("seed", "a non-negative integer");
       s.seed = a["seed"].get<uint64_t>();
+    }
+    if (a.contains("source")) {
+      const json& src = a["source"];
+      const char* want = "{\"vmc\": {\"port\": 0..65535}}";
+      if (!src.is_object() || src.size() != 1 || !src.contains("vmc") || !src["vmc"].is_object() ||
+          src["vmc"].size() != 1 || !src["vmc"].contains("port"))
+        return field_error("source", want);
+      const auto port = unsigned_in_range(src["vmc"]["port"], 0, 65535);
+      if (!port) return field_error("source", want);
+      s.vmc_in_port = uint16_t(*port);
     }
     if (a.contains("vmc_bones")) {
       const json& m = a["vmc_bones"];

@@ -4,6 +4,7 @@
 // and the field.
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -11,6 +12,7 @@
 
 #include "anim/gltf_import.h"
 #include "anim/playback.h"
+#include "server/vmc_target.h"
 
 namespace posecast::server {
 
@@ -33,6 +35,7 @@ struct AvatarSpec {
   double phase = 0;  // start offset, seconds
   int joints = 32;   // builtin:random only
   uint64_t seed = 1;  // builtin:random only
+  std::optional<uint16_t> vmc_in_port;  // "source": {"vmc": {"port": P}}: played from a VMC sender (--vmc-in)
   std::map<std::string, std::string> vmc_bones;  // glTF node name -> HumanBodyBones name; empty: built-in or automatic
 };
 
@@ -52,6 +55,7 @@ struct SceneError {
 // file, the avatar and the field; the caller prints them, loading goes on.
 struct SceneFile {
   std::vector<AvatarSpec> avatars;
+  std::vector<VmcTarget> vmc_out;  // top-level "vmc_out": ["HOST[:PORT][@AVATAR]", …], as --vmc-out
   std::vector<std::string> warnings;
 };
 

@@ -26,6 +26,7 @@
 
 #include "server/avatar_sim.h"
 #include "server/scene.h"
+#include "server/vmc_target.h"
 #include "vmc/bone_map.h"
 #include "vmc/osc_bundles.h"
 #include "vmc/vmc_pose.h"
@@ -34,15 +35,6 @@ namespace posecast::server {
 
 inline constexpr uint32_t kMaxVmcRateDivisor = 240;
 inline constexpr std::size_t kMaxVmcTargets = 64;
-
-// --vmc-out HOST:PORT[@AVATAR]
-struct VmcTarget {
-  std::string host;
-  uint16_t port = vmc::kDefaultVmcPort;
-  std::string avatar;  // empty: every avatar
-};
-// "HOST[:PORT][@AVATAR]"; an IPv6 host goes in brackets ("[::1]:39539").
-tl::expected<VmcTarget, std::string> parse_vmc_target(const std::string& text);
 
 struct VmcOutputStats {
   uint64_t datagrams_sent = 0;

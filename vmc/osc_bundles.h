@@ -28,7 +28,6 @@ namespace posecast::vmc {
 // Below the common 1,280-byte IPv6 minimum MTU less headers, and far below
 // Ethernet's 1,500: a VMC datagram is never fragmented.
 inline constexpr std::size_t kMaxVmcDatagramBytes = 1200;
-inline constexpr uint16_t kDefaultVmcPort = 39539;
 
 class VmcBundleWriter {
  public:

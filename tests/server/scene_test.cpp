@@ -180,3 +180,29 @@ TEST(Scene, VmcBonesMapJointNamesToHumanBodyBones) {
 
 }  // namespace
 }  // namespace posecast::server
+
+namespace posecast::server {
+namespace {
+
+TEST(Scene, VmcOutputsAndVmcSources) {
+  auto r = parse_scene(R"({"vmc_out": ["127.0.0.1@a", "[::1]:4000"],
+                           "avatars": [{"name": "a", "file": "builtin:demo", "source": {"vmc": {"port": 39540}}}]})",
+                       "/x/s.json");
+  ASSERT_TRUE(r) << r.error().message;
+  EXPECT_TRUE(r->warnings.empty());
+  ASSERT_EQ(r->vmc_out.size(), 2u);
+  EXPECT_EQ(r->vmc_out[0].port, 39539);
+  EXPECT_EQ(r->vmc_out[0].avatar, "a");
+  EXPECT_EQ(r->vmc_out[1].host, "::1");
+  EXPECT_EQ(r->avatars[0].vmc_in_port, std::optional<uint16_t>(39540));
+  for (const char* bad : {R"("vmc_out": "x:1", )", R"("vmc_out": [7], )", R"("vmc_out": ["h:0"], )"})
+    EXPECT_FALSE(parse_scene(std::string("{") + bad + R"("avatars": [{"name": "a", "file": "builtin:demo"}]})", "s.json")) << bad;
+  for (const char* bad : {R"({"vmc": {"port": 70000}})", R"({"vmc": 1})", R"({"clip": 0})", R"({"vmc": {"port": 1, "x": 2}})"}) {
+    auto e = parse_scene(std::string(R"({"avatars": [{"name": "a", "file": "builtin:demo", "source": )") + bad + "}]}", "s.json");
+    ASSERT_FALSE(e) << bad;
+    EXPECT_NE(e.error().message.find("\"source\""), std::string::npos) << e.error().message;
+  }
+}
+
+}  // namespace
+}  // namespace posecast::server

@@ -236,16 +236,37 @@ TEST(VmcInput, SenderDrivesTheAvatarTcpClientsSeeIt) {
   }
   EXPECT_GT(frames, 5);
 
+  // A flood (issue 11: 100k packets/s for a second) of garbage from the sender itself, then a
+  // good pose: the server keeps serving and takes it.
+  std::vector<std::byte> junk(good.begin(), good.begin() + 20);  // a bundle whose first element claims ~2 GB
+  junk[16] = std::byte{0x7f};
+  const auto flood_end = Clock::now() + 1s;
+  uint64_t flooded = 0;
+  for (; flooded < 100000 && Clock::now() < flood_end; ++flooded) {
+    boost::system::error_code ec;
+    sender.socket.send_to(asio::buffer(junk), sender.to, 0, ec);
+  }
+  // The kernel drops what does not fit the socket buffer, a good datagram sent into the tail of
+  // the flood too: the pose is sent again until it arrives, for at most 2 s.
+  bool taken = false;
+  for (int attempt = 0; attempt < 10 && !taken; ++attempt) {
+    const auto sent = Clock::now();
+    sender.send_walk(0.93f);
+    taken = await_agreement(sent, 200ms).has_value();
+  }
+  ASSERT_TRUE(taken) << "after a flood of " << flooded << " datagrams the server no longer takes poses";
+
   // Silent for over a second: stale, holding the last pose.
   std::this_thread::sleep_for(1200ms);
   EXPECT_EQ(live_state(c, dec), "stale");
   c.close();
   server.stop();
   const server::VmcInputStats st = server.app->vmc_input_stats(0);
-  // Garbage, cut off, huge element, too deep, NaN, infinity, not a rotation, wrong type tags.
-  EXPECT_EQ(st.malformed, 8u) << "datagrams " << st.datagrams;
+  // Garbage, cut off, huge element, too deep, NaN, infinity, not a rotation, wrong type tags,
+  // and as much of the flood as the socket buffer kept.
+  EXPECT_GE(st.malformed, 8u + 1000u) << "datagrams " << st.datagrams;
   EXPECT_EQ(st.rejected, sender.writer.datagram_count());
-  EXPECT_GE(st.bones, 12u * 23u);
+  EXPECT_GE(st.bones, 13u * 23u - 23u);  // the post-flood pose may have lost a datagram before one arrived whole
 }
 
 }  // namespace
