@@ -91,6 +91,19 @@ int main(int argc, char** argv) {
                  "Origin allowed to open /stream from a browser (repeatable; * = any). Default: the page's own host");
   std::string web_root = default_web_root().string();
   app.add_option("--web-root", web_root, "Folder of the browser viewer's files")->capture_default_str();
+  std::vector<std::string> vmc_out;
+  app.add_option("--vmc-out", vmc_out,
+                 "Send poses to a VMC receiver as OSC over UDP: HOST[:PORT][@AVATAR] (repeatable; port 39539; "
+                 "without @AVATAR every avatar)")
+      ->check([](const std::string& v) -> std::string { auto t = parse_vmc_target(v); return t ? "" : t.error(); });
+  app.add_option("--vmc-rate-divisor", opt.vmc_rate_divisor, "Send VMC every D-th tick")
+      ->check(CLI::Range(1u, kMaxVmcRateDivisor))
+      ->capture_default_str();
+  std::vector<std::string> vmc_in;
+  app.add_option("--vmc-in", vmc_in,
+                 "Play an avatar from a VMC sender: PORT=AVATAR (repeatable; listens on --bind; "
+                 "one sender per port)")
+      ->check([](const std::string& v) -> std::string { auto t = parse_vmc_input(v); return t ? "" : t.error(); });
   app.add_flag("--quiet", [&](int64_t) { opt.log_connections = false; }, "Do not log connects and disconnects");
   try {
     app.parse(argc, argv);
@@ -103,6 +116,8 @@ int main(int argc, char** argv) {
   opt.stats_interval_s = stats;
   if (http_port != "off") opt.http_port = *parse_port(http_port);
   opt.web_root = web_root;
+  for (const std::string& v : vmc_out) opt.vmc_out.push_back(*parse_vmc_target(v));
+  for (const std::string& v : vmc_in) opt.vmc_in.push_back(*parse_vmc_input(v));
   opt.session.idle_timeout = std::chrono::milliseconds(std::llround(idle_s * 1000));
 
   std::vector<AvatarSpec> specs;
@@ -114,6 +129,9 @@ int main(int argc, char** argv) {
     }
     for (const std::string& w : parsed->warnings) fmt::print(stderr, "posecast-server: warning: {}\n", w);
     specs = std::move(parsed->avatars);
+    opt.vmc_out.insert(opt.vmc_out.end(), parsed->vmc_out.begin(), parsed->vmc_out.end());
+    for (const AvatarSpec& s : specs)
+      if (s.vmc_in_port) opt.vmc_in.push_back({*s.vmc_in_port, s.name});
   } else {
     specs = demo_scene(demo);
   }
@@ -129,6 +147,10 @@ int main(int argc, char** argv) {
     fmt::print(stderr, "posecast-server: stopped before serving\n");
     return 0;
   }
+  if (auto vmc = server.open_vmc(); !vmc) {
+    fmt::print(stderr, "posecast-server: {}\n", vmc.error());
+    return 2;
+  }
   auto port = server.listen();
   if (!port) {
     fmt::print(stderr, "posecast-server: {}:{}: {}\n", opt.bind, opt.port, port.error());
@@ -141,6 +163,10 @@ int main(int argc, char** argv) {
   std::fflush(stdout);
   for (const std::string& w : server.warnings()) fmt::print(stderr, "posecast-server: warning: {}\n", w);
   fmt::print(stderr, "serving {} avatars at {} Hz\n", server.avatar_count(), opt.hz);
+  for (const VmcTarget& t : opt.vmc_out)
+    fmt::print(stderr, "vmc out: {} to {}:{}\n", t.avatar.empty() ? "every avatar" : "\"" + t.avatar + "\"", t.host, t.port);
+  for (std::size_t i = 0; i < opt.vmc_in.size(); ++i)
+    fmt::print(stderr, "vmc in: {}:{} plays \"{}\"\n", opt.bind, server.vmc_input_port(i), opt.vmc_in[i].avatar);
   server.run();
   fmt::print(stderr, "posecast-server: stopped\n");
   return 0;
