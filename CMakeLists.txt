@@ -1,5 +1,5 @@
 cmake_minimum_required(VERSION 3.25)
-project(posecast VERSION 0.1.0 LANGUAGES CXX)
+project(posecast VERSION 0.2.0 LANGUAGES CXX)
 
 option(POSECAST_BUILD_TESTS "Build the GoogleTest suites" ON)
 option(POSECAST_BUILD_BENCH "Build the Google Benchmark microbenchmarks and the load test" ON)
@@ -41,6 +41,20 @@ find_package(fmt REQUIRED)
 find_package(glm REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(STB REQUIRED IMPORTED_TARGET stb)
+
+# posecast/version.h (posecast::kVersion, kGitCommit, version_line): the one
+# version above plus the commit it was built from, regenerated at every build.
+find_package(Git QUIET)
+set(POSECAST_GENERATED_DIR ${PROJECT_BINARY_DIR}/generated)
+add_custom_target(posecast_version_header
+  COMMAND ${CMAKE_COMMAND} -DSOURCE_DIR=${PROJECT_SOURCE_DIR} "-DGIT_EXECUTABLE=${GIT_EXECUTABLE}"
+          -DPOSECAST_VERSION=${PROJECT_VERSION} -DTEMPLATE=${PROJECT_SOURCE_DIR}/cmake/version.h.in
+          -DOUTPUT=${POSECAST_GENERATED_DIR}/posecast/version.h -P ${PROJECT_SOURCE_DIR}/cmake/version.cmake
+  BYPRODUCTS ${POSECAST_GENERATED_DIR}/posecast/version.h
+  VERBATIM)
+add_library(posecast_version INTERFACE)
+target_include_directories(posecast_version INTERFACE ${POSECAST_GENERATED_DIR})
+add_dependencies(posecast_version posecast_version_header)
 
 add_subdirectory(anim)
 add_subdirectory(proto)

@@ -2,8 +2,8 @@
 add_library(posecast_server STATIC scene.cpp avatar_sim.cpp pose_stream.cpp tick_loop.cpp session.cpp subscription_set.cpp peer.cpp
   session_registry.cpp control_handler.cpp listener.cpp server_app.cpp)
 target_include_directories(posecast_server PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(posecast_server PUBLIC posecast_proto posecast_anim Boost::headers Threads::Threads fmt::fmt
-  nlohmann_json::nlohmann_json)
+target_link_libraries(posecast_server PUBLIC posecast_proto posecast_anim posecast_version Boost::headers Threads::Threads
+  fmt::fmt nlohmann_json::nlohmann_json)
 target_compile_definitions(posecast_server PUBLIC BOOST_ASIO_NO_DEPRECATED)
 
 add_executable(posecast-server main.cpp)

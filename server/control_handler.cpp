@@ -8,6 +8,7 @@
 #include <fmt/format.h>
 
 #include "anim/gltf_import.h"
+#include "posecast/version.h"
 #include "proto/control.h"
 #include "proto/handshake.h"
 #include "server/peer.h"
@@ -44,7 +45,7 @@ std::shared_ptr<const std::vector<std::byte>> ControlHandler::welcome_message() 
   w.server_time_us = uint64_t(
       std::chrono::duration_cast<std::chrono::microseconds>(TickLoop::Clock::now() - tick_.start_time()).count());
   w.tick = tick_.current_tick();
-  w.server_name = "posecast-server";
+  w.server_name = version_line("posecast-server");
   auto bytes = std::make_shared<std::vector<std::byte>>(proto::measure(w));
   (void)proto::encode(w, *bytes);
   return bytes;
@@ -64,6 +65,8 @@ json ControlHandler::stats_json() const {
   auto r = [](const std::atomic<double>& v) { return v.load(std::memory_order_relaxed); };
   auto u = [](const std::atomic<uint64_t>& v) { return v.load(std::memory_order_relaxed); };
   json j = proto::make_reply("stats", std::nullopt);
+  j["version"] = kVersion;
+  j["git_commit"] = kGitCommit;
   j["uptime_s"] = uptime;
   j["tick_hz"] = tick_.hz();
   j["ticks"] = u(stats_.ticks);

@@ -9,6 +9,7 @@
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
 
+#include "posecast/version.h"
 #include "server/scene.h"
 #include "server/server_app.h"
 
@@ -30,6 +31,7 @@ int main(int argc, char** argv) {
   std::signal(SIGPIPE, SIG_IGN);
   CLI::App app{"posecast-server: streams skeletal animation poses to remote avatars.\n"
                "With no --config it serves the built-in demo avatar (the model `posecast-client make-avatar` writes)."};
+  app.set_version_flag("--version", posecast::version_line("posecast-server"));
   ServerOptions opt;
   std::string config;
   int demo = 4;
@@ -62,6 +64,8 @@ int main(int argc, char** argv) {
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::CallForVersion& e) {
     return app.exit(e);
   } catch (const CLI::ParseError& e) {
     app.exit(e);

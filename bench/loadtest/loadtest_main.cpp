@@ -22,6 +22,7 @@
 #include "bench/loadtest/child_process.h"
 #include "bench/loadtest/client_fleet.h"
 #include "client/connection.h"
+#include "posecast/version.h"
 
 using namespace posecast;
 using namespace std::chrono_literals;
@@ -228,6 +229,7 @@ int sweep(Options o, bool over_clients) {
 
 int main(int argc, char** argv) {
   CLI::App app{"posecast-loadtest: measures tick throughput and fan-out of posecast-server"};
+  app.set_version_flag("--version", posecast::version_line("posecast-loadtest"));
   Options o;
   loadtest::FleetOptions fleet;
   bool fleet_mode = false;
@@ -247,11 +249,13 @@ int main(int argc, char** argv) {
   app.add_option("--budget", o.budget, "Tick p99 budget as a fraction of the period")->check(CLI::Range(0.01, 1.0))->capture_default_str();
   app.add_option("--max-late", o.max_late, "Exit 1 when more ticks than this were late");
   app.add_option("--max-dropped", o.max_dropped, "Exit 1 when more frames than this were dropped");
-  app.add_option("--server-bin", o.server_bin, "posecast-server to start (default: beside this binary's build tree)");
+  app.add_option("--server-bin", o.server_bin, "posecast-server to start (default: beside this binary, else in its build tree)");
   app.add_flag("--fleet", fleet_mode, "(internal) run as the client fleet process")->group("");
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::CallForVersion& e) {
     return app.exit(e);
   } catch (const CLI::ParseError& e) {
     app.exit(e);
@@ -275,7 +279,11 @@ int main(int argc, char** argv) {
     }
     return 0;
   }
-  if (o.server_bin.empty()) o.server_bin = loadtest::self_dir() + "/../server/posecast-server";
+  // Installed, the server is beside the load test in bin/; in the build tree, in server/.
+  if (o.server_bin.empty()) {
+    o.server_bin = loadtest::self_dir() + "/posecast-server";
+    if (!std::filesystem::exists(o.server_bin)) o.server_bin = loadtest::self_dir() + "/../server/posecast-server";
+  }
   if (o.host.empty() && !std::filesystem::exists(o.server_bin)) {
     std::cerr << "posecast-loadtest: no server binary at " << o.server_bin << " (use --server-bin)\n";
     return 2;

@@ -1,7 +1,8 @@
 // The posecast-server binary: first stdout line `listening on HOST:PORT` with
 // the real port (also for --port 0), SIGTERM exits 0 within a second, bad
 // configurations exit 2 with the file named, a SIGTERM while the scene loads
-// exits 0 as well.
+// exits 0 as well; --version, WELCOME and `stats` name the CMake project's
+// version.
 #include <poll.h>
 #include <signal.h>
 #include <sys/stat.h>
@@ -10,12 +11,14 @@
 
 #include <chrono>
 #include <cstdio>
+#include <regex>
 #include <string>
 #include <thread>
 
 #include <gtest/gtest.h>
 
 #include "client/connection.h"
+#include "proto/control.h"
 
 using namespace std::chrono_literals;
 
@@ -138,4 +141,41 @@ TEST(ServerBinary, SigtermDuringSceneLoadExitsZero) {
   EXPECT_EQ(fgets(line, sizeof line, c.out), nullptr) << "listened after the stop: " << line;
   fclose(c.out);
   unlink(scene.c_str());
+}
+
+// Issue 16: one version, from CMakeLists.txt's project(), and the commit (a
+// short hash, or "unknown" outside git) in --version, WELCOME and `stats`.
+TEST(ServerBinary, VersionIsTheProjectVersionEverywhere) {
+  const std::regex line_form(std::string("posecast-server ") + std::regex_replace(POSECAST_PROJECT_VERSION, std::regex("\\."), "\\.") +
+                             " \\(([0-9a-f]{7,}|unknown)\\)");
+  Child v = spawn({POSECAST_SERVER_BIN, "--version"});
+  char line[256] = {};
+  ASSERT_NE(fgets(line, sizeof line, v.out), nullptr);
+  EXPECT_EQ(wait_exit(v.pid, 5000ms), 0);
+  fclose(v.out);
+  std::string version_line(line);
+  if (!version_line.empty() && version_line.back() == '\n') version_line.pop_back();
+  std::smatch m;
+  ASSERT_TRUE(std::regex_match(version_line, m, line_form)) << version_line;
+  const std::string commit = m[1];
+
+  Child c = spawn({POSECAST_SERVER_BIN, "--port", "0", "--demo", "1", "--quiet"});
+  ASSERT_NE(fgets(line, sizeof line, c.out), nullptr);
+  unsigned port = 0;
+  ASSERT_EQ(sscanf(line, "listening on 127.0.0.1:%u", &port), 1) << line;
+  posecast::client::Connection conn;
+  ASSERT_TRUE(conn.connect("127.0.0.1", uint16_t(port), 2000ms));
+  auto w = conn.handshake("binary-test", 2000ms);
+  ASSERT_TRUE(w) << w.error();
+  EXPECT_EQ(w->server_name, version_line);
+  posecast::proto::ControlRequest stats;
+  stats.type = posecast::proto::RequestType::kStats;
+  ASSERT_TRUE(conn.send_request(stats));
+  auto st = conn.await_reply("stats", 2000ms, [](const posecast::client::Message&) {});
+  ASSERT_TRUE(st) << st.error();
+  EXPECT_EQ((*st)["version"], POSECAST_PROJECT_VERSION);
+  EXPECT_EQ((*st)["git_commit"], commit);
+  kill(c.pid, SIGTERM);
+  EXPECT_EQ(wait_exit(c.pid, 3000ms), 0);
+  fclose(c.out);
 }
