@@ -1,6 +1,9 @@
 # posecast_server: the server's components, linked by posecast-server and the tests.
 add_library(posecast_server STATIC scene.cpp avatar_sim.cpp pose_stream.cpp tick_loop.cpp session.cpp subscription_set.cpp peer.cpp
-  session_registry.cpp control_handler.cpp listener.cpp server_app.cpp)
+  session_registry.cpp control_handler.cpp listener.cpp server_app.cpp log.cpp shared_data.cpp)
+# Only this file needs the source path: a define on the whole target would make
+# every object differ between checkouts.
+set_source_files_properties(shared_data.cpp PROPERTIES COMPILE_DEFINITIONS POSECAST_SOURCE_DATA_DIR="${PROJECT_SOURCE_DIR}")
 target_include_directories(posecast_server PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(posecast_server PUBLIC posecast_proto posecast_anim posecast_version Boost::headers Threads::Threads
   fmt::fmt nlohmann_json::nlohmann_json)

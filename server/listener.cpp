@@ -2,6 +2,7 @@
 
 #include <fmt/format.h>
 
+#include "server/log.h"
 #include "server/session_registry.h"
 
 namespace posecast::server {
@@ -52,7 +53,7 @@ void Listener::accept() {
     if (ec) {
       // Out of descriptors and the like: report, and retry after a pause
       // rather than spinning (and logging) as fast as accept fails.
-      fmt::print(stderr, "accept: {} (retrying in 100 ms)\n", ec.message());
+      log_event(LogLevel::kError, "accept_failed", {{"error", ec.message()}, {"retry_ms", 100}});
       retry_.expires_after(std::chrono::milliseconds(100));
       retry_.async_wait([this](const boost::system::error_code& e) {
         if (!e) accept();

@@ -10,8 +10,10 @@
 #include <fmt/format.h>
 
 #include "posecast/version.h"
+#include "server/log.h"
 #include "server/scene.h"
 #include "server/server_app.h"
+#include "server/shared_data.h"
 
 namespace {
 
@@ -36,6 +38,7 @@ int main(int argc, char** argv) {
   std::string config;
   int demo = 4;
   double stats = 0;
+  std::string log_format = "text";
   app.add_option("--config", config, "Scene file (JSON), see README")->check(CLI::ExistingFile);
   app.add_option("--demo", demo, "Demo avatar instances when no --config")->check(CLI::Range(1, 100000))->capture_default_str();
   app.add_option("--hz", opt.hz, "Tick rate")->check(CLI::Range(kMinHz, kMaxHz))->capture_default_str();
@@ -61,6 +64,10 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(0.0, 86400.0))
       ->capture_default_str();
   app.add_flag("--quiet", [&](int64_t) { opt.log_connections = false; }, "Do not log connects and disconnects");
+  app.add_option("--log-format", log_format, "stderr log lines: text (timestamp level event key=value...) or json (one object per line)")
+      ->check(CLI::IsMember({"text", "json"}))
+      ->each([](const std::string& f) { set_log_format(*parse_log_format(f)); })
+      ->capture_default_str();
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {
@@ -68,7 +75,7 @@ int main(int argc, char** argv) {
   } catch (const CLI::CallForVersion& e) {
     return app.exit(e);
   } catch (const CLI::ParseError& e) {
-    app.exit(e);
+    log_event(LogLevel::kError, "bad_usage", {{"error", e.what()}, {"help", "posecast-server --help"}});
     return 2;
   }
   opt.stats_interval_s = stats;
@@ -78,36 +85,39 @@ int main(int argc, char** argv) {
   if (!config.empty()) {
     auto parsed = read_scene_file(config);
     if (!parsed) {
-      fmt::print(stderr, "posecast-server: {}\n", parsed.error().message);
+      log_event(LogLevel::kError, "bad_scene", {{"error", parsed.error().message}});
       return 2;
     }
-    for (const std::string& w : parsed->warnings) fmt::print(stderr, "posecast-server: warning: {}\n", w);
+    for (const std::string& w : parsed->warnings) log_event(LogLevel::kWarn, "scene_warning", {{"warning", w}});
     specs = std::move(parsed->avatars);
   } else {
     specs = demo_scene(demo);
   }
   auto loaded = load_scene(specs);
   if (!loaded) {
-    fmt::print(stderr, "posecast-server: {}\n", loaded.error().message);
+    log_event(LogLevel::kError, "bad_scene", {{"error", loaded.error().message}});
     return 2;
   }
   ServerApp server(*loaded, opt);
   // The server's signal_set took SIGINT/SIGTERM over in its constructor and
   // queues any that come from now on, so none falls between the two.
   if (stop_before_serving) {
-    fmt::print(stderr, "posecast-server: stopped before serving\n");
+    log_event(LogLevel::kInfo, "stopped_before_serving");
     return 0;
   }
   auto port = server.listen();
   if (!port) {
-    fmt::print(stderr, "posecast-server: {}:{}: {}\n", opt.bind, opt.port, port.error());
+    log_event(LogLevel::kError, "listen_failed", {{"bind", opt.bind}, {"port", opt.port}, {"error", port.error()}});
     return 2;
   }
   // CONVENTIONS.md 11: the first stdout line, always, with the real port.
   fmt::print("listening on {}:{}\n", opt.bind, *port);
   std::fflush(stdout);
-  fmt::print(stderr, "serving {} avatars at {} Hz\n", server.avatar_count(), opt.hz);
+  log_event(LogLevel::kInfo, "serving",
+            {{"avatars", server.avatar_count()}, {"hz", opt.hz}, {"bind", opt.bind}, {"port", *port},
+             {"version", posecast::kVersion}, {"git_commit", posecast::kGitCommit},
+             {"shared_dir", shared_data_dir().string()}});
   server.run();
-  fmt::print(stderr, "posecast-server: stopped\n");
+  log_event(LogLevel::kInfo, "stopped");
   return 0;
 }

@@ -32,6 +32,9 @@ class Peer {
   virtual void close(std::string_view reason) = 0;
   virtual bool closed() const = 0;
   virtual const std::string& name() const = 0;  // for logs: the peer's address
+  // For logs: the HELLO's client_name once the handshake is done, empty before.
+  const std::string& client_name() const { return client_name_; }
+  void set_client_name(std::string name) { client_name_ = std::move(name); }
 
  protected:
   virtual void start_write() = 0;
@@ -39,6 +42,7 @@ class Peer {
 
  private:
   SubscriptionSet subscriptions_;
+  std::string client_name_;
 };
 
 }  // namespace posecast::server

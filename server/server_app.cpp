@@ -6,7 +6,7 @@
 
 #include <boost/asio/post.hpp>
 
-#include <fmt/format.h>
+#include "server/log.h"
 
 namespace posecast::server {
 
@@ -80,16 +80,11 @@ void ServerApp::print_stats() {
       std::chrono::duration<double>(options_.stats_interval_s)));
   stats_timer_.async_wait([this](const boost::system::error_code& ec) {
     if (ec || stopping_) return;
-    auto r = [](const std::atomic<double>& v) { return v.load(std::memory_order_relaxed); };
-    const std::string line = fmt::format(
-        "stats: tick p50 {:.0f} us p99 {:.0f} us max {:.0f} us | late {} skipped {} | clients {} | "
-        "frames/s {:.0f} | {:.3f} MB/s | dropped {} | cpu {:.0f} us/tick | rss {:.1f} MB\n",
-        r(stats_.tick_us_p50), r(stats_.tick_us_p99), r(stats_.tick_us_max), stats_.late_ticks.load(),
-        stats_.skipped_ticks.load(), stats_.clients.load(), r(stats_.frames_per_s), r(stats_.bytes_per_s) / 1e6,
-        stats_.dropped_frames.load(), r(stats_.cpu_us_per_tick), double(resident_bytes()) / 1e6);
-    // A reader that went away (a closed pipe) must not stop the server: errors are ignored.
-    std::fputs(line.c_str(), stdout);
-    std::fflush(stdout);
+    // The same fields as the `stats` reply (PROTOCOL.md §7), so a collector
+    // reads one schema whichever way it gets them.
+    nlohmann::json fields = control_.stats_json();
+    fields.erase("type");
+    log_event(LogLevel::kInfo, "stats", fields);
     print_stats();
   });
 }

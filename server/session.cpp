@@ -91,6 +91,8 @@ void Session::handle_message(proto::MessageType type) {
       return reject("unsupported_version", fmt::format("server speaks version {}, client {}..{}",
                                                                proto::kProtocolVersion, hello.version_min, hello.version_max));
     welcomed_ = true;
+    set_client_name(std::move(hello.client_name));
+    registry_.log_connect(*this);
     send_bytes(control_.welcome_message());
     return;
   }

@@ -3,14 +3,13 @@
 #include <utility>
 
 #include <boost/asio/post.hpp>
-#include <fmt/format.h>
 
+#include "server/log.h"
 #include "server/session.h"
 
 namespace posecast::server {
 
 void SessionRegistry::add(std::shared_ptr<Session> s) {
-  if (log_) fmt::print(stderr, "client {} connected\n", s->name());
   ++per_address_[s->address()];
   sessions_.push_back(std::move(s));
   stats_.clients.store(uint32_t(sessions_.size()), std::memory_order_relaxed);
@@ -58,8 +57,21 @@ void SessionRegistry::close_all(std::function<void()> on_all_closed) {
   remove_later();  // a purge even when none is left to close
 }
 
-void SessionRegistry::log_disconnect(const Session& s, std::string_view reason) {
-  if (log_) fmt::print(stderr, "client {} disconnected: {}\n", s.name(), reason);
+namespace {
+
+// Before its HELLO a client has no name: null, not "".
+nlohmann::json client_field(const Session& s) {
+  return s.client_name().empty() ? nlohmann::json(nullptr) : nlohmann::json(s.client_name());
+}
+
+}  // namespace
+
+void SessionRegistry::log_connect(const Session& s) const {
+  if (log_) log_event(LogLevel::kInfo, "connect", {{"peer", s.name()}, {"client", client_field(s)}, {"clients", sessions_.size()}});
+}
+
+void SessionRegistry::log_disconnect(const Session& s, std::string_view reason) const {
+  if (log_) log_event(LogLevel::kInfo, "disconnect", {{"peer", s.name()}, {"client", client_field(s)}, {"reason", reason}});
 }
 
 }  // namespace posecast::server

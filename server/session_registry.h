@@ -39,7 +39,9 @@ class SessionRegistry {
   // Graceful stop: every session sends what it has queued, then closes;
   // `on_all_closed` runs once the last one has left the registry.
   void close_all(std::function<void()> on_all_closed);
-  void log_disconnect(const Session& s, std::string_view reason);
+  // After the handshake (the HELLO names the client), and on close.
+  void log_connect(const Session& s) const;
+  void log_disconnect(const Session& s, std::string_view reason) const;
   ServerStats& stats() { return stats_; }
   MemoryBudget& memory_budget() { return budget_; }
 

@@ -36,6 +36,8 @@ if(POSECAST_BUILD_APPS)
   posecast_test(server_subscription_set_test SOURCES server/subscription_set_test.cpp LIBS posecast_server)
   posecast_test(server_control_handler_test SOURCES server/control_handler_test.cpp LIBS posecast_server)
   posecast_test(server_tick_parts_test SOURCES server/tick_parts_test.cpp LIBS posecast_server)
+  posecast_test(server_log_test SOURCES server/log_test.cpp LIBS posecast_server)
+  posecast_test(server_shared_data_test SOURCES server/shared_data_test.cpp LIBS posecast_server)
   posecast_test(server_no_alloc_test SOURCES server/no_alloc_test.cpp LIBS posecast_server posecast_client_lib)
   posecast_test(server_binary_test SOURCES server/server_binary_test.cpp LIBS posecast_client_lib)
   target_compile_definitions(server_binary_test PRIVATE POSECAST_SERVER_BIN="$<TARGET_FILE:posecast-server>"

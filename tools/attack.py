@@ -33,6 +33,18 @@ T_HELLO, T_WELCOME, T_CONTROL, T_SKELETON, T_POSE = 1, 2, 3, 4, 5
 MAX_BODY = 1 << 20
 
 
+
+def disconnect_reason(line):
+    """The reason of a server log line about a disconnect, else None. The text
+    log writes `TS info disconnect client=... peer=... reason=VALUE`, VALUE
+    bare or a JSON string; servers before issue 16 wrote `client P disconnected: REASON`."""
+    if " disconnect " in line and " reason=" in line:
+        rest = line.split(" reason=", 1)[1].strip()
+        return json.JSONDecoder().raw_decode(rest)[0] if rest.startswith('"') else rest.split(" ", 1)[0]
+    if "disconnected:" in line:
+        return line.split("disconnected:", 1)[1].strip()
+    return None
+
 def log(*a):
     print("attack.py:", *a, file=sys.stderr, flush=True)
 
@@ -460,7 +472,7 @@ def mode_pipeline(a):
         print(json.dumps({"mode": "pipeline", "label": a.label, "error": "server did not start: " + line}))
         return 2
     port = int(line.rsplit(":", 1)[1])
-    # Drain the server's stdout (stats lines) so it never blocks on a full pipe.
+    # Drain the server's stdout (older servers print their stats lines there) so it never blocks on a full pipe.
     stats_path = os.path.join(outdir, f"server-{a.label}.stdout")
     drainer = subprocess.Popen(["cat"], stdin=srv.stdout, stdout=open(stats_path, "w"))
     base = proc_status(srv.pid).get("VmRSS", 0)
@@ -593,8 +605,8 @@ def mode_pipeline(a):
     with open(os.path.join(outdir, f"server-{a.label}.log")) as f:
         reasons = {}
         for line in f:
-            if "disconnected:" in line:
-                r = line.split("disconnected:", 1)[1].strip()
+            r = disconnect_reason(line)
+            if r is not None:
                 reasons[r] = reasons.get(r, 0) + 1
     res = {
         "mode": "pipeline", "label": a.label, "server": a.server_bin,

@@ -202,6 +202,8 @@ ENV
 summarize "$out"
 status=$?
 # Disconnect reasons, counted, for the record.
-sed -n 's/^client [^ ]* disconnected: //p' "$out/server.log" | sed 's/[0-9][0-9]*/N/g' | sort | uniq -c | sort -rn > "$out/disconnects.txt"
+# (text log: `TS info disconnect client=... peer=... reason="..."`, the reason last)
+sed -n 's/^[^ ]* info disconnect .* reason=//p' "$out/server.log" | sed 's/^"\(.*\)"$/\1/; s/[0-9][0-9]*/N/g' | sort | uniq -c |
+  sort -rn > "$out/disconnects.txt"
 kill -TERM "$server_pid" 2>/dev/null; wait "$server_pid" 2>/dev/null; server_pid=
 exit $status

@@ -3,19 +3,25 @@
 // configurations exit 2 with the file named, a SIGTERM while the scene loads
 // exits 0 as well; --version, WELCOME and `stats` name the CMake project's
 // version.
+#include <fcntl.h>
 #include <poll.h>
 #include <signal.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <fstream>
+#include <map>
 #include <regex>
+#include <set>
 #include <string>
 #include <thread>
 
 #include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
 
 #include "client/connection.h"
 #include "proto/control.h"
@@ -29,13 +35,18 @@ struct Child {
   FILE* out = nullptr;
 };
 
-Child spawn(const std::vector<std::string>& args) {
+// stdout comes back through a pipe; stderr goes to `stderr_path` when one is given.
+Child spawn(const std::vector<std::string>& args, const std::string& stderr_path = "") {
   int fds[2];
   EXPECT_EQ(pipe(fds), 0);
   Child c;
   c.pid = fork();
   if (c.pid == 0) {
     dup2(fds[1], 1);
+    if (!stderr_path.empty()) {
+      const int err = open(stderr_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0600);
+      dup2(err, 2);
+    }
     close(fds[0]);
     std::vector<char*> argv;
     for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
@@ -178,4 +189,113 @@ TEST(ServerBinary, VersionIsTheProjectVersionEverywhere) {
   kill(c.pid, SIGTERM);
   EXPECT_EQ(wait_exit(c.pid, 3000ms), 0);
   fclose(c.out);
+}
+
+namespace {
+
+std::vector<std::string> read_lines(const std::string& path) {
+  std::ifstream in(path);
+  std::vector<std::string> lines;
+  for (std::string l; std::getline(in, l);) lines.push_back(l);
+  return lines;
+}
+
+// Runs a server with --log-format `format` and stats every 0.2 s; one client
+// connects as "log-test", asks for `stats`, and leaves. Returns the stderr
+// lines and, through `reply`, the stats reply.
+std::vector<std::string> run_logged_session(const std::string& format, nlohmann::json& reply) {
+  const std::string err = ::testing::TempDir() + "/server_log_" + format + ".txt";
+  Child c = spawn({POSECAST_SERVER_BIN, "--port", "0", "--demo", "1", "--stats", "0.2", "--log-format", format}, err);
+  char line[256] = {};
+  EXPECT_NE(fgets(line, sizeof line, c.out), nullptr);
+  unsigned port = 0;
+  EXPECT_EQ(sscanf(line, "listening on 127.0.0.1:%u", &port), 1) << "stdout's first line stays the listening line: " << line;
+  {
+    posecast::client::Connection conn;
+    EXPECT_TRUE(conn.connect("127.0.0.1", uint16_t(port), 2000ms));
+    EXPECT_TRUE(conn.handshake("log-test", 2000ms));
+    posecast::proto::ControlRequest stats;
+    stats.type = posecast::proto::RequestType::kStats;
+    EXPECT_TRUE(conn.send_request(stats));
+    auto st = conn.await_reply("stats", 2000ms, [](const posecast::client::Message&) {});
+    EXPECT_TRUE(st) << st.error();
+    if (st) reply = *st;
+  }
+  // The disconnect, then at least one stats line after it.
+  for (int i = 0; i < 300; ++i) {
+    const auto lines = read_lines(err);
+    const auto d = std::find_if(lines.begin(), lines.end(), [](const std::string& l) { return l.find("disconnect") != l.npos; });
+    if (d != lines.end() && std::find_if(d, lines.end(), [](const std::string& l) { return l.find("stats") != l.npos; }) != lines.end())
+      break;
+    std::this_thread::sleep_for(10ms);
+  }
+  kill(c.pid, SIGTERM);
+  EXPECT_EQ(wait_exit(c.pid, 3000ms), 0);
+  EXPECT_EQ(fgets(line, sizeof line, c.out), nullptr) << "stdout holds nothing but the listening line: " << line;
+  fclose(c.out);
+  return read_lines(err);
+}
+
+const std::regex kTimestamp(R"(\d{4}-\d{2}-\d{2}T\d{2}:\d{2}:\d{2}\.\d{3}Z)");
+
+}  // namespace
+
+// Issue 16: every stderr line is a log line with a UTC timestamp, a level and
+// an event; JSON lines parse; connects and disconnects name the peer and the
+// client (and the reason); stats lines hold what the `stats` reply holds.
+TEST(ServerBinary, JsonLogLinesParseAndCarryTheEvents) {
+  nlohmann::json reply;
+  const auto lines = run_logged_session("json", reply);
+  ASSERT_FALSE(lines.empty());
+  std::map<std::string, std::vector<nlohmann::json>> by_event;
+  for (const std::string& l : lines) {
+    const auto j = nlohmann::json::parse(l, nullptr, false);
+    ASSERT_FALSE(j.is_discarded()) << "not JSON: " << l;
+    ASSERT_TRUE(j.is_object()) << l;
+    ASSERT_TRUE(j.contains("ts") && j["ts"].is_string() && std::regex_match(j["ts"].get<std::string>(), kTimestamp)) << l;
+    EXPECT_TRUE(std::set<std::string>({"info", "warn", "error"}).count(j.value("level", ""))) << l;
+    ASSERT_TRUE(j.contains("event") && j["event"].is_string()) << l;
+    by_event[j["event"]].push_back(j);
+  }
+  ASSERT_EQ(by_event["connect"].size(), 1u);
+  const auto& connect = by_event["connect"][0];
+  EXPECT_EQ(connect["client"], "log-test");
+  EXPECT_EQ(connect["peer"].get<std::string>().rfind("127.0.0.1:", 0), 0u) << connect;
+  ASSERT_EQ(by_event["disconnect"].size(), 1u);
+  const auto& disconnect = by_event["disconnect"][0];
+  EXPECT_EQ(disconnect["client"], "log-test");
+  EXPECT_EQ(disconnect["peer"], connect["peer"]);
+  EXPECT_EQ(disconnect["reason"], "peer closed");
+  ASSERT_FALSE(by_event["stats"].empty());
+  std::set<std::string> reply_keys, line_keys;
+  for (const auto& [k, v] : reply.items()) reply_keys.insert(k);
+  for (const char* k : {"type", "id"}) reply_keys.erase(k);  // what makes it a reply
+  for (const auto& [k, v] : by_event["stats"].back().items()) line_keys.insert(k);
+  for (const char* k : {"ts", "level", "event"}) line_keys.erase(k);
+  EXPECT_EQ(line_keys, reply_keys);
+  EXPECT_EQ(by_event["serving"].size(), 1u);
+  EXPECT_EQ(by_event["stopped"].size(), 1u);
+}
+
+TEST(ServerBinary, TextLogLinesStartWithTimestampAndLevel) {
+  nlohmann::json reply;
+  const auto lines = run_logged_session("text", reply);
+  ASSERT_FALSE(lines.empty());
+  const std::regex head(R"((\d{4}-\d{2}-\d{2}T\d{2}:\d{2}:\d{2}\.\d{3}Z) (info|warn|error) ([a-z_]+)( .*)?)");
+  int connects = 0, disconnects = 0;
+  for (const std::string& l : lines) {
+    std::smatch m;
+    ASSERT_TRUE(std::regex_match(l, m, head)) << l;
+    if (m[3] == "connect") {
+      ++connects;
+      EXPECT_NE(l.find(" client=log-test"), l.npos) << l;
+      EXPECT_NE(l.find(" peer=127.0.0.1:"), l.npos) << l;
+    }
+    if (m[3] == "disconnect") {
+      ++disconnects;
+      EXPECT_NE(l.find(" reason=\"peer closed\""), l.npos) << l;
+    }
+  }
+  EXPECT_EQ(connects, 1);
+  EXPECT_EQ(disconnects, 1);
 }
