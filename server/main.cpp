@@ -45,7 +45,7 @@ int main(int argc, char** argv) {
   app.add_option("--port", opt.port, "TCP port (0 = ephemeral)")->capture_default_str();
   app.add_option("--bind", opt.bind, "Address to listen on")->capture_default_str();
   app.add_option("--max-clients", opt.max_clients, "Clients beyond this are refused")->check(CLI::Range(1, 100000))->capture_default_str();
-  app.add_option("--stats", stats, "Print a stats line every N seconds (0 = never)")->check(CLI::Range(0.0, 3600.0));
+  app.add_option("--stats", stats, "Log a stats line (the stats reply's fields) every N seconds (0 = never)")->check(CLI::Range(0.0, 3600.0));
   app.add_option("--max-per-address", opt.max_per_address, "Connections from one source address beyond this are refused (0 = no cap)")
       ->capture_default_str();
   app.add_option("--client-budget", opt.session.limits.client_budget_bytes,

@@ -37,6 +37,7 @@ if(POSECAST_BUILD_APPS)
   posecast_test(server_control_handler_test SOURCES server/control_handler_test.cpp LIBS posecast_server)
   posecast_test(server_tick_parts_test SOURCES server/tick_parts_test.cpp LIBS posecast_server)
   posecast_test(server_log_test SOURCES server/log_test.cpp LIBS posecast_server)
+  posecast_test(packaging_service_unit_test SOURCES packaging/service_unit_test.cpp LIBS posecast_server)
   posecast_test(server_shared_data_test SOURCES server/shared_data_test.cpp LIBS posecast_server)
   posecast_test(server_no_alloc_test SOURCES server/no_alloc_test.cpp LIBS posecast_server posecast_client_lib)
   posecast_test(server_binary_test SOURCES server/server_binary_test.cpp LIBS posecast_client_lib)
@@ -63,6 +64,22 @@ if(POSECAST_BUILD_APPS)
   set_tests_properties(server_test server_no_alloc_test client_verify_command_test server_binary_test
                        client_reconnect_test PROPERTIES RUN_SERIAL TRUE)
   if(POSECAST_BUILD_BENCH)
+    # Installs this build into a temporary prefix and runs only what was
+    # installed (needs every binary, the load test included). About 3 s.
+    add_test(NAME install_test COMMAND ${PROJECT_SOURCE_DIR}/tests/install/install_test.sh ${PROJECT_BINARY_DIR}
+             ${PROJECT_SOURCE_DIR} ${PROJECT_VERSION} ${POSECAST_MAN_PAGES})
+    set_tests_properties(install_test PROPERTIES TIMEOUT 120 RUN_SERIAL TRUE)
+    # The .deb from this build (cpack) and its checks: about 15 s, most of it lintian.
+    # POSECAST_DPKG_INSTALL_TEST=1 also installs and removes it (root; changes the machine).
+    find_program(DPKG_DEB dpkg-deb)
+    find_program(DPKG_SHLIBDEPS dpkg-shlibdeps)
+    if(DPKG_DEB AND DPKG_SHLIBDEPS AND POSECAST_MAN_PAGES)
+      add_test(NAME package_test COMMAND ${PROJECT_SOURCE_DIR}/tests/packaging/package_test.sh ${PROJECT_BINARY_DIR}
+               ${PROJECT_SOURCE_DIR} ${PROJECT_VERSION})
+      set_tests_properties(package_test PROPERTIES TIMEOUT 300)
+    else()
+      message(STATUS "package_test skipped: needs dpkg-deb, dpkg-shlibdeps and man pages (./dev setup installs them)")
+    endif()
     # A few seconds of the load test with tiny N and M, so the tool cannot rot.
     add_test(NAME loadtest_smoke COMMAND posecast-loadtest --avatars 20 --clients 4 --per-client 5 --seconds 2
              --warmup 0.5 --max-late 1000 --max-dropped 1000)

@@ -50,6 +50,26 @@ TEST(Scene, DemoSceneNamesAndPhases) {
   EXPECT_DOUBLE_EQ(s[2].phase, 0.5);
 }
 
+// scenes/demo.json is the package's /etc/posecast/scene.json: the service
+// serves what `posecast-server` with no --config serves.
+TEST(Scene, ShippedDemoSceneIsTheDefaultScene) {
+  auto specs = read_scene_file(std::string(POSECAST_SOURCE_DIR) + "/scenes/demo.json");
+  ASSERT_TRUE(specs) << specs.error().message;
+  EXPECT_TRUE(specs->warnings.empty());
+  const auto expected = demo_scene(4);
+  ASSERT_EQ(specs->avatars.size(), expected.size());
+  for (std::size_t i = 0; i < expected.size(); ++i) {
+    const AvatarSpec& a = specs->avatars[i];
+    EXPECT_EQ(a.name, expected[i].name);
+    EXPECT_EQ(a.file, expected[i].file);
+    EXPECT_EQ(a.clip, expected[i].clip);
+    EXPECT_EQ(a.rate, expected[i].rate);
+    EXPECT_EQ(a.wrap, expected[i].wrap);
+    EXPECT_DOUBLE_EQ(a.phase, expected[i].phase);
+  }
+  EXPECT_TRUE(load_scene(specs->avatars));
+}
+
 TEST(Scene, ErrorsNameFileAvatarAndField) {
   const struct { const char* json; const char* expect; } cases[] = {
       {"{", "s.json: not valid JSON"},
