@@ -9,6 +9,14 @@ namespace posecast::server {
 
 namespace asio = boost::asio;
 
+namespace {
+
+// A failing accept (out of descriptors, say) is retried after this pause, not
+// in a loop that spins and logs as fast as accept fails.
+constexpr std::chrono::milliseconds kAcceptRetry{100};
+
+}  // namespace
+
 Listener::Listener(asio::io_context& io, SessionRegistry& registry, ControlHandler& control, const SessionConfig& config,
                    std::size_t max_clients, std::size_t max_per_address)
     : acceptor_(io),
@@ -53,8 +61,8 @@ void Listener::accept() {
     if (ec) {
       // Out of descriptors and the like: report, and retry after a pause
       // rather than spinning (and logging) as fast as accept fails.
-      log_event(LogLevel::kError, "accept_failed", {{"error", ec.message()}, {"retry_ms", 100}});
-      retry_.expires_after(std::chrono::milliseconds(100));
+      log_event(LogLevel::kError, "accept_failed", {{"error", ec.message()}, {"retry_ms", kAcceptRetry.count()}});
+      retry_.expires_after(kAcceptRetry);
       retry_.async_wait([this](const boost::system::error_code& e) {
         if (!e) accept();
       });
