@@ -1,5 +1,6 @@
 # posecast_server: the server's components, linked by posecast-server and the tests.
 add_library(posecast_server STATIC scene.cpp avatar_sim.cpp pose_stream.cpp tick_loop.cpp session.cpp subscription_set.cpp peer.cpp
+  tcp_session.cpp ws_session.cpp http_server.cpp static_files.cpp avatar_files.cpp metrics.cpp
   session_registry.cpp control_handler.cpp listener.cpp server_app.cpp log.cpp shared_data.cpp)
 # Only this file needs the source path: a define on the whole target would make
 # every object differ between checkouts.

@@ -3,16 +3,27 @@
 #include <utility>
 
 #include <boost/asio/post.hpp>
+#include <fmt/format.h>
 
 #include "server/log.h"
 #include "server/session.h"
 
 namespace posecast::server {
 
-void SessionRegistry::add(std::shared_ptr<Session> s) {
+void SessionRegistry::admit(const std::shared_ptr<Session>& s) {
+  // A WebSocket whose handshake ends after a stop began.
+  if (stopping_) return s->close("server stopping");
+  if (sessions_.size() >= limits_.max_clients)
+    return s->reject("server_full", fmt::format("server full ({} clients)", limits_.max_clients));
+  if (const auto it = per_address_.find(s->address());
+      limits_.max_per_address > 0 && it != per_address_.end() && it->second >= limits_.max_per_address)
+    return s->reject("address_limit", fmt::format("too many connections from {} (limit {})", s->address().to_string(),
+                                                  limits_.max_per_address));
   ++per_address_[s->address()];
-  sessions_.push_back(std::move(s));
+  ++per_transport_[std::size_t(s->transport())];
+  sessions_.push_back(s);
   stats_.clients.store(uint32_t(sessions_.size()), std::memory_order_relaxed);
+  s->start();
 }
 
 void SessionRegistry::fan_out() {
@@ -27,11 +38,6 @@ void SessionRegistry::fan_out() {
   purge();
 }
 
-std::size_t SessionRegistry::connections_from(const boost::asio::ip::address& a) const {
-  const auto it = per_address_.find(a);
-  return it == per_address_.end() ? 0 : it->second;
-}
-
 void SessionRegistry::remove_later() {
   if (dirty_) return;  // a purge is already on its way
   dirty_ = true;
@@ -44,6 +50,7 @@ void SessionRegistry::purge() {
   std::erase_if(sessions_, [this](const std::shared_ptr<Session>& s) {
     if (!s->closed()) return false;
     if (auto it = per_address_.find(s->address()); it != per_address_.end() && --it->second == 0) per_address_.erase(it);
+    --per_transport_[std::size_t(s->transport())];
     return true;
   });
   stats_.clients.store(uint32_t(sessions_.size()), std::memory_order_relaxed);
@@ -51,6 +58,7 @@ void SessionRegistry::purge() {
 }
 
 void SessionRegistry::close_all(std::function<void()> on_all_closed) {
+  stopping_ = true;
   on_all_closed_ = std::move(on_all_closed);
   const auto sessions = sessions_;  // closing may mark the registry dirty
   for (const auto& s : sessions) s->close_after_flush("server stopping");
@@ -67,11 +75,15 @@ nlohmann::json client_field(const Session& s) {
 }  // namespace
 
 void SessionRegistry::log_connect(const Session& s) const {
-  if (log_) log_event(LogLevel::kInfo, "connect", {{"peer", s.name()}, {"client", client_field(s)}, {"clients", sessions_.size()}});
+  if (log_)
+    log_event(LogLevel::kInfo, "connect",
+              {{"peer", s.name()}, {"client", client_field(s)}, {"transport", to_string(s.transport())}, {"clients", sessions_.size()}});
 }
 
 void SessionRegistry::log_disconnect(const Session& s, std::string_view reason) const {
-  if (log_) log_event(LogLevel::kInfo, "disconnect", {{"peer", s.name()}, {"client", client_field(s)}, {"reason", reason}});
+  if (log_)
+    log_event(LogLevel::kInfo, "disconnect",
+              {{"peer", s.name()}, {"client", client_field(s)}, {"transport", to_string(s.transport())}, {"reason", reason}});
 }
 
 }  // namespace posecast::server

@@ -47,28 +47,36 @@ for d in web/test web/bench web/browser-test; do
 done
 
 # The installed server on the installed example scene.
-"$prefix/bin/posecast-server" --config "$share/scenes/example.json" --port 0 --log-format json \
+"$prefix/bin/posecast-server" --config "$share/scenes/example.json" --port 0 --http-port 0 --log-format json \
   >"$work/server.out" 2>"$work/server.log" &
 server_pid=$!
 port=
+http_port=
 for _ in $(seq 100); do
   port=$(sed -n 's/^listening on 127\.0\.0\.1:\([0-9]*\)$/\1/p' "$work/server.out" | head -1)
-  [ -n "$port" ] && break
+  http_port=$(sed -n 's/^http on 127\.0\.0\.1:\([0-9]*\)$/\1/p' "$work/server.out" | head -1)
+  [ -n "$port" ] && [ -n "$http_port" ] && break
   sleep 0.05
 done
-[ -n "$port" ] || { cat "$work/server.log" >&2; fail "the installed server did not listen"; }
+[ -n "$port" ] && [ -n "$http_port" ] || { cat "$work/server.log" >&2; fail "the installed server did not listen"; }
 
 "$prefix/bin/posecast-client" make-avatar "$work/demo.glb"
 "$prefix/bin/posecast-client" verify --port "$port" --avatar walker --frames 30 --against "$work/demo.glb" \
   >"$work/verify.out" || { cat "$work/verify.out" >&2; fail "verify against the installed server"; }
 
-grep -q "\"event\":\"serving\".*\"shared_dir\":\"$share\"" "$work/server.log" ||
-  { cat "$work/server.log" >&2; fail "the installed server did not find its shared files at $share"; }
-shared_dir=$share
-if [ -f "$shared_dir/web/index.html" ]; then
-  echo "install_test: the installed server's shared directory holds the viewer ($shared_dir/web/index.html)"
+# It found its shared files under its own prefix, and serves the viewer from there.
+serving=$(grep '"event":"serving"' "$work/server.log") || { cat "$work/server.log" >&2; fail "no serving line"; }
+[[ "$serving" == *"\"shared_dir\":\"$share\""* ]] || fail "shared files not found at $share: $serving"
+[[ "$serving" == *"\"web_root\":\"$share/web\""* ]] || fail "web root is not $share/web: $serving"
+if [ -f "$share/web/index.html" ]; then
+  exec 3<>"/dev/tcp/127.0.0.1/$http_port"
+  printf 'GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n' >&3
+  status=$(head -1 <&3 | tr -d '\r')
+  exec 3<&-
+  [ "$status" = "HTTP/1.1 200 OK" ] || fail "GET / of the installed viewer: $status"
+  echo "install_test: the installed server serves the installed viewer ($share/web/index.html)"
 else
-  echo "install_test: SKIP web root check: share/posecast/web has no index.html yet (the viewer is not in this tree)"
+  echo "install_test: SKIP web root fetch: share/posecast/web has no index.html yet (the viewer is not in this tree)"
 fi
 
 kill -TERM "$server_pid"

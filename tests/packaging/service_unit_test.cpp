@@ -10,6 +10,7 @@
 #include <gtest/gtest.h>
 
 #include "proto/wire.h"
+#include "server/http_server.h"
 #include "server/memory_budget.h"
 #include "server/server_app.h"
 #include "server/session.h"
@@ -66,9 +67,10 @@ TEST(ServiceUnit, MemoryMaxIsTheBudgetPlusWhatTheServerHoldsOutsideIt) {
   // Linux doubles SO_SNDBUF for its bookkeeping (socket(7)).
   const std::size_t kernel_send = 2 * std::size_t(server::kSendBufferBytes);
   const std::size_t read_buffer = proto::kMaxControlBytes;
+  const std::size_t http_header = server::kMaxHttpHeaderBytes;  // plain HTTP connections, also up to max_clients
   constexpr std::size_t kProcessAndSceneBytes = std::size_t(256) << 20;
   const std::size_t expected =
-      server::kDefaultMemoryBudgetBytes + clients * (kernel_send + read_buffer) + kProcessAndSceneBytes;
+      server::kDefaultMemoryBudgetBytes + clients * (kernel_send + read_buffer + http_header) + kProcessAndSceneBytes;
   const std::string value = service_section(kUnit)["MemoryMax"];
   ASSERT_FALSE(value.empty());
   ASSERT_EQ(value.back(), 'M') << value;

@@ -77,7 +77,7 @@ int wait_exit(pid_t pid, std::chrono::milliseconds limit, std::chrono::milliseco
 }  // namespace
 
 TEST(ServerBinary, ListensOnEphemeralPortAndStopsOnSigterm) {
-  Child c = spawn({POSECAST_SERVER_BIN, "--port", "0", "--demo", "3", "--quiet"});
+  Child c = spawn({POSECAST_SERVER_BIN, "--port", "0", "--http-port", "off", "--demo", "3", "--quiet"});
   char line[256] = {};
   ASSERT_NE(fgets(line, sizeof line, c.out), nullptr);
   unsigned port = 0;
@@ -95,6 +95,21 @@ TEST(ServerBinary, ListensOnEphemeralPortAndStopsOnSigterm) {
   fclose(c.out);
 }
 
+TEST(ServerBinary, PrintsTheHttpPortOnTheSecondLine) {
+  Child c = spawn({POSECAST_SERVER_BIN, "--port", "0", "--http-port", "0", "--demo", "1", "--quiet"});
+  char line[256] = {};
+  ASSERT_NE(fgets(line, sizeof line, c.out), nullptr);
+  unsigned port = 0, http = 0;
+  ASSERT_EQ(sscanf(line, "listening on 127.0.0.1:%u", &port), 1) << line;
+  ASSERT_NE(fgets(line, sizeof line, c.out), nullptr);
+  ASSERT_EQ(sscanf(line, "http on 127.0.0.1:%u", &http), 1) << line;
+  EXPECT_GT(http, 0u);
+  EXPECT_NE(http, port);
+  kill(c.pid, SIGTERM);
+  EXPECT_EQ(wait_exit(c.pid, 3000ms), 0);
+  fclose(c.out);
+}
+
 TEST(ServerBinary, BadOptionsAndScenesExitTwo) {
   const std::string dir = ::testing::TempDir();
   const std::string bad = dir + "/bad_scene.json";
@@ -105,7 +120,9 @@ TEST(ServerBinary, BadOptionsAndScenesExitTwo) {
            {POSECAST_SERVER_BIN, "--hz", "10"},
            {POSECAST_SERVER_BIN, "--config", bad},
            {POSECAST_SERVER_BIN, "--config", "/nonexistent.json"},
-           {POSECAST_SERVER_BIN, "--bind", "not-an-address", "--port", "0"}}) {
+           {POSECAST_SERVER_BIN, "--bind", "not-an-address", "--port", "0"},
+           {POSECAST_SERVER_BIN, "--port", "0", "--http-port", "65536"},
+           {POSECAST_SERVER_BIN, "--port", "0", "--http-port", "on"}}) {
     Child c = spawn(args);
     EXPECT_EQ(wait_exit(c.pid, 5000ms), 2) << args[1];
     fclose(c.out);
@@ -123,7 +140,7 @@ TEST(ServerBinary, ConfigThatIsNotARegularFileExitsTwo) {
   unlink(fifo.c_str());
   ASSERT_EQ(mkfifo(fifo.c_str(), 0600), 0);
   for (const std::string& config : {fifo, std::string("/dev/zero")}) {
-    Child c = spawn({POSECAST_SERVER_BIN, "--config", config, "--port", "0"});
+    Child c = spawn({POSECAST_SERVER_BIN, "--config", config, "--port", "0", "--http-port", "off"});
     EXPECT_EQ(wait_exit(c.pid, 5000ms), 2) << config;
     fclose(c.out);
   }
@@ -142,7 +159,7 @@ TEST(ServerBinary, SigtermDuringSceneLoadExitsZero) {
     fprintf(f, "%s{\"name\": \"r%d\", \"file\": \"builtin:random\", \"joints\": 1000, \"seed\": %d}", i ? "," : "", i, i + 1);
   fputs("]}", f);
   fclose(f);
-  Child c = spawn({POSECAST_SERVER_BIN, "--config", scene, "--port", "0", "--quiet"});
+  Child c = spawn({POSECAST_SERVER_BIN, "--config", scene, "--port", "0", "--http-port", "off", "--quiet"});
   std::this_thread::sleep_for(300ms);
   pollfd pfd{fileno(c.out), POLLIN, 0};
   ASSERT_EQ(poll(&pfd, 1, 0), 0) << "the scene loaded in under 300 ms; make it bigger";
@@ -170,7 +187,7 @@ TEST(ServerBinary, VersionIsTheProjectVersionEverywhere) {
   ASSERT_TRUE(std::regex_match(version_line, m, line_form)) << version_line;
   const std::string commit = m[1];
 
-  Child c = spawn({POSECAST_SERVER_BIN, "--port", "0", "--demo", "1", "--quiet"});
+  Child c = spawn({POSECAST_SERVER_BIN, "--port", "0", "--http-port", "off", "--demo", "1", "--quiet"});
   ASSERT_NE(fgets(line, sizeof line, c.out), nullptr);
   unsigned port = 0;
   ASSERT_EQ(sscanf(line, "listening on 127.0.0.1:%u", &port), 1) << line;
@@ -205,7 +222,8 @@ std::vector<std::string> read_lines(const std::string& path) {
 // lines and, through `reply`, the stats reply.
 std::vector<std::string> run_logged_session(const std::string& format, nlohmann::json& reply) {
   const std::string err = ::testing::TempDir() + "/server_log_" + format + ".txt";
-  Child c = spawn({POSECAST_SERVER_BIN, "--port", "0", "--demo", "1", "--stats", "0.2", "--log-format", format}, err);
+  Child c = spawn({POSECAST_SERVER_BIN, "--port", "0", "--http-port", "off", "--demo", "1", "--stats", "0.2", "--log-format", format},
+                  err);
   char line[256] = {};
   EXPECT_NE(fgets(line, sizeof line, c.out), nullptr);
   unsigned port = 0;
