@@ -62,8 +62,10 @@ else
 fi
 
 if command -v lintian >/dev/null; then
-  lintian --fail-on error "$deb" 2>&1 | grep -v 'running with root privileges' || true
-  lintian --fail-on error "$deb" >/dev/null 2>&1 || fail "lintian reports errors"
+  rc=0
+  out=$(lintian --fail-on error "$deb" 2>&1) || rc=$?
+  grep -v 'running with root privileges' <<<"$out" || true
+  [ "$rc" -eq 0 ] || fail "lintian reports errors"
   echo "check_deb: lintian: no errors"
 else
   skip "lintian: not installed"
