@@ -1,12 +1,15 @@
 # posecast_server: the server's components, linked by posecast-server and the tests.
 add_library(posecast_server STATIC scene.cpp avatar_sim.cpp pose_stream.cpp tick_loop.cpp session.cpp subscription_set.cpp peer.cpp
   tcp_session.cpp ws_session.cpp http_server.cpp static_files.cpp avatar_files.cpp metrics.cpp
-  session_registry.cpp control_handler.cpp listener.cpp server_app.cpp vmc_target.cpp vmc_output.cpp vmc_input.cpp live_pose.cpp)
+  session_registry.cpp control_handler.cpp listener.cpp server_app.cpp vmc_target.cpp vmc_output.cpp vmc_input.cpp live_pose.cpp
+  log.cpp shared_data.cpp)
+# Only this file needs the source path: a define on the whole target would make
+# every object differ between checkouts.
+set_source_files_properties(shared_data.cpp PROPERTIES COMPILE_DEFINITIONS POSECAST_SOURCE_DATA_DIR="${PROJECT_SOURCE_DIR}")
 target_include_directories(posecast_server PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(posecast_server PUBLIC posecast_proto posecast_anim posecast_vmc Boost::headers Threads::Threads fmt::fmt
-  nlohmann_json::nlohmann_json)
+target_link_libraries(posecast_server PUBLIC posecast_proto posecast_anim posecast_vmc posecast_version Boost::headers
+  Threads::Threads fmt::fmt nlohmann_json::nlohmann_json)
 target_compile_definitions(posecast_server PUBLIC BOOST_ASIO_NO_DEPRECATED)
 
 add_executable(posecast-server main.cpp)
 target_link_libraries(posecast-server PRIVATE posecast_server CLI11::CLI11)
-target_compile_definitions(posecast-server PRIVATE POSECAST_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

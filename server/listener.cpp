@@ -2,10 +2,19 @@
 
 #include <fmt/format.h>
 
+#include "server/log.h"
 
 namespace posecast::server {
 
 namespace asio = boost::asio;
+
+namespace {
+
+// A failing accept (out of descriptors, say) is retried after this pause, not
+// in a loop that spins and logs as fast as accept fails.
+constexpr std::chrono::milliseconds kAcceptRetry{100};
+
+}  // namespace
 
 Listener::Listener(asio::io_context& io, OnAccept on_accept)
     : acceptor_(io), retry_(io), on_accept_(std::move(on_accept)) {}
@@ -44,8 +53,8 @@ void Listener::accept() {
     if (ec) {
       // Out of descriptors and the like: report, and retry after a pause
       // rather than spinning (and logging) as fast as accept fails.
-      fmt::print(stderr, "accept: {} (retrying in 100 ms)\n", ec.message());
-      retry_.expires_after(std::chrono::milliseconds(100));
+      log_event(LogLevel::kError, "accept_failed", {{"error", ec.message()}, {"retry_ms", kAcceptRetry.count()}});
+      retry_.expires_after(kAcceptRetry);
       retry_.async_wait([this](const boost::system::error_code& e) {
         if (!e) accept();
       });

@@ -2,7 +2,6 @@
 // their poses to every subscribed client.
 #include <charconv>
 #include <chrono>
-#include <filesystem>
 #include <optional>
 #include <cmath>
 #include <csignal>
@@ -12,8 +11,11 @@
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
 
+#include "posecast/version.h"
+#include "server/log.h"
 #include "server/scene.h"
 #include "server/server_app.h"
+#include "server/shared_data.h"
 
 namespace {
 
@@ -30,18 +32,6 @@ std::optional<uint16_t> parse_port(const std::string& v) {
   return uint16_t(port);
 }
 
-// The viewer's files: beside an installed binary (PREFIX/bin/../share/posecast/web),
-// else the source tree this binary was built from.
-std::filesystem::path default_web_root() {
-  std::error_code ec;
-  const auto exe = std::filesystem::read_symlink("/proc/self/exe", ec);
-  if (!ec) {
-    const auto installed = exe.parent_path().parent_path() / "share" / "posecast" / "web";
-    if (std::filesystem::is_directory(installed, ec)) return installed;
-  }
-  return std::filesystem::path(POSECAST_SOURCE_DIR) / "web";
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -52,17 +42,19 @@ int main(int argc, char** argv) {
   std::signal(SIGPIPE, SIG_IGN);
   CLI::App app{"posecast-server: streams skeletal animation poses to remote avatars.\n"
                "With no --config it serves the built-in demo avatar (the model `posecast-client make-avatar` writes)."};
+  app.set_version_flag("--version", posecast::version_line("posecast-server"));
   ServerOptions opt;
   std::string config;
   int demo = 4;
   double stats = 0;
+  std::string log_format = "text";
   app.add_option("--config", config, "Scene file (JSON), see README")->check(CLI::ExistingFile);
   app.add_option("--demo", demo, "Demo avatar instances when no --config")->check(CLI::Range(1, 100000))->capture_default_str();
   app.add_option("--hz", opt.hz, "Tick rate")->check(CLI::Range(kMinHz, kMaxHz))->capture_default_str();
   app.add_option("--port", opt.port, "TCP port (0 = ephemeral)")->capture_default_str();
   app.add_option("--bind", opt.bind, "Address to listen on")->capture_default_str();
   app.add_option("--max-clients", opt.max_clients, "Clients beyond this are refused")->check(CLI::Range(1, 100000))->capture_default_str();
-  app.add_option("--stats", stats, "Print a stats line every N seconds (0 = never)")->check(CLI::Range(0.0, 3600.0));
+  app.add_option("--stats", stats, "Log a stats line (the stats reply's fields) every N seconds (0 = never)")->check(CLI::Range(0.0, 3600.0));
   app.add_option("--max-per-address", opt.max_per_address, "Connections from one source address beyond this are refused (0 = no cap)")
       ->capture_default_str();
   app.add_option("--client-budget", opt.session.limits.client_budget_bytes,
@@ -89,7 +81,7 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--allow-origin", opt.http.allowed_origins,
                  "Origin allowed to open /stream from a browser (repeatable; * = any). Default: the page's own host");
-  std::string web_root = default_web_root().string();
+  std::string web_root = (shared_data_dir() / "web").string();
   app.add_option("--web-root", web_root, "Folder of the browser viewer's files")->capture_default_str();
   std::vector<std::string> vmc_out;
   app.add_option("--vmc-out", vmc_out,
@@ -105,12 +97,18 @@ int main(int argc, char** argv) {
                  "one sender per port)")
       ->check([](const std::string& v) -> std::string { auto t = parse_vmc_input(v); return t ? "" : t.error(); });
   app.add_flag("--quiet", [&](int64_t) { opt.log_connections = false; }, "Do not log connects and disconnects");
+  app.add_option("--log-format", log_format, "stderr log lines: text (timestamp level event key=value...) or json (one object per line)")
+      ->check(CLI::IsMember({"text", "json"}))
+      ->each([](const std::string& f) { set_log_format(*parse_log_format(f)); })
+      ->capture_default_str();
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {
     return app.exit(e);
+  } catch (const CLI::CallForVersion& e) {
+    return app.exit(e);
   } catch (const CLI::ParseError& e) {
-    app.exit(e);
+    log_event(LogLevel::kError, "bad_usage", {{"error", e.what()}, {"help", "posecast-server --help"}});
     return 2;
   }
   opt.stats_interval_s = stats;
@@ -124,10 +122,10 @@ int main(int argc, char** argv) {
   if (!config.empty()) {
     auto parsed = read_scene_file(config);
     if (!parsed) {
-      fmt::print(stderr, "posecast-server: {}\n", parsed.error().message);
+      log_event(LogLevel::kError, "bad_scene", {{"error", parsed.error().message}});
       return 2;
     }
-    for (const std::string& w : parsed->warnings) fmt::print(stderr, "posecast-server: warning: {}\n", w);
+    for (const std::string& w : parsed->warnings) log_event(LogLevel::kWarn, "scene_warning", {{"warning", w}});
     specs = std::move(parsed->avatars);
     opt.vmc_out.insert(opt.vmc_out.end(), parsed->vmc_out.begin(), parsed->vmc_out.end());
     for (const AvatarSpec& s : specs)
@@ -137,23 +135,23 @@ int main(int argc, char** argv) {
   }
   auto loaded = load_scene(specs);
   if (!loaded) {
-    fmt::print(stderr, "posecast-server: {}\n", loaded.error().message);
+    log_event(LogLevel::kError, "bad_scene", {{"error", loaded.error().message}});
     return 2;
   }
   ServerApp server(*loaded, opt);
   // The server's signal_set took SIGINT/SIGTERM over in its constructor and
   // queues any that come from now on, so none falls between the two.
   if (stop_before_serving) {
-    fmt::print(stderr, "posecast-server: stopped before serving\n");
+    log_event(LogLevel::kInfo, "stopped_before_serving");
     return 0;
   }
   if (auto vmc = server.open_vmc(); !vmc) {
-    fmt::print(stderr, "posecast-server: {}\n", vmc.error());
+    log_event(LogLevel::kError, "vmc_failed", {{"error", vmc.error()}});
     return 2;
   }
   auto port = server.listen();
   if (!port) {
-    fmt::print(stderr, "posecast-server: {}:{}: {}\n", opt.bind, opt.port, port.error());
+    log_event(LogLevel::kError, "listen_failed", {{"bind", opt.bind}, {"port", opt.port}, {"error", port.error()}});
     return 2;
   }
   // CONVENTIONS.md 11: the first stdout line, always, with the real port;
@@ -161,13 +159,18 @@ int main(int argc, char** argv) {
   fmt::print("listening on {}:{}\n", opt.bind, *port);
   if (opt.http_port) fmt::print("http on {}:{}\n", opt.bind, server.http_port());
   std::fflush(stdout);
-  for (const std::string& w : server.warnings()) fmt::print(stderr, "posecast-server: warning: {}\n", w);
-  fmt::print(stderr, "serving {} avatars at {} Hz\n", server.avatar_count(), opt.hz);
+  for (const std::string& w : server.warnings()) log_event(LogLevel::kWarn, "web_root_warning", {{"warning", w}});
+  log_event(LogLevel::kInfo, "serving",
+            {{"avatars", server.avatar_count()}, {"hz", opt.hz}, {"bind", opt.bind}, {"port", *port},
+             {"http_port", opt.http_port ? nlohmann::json(server.http_port()) : nlohmann::json(nullptr)},
+             {"web_root", opt.web_root}, {"shared_dir", shared_data_dir().string()},
+             {"version", posecast::kVersion}, {"git_commit", posecast::kGitCommit}});
   for (const VmcTarget& t : opt.vmc_out)
-    fmt::print(stderr, "vmc out: {} to {}:{}\n", t.avatar.empty() ? "every avatar" : "\"" + t.avatar + "\"", t.host, t.port);
+    log_event(LogLevel::kInfo, "vmc_out", {{"avatar", t.avatar.empty() ? nlohmann::json(nullptr) : nlohmann::json(t.avatar)},
+                                           {"host", t.host}, {"port", t.port}});
   for (std::size_t i = 0; i < opt.vmc_in.size(); ++i)
-    fmt::print(stderr, "vmc in: {}:{} plays \"{}\"\n", opt.bind, server.vmc_input_port(i), opt.vmc_in[i].avatar);
+    log_event(LogLevel::kInfo, "vmc_in", {{"bind", opt.bind}, {"port", server.vmc_input_port(i)}, {"avatar", opt.vmc_in[i].avatar}});
   server.run();
-  fmt::print(stderr, "posecast-server: stopped\n");
+  log_event(LogLevel::kInfo, "stopped");
   return 0;
 }

@@ -2,6 +2,8 @@
 
 #include <fmt/format.h>
 
+#include "posecast/version.h"
+
 namespace posecast::server {
 
 namespace {
@@ -33,6 +35,9 @@ double load(const std::atomic<double>& v) { return v.load(std::memory_order_rela
 std::string prometheus_text(const MetricsInputs& in) {
   const ServerStats& s = in.stats;
   Exposition e;
+  // The info-metric idiom: the labels carry the build, the value is always 1.
+  e.family("posecast_build_info", "gauge", "The server's version and the commit it was built from.")
+      .sample(1, fmt::format("version=\"{}\",commit=\"{}\"", kVersion, kGitCommit));
   e.family("posecast_ticks_total", "counter", "Ticks run.").sample(load(s.ticks));
   e.family("posecast_late_ticks_total", "counter", "Ticks whose work ended after the next deadline.")
       .sample(load(s.late_ticks));

@@ -1,7 +1,8 @@
 #pragma once
 // The Prometheus text exposition (format 0.0.4) of the server's figures,
 // for GET /metrics: the same numbers as the `stats` reply, named and typed
-// the Prometheus way (seconds and bytes, counters ending in _total).
+// the Prometheus way (seconds and bytes, counters ending in _total), and
+// posecast_build_info{version,commit} 1.
 #include <array>
 #include <cstddef>
 #include <string>

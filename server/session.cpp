@@ -65,6 +65,7 @@ void Session::on_message(proto::MessageType type, std::span<const std::byte> bod
                                                        proto::kProtocolVersion, hello.version_min, hello.version_max));
     welcomed_ = true;
     client_name_ = std::move(hello.client_name);
+    registry_.log_connect(*this);
     send_bytes(control_.welcome_message());
   } else if (type != proto::MessageType::kControl) {
     return reject("protocol_error", fmt::format("unexpected message type {} from a client", int(type)));

@@ -5,6 +5,7 @@
 #include <boost/asio/post.hpp>
 #include <fmt/format.h>
 
+#include "server/log.h"
 #include "server/session.h"
 
 namespace posecast::server {
@@ -18,7 +19,6 @@ void SessionRegistry::admit(const std::shared_ptr<Session>& s) {
       limits_.max_per_address > 0 && it != per_address_.end() && it->second >= limits_.max_per_address)
     return s->reject("address_limit", fmt::format("too many connections from {} (limit {})", s->address().to_string(),
                                                   limits_.max_per_address));
-  if (log_) fmt::print(stderr, "client {} connected ({})\n", s->name(), to_string(s->transport()));
   ++per_address_[s->address()];
   ++per_transport_[std::size_t(s->transport())];
   sessions_.push_back(s);
@@ -65,8 +65,25 @@ void SessionRegistry::close_all(std::function<void()> on_all_closed) {
   remove_later();  // a purge even when none is left to close
 }
 
-void SessionRegistry::log_disconnect(const Session& s, std::string_view reason) {
-  if (log_) fmt::print(stderr, "client {} disconnected: {}\n", s.name(), reason);
+namespace {
+
+// Before its HELLO a client has no name: null, not "".
+nlohmann::json client_field(const Session& s) {
+  return s.client_name().empty() ? nlohmann::json(nullptr) : nlohmann::json(s.client_name());
+}
+
+}  // namespace
+
+void SessionRegistry::log_connect(const Session& s) const {
+  if (log_)
+    log_event(LogLevel::kInfo, "connect",
+              {{"peer", s.name()}, {"client", client_field(s)}, {"transport", to_string(s.transport())}, {"clients", sessions_.size()}});
+}
+
+void SessionRegistry::log_disconnect(const Session& s, std::string_view reason) const {
+  if (log_)
+    log_event(LogLevel::kInfo, "disconnect",
+              {{"peer", s.name()}, {"client", client_field(s)}, {"transport", to_string(s.transport())}, {"reason", reason}});
 }
 
 }  // namespace posecast::server

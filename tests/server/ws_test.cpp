@@ -10,6 +10,7 @@
 
 #include <chrono>
 #include <cstring>
+#include <regex>
 #include <thread>
 
 #include <boost/asio/connect.hpp>
@@ -328,6 +329,10 @@ TEST(Http, AvatarsListAndFilesAndMetrics) {
                            "posecast_avatars 3\n", "# TYPE posecast_ticks_total counter", "posecast_late_ticks_total ",
                            "posecast_dropped_frames_total ", "process_resident_memory_bytes "})
     EXPECT_NE(metrics.find(line), std::string::npos) << line << "\n" << metrics;
+  EXPECT_TRUE(std::regex_search(metrics, std::regex(std::string("\nposecast_build_info\\{version=\"") +
+                                                      std::regex_replace(POSECAST_PROJECT_VERSION, std::regex("\\."), "\\.") +
+                                                      "\",commit=\"([0-9a-f]{7,}|unknown)\"\\} 1\n")))
+      << metrics;
 }
 
 TEST(Http, RefusesPathsOutsideTheSceneBadMethodsAndOversizedRequests) {
