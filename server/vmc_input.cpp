@@ -10,6 +10,7 @@
 #include <lo/lo_lowlevel.h>
 
 #include "vmc/bone_map.h"
+#include "vmc/lo_args.h"
 #include "vmc/vmc_pose.h"
 
 namespace posecast::server {
@@ -159,7 +160,7 @@ bool VmcInput::apply_message(Port& p, const std::byte* data, std::size_t size, b
     lo_arg** argv = ok ? lo_message_get_argv(m) : nullptr;
     ok = ok && argv != nullptr;
     float v[7] = {};
-    for (int i = 0; ok && i < 7; ++i) ok = std::isfinite(v[i] = argv[1 + i]->f);
+    for (int i = 0; ok && i < 7; ++i) ok = std::isfinite(v[i] = vmc::arg_f(argv[1 + i]));
     const anim::Quat q_unity{v[3], v[4], v[5], v[6]};
     const float len = ok ? anim::length(q_unity) : 0;
     ok = ok && len > 0.5f && len < 2.0f;  // a rotation, give or take a sender's rounding
@@ -171,7 +172,7 @@ bool VmcInput::apply_message(Port& p, const std::byte* data, std::size_t size, b
         p.current.root.rotation = rotation;
         changed = true;
         ++p.stats.bones;
-      } else if (const auto h = vmc::find_humanoid_bone(&argv[0]->s); h && p.bone_of[*h] >= 0) {
+      } else if (const auto h = vmc::find_humanoid_bone(vmc::arg_s(argv[0])); h && p.bone_of[*h] >= 0) {
         const auto b = std::size_t(p.bone_of[*h]);
         p.current.bones[b].translation = position;
         p.current.bones[b].rotation = rotation;

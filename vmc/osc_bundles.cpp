@@ -3,6 +3,7 @@
 #include <string>
 
 #include "vmc/humanoid_bones.h"
+#include "vmc/lo_args.h"
 
 namespace posecast::vmc {
 
@@ -28,13 +29,13 @@ lo_message pose_message(const char* name) {
 }
 
 void store(lo_arg** argv, const VmcBonePose& p) {
-  argv[1]->f = p.position.x;
-  argv[2]->f = p.position.y;
-  argv[3]->f = p.position.z;
-  argv[4]->f = p.rotation.x;
-  argv[5]->f = p.rotation.y;
-  argv[6]->f = p.rotation.z;
-  argv[7]->f = p.rotation.w;
+  vmc::set_f(argv[1], p.position.x);
+  vmc::set_f(argv[2], p.position.y);
+  vmc::set_f(argv[3], p.position.z);
+  vmc::set_f(argv[4], p.rotation.x);
+  vmc::set_f(argv[5], p.rotation.y);
+  vmc::set_f(argv[6], p.rotation.z);
+  vmc::set_f(argv[7], p.rotation.w);
 }
 
 }  // namespace
@@ -105,7 +106,7 @@ bool VmcBundleWriter::write(const VmcBonePose& root, std::span<const VmcBonePose
   if (!valid_ || bones.size() != bone_args_.size()) return false;
   store(root_args_, root);
   for (std::size_t i = 0; i < bones.size(); ++i) store(bone_args_[i], bones[i]);
-  time_args_[0]->f = time_s;
+  vmc::set_f(time_args_[0], time_s);
   // Sizes are fixed (checked against the buffer every time all the same: a
   // liblo that measured differently must not write past it).
   for (Datagram& d : datagrams_) {

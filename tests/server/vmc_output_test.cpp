@@ -22,6 +22,7 @@
 #include "anim/pose.h"
 #include "anim/rig_document.h"
 #include "server/server_app.h"
+#include "vmc/lo_args.h"
 
 namespace {
 
@@ -68,21 +69,21 @@ struct Receiver {
     lo_arg** argv = lo_message_get_argv(m);
     auto values = [&] {
       BoneValues b{};
-      for (int i = 0; i < 7; ++i) b.v[i] = argv[1 + i]->f;
+      for (int i = 0; i < 7; ++i) b.v[i] = vmc::arg_f(argv[1 + i]);
       return b;
     };
     if (address == "/VMC/Ext/Root/Pos") {
-      if (types != "sfffffff" || std::strcmp(&argv[0]->s, "root") != 0) errors.push_back("root: " + types);
+      if (types != "sfffffff" || std::strcmp(vmc::arg_s(argv[0]), "root") != 0) errors.push_back("root: " + types);
       else current = VmcFrame{}, current.root = values(), in_frame = true;
     } else if (address == "/VMC/Ext/Bone/Pos") {
       if (types != "sfffffff") errors.push_back("bone: " + types);
-      else if (in_frame && !current.bones.emplace(&argv[0]->s, values()).second) errors.push_back(std::string("bone twice: ") + &argv[0]->s);
+      else if (in_frame && !current.bones.emplace(vmc::arg_s(argv[0]), values()).second) errors.push_back(std::string("bone twice: ") + vmc::arg_s(argv[0]));
     } else if (address == "/VMC/Ext/OK") {
       if (types != "i") errors.push_back("OK: " + types);
-      else current.ok = argv[0]->i;
+      else current.ok = vmc::arg_i(argv[0]);
     } else if (address == "/VMC/Ext/T") {
       if (types != "f") errors.push_back("T: " + types);
-      else if (in_frame) current.time = argv[0]->f, frames.push_back(current), in_frame = false;
+      else if (in_frame) current.time = vmc::arg_f(argv[0]), frames.push_back(current), in_frame = false;
     } else {
       errors.push_back("unexpected address " + address);
     }

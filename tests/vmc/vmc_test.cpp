@@ -15,6 +15,7 @@
 #include "anim/rig_document.h"
 #include "vmc/bone_map.h"
 #include "vmc/humanoid_bones.h"
+#include "vmc/lo_args.h"
 #include "vmc/osc_bundles.h"
 #include "vmc/vmc_pose.h"
 
@@ -241,24 +242,24 @@ TEST(VmcBundles, LayoutSplitAndValues) {
       addresses.push_back(address);
       if (address == "/VMC/Ext/Root/Pos") {
         EXPECT_EQ(types, "sfffffff");
-        EXPECT_STREQ(&argv[0]->s, "root");
-        EXPECT_EQ(argv[1]->f, 1);
-        EXPECT_EQ(argv[3]->f, 3);
-        EXPECT_EQ(argv[4]->f, 0.6f);
+        EXPECT_STREQ(vmc::arg_s(argv[0]), "root");
+        EXPECT_EQ(vmc::arg_f(argv[1]), 1);
+        EXPECT_EQ(vmc::arg_f(argv[3]), 3);
+        EXPECT_EQ(vmc::arg_f(argv[4]), 0.6f);
       } else if (address == "/VMC/Ext/Bone/Pos") {
         EXPECT_EQ(types, "sfffffff");
-        EXPECT_STREQ(&argv[0]->s, std::string(vmc::kHumanoidBones[bone]).c_str());
-        EXPECT_EQ(argv[1]->f, float(bone));
-        EXPECT_EQ(argv[2]->f, -float(bone));
-        EXPECT_EQ(argv[6]->f, 0.6f);
-        EXPECT_EQ(argv[7]->f, 0.8f);
+        EXPECT_STREQ(vmc::arg_s(argv[0]), std::string(vmc::kHumanoidBones[bone]).c_str());
+        EXPECT_EQ(vmc::arg_f(argv[1]), float(bone));
+        EXPECT_EQ(vmc::arg_f(argv[2]), -float(bone));
+        EXPECT_EQ(vmc::arg_f(argv[6]), 0.6f);
+        EXPECT_EQ(vmc::arg_f(argv[7]), 0.8f);
         ++bone;
       } else if (address == "/VMC/Ext/OK") {
         EXPECT_EQ(types, "i");
-        EXPECT_EQ(argv[0]->i, 1);
+        EXPECT_EQ(vmc::arg_i(argv[0]), 1);
       } else if (address == "/VMC/Ext/T") {
         EXPECT_EQ(types, "f");
-        EXPECT_EQ(argv[0]->f, 12.5f);
+        EXPECT_EQ(vmc::arg_f(argv[0]), 12.5f);
       }
       lo_message_free(m);
     }
