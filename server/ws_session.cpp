@@ -46,8 +46,6 @@ WsSession::WsSession(beast::tcp_stream&& stream, Remote remote, SessionRegistry&
       [](websocket::response_type& res) { res.set(beast::http::field::server, "posecast"); }));
   // The same bound as TCP's: a client's message is a header and a control body.
   ws_.read_message_max(proto::kHeaderBytes + proto::kMaxControlBytes);
-  ws_.auto_fragment(false);
-  ws_.binary(true);
 }
 
 void WsSession::accept(const HttpRequest& upgrade) {
