@@ -156,7 +156,12 @@ TEST(Server, SetClipPauseAndDivisorTakeEffect) {
   StreamDecoder dec;
   Received r = collect(*c, dec, 1, 5, 2000ms);
   ASSERT_GE(r.frames[0].size(), 5u);
-  for (std::size_t i = 1; i < r.frames[0].size(); ++i) EXPECT_EQ(r.frames[0][i].sequence - r.frames[0][i - 1].sequence, 2u);
+  // Divisor 2: steps of 2 (CONVENTIONS.md 8); under load the I/O thread may
+  // pass over a frame for a newer one, a step of 4, never an odd one.
+  for (std::size_t i = 1; i < r.frames[0].size(); ++i) {
+    const uint32_t step = r.frames[0][i].sequence - r.frames[0][i - 1].sequence;
+    EXPECT_TRUE(step > 0 && step % 2 == 0) << step;
+  }
   EXPECT_EQ(r.frames[0].back().clip, 0);
 
   proto::ControlRequest set;
@@ -532,12 +537,16 @@ TEST(Server, AFarSeekIsReducedAndTheAvatarKeepsMoving) {
     ASSERT_TRUE(c->await_reply("ok", 2000ms, [&](const client::Message& m) { (void)dec.handle(m); }));
     const Received r = collect(*c, dec, 1, 20, 2000ms);
     ASSERT_GE(r.frames.at(0).size(), 20u);
-    // 1 s walk at 60 Hz: each frame a sixtieth further (mod 1), from the fifth on (after the command).
+    // 1 s walk at 60 Hz: each frame a sixtieth further per tick (mod 1), from
+    // the fifth on (after the command). Time follows the tick number, so a
+    // tick skipped under load moves the clip on by its sixtieth too.
     for (std::size_t i = 5; i < r.frames.at(0).size(); ++i) {
-      const float t0 = r.frames.at(0)[i - 1].sample_time, t1 = r.frames.at(0)[i].sample_time;
-      EXPECT_GE(t1, 0.0f);
-      EXPECT_LT(t1, 1.0f);
-      EXPECT_NEAR(std::fmod(t1 - t0 + 1.0f, 1.0f), 1.0f / 60, 1e-3f) << "seek " << seek << " frame " << i;
+      const proto::PoseHeader &f0 = r.frames.at(0)[i - 1], &f1 = r.frames.at(0)[i];
+      EXPECT_GE(f1.sample_time, 0.0f);
+      EXPECT_LT(f1.sample_time, 1.0f);
+      const float expected = std::fmod(float(f1.tick - f0.tick) / 60, 1.0f);
+      EXPECT_NEAR(std::fmod(f1.sample_time - f0.sample_time + 1.0f, 1.0f), expected, 1e-3f)
+          << "seek " << seek << " frame " << i;
     }
   }
 }

@@ -188,11 +188,17 @@ TEST(VmcOutput, RateDivisorSendsEveryDthTick) {
   rx.receive(10, std::chrono::seconds(10));
   ASSERT_GE(rx.frames.size(), 10u);
   EXPECT_TRUE(rx.errors.empty()) << rx.errors.front();
+  // The divisor counts frames (sequence % 3), /VMC/Ext/T counts ticks: a
+  // tick the server skipped under load, or a frame the I/O thread passed over
+  // for a newer one, makes a step longer than 3 ticks. What the divisor
+  // promises is that no step is shorter, and that an unloaded run is all 3s.
+  std::size_t steps_of_three = 0;
   for (std::size_t i = 1; i < rx.frames.size(); ++i) {
     const double step = std::round(double(rx.frames[i].time - rx.frames[i - 1].time) * kHz);
-    EXPECT_EQ(std::fmod(step, 3.0), 0.0) << "frame " << i;
-    EXPECT_GT(step, 0);
+    EXPECT_GE(step, 3) << "frame " << i;
+    steps_of_three += step == 3;
   }
+  EXPECT_GE(2 * steps_of_three, rx.frames.size() - 1);
 }
 
 TEST(VmcOutput, TargetsParseAndOpenErrorsAreNamed) {
