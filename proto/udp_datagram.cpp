@@ -150,7 +150,8 @@ bool is_range(const PoseLayout& layout, uint16_t first, uint16_t count) {
 bool encodable(const PoseLayout& layout, const PoseDatagramHeader& h, std::span<const QuantizedNode> current,
                std::span<const QuantizedNode> baseline) {
   const bool delta = h.encoding == Encoding::kDelta;
-  return (h.encoding == Encoding::kTrsQ || delta) && (delta ? h.baseline_age >= 1 && h.baseline_age <= kMaxBaselineAge : h.baseline_age == 0) &&
+  return (h.encoding == Encoding::kTrsQ || delta) && (h.flags & ~kKnownPoseFlags) == 0 &&
+         (delta ? h.baseline_age >= 1 && h.baseline_age <= kMaxBaselineAge : h.baseline_age == 0) &&
          h.node_count == layout.node_count && current.size() == layout.node_count &&
          (!delta || baseline.size() == layout.node_count) && is_range(layout, h.range_first, h.range_count);
 }
@@ -201,7 +202,8 @@ Result<std::size_t> encode_pose_datagram(const PoseLayout& layout, const PoseDat
   w.u32(kUdpMagic);
   w.u8(uint8_t(DatagramKind::kPose));
   w.u8(uint8_t(h.encoding));
-  w.u16(h.baseline_age);
+  w.u8(uint8_t(h.baseline_age));
+  w.u8(uint8_t(h.flags));
   w.u64(h.token);
   w.u32(h.avatar_id);
   w.u32(h.sequence);
@@ -236,13 +238,16 @@ Result<PoseDatagramHeader> decode_pose_datagram_header(std::span<const std::byte
   if (*kind != DatagramKind::kPose) return Fail(ProtoError::kUnknownType);
   ByteReader r(datagram.subspan(5));
   PoseDatagramHeader h;
-  uint8_t enc;
-  if (!r.u8(enc) || !r.u16(h.baseline_age) || !r.u64(h.token) || !r.u32(h.avatar_id) || !r.u32(h.sequence) ||
+  uint8_t enc, age, flags;
+  if (!r.u8(enc) || !r.u8(age) || !r.u8(flags) || !r.u64(h.token) || !r.u32(h.avatar_id) || !r.u32(h.sequence) ||
       !r.u64(h.tick) || !r.u16(h.clip) || !r.u16(h.node_count) || !r.f32(h.sample_time) || !r.u16(h.range_first) ||
       !r.u16(h.range_count))
     return Fail(ProtoError::kTruncated);
   if (enc != uint8_t(Encoding::kTrsQ) && enc != uint8_t(Encoding::kDelta)) return Fail(ProtoError::kUnsupportedEncoding);
   h.encoding = Encoding(enc);
+  h.baseline_age = age;
+  h.flags = flags;
+  if (h.flags & ~kKnownPoseFlags) return Fail(ProtoError::kBadReserved);
   if (h.encoding == Encoding::kTrsQ ? h.baseline_age != 0 : h.baseline_age < 1 || h.baseline_age > kMaxBaselineAge)
     return Fail(ProtoError::kOutOfRange);
   if (h.node_count == 0 || h.node_count > kMaxWireNodes) return Fail(ProtoError::kBadCount);

@@ -30,6 +30,10 @@ inline constexpr std::size_t kMaxAcksPerDatagram = (kMaxDatagramBytes - kAckData
 // u32 wrap. Older baselines are not kept; the server sends a keyframe instead.
 inline constexpr uint16_t kMaxBaselineAge = 31;
 static_assert(kMaxAcksPerDatagram == 98);
+// The pose datagram carries POSE flags in one byte (PROTOCOL.md §12): a POSE
+// flag above bit 7 needs a new datagram layout first.
+static_assert(kKnownPoseFlags <= 0xFF);
+static_assert(kMaxBaselineAge <= 0xFF);
 static_assert(kAckDatagramHeaderBytes + kMaxAcksPerDatagram * kAckEntryBytes <= kMaxDatagramBytes);
 
 enum class DatagramKind : uint8_t { kPose = 1, kAck = 2 };
@@ -41,10 +45,11 @@ struct PoseDatagramHeader {
   uint64_t tick = 0;
   uint16_t clip = 0;
   Encoding encoding = Encoding::kTrsQ;  // kTrsQ (keyframe) or kDelta
-  uint16_t baseline_age = 0;            // delta: sequence - baseline sequence, 1..kMaxBaselineAge; keyframe: 0
+  uint16_t baseline_age = 0;            // delta: sequence - baseline sequence, 1..kMaxBaselineAge; keyframe: 0 (a u8 on the wire)
   float sample_time = 0;
   uint16_t node_count = 0;  // the avatar's nodes (local space); the range below is part of them
   uint16_t range_first = 0, range_count = 0;
+  uint16_t flags = 0;  // POSE flags (kPoseFlag*, PROTOCOL.md §6), a u8 on the wire
 
   uint32_t baseline_sequence() const { return sequence - baseline_age; }
 };

@@ -105,10 +105,21 @@ TEST(ProtocolDocument, UdpExamplesDecodeToDocumentedValues) {
   EXPECT_EQ(k->token, 0x0102030405060708ull);
   EXPECT_EQ(k->sequence, 41u);
   EXPECT_EQ(key, test::example_quantized(test::example_locals()));
+  EXPECT_EQ(k->flags, 0);
+  // The blended keyframe differs from the keyframe in byte 7 alone: flags 01.
+  ASSERT_EQ(doc["udp_pose_blended"].size(), doc["udp_pose_keyframe"].size());
+  for (std::size_t i = 0; i < doc["udp_pose_blended"].size(); ++i)
+    EXPECT_EQ(doc["udp_pose_blended"][i], i == 7 ? std::byte{0x01} : doc["udp_pose_keyframe"][i]) << i;
+  std::vector<QuantizedNode> blended_nodes(3);
+  auto b = decode_pose_datagram(layout, doc["udp_pose_blended"], {}, blended_nodes);
+  ASSERT_TRUE(b);
+  EXPECT_EQ(b->flags, kPoseFlagBlended);
+  EXPECT_EQ(blended_nodes, key);
   auto d = decode_pose_datagram(layout, doc["udp_pose_delta"], key, next);
   ASSERT_TRUE(d);
   EXPECT_EQ(d->baseline_sequence(), 41u);
   EXPECT_EQ(d->sample_time, 0.53125f);
+  EXPECT_EQ(d->flags, 0);
   EXPECT_EQ(key[1].largest(), 2u);
   EXPECT_EQ(key[1].rotation[2], 32767u);  // w: the third of x, y, w
   EXPECT_EQ(next[1].rotation[2], 32691u);

@@ -103,6 +103,9 @@ std::vector<ProtocolExample> protocol_examples() {
                                .encoding = Encoding::kTrsQ, .sample_time = 0.5f, .node_count = 3, .range_first = 0,
                                .range_count = 3};
   out.push_back({"udp_pose_keyframe", bytes_of(kMaxDatagramBytes, [&](auto b) { return encode_pose_datagram(layout, udp, key, {}, b); })});
+  PoseDatagramHeader blended = udp;
+  blended.flags = kPoseFlagBlended;
+  out.push_back({"udp_pose_blended", bytes_of(kMaxDatagramBytes, [&](auto b) { return encode_pose_datagram(layout, blended, key, {}, b); })});
   PoseDatagramHeader delta = udp;
   delta.sequence = 42;
   delta.tick = 1235;

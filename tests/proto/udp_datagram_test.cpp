@@ -239,6 +239,30 @@ TEST(UdpDelta, EncodesOncePerFrameAndBaseline) {
   EXPECT_EQ(decode_pose_datagram_header(copy)->token, 42u);
 }
 
+// A frame's POSE flags ride in every datagram of it, keyframe or delta, in
+// every range (PROTOCOL.md §12 byte 7); reserved bits are not encodable.
+TEST(UdpDelta, EveryDatagramOfAFrameCarriesItsFlags) {
+  const PoseLayout l = make_layout(60, 6);  // two ranges
+  PoseStream stream(l, 6);
+  UdpAvatarEncoder encoder(l);
+  for (uint32_t seq = 1; seq <= 3; ++seq) {
+    PoseDatagramHeader h = header_for(l, seq, 0, 0);
+    h.flags = seq == 3 ? kPoseFlagBlended : 0;
+    encoder.set_frame(h, quantize(l, stream.next()));
+  }
+  for (const std::optional<uint32_t> acked : {std::optional<uint32_t>{}, std::optional<uint32_t>{2u}}) {
+    const EncodedFrame f = encoder.frame_for(acked);
+    ASSERT_EQ(f.ranges.size(), 2u);
+    for (const auto& d : f.ranges) EXPECT_EQ(decode_pose_datagram_header(d)->flags, kPoseFlagBlended);
+  }
+  const auto q = quantize(l, stream.next());
+  PoseDatagramHeader reserved = header_for(l, 4, 0, 0);
+  reserved.flags = 0x0002;
+  std::vector<std::byte> buf(kMaxDatagramBytes);
+  EXPECT_EQ(measure_pose_datagram(l, reserved, q, {}), 0u);
+  EXPECT_FALSE(encode_pose_datagram(l, reserved, q, {}, buf));
+}
+
 TEST(UdpDelta, ReceiverDropsWrongTokensUnknownAvatarsAndGarbage) {
   const PoseLayout l = make_layout(23, 2);
   PoseStream stream(l, 2);
@@ -396,10 +420,14 @@ TEST(UdpDatagram, PoseDatagramValidation) {
     EXPECT_EQ(mutate(4, {2}).error(), ProtoError::kUnknownType);  // an ack kind is not a pose
     EXPECT_EQ(mutate(5, {1}).error(), ProtoError::kUnsupportedEncoding);
     EXPECT_EQ(mutate(5, {5}).error(), ProtoError::kUnsupportedEncoding);
-    EXPECT_EQ(mutate(6, {uint8_t(age ? 0 : 1), 0}).error(), ProtoError::kOutOfRange);  // age against encoding
+    EXPECT_EQ(mutate(6, {uint8_t(age ? 0 : 1)}).error(), ProtoError::kOutOfRange);  // age against encoding
     if (age) {
-      EXPECT_EQ(mutate(6, {32, 0}).error(), ProtoError::kOutOfRange);  // past kMaxBaselineAge
+      EXPECT_EQ(mutate(6, {32}).error(), ProtoError::kOutOfRange);  // past kMaxBaselineAge
     }
+    // Byte 7 is the POSE flags: bit 0 (blended) decodes, bits 1-7 are reserved.
+    EXPECT_EQ(mutate(7, {0x01})->flags, kPoseFlagBlended);
+    for (uint8_t bit = 1; bit < 8; ++bit)
+      EXPECT_EQ(mutate(7, {uint8_t(1u << bit)}).error(), ProtoError::kBadReserved) << int(bit);
     EXPECT_EQ(mutate(32, {5, 0}).error(), ProtoError::kOutOfRange);                    // clip >= clip_count
     EXPECT_EQ(mutate(34, {59, 0}).error(), ProtoError::kBadCount);                     // node_count != layout
     EXPECT_EQ(mutate(34, {0, 0}).error(), ProtoError::kBadCount);
