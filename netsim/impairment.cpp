@@ -23,13 +23,13 @@ bool parse_probability(std::string_view s, double& out) {
   return out <= 1;
 }
 
-bool parse_duration(std::string_view s, Micros& out) {
+bool parse_duration(std::string_view s, Micros& out, Micros limit = kMaxImpairmentDelay) {
   double scale = 0;
   if (s.ends_with("ms")) scale = 1e3, s.remove_suffix(2);
   else if (s.ends_with("us")) scale = 1, s.remove_suffix(2);
   else if (s.ends_with("s")) scale = 1e6, s.remove_suffix(1);
   double v;
-  if (scale == 0 || !parse_number(s, v) || v * scale > double(kMaxImpairmentDelay.count())) return false;
+  if (scale == 0 || !parse_number(s, v) || v * scale > double(limit.count())) return false;
   out = Micros(int64_t(v * scale + 0.5));
   return true;
 }
@@ -54,21 +54,28 @@ tl::expected<ImpairmentSpec, std::string> parse_impairment(std::string_view text
     else if (key == "dup") ok = parse_probability(value, spec.duplicate);
     else if (key == "delay") ok = parse_duration(value, spec.delay);
     else if (key == "jitter") ok = parse_duration(value, spec.jitter);
-    else if (key == "seed") {
+    else if (key == "outage") {
+      const std::size_t plus = value.find('+');
+      ok = plus != std::string_view::npos && parse_duration(value.substr(0, plus), spec.outage_start, kMaxOutageStart) &&
+           parse_duration(value.substr(plus + 1), spec.outage_duration) && spec.outage_duration.count() > 0;
+    } else if (key == "seed") {
       const auto r = std::from_chars(value.data(), value.data() + value.size(), spec.seed);
       ok = !value.empty() && r.ec == std::errc() && r.ptr == value.data() + value.size();
     }
     if (!ok) return tl::unexpected("bad impairment '" + std::string(item) +
-                                   "' (want loss=P%, delay=Tms, jitter=Tms, reorder=P%, dup=P%, seed=N)");
+                                   "' (want loss=P%, delay=Tms, jitter=Tms, reorder=P%, dup=P%, outage=Ts+Ts, seed=N)");
   }
   return spec;
 }
 
 std::string to_string(const ImpairmentSpec& s) {
-  char buf[160];
-  std::snprintf(buf, sizeof buf, "loss=%g%%,delay=%gms,jitter=%gms,reorder=%g%%,dup=%g%%,seed=%llu", s.loss * 100,
+  char buf[200], outage[64] = "";
+  if (s.outage_duration.count() > 0)
+    std::snprintf(outage, sizeof outage, ",outage=%gms+%gms", double(s.outage_start.count()) / 1000,
+                  double(s.outage_duration.count()) / 1000);
+  std::snprintf(buf, sizeof buf, "loss=%g%%,delay=%gms,jitter=%gms,reorder=%g%%,dup=%g%%%s,seed=%llu", s.loss * 100,
                 double(s.delay.count()) / 1000, double(s.jitter.count()) / 1000, s.reorder * 100, s.duplicate * 100,
-                static_cast<unsigned long long>(s.seed));
+                outage, static_cast<unsigned long long>(s.seed));
   return buf;
 }
 
@@ -83,22 +90,33 @@ bool ImpairedLink::chance(double p) { return p > 0 && std::uniform_real_distribu
 
 void ImpairedLink::put(std::span<const std::byte> datagram, Micros now) {
   ++counters_.offered;
+  // Inside an outage the draws are made all the same, so that an outage
+  // changes nothing else in a seeded run.
+  const bool down = now >= spec_.outage_start && now - spec_.outage_start < spec_.outage_duration;
   if (chance(spec_.loss)) {
-    ++counters_.lost;
+    ++(down ? counters_.outage : counters_.lost);
     return;
   }
   const int copies = chance(spec_.duplicate) ? 2 : 1;
-  counters_.duplicated += copies - 1;
+  Micros due[2];
+  bool reordered[2];
   for (int c = 0; c < copies; ++c) {
-    Micros due = now;
-    if (chance(spec_.reorder)) {
-      ++counters_.reordered;
-    } else {
+    due[c] = now;
+    reordered[c] = chance(spec_.reorder);
+    if (!reordered[c]) {
       const int64_t j = spec_.jitter.count();
       const int64_t offset = j > 0 ? std::uniform_int_distribution<int64_t>(-j, j)(rng_) : 0;
-      due = now + std::max(Micros(0), spec_.delay + Micros(offset));
+      due[c] = now + std::max(Micros(0), spec_.delay + Micros(offset));
     }
-    enqueue(datagram, due);
+  }
+  if (down) {
+    ++counters_.outage;
+    return;
+  }
+  counters_.duplicated += copies - 1;
+  for (int c = 0; c < copies; ++c) {
+    counters_.reordered += reordered[c];
+    enqueue(datagram, due[c]);
   }
 }
 

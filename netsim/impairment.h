@@ -9,7 +9,11 @@
 // else it is delayed by `delay` + a uniform offset in [-jitter, +jitter]
 // (never below 0), so jitter alone can reorder; with probability `reorder` it
 // skips the delay and is due at once (it overtakes those queued); with
-// probability `duplicate` a second copy is queued with its own delay.
+// probability `duplicate` a second copy is queued with its own delay. An
+// outage drops everything put in during [outage_start, outage_start +
+// outage_duration) on the caller's clock (a link that is down, e.g. a Wi-Fi
+// handover); the generator draws for those datagrams as it would without the
+// outage, so the rest of a seeded run is the same datagram for datagram.
 #include <chrono>
 #include <cstddef>
 #include <cstdint>
@@ -28,22 +32,29 @@ using Micros = std::chrono::microseconds;  // on the caller's clock
 struct ImpairmentSpec {
   double loss = 0, reorder = 0, duplicate = 0;  // probabilities in [0, 1]
   Micros delay{0}, jitter{0};
+  Micros outage_start{0}, outage_duration{0};  // duration 0: no outage
   uint64_t seed = 1;
 
-  bool active() const { return loss > 0 || reorder > 0 || duplicate > 0 || delay.count() > 0 || jitter.count() > 0; }
+  bool active() const {
+    return loss > 0 || reorder > 0 || duplicate > 0 || delay.count() > 0 || jitter.count() > 0 ||
+           outage_duration.count() > 0;
+  }
 };
 
-inline constexpr Micros kMaxImpairmentDelay = std::chrono::seconds(10);
+inline constexpr Micros kMaxImpairmentDelay = std::chrono::seconds(10);  // delay, jitter, outage duration
+inline constexpr Micros kMaxOutageStart = std::chrono::hours(1);
 
-// "loss=5%,delay=80ms,jitter=20ms,reorder=1%,dup=0.5%,seed=7": any subset, in
-// any order; percentages take `%` (or a fraction without it), times `ms`,
-// `us` or `s`. An empty text is no impairment. The error names the bad item.
+// "loss=5%,delay=80ms,jitter=20ms,reorder=1%,dup=0.5%,outage=3s+1s,seed=7":
+// any subset, in any order; percentages take `%` (or a fraction without it),
+// times `ms`, `us` or `s`; outage=START+DURATION. An empty text is no
+// impairment. The error names the bad item.
 tl::expected<ImpairmentSpec, std::string> parse_impairment(std::string_view text);
 std::string to_string(const ImpairmentSpec& s);
 
 struct ImpairmentCounters {
   uint64_t offered = 0;     // datagrams put in
   uint64_t lost = 0;        // dropped by `loss`
+  uint64_t outage = 0;      // dropped by the outage
   uint64_t duplicated = 0;  // extra copies queued
   uint64_t reordered = 0;   // sent ahead by `reorder`
   uint64_t overflowed = 0;  // dropped because the queue was full

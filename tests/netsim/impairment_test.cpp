@@ -48,11 +48,49 @@ TEST(Impairment, ParsesTheDocumentedForm) {
   EXPECT_FALSE(parse_impairment("")->active());
   EXPECT_EQ(to_string(*s), "loss=5%,delay=80ms,jitter=20ms,reorder=1%,dup=0.5%,seed=1");
   for (const char* bad : {"loss=5", "loss=101%", "loss=-1%", "delay=80", "delay=11s", "jitter=xms", "drop=1%", "loss",
-                          "loss=5%,", "seed=", "seed=-1"}) {
+                          "loss=5%,", "seed=", "seed=-1", "outage=1s", "outage=1s+0s", "outage=1s+11s", "outage=+1s",
+                          "outage=2h+1s"}) {
     auto r = parse_impairment(bad);
     EXPECT_FALSE(r) << bad;
   }
   EXPECT_NE(parse_impairment("loss=5%,delay=80").error().find("delay=80"), std::string::npos);
+  auto o = parse_impairment("outage=2.5s+1s");
+  ASSERT_TRUE(o) << o.error();
+  EXPECT_EQ(o->outage_start, milliseconds(2500));
+  EXPECT_EQ(o->outage_duration, milliseconds(1000));
+  EXPECT_TRUE(o->active());
+  EXPECT_EQ(to_string(*o), "loss=0%,delay=0ms,jitter=0ms,reorder=0%,dup=0%,outage=2500ms+1000ms,seed=1");
+  EXPECT_EQ(parse_impairment(to_string(*o))->outage_start, o->outage_start);  // the text reads back
+}
+
+// The outage drops exactly what is put in during [start, start + duration),
+// and the generator draws as it would without it: every other datagram meets
+// the same fate as in the run without the outage.
+TEST(Impairment, OutageDropsItsWindowExactlyAndLeavesTheRestOfTheSeededRun) {
+  const ImpairmentSpec plain{.loss = 0.1, .seed = 5};
+  ImpairmentSpec down = plain;
+  down.outage_start = milliseconds(300);
+  down.outage_duration = milliseconds(200);
+  auto run = [](const ImpairmentSpec& s) {
+    ImpairedLink link(s, 2000, 8);
+    std::vector<uint32_t> got;
+    std::byte out[8];
+    for (uint32_t i = 0; i < 1000; ++i) {  // one a millisecond
+      link.put(datagram(i), milliseconds(i));
+      while (link.take(milliseconds(i), out)) got.push_back(id_of(out));
+    }
+    return std::pair(link.counters(), got);
+  };
+  const auto [pc, all] = run(plain);
+  const auto [dc, some] = run(down);
+  EXPECT_EQ(dc.outage, 200u);
+  EXPECT_EQ(pc.outage, 0u);
+  std::vector<uint32_t> want;  // plain's deliveries but for ids 300..499
+  for (uint32_t id : all)
+    if (id < 300 || id >= 500) want.push_back(id);
+  EXPECT_EQ(some, want);
+  EXPECT_LT(dc.lost, pc.lost);  // the window's losses count as outage
+  EXPECT_EQ(dc.offered, 1000u);
 }
 
 TEST(Impairment, NoImpairmentIsFifoAndImmediate) {
