@@ -1,12 +1,11 @@
 #pragma once
 // verify --udp: the frames of a subscription with "udp": true (PROTOCOL.md
-// §12) received on a UDP socket, through the impairment simulator when asked
-// (--impair), decoded by proto::UdpReceiver (acks sent back as frames come),
-// played out by a JitterBuffer per avatar at 125 Hz, and each played pose
-// checked by PlayoutCheck against the file (--against). Passes when every
-// avatar got its frames, every checked playout is within the derived
-// tolerance, and no playout held the same pose for more than 3 send
-// intervals after the first frame.
+// §12) received and played out by UdpPlayback at 125 Hz, and each played
+// pose checked by PlayoutCheck against the file (--against) unless a frame
+// it interpolates is blended or live (counted, as TCP verify counts them).
+// Passes when every avatar got its frames, every checked playout is within
+// the derived tolerance, and no playout held the same pose for more than 3
+// send intervals after the first frame.
 #include <atomic>
 #include <string>
 #include <vector>
@@ -14,32 +13,17 @@
 #include <nlohmann/json.hpp>
 
 #include "client/client_error.h"
-#include "client/connection.h"
 #include "client/local_reference.h"
-#include "proto/handshake.h"
+#include "client/udp_playback.h"
 
 namespace posecast::client {
-
-struct UdpPlayoutOptions {
-  std::string impair;            // netsim::parse_impairment's text; empty: none
-  double jitter_buffer_ms = 0;   // 0: three send intervals
-};
-
-// What the TCP session set up: its subscribed reply holds "udp".
-struct UdpSession {
-  Connection& conn;
-  const proto::Welcome& welcome;
-  const std::vector<uint32_t>& avatars;
-  const nlohmann::json& reply;
-  std::string host;
-  uint32_t divisor = 1;
-};
 
 struct UdpVerifyReport {
   bool passed = false;
   struct Avatar {
     uint32_t id = 0;
     uint64_t frames = 0, lost = 0, late = 0, duplicated = 0, reordered = 0, checked = 0, held = 0;
+    uint64_t blended_frames = 0;  // flagged blended (§6): playouts that touch one are not compared
     double worst_error_over_tolerance = 0;
     double longest_stall_ms = 0;
     double playout_delay_mean_ms = 0, playout_delay_max_ms = 0;

@@ -140,6 +140,15 @@ TEST(SetCommand, LayersMakeBlendedFramesThatVerifyCounts) {
   ASSERT_EQ(v.code, 0) << v.out;
   auto report = nlohmann::json::parse(v.out)["avatars"][0];
   EXPECT_EQ(report["blended_frames"], report["frames"]);
+  // Over UDP the datagrams carry the flag (PROTOCOL.md §12 byte 7): counted,
+  // and no playout between blended frames is compared with the file.
+  const std::string verify_udp = "verify --udp --port " + std::to_string(s.port) +
+                                 " --avatar demo-0 --frames 20 --timeout 10 --json --against " + demo;
+  Result u = client(verify_udp);
+  ASSERT_EQ(u.code, 0) << u.out;
+  report = nlohmann::json::parse(u.out)["avatars"][0];
+  EXPECT_EQ(report["blended_frames"], report["frames"]);
+  EXPECT_EQ(report["checked"], 0);
   // Back to one clip: nothing blended, every frame compared with the file.
   ASSERT_EQ(client("set" + at + " --clip walk").code, 0);
   v = client(verify);
@@ -147,6 +156,11 @@ TEST(SetCommand, LayersMakeBlendedFramesThatVerifyCounts) {
   report = nlohmann::json::parse(v.out)["avatars"][0];
   EXPECT_EQ(report["blended_frames"], 0);
   EXPECT_TRUE(report.contains("max_rotation_error_deg"));
+  u = client(verify_udp);
+  ASSERT_EQ(u.code, 0) << u.out;
+  report = nlohmann::json::parse(u.out)["avatars"][0];
+  EXPECT_EQ(report["blended_frames"], 0);
+  EXPECT_GT(report["checked"].get<int>(), 0);
 }
 
 // The demo as datagrams through loss 5 %, 80 ms ± 20 ms, played out by the
