@@ -55,6 +55,16 @@ void add_stream_options(CLI::App* cmd, StreamOptions& o) {
   cmd->add_option("--rate-divisor", o.divisor, "Receive every d-th tick")->check(CLI::Range(1, 240));
 }
 
+// --udp and its options, the same for verify, watch and render.
+void add_udp_options(CLI::App* cmd, bool& udp, UdpPlayoutOptions& o) {
+  cmd->add_flag("--udp", udp, "Frames as UDP datagrams (deltas, PROTOCOL.md §12) through the jitter buffer");
+  cmd->add_option("--impair", o.impair,
+                  "With --udp: impair the receive path, e.g. loss=5%,delay=80ms,jitter=20ms,reorder=1%,dup=0.5%,outage=3s+1s,seed=1")
+      ->check([](const std::string& v) -> std::string { auto s = netsim::parse_impairment(v); return s ? "" : s.error(); });
+  cmd->add_option("--jitter-buffer", o.jitter_buffer_ms, "With --udp: playout delay in ms (default: three send intervals)")
+      ->check(CLI::Range(0.0, 10000.0));
+}
+
 void add_reconnect_flag(CLI::App* cmd, StreamOptions& o) {
   cmd->add_flag("--reconnect", o.reconnect,
                 "On a lost or refused connection, connect again (backoff 0.1 s doubling to 5 s) and resubscribe");
@@ -149,6 +159,26 @@ int stream_error(const ClientError& e) {
   return exit_code_for(e.code);
 }
 
+// The subscribe request with "udp": true, opened, and its UDP playback.
+struct UdpStream {
+  std::unique_ptr<Subscription> sub;
+  std::unique_ptr<UdpPlayback> playback;
+};
+
+constexpr Millis kUdpSetupTimeout{5000};  // for the SKELETONs after the subscribed reply
+
+// The callers check first that the subscription is TRS_Q (a usage error).
+ClientResult<UdpStream> open_udp_stream(const StreamOptions& o, proto::ControlRequest sub, const UdpPlayoutOptions& playout,
+                                        const LocalReference* reference) {
+  sub.udp = true;
+  auto s = open_stream(o, sub, Millis(int64_t(o.timeout_s * 1000)));
+  if (!s) return ClientFail(std::move(s.error()));
+  const UdpSession session{(*s)->conn, (*s)->welcome, (*s)->avatars, (*s)->reply, o.host, o.divisor};
+  auto p = UdpPlayback::open(session, playout, reference, kUdpSetupTimeout);
+  if (!p) return ClientFail(std::move(p.error()));
+  return UdpStream{std::move(*s), std::move(*p)};
+}
+
 // ---- verify ----------------------------------------------------------------
 
 struct VerifyOptions {
@@ -180,18 +210,15 @@ int run_verify(const VerifyOptions& o) {
   if (!sub) return usage_error(sub.error());
   if (o.udp) {
     if (sub->encoding != proto::Encoding::kTrsQ) return usage_error("--udp streams are TRS_Q");
-    sub->udp = true;
-    auto s = open_stream(o.stream, *sub, Millis(int64_t(o.stream.timeout_s * 1000)));
-    if (!s) return stream_error(s.error());
+    auto u = open_udp_stream(o.stream, *sub, o.udp_playout, reference ? &*reference : nullptr);
+    if (!u) return stream_error(u.error());
     const Seconds timeout = o.timeout_s > 0 ? Seconds(o.timeout_s)
-                                            : Seconds(2.0 * double(o.frames * o.stream.divisor) / (*s)->welcome.tick_hz) + kVerifySlack;
-    const UdpSession session{(*s)->conn, (*s)->welcome, (*s)->avatars, (*s)->reply, o.stream.host, o.stream.divisor};
-    auto report = verify_udp(session, o.udp_playout, o.frames, std::chrono::duration_cast<Millis>(timeout),
-                             reference ? &*reference : nullptr, g_interrupted);
-    if (!report) return stream_error(report.error());
-    if (o.json) std::cout << report->to_json().dump() << "\n";
-    else std::cout << report->to_text();
-    return report->passed ? kExitOk : kExitCheckFailed;
+                                            : Seconds(2.0 * double(o.frames * o.stream.divisor) / u->sub->welcome.tick_hz) + kVerifySlack;
+    const UdpVerifyReport report = verify_udp(*u->playback, reference ? &*reference : nullptr, o.frames,
+                                              std::chrono::duration_cast<Millis>(timeout), g_interrupted);
+    if (o.json) std::cout << report.to_json().dump() << "\n";
+    else std::cout << report.to_text();
+    return report.passed ? kExitOk : kExitCheckFailed;
   }
   const auto started = Clock::now();
   auto until = [&](Seconds d) { return started + std::chrono::duration_cast<Clock::duration>(d); };
@@ -242,11 +269,80 @@ struct WatchOptions {
   StreamOptions stream;
   std::vector<std::string> decompose;
   double seconds = 0;  // 0: until Ctrl-C
+  bool udp = false;
+  UdpPlayoutOptions udp_playout;
 };
+
+// The paper's decomposition of each named joint's world matrix, one line
+// each; `lines` counts them (the redraw moves up that many).
+std::string decompose_lines(const AvatarView& v, const std::vector<std::string>& joints, bool tty, int& lines) {
+  std::string out;
+  if (!v.has_joint_models) return out;
+  for (const std::string& joint : joints) {
+    for (std::size_t j = 0; j < v.skeleton.joints.size(); ++j) {
+      if (v.skeleton.nodes[v.skeleton.joints[j].node].name != joint) continue;
+      const anim::Transform t = anim::decompose(v.joint_models[j]);
+      out += fmt::format("    {:<16} t ({:7.3f} {:7.3f} {:7.3f})  r ({:6.3f} {:6.3f} {:6.3f} {:6.3f})  s ({:5.3f} {:5.3f} {:5.3f}){}\n",
+                         joint, t.translation.x, t.translation.y, t.translation.z, t.rotation.x, t.rotation.y,
+                         t.rotation.z, t.rotation.w, t.scale.x, t.scale.y, t.scale.z, tty ? "\x1b[K" : "");
+      ++lines;
+    }
+  }
+  return out;
+}
+
+// watch --udp: the same line per avatar from the UDP playout (frames
+// completed, what the jitter buffer lost or got late, its playout delay, the
+// longest stall, datagram kbit/s), the pose shown at the tick rate.
+int run_watch_udp(const WatchOptions& o, const proto::ControlRequest& sub) {
+  auto u = open_udp_stream(o.stream, sub, o.udp_playout, nullptr);
+  if (!u) return stream_error(u.error());
+  UdpPlayback& p = *u->playback;
+  const auto deadline = o.seconds > 0 ? Clock::now() + std::chrono::duration_cast<Clock::duration>(Seconds(o.seconds))
+                                      : Clock::time_point::max();
+  struct Seen { uint64_t frames = 0, bytes = 0; };
+  std::map<uint32_t, Seen> seen;  // at the last line
+  const bool tty = ::isatty(1);
+  Micros next_play{0}, next_print = std::chrono::seconds(1);
+  int printed_lines = 0;
+  while (!g_interrupted && Clock::now() < deadline) {
+    const Micros now = p.now();
+    p.receive(now);
+    if (now >= next_play) {
+      next_play = now + p.tick_period();
+      p.play(now);
+    }
+    if (now < next_print) {
+      std::this_thread::sleep_for(1ms);
+      continue;
+    }
+    next_print += std::chrono::seconds(1);
+    std::string out;
+    if (tty && printed_lines) out += fmt::format("\x1b[{}A", printed_lines);  // redraw in place
+    printed_lines = 0;
+    for (auto& [id, a] : p.avatars()) {
+      const JitterCounters& c = a.buffer->counters();
+      Seen& was = seen[id];
+      out += fmt::format("{:<14} fps {:5.1f}  lost {:4}  late {:3}  delay {:5.1f} ms  stall {:5.0f} ms  {:8.1f} kbit/s udp{}\n",
+                         a.view->skeleton.avatar_name, double(a.frames - was.frames), c.lost, c.late,
+                         double(c.playout_delay_mean.count()) / 1000, a.longest_stall_ms,
+                         double(a.bytes - was.bytes) * 8 / 1000, tty ? "\x1b[K" : "");
+      ++printed_lines;
+      out += decompose_lines(*a.view, o.decompose, tty, printed_lines);
+      was = {a.frames, a.bytes};
+    }
+    std::cout << out << std::flush;
+  }
+  return kExitOk;
+}
 
 int run_watch(const WatchOptions& o) {
   const auto sub = subscribe_request(o.stream);
   if (!sub) return usage_error(sub.error());
+  if (o.udp) {
+    if (sub->encoding != proto::Encoding::kTrsQ) return usage_error("--udp streams are TRS_Q");
+    return run_watch_udp(o, *sub);
+  }
   const auto start = Clock::now();
   const auto deadline = o.seconds > 0 ? start + std::chrono::duration_cast<Clock::duration>(Seconds(o.seconds)) : Clock::time_point::max();
   Backoff backoff;
@@ -286,19 +382,7 @@ int run_watch(const WatchOptions& o) {
       out += fmt::format("{:<14} fps {:5.1f}  gaps {:3}  jitter p99 {:6.2f} ms  {:8.1f} kbit/s{}\n", r.name, double(w.frames),
                          r.gaps, r.jitter_p99_ms, double(w.bytes) * 8 / 1000, tty ? "\x1b[K" : "");
       ++printed_lines;
-      const AvatarView* v = verifier.decoder().find(r.id);
-      for (const std::string& joint : o.decompose) {
-        if (!v || !v->has_joint_models) continue;
-        for (std::size_t j = 0; j < v->skeleton.joints.size(); ++j) {
-          if (v->skeleton.nodes[v->skeleton.joints[j].node].name != joint) continue;
-          // The paper's decomposition of the joint's world matrix.
-          const anim::Transform t = anim::decompose(v->joint_models[j]);
-          out += fmt::format("    {:<16} t ({:7.3f} {:7.3f} {:7.3f})  r ({:6.3f} {:6.3f} {:6.3f} {:6.3f})  s ({:5.3f} {:5.3f} {:5.3f}){}\n",
-                             joint, t.translation.x, t.translation.y, t.translation.z, t.rotation.x, t.rotation.y,
-                             t.rotation.z, t.rotation.w, t.scale.x, t.scale.y, t.scale.z, tty ? "\x1b[K" : "");
-          ++printed_lines;
-        }
-      }
+      if (const AvatarView* v = verifier.decoder().find(r.id)) out += decompose_lines(*v, o.decompose, tty, printed_lines);
       window[r.id] = {};
     }
     verifier.clear_jitter_samples();  // jitter p99 per one-second window
@@ -319,6 +403,8 @@ struct RenderOptions {
   std::string png, view = "front", size;
   int frames = 1;
   double seconds = 0;
+  bool udp = false;
+  UdpPlayoutOptions udp_playout;
 };
 
 // Bounds of the joints (and mesh) over every clip of a file, so a view fitted
@@ -391,6 +477,51 @@ class Renderer {
   ViewBounds bounds_;
 };
 
+// render --udp: the first avatar subscribed as the jitter buffer plays it,
+// one pose per send interval (ASCII in a terminal: each one; else as the
+// TCP path: about one a second, or --frames PNGs).
+int run_render_udp(const RenderOptions& o, const proto::ControlRequest& sub, Renderer& renderer, PoseDrawing& drawing,
+                   const LocalReference* ref) {
+  auto u = open_udp_stream(o.stream, sub, o.udp_playout, nullptr);
+  if (!u) return stream_error(u.error());
+  UdpPlayback& p = *u->playback;
+  UdpAvatarPlayout& a = p.avatars().at(u->sub->avatars.front());
+  const AvatarView& v = *a.view;
+  drawing.joint_parents = joint_parents(v.skeleton);
+  renderer.enter();
+  const auto start = Clock::now();
+  auto last_plain = Clock::time_point{};
+  Micros next_play{0};
+  int drawn = 0;
+  while (!g_interrupted) {
+    if (o.seconds > 0 && Clock::now() - start > std::chrono::duration<double>(o.seconds)) break;
+    const Micros now = p.now();
+    p.receive(now);
+    if (now < next_play) {
+      std::this_thread::sleep_for(1ms);
+      continue;
+    }
+    next_play = now + p.tick_period() * p.divisor();
+    p.play(now);
+    if (a.last.kind == Playout::Kind::kEmpty || !v.has_joint_models) continue;
+    if (!o.ascii || ::isatty(1) || o.once || Clock::now() - last_plain >= 1s) {
+      last_plain = Clock::now();
+      set_joints(drawing, v.joint_models);
+      if (o.mesh) set_skinned_mesh(drawing, *ref->skin().mesh, v.palette);
+      const char* kind = a.last.kind == Playout::Kind::kInterpolated   ? "interpolated"
+                         : a.last.kind == Playout::Kind::kExtrapolated ? "extrapolated"
+                                                                       : "held";
+      const std::string status = fmt::format("{}  udp seq {}..{}  {}  lost {}  (Ctrl-C to quit)", v.skeleton.avatar_name,
+                                             a.last.from, a.last.to, kind, a.buffer->counters().lost);
+      if (!renderer.draw(drawing, status, drawn)) return kExitUsage;
+      ++drawn;
+      if (o.once || (!o.ascii && drawn >= o.frames)) break;
+    }
+  }
+  renderer.leave();
+  return kExitOk;
+}
+
 int run_render(const RenderOptions& o) {
   if (o.ascii == !o.png.empty()) return usage_error("render needs exactly one of --ascii or --png OUT.png");
   if (o.frames > 1 && o.png.find('%') == std::string::npos && !o.png.empty())
@@ -431,6 +562,10 @@ int run_render(const RenderOptions& o) {
 
   const auto sub = subscribe_request(o.stream);
   if (!sub) return usage_error(sub.error());
+  if (o.udp) {
+    if (sub->encoding != proto::Encoding::kTrsQ) return usage_error("--udp streams are TRS_Q");
+    return run_render_udp(o, *sub, renderer, drawing, ref ? &*ref : nullptr);
+  }
   auto s = open_stream(o.stream, *sub, Millis(int64_t(o.stream.timeout_s * 1000)));
   if (!s) return stream_error(s.error());
   StreamDecoder decoder;
@@ -493,13 +628,7 @@ void add_stream_commands(CLI::App& app, int& exit_code) {
   verify->add_option("--max-rotation-deg", vo->t.max_rotation_deg, "vs --against (default 0.01 for TRS_Q, else 0.001)");
   verify->add_option("--max-translation-mm", vo->t.max_translation_mm, "vs --against (default: the TRS_Q step, else 0.01)");
   verify->add_option("--max-matrix-error", vo->t.max_matrix_error, "vs --against (default 1e-3 for TRS_Q, else 1e-4)");
-  verify->add_flag("--udp", vo->udp, "Frames as UDP datagrams (deltas, PROTOCOL.md §12) through the jitter buffer");
-  verify->add_option("--impair", vo->udp_playout.impair,
-                     "With --udp: impair the receive path, e.g. loss=5%,delay=80ms,jitter=20ms,reorder=1%,dup=0.5%,seed=1")
-      ->check([](const std::string& v) -> std::string { auto s = netsim::parse_impairment(v); return s ? "" : s.error(); });
-  verify->add_option("--jitter-buffer", vo->udp_playout.jitter_buffer_ms,
-                     "With --udp: playout delay in ms (default: three send intervals)")
-      ->check(CLI::Range(0.0, 10000.0));
+  add_udp_options(verify, vo->udp, vo->udp_playout);
   verify->callback([vo, &exit_code] { exit_code = run_verify(*vo); });
 
   auto wo = std::make_shared<WatchOptions>();
@@ -508,6 +637,7 @@ void add_stream_commands(CLI::App& app, int& exit_code) {
   add_reconnect_flag(watch, wo->stream);
   watch->add_option("--decompose", wo->decompose, "Joints whose decomposed TRS to show (comma-separated)")->delimiter(',');
   watch->add_option("--seconds", wo->seconds, "Stop after this long (default: until Ctrl-C)");
+  add_udp_options(watch, wo->udp, wo->udp_playout);
   watch->callback([wo, &exit_code] { exit_code = run_watch(*wo); });
 
   auto ro = std::make_shared<RenderOptions>();
@@ -525,6 +655,7 @@ void add_stream_commands(CLI::App& app, int& exit_code) {
   render->add_flag("--once", ro->once, "Draw a single frame and exit");
   render->add_flag("--mesh", ro->mesh, "Also draw the skinned mesh (needs --file or FILE)");
   render->add_option("--seconds", ro->seconds, "Stop after this long (live ASCII)");
+  add_udp_options(render, ro->udp, ro->udp_playout);
   render->callback([ro, &exit_code] { exit_code = run_render(*ro); });
 }
 

@@ -17,7 +17,6 @@ using namespace std::chrono_literals;
 
 constexpr Micros kRenderStep{8000};  // the playout is sampled at 125 Hz
 constexpr std::size_t kMaxStallIntervals = 3;
-constexpr Millis kSetupTimeout{5000};  // for the SKELETONs after the subscribed reply
 
 }  // namespace
 
@@ -49,11 +48,8 @@ std::string UdpVerifyReport::to_text() const {
   return s;
 }
 
-ClientResult<UdpVerifyReport> verify_udp(const UdpSession& session, const UdpPlayoutOptions& options, std::size_t frames,
-                                         Millis timeout, LocalReference* reference, const std::atomic<bool>& interrupted) {
-  auto opened = UdpPlayback::open(session, options, reference, kSetupTimeout);
-  if (!opened) return ClientFail(std::move(opened.error()));
-  UdpPlayback& playback = **opened;
+UdpVerifyReport verify_udp(UdpPlayback& playback, LocalReference* reference, std::size_t frames, Millis timeout,
+                           const std::atomic<bool>& interrupted) {
   std::optional<PlayoutCheck> check;
   if (reference)
     check.emplace(reference->skin(), playback.avatars().begin()->second.view->layout.quantization,

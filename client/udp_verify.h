@@ -37,7 +37,9 @@ struct UdpVerifyReport {
   std::string to_text() const;
 };
 
-ClientResult<UdpVerifyReport> verify_udp(const UdpSession& session, const UdpPlayoutOptions& options, std::size_t frames,
-                                         Millis timeout, LocalReference* reference, const std::atomic<bool>& interrupted);
+// `reference`: the file to check the playouts against (nullptr: none; the
+// SKELETONs were checked against it when `playback` opened).
+UdpVerifyReport verify_udp(UdpPlayback& playback, LocalReference* reference, std::size_t frames, Millis timeout,
+                           const std::atomic<bool>& interrupted);
 
 }  // namespace posecast::client
