@@ -145,7 +145,11 @@ void UdpPlayback::play(Micros now) {
     a.started = true;
     if (a.last.kind == Playout::Kind::kHeld) {
       ++a.held;
-      a.longest_stall_ms = std::max(a.longest_stall_ms, double((now - a.last_moving).count()) / 1000);
+      const Micros outage_seen_until =
+          spec_.outage_start + spec_.outage_duration + spec_.delay + spec_.jitter + a.buffer->delay();
+      const bool outage = spec_.outage_duration.count() > 0 && now > spec_.outage_start && a.last_moving < outage_seen_until;
+      double& longest = outage ? a.outage_stall_ms : a.longest_stall_ms;
+      longest = std::max(longest, double((now - a.last_moving).count()) / 1000);
       continue;
     }
     a.last_moving = now;

@@ -58,7 +58,11 @@ struct UdpAvatarPlayout {
   bool started = false;
   Micros last_moving{0};
   uint64_t held = 0;
-  double longest_stall_ms = 0;
+  // The longest run of held playouts, and apart from it the longest one that
+  // an --impair outage explains: one overlapping the outage window, stretched
+  // by the link's delay and jitter and the playout delay, through which the
+  // outage's last frames would still have been played.
+  double longest_stall_ms = 0, outage_stall_ms = 0;
 
   // The clip `p` shows when one clip at the played times explains it (both
   // its frames held here, neither blended nor live, the same clip).

@@ -28,7 +28,8 @@ nlohmann::json UdpVerifyReport::to_json() const {
     j["avatars"].push_back({{"id", a.id}, {"frames", a.frames}, {"lost", a.lost}, {"late", a.late},
                             {"duplicated", a.duplicated}, {"reordered", a.reordered}, {"checked", a.checked},
                             {"held", a.held}, {"blended_frames", a.blended_frames}, {"worst_error_over_tolerance", a.worst_error_over_tolerance},
-                            {"longest_stall_ms", a.longest_stall_ms}, {"playout_delay_mean_ms", a.playout_delay_mean_ms},
+                            {"longest_stall_ms", a.longest_stall_ms}, {"outage_stall_ms", a.outage_stall_ms},
+                            {"playout_delay_mean_ms", a.playout_delay_mean_ms},
                             {"playout_delay_max_ms", a.playout_delay_max_ms}});
   return j;
 }
@@ -40,9 +41,9 @@ std::string UdpVerifyReport::to_text() const {
   for (const Avatar& a : avatars)
     s += fmt::format(
         "avatar {}: {} frames, lost {}, late {}, duplicated {}, reordered {}, blended {}; {} playouts checked, worst "
-        "{:.2f} of the tolerance; longest stall {:.0f} ms; playout delay {:.0f} ms mean, {:.0f} ms max\n",
+        "{:.2f} of the tolerance; longest stall {:.0f} ms ({:.0f} ms over an outage); playout delay {:.0f} ms mean, {:.0f} ms max\n",
         a.id, a.frames, a.lost, a.late, a.duplicated, a.reordered, a.blended_frames, a.checked, a.worst_error_over_tolerance,
-        a.longest_stall_ms, a.playout_delay_mean_ms, a.playout_delay_max_ms);
+        a.longest_stall_ms, a.outage_stall_ms, a.playout_delay_mean_ms, a.playout_delay_max_ms);
   for (const std::string& f : failures) s += "FAIL " + f + "\n";
   s += passed ? "PASS\n" : "FAIL\n";
   return s;
@@ -92,7 +93,7 @@ UdpVerifyReport verify_udp(UdpPlayback& playback, LocalReference* reference, std
     UdpVerifyReport::Avatar r{.id = id, .frames = a.frames, .lost = c.lost, .late = c.late, .duplicated = c.duplicated,
                               .reordered = c.reordered, .checked = checked[id], .held = a.held,
                               .blended_frames = a.blended, .worst_error_over_tolerance = worst_over_tolerance[id],
-                              .longest_stall_ms = a.longest_stall_ms,
+                              .longest_stall_ms = a.longest_stall_ms, .outage_stall_ms = a.outage_stall_ms,
                               .playout_delay_mean_ms = double(c.playout_delay_mean.count()) / 1000,
                               .playout_delay_max_ms = double(c.playout_delay_max.count()) / 1000};
     if (r.frames < frames) rep.failures.push_back(fmt::format("avatar {}: {} of {} frames", id, r.frames, frames));
@@ -100,6 +101,10 @@ UdpVerifyReport verify_udp(UdpPlayback& playback, LocalReference* reference, std
       rep.failures.push_back(fmt::format("avatar {}: a played pose {:.2f}x the tolerance", id, r.worst_error_over_tolerance));
     if (r.longest_stall_ms > stall_limit_ms)
       rep.failures.push_back(fmt::format("avatar {}: stalled {:.0f} ms (limit {:.0f})", id, r.longest_stall_ms, stall_limit_ms));
+    const double outage_limit_ms = stall_limit_ms + double(playback.impairment().outage_duration.count()) / 1000;
+    if (r.outage_stall_ms > outage_limit_ms)
+      rep.failures.push_back(fmt::format("avatar {}: stalled {:.0f} ms over the outage (limit {:.0f}): no recovery", id,
+                                         r.outage_stall_ms, outage_limit_ms));
     rep.avatars.push_back(r);
   }
   if (check && !check->applies()) rep.failures.push_back("--against has non-LINEAR keys: the playout tolerance does not apply");

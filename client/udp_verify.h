@@ -25,7 +25,8 @@ struct UdpVerifyReport {
     uint64_t frames = 0, lost = 0, late = 0, duplicated = 0, reordered = 0, checked = 0, held = 0;
     uint64_t blended_frames = 0;  // flagged blended (§6): playouts that touch one are not compared
     double worst_error_over_tolerance = 0;
-    double longest_stall_ms = 0;
+    double longest_stall_ms = 0;  // outside an --impair outage (limit: 3 send intervals)
+    double outage_stall_ms = 0;   // the stall an --impair outage explains (limit: the outage + 3 send intervals)
     double playout_delay_mean_ms = 0, playout_delay_max_ms = 0;
   };
   std::vector<Avatar> avatars;

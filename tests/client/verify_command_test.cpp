@@ -6,7 +6,9 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <string>
 
@@ -194,4 +196,40 @@ TEST(VerifyUdpCommand, PlaysTheDemoThroughAnImpairedLinkWithinTheDerivedToleranc
   EXPECT_NE(client("verify --udp --frames 10 --timeout 5 --against " + rig + port).code, 0);
   // --impair is checked as an option.
   EXPECT_EQ(client("verify --udp --impair loss=5 --frames 1" + port).code, 2);
+  // watch and render play the same datagrams: a line per avatar at the tick
+  // rate's fps (one-second windows), a drawn pose.
+  const Result watch = client("watch --udp --seconds 2.5" + port);
+  ASSERT_EQ(watch.code, 0);
+  double fps = 0;
+  for (std::size_t at = watch.out.find("demo-1"); at != std::string::npos; at = watch.out.find("demo-1", at + 1))
+    fps = std::max(fps, std::strtod(watch.out.c_str() + watch.out.find("fps", at) + 3, nullptr));
+  EXPECT_GE(fps, 20.0) << watch.out;  // 30 Hz less a loaded machine's skipped ticks
+  EXPECT_NE(watch.out.find("kbit/s udp"), std::string::npos);
+  const Result ascii = client("render --udp --ascii --once" + port);
+  ASSERT_EQ(ascii.code, 0);
+  EXPECT_GE(std::count(ascii.out.begin(), ascii.out.end(), 'o'), 10);
+  EXPECT_EQ(client("render --udp --encoding TRS_F32 --ascii --once" + port).code, 2);
+}
+
+// A 1 s outage (issue 12) in the middle of a 4 s run, with loss 5 % and
+// 80 ms ± 20 ms besides: the playout holds through it and recovers, so the
+// stall the outage explains stays under the outage + 3 send intervals (1.1 s,
+// verify's own limit, restated here from the issue) and no other stall
+// passes 3 intervals; every played pose before and after is within the
+// tolerance. About 5 s.
+TEST(VerifyUdpCommand, RecoversFromAOneSecondOutage) {
+  Server s;
+  const std::string demo = tmp("uo_demo.glb");
+  ASSERT_EQ(client("make-avatar " + demo).code, 0);
+  const Result r = client("verify --udp --avatar demo-0 --impair loss=5%,delay=80ms,jitter=20ms,outage=1.5s+1s,seed=3 "
+                          "--frames 90 --timeout 12 --json --against " + demo + " --port " + std::to_string(s.port));
+  ASSERT_EQ(r.code, 0) << r.out;
+  const auto a = nlohmann::json::parse(r.out)["avatars"][0];
+  EXPECT_GE(a["frames"].get<int>(), 90);
+  EXPECT_GE(a["lost"].get<int>(), 25);                      // the outage's ~30 frames, and 5 % of the rest
+  EXPECT_GT(a["outage_stall_ms"].get<double>(), 500.0);     // it did stall: 1 s less the 2 extrapolated periods
+  EXPECT_LE(a["outage_stall_ms"].get<double>(), 1100.0);
+  EXPECT_LE(a["longest_stall_ms"].get<double>(), 100.0);
+  EXPECT_GT(a["checked"].get<int>(), 200);                  // poses after the outage were checked too
+  EXPECT_LE(a["worst_error_over_tolerance"].get<double>(), 1.0);
 }
