@@ -13,17 +13,21 @@
 #include <boost/asio/connect.hpp>
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/ip/tcp.hpp>
+#include <boost/asio/ip/udp.hpp>
 #include <boost/asio/read.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <boost/asio/write.hpp>
 #include <boost/beast/core/flat_buffer.hpp>
 #include <boost/beast/websocket.hpp>
 #include <fmt/format.h>
+#include <nlohmann/json.hpp>
 
 #include "proto/control.h"
 #include "proto/framing.h"
 #include "proto/handshake.h"
 #include "proto/pose_frame.h"
+#include "proto/skeleton_message.h"
+#include "proto/udp_receiver.h"
 #include "server/histogram.h"
 
 namespace posecast::loadtest {
@@ -47,8 +51,8 @@ struct Shared {
 // avatar in the window, sequence gaps, arrival jitter.
 class FleetClient {
  public:
-  FleetClient(Shared& shared, std::vector<uint32_t> avatars, bool all, std::string encoding)
-      : shared_(shared), all_(all), encoding_(std::move(encoding)) {
+  FleetClient(Shared& shared, std::vector<uint32_t> avatars, bool all, std::string encoding, bool udp = false)
+      : shared_(shared), all_(all), udp_(udp), encoding_(std::move(encoding)) {
     for (uint32_t a : avatars) tracks_.push_back({a});
   }
   virtual ~FleetClient() = default;
@@ -75,6 +79,7 @@ class FleetClient {
       for (const Track& t : tracks_) sub.avatars.names.push_back(std::to_string(t.avatar));
     proto::parse_encoding(encoding_, sub.encoding);
     sub.space = sub.encoding == proto::Encoding::kMat43F32 ? proto::Space::kPalette : proto::Space::kLocal;
+    sub.udp = udp_;
     const std::string text = proto::to_json_text(sub);
     std::vector<std::byte> control(proto::kHeaderBytes + text.size());
     control.resize(*proto::encode_control(text, control));
@@ -83,14 +88,42 @@ class FleetClient {
 
   // One whole message as received.
   void on_message(const proto::MessageHeader& h, std::span<const std::byte> body, Clock::time_point now) {
-    const bool measuring = now >= shared_.measure_start && now < shared_.measure_end;
     if (h.type == proto::MessageType::kPose) {
       auto ph = proto::decode_pose_header(body);
       if (!ph) return fail();
-      on_frame(*ph, now, measuring);
+      on_frame(ph->avatar_id, ph->sequence, now);
     } else if (h.type == proto::MessageType::kControl) {
       if (proto::control_text(body).find("\"error\"") != std::string_view::npos) fail();
+      else on_control(proto::control_text(body));
+    } else if (h.type == proto::MessageType::kSkeleton) {
+      on_skeleton(body);
     }
+  }
+  // UDP subscriptions: the subscribed reply (port, token) and the SKELETONs
+  // that size the receiver.
+  virtual void on_control(std::string_view) {}
+  virtual void on_skeleton(std::span<const std::byte>) {}
+
+  // A frame of `avatar`, however it came.
+  void on_frame(uint32_t avatar, uint32_t sequence, Clock::time_point now) {
+    const bool measuring = now >= shared_.measure_start && now < shared_.measure_end;
+    // Subscribed to all: avatar ids index the tracks directly.
+    Track* t = all_ ? (avatar < tracks_.size() ? &tracks_[avatar] : nullptr) : nullptr;
+    for (std::size_t i = 0; !all_ && i < tracks_.size(); ++i)
+      if (tracks_[i].avatar == avatar) t = &tracks_[i];
+    if (!t) return;
+    if (measuring) {
+      ++frames_;
+      if (t->has_last) {
+        const int64_t step = proto::sequence_delta(sequence, t->last_seq);
+        if (step > 1) shared_.gaps += uint64_t(step - 1);
+        const double dt = std::chrono::duration<double, std::micro>(now - t->last_arrival).count();
+        shared_.jitter_us.add(uint64_t(std::fabs(dt - shared_.period_us)));
+      }
+    }
+    t->last_seq = sequence;
+    t->last_arrival = now;
+    t->has_last = true;
   }
 
   void count_bytes(std::size_t n, Clock::time_point now) {
@@ -105,39 +138,25 @@ class FleetClient {
     Clock::time_point last_arrival{};
   };
 
-  void on_frame(const proto::PoseHeader& h, Clock::time_point now, bool measuring) {
-    // Subscribed to all: avatar ids index the tracks directly.
-    Track* t = all_ ? (h.avatar_id < tracks_.size() ? &tracks_[h.avatar_id] : nullptr) : nullptr;
-    for (std::size_t i = 0; !all_ && i < tracks_.size(); ++i)
-      if (tracks_[i].avatar == h.avatar_id) t = &tracks_[i];
-    if (!t) return;
-    if (measuring) {
-      ++frames_;
-      if (t->has_last) {
-        const int64_t step = proto::sequence_delta(h.sequence, t->last_seq);
-        if (step > 1) shared_.gaps += uint64_t(step - 1);
-        const double dt = std::chrono::duration<double, std::micro>(now - t->last_arrival).count();
-        shared_.jitter_us.add(uint64_t(std::fabs(dt - shared_.period_us)));
-      }
-    }
-    t->last_seq = h.sequence;
-    t->last_arrival = now;
-    t->has_last = true;
-  }
-
   Shared& shared_;
   std::vector<Track> tracks_;
-  bool all_;
+  bool all_, udp_;
   std::string encoding_;
   uint64_t frames_ = 0;
   bool failed_ = false;
 };
 
-// Over raw TCP: splits the byte stream into messages.
+// Over raw TCP: splits the byte stream into messages. With `udp` the
+// subscription asks for datagrams (PROTOCOL.md §12): the frames then come on
+// a UDP socket, decoded by proto::UdpReceiver and acknowledged as a real
+// client does (as frames complete, at most every kAckInterval; before the
+// first, every kHelloInterval), so that the server codes deltas.
 class TcpFleetClient final : public FleetClient, public std::enable_shared_from_this<TcpFleetClient> {
  public:
-  TcpFleetClient(asio::io_context& io, Shared& shared, std::vector<uint32_t> avatars, bool all, std::string encoding)
-      : FleetClient(shared, std::move(avatars), all, std::move(encoding)), socket_(io), buffer_(64 * 1024) {}
+  TcpFleetClient(asio::io_context& io, Shared& shared, std::vector<uint32_t> avatars, bool all, std::string encoding,
+                 bool udp)
+      : FleetClient(shared, std::move(avatars), all, std::move(encoding), udp), socket_(io), buffer_(64 * 1024),
+        udp_socket_(io), hello_timer_(io) {}
 
   void start(const asio::ip::tcp::resolver::results_type& endpoints) override {
     asio::async_connect(socket_, endpoints, [self = shared_from_this()](const boost::system::error_code& ec, const auto&) {
@@ -182,9 +201,84 @@ class TcpFleetClient final : public FleetClient, public std::enable_shared_from_
     filled_ -= pos;
   }
 
+  static constexpr std::chrono::milliseconds kAckInterval{10}, kHelloInterval{100};
+
+  void on_control(std::string_view text) override {
+    const auto j = nlohmann::json::parse(text, nullptr, false);
+    if (!j.is_object() || j.value("type", "") != "subscribed" || !j.contains("udp")) return;
+    const auto& u = j["udp"];
+    if (!u.is_object() || !u["port"].is_number_unsigned() || !u["token"].is_string()) return fail();
+    const std::string token = u["token"].get<std::string>();
+    boost::system::error_code ec;
+    const auto server = socket_.remote_endpoint(ec);
+    if (ec || token.size() != 16) return fail();
+    receiver_ = std::make_unique<proto::UdpReceiver>(std::stoull(token, nullptr, 16));
+    server_ = asio::ip::udp::endpoint(server.address(), uint16_t(u["port"].get<uint64_t>()));
+    udp_socket_.open(server_.protocol(), ec);
+    if (ec) return fail();
+    udp_rx_.resize(proto::kMaxDatagramBytes + 1);
+    receive_datagram();
+    hello();
+  }
+
+  void on_skeleton(std::span<const std::byte> body) override {
+    proto::SkeletonMessage sk;
+    if (!receiver_ || !proto::decode(body, sk)) return;
+    receiver_->add_avatar(sk.avatar_id, proto::PoseLayout::from(sk));
+  }
+
+  void hello() {
+    if (!any_frame_) send_ack();
+    hello_timer_.expires_after(kHelloInterval);
+    hello_timer_.async_wait([self = shared_from_this()](const boost::system::error_code& ec) {
+      if (!ec) self->hello();
+    });
+  }
+
+  void send_ack() {
+    if (ack_in_flight_) return;
+    const std::size_t n = proto::encode(receiver_->make_ack(), ack_).value_or(0);
+    ack_in_flight_ = true;
+    last_ack_ = Clock::now();
+    udp_socket_.async_send_to(asio::buffer(ack_.data(), n), server_,
+                              [self = shared_from_this()](const boost::system::error_code&, std::size_t) {
+                                self->ack_in_flight_ = false;  // a lost ack is one more keyframe
+                              });
+  }
+
+  void receive_datagram() {
+    udp_socket_.async_receive_from(asio::buffer(udp_rx_), udp_from_,
+                                   [self = shared_from_this()](const boost::system::error_code& ec, std::size_t n) {
+                                     if (ec == asio::error::operation_aborted) return;
+                                     if (!ec) self->on_datagram(n);
+                                     self->receive_datagram();
+                                   });
+  }
+
+  void on_datagram(std::size_t n) {
+    const auto now = Clock::now();
+    count_bytes(n, now);
+    const auto r = receiver_->receive(std::span(udp_rx_.data(), n));
+    if (r.outcome == proto::UdpReceiver::Outcome::kMalformed || r.outcome == proto::UdpReceiver::Outcome::kWrongToken)
+      return fail();
+    if (r.outcome != proto::UdpReceiver::Outcome::kFrame) return;
+    any_frame_ = true;
+    on_frame(r.header.avatar_id, r.header.sequence, now);
+    if (now - last_ack_ >= kAckInterval) send_ack();
+  }
+
   asio::ip::tcp::socket socket_;
   std::vector<std::byte> buffer_, out_;
   std::size_t filled_ = 0;
+  // UDP subscriptions only.
+  asio::ip::udp::socket udp_socket_;
+  asio::ip::udp::endpoint server_, udp_from_;
+  asio::steady_timer hello_timer_;
+  std::unique_ptr<proto::UdpReceiver> receiver_;
+  std::vector<std::byte> udp_rx_;
+  std::array<std::byte, proto::kMaxDatagramBytes> ack_{};
+  bool ack_in_flight_ = false, any_frame_ = false;
+  Clock::time_point last_ack_{};
 };
 
 // Over WebSocket (/stream on the HTTP port): one protocol message per
@@ -278,7 +372,7 @@ nlohmann::json run_fleet(const FleetOptions& o) {
     for (int k = 0; k < per; ++k) avatars.push_back(uint32_t((c * per + k) % std::max(o.avatars, 1)));
     const bool all = o.per_client == 0 || per == o.avatars;
     if (o.ws_port) clients.push_back(std::make_shared<WsFleetClient>(io, shared, std::move(avatars), all, o.encoding));
-    else clients.push_back(std::make_shared<TcpFleetClient>(io, shared, std::move(avatars), all, o.encoding));
+    else clients.push_back(std::make_shared<TcpFleetClient>(io, shared, std::move(avatars), all, o.encoding, o.udp));
     clients.back()->start(o.ws_port ? ws_endpoints : endpoints);
   }
   asio::steady_timer end(io);

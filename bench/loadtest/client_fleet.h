@@ -1,5 +1,5 @@
 #pragma once
-// ClientFleet: M client connections (TCP or WebSocket) in one process (its own, so their CPU is
+// ClientFleet: M client connections (TCP, WebSocket, or TCP control + UDP datagrams) in one process (its own, so their CPU is
 // not charged to the server), each subscribing to K avatars. It counts frames
 // per client in the measurement window, sequence gaps and arrival jitter
 // (|inter-arrival - period|), reading only the pose headers.
@@ -14,6 +14,7 @@ struct FleetOptions {
   std::string host = "127.0.0.1";
   uint16_t port = 0;     // TCP: the tick rate is asked here
   uint16_t ws_port = 0;  // set: the fleet connects over WebSocket to this HTTP port
+  bool udp = false;      // subscriptions with "udp": true: frames as datagrams, control on TCP
   int clients = 10;
   int per_client = 10;  // 0: every avatar
   int avatars = 0;      // avatars on the server (ids 0..avatars-1)

@@ -87,6 +87,8 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
                                      // The fleet connects from one address, and a load test measures the
                                      // tick and the fan-out, not the per-client safety limits.
                                      "--max-per-address", "0", "--client-budget", "1GiB", "--memory-budget", "16GiB"};
+    // The fleet learns the UDP port from its subscribed replies.
+    if (o.transport == "udp") argv.insert(argv.end(), {"--udp-port", "0"});
     if (o.file.empty()) argv.insert(argv.end(), {"--demo", std::to_string(avatars)});
     else argv.insert(argv.end(), {"--config", scene = scene_for_file(o.file, avatars)});
     if (!server.start(argv, true)) return m.error = "cannot start " + o.server_bin, m;
@@ -167,7 +169,14 @@ json to_json(const Options& o, const Measurement& m) {
          {"late_ticks", sr["late_ticks"]}, {"skipped_ticks", sr["skipped_ticks"]},
          {"dropped_frames", m.server["dropped_frames"]}, {"bytes_per_s", m.server["bytes_per_s"]},
          {"cpu_us_per_tick", m.server["cpu_us_per_tick"]}, {"rss_bytes", m.server["rss_bytes"]}};
-  if (m.fleet.is_object()) j["fleet"] = m.fleet;
+  if (m.server.contains("udp")) j["udp"] = m.server["udp"];
+  if (m.fleet.is_object()) {
+    j["fleet"] = m.fleet;
+    // What one subscription costs as the clients receive it: payload bytes
+    // (POSE messages with their framing; datagrams), without IP, TCP or UDP headers.
+    const double subscriptions = m.fleet["expected"].get<double>() / (o.hz * o.seconds);
+    j["fleet_bytes_per_s_per_subscription"] = subscriptions > 0 ? m.fleet["bytes"].get<double>() / o.seconds / subscriptions : 0.0;
+  }
   return j;
 }
 
@@ -181,10 +190,15 @@ void print_text(const json& j) {
              j["budget_us"].get<double>(), j["tick_jitter_us_p99"].get<double>());
   fmt::print("  late ticks {}  skipped {}  dropped frames {}\n", j["late_ticks"].get<uint64_t>(), j["skipped_ticks"].get<uint64_t>(),
              j["dropped_frames"].get<uint64_t>());
+  if (j["transport"] == "udp")
+    fmt::print("  udp       {} frames, {} datagrams, {} bytes sent; {} send drops (socket buffer full)\n",
+               j["udp"]["frames_sent"].get<uint64_t>(), j["udp"]["datagrams_sent"].get<uint64_t>(),
+               j["udp"]["bytes_sent"].get<uint64_t>(), j["udp"]["send_dropped"].get<uint64_t>());
   fmt::print("  server    {:.2f} MB/s out  cpu {:.0f} us/tick  rss {:.1f} MB\n", j["bytes_per_s"].get<double>() / 1e6,
              j["cpu_us_per_tick"].get<double>(), j["rss_bytes"].get<double>() / 1e6);
   if (j.contains("fleet")) {
     const json& f = j["fleet"];
+    fmt::print("  received  {:.0f} bytes/s per subscription (payload)\n", j["fleet_bytes_per_s_per_subscription"].get<double>());
     fmt::print("  clients   {} of {} connected, frames {} of {} expected (min client {:.1f} %), gaps {}, arrival jitter p99 {:.2f} ms, "
                "client cpu {:.2f} s\n",
                f["connected"].get<int>(), f["clients"].get<int>(), f["frames"].get<uint64_t>(), f["expected"].get<uint64_t>(),
@@ -200,6 +214,7 @@ bool holds(const Options& o, const Measurement& m, bool clients_matter) {
   bool ok = sr["tick_us_p99"].get<double>() <= o.budget * 1e6 / o.hz;
   if (clients_matter) {
     ok &= sr["late_ticks"].get<uint64_t>() == 0 && m.server["dropped_frames"].get<uint64_t>() == 0;
+    if (o.transport == "udp") ok &= m.server["udp"]["send_dropped"].get<uint64_t>() == 0;
     if (m.fleet.is_object()) ok &= m.fleet["gaps"].get<uint64_t>() == 0 && m.fleet["min_client_ratio"].get<double>() >= 0.98;
   }
   return ok;
@@ -256,8 +271,10 @@ int main(int argc, char** argv) {
   app.add_option("--warmup", o.warmup, "Seconds before measuring")->check(CLI::Range(0.0, 60.0))->capture_default_str();
   app.add_option("--host", o.host, "Measure an existing server instead of starting one");
   app.add_option("--port", o.port, "Port of --host")->capture_default_str();
-  app.add_option("--transport", o.transport, "How the fleet connects: tcp, or ws (WebSocket /stream on the HTTP port)")
-      ->check(CLI::IsMember({"tcp", "ws"}))
+  app.add_option("--transport", o.transport,
+                 "How the fleet connects: tcp, ws (WebSocket /stream on the HTTP port), or udp (TRS_Q frames as "
+                 "datagrams with deltas, PROTOCOL.md §12; control on TCP)")
+      ->check(CLI::IsMember({"tcp", "ws", "udp"}))
       ->capture_default_str();
   app.add_option("--http-port", o.http_port, "HTTP port of --host, for --transport ws")->capture_default_str();
   app.add_flag("--json", o.json, "Machine-readable output on stdout");
@@ -283,6 +300,7 @@ int main(int argc, char** argv) {
     fleet.host = o.host.empty() ? "127.0.0.1" : o.host;
     fleet.port = o.port;
     if (o.transport == "ws") fleet.ws_port = o.http_port;
+    fleet.udp = o.transport == "udp";
     fleet.clients = o.clients;
     fleet.per_client = o.per_client;
     fleet.avatars = o.avatars;
