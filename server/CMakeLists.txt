@@ -7,7 +7,7 @@ add_library(posecast_server STATIC scene.cpp avatar_sim.cpp pose_stream.cpp tick
 # every object differ between checkouts.
 set_source_files_properties(shared_data.cpp PROPERTIES COMPILE_DEFINITIONS POSECAST_SOURCE_DATA_DIR="${PROJECT_SOURCE_DIR}")
 target_include_directories(posecast_server PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(posecast_server PUBLIC posecast_proto posecast_anim posecast_vmc posecast_version Boost::headers
+target_link_libraries(posecast_server PUBLIC posecast_proto posecast_anim posecast_vmc posecast_netsim posecast_version Boost::headers
   Threads::Threads fmt::fmt nlohmann_json::nlohmann_json)
 target_compile_definitions(posecast_server PUBLIC BOOST_ASIO_NO_DEPRECATED)
 

@@ -11,6 +11,7 @@
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
 
+#include "netsim/impairment.h"
 #include "posecast/version.h"
 #include "server/log.h"
 #include "server/scene.h"
@@ -82,6 +83,11 @@ int main(int argc, char** argv) {
   std::optional<uint16_t> udp_port;
   app.add_option("--udp-port", udp_port,
                  "UDP port for pose datagrams, keyframes and deltas (PROTOCOL.md §12; 0 = ephemeral; default none)");
+  std::string impair;
+  app.add_option("--impair", impair,
+                 "For tests: impair every UDP client's send path, e.g. loss=5%,delay=80ms,jitter=20ms,outage=3s+1s,seed=1 "
+                 "(the client's --impair; outage times from the start)")
+      ->check([](const std::string& v) -> std::string { auto s = posecast::netsim::parse_impairment(v); return s ? "" : s.error(); });
   app.add_option("--allow-origin", opt.http.allowed_origins,
                  "Origin allowed to open /stream from a browser (repeatable; * = any). Default: the page's own host");
   std::string web_root = (shared_data_dir() / "web").string();
@@ -121,6 +127,7 @@ int main(int argc, char** argv) {
   opt.stats_interval_s = stats;
   if (http_port != "off") opt.http_port = *parse_port(http_port);
   opt.udp_port = udp_port;
+  opt.udp_impairment = *posecast::netsim::parse_impairment(impair);
   opt.web_root = web_root;
   for (const std::string& v : vmc_out) opt.vmc_out.push_back(*parse_vmc_target(v));
   for (const std::string& v : vmc_in) opt.vmc_in.push_back(*parse_vmc_input(v));

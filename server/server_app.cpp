@@ -80,6 +80,7 @@ tl::expected<uint16_t, std::string> ServerApp::listen() {
     auto udp = udp_.open(options_.bind, *options_.udp_port);
     if (!udp) return tl::unexpected(udp.error());
     control_.set_udp(&udp_);
+    udp_.set_impairment(options_.udp_impairment);
   }
   if (!options_.http_port) return tcp;
   auto http = http_listener_.open(options_.bind, *options_.http_port);

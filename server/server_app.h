@@ -49,6 +49,7 @@ struct ServerOptions {
   std::optional<uint16_t> http_port;
   std::filesystem::path web_root;  // the browser viewer's files; empty: none served
   std::optional<uint16_t> udp_port;  // UDP pose datagrams (--udp-port); nullopt: none
+  netsim::ImpairmentSpec udp_impairment;  // --impair (tests): every UDP client's send path; inactive: none
   HttpConfig http;
   std::vector<VmcTarget> vmc_out;  // --vmc-out
   uint32_t vmc_rate_divisor = 1;

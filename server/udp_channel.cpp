@@ -17,6 +17,10 @@ using asio::ip::udp;
 
 namespace {
 
+// Datagrams an impaired client's link holds at once: 2 s of 30 Hz frames of
+// 8 avatars in flight (tests use a few avatars and delays under 1 s).
+constexpr std::size_t kImpairedQueue = 512;
+
 uint64_t random_token() {
   std::random_device rd;
   uint64_t t = 0;
@@ -31,7 +35,7 @@ UdpChannel::Client::Client(const std::shared_ptr<Peer>& p, uint64_t token) : key
 }
 
 UdpChannel::UdpChannel(asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars, ServerStats& stats)
-    : io_(io), avatars_(avatars), stats_(stats), socket_(io), frames_(avatars.size()) {}
+    : io_(io), avatars_(avatars), stats_(stats), socket_(io), frames_(avatars.size()), release_timer_(io) {}
 
 tl::expected<uint16_t, std::string> UdpChannel::open(const std::string& bind, uint16_t port) {
   // One helper reports every failing step (STYLE 21).
@@ -56,11 +60,17 @@ tl::expected<uint16_t, std::string> UdpChannel::open(const std::string& bind, ui
 }
 
 void UdpChannel::start() {
+  started_ = std::chrono::steady_clock::now();
   if (socket_.is_open()) receive();
+}
+
+netsim::Micros UdpChannel::impaired_now() const {
+  return std::chrono::duration_cast<netsim::Micros>(std::chrono::steady_clock::now() - started_);
 }
 
 void UdpChannel::close() {
   boost::system::error_code ignored;
+  release_timer_.cancel();
   socket_.close(ignored);
   clients_.clear();
   tokens_.clear();
@@ -76,7 +86,10 @@ uint64_t UdpChannel::token_for(Peer& peer) {
   if (!held) return 0;
   uint64_t token = random_token();
   while (clients_.count(token)) token = random_token();
-  clients_.emplace(token, std::make_unique<Client>(held, token));
+  auto client = std::make_unique<Client>(held, token);
+  if (impairment_.active())
+    client->link = std::make_unique<netsim::ImpairedLink>(impairment_, kImpairedQueue, proto::kMaxDatagramBytes);
+  clients_.emplace(token, std::move(client));
   tokens_[&peer] = token;
   return token;
 }
@@ -126,24 +139,53 @@ void UdpChannel::on_fanout() {
     }
     ++it;
   }
+  if (impairment_.active()) release_due();
 }
 
 void UdpChannel::send(Client& c, const proto::EncodedFrame& frame) {
   for (std::span<const std::byte> d : frame.ranges) {
+    if (c.link) {  // tests: the datagram as sent, into the client's simulated path
+      std::copy(d.begin(), d.end(), impaired_.begin());
+      std::copy(c.token_bytes.begin(), c.token_bytes.end(), impaired_.begin() + proto::kTokenOffset);
+      c.link->put(std::span(impaired_.data(), d.size()), impaired_now());
+      continue;
+    }
     // The shared bytes with this client's token in place of their zeros.
     const std::array<asio::const_buffer, 3> parts{asio::buffer(d.data(), proto::kTokenOffset),
                                                   asio::buffer(c.token_bytes),
                                                   asio::buffer(d.data() + proto::kTokenOffset + 8, d.size() - proto::kTokenOffset - 8)};
-    boost::system::error_code ec;
-    socket_.send_to(parts, *c.endpoint, 0, ec);
-    if (ec) {
-      stats_.udp_send_dropped.fetch_add(1, std::memory_order_relaxed);  // would block, or an ICMP error reported late
-      continue;
-    }
-    stats_.udp_datagrams_sent.fetch_add(1, std::memory_order_relaxed);
-    stats_.udp_bytes_sent.fetch_add(d.size(), std::memory_order_relaxed);
+    send_datagram(c, parts, d.size());
   }
   stats_.udp_frames_sent.fetch_add(1, std::memory_order_relaxed);
+}
+
+template <typename Buffers>
+void UdpChannel::send_datagram(Client& c, const Buffers& parts, std::size_t size) {
+  boost::system::error_code ec;
+  socket_.send_to(parts, *c.endpoint, 0, ec);
+  if (ec) {
+    stats_.udp_send_dropped.fetch_add(1, std::memory_order_relaxed);  // would block, or an ICMP error reported late
+    return;
+  }
+  stats_.udp_datagrams_sent.fetch_add(1, std::memory_order_relaxed);
+  stats_.udp_bytes_sent.fetch_add(size, std::memory_order_relaxed);
+}
+
+void UdpChannel::release_due() {
+  const netsim::Micros now = impaired_now();
+  netsim::Micros next = netsim::Micros::max();
+  for (auto& [token, c] : clients_) {
+    if (!c->link) continue;
+    while (const std::size_t n = c->link->take(now, impaired_))
+      if (c->endpoint) send_datagram(*c, asio::buffer(impaired_.data(), n), n);
+    next = std::min(next, c->link->next_due());
+  }
+  if (next == netsim::Micros::max()) return;
+  // Re-armed at every fan-out and release: the earliest datagram queued.
+  release_timer_.expires_at(started_ + next);
+  release_timer_.async_wait([this](const boost::system::error_code& ec) {
+    if (!ec && socket_.is_open()) release_due();
+  });
 }
 
 void UdpChannel::receive() {

@@ -18,6 +18,10 @@
 //    agree; each client's token is gathered in at send.
 //  * Hostile input: oversized or malformed datagrams, wrong tokens and
 //    replayed acks are dropped and counted (ServerStats udp_*).
+//  * For tests (--impair): each client's datagrams pass through its own
+//    netsim::ImpairedLink (the client's receive-path simulator, same seed),
+//    sized when the client is made; a timer sends what falls due. Outage
+//    times count from start(). Off by default: sends go straight out.
 // I/O thread only. Receives into a fixed member buffer; sends are
 // non-blocking (a full socket buffer drops the datagram, counted).
 #include <array>
@@ -30,8 +34,10 @@
 
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/ip/udp.hpp>
+#include <boost/asio/steady_timer.hpp>
 #include <tl/expected.hpp>
 
+#include "netsim/impairment.h"
 #include "proto/udp_sender.h"
 #include "server/avatar_sim.h"
 #include "server/peer.h"
@@ -47,6 +53,8 @@ class UdpChannel {
 
   // Binds bind:port (0: ephemeral); returns the bound port.
   tl::expected<uint16_t, std::string> open(const std::string& bind, uint16_t port);
+  // Before start(): impair every client's send path (tests); inactive: none.
+  void set_impairment(const netsim::ImpairmentSpec& spec) { impairment_ = spec; }
   bool is_open() const { return socket_.is_open(); }
   uint16_t port() const { return port_; }
   void start();
@@ -68,6 +76,7 @@ class UdpChannel {
     proto::UdpClientAcks acks;
     std::optional<boost::asio::ip::udp::endpoint> endpoint;
     std::array<std::byte, 8> token_bytes{};  // little-endian, gathered into every datagram
+    std::unique_ptr<netsim::ImpairedLink> link;  // --impair only
     Client(const std::shared_ptr<Peer>& p, uint64_t token);
   };
   struct AvatarFrames {
@@ -79,6 +88,11 @@ class UdpChannel {
   void receive();
   void on_datagram(std::size_t size);
   void send(Client& c, const proto::EncodedFrame& frame);
+  template <typename Buffers>
+  void send_datagram(Client& c, const Buffers& parts, std::size_t size);
+  netsim::Micros impaired_now() const;
+  // Sends every impaired datagram due now; waits for the next one.
+  void release_due();
 
   boost::asio::io_context& io_;
   std::vector<std::unique_ptr<AvatarSim>>& avatars_;
@@ -92,6 +106,10 @@ class UdpChannel {
   std::unordered_map<uint64_t, std::unique_ptr<Client>> clients_;  // by token
   std::unordered_map<const Peer*, uint64_t> tokens_;
   std::vector<AvatarFrames> frames_;  // by avatar id
+  netsim::ImpairmentSpec impairment_;
+  boost::asio::steady_timer release_timer_;
+  std::chrono::steady_clock::time_point started_{};
+  std::array<std::byte, proto::kMaxDatagramBytes> impaired_{};  // one datagram, token in place, on its way in or out
 };
 
 }  // namespace posecast::server

@@ -6,6 +6,7 @@
 // counted in `stats`. Every wait is bounded.
 #include <chrono>
 #include <cmath>
+#include <set>
 #include <thread>
 
 #include <boost/asio/ip/udp.hpp>
@@ -15,6 +16,7 @@
 #include "anim/pose.h"
 #include "anim/rig_document.h"
 #include "client/connection.h"
+#include "netsim/impairment.h"
 #include "proto/skeleton_message.h"
 #include "proto/udp_receiver.h"
 #include "tests/support/test_server.h"
@@ -165,4 +167,57 @@ TEST(ServerUdp, UdpSubscribeNeedsTheChannelAndTrsQ) {
   EXPECT_FALSE(parsed);
   EXPECT_FALSE(proto::parse_request(R"({"type":"subscribe","udp":1})"));
   EXPECT_TRUE(proto::parse_request(R"({"type":"subscribe","udp":true})")->udp);
+}
+
+// The server-side --impair (tests): every datagram to the client passes
+// through its own simulated link. With delay=250ms nothing can arrive sooner
+// than 250 ms after the ack that binds the endpoint (the server sends only
+// after it), frames do come after that, and loss=20% leaves about a fifth of
+// the sequences missing (seeded). About 2 s.
+TEST(ServerUdp, ImpairedSendPathDelaysAndDropsAsSpecified) {
+  test::TestServer s(1, 60, [](server::ServerOptions& opt) {
+    opt.udp_port = 0;
+    opt.udp_impairment = *netsim::parse_impairment("delay=250ms,loss=20%,seed=4");
+  });
+  client::Connection c;
+  ASSERT_TRUE(c.connect("127.0.0.1", s.port, 2000ms));
+  ASSERT_TRUE(c.handshake("udp-test", 2000ms));
+  ASSERT_TRUE(c.send_request(udp_subscribe()));
+  auto reply = c.await_reply("subscribed", 2000ms, [](const client::Message&) {});
+  ASSERT_TRUE(reply) << reply.error().message;
+  proto::UdpReceiver receiver(std::stoull((*reply)["udp"]["token"].get<std::string>(), nullptr, 16));
+  for (bool got = false; !got;) {
+    auto m = c.read(2000ms);
+    ASSERT_TRUE(m);
+    proto::SkeletonMessage sk;
+    if (m->type == proto::MessageType::kSkeleton && proto::decode(m->body, sk))
+      receiver.add_avatar(sk.avatar_id, proto::PoseLayout::from(sk)), got = true;
+  }
+  UdpClient u(s.udp_port);
+  std::byte buf[proto::kMaxDatagramBytes + 1];
+  const auto t0 = std::chrono::steady_clock::now();
+  u.send(receiver.make_ack());
+  std::size_t n = 0;
+  while (n == 0 && std::chrono::steady_clock::now() - t0 < 1s) n = u.receive(buf);
+  const auto first = std::chrono::steady_clock::now() - t0;
+  ASSERT_GT(n, 0u) << "nothing within 1 s";
+  EXPECT_GE(first, 250ms);
+  EXPECT_LE(first, 750ms);  // the delay, a tick, and a loaded machine's slack
+  std::set<uint32_t> sequences;
+  uint32_t lowest = UINT32_MAX, highest = 0;
+  for (const auto until = std::chrono::steady_clock::now() + 1500ms; std::chrono::steady_clock::now() < until;) {
+    if (n > 0) {
+      const auto r = receiver.receive(std::span(buf, n));
+      if (r.outcome == proto::UdpReceiver::Outcome::kFrame) {
+        sequences.insert(r.header.sequence);
+        lowest = std::min(lowest, r.header.sequence), highest = std::max(highest, r.header.sequence);
+        u.send(receiver.make_ack());
+      }
+    }
+    n = u.receive(buf);
+  }
+  ASSERT_GT(sequences.size(), 30u);
+  const double missing = 1.0 - double(sequences.size()) / double(highest - lowest + 1);
+  EXPECT_GE(missing, 0.05);  // 20 %, and deltas whose baseline was lost wait for the next keyframe
+  EXPECT_LE(missing, 0.45);  // 5 binomial sigmas over ~90 frames
 }
