@@ -202,6 +202,7 @@ class TcpFleetClient final : public FleetClient, public std::enable_shared_from_
   }
 
   static constexpr std::chrono::milliseconds kAckInterval{10}, kHelloInterval{100};
+  static constexpr int kReceiveBufferBytes = 4 << 20;
 
   void on_control(std::string_view text) override {
     const auto j = nlohmann::json::parse(text, nullptr, false);
@@ -216,6 +217,9 @@ class TcpFleetClient final : public FleetClient, public std::enable_shared_from_
     server_ = asio::ip::udp::endpoint(server.address(), uint16_t(u["port"].get<uint64_t>()));
     udp_socket_.open(server_.protocol(), ec);
     if (ec) return fail();
+    // A client of every avatar takes a tick's datagrams in one burst (1,000
+    // at 1,000 avatars): the default 208 KiB buffer holds about 200 of them.
+    udp_socket_.set_option(asio::socket_base::receive_buffer_size(kReceiveBufferBytes), ec);  // capped by rmem_max
     udp_rx_.resize(proto::kMaxDatagramBytes + 1);
     receive_datagram();
     hello();
