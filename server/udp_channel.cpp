@@ -1,5 +1,6 @@
 #include "server/udp_channel.h"
 
+#include <cerrno>
 #include <random>
 
 #include <boost/asio/buffer.hpp>
@@ -136,6 +137,7 @@ void UdpChannel::on_fanout() {
         if (!f.fresh || f.sequence % divisor != 0) return;
         send(c, f.encoder->frame_for(c.acks.acked(a.id())));
       });
+      flush();
     }
     ++it;
   }
@@ -150,13 +152,43 @@ void UdpChannel::send(Client& c, const proto::EncodedFrame& frame) {
       c.link->put(std::span(impaired_.data(), d.size()), impaired_now());
       continue;
     }
+    if (batched_ == kSendBatch) flush();
     // The shared bytes with this client's token in place of their zeros.
-    const std::array<asio::const_buffer, 3> parts{asio::buffer(d.data(), proto::kTokenOffset),
-                                                  asio::buffer(c.token_bytes),
-                                                  asio::buffer(d.data() + proto::kTokenOffset + 8, d.size() - proto::kTokenOffset - 8)};
-    send_datagram(c, parts, d.size());
+    std::array<iovec, 3>& parts = batch_parts_[batched_];
+    parts[0] = {const_cast<std::byte*>(d.data()), proto::kTokenOffset};
+    parts[1] = {c.token_bytes.data(), c.token_bytes.size()};
+    parts[2] = {const_cast<std::byte*>(d.data() + proto::kTokenOffset + 8), d.size() - proto::kTokenOffset - 8};
+    msghdr& m = batch_[batched_].msg_hdr;
+    m = {};
+    m.msg_name = c.endpoint->data();
+    m.msg_namelen = socklen_t(c.endpoint->size());
+    m.msg_iov = parts.data();
+    m.msg_iovlen = parts.size();
+    ++batched_;
   }
   stats_.udp_frames_sent.fetch_add(1, std::memory_order_relaxed);
+}
+
+void UdpChannel::flush() {
+  std::size_t at = 0, sent = 0;
+  while (at < batched_) {
+    const int n = ::sendmmsg(socket_.native_handle(), batch_.data() + at, unsigned(batched_ - at), MSG_DONTWAIT);
+    if (n < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) break;  // the socket buffer is full: the rest is dropped
+    if (n <= 0) {  // an error for this datagram (an ICMP report of an earlier send): it is dropped, not the rest
+      ++at;
+      continue;
+    }
+    for (std::size_t i = at; i < at + std::size_t(n); ++i) {
+      std::size_t bytes = 0;
+      for (const iovec& v : batch_parts_[i]) bytes += v.iov_len;
+      stats_.udp_bytes_sent.fetch_add(bytes, std::memory_order_relaxed);
+    }
+    at += std::size_t(n);
+    sent += std::size_t(n);
+  }
+  stats_.udp_datagrams_sent.fetch_add(sent, std::memory_order_relaxed);
+  stats_.udp_send_dropped.fetch_add(batched_ - sent, std::memory_order_relaxed);
+  batched_ = 0;
 }
 
 template <typename Buffers>

@@ -23,7 +23,14 @@
 //    sized when the client is made; a timer sends what falls due. Outage
 //    times count from start(). Off by default: sends go straight out.
 // I/O thread only. Receives into a fixed member buffer; sends are
-// non-blocking (a full socket buffer drops the datagram, counted).
+// non-blocking (a full socket buffer drops the datagram, counted) and
+// batched: a client's datagrams of one fan-out leave in one sendmmsg call
+// (Linux), each gathered from the shared bytes and the client's token, so
+// the fan-out costs a system call per client as TCP's gathered write does,
+// not one per datagram.
+#include <sys/socket.h>
+#include <sys/uio.h>
+
 #include <array>
 #include <cstdint>
 #include <memory>
@@ -88,6 +95,9 @@ class UdpChannel {
   void receive();
   void on_datagram(std::size_t size);
   void send(Client& c, const proto::EncodedFrame& frame);
+  // Sends what send() batched (one client's); what the socket refuses is
+  // dropped and counted.
+  void flush();
   template <typename Buffers>
   void send_datagram(Client& c, const Buffers& parts, std::size_t size);
   netsim::Micros impaired_now() const;
@@ -106,6 +116,13 @@ class UdpChannel {
   std::unordered_map<uint64_t, std::unique_ptr<Client>> clients_;  // by token
   std::unordered_map<const Peer*, uint64_t> tokens_;
   std::vector<AvatarFrames> frames_;  // by avatar id
+  // The batch of one client's datagrams (send, then flush): entries point
+  // into the encoders' shared bytes, the client's token and endpoint, all
+  // alive until flush() at the end of that client's turn.
+  static constexpr std::size_t kSendBatch = 64;
+  std::array<mmsghdr, kSendBatch> batch_{};
+  std::array<std::array<iovec, 3>, kSendBatch> batch_parts_{};
+  std::size_t batched_ = 0;
   netsim::ImpairmentSpec impairment_;
   boost::asio::steady_timer release_timer_;
   std::chrono::steady_clock::time_point started_{};
