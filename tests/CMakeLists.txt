@@ -118,6 +118,10 @@ if(POSECAST_BUILD_APPS)
     add_test(NAME loadtest_smoke COMMAND posecast-loadtest --avatars 20 --clients 4 --per-client 5 --seconds 2
              --warmup 0.5 --max-late 1000 --max-dropped 1000)
     set_tests_properties(loadtest_smoke PROPERTIES TIMEOUT 60 RUN_SERIAL TRUE)
+    # The same over UDP datagrams (the fleet decodes and acks), a few seconds.
+    add_test(NAME loadtest_smoke_udp COMMAND posecast-loadtest --transport udp --avatars 20 --clients 4 --per-client 5
+             --seconds 2 --warmup 0.5 --max-late 1000 --max-dropped 1000)
+    set_tests_properties(loadtest_smoke_udp PROPERTIES TIMEOUT 60 RUN_SERIAL TRUE)
   endif()
 endif()
 posecast_test(netsim_impairment_test SOURCES netsim/impairment_test.cpp LIBS posecast_netsim)
