@@ -118,7 +118,9 @@ std::size_t UdpPlayback::receive(Micros now) {
       ++counters_.dropped;
       continue;
     }
-    UdpAvatarPlayout& a = playouts_[r.header.avatar_id];  // known: the receiver has it
+    const auto it = playouts_.find(r.header.avatar_id);  // the receiver knows only these avatars
+    if (it == playouts_.end()) continue;
+    UdpAvatarPlayout& a = it->second;
     a.bytes += n;
     (r.header.encoding == proto::Encoding::kDelta ? counters_.deltas : counters_.keyframes)++;
     if (r.outcome != Outcome::kFrame) continue;
