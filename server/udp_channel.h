@@ -18,8 +18,19 @@
 //    agree; each client's token is gathered in at send.
 //  * Hostile input: oversized or malformed datagrams, wrong tokens and
 //    replayed acks are dropped and counted (ServerStats udp_*).
+//  * For tests (--impair): each client's datagrams pass through its own
+//    netsim::ImpairedLink (the client's receive-path simulator, same seed),
+//    sized when the client is made; a timer sends what falls due. Outage
+//    times count from start(). Off by default: sends go straight out.
 // I/O thread only. Receives into a fixed member buffer; sends are
-// non-blocking (a full socket buffer drops the datagram, counted).
+// non-blocking (a full socket buffer drops the datagram, counted) and
+// batched: a client's datagrams of one fan-out leave in one sendmmsg call
+// (Linux), each gathered from the shared bytes and the client's token, so
+// the fan-out costs a system call per client as TCP's gathered write does,
+// not one per datagram.
+#include <sys/socket.h>
+#include <sys/uio.h>
+
 #include <array>
 #include <cstdint>
 #include <memory>
@@ -30,8 +41,10 @@
 
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/ip/udp.hpp>
+#include <boost/asio/steady_timer.hpp>
 #include <tl/expected.hpp>
 
+#include "netsim/impairment.h"
 #include "proto/udp_sender.h"
 #include "server/avatar_sim.h"
 #include "server/peer.h"
@@ -47,6 +60,8 @@ class UdpChannel {
 
   // Binds bind:port (0: ephemeral); returns the bound port.
   tl::expected<uint16_t, std::string> open(const std::string& bind, uint16_t port);
+  // Before start(): impair every client's send path (tests); inactive: none.
+  void set_impairment(const netsim::ImpairmentSpec& spec) { impairment_ = spec; }
   bool is_open() const { return socket_.is_open(); }
   uint16_t port() const { return port_; }
   void start();
@@ -68,6 +83,7 @@ class UdpChannel {
     proto::UdpClientAcks acks;
     std::optional<boost::asio::ip::udp::endpoint> endpoint;
     std::array<std::byte, 8> token_bytes{};  // little-endian, gathered into every datagram
+    std::unique_ptr<netsim::ImpairedLink> link;  // --impair only
     Client(const std::shared_ptr<Peer>& p, uint64_t token);
   };
   struct AvatarFrames {
@@ -79,6 +95,14 @@ class UdpChannel {
   void receive();
   void on_datagram(std::size_t size);
   void send(Client& c, const proto::EncodedFrame& frame);
+  // Sends what send() batched (one client's); what the socket refuses is
+  // dropped and counted.
+  void flush();
+  template <typename Buffers>
+  void send_datagram(Client& c, const Buffers& parts, std::size_t size);
+  netsim::Micros impaired_now() const;
+  // Sends every impaired datagram due now; waits for the next one.
+  void release_due();
 
   boost::asio::io_context& io_;
   std::vector<std::unique_ptr<AvatarSim>>& avatars_;
@@ -92,6 +116,17 @@ class UdpChannel {
   std::unordered_map<uint64_t, std::unique_ptr<Client>> clients_;  // by token
   std::unordered_map<const Peer*, uint64_t> tokens_;
   std::vector<AvatarFrames> frames_;  // by avatar id
+  // The batch of one client's datagrams (send, then flush): entries point
+  // into the encoders' shared bytes, the client's token and endpoint, all
+  // alive until flush() at the end of that client's turn.
+  static constexpr std::size_t kSendBatch = 64;
+  std::array<mmsghdr, kSendBatch> batch_{};
+  std::array<std::array<iovec, 3>, kSendBatch> batch_parts_{};
+  std::size_t batched_ = 0;
+  netsim::ImpairmentSpec impairment_;
+  boost::asio::steady_timer release_timer_;
+  std::chrono::steady_clock::time_point started_{};
+  std::array<std::byte, proto::kMaxDatagramBytes> impaired_{};  // one datagram, token in place, on its way in or out
 };
 
 }  // namespace posecast::server
