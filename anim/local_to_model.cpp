@@ -1,12 +1,77 @@
 #include "anim/local_to_model.h"
 
+#include <algorithm>
+
 #include "anim/simd.h"
+#include "anim/simd_path.h"
+#if defined(POSECAST_HAVE_SSE)
+#include "anim/simd_avx2.h"
+#endif
 
 namespace posecast::anim {
 
 namespace {
+
 const Mat34 kIdentity{};
+
+// Both SIMD paths: the local matrices of a block of W joints at once (no
+// dependency between them), then each joint times its parent, in order.
+// Parents precede children, so models[p] is final when joint i reads it (also
+// when p is in the same block: it was multiplied just before). A parent that
+// does not precede its child is refused in the loop rather than in a separate
+// pass (the branch is never taken in practice). The last n % W joints go
+// through a block of identity-padded copies on the stack.
+template <int W, typename LocalMatrices, typename Multiply>
+[[gnu::always_inline]] inline bool run_blocks(const LocalToModelJob& job, const Mat34& root, LocalMatrices local_matrices,
+                                              Multiply multiply) {
+  const std::size_t n = job.parents.size();
+  std::size_t i = 0;
+  for (; i + W <= n; i += W) {
+    local_matrices(&job.locals[i], &job.models[i]);
+    for (std::size_t k = i; k < i + W; ++k) {
+      const int p = job.parents[k];
+      if (p >= int(k)) [[unlikely]] return false;
+      multiply(p >= 0 ? job.models[p] : root, job.models[k], job.models[k]);
+    }
+  }
+  if (i == n) return true;
+  Transform tail[W];
+  Mat34 tail_locals[W];
+  std::copy(job.locals.begin() + i, job.locals.begin() + n, tail);
+  local_matrices(tail, tail_locals);
+  for (std::size_t k = i; k < n; ++k) {
+    const int p = job.parents[k];
+    if (p >= int(k)) [[unlikely]] return false;
+    multiply(p >= 0 ? job.models[p] : root, tail_locals[k - i], job.models[k]);
+  }
+  return true;
 }
+
+#if defined(POSECAST_HAVE_SSE)
+bool run_sse(const LocalToModelJob& job, const Mat34& root) {
+  return run_blocks<4>(job, root, [](const Transform* t, Mat34* out) { simd::sse::local_matrices4(t, out); },
+                       [](const Mat34& parent, const Mat34& local, Mat34& out) { simd::sse::multiply(parent, local, out); });
+}
+
+POSECAST_AVX2 bool run_avx2(const LocalToModelJob& job, const Mat34& root) {
+  return run_blocks<8>(
+      job, root, [](const Transform* t, Mat34* out) POSECAST_AVX2 { simd::avx2::local_matrices8(t, out); },
+      [](const Mat34& parent, const Mat34& local, Mat34& out) POSECAST_AVX2 { simd::avx2::multiply(parent, local, out); });
+}
+
+#else
+// The scalar reference path, joint by joint.
+bool run_reference(const LocalToModelJob& job, const Mat34& root) {
+  for (std::size_t i = 0; i < job.parents.size(); ++i) {
+    const int p = job.parents[i];
+    if (p >= int(i)) [[unlikely]] return false;
+    simd::ref::multiply(p >= 0 ? job.models[p] : root, job.locals[i], job.models[i]);
+  }
+  return true;
+}
+#endif
+
+}  // namespace
 
 bool LocalToModelJob::Validate() const {
   bool valid = locals.size() >= parents.size();
@@ -16,18 +81,13 @@ bool LocalToModelJob::Validate() const {
 
 bool LocalToModelJob::Run() const {
   if (!Validate()) return false;
-  const Mat34* root_matrix = root != nullptr ? root : &kIdentity;
-  const std::size_t n = parents.size();
-  for (std::size_t i = 0; i < n; ++i) {
-    const int p = parents[i];
-    // Parents precede children, so models[p] is final; roots multiply the root.
-    // A parent that does not precede its child is refused here rather than in
-    // a separate pass over the hierarchy (the branch is never taken in practice).
-    if (p >= int(i)) [[unlikely]] return false;
-    const Mat34& parent = p >= 0 ? models[p] : *root_matrix;
-    simd::multiply(parent, locals[i], models[i]);
-  }
-  return true;
+  const Mat34& root_matrix = root != nullptr ? *root : kIdentity;
+#if defined(POSECAST_HAVE_SSE)
+  if (simd_path() == SimdPath::kAvx2) return run_avx2(*this, root_matrix);
+  return run_sse(*this, root_matrix);
+#else
+  return run_reference(*this, root_matrix);
+#endif
 }
 
 }  // namespace posecast::anim

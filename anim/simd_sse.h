@@ -2,6 +2,8 @@
 // SSE kernels (x86 SSE2). Only this header uses intrinsics.
 #include <immintrin.h>
 
+#include <cstddef>
+
 #include "anim/clip.h"
 #include "anim/math.h"
 
@@ -39,6 +41,46 @@ struct Rows {
   return {_mm_mul_ps(_mm_set_ps(t.translation.x, xz + wy, xy - wz, 1 - (yy + zz)), s),
           _mm_mul_ps(_mm_set_ps(t.translation.y, yz - wx, 1 - (xx + zz), xy + wz), s),
           _mm_mul_ps(_mm_set_ps(t.translation.z, 1 - (xx + yy), yz + wx, xz - wy), s)};
+}
+
+// Transform as 10 packed floats (t.xyz, q.xyzw, s.xyz): the SoA kernels load
+// it with unaligned vector loads at float offsets 0, 4 and 6.
+static_assert(sizeof(Transform) == 40 && offsetof(Transform, rotation) == 12 && offsetof(Transform, scale) == 28);
+
+// The twelve entries of T * R * S with one joint per lane (ozz SoaTransform
+// -> SoaFloat4x4), m[row][col]; simd_avx2.h has the same with eight lanes.
+struct SoaMatrix {
+  __m128 m[3][4];
+};
+[[gnu::always_inline]] inline SoaMatrix soa_matrix(__m128 tx, __m128 ty, __m128 tz, __m128 qx, __m128 qy, __m128 qz,
+                                                   __m128 qw, __m128 sx, __m128 sy, __m128 sz) {
+  const __m128 one = _mm_set1_ps(1.0f);
+  const __m128 x2 = qx + qx, y2 = qy + qy, z2 = qz + qz;
+  const __m128 xx = qx * x2, yy = qy * y2, zz = qz * z2;
+  const __m128 xy = qx * y2, xz = qx * z2, yz = qy * z2;
+  const __m128 wx = qw * x2, wy = qw * y2, wz = qw * z2;
+  return {{{(one - (yy + zz)) * sx, (xy - wz) * sy, (xz + wy) * sz, tx},
+           {(xy + wz) * sx, (one - (xx + zz)) * sy, (yz - wx) * sz, ty},
+           {(xz - wy) * sx, (yz + wx) * sy, (one - (xx + yy)) * sz, tz}}};
+}
+
+// The local matrices of four transforms: one transpose in (AoS -> SoA), the
+// products with a joint per lane, one transpose out (SoA -> rows).
+[[gnu::always_inline]] inline void local_matrices4(const Transform* t, Mat34* out) {
+  const float* f = &t->translation.x;
+  __m128 tx = _mm_loadu_ps(f), ty = _mm_loadu_ps(f + 10), tz = _mm_loadu_ps(f + 20), qx = _mm_loadu_ps(f + 30);
+  _MM_TRANSPOSE4_PS(tx, ty, tz, qx);
+  __m128 qy = _mm_loadu_ps(f + 4), qz = _mm_loadu_ps(f + 14), qw = _mm_loadu_ps(f + 24), sx = _mm_loadu_ps(f + 34);
+  _MM_TRANSPOSE4_PS(qy, qz, qw, sx);
+  // Offset 6, not 7: the last transform's sz is the span's last float.
+  __m128 w_again = _mm_loadu_ps(f + 6), sx_again = _mm_loadu_ps(f + 16), sy = _mm_loadu_ps(f + 26),
+         sz = _mm_loadu_ps(f + 36);
+  _MM_TRANSPOSE4_PS(w_again, sx_again, sy, sz);
+  SoaMatrix m = soa_matrix(tx, ty, tz, qx, qy, qz, qw, sx, sy, sz);
+  for (int r = 0; r < 3; ++r) {
+    _MM_TRANSPOSE4_PS(m.m[r][0], m.m[r][1], m.m[r][2], m.m[r][3]);
+    for (int k = 0; k < 4; ++k) _mm_store_ps(out[k].m + 4 * r, m.m[r][k]);
+  }
 }
 
 // out = parent * matrix_from_transform(local).

@@ -4,6 +4,7 @@
 //  * fleet: 2,000 avatars of 64 joints, each with its own sampling state,
 //           buffers and random phase, sharing one clip (memory-bound).
 // Counter s_per_joint = time per joint (lower is better; 20n = 20 ns).
+// Argument simd: the SIMD path forced for the run (1 = sse2, 2 = avx2).
 #include <random>
 
 #include <benchmark/benchmark.h>
@@ -14,6 +15,7 @@
 #include "anim/pose.h"
 #include "bench/bench_rig.h"
 #include "bench/per_joint_counter.h"
+#include "bench/simd_arg.h"
 
 using namespace posecast;
 
@@ -37,6 +39,8 @@ const Rig& rig(int joints, bool shared_times = true) {
 }
 
 void BM_Hot_Update(benchmark::State& state) {
+  const bench::SimdPathArg simd(state, 2);
+  if (!simd.ok()) return;
   const Rig& r = rig(int(state.range(0)), state.range(1) != 0);
   const anim::Skeleton& sk = r.asset.skeleton;
   const anim::Clip& clip = r.asset.clips[0];
@@ -66,6 +70,8 @@ void BM_Hot_Naive(benchmark::State& state) {
 
 // Stages alone, hot, to show where the time goes.
 void BM_Hot_Sampling(benchmark::State& state) {
+  const bench::SimdPathArg simd(state, 1);
+  if (!simd.ok()) return;
   const Rig& r = rig(int(state.range(0)));
   anim::SkeletonPose pose(r.asset.skeleton);
   anim::PlaybackClock clock;
@@ -79,6 +85,8 @@ void BM_Hot_Sampling(benchmark::State& state) {
 }
 
 void BM_Hot_LocalToModel(benchmark::State& state) {
+  const bench::SimdPathArg simd(state, 1);
+  if (!simd.ok()) return;
   const Rig& r = rig(int(state.range(0)));
   anim::SkeletonPose pose(r.asset.skeleton);
   anim::update_pose(r.asset.skeleton, r.asset.clips[0], 0.5f, pose);
@@ -105,6 +113,8 @@ void BM_Hot_Palette(benchmark::State& state) {
 }
 
 void BM_Fleet_Update(benchmark::State& state) {
+  const bench::SimdPathArg simd(state, 0);
+  if (!simd.ok()) return;
   const Rig& r = rig(64);
   const anim::Skeleton& sk = r.asset.skeleton;
   const anim::Clip& clip = r.asset.clips[0];
@@ -149,12 +159,13 @@ void BM_Fleet_Naive(benchmark::State& state) {
 
 }  // namespace
 
+constexpr int64_t kSse2 = bench::kSse2Arg, kAvx2 = bench::kAvx2Arg;
 BENCHMARK(BM_Hot_Naive)->ArgsProduct({{64, 256}, {1, 0}})->ArgNames({"joints", "shared_times"});
-BENCHMARK(BM_Hot_Update)->ArgsProduct({{64, 256}, {1, 0}})->ArgNames({"joints", "shared_times"});
-BENCHMARK(BM_Hot_Sampling)->Arg(64)->Arg(256);
-BENCHMARK(BM_Hot_LocalToModel)->Arg(64)->Arg(256);
+BENCHMARK(BM_Hot_Update)->ArgsProduct({{64, 256}, {1, 0}, {kSse2, kAvx2}})->ArgNames({"joints", "shared_times", "simd"});
+BENCHMARK(BM_Hot_Sampling)->ArgsProduct({{64, 256}, {kSse2, kAvx2}})->ArgNames({"joints", "simd"});
+BENCHMARK(BM_Hot_LocalToModel)->ArgsProduct({{64, 256}, {kSse2, kAvx2}})->ArgNames({"joints", "simd"});
 BENCHMARK(BM_Hot_Palette)->Args({64, 1})->Args({64, 0})->Args({256, 1})->Args({256, 0})->ArgNames({"joints", "sse"});
 BENCHMARK(BM_Fleet_Naive)->Unit(benchmark::kMillisecond);
-BENCHMARK(BM_Fleet_Update)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_Fleet_Update)->Arg(kSse2)->Arg(kAvx2)->ArgName("simd")->Unit(benchmark::kMillisecond);
 
 BENCHMARK_MAIN();

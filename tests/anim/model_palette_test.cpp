@@ -11,6 +11,8 @@
 #include "anim/local_to_model.h"
 #include "anim/palette.h"
 #include "anim/simd.h"
+#include "anim/simd_path.h"
+#include "tests/support/simd_paths.h"
 
 using namespace posecast::anim;
 
@@ -118,5 +120,66 @@ TEST(Simd, SseAndReferenceKernelsAgree) {
   EXPECT_FALSE(simd::kUsesSse);  // ./dev test's build-simdref stage really runs the jobs on ref::
 #elif defined(POSECAST_HAVE_SSE)
   EXPECT_TRUE(simd::kUsesSse);
+#endif
+}
+
+// Every SIMD path of LocalToModelJob against GLM, at sizes that leave every
+// tail length of the 4- and 8-joint blocks, with and without a root.
+class LocalToModelPath : public testing::TestWithParam<SimdPath> {};
+
+TEST_P(LocalToModelPath, MatchesGlmAtEveryBlockTail) {
+  POSECAST_FORCE_SIMD_PATH_OR_SKIP();
+  const Mat34 root = matrix_from_transform({{1, -2, 3}, quat_from_axis_angle({1, 0, 0}, 0.7f), {1.5f, 0.5f, 1}});
+  float rc[16];
+  to_column_major(root, rc);
+  for (int n : {1, 3, 4, 5, 7, 8, 9, 15, 16, 17, 23, 64, 70}) {
+    RandomHierarchy h(n, uint32_t(100 + n));
+    for (const Mat34* r : {static_cast<const Mat34*>(nullptr), &root}) {
+      std::vector<Mat34> models(std::size_t(n) + 1);  // one spare: nothing past parents.size() is written
+      const Mat34 sentinel = matrix_from_transform({{9, 9, 9}, {}, {9, 9, 9}});
+      models.back() = sentinel;
+      ASSERT_TRUE((LocalToModelJob{.parents = h.parents, .locals = h.locals, .models = models, .root = r}).Run());
+      std::vector<glm::mat4> ref(static_cast<std::size_t>(n));
+      for (int i = 0; i < n; ++i) {
+        const glm::mat4 parent = h.parents[i] >= 0 ? ref[h.parents[i]] : r ? glm::make_mat4(rc) : glm::mat4(1);
+        ref[i] = parent * h.glm_locals[i];
+        expect_matrix_near(models[i], ref[i], 1e-4f);
+      }
+      for (int k = 0; k < 12; ++k) EXPECT_EQ(models.back().m[k], sentinel.m[k]);
+    }
+  }
+}
+
+TEST_P(LocalToModelPath, RefusesAChildBeforeItsParentInEveryBlockPosition) {
+  POSECAST_FORCE_SIMD_PATH_OR_SKIP();
+  RandomHierarchy h(19, 7);
+  std::vector<Mat34> models(19);
+  for (int i = 1; i < 19; ++i) {
+    std::vector<int16_t> parents = h.parents;
+    parents[i] = int16_t(i);  // its own parent: does not precede it
+    EXPECT_FALSE((LocalToModelJob{.parents = parents, .locals = h.locals, .models = models}).Run()) << i;
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Simd, LocalToModelPath, testing::ValuesIn(posecast::test::kAllSimdPaths),
+                         posecast::test::simd_path_name);
+
+TEST(SimdPath, ChoiceFollowsTheCpuAndCanBeForced) {
+  EXPECT_EQ(parse_simd_path("sse2"), SimdPath::kSse2);
+  EXPECT_EQ(parse_simd_path("avx2"), SimdPath::kAvx2);
+  EXPECT_EQ(parse_simd_path("auto"), best_simd_path());
+  EXPECT_FALSE(parse_simd_path("avx512").has_value());
+#if defined(POSECAST_SIMD_REF)
+  EXPECT_EQ(simd_path(), SimdPath::kReference);
+  EXPECT_FALSE(set_simd_path(SimdPath::kSse2));
+  EXPECT_FALSE(set_simd_path(SimdPath::kAvx2));
+#else
+  const bool has_avx2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  EXPECT_EQ(simd_path_supported(SimdPath::kAvx2), has_avx2);
+  EXPECT_EQ(best_simd_path(), has_avx2 ? SimdPath::kAvx2 : SimdPath::kSse2);
+  EXPECT_FALSE(set_simd_path(SimdPath::kReference));  // compiled out of the SIMD build's jobs
+  posecast::test::ScopedSimdPath sse(SimdPath::kSse2);
+  EXPECT_TRUE(sse.ok());
+  EXPECT_EQ(simd_path(), SimdPath::kSse2);
 #endif
 }
