@@ -3,6 +3,7 @@
 #include <immintrin.h>
 
 #include <cstddef>
+#include <cstdint>
 
 #include "anim/clip.h"
 #include "anim/math.h"
@@ -80,6 +81,73 @@ struct SoaMatrix {
   for (int r = 0; r < 3; ++r) {
     _MM_TRANSPOSE4_PS(m.m[r][0], m.m[r][1], m.m[r][2], m.m[r][3]);
     for (int k = 0; k < 4; ++k) _mm_store_ps(out[k].m + 4 * r, m.m[r][k]);
+  }
+}
+
+// Smallest-three quantisation (proto's TRS_Q, PROTOCOL.md §6) of the
+// rotations of four transforms, lane for lane the arithmetic of the scalar
+// proto::encode_smallest_three: the same float operations in the same order
+// (sqrt and division are correctly rounded in both), ties to the lower index,
+// the sign folded into the product, so finite inputs give the same integers.
+// scale = steps / (2 * range), bias = steps / 2 + 1/2, both per frame.
+struct SmallestThree4 {
+  alignas(16) uint32_t largest[4];
+  alignas(16) uint32_t c[3][4];  // c[k][joint]: the k-th of the other three components
+};
+[[gnu::always_inline]] inline void smallest_three4(const Transform* t, float scale, float bias, float steps,
+                                                   SmallestThree4& out) {
+  const float* f = &t->rotation.x;
+  __m128 x = _mm_loadu_ps(f), y = _mm_loadu_ps(f + 10), z = _mm_loadu_ps(f + 20), w = _mm_loadu_ps(f + 30);
+  _MM_TRANSPOSE4_PS(x, y, z, w);
+  const __m128 inv_len = _mm_div_ps(_mm_set1_ps(1.0f), _mm_sqrt_ps(x * x + y * y + z * z + w * w));
+  x = x * inv_len, y = y * inv_len, z = z * inv_len, w = w * inv_len;
+  const __m128 abs_mask = _mm_castsi128_ps(_mm_set1_epi32(0x7FFFFFFF));
+  const __m128 ax = _mm_and_ps(x, abs_mask), ay = _mm_and_ps(y, abs_mask), az = _mm_and_ps(z, abs_mask),
+               aw = _mm_and_ps(w, abs_mask);
+  auto select = [](__m128 mask, __m128 a, __m128 b) { return _mm_or_ps(_mm_and_ps(mask, a), _mm_andnot_ps(mask, b)); };
+  // The two pairs' winners, then the winner of the winners (strictly greater wins: ties to the lower index).
+  const __m128 y_wins = _mm_cmpgt_ps(ay, ax), w_wins = _mm_cmpgt_ps(aw, az);
+  const __m128 a01 = select(y_wins, ay, ax), a23 = select(w_wins, aw, az);
+  const __m128 high_wins = _mm_cmpgt_ps(a23, a01);
+  const __m128i i01 = _mm_and_si128(_mm_castps_si128(y_wins), _mm_set1_epi32(1));
+  const __m128i i23 = _mm_sub_epi32(_mm_set1_epi32(2), _mm_castps_si128(w_wins));  // 2 or 3
+  const __m128i largest = _mm_castps_si128(select(high_wins, _mm_castsi128_ps(i23), _mm_castsi128_ps(i01)));
+  _mm_store_si128(reinterpret_cast<__m128i*>(out.largest), largest);
+  // The largest's sign: v[largest] < 0, as a sign bit to flip the others' products.
+  const __m128 v_largest = select(high_wins, select(w_wins, w, z), select(y_wins, y, x));
+  const __m128 sign = _mm_and_ps(v_largest, _mm_castsi128_ps(_mm_set1_epi32(int(0x80000000u))));
+  // Others in index order: c0 = largest == 0 ? y : x, c1 = largest <= 1 ? z : y, c2 = largest <= 2 ? w : z.
+  const __m128 is0 = _mm_castsi128_ps(_mm_cmpeq_epi32(largest, _mm_setzero_si128()));
+  const __m128 le1 = _mm_castsi128_ps(_mm_cmplt_epi32(largest, _mm_set1_epi32(2)));
+  const __m128 le2 = _mm_castsi128_ps(_mm_cmplt_epi32(largest, _mm_set1_epi32(3)));
+  const __m128 others[3] = {select(is0, y, x), select(le1, z, y), select(le2, w, z)};
+  const __m128 vscale = _mm_set1_ps(scale), vbias = _mm_set1_ps(bias), vsteps = _mm_set1_ps(steps);
+  for (int k = 0; k < 3; ++k) {
+    const __m128 v = _mm_xor_ps(others[k] * vscale, sign) + vbias;  // v * (+-scale) + bias
+    const __m128 clamped = _mm_min_ps(_mm_max_ps(v, _mm_setzero_ps()), vsteps);
+    _mm_store_si128(reinterpret_cast<__m128i*>(out.c[k]), _mm_cvttps_epi32(clamped));
+  }
+}
+
+// Fixed-point translations of four transforms (proto's TRS_Q translation
+// codec), lane for lane proto::encode_fixed_scaled: in double,
+// min(steps, max(0, (v - lo) * scale + 0.5)) truncated, with the same
+// operations in the same order (maxpd/minpd pick as std::max/min do here,
+// NaN included), so the integers are the scalar ones.
+[[gnu::always_inline]] inline void fixed_point4(const Transform* t, const double lo[3], const double scale[3],
+                                                double steps, uint32_t out[3][4]) {
+  const float* f = &t->translation.x;
+  __m128 axis[4] = {_mm_loadu_ps(f), _mm_loadu_ps(f + 10), _mm_loadu_ps(f + 20), _mm_loadu_ps(f + 30)};
+  _MM_TRANSPOSE4_PS(axis[0], axis[1], axis[2], axis[3]);  // x, y, z of the four (axis[3]: their qx, unused)
+  const __m128d half = _mm_set1_pd(0.5), zero = _mm_setzero_pd(), top = _mm_set1_pd(steps);
+  for (int a = 0; a < 3; ++a) {
+    const __m128d vlo = _mm_set1_pd(lo[a]), vscale = _mm_set1_pd(scale[a]);
+    auto encode2 = [&](__m128 two_in_low) {
+      const __m128d v = _mm_add_pd(_mm_mul_pd(_mm_sub_pd(_mm_cvtps_pd(two_in_low), vlo), vscale), half);
+      return _mm_cvttpd_epi32(_mm_min_pd(_mm_max_pd(v, zero), top));  // two int32 in the low half
+    };
+    const __m128i lo2 = encode2(axis[a]), hi2 = encode2(_mm_movehl_ps(axis[a], axis[a]));
+    _mm_store_si128(reinterpret_cast<__m128i*>(out[a]), _mm_unpacklo_epi64(lo2, hi2));
   }
 }
 

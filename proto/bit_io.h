@@ -25,7 +25,51 @@ class BitWriter {
   }
   bool ok() const { return ok_; }
 
+  // The low `bits` (<= 64) of v, which holds nothing above them.
+  void put_wide(uint64_t v, unsigned bits) {
+    put(uint32_t(v), bits < 32 ? bits : 32);
+    if (bits > 32) put(uint32_t(v >> 32), bits - 32);
+  }
+
+  // Runs emit(sink) with a sink whose put_wide() writes what this writer's
+  // would, without the end-of-buffer check and without a branch: when the
+  // buffer has room for max_bits more (and a word of slack), the sink keeps
+  // a 64-bit accumulator in registers and stores the whole word after every
+  // put (rewriting the same bytes until the word is full). Otherwise emit
+  // gets *this.
+  template <typename Emit>
+  void put_block(std::size_t max_bits, Emit&& emit) {
+    if (!ok_ || out_.size() - pos_ < max_bits / 8 + 16) return emit(*this);
+    UncheckedSink sink{acc_, fill_, out_.data() + pos_};
+    emit(sink);
+    if (sink.fill >= 32) {  // this writer holds under 32 bits: hand over the low word as written
+      for (int i = 0; i < 4; ++i) sink.next[i] = std::byte(uint8_t(sink.acc >> (8 * i)));
+      sink.next += 4;
+      sink.acc >>= 32;
+      sink.fill -= 32;
+    }
+    pos_ = std::size_t(sink.next - out_.data());
+    acc_ = sink.acc;
+    fill_ = sink.fill;
+  }
+
  private:
+  struct UncheckedSink {
+    uint64_t acc;
+    unsigned fill;  // < 64
+    std::byte* next;
+    [[gnu::always_inline]] void put_wide(uint64_t v, unsigned bits) {
+      const uint64_t word = acc | v << fill;
+      for (int i = 0; i < 8; ++i) next[i] = std::byte(uint8_t(word >> (8 * i)));
+      const unsigned total = fill + bits;
+      const bool full = total >= 64;
+      const uint64_t carry = (v >> 1) >> (63 - fill);  // v's bits past the word (none when fill = 0)
+      next += full ? 8 : 0;
+      acc = full ? carry : word;
+      fill = total & 63;
+    }
+  };
+
   static uint64_t mask(unsigned bits) { return bits >= 32 ? 0xFFFFFFFFull : ((1ull << bits) - 1); }
   void flush_word() {
     if (out_.size() - pos_ < 4) {
@@ -56,6 +100,7 @@ class BitWriter {
 class BitCounter {
  public:
   void put(uint32_t, unsigned bits) { bits_ += bits; }
+  void put_wide(uint64_t, unsigned bits) { bits_ += bits; }
   std::size_t finish() const { return (bits_ + 7) / 8; }
   bool ok() const { return true; }
 

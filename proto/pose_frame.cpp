@@ -1,5 +1,6 @@
 #include "proto/pose_frame.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 
@@ -12,10 +13,6 @@
 namespace posecast::proto {
 
 namespace {
-
-void write_trs_q(BitWriter& bw, const QuantizationInfo& q, const FixedScales& f, const anim::Transform& t, anim::Vec3 rest) {
-  write_trs_q_entry(bw, q, quantize_node(q, f, t, rest));
-}
 
 bool read_trs_q(BitReader& br, const QuantizationInfo& q, anim::Vec3 rest, anim::Transform& t) {
   QuantizedNode n;
@@ -71,8 +68,17 @@ Result<std::size_t> encode_pose(const PoseLayout& layout, const PoseHeader& h, c
   if (h.encoding == Encoding::kTrsQ) {
     BitWriter bw(out.subspan(w.size()));
     const FixedScales scales(layout.quantization);
-    for (uint16_t i = 0; i < count; ++i)
-      write_trs_q(bw, layout.quantization, scales, in.locals[i], layout.rest_translations[i]);
+    // Quantized in chunks on the stack (quantize_nodes works four nodes at a time).
+    constexpr uint16_t kChunk = 16;
+    QuantizedNode nodes[kChunk];
+    for (uint16_t i = 0; i < count; i += kChunk) {
+      const uint16_t m = std::min<uint16_t>(kChunk, uint16_t(count - i));
+      quantize_nodes(layout.quantization, scales, in.locals.subspan(i, m),
+                     std::span(layout.rest_translations).subspan(i, m), std::span(nodes, m));
+      bw.put_block(m * trs_q_max_entry_bits(layout.quantization), [&](auto& sink) {
+        for (uint16_t k = 0; k < m; ++k) write_trs_q_entry(sink, layout.quantization, nodes[k]);
+      });
+    }
     const std::size_t bytes = bw.finish();
     if (!bw.ok()) return Fail(ProtoError::kTooLarge);
     size = w.size() + bytes;

@@ -1,11 +1,16 @@
 #include "proto/trs_q.h"
 
+#include <algorithm>
+
+#include "anim/simd.h"
+
 namespace posecast::proto {
 
 namespace {
 
-bool is_one(anim::Vec3 s) { return s.x == 1.0f && s.y == 1.0f && s.z == 1.0f; }
-bool same(anim::Vec3 a, anim::Vec3 b) { return a.x == b.x && a.y == b.y && a.z == b.z; }
+// & rather than &&: one flag, no branch per component.
+bool is_one(anim::Vec3 s) { return (s.x == 1.0f) & (s.y == 1.0f) & (s.z == 1.0f); }
+bool same(anim::Vec3 a, anim::Vec3 b) { return (a.x == b.x) & (a.y == b.y) & (a.z == b.z); }
 
 }  // namespace
 
@@ -33,6 +38,50 @@ QuantizedNode quantize_node(const QuantizationInfo& q, const FixedScales& f, con
   }
   if (has_s) n.scale[0] = float_to_half(t.scale.x), n.scale[1] = float_to_half(t.scale.y), n.scale[2] = float_to_half(t.scale.z);
   return n;
+}
+
+void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<const anim::Transform> locals,
+                    std::span<const anim::Vec3> rest, std::span<QuantizedNode> out) {
+#if defined(POSECAST_HAVE_SSE)
+  namespace sse = anim::simd::sse;
+  // encode_smallest_three's constants, computed as it computes them.
+  const float steps = float((1u << q.rotation_bits) - 1);
+  const float scale = steps / (2 * kSmallestThreeRange);
+  const float bias = steps * 0.5f + 0.5f;
+  const std::size_t n = out.size();
+  // Four nodes at a time; the last n % 4 through identity-padded copies.
+  anim::Transform tail[4];
+  for (std::size_t i = 0; i < n; i += 4) {
+    const std::size_t m = std::min<std::size_t>(4, n - i);
+    const anim::Transform* block = &locals[i];
+    if (m < 4) {
+      std::copy(locals.begin() + std::ptrdiff_t(i), locals.begin() + std::ptrdiff_t(n), tail);
+      block = tail;
+    }
+    sse::SmallestThree4 s3;
+    sse::smallest_three4(block, scale, bias, steps, s3);
+    alignas(16) uint32_t translation[3][4];
+    sse::fixed_point4(block, f.lo, f.scale, f.steps, translation);
+    for (std::size_t k = 0; k < m; ++k) {
+      const anim::Transform& t = block[k];
+      QuantizedNode& node = out[i + k];
+      const bool has_t = !same(t.translation, rest[i + k]);
+      const bool has_s = !is_one(t.scale);
+      node.flags = uint8_t(uint32_t(has_t) | uint32_t(has_s) << 1 | s3.largest[k] << 2);
+      const uint32_t t_mask = 0u - uint32_t(has_t);  // fields an entry does not carry are 0
+      for (int c = 0; c < 3; ++c) {
+        node.rotation[c] = s3.c[c][k];
+        node.translation[c] = translation[c][k] & t_mask;
+      }
+      node.scale[0] = node.scale[1] = node.scale[2] = 0;
+      // Scales are 1 on most joints of most rigs, so this branch predicts
+      // well, and binary16 rounding branches anyway.
+      if (has_s) node.scale[0] = float_to_half(t.scale.x), node.scale[1] = float_to_half(t.scale.y), node.scale[2] = float_to_half(t.scale.z);
+    }
+  }
+#else
+  for (std::size_t i = 0; i < out.size(); ++i) out[i] = quantize_node(q, f, locals[i], rest[i]);
+#endif
 }
 
 anim::Transform dequantize_node(const QuantizationInfo& q, const QuantizedNode& n, anim::Vec3 rest) {

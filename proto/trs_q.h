@@ -4,6 +4,7 @@
 // datagrams (§12: keyframes and deltas) share these, so a delta decoded
 // against its baseline gives bit for bit the pose that TRS_Q gives.
 #include <cstdint>
+#include <span>
 
 #include "anim/math.h"
 #include "proto/quantize.h"
@@ -40,6 +41,12 @@ struct FixedScales {
 // The encoder's side: the rest translation is sent as "no translation", a
 // unit scale as "no scale" (PROTOCOL.md §6).
 QuantizedNode quantize_node(const QuantizationInfo& q, const FixedScales& f, const anim::Transform& t, anim::Vec3 rest);
+// quantize_node for nodes [0, out.size()): out[i] == quantize_node(q, f,
+// locals[i], rest[i]) bit for bit (tested), rotations four at a time with
+// SSE (no per-joint branch; the scalar path in a POSECAST_SIMD_REF build).
+// locals and rest hold at least out.size() entries.
+void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<const anim::Transform> locals,
+                    std::span<const anim::Vec3> rest, std::span<QuantizedNode> out);
 // The decoder's side. Scales may decode to infinity or NaN: callers reject
 // those as non_finite.
 anim::Transform dequantize_node(const QuantizationInfo& q, const QuantizedNode& n, anim::Vec3 rest);
@@ -55,14 +62,26 @@ inline std::size_t trs_q_max_entry_bits(const QuantizationInfo& q) {
 
 // Writes one entry in TRS_Q's bit layout into any sink with put(value, bits)
 // (BitWriter, BitCounter).
+// Writes one entry in TRS_Q's bit layout into any sink with
+// put_wide(value, bits <= 64) (BitWriter, BitCounter): the fields of each
+// group packed into one value first (flags and rotation: 4 + 3 R <= 64
+// bits), so the sink's serial bit position moves at most four times.
 template <typename Sink>
-void write_trs_q_entry(Sink& out, const QuantizationInfo& q, const QuantizedNode& n) {
-  out.put(n.flags, kFlagBits);
-  for (uint32_t c : n.rotation) out.put(c, q.rotation_bits);
-  if (n.has_translation())
-    for (uint32_t c : n.translation) out.put(c, q.translation_bits);
+[[gnu::always_inline]] inline void write_trs_q_entry(Sink& out, const QuantizationInfo& q, const QuantizedNode& n) {
+  static_assert(kFlagBits + 3 * kMaxRotationBits <= 64 && 2 * kMaxTranslationBits <= 64);
+  const unsigned r = q.rotation_bits, b = q.translation_bits;
+  out.put_wide(uint64_t(n.flags) | uint64_t(n.rotation[0]) << kFlagBits | uint64_t(n.rotation[1]) << (kFlagBits + r) |
+                   uint64_t(n.rotation[2]) << (kFlagBits + 2 * r),
+               kFlagBits + 3 * r);
+  // Joints keep or omit translation and scale from frame to frame, so these
+  // branches predict well (measured faster than writing zero-width groups).
+  if (n.has_translation()) {
+    out.put_wide(uint64_t(n.translation[0]) | uint64_t(n.translation[1]) << b, 2 * b);
+    out.put_wide(n.translation[2], b);
+  }
   if (n.has_scale())
-    for (uint16_t c : n.scale) out.put(c, kHalfBits);
+    out.put_wide(uint64_t(n.scale[0]) | uint64_t(n.scale[1]) << kHalfBits | uint64_t(n.scale[2]) << (2 * kHalfBits),
+                 3 * kHalfBits);
 }
 
 // Reads one entry; false when the stream ends first.

@@ -6,7 +6,9 @@
 
 #include <gtest/gtest.h>
 
+#include "proto/bit_io.h"
 #include "proto/quantize.h"
+#include "proto/trs_q.h"
 
 using namespace posecast::proto;
 using namespace posecast::anim;
@@ -139,5 +141,110 @@ TEST(HalfFloat, KnownBitPatterns) {
   for (int i = 0; i < 10000; ++i) {
     const float f = u(rng);
     EXPECT_LE(std::fabs(half_to_float(float_to_half(f)) - f) / f, 1.0f / 2048);
+  }
+}
+
+// The batched TRS_Q quantiser (SSE, four nodes at a time) and the branch-free
+// entry writer against the scalar encoder as it was written before them:
+// quantize_node per node, then each field put only when the entry carries it.
+namespace {
+
+template <typename Sink>
+void write_entry_with_branches(Sink& out, const QuantizationInfo& q, const QuantizedNode& n) {
+  out.put(n.flags, kFlagBits);
+  for (uint32_t c : n.rotation) out.put(c, q.rotation_bits);
+  if (n.has_translation())
+    for (uint32_t c : n.translation) out.put(c, q.translation_bits);
+  if (n.has_scale())
+    for (uint16_t c : n.scale) out.put(c, kHalfBits);
+}
+
+// Random nodes with every mix the encoder branches on: translation at or off
+// its rest value, unit or non-unit scale, rotations near ties between
+// components, negative largest components, unnormalised quaternions.
+struct RandomNodes {
+  std::vector<Transform> locals;
+  std::vector<Vec3> rest;
+  RandomNodes(std::size_t n, std::mt19937& rng) {
+    std::uniform_real_distribution<float> u(-2, 2);
+    std::normal_distribution<float> g;
+    std::uniform_int_distribution<int> pick(0, 3);
+    for (std::size_t i = 0; i < n; ++i) {
+      Transform t;
+      t.rotation = {g(rng), g(rng), g(rng), g(rng)};
+      if (pick(rng) == 0) t.rotation = {0.5f, -0.5f, 0.5f, -0.5f};  // four-way tie
+      if (pick(rng) == 0) t.rotation = {0.70710678f, 0.0f, -0.70710678f, 0.01f};  // two-way tie
+      const Vec3 r{u(rng), u(rng), u(rng)};
+      t.translation = pick(rng) == 0 ? r : Vec3{u(rng) * 1.5f, u(rng), u(rng)};  // some outside the bounds
+      t.scale = pick(rng) < 2 ? Vec3{1, 1, 1} : Vec3{u(rng), 1, 70000.0f * float(pick(rng))};  // incl. half overflow
+      locals.push_back(t);
+      rest.push_back(r);
+    }
+  }
+};
+
+}  // namespace
+
+TEST(TrsQBatch, QuantizeNodesMatchesScalarQuantizerBitForBit) {
+  std::mt19937 rng(14);
+  for (unsigned rotation_bits : {kMinRotationBits, kDefaultRotationBits, kMaxRotationBits})
+    for (unsigned translation_bits : {kMinTranslationBits, kDefaultTranslationBits, kMaxTranslationBits})
+      for (std::size_t n : {1u, 3u, 4u, 5u, 8u, 23u, 64u}) {
+        const QuantizationInfo q{uint8_t(rotation_bits), uint8_t(translation_bits), {-2, -2, -2}, {2, 2, 1}};
+        const FixedScales f(q);
+        const RandomNodes nodes(n, rng);
+        std::vector<QuantizedNode> batch(n);
+        quantize_nodes(q, f, nodes.locals, nodes.rest, batch);
+        for (std::size_t i = 0; i < n; ++i)
+          ASSERT_EQ(batch[i], quantize_node(q, f, nodes.locals[i], nodes.rest[i]))
+              << "node " << i << " of " << n << ", R=" << rotation_bits << " B=" << translation_bits;
+      }
+}
+
+TEST(TrsQBatch, BranchFreeWriterMatchesBranchingWriterBitForBit) {
+  std::mt19937 rng(15);
+  const QuantizationInfo q{15, 16, {-2, -2, -2}, {2, 2, 2}};
+  const FixedScales f(q);
+  const RandomNodes nodes(200, rng);
+  std::vector<std::byte> a(4096), b(4096);
+  BitWriter wa(a), wb(b);
+  BitCounter count;
+  for (std::size_t i = 0; i < nodes.locals.size(); ++i) {
+    const QuantizedNode n = quantize_node(q, f, nodes.locals[i], nodes.rest[i]);
+    write_trs_q_entry(wa, q, n);
+    write_trs_q_entry(count, q, n);
+    write_entry_with_branches(wb, q, n);
+  }
+  const std::size_t size = wa.finish();
+  ASSERT_EQ(size, wb.finish());
+  EXPECT_EQ(size, count.finish());
+  EXPECT_TRUE(std::equal(a.begin(), a.begin() + std::ptrdiff_t(size), b.begin()));
+}
+
+// put_block's register sink (what encode_pose writes TRS_Q entries with)
+// against put_wide on the checked writer: random widths 0..64, starting at
+// every fill, ending on either side of a word.
+TEST(TrsQBatch, PutBlockWritesWhatCheckedPutsWrite) {
+  std::mt19937_64 rng(16);
+  for (int trial = 0; trial < 2000; ++trial) {
+    std::vector<std::pair<uint64_t, unsigned>> fields(1 + rng() % 6);
+    for (auto& [v, bits] : fields) {
+      bits = unsigned(rng() % 65);
+      v = bits == 64 ? rng() : rng() & ((1ull << bits) - 1);
+    }
+    const unsigned lead = unsigned(rng() % 32), tail = unsigned(rng() % 33);
+    std::vector<std::byte> a(128), b(128);
+    BitWriter checked(a), blocked(b);
+    checked.put(0x5A5A5A5Au, lead);
+    blocked.put(0x5A5A5A5Au, lead);
+    for (auto [v, bits] : fields) checked.put_wide(v, bits);
+    blocked.put_block(fields.size() * 64, [&](auto& sink) {
+      for (auto [v, bits] : fields) sink.put_wide(v, bits);
+    });
+    checked.put(0xFFFFFFFFu, tail);
+    blocked.put(0xFFFFFFFFu, tail);
+    const std::size_t size = checked.finish();
+    ASSERT_EQ(blocked.finish(), size) << trial;
+    ASSERT_TRUE(std::equal(a.begin(), a.begin() + std::ptrdiff_t(size), b.begin())) << trial;
   }
 }
