@@ -151,6 +151,45 @@ struct SmallestThree4 {
   }
 }
 
+// The inverse (proto::decode_smallest_three) for four quaternions, lane for
+// lane its float operations in its order: each stored component
+// min(c, top) / steps * (2 range) - range, the largest sqrt(max(0, 1 - sum
+// of the others' squares in index order)), then normalised (1 / length) and
+// flipped to w >= 0. Writes the rotations of out[0..3] only.
+[[gnu::always_inline]] inline void decode_smallest_three4(const uint32_t largest[4], const uint32_t c[3][4],
+                                                          unsigned bits, Transform* out) {
+  const __m128i top = _mm_set1_epi32(int((1u << bits) - 1));
+  const __m128 steps = _mm_set1_ps(float((1u << bits) - 1)), range = _mm_set1_ps(0.70710678118654752f);
+  const __m128 two_range = _mm_set1_ps(2 * 0.70710678118654752f);
+  auto select = [](__m128 mask, __m128 a, __m128 b) { return _mm_or_ps(_mm_and_ps(mask, a), _mm_andnot_ps(mask, b)); };
+  __m128 o[3];
+  for (int k = 0; k < 3; ++k) {
+    const __m128i q = _mm_load_si128(reinterpret_cast<const __m128i*>(c[k]));
+    // min(q, top) unsigned: above top, or above 2^31 (negative as int32).
+    const __m128i over = _mm_or_si128(_mm_cmpgt_epi32(q, top), _mm_cmplt_epi32(q, _mm_setzero_si128()));
+    const __m128i clamped = _mm_or_si128(_mm_and_si128(over, top), _mm_andnot_si128(over, q));
+    o[k] = _mm_cvtepi32_ps(clamped) / steps * two_range - range;
+  }
+  const __m128 sum = o[0] * o[0] + o[1] * o[1] + o[2] * o[2];
+  const __m128 big = _mm_sqrt_ps(_mm_max_ps(_mm_set1_ps(1.0f) - sum, _mm_setzero_ps()));
+  const __m128i l = _mm_and_si128(_mm_load_si128(reinterpret_cast<const __m128i*>(largest)), _mm_set1_epi32(3));
+  auto is = [&l](int i) { return _mm_castsi128_ps(_mm_cmpeq_epi32(l, _mm_set1_epi32(i))); };
+  const __m128 l0 = is(0), l1 = is(1), l2 = is(2), l3 = is(3);
+  __m128 x = select(l0, big, o[0]);
+  __m128 y = select(l0, o[0], select(l1, big, o[1]));
+  __m128 z = select(_mm_or_ps(l0, l1), o[1], select(l2, big, o[2]));
+  __m128 w = select(l3, big, o[2]);
+  const __m128 inv_len = _mm_set1_ps(1.0f) / _mm_sqrt_ps(x * x + y * y + z * z + w * w);
+  x = x * inv_len, y = y * inv_len, z = z * inv_len, w = w * inv_len;
+  const __m128 flip = _mm_and_ps(_mm_cmplt_ps(w, _mm_setzero_ps()), _mm_set1_ps(-0.0f));  // w < 0: q -> -q
+  x = _mm_xor_ps(x, flip), y = _mm_xor_ps(y, flip), z = _mm_xor_ps(z, flip), w = _mm_xor_ps(w, flip);
+  _MM_TRANSPOSE4_PS(x, y, z, w);
+  _mm_storeu_ps(&out[0].rotation.x, x);
+  _mm_storeu_ps(&out[1].rotation.x, y);
+  _mm_storeu_ps(&out[2].rotation.x, z);
+  _mm_storeu_ps(&out[3].rotation.x, w);
+}
+
 // out = parent * matrix_from_transform(local).
 [[gnu::always_inline]] inline void multiply(const Mat34& parent, const Transform& local, Mat34& out) {
   multiply_rows(parent, rows_from_transform(local), out);

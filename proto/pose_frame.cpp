@@ -12,17 +12,6 @@
 
 namespace posecast::proto {
 
-namespace {
-
-bool read_trs_q(BitReader& br, const QuantizationInfo& q, anim::Vec3 rest, anim::Transform& t) {
-  QuantizedNode n;
-  if (!read_trs_q_entry(br, q, n)) return false;
-  t = dequantize_node(q, n, rest);
-  return true;
-}
-
-}  // namespace
-
 PoseLayout PoseLayout::from(const SkeletonMessage& m) {
   PoseLayout l;
   l.node_count = uint16_t(m.nodes.size());
@@ -134,8 +123,16 @@ Result<PoseHeader> decode_pose(const PoseLayout& layout, std::span<const std::by
   const std::span<const std::byte> payload = body.subspan(kPoseHeaderBytes);
   if (h.encoding == Encoding::kTrsQ) {
     BitReader br(payload);
-    for (uint16_t i = 0; i < h.count; ++i)
-      if (!read_trs_q(br, layout.quantization, layout.rest_translations[i], out.locals[i])) return Fail(ProtoError::kTruncated);
+    // Read in chunks on the stack, then dequantised together (four at a time).
+    constexpr uint16_t kChunk = 16;
+    QuantizedNode nodes[kChunk];
+    for (uint16_t i = 0; i < h.count; i += kChunk) {
+      const uint16_t m = std::min<uint16_t>(kChunk, uint16_t(h.count - i));
+      for (uint16_t k = 0; k < m; ++k)
+        if (!read_trs_q_entry(br, layout.quantization, nodes[k])) return Fail(ProtoError::kTruncated);
+      dequantize_nodes(layout.quantization, std::span(nodes, m), std::span(layout.rest_translations).subspan(i, m),
+                       out.locals.subspan(i, m));
+    }
     if (br.bytes_consumed() != payload.size()) return Fail(ProtoError::kTrailingBytes);
     for (uint16_t i = 0; i < h.count; ++i) {
       const anim::Vec3 s = out.locals[i].scale;

@@ -84,6 +84,37 @@ void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<c
 #endif
 }
 
+void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
+                      std::span<anim::Transform> out) {
+  const std::size_t n = nodes.size();
+  std::size_t i = 0;
+#if defined(POSECAST_HAVE_SSE)
+  for (; i + 4 <= n; i += 4) {
+    alignas(16) uint32_t largest[4], c[3][4];
+    for (std::size_t k = 0; k < 4; ++k) {
+      const QuantizedNode& node = nodes[i + k];
+      largest[k] = node.largest();
+      for (int j = 0; j < 3; ++j) c[j][k] = node.rotation[j];
+    }
+    anim::simd::sse::decode_smallest_three4(largest, c, q.rotation_bits, &out[i]);
+    for (std::size_t k = i; k < i + 4; ++k) {
+      const QuantizedNode& node = nodes[k];
+      anim::Transform& t = out[k];
+      // Presence is constant per joint from frame to frame, so these branches predict well.
+      t.translation = rest[k];
+      if (node.has_translation())
+        t.translation = {decode_fixed(node.translation[0], q.translation_min.x, q.translation_max.x, q.translation_bits),
+                         decode_fixed(node.translation[1], q.translation_min.y, q.translation_max.y, q.translation_bits),
+                         decode_fixed(node.translation[2], q.translation_min.z, q.translation_max.z, q.translation_bits)};
+      t.scale = {1, 1, 1};
+      if (node.has_scale())
+        t.scale = {half_to_float(node.scale[0]), half_to_float(node.scale[1]), half_to_float(node.scale[2])};
+    }
+  }
+#endif
+  for (; i < n; ++i) out[i] = dequantize_node(q, nodes[i], rest[i]);
+}
+
 anim::Transform dequantize_node(const QuantizationInfo& q, const QuantizedNode& n, anim::Vec3 rest) {
   SmallestThree s3;
   s3.largest = n.largest();

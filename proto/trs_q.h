@@ -51,6 +51,12 @@ void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<c
 // those as non_finite.
 anim::Transform dequantize_node(const QuantizationInfo& q, const QuantizedNode& n, anim::Vec3 rest);
 
+// dequantize_node for nodes [0, nodes.size()): out[i] == dequantize_node(q,
+// nodes[i], rest[i]) bit for bit (tested), rotations four at a time with SSE.
+// rest and out hold at least nodes.size() entries.
+void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
+                      std::span<anim::Transform> out);
+
 // Bits of one TRS_Q entry, and the most any entry takes.
 inline std::size_t trs_q_entry_bits(const QuantizationInfo& q, const QuantizedNode& n) {
   return kFlagBits + 3 * q.rotation_bits + (n.has_translation() ? 3 * q.translation_bits : 0) +

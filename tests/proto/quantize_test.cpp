@@ -2,6 +2,7 @@
 // rotation <= 0.009 degrees (15 bits), translation <= range / (2^16 - 1) / 2
 // per axis, half floats per IEEE 754 binary16.
 #include <cmath>
+#include <cstring>
 #include <random>
 
 #include <gtest/gtest.h>
@@ -247,4 +248,31 @@ TEST(TrsQBatch, PutBlockWritesWhatCheckedPutsWrite) {
     ASSERT_EQ(blocked.finish(), size) << trial;
     ASSERT_TRUE(std::equal(a.begin(), a.begin() + std::ptrdiff_t(size), b.begin())) << trial;
   }
+}
+
+// The batched TRS_Q dequantiser against dequantize_node, bit for bit, on
+// random entries of every shape, including components above 2^bits - 1 (the
+// scalar decoder clamps them) and every largest index.
+TEST(TrsQBatch, DequantizeNodesMatchesScalarDequantizerBitForBit) {
+  std::mt19937 rng(17);
+  for (unsigned rotation_bits : {kMinRotationBits, kDefaultRotationBits, kMaxRotationBits})
+    for (std::size_t n : {1u, 4u, 5u, 23u, 64u}) {
+      const QuantizationInfo q{uint8_t(rotation_bits), 16, {-2, -1, 0}, {2, 1, 3}};
+      std::vector<QuantizedNode> nodes(n);
+      std::vector<Vec3> rest(n);
+      for (std::size_t i = 0; i < n; ++i) {
+        QuantizedNode& node = nodes[i];
+        node.flags = uint8_t(rng() & 15);
+        for (uint32_t& c : node.rotation) c = rng() % 8 == 0 ? uint32_t(rng()) : uint32_t(rng() % (1u << rotation_bits));
+        for (uint32_t& c : node.translation) c = node.has_translation() ? uint32_t(rng() % 65536) : 0;
+        for (uint16_t& c : node.scale) c = node.has_scale() ? uint16_t(rng()) : 0;
+        rest[i] = {float(i), -float(i), 0.5f};
+      }
+      std::vector<Transform> batch(n);
+      dequantize_nodes(q, nodes, rest, batch);
+      for (std::size_t i = 0; i < n; ++i) {
+        const Transform want = dequantize_node(q, nodes[i], rest[i]);
+        ASSERT_EQ(std::memcmp(&batch[i], &want, sizeof want), 0) << "node " << i << " of " << n << ", R=" << rotation_bits;
+      }
+    }
 }
