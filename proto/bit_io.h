@@ -128,7 +128,44 @@ class BitReader {
   // Bytes consumed, counting a partly read byte as consumed.
   std::size_t bytes_consumed() const { return pos_; }
 
+  // Reads `bits` (<= 56) in one value; false (and stays false) past the end.
+  bool get_wide(unsigned bits, uint64_t& v) {
+    uint32_t lo = 0, hi = 0;
+    const bool got = get(bits < 32 ? bits : 32, lo) && (bits <= 32 || get(bits - 32, hi));
+    v = uint64_t(lo) | uint64_t(hi) << 32;
+    return got;
+  }
+
+  // Returns read(source) for a source whose get_wide() reads what this
+  // reader's would: when at least max_bits (and a word of slack) remain, an
+  // unchecked one that loads a 64-bit window at the bit position per field
+  // instead of a byte per loop turn; otherwise *this.
+  template <typename Read>
+  bool get_block(std::size_t max_bits, Read&& read) {
+    if (!ok_ || in_.size() - pos_ < max_bits / 8 + 8) return read(*this);
+    UncheckedSource source{in_.data(), pos_ * 8 - fill_};
+    const bool got = read(source);
+    pos_ = (source.bit + 7) / 8;
+    fill_ = unsigned(pos_ * 8 - source.bit);  // < 8: the unread high bits of the last byte read
+    acc_ = fill_ ? uint64_t(uint8_t(in_[pos_ - 1])) >> (8 - fill_) : 0;
+    return got;
+  }
+
  private:
+  struct UncheckedSource {
+    const std::byte* in;
+    std::size_t bit;
+    [[gnu::always_inline]] bool get_wide(unsigned bits, uint64_t& v) {
+      const std::byte* p = in + bit / 8;
+      uint64_t window = 0;
+      for (int i = 0; i < 8; ++i) window |= uint64_t(uint8_t(p[i])) << (8 * i);
+      v = (window >> (bit % 8)) & (~0ull >> (64 - bits));  // bits in [1, 56]
+      bit += bits;
+      return true;
+    }
+  };
+
+
   std::span<const std::byte> in_;
   std::size_t pos_ = 0;
   uint64_t acc_ = 0;

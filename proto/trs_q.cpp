@@ -86,18 +86,22 @@ void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<c
 
 void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
                       std::span<anim::Transform> out) {
-  const std::size_t n = nodes.size();
-  std::size_t i = 0;
 #if defined(POSECAST_HAVE_SSE)
-  for (; i + 4 <= n; i += 4) {
-    alignas(16) uint32_t largest[4], c[3][4];
-    for (std::size_t k = 0; k < 4; ++k) {
+  const std::size_t n = nodes.size();
+  for (std::size_t i = 0; i < n; i += 4) {
+    // The last n % 4 through zero entries (any rotation decodes) and a scratch block.
+    const std::size_t m = std::min<std::size_t>(4, n - i);
+    alignas(16) uint32_t largest[4] = {}, c[3][4] = {};
+    for (std::size_t k = 0; k < m; ++k) {
       const QuantizedNode& node = nodes[i + k];
       largest[k] = node.largest();
       for (int j = 0; j < 3; ++j) c[j][k] = node.rotation[j];
     }
-    anim::simd::sse::decode_smallest_three4(largest, c, q.rotation_bits, &out[i]);
-    for (std::size_t k = i; k < i + 4; ++k) {
+    anim::Transform scratch[4];
+    anim::simd::sse::decode_smallest_three4(largest, c, q.rotation_bits, m == 4 ? &out[i] : scratch);
+    for (std::size_t k = 0; k < 4 && m < 4; ++k)
+      if (k < m) out[i + k].rotation = scratch[k].rotation;
+    for (std::size_t k = i; k < i + m; ++k) {
       const QuantizedNode& node = nodes[k];
       anim::Transform& t = out[k];
       // Presence is constant per joint from frame to frame, so these branches predict well.
@@ -111,8 +115,9 @@ void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> 
         t.scale = {half_to_float(node.scale[0]), half_to_float(node.scale[1]), half_to_float(node.scale[2])};
     }
   }
+#else
+  for (std::size_t i = 0; i < nodes.size(); ++i) out[i] = dequantize_node(q, nodes[i], rest[i]);
 #endif
-  for (; i < n; ++i) out[i] = dequantize_node(q, nodes[i], rest[i]);
 }
 
 anim::Transform dequantize_node(const QuantizationInfo& q, const QuantizedNode& n, anim::Vec3 rest) {

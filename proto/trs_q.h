@@ -90,23 +90,32 @@ template <typename Sink>
                  3 * kHalfBits);
 }
 
-// Reads one entry; false when the stream ends first.
+// Reads one entry from any source with get_wide(bits <= 56, value)
+// (BitReader and its get_block source); false when the stream ends first.
 template <typename Source>
-bool read_trs_q_entry(Source& in, const QuantizationInfo& q, QuantizedNode& n) {
-  uint32_t v;
+[[gnu::always_inline]] inline bool read_trs_q_entry(Source& in, const QuantizationInfo& q, QuantizedNode& n) {
+  static_assert(kFlagBits + kMaxRotationBits <= 56 && 2 * kMaxRotationBits <= 56 && 2 * kMaxTranslationBits <= 56);
+  const unsigned r = q.rotation_bits, b = q.translation_bits;
+  auto low = [](uint64_t v, unsigned bits) { return uint32_t(v & ((1ull << bits) - 1)); };
+  uint64_t v;
   n = {};
-  if (!in.get(kFlagBits, v)) return false;
-  n.flags = uint8_t(v);
-  for (uint32_t& c : n.rotation)
-    if (!in.get(q.rotation_bits, c)) return false;
-  if (n.has_translation())
-    for (uint32_t& c : n.translation)
-      if (!in.get(q.translation_bits, c)) return false;
-  if (n.has_scale())
-    for (uint16_t& c : n.scale) {
-      if (!in.get(kHalfBits, v)) return false;
-      c = uint16_t(v);
-    }
+  if (!in.get_wide(kFlagBits + r, v)) return false;
+  n.flags = uint8_t(low(v, kFlagBits));
+  n.rotation[0] = uint32_t(v >> kFlagBits);
+  if (!in.get_wide(2 * r, v)) return false;
+  n.rotation[1] = low(v, r);
+  n.rotation[2] = uint32_t(v >> r);
+  if (n.has_translation()) {
+    if (!in.get_wide(2 * b, v)) return false;
+    n.translation[0] = low(v, b);
+    n.translation[1] = uint32_t(v >> b);
+    if (!in.get_wide(b, v)) return false;
+    n.translation[2] = uint32_t(v);
+  }
+  if (n.has_scale()) {
+    if (!in.get_wide(3 * kHalfBits, v)) return false;
+    for (int k = 0; k < 3; ++k) n.scale[k] = uint16_t(v >> (k * kHalfBits));
+  }
   return true;
 }
 

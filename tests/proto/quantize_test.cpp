@@ -276,3 +276,37 @@ TEST(TrsQBatch, DequantizeNodesMatchesScalarDequantizerBitForBit) {
       }
     }
 }
+
+// get_block's unchecked source (what decode_pose reads TRS_Q entries with)
+// against the checked reader: the same values, the same position after, and
+// the checked path taken near the end of the buffer.
+TEST(TrsQBatch, GetBlockReadsWhatCheckedGetsRead) {
+  std::mt19937_64 rng(18);
+  std::vector<std::byte> buf(64);
+  for (auto& b : buf) b = std::byte(rng());
+  for (int trial = 0; trial < 2000; ++trial) {
+    const unsigned lead = unsigned(rng() % 32);
+    std::vector<unsigned> widths(1 + rng() % 4);
+    for (unsigned& w : widths) w = 1 + unsigned(rng() % 56);
+    const std::span<const std::byte> in = std::span(buf).first(4 + rng() % 61);  // some too short for the block
+    BitReader checked(in), blocked(in);
+    uint32_t skip;
+    checked.get(lead, skip);
+    blocked.get(lead, skip);
+    std::vector<uint64_t> want(widths.size()), got(widths.size());
+    bool want_ok = true;
+    for (std::size_t i = 0; i < widths.size(); ++i) want_ok &= checked.get_wide(widths[i], want[i]);
+    const bool got_ok = blocked.get_block(widths.size() * 56, [&](auto& source) {
+      bool ok = true;
+      for (std::size_t i = 0; i < widths.size(); ++i) ok &= source.get_wide(widths[i], got[i]);
+      return ok;
+    });
+    ASSERT_EQ(got_ok, want_ok) << trial;
+    if (!want_ok) continue;
+    ASSERT_EQ(got, want) << trial;
+    ASSERT_EQ(blocked.bytes_consumed(), checked.bytes_consumed()) << trial;
+    uint32_t a, b;  // and the readers go on alike
+    ASSERT_EQ(checked.get(7, a), blocked.get(7, b));
+    ASSERT_EQ(a, b) << trial;
+  }
+}
