@@ -2,11 +2,12 @@
 // encode of every avatar, as TickLoop runs it) for 1, 100 and 1,000 avatars
 // of the demo humanoid and of 64/256-joint rigs, against the naive baseline
 // (bench_rig.h) for the same avatars in the same run. s_per_joint = time per
-// joint per tick.
+// joint per tick. Argument simd: the SIMD path forced (1 = sse2, 2 = avx2).
 #include <benchmark/benchmark.h>
 
 #include "bench/bench_rig.h"
 #include "bench/per_joint_counter.h"
+#include "bench/simd_arg.h"
 #include "server/avatar_sim.h"
 #include "server/scene.h"
 
@@ -51,6 +52,8 @@ void label(benchmark::State& state, int rig) {
 }
 
 void BM_Tick(benchmark::State& state) {
+  const bench::SimdPathArg simd(state, 2);
+  if (!simd.ok()) return;
   Fleet& f = fleet(int(state.range(0)), int(state.range(1)));
   uint64_t tick = 0;
   anim::MixerScratch scratch(anim::kMaxNodes);  // as the tick loop holds it
@@ -88,7 +91,9 @@ void BM_TickNaive(benchmark::State& state) {
 
 }  // namespace
 
-BENCHMARK(BM_Tick)->ArgsProduct({{0, 1, 2}, {1, 100, 1000}})->ArgNames({"rig", "avatars"})->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_Tick)
+    ->ArgsProduct({{0, 1, 2}, {1, 100, 1000}, {bench::kSse2Arg, bench::kAvx2Arg}})
+    ->ArgNames({"rig", "avatars", "simd"})->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_TickNaive)->ArgsProduct({{0, 1, 2}, {1, 100, 1000}})->ArgNames({"rig", "avatars"})->Unit(benchmark::kMicrosecond);
 
 BENCHMARK_MAIN();

@@ -11,6 +11,7 @@
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
 
+#include "anim/simd_path.h"
 #include "posecast/version.h"
 #include "server/log.h"
 #include "server/scene.h"
@@ -108,6 +109,13 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"text", "json"}))
       ->each([](const std::string& f) { set_log_format(*parse_log_format(f)); })
       ->capture_default_str();
+  // Issue 14: force either kernel set (tests, comparisons); default POSECAST_SIMD, else the best this CPU runs.
+  app.add_option("--simd", "SIMD kernels: sse2, avx2 or auto")
+      ->check(CLI::IsMember({"sse2", "avx2", "auto"}))
+      ->each([](const std::string& p) {
+        if (!posecast::anim::set_simd_path(*posecast::anim::parse_simd_path(p)))
+          throw CLI::ValidationError("--simd", p + " is not supported by this CPU");
+      });
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {
