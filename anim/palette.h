@@ -1,7 +1,8 @@
 #pragma once
 // PaletteJob: skinning matrices, palette[j] = models[joint_nodes[j]] * inverse_binds[j]
 // (the glTF joint matrix; the skinned mesh node's own transform is not applied).
-// Run() uses the SSE kernel, RunReference() the scalar one; both are tested.
+// Run() uses the kernels of simd_path() (SSE2 or AVX2+FMA), RunReference()
+// the scalar one; all are tested.
 // Both return false at the first joint index outside `models`.
 #include <cstdint>
 #include <span>

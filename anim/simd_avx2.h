@@ -64,17 +64,20 @@ POSECAST_AVX2_INLINE void local_matrices8(const Transform* t, Mat34* out) {
   }
 }
 
-// out = parent * local. The parent's entries are broadcast from memory (a
-// load, not a shuffle), and each row is two short FMA chains added, so a
-// child waits 12 cycles for its parent rather than 16. out may alias local.
+// out = parent * local (also the palette's model * inverse bind): each row
+// two short FMA chains added, so a child waits 12 cycles for its parent
+// rather than 16. In-register permutes measured faster than broadcasting the
+// parent's entries from memory (5.7 against 6.2 ns/joint local-to-model).
+// out may alias local.
 POSECAST_AVX2_INLINE void multiply(const Mat34& parent, const Mat34& local, Mat34& out) {
   const __m128 l0 = _mm_load_ps(local.m), l1 = _mm_load_ps(local.m + 4), l2 = _mm_load_ps(local.m + 8);
   const __m128 w_mask = _mm_castsi128_ps(_mm_set_epi32(-1, 0, 0, 0));
   __m128 rows[3];
   for (int i = 0; i < 3; ++i) {
-    const float* a = parent.m + 4 * i;
-    const __m128 r = _mm_fmadd_ps(_mm_broadcast_ss(a), l0, _mm_and_ps(_mm_load_ps(a), w_mask));
-    const __m128 s = _mm_fmadd_ps(_mm_broadcast_ss(a + 2), l2, _mm_mul_ps(_mm_broadcast_ss(a + 1), l1));
+    const __m128 a = _mm_load_ps(parent.m + 4 * i);
+    const __m128 r = _mm_fmadd_ps(_mm_permute_ps(a, _MM_SHUFFLE(0, 0, 0, 0)), l0, _mm_and_ps(a, w_mask));
+    const __m128 s = _mm_fmadd_ps(_mm_permute_ps(a, _MM_SHUFFLE(2, 2, 2, 2)), l2,
+                                  _mm_mul_ps(_mm_permute_ps(a, _MM_SHUFFLE(1, 1, 1, 1)), l1));
     rows[i] = _mm_add_ps(r, s);
   }
   for (int i = 0; i < 3; ++i) _mm_store_ps(out.m + 4 * i, rows[i]);

@@ -98,14 +98,18 @@ void BM_Hot_LocalToModel(benchmark::State& state) {
   bench::set_per_joint_time(state, r.asset.skeleton.joint_count());
 }
 
+// simd = 0: the scalar reference kernel (RunReference), else the path forced.
 void BM_Hot_Palette(benchmark::State& state) {
+  const bool reference = state.range(1) == 0;
+  const bench::SimdPathArg simd(state, reference ? -1 : 1);
+  if (!reference && !simd.ok()) return;
   const Rig& r = rig(int(state.range(0)));
   const anim::Skeleton& sk = r.asset.skeleton;
   anim::SkeletonPose pose(sk);
   anim::update_pose(sk, r.asset.clips[0], 0.5f, pose);
   const anim::PaletteJob job{.models = pose.models, .joint_nodes = sk.joint_nodes, .inverse_binds = sk.inverse_binds, .palette = pose.palette};
   for (auto _ : state) {
-    if (state.range(1)) job.Run(); else job.RunReference();
+    if (reference) job.RunReference(); else job.Run();
     benchmark::DoNotOptimize(pose.palette.data());
     benchmark::ClobberMemory();
   }
@@ -164,7 +168,7 @@ BENCHMARK(BM_Hot_Naive)->ArgsProduct({{64, 256}, {1, 0}})->ArgNames({"joints", "
 BENCHMARK(BM_Hot_Update)->ArgsProduct({{64, 256}, {1, 0}, {kSse2, kAvx2}})->ArgNames({"joints", "shared_times", "simd"});
 BENCHMARK(BM_Hot_Sampling)->ArgsProduct({{64, 256}, {kSse2, kAvx2}})->ArgNames({"joints", "simd"});
 BENCHMARK(BM_Hot_LocalToModel)->ArgsProduct({{64, 256}, {kSse2, kAvx2}})->ArgNames({"joints", "simd"});
-BENCHMARK(BM_Hot_Palette)->Args({64, 1})->Args({64, 0})->Args({256, 1})->Args({256, 0})->ArgNames({"joints", "sse"});
+BENCHMARK(BM_Hot_Palette)->ArgsProduct({{64, 256}, {0, kSse2, kAvx2}})->ArgNames({"joints", "simd"});
 BENCHMARK(BM_Fleet_Naive)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Fleet_Update)->Arg(kSse2)->Arg(kAvx2)->ArgName("simd")->Unit(benchmark::kMillisecond);
 

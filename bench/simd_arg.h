@@ -10,7 +10,9 @@ namespace posecast::bench {
 
 class SimdPathArg {
  public:
+  // arg_index < 0: force nothing (ok() is false).
   SimdPathArg(benchmark::State& state, int arg_index) : previous_(anim::simd_path()) {
+    if (arg_index < 0) return;
     const auto path = anim::SimdPath(state.range(arg_index));
     ok_ = anim::set_simd_path(path);
     if (!ok_) state.SkipWithError("SIMD path not supported on this CPU or build");

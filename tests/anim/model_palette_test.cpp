@@ -80,7 +80,11 @@ TEST(PaletteJobValidity, EachInputFailsAlone) {
   EXPECT_FALSE((PaletteJob{.models = models, .joint_nodes = joints, .inverse_binds = binds, .palette = small}).Run());
 }
 
-TEST(Palette, SseMatchesScalarAndGlm) {
+// Run() on every SIMD path against RunReference() and GLM.
+class PalettePath : public testing::TestWithParam<SimdPath> {};
+
+TEST_P(PalettePath, MatchesScalarAndGlm) {
+  POSECAST_FORCE_SIMD_PATH_OR_SKIP();
   RandomHierarchy h(256, 3), binds_src(256, 4);
   std::vector<Mat34> models(256), binds(256), sse(256), ref(256);
   ASSERT_TRUE((LocalToModelJob{.parents = h.parents, .locals = h.locals, .models = models}).Run());
@@ -161,6 +165,8 @@ TEST_P(LocalToModelPath, RefusesAChildBeforeItsParentInEveryBlockPosition) {
   }
 }
 
+INSTANTIATE_TEST_SUITE_P(Simd, PalettePath, testing::ValuesIn(posecast::test::kAllSimdPaths),
+                         posecast::test::simd_path_name);
 INSTANTIATE_TEST_SUITE_P(Simd, LocalToModelPath, testing::ValuesIn(posecast::test::kAllSimdPaths),
                          posecast::test::simd_path_name);
 
