@@ -86,7 +86,8 @@ TEST(FixedPoint, EncoderMeetsStatedBoundInDouble) {
   std::mt19937 rng(4);
   double worst_ratio = 0;
   for (const unsigned bits : {8u, 12u, 16u, 20u, 24u}) {
-    for (const auto [lo, hi] : ranges) {
+    for (const auto& range_bounds : ranges) {
+      const float lo = range_bounds.lo, hi = range_bounds.hi;  // not a structured binding: clang 14 cannot capture one
       const double steps = double((1u << bits) - 1);
       const double range = double(hi) - double(lo);
       const double bound = range / steps / 2;
