@@ -98,7 +98,35 @@ bool SamplingJob::Run() const {
     iv.u = std::clamp((time - times[i]) * c.inv_dt[tt.first_key + i], 0.0f, 1.0f);
     iv.step = time >= times[i + 1] ? i + 1 : i;
   }
-  for (std::size_t i = 0; i < c.node_count(); ++i) {
+  const std::size_t n = c.node_count();
+  std::size_t i = 0;
+#if defined(POSECAST_HAVE_SSE)
+  // Rotations four nodes at a time where all four tracks are LINEAR (almost
+  // always: one predictable branch per block); the rare others per node.
+  for (; i + 4 <= n; i += 4) {
+    const NodeTracks* tracks = &c.tracks[i];
+    bool all_linear = true;
+    for (int k = 0; k < 4; ++k) all_linear &= tracks[k].rotation.interpolation == Interpolation::kLinear;
+    for (int k = 0; k < 4; ++k) {
+      output[i + k].translation = sample_vec(c, tracks[k].translation, intervals, time);
+      output[i + k].scale = sample_vec(c, tracks[k].scale, intervals, time);
+    }
+    if (all_linear) [[likely]] {
+      const QuatKey* first[4];
+      float u[4];
+      for (int k = 0; k < 4; ++k) {
+        const Track& r = tracks[k].rotation;
+        const Interval& iv = intervals[r.time_track];
+        first[k] = c.quat_keys.data() + r.first_value + iv.cursor;
+        u[k] = iv.u;
+      }
+      simd::sse::slerp_keys4(first, u, &output[i]);
+    } else {
+      for (int k = 0; k < 4; ++k) output[i + k].rotation = sample_quat(c, tracks[k].rotation, intervals, time);
+    }
+  }
+#endif
+  for (; i < n; ++i) {
     const NodeTracks& tracks = c.tracks[i];
     Transform& out = output[i];
     out.translation = sample_vec(c, tracks.translation, intervals, time);

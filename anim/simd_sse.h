@@ -200,6 +200,40 @@ struct SmallestThree4 {
   multiply_rows(a, load_rows(b), out);
 }
 
+// slerp_keys for four LINEAR rotation tracks, one track per lane: the same
+// operations in the same order as slerp_keys per lane (so the same
+// quaternions), but two Taylor polynomials for four tracks instead of four
+// half-used ones. first[k] points at track k's key c (key c + 1 follows it,
+// clip.h); writes out[k].rotation.
+[[gnu::always_inline]] inline void slerp_keys4(const QuatKey* const first[4], const float u[4], Transform* out) {
+  __m128 theta = _mm_load_ps(&first[0]->theta), sinc_inv = _mm_load_ps(&first[1]->theta),
+         h2 = _mm_load_ps(&first[2]->theta), h3 = _mm_load_ps(&first[3]->theta);
+  _MM_TRANSPOSE4_PS(theta, sinc_inv, h2, h3);  // rows: theta, sinc_inv, padding, padding
+  __m128 ax = _mm_load_ps(&first[0]->value.x), ay = _mm_load_ps(&first[1]->value.x),
+         az = _mm_load_ps(&first[2]->value.x), aw = _mm_load_ps(&first[3]->value.x);
+  _MM_TRANSPOSE4_PS(ax, ay, az, aw);
+  __m128 bx = _mm_load_ps(&first[0][1].value.x), by = _mm_load_ps(&first[1][1].value.x),
+         bz = _mm_load_ps(&first[2][1].value.x), bw = _mm_load_ps(&first[3][1].value.x);
+  _MM_TRANSPOSE4_PS(bx, by, bz, bw);
+  const __m128 ub = _mm_loadu_ps(u), ua = _mm_set1_ps(1.0f) - ub;
+  auto weight = [&](__m128 uu) {
+    const __m128 x = uu * theta, s = x * x;
+    __m128 p = _mm_set1_ps(1.0f / 362880);
+    p = p * s + _mm_set1_ps(-1.0f / 5040);
+    p = p * s + _mm_set1_ps(1.0f / 120);
+    p = p * s + _mm_set1_ps(-1.0f / 6);
+    p = p * s + _mm_set1_ps(1.0f);
+    return p * uu * sinc_inv;
+  };
+  const __m128 wa = weight(ua), wb = weight(ub);
+  __m128 qx = wa * ax + wb * bx, qy = wa * ay + wb * by, qz = wa * az + wb * bz, qw = wa * aw + wb * bw;
+  _MM_TRANSPOSE4_PS(qx, qy, qz, qw);
+  _mm_storeu_ps(&out[0].rotation.x, qx);
+  _mm_storeu_ps(&out[1].rotation.x, qy);
+  _mm_storeu_ps(&out[2].rotation.x, qz);
+  _mm_storeu_ps(&out[3].rotation.x, qw);
+}
+
 // Slerp between two LINEAR rotation keys with the interval's precomputed
 // theta and theta / sin(theta) (clip.h): weights u sinc(u theta) / sinc(theta)
 // and (1 - u) sinc((1 - u) theta) / sinc(theta), both sincs in one register

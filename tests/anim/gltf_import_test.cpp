@@ -15,6 +15,7 @@
 #include "anim/rig_document.h"
 #include "tests/support/gltf_fixture.h"
 #include "tests/support/reference_eval.h"
+#include "tests/support/simd_paths.h"
 
 using namespace posecast::anim;
 using posecast::test::ReferenceEvaluator;
@@ -121,20 +122,26 @@ TEST(GltfImport, DemoHumanoidIsDeterministicAndMatchesReference) {
   std::filesystem::remove(path);
 }
 
+// On every SIMD path the jobs can take (sampling, model space and palette
+// differ per path): the pipeline against the independent reference.
 TEST(GltfImport, RandomRigsMatchReference) {
-  for (uint64_t seed = 1; seed <= 6; ++seed) {
-    const RigDocument doc = make_random_rig(seed % 2 ? 16 : 64, seed);
-    const std::string path = write_temp("rig" + std::to_string(seed) + ".glb", write_glb(doc));
-    auto asset = import_gltf_file(path);
-    ASSERT_TRUE(asset) << asset.error().message;
-    EXPECT_EQ(asset->skins[0].skeleton.joint_count(), seed % 2 ? 16u : 64u);
-    EXPECT_EQ(asset->skins[0].skeleton.node_count(), asset->skins[0].skeleton.joint_count() + 2);  // two helpers
-    for (int clip = 0; clip < 2; ++clip) {
-      const float d = asset->skins[0].clips[clip].duration;
-      EXPECT_LT(compare_with_reference(path, 0, clip, times_over(std::max(d, 0.1f), 61)), 5e-5f)
-          << "seed " << seed << " clip " << clip;
+  for (const SimdPath simd : posecast::test::kAllSimdPaths) {
+    const posecast::test::ScopedSimdPath forced(simd);
+    if (!forced.ok()) continue;  // not in this build or CPU (SimdPath.ChoiceFollowsTheCpuAndCanBeForced checks which)
+    for (uint64_t seed = 1; seed <= 6; ++seed) {
+      const RigDocument doc = make_random_rig(seed % 2 ? 16 : 64, seed);
+      const std::string path = write_temp("rig" + std::to_string(seed) + ".glb", write_glb(doc));
+      auto asset = import_gltf_file(path);
+      ASSERT_TRUE(asset) << asset.error().message;
+      EXPECT_EQ(asset->skins[0].skeleton.joint_count(), seed % 2 ? 16u : 64u);
+      EXPECT_EQ(asset->skins[0].skeleton.node_count(), asset->skins[0].skeleton.joint_count() + 2);  // two helpers
+      for (int clip = 0; clip < 2; ++clip) {
+        const float d = asset->skins[0].clips[clip].duration;
+        EXPECT_LT(compare_with_reference(path, 0, clip, times_over(std::max(d, 0.1f), 61)), 5e-5f)
+            << to_string(simd) << " seed " << seed << " clip " << clip;
+      }
+      std::filesystem::remove(path);
     }
-    std::filesystem::remove(path);
   }
 }
 

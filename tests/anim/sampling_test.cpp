@@ -216,3 +216,39 @@ TEST(Playback, LoopedTimeStaysBelowDurationAfterFloatConversion) {
   // Clamp holds the end, so it may return the duration itself.
   EXPECT_EQ(wrap_time(2.0 - 1e-9, 2.0, WrapMode::kClamp), 2.0f);
 }
+
+// Nine nodes, so rotations go through the four-track blocks and the per-node
+// tail, with a STEP track inside one block (that block falls back per node):
+// every node against closed-form slerp in double.
+TEST(Sampling, BlocksOfFourRotationTracksMatchClosedFormSlerp) {
+  std::mt19937 rng(12);
+  std::normal_distribution<float> g;
+  constexpr int kNodes = 9;
+  std::vector<Quat> a(kNodes), b(kNodes);
+  std::vector<RawNodeChannels> channels(kNodes);
+  for (int n = 0; n < kNodes; ++n) {
+    a[n] = normalize(Quat{g(rng), g(rng), g(rng), g(rng)});
+    b[n] = normalize(Quat{g(rng), g(rng), g(rng), g(rng)});
+    const Interpolation mode = n == 5 ? Interpolation::kStep : Interpolation::kLinear;
+    // Key times differ per node, so each lane has its own interval fraction.
+    channels[n].rotation = track(mode, {0, 1.0f + 0.25f * float(n)}, {a[n].x, a[n].y, a[n].z, a[n].w, b[n].x, b[n].y, b[n].z, b[n].w});
+  }
+  const Clip clip = build_clip("c", std::vector<Transform>(kNodes), channels);
+  SamplingContext ctx(kNodes);
+  Transform out[kNodes];
+  for (float t : {0.0f, 0.3f, 0.77f, 1.0f, 2.9f}) {
+    ASSERT_TRUE((SamplingJob{.clip = &clip, .time = t, .context = &ctx, .output = out}).Run());
+    for (int n = 0; n < kNodes; ++n) {
+      const double u = std::min(1.0, double(t) / (1.0 + 0.25 * n));
+      Quat want = n == 5 ? (u >= 1 ? b[n] : a[n]) : a[n];
+      if (n != 5) {
+        double d = double(a[n].x) * b[n].x + double(a[n].y) * b[n].y + double(a[n].z) * b[n].z + double(a[n].w) * b[n].w;
+        const double sign = d < 0 ? -1 : 1, th = std::acos(std::min(std::fabs(d), 1.0));
+        const double wa = std::sin((1 - u) * th) / std::sin(th), wb = std::sin(u * th) / std::sin(th) * sign;
+        want = normalize(Quat{float(wa * a[n].x + wb * b[n].x), float(wa * a[n].y + wb * b[n].y),
+                              float(wa * a[n].z + wb * b[n].z), float(wa * a[n].w + wb * b[n].w)});
+      }
+      EXPECT_LE(angle_between(out[n].rotation, want), 1e-5f) << "node " << n << " t " << t;
+    }
+  }
+}
