@@ -30,20 +30,6 @@ struct Rows {
   }
 }
 
-// The rows of T * R * S built in registers: going through a Mat34 in memory
-// would store scalars and reload vectors, which stalls store forwarding.
-[[gnu::always_inline]] inline Rows rows_from_transform(const Transform& t) {
-  const Quat q = t.rotation;
-  const float x2 = q.x + q.x, y2 = q.y + q.y, z2 = q.z + q.z;
-  const float xx = q.x * x2, yy = q.y * y2, zz = q.z * z2;
-  const float xy = q.x * y2, xz = q.x * z2, yz = q.y * z2;
-  const float wx = q.w * x2, wy = q.w * y2, wz = q.w * z2;
-  const __m128 s = _mm_set_ps(1.0f, t.scale.z, t.scale.y, t.scale.x);
-  return {_mm_mul_ps(_mm_set_ps(t.translation.x, xz + wy, xy - wz, 1 - (yy + zz)), s),
-          _mm_mul_ps(_mm_set_ps(t.translation.y, yz - wx, 1 - (xx + zz), xy + wz), s),
-          _mm_mul_ps(_mm_set_ps(t.translation.z, 1 - (xx + yy), yz + wx, xz - wy), s)};
-}
-
 // Transform as 10 packed floats (t.xyz, q.xyzw, s.xyz): the SoA kernels load
 // it with unaligned vector loads at float offsets 0, 4 and 6.
 static_assert(sizeof(Transform) == 40 && offsetof(Transform, rotation) == 12 && offsetof(Transform, scale) == 28);
@@ -188,11 +174,6 @@ struct SmallestThree4 {
   _mm_storeu_ps(&out[1].rotation.x, y);
   _mm_storeu_ps(&out[2].rotation.x, z);
   _mm_storeu_ps(&out[3].rotation.x, w);
-}
-
-// out = parent * matrix_from_transform(local).
-[[gnu::always_inline]] inline void multiply(const Mat34& parent, const Transform& local, Mat34& out) {
-  multiply_rows(parent, rows_from_transform(local), out);
 }
 
 // out = a * b: per row three broadcasts, three multiplies, three adds, one mask.
