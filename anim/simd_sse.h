@@ -2,6 +2,9 @@
 // SSE kernels (x86 SSE2). Only this header uses intrinsics.
 #include <immintrin.h>
 
+#include <cstddef>
+#include <cstdint>
+
 #include "anim/clip.h"
 #include "anim/math.h"
 
@@ -27,28 +30,189 @@ struct Rows {
   }
 }
 
-// The rows of T * R * S built in registers: going through a Mat34 in memory
-// would store scalars and reload vectors, which stalls store forwarding.
-[[gnu::always_inline]] inline Rows rows_from_transform(const Transform& t) {
-  const Quat q = t.rotation;
-  const float x2 = q.x + q.x, y2 = q.y + q.y, z2 = q.z + q.z;
-  const float xx = q.x * x2, yy = q.y * y2, zz = q.z * z2;
-  const float xy = q.x * y2, xz = q.x * z2, yz = q.y * z2;
-  const float wx = q.w * x2, wy = q.w * y2, wz = q.w * z2;
-  const __m128 s = _mm_set_ps(1.0f, t.scale.z, t.scale.y, t.scale.x);
-  return {_mm_mul_ps(_mm_set_ps(t.translation.x, xz + wy, xy - wz, 1 - (yy + zz)), s),
-          _mm_mul_ps(_mm_set_ps(t.translation.y, yz - wx, 1 - (xx + zz), xy + wz), s),
-          _mm_mul_ps(_mm_set_ps(t.translation.z, 1 - (xx + yy), yz + wx, xz - wy), s)};
+// Transform as 10 packed floats (t.xyz, q.xyzw, s.xyz): the SoA kernels load
+// it with unaligned vector loads at float offsets 0, 4 and 6.
+static_assert(sizeof(Transform) == 40 && offsetof(Transform, rotation) == 12 && offsetof(Transform, scale) == 28);
+
+// The twelve entries of T * R * S with one joint per lane (ozz SoaTransform
+// -> SoaFloat4x4), m[row][col]; simd_avx2.h has the same with eight lanes.
+struct SoaMatrix {
+  __m128 m[3][4];
+};
+[[gnu::always_inline]] inline SoaMatrix soa_matrix(__m128 tx, __m128 ty, __m128 tz, __m128 qx, __m128 qy, __m128 qz,
+                                                   __m128 qw, __m128 sx, __m128 sy, __m128 sz) {
+  const __m128 one = _mm_set1_ps(1.0f);
+  const __m128 x2 = qx + qx, y2 = qy + qy, z2 = qz + qz;
+  const __m128 xx = qx * x2, yy = qy * y2, zz = qz * z2;
+  const __m128 xy = qx * y2, xz = qx * z2, yz = qy * z2;
+  const __m128 wx = qw * x2, wy = qw * y2, wz = qw * z2;
+  return {{{(one - (yy + zz)) * sx, (xy - wz) * sy, (xz + wy) * sz, tx},
+           {(xy + wz) * sx, (one - (xx + zz)) * sy, (yz - wx) * sz, ty},
+           {(xz - wy) * sx, (yz + wx) * sy, (one - (xx + yy)) * sz, tz}}};
 }
 
-// out = parent * matrix_from_transform(local).
-[[gnu::always_inline]] inline void multiply(const Mat34& parent, const Transform& local, Mat34& out) {
-  multiply_rows(parent, rows_from_transform(local), out);
+// The local matrices of four transforms: one transpose in (AoS -> SoA), the
+// products with a joint per lane, one transpose out (SoA -> rows).
+[[gnu::always_inline]] inline void local_matrices4(const Transform* t, Mat34* out) {
+  const float* f = &t->translation.x;
+  __m128 tx = _mm_loadu_ps(f), ty = _mm_loadu_ps(f + 10), tz = _mm_loadu_ps(f + 20), qx = _mm_loadu_ps(f + 30);
+  _MM_TRANSPOSE4_PS(tx, ty, tz, qx);
+  __m128 qy = _mm_loadu_ps(f + 4), qz = _mm_loadu_ps(f + 14), qw = _mm_loadu_ps(f + 24), sx = _mm_loadu_ps(f + 34);
+  _MM_TRANSPOSE4_PS(qy, qz, qw, sx);
+  // Offset 6, not 7: the last transform's sz is the span's last float.
+  __m128 w_again = _mm_loadu_ps(f + 6), sx_again = _mm_loadu_ps(f + 16), sy = _mm_loadu_ps(f + 26),
+         sz = _mm_loadu_ps(f + 36);
+  _MM_TRANSPOSE4_PS(w_again, sx_again, sy, sz);
+  SoaMatrix m = soa_matrix(tx, ty, tz, qx, qy, qz, qw, sx, sy, sz);
+  for (int r = 0; r < 3; ++r) {
+    _MM_TRANSPOSE4_PS(m.m[r][0], m.m[r][1], m.m[r][2], m.m[r][3]);
+    for (int k = 0; k < 4; ++k) _mm_store_ps(out[k].m + 4 * r, m.m[r][k]);
+  }
+}
+
+// Smallest-three quantisation (proto's TRS_Q, PROTOCOL.md §6) of the
+// rotations of four transforms, lane for lane the arithmetic of the scalar
+// proto::encode_smallest_three: the same float operations in the same order
+// (sqrt and division are correctly rounded in both), ties to the lower index,
+// the sign folded into the product, so finite inputs give the same integers.
+// scale = steps / (2 * range), bias = steps / 2 + 1/2, both per frame.
+struct SmallestThree4 {
+  alignas(16) uint32_t largest[4];
+  alignas(16) uint32_t c[3][4];  // c[k][joint]: the k-th of the other three components
+};
+[[gnu::always_inline]] inline void smallest_three4(const Transform* t, float scale, float bias, float steps,
+                                                   SmallestThree4& out) {
+  const float* f = &t->rotation.x;
+  __m128 x = _mm_loadu_ps(f), y = _mm_loadu_ps(f + 10), z = _mm_loadu_ps(f + 20), w = _mm_loadu_ps(f + 30);
+  _MM_TRANSPOSE4_PS(x, y, z, w);
+  const __m128 inv_len = _mm_div_ps(_mm_set1_ps(1.0f), _mm_sqrt_ps(x * x + y * y + z * z + w * w));
+  x = x * inv_len, y = y * inv_len, z = z * inv_len, w = w * inv_len;
+  const __m128 abs_mask = _mm_castsi128_ps(_mm_set1_epi32(0x7FFFFFFF));
+  const __m128 ax = _mm_and_ps(x, abs_mask), ay = _mm_and_ps(y, abs_mask), az = _mm_and_ps(z, abs_mask),
+               aw = _mm_and_ps(w, abs_mask);
+  auto select = [](__m128 mask, __m128 a, __m128 b) { return _mm_or_ps(_mm_and_ps(mask, a), _mm_andnot_ps(mask, b)); };
+  // The two pairs' winners, then the winner of the winners (strictly greater wins: ties to the lower index).
+  const __m128 y_wins = _mm_cmpgt_ps(ay, ax), w_wins = _mm_cmpgt_ps(aw, az);
+  const __m128 a01 = select(y_wins, ay, ax), a23 = select(w_wins, aw, az);
+  const __m128 high_wins = _mm_cmpgt_ps(a23, a01);
+  const __m128i i01 = _mm_and_si128(_mm_castps_si128(y_wins), _mm_set1_epi32(1));
+  const __m128i i23 = _mm_sub_epi32(_mm_set1_epi32(2), _mm_castps_si128(w_wins));  // 2 or 3
+  const __m128i largest = _mm_castps_si128(select(high_wins, _mm_castsi128_ps(i23), _mm_castsi128_ps(i01)));
+  _mm_store_si128(reinterpret_cast<__m128i*>(out.largest), largest);
+  // The largest's sign: v[largest] < 0, as a sign bit to flip the others' products.
+  const __m128 v_largest = select(high_wins, select(w_wins, w, z), select(y_wins, y, x));
+  const __m128 sign = _mm_and_ps(v_largest, _mm_castsi128_ps(_mm_set1_epi32(int(0x80000000u))));
+  // Others in index order: c0 = largest == 0 ? y : x, c1 = largest <= 1 ? z : y, c2 = largest <= 2 ? w : z.
+  const __m128 is0 = _mm_castsi128_ps(_mm_cmpeq_epi32(largest, _mm_setzero_si128()));
+  const __m128 le1 = _mm_castsi128_ps(_mm_cmplt_epi32(largest, _mm_set1_epi32(2)));
+  const __m128 le2 = _mm_castsi128_ps(_mm_cmplt_epi32(largest, _mm_set1_epi32(3)));
+  const __m128 others[3] = {select(is0, y, x), select(le1, z, y), select(le2, w, z)};
+  const __m128 vscale = _mm_set1_ps(scale), vbias = _mm_set1_ps(bias), vsteps = _mm_set1_ps(steps);
+  for (int k = 0; k < 3; ++k) {
+    const __m128 v = _mm_xor_ps(others[k] * vscale, sign) + vbias;  // v * (+-scale) + bias
+    const __m128 clamped = _mm_min_ps(_mm_max_ps(v, _mm_setzero_ps()), vsteps);
+    _mm_store_si128(reinterpret_cast<__m128i*>(out.c[k]), _mm_cvttps_epi32(clamped));
+  }
+}
+
+// Fixed-point translations of four transforms (proto's TRS_Q translation
+// codec), lane for lane proto::encode_fixed_scaled: in double,
+// min(steps, max(0, (v - lo) * scale + 0.5)) truncated, with the same
+// operations in the same order (maxpd/minpd pick as std::max/min do here,
+// NaN included), so the integers are the scalar ones.
+[[gnu::always_inline]] inline void fixed_point4(const Transform* t, const double lo[3], const double scale[3],
+                                                double steps, uint32_t out[3][4]) {
+  const float* f = &t->translation.x;
+  __m128 axis[4] = {_mm_loadu_ps(f), _mm_loadu_ps(f + 10), _mm_loadu_ps(f + 20), _mm_loadu_ps(f + 30)};
+  _MM_TRANSPOSE4_PS(axis[0], axis[1], axis[2], axis[3]);  // x, y, z of the four (axis[3]: their qx, unused)
+  const __m128d half = _mm_set1_pd(0.5), zero = _mm_setzero_pd(), top = _mm_set1_pd(steps);
+  for (int a = 0; a < 3; ++a) {
+    const __m128d vlo = _mm_set1_pd(lo[a]), vscale = _mm_set1_pd(scale[a]);
+    auto encode2 = [&](__m128 two_in_low) {
+      const __m128d v = _mm_add_pd(_mm_mul_pd(_mm_sub_pd(_mm_cvtps_pd(two_in_low), vlo), vscale), half);
+      return _mm_cvttpd_epi32(_mm_min_pd(_mm_max_pd(v, zero), top));  // two int32 in the low half
+    };
+    const __m128i lo2 = encode2(axis[a]), hi2 = encode2(_mm_movehl_ps(axis[a], axis[a]));
+    _mm_store_si128(reinterpret_cast<__m128i*>(out[a]), _mm_unpacklo_epi64(lo2, hi2));
+  }
+}
+
+// The inverse (proto::decode_smallest_three) for four quaternions, lane for
+// lane its float operations in its order: each stored component
+// min(c, top) / steps * (2 range) - range, the largest sqrt(max(0, 1 - sum
+// of the others' squares in index order)), then normalised (1 / length) and
+// flipped to w >= 0. Writes the rotations of out[0..3] only.
+[[gnu::always_inline]] inline void decode_smallest_three4(const uint32_t largest[4], const uint32_t c[3][4],
+                                                          unsigned bits, Transform* out) {
+  const __m128i top = _mm_set1_epi32(int((1u << bits) - 1));
+  const __m128 steps = _mm_set1_ps(float((1u << bits) - 1)), range = _mm_set1_ps(0.70710678118654752f);
+  const __m128 two_range = _mm_set1_ps(2 * 0.70710678118654752f);
+  auto select = [](__m128 mask, __m128 a, __m128 b) { return _mm_or_ps(_mm_and_ps(mask, a), _mm_andnot_ps(mask, b)); };
+  __m128 o[3];
+  for (int k = 0; k < 3; ++k) {
+    const __m128i q = _mm_load_si128(reinterpret_cast<const __m128i*>(c[k]));
+    // min(q, top) unsigned: above top, or above 2^31 (negative as int32).
+    const __m128i over = _mm_or_si128(_mm_cmpgt_epi32(q, top), _mm_cmplt_epi32(q, _mm_setzero_si128()));
+    const __m128i clamped = _mm_or_si128(_mm_and_si128(over, top), _mm_andnot_si128(over, q));
+    o[k] = _mm_cvtepi32_ps(clamped) / steps * two_range - range;
+  }
+  const __m128 sum = o[0] * o[0] + o[1] * o[1] + o[2] * o[2];
+  const __m128 big = _mm_sqrt_ps(_mm_max_ps(_mm_set1_ps(1.0f) - sum, _mm_setzero_ps()));
+  const __m128i l = _mm_and_si128(_mm_load_si128(reinterpret_cast<const __m128i*>(largest)), _mm_set1_epi32(3));
+  auto is = [&l](int i) { return _mm_castsi128_ps(_mm_cmpeq_epi32(l, _mm_set1_epi32(i))); };
+  const __m128 l0 = is(0), l1 = is(1), l2 = is(2), l3 = is(3);
+  __m128 x = select(l0, big, o[0]);
+  __m128 y = select(l0, o[0], select(l1, big, o[1]));
+  __m128 z = select(_mm_or_ps(l0, l1), o[1], select(l2, big, o[2]));
+  __m128 w = select(l3, big, o[2]);
+  const __m128 inv_len = _mm_set1_ps(1.0f) / _mm_sqrt_ps(x * x + y * y + z * z + w * w);
+  x = x * inv_len, y = y * inv_len, z = z * inv_len, w = w * inv_len;
+  const __m128 flip = _mm_and_ps(_mm_cmplt_ps(w, _mm_setzero_ps()), _mm_set1_ps(-0.0f));  // w < 0: q -> -q
+  x = _mm_xor_ps(x, flip), y = _mm_xor_ps(y, flip), z = _mm_xor_ps(z, flip), w = _mm_xor_ps(w, flip);
+  _MM_TRANSPOSE4_PS(x, y, z, w);
+  _mm_storeu_ps(&out[0].rotation.x, x);
+  _mm_storeu_ps(&out[1].rotation.x, y);
+  _mm_storeu_ps(&out[2].rotation.x, z);
+  _mm_storeu_ps(&out[3].rotation.x, w);
 }
 
 // out = a * b: per row three broadcasts, three multiplies, three adds, one mask.
 [[gnu::always_inline]] inline void multiply(const Mat34& a, const Mat34& b, Mat34& out) {
   multiply_rows(a, load_rows(b), out);
+}
+
+// slerp_keys for four LINEAR rotation tracks, one track per lane: the same
+// operations in the same order as slerp_keys per lane (so the same
+// quaternions), but two Taylor polynomials for four tracks instead of four
+// half-used ones. first[k] points at track k's key c (key c + 1 follows it,
+// clip.h); writes out[k].rotation.
+[[gnu::always_inline]] inline void slerp_keys4(const QuatKey* const first[4], const float u[4], Transform* out) {
+  __m128 theta = _mm_load_ps(&first[0]->theta), sinc_inv = _mm_load_ps(&first[1]->theta),
+         h2 = _mm_load_ps(&first[2]->theta), h3 = _mm_load_ps(&first[3]->theta);
+  _MM_TRANSPOSE4_PS(theta, sinc_inv, h2, h3);  // rows: theta, sinc_inv, padding, padding
+  __m128 ax = _mm_load_ps(&first[0]->value.x), ay = _mm_load_ps(&first[1]->value.x),
+         az = _mm_load_ps(&first[2]->value.x), aw = _mm_load_ps(&first[3]->value.x);
+  _MM_TRANSPOSE4_PS(ax, ay, az, aw);
+  __m128 bx = _mm_load_ps(&first[0][1].value.x), by = _mm_load_ps(&first[1][1].value.x),
+         bz = _mm_load_ps(&first[2][1].value.x), bw = _mm_load_ps(&first[3][1].value.x);
+  _MM_TRANSPOSE4_PS(bx, by, bz, bw);
+  const __m128 ub = _mm_loadu_ps(u), ua = _mm_set1_ps(1.0f) - ub;
+  auto weight = [&](__m128 uu) {
+    const __m128 x = uu * theta, s = x * x;
+    __m128 p = _mm_set1_ps(1.0f / 362880);
+    p = p * s + _mm_set1_ps(-1.0f / 5040);
+    p = p * s + _mm_set1_ps(1.0f / 120);
+    p = p * s + _mm_set1_ps(-1.0f / 6);
+    p = p * s + _mm_set1_ps(1.0f);
+    return p * uu * sinc_inv;
+  };
+  const __m128 wa = weight(ua), wb = weight(ub);
+  __m128 qx = wa * ax + wb * bx, qy = wa * ay + wb * by, qz = wa * az + wb * bz, qw = wa * aw + wb * bw;
+  _MM_TRANSPOSE4_PS(qx, qy, qz, qw);
+  _mm_storeu_ps(&out[0].rotation.x, qx);
+  _mm_storeu_ps(&out[1].rotation.x, qy);
+  _mm_storeu_ps(&out[2].rotation.x, qz);
+  _mm_storeu_ps(&out[3].rotation.x, qw);
 }
 
 // Slerp between two LINEAR rotation keys with the interval's precomputed

@@ -25,7 +25,51 @@ class BitWriter {
   }
   bool ok() const { return ok_; }
 
+  // The low `bits` (<= 64) of v, which holds nothing above them.
+  void put_wide(uint64_t v, unsigned bits) {
+    put(uint32_t(v), bits < 32 ? bits : 32);
+    if (bits > 32) put(uint32_t(v >> 32), bits - 32);
+  }
+
+  // Runs emit(sink) with a sink whose put_wide() writes what this writer's
+  // would, without the end-of-buffer check and without a branch: when the
+  // buffer has room for max_bits more (and a word of slack), the sink keeps
+  // a 64-bit accumulator in registers and stores the whole word after every
+  // put (rewriting the same bytes until the word is full). Otherwise emit
+  // gets *this.
+  template <typename Emit>
+  void put_block(std::size_t max_bits, Emit&& emit) {
+    if (!ok_ || out_.size() - pos_ < max_bits / 8 + 16) return emit(*this);
+    UncheckedSink sink{acc_, fill_, out_.data() + pos_};
+    emit(sink);
+    if (sink.fill >= 32) {  // this writer holds under 32 bits: hand over the low word as written
+      for (int i = 0; i < 4; ++i) sink.next[i] = std::byte(uint8_t(sink.acc >> (8 * i)));
+      sink.next += 4;
+      sink.acc >>= 32;
+      sink.fill -= 32;
+    }
+    pos_ = std::size_t(sink.next - out_.data());
+    acc_ = sink.acc;
+    fill_ = sink.fill;
+  }
+
  private:
+  struct UncheckedSink {
+    uint64_t acc;
+    unsigned fill;  // < 64
+    std::byte* next;
+    [[gnu::always_inline]] void put_wide(uint64_t v, unsigned bits) {
+      const uint64_t word = acc | v << fill;
+      for (int i = 0; i < 8; ++i) next[i] = std::byte(uint8_t(word >> (8 * i)));
+      const unsigned total = fill + bits;
+      const bool full = total >= 64;
+      const uint64_t carry = (v >> 1) >> (63 - fill);  // v's bits past the word (none when fill = 0)
+      next += full ? 8 : 0;
+      acc = full ? carry : word;
+      fill = total & 63;
+    }
+  };
+
   static uint64_t mask(unsigned bits) { return bits >= 32 ? 0xFFFFFFFFull : ((1ull << bits) - 1); }
   void flush_word() {
     if (out_.size() - pos_ < 4) {
@@ -56,6 +100,7 @@ class BitWriter {
 class BitCounter {
  public:
   void put(uint32_t, unsigned bits) { bits_ += bits; }
+  void put_wide(uint64_t, unsigned bits) { bits_ += bits; }
   std::size_t finish() const { return (bits_ + 7) / 8; }
   bool ok() const { return true; }
 
@@ -83,7 +128,44 @@ class BitReader {
   // Bytes consumed, counting a partly read byte as consumed.
   std::size_t bytes_consumed() const { return pos_; }
 
+  // Reads `bits` (<= 56) in one value; false (and stays false) past the end.
+  bool get_wide(unsigned bits, uint64_t& v) {
+    uint32_t lo = 0, hi = 0;
+    const bool got = get(bits < 32 ? bits : 32, lo) && (bits <= 32 || get(bits - 32, hi));
+    v = uint64_t(lo) | uint64_t(hi) << 32;
+    return got;
+  }
+
+  // Returns read(source) for a source whose get_wide() reads what this
+  // reader's would: when at least max_bits (and a word of slack) remain, an
+  // unchecked one that loads a 64-bit window at the bit position per field
+  // instead of a byte per loop turn; otherwise *this.
+  template <typename Read>
+  bool get_block(std::size_t max_bits, Read&& read) {
+    if (!ok_ || in_.size() - pos_ < max_bits / 8 + 8) return read(*this);
+    UncheckedSource source{in_.data(), pos_ * 8 - fill_};
+    const bool got = read(source);
+    pos_ = (source.bit + 7) / 8;
+    fill_ = unsigned(pos_ * 8 - source.bit);  // < 8: the unread high bits of the last byte read
+    acc_ = fill_ ? uint64_t(uint8_t(in_[pos_ - 1])) >> (8 - fill_) : 0;
+    return got;
+  }
+
  private:
+  struct UncheckedSource {
+    const std::byte* in;
+    std::size_t bit;
+    [[gnu::always_inline]] bool get_wide(unsigned bits, uint64_t& v) {
+      const std::byte* p = in + bit / 8;
+      uint64_t window = 0;
+      for (int i = 0; i < 8; ++i) window |= uint64_t(uint8_t(p[i])) << (8 * i);
+      v = (window >> (bit % 8)) & (~0ull >> (64 - bits));  // bits in [1, 56]
+      bit += bits;
+      return true;
+    }
+  };
+
+
   std::span<const std::byte> in_;
   std::size_t pos_ = 0;
   uint64_t acc_ = 0;

@@ -1,5 +1,6 @@
 #include "proto/pose_frame.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 
@@ -10,21 +11,6 @@
 #include "proto/trs_q.h"
 
 namespace posecast::proto {
-
-namespace {
-
-void write_trs_q(BitWriter& bw, const QuantizationInfo& q, const FixedScales& f, const anim::Transform& t, anim::Vec3 rest) {
-  write_trs_q_entry(bw, q, quantize_node(q, f, t, rest));
-}
-
-bool read_trs_q(BitReader& br, const QuantizationInfo& q, anim::Vec3 rest, anim::Transform& t) {
-  QuantizedNode n;
-  if (!read_trs_q_entry(br, q, n)) return false;
-  t = dequantize_node(q, n, rest);
-  return true;
-}
-
-}  // namespace
 
 PoseLayout PoseLayout::from(const SkeletonMessage& m) {
   PoseLayout l;
@@ -71,8 +57,17 @@ Result<std::size_t> encode_pose(const PoseLayout& layout, const PoseHeader& h, c
   if (h.encoding == Encoding::kTrsQ) {
     BitWriter bw(out.subspan(w.size()));
     const FixedScales scales(layout.quantization);
-    for (uint16_t i = 0; i < count; ++i)
-      write_trs_q(bw, layout.quantization, scales, in.locals[i], layout.rest_translations[i]);
+    // Quantized in chunks on the stack (quantize_nodes works four nodes at a time).
+    constexpr uint16_t kChunk = 16;
+    QuantizedNode nodes[kChunk];
+    for (uint16_t i = 0; i < count; i += kChunk) {
+      const uint16_t m = std::min<uint16_t>(kChunk, uint16_t(count - i));
+      quantize_nodes(layout.quantization, scales, in.locals.subspan(i, m),
+                     std::span(layout.rest_translations).subspan(i, m), std::span(nodes, m));
+      bw.put_block(m * trs_q_max_entry_bits(layout.quantization), [&](auto& sink) {
+        for (uint16_t k = 0; k < m; ++k) write_trs_q_entry(sink, layout.quantization, nodes[k]);
+      });
+    }
     const std::size_t bytes = bw.finish();
     if (!bw.ok()) return Fail(ProtoError::kTooLarge);
     size = w.size() + bytes;
@@ -128,8 +123,18 @@ Result<PoseHeader> decode_pose(const PoseLayout& layout, std::span<const std::by
   const std::span<const std::byte> payload = body.subspan(kPoseHeaderBytes);
   if (h.encoding == Encoding::kTrsQ) {
     BitReader br(payload);
-    for (uint16_t i = 0; i < h.count; ++i)
-      if (!read_trs_q(br, layout.quantization, layout.rest_translations[i], out.locals[i])) return Fail(ProtoError::kTruncated);
+    // Read in chunks on the stack, then dequantised together (four at a time).
+    constexpr uint16_t kChunk = 16;
+    QuantizedNode nodes[kChunk];
+    for (uint16_t i = 0; i < h.count; i += kChunk) {
+      const uint16_t m = std::min<uint16_t>(kChunk, uint16_t(h.count - i));
+      const std::size_t max_bits = trs_q_max_entry_bits(layout.quantization);
+      for (uint16_t k = 0; k < m; ++k)
+        if (!br.get_block(max_bits, [&](auto& source) { return read_trs_q_entry(source, layout.quantization, nodes[k]); }))
+          return Fail(ProtoError::kTruncated);
+      dequantize_nodes(layout.quantization, std::span(nodes, m), std::span(layout.rest_translations).subspan(i, m),
+                       out.locals.subspan(i, m));
+    }
     if (br.bytes_consumed() != payload.size()) return Fail(ProtoError::kTrailingBytes);
     for (uint16_t i = 0; i < h.count; ++i) {
       const anim::Vec3 s = out.locals[i].scale;
