@@ -1,7 +1,15 @@
+# Test code is compiled for compile time, not speed: ./dev test compiles it
+# three times (Release, ASan, TSan), and -O0 took 40-45 % less CPU than the
+# build type's level (server_test.cpp: 17.6 s at -O3, 10.6 at -O0; ws_test.cpp
+# under ASan: 70 s at -O1, 40 at -O0; measured on the 2-core VM). What the
+# tests exercise, the libraries and the apps, keeps the build type's flags.
+set(POSECAST_TEST_CODE_OPTIONS -O0)
+
 # One executable and one ctest entry per test file (tests mirror the modules).
 function(posecast_test name)
   cmake_parse_arguments(T "" "" "SOURCES;LIBS" ${ARGN})
   add_executable(${name} ${T_SOURCES})
+  target_compile_options(${name} PRIVATE ${POSECAST_TEST_CODE_OPTIONS})
   target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest GTest::gtest_main)
   target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
   target_compile_definitions(${name} PRIVATE
@@ -12,6 +20,7 @@ function(posecast_test name)
 endfunction()
 
 add_library(posecast_test_support STATIC support/reference_eval.cpp support/gltf_fixture.cpp)
+target_compile_options(posecast_test_support PRIVATE ${POSECAST_TEST_CODE_OPTIONS})
 # Test support may not depend on proto: the anim tests link it alone.
 target_include_directories(posecast_test_support PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(posecast_test_support PUBLIC posecast_anim glm::glm TinyGLTF::TinyGLTF nlohmann_json::nlohmann_json GTest::gtest)
