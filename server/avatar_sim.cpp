@@ -62,6 +62,21 @@ AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded)
   evaluate(scratch);
 }
 
+AvatarSim::AvatarSim(uint32_t id, proto::SkeletonMessage skeleton, std::span<const StreamKind> kinds, std::string relay_server)
+    : id_(id), name_(skeleton.avatar_name), source_(skeleton.source), relayed_(true), relay_server_(std::move(relay_server)),
+      asset_(nullptr), skeleton_(nullptr), clips_(nullptr) {
+  for (const proto::ClipInfo& c : skeleton.clips) clip_names_.push_back(c.name);
+  skeleton.avatar_id = id_;
+  layout_ = proto::PoseLayout::from(skeleton);
+  auto bytes = std::make_shared<std::vector<std::byte>>(proto::measure(skeleton));
+  bytes->resize(proto::encode(skeleton, *bytes).value_or(0));
+  skeleton_message_ = std::move(bytes);
+  for (const StreamKind k : kinds) {
+    relayed_kinds_[std::size_t(k)] = true;
+    streams_[std::size_t(k)].enable(max_frame_bytes(k));
+  }
+}
+
 std::size_t AvatarSim::max_frame_bytes(StreamKind k) const {
   return proto::max_pose_bytes(layout_, encoding_of(k));
 }

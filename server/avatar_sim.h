@@ -6,6 +6,7 @@
 #include <array>
 #include <atomic>
 #include <memory>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -32,6 +33,12 @@ proto::Space space_of(StreamKind k);
 class AvatarSim {
  public:
   AvatarSim(uint32_t id, const LoadedAvatar& loaded);
+  // A relayed avatar (PROTOCOL.md §13): no file, no playback; its frames come
+  // whole from another server, for the kinds `kinds` (each stream enabled
+  // here). Its SKELETON is `skeleton` with this server's id. The clip
+  // accessors (find_clip, clip, additive_clip, skeleton) are for simulated
+  // avatars only: callers check relayed() first.
+  AvatarSim(uint32_t id, proto::SkeletonMessage skeleton, std::span<const StreamKind> kinds, std::string relay_server);
   AvatarSim(const AvatarSim&) = delete;
   AvatarSim& operator=(const AvatarSim&) = delete;
 
@@ -68,7 +75,13 @@ class AvatarSim {
   const anim::Clip* additive_clip(int i);
   // The layers of the last accepted `set` that named any, for `list`.
   AvatarCommand requested_layers;
-  std::size_t joint_count() const { return skeleton_->joint_count(); }
+  std::size_t joint_count() const { return layout_.joint_count; }
+  bool relayed() const { return relayed_; }
+  const std::string& relay_server() const { return relay_server_; }
+  // Whether frames of this kind exist: every kind for a simulated avatar.
+  bool carries(StreamKind k) const { return !relayed_ || relayed_kinds_[std::size_t(k)]; }
+  // A relayed avatar whose publisher has sent nothing for kRelayStale.
+  std::atomic<bool> relay_stale{false};
   std::size_t max_frame_bytes(StreamKind k) const;
   const anim::Skeleton& skeleton() const { return *skeleton_; }
   const proto::PoseLayout& layout() const { return layout_; }
@@ -86,6 +99,9 @@ class AvatarSim {
  private:
   uint32_t id_;
   std::string name_, source_;
+  bool relayed_ = false;
+  std::string relay_server_;
+  std::array<bool, kStreamKinds> relayed_kinds_{};
   std::shared_ptr<const anim::GltfAsset> asset_;
   const anim::Skeleton* skeleton_;
   const std::vector<anim::Clip>* clips_;

@@ -90,6 +90,17 @@ json ControlHandler::stats_json() const {
               {"malformed", u(stats_.udp_malformed)},
               {"wrong_token", u(stats_.udp_wrong_token)},
               {"replayed", u(stats_.udp_replayed)}};
+  j["nats"] = {{"connected", stats_.nats_connected.load(std::memory_order_relaxed)},
+               {"published", u(stats_.nats_published)},
+               {"published_bytes", u(stats_.nats_published_bytes)},
+               {"queue_full", u(stats_.nats_queue_full)},
+               {"disconnected_drops", u(stats_.nats_disconnected_drops)},
+               {"relayed", u(stats_.nats_relayed)},
+               {"relay_rejected", u(stats_.nats_relay_rejected)},
+               {"slow_consumer", u(stats_.nats_slow_consumer)},
+               {"errors", u(stats_.nats_errors)},
+               {"disconnects", u(stats_.nats_disconnects)},
+               {"reconnects", u(stats_.nats_reconnects)}};
   j["cpu_us_per_tick"] = r(stats_.cpu_us_per_tick);
   j["rss_bytes"] = resident_bytes();
   j["client_bytes"] = memory_.used;
@@ -168,6 +179,7 @@ json ControlHandler::list_json(std::optional<int64_t> id, std::size_t offset) co
   reply["avatars"] = json::array();
   reply["total"] = avatars_.size();
   reply["offset"] = offset;
+  if (!relay_scene_.empty()) reply["relay"] = relay_scene_;
   std::size_t bytes = 0, i = offset;
   for (; i < avatars_.size() && bytes < kListPageBytes; ++i) {
     const AvatarSim& a = *avatars_[i];
@@ -185,6 +197,8 @@ json ControlHandler::list_json(std::optional<int64_t> id, std::size_t offset) co
     // A live avatar (PROTOCOL.md §6): "waiting" for its sender, "live", or "stale" (holding the last pose).
     if (const LiveState live = a.live_state.load(std::memory_order_relaxed); live != LiveState::kClip)
       entry["live"] = to_string(live);
+    // Relayed from another server through NATS (PROTOCOL.md §13).
+    if (a.relayed()) entry["relay"] = {{"server", a.relay_server()}, {"stale", a.relay_stale.load(std::memory_order_relaxed)}};
     bytes += entry.dump().size() + 1;
     reply["avatars"].push_back(std::move(entry));
   }
@@ -199,6 +213,10 @@ void ControlHandler::on_subscribe(Peer& peer, const proto::ControlRequest& req) 
   if (subs.subscription_count() + targets.size() > kMaxSubscriptions)
     return peer.send_json(proto::make_error(req.id, "bad_field", "too many subscriptions"));
   const StreamKind kind = stream_kind(req.encoding, req.space);
+  for (const AvatarSim* a : targets)
+    if (!a->carries(kind))
+      return peer.send_json(proto::make_error(req.id, "encoding_unavailable", fmt::format(
+          "avatar \"{}\" is relayed and its publisher sends no {} {} frames", a->name(), to_string(req.encoding), to_string(req.space))));
   // UDP: the channel must be open and hold this peer (PROTOCOL.md §12).
   const uint64_t token = req.udp && udp_ && udp_->is_open() ? udp_->token_for(peer) : 0;
   if (req.udp && token == 0)
@@ -242,6 +260,9 @@ void ControlHandler::on_unsubscribe(Peer& peer, const proto::ControlRequest& req
 void ControlHandler::on_set(Peer& peer, const proto::ControlRequest& req) const {
   AvatarSim* a = find(req.avatar);
   if (!a) return peer.send_json(proto::make_error(req.id, "unknown_avatar", fmt::format("no avatar \"{}\"", req.avatar)));
+  if (a->relayed())
+    return peer.send_json(proto::make_error(req.id, "relayed_avatar", fmt::format(
+        "avatar \"{}\" is played by server \"{}\"; send `set` there", a->name(), a->relay_server())));
   AvatarCommand c;
   c.avatar = a->id();
   // A plain clip is one layer at weight 1.

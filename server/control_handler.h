@@ -4,6 +4,7 @@
 // function per request type. Talks to Peers, whatever their transport.
 // I/O thread only; `set` reaches the tick thread through the CommandQueue.
 #include <memory>
+#include <string>
 #include <string_view>
 #include <vector>
 
@@ -40,6 +41,8 @@ class ControlHandler {
   // The UDP channel subscriptions with "udp": true use; none (the default):
   // such a subscribe gets `udp_unavailable`.
   void set_udp(UdpChannel* udp) { udp_ = udp; }
+  // This server relays the scene (PROTOCOL.md §13): `list` says so.
+  void set_relay(std::string scene) { relay_scene_ = std::move(scene); }
 
  private:
   AvatarSim* find(const std::string& name_or_id) const;
@@ -59,6 +62,7 @@ class ControlHandler {
   uint64_t server_id_;
   double window_s_;
   UdpChannel* udp_ = nullptr;
+  std::string relay_scene_;
 };
 
 // Resident set size of this process in bytes (Linux /proc/self/statm).

@@ -14,6 +14,7 @@
 #include "posecast/version.h"
 #include "server/log.h"
 #include "server/scene.h"
+#include "server/nats_subjects.h"
 #include "server/server_app.h"
 #include "server/shared_data.h"
 
@@ -103,6 +104,17 @@ int main(int argc, char** argv) {
   app.add_option("--vmc-in-allow", vmc_in_allow,
                  "Also accept VMC input from HOST (name or address) besides each port's one sender (repeatable; "
                  "every --vmc-in port)");
+  std::string publish_scene, relay, publish_encodings = "TRS_Q";
+  std::string demo_prefix = "demo-";
+  app.add_option("--demo-prefix", demo_prefix, "Name prefix of the demo instances (PREFIX0, PREFIX1, ...): distinct per publisher of one scene")
+      ->capture_default_str();
+  app.add_option("--nats", opt.nats_url, "NATS server(s): nats://HOST:PORT[,nats://...] (with --publish or --relay)");
+  app.add_option("--nats-name", opt.nats_name, "This server's name on NATS, in errors and describe replies (default posecast-SERVER_ID)");
+  app.add_option("--publish", publish_scene, "Publish every avatar's frames on NATS as scene SCENE (PROTOCOL.md §13)");
+  app.add_option("--publish-encodings", publish_encodings,
+                 "Comma-separated: TRS_Q, TRS_F32, MAT43_F32_local, MAT43_F32_model, MAT43_F32_palette")
+      ->capture_default_str();
+  app.add_option("--relay", relay, "Edge server: serve SCENE[.AVATAR] from NATS, simulating nothing (no --config)");
   app.add_flag("--quiet", [&](int64_t) { opt.log_connections = false; }, "Do not log connects and disconnects");
   app.add_option("--log-format", log_format, "stderr log lines: text (timestamp level event key=value...) or json (one object per line)")
       ->check(CLI::IsMember({"text", "json"}))
@@ -119,6 +131,36 @@ int main(int argc, char** argv) {
     return 2;
   }
   opt.stats_interval_s = stats;
+  if ((!publish_scene.empty() || !relay.empty()) && opt.nats_url.empty()) {
+    log_event(LogLevel::kError, "bad_usage", {{"error", "--publish and --relay need --nats URL"}});
+    return 2;
+  }
+  if (!publish_scene.empty() && !relay.empty()) {
+    log_event(LogLevel::kError, "bad_usage", {{"error", "--publish and --relay exclude each other"}});
+    return 2;
+  }
+  if (!relay.empty() && (!config.empty() || !vmc_out.empty() || !vmc_in.empty())) {
+    log_event(LogLevel::kError, "bad_usage", {{"error", "--relay simulates nothing: no --config, --vmc-out or --vmc-in"}});
+    return 2;
+  }
+  if (!publish_scene.empty()) {
+    opt.publish_scene = publish_scene;
+    opt.publish_kinds.clear();
+    for (std::string_view rest = publish_encodings; !rest.empty();) {
+      const std::string_view token = rest.substr(0, rest.find(','));
+      rest.remove_prefix(std::min(rest.size(), token.size() + 1));
+      const auto kind = parse_subject_token(token);
+      if (!kind) {
+        log_event(LogLevel::kError, "bad_usage", {{"error", fmt::format("--publish-encodings: unknown \"{}\"", token)}});
+        return 2;
+      }
+      opt.publish_kinds.push_back(*kind);
+    }
+  }
+  if (!relay.empty()) {
+    const std::size_t dot = relay.find('.');
+    opt.relay = NatsRelayOptions{.scene = relay.substr(0, dot), .avatars = dot == std::string::npos ? "*" : relay.substr(dot + 1)};
+  }
   if (http_port != "off") opt.http_port = *parse_port(http_port);
   opt.udp_port = udp_port;
   opt.web_root = web_root;
@@ -138,8 +180,9 @@ int main(int argc, char** argv) {
     opt.vmc_out.insert(opt.vmc_out.end(), parsed->vmc_out.begin(), parsed->vmc_out.end());
     for (const AvatarSpec& s : specs)
       if (s.vmc_in_port) opt.vmc_in.push_back({*s.vmc_in_port, s.name, s.vmc_in_allow});
-  } else {
+  } else if (!opt.relay) {
     specs = demo_scene(demo);
+    for (std::size_t i = 0; i < specs.size(); ++i) specs[i].name = demo_prefix + std::to_string(i);
   }
   for (VmcInputSpec& in : opt.vmc_in) in.allow.insert(in.allow.end(), vmc_in_allow.begin(), vmc_in_allow.end());
   auto loaded = load_scene(specs);
@@ -156,6 +199,10 @@ int main(int argc, char** argv) {
   }
   if (auto vmc = server.open_vmc(); !vmc) {
     log_event(LogLevel::kError, "vmc_failed", {{"error", vmc.error()}});
+    return 2;
+  }
+  if (auto nats = server.open_nats(); !nats) {
+    log_event(LogLevel::kError, "nats_failed", {{"error", nats.error()}});
     return 2;
   }
   auto port = server.listen();

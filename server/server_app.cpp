@@ -44,10 +44,11 @@ uint64_t random_server_id() {
 ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions options)
     : options_(with_http_limits(std::move(options))),
       avatars_(make_avatars(avatars)),
-      tick_(avatars_, commands_, notifier_, stats_, options_.hz, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
+      server_id_(random_server_id()),
+      tick_(options_.relay ? no_avatars_ : avatars_, commands_, notifier_, stats_, options_.hz, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
       registry_(io_, avatars_, stats_, options_.memory_budget_bytes,
                 AdmissionLimits{options_.max_clients, options_.max_per_address}, options_.log_connections),
-      control_(avatars_, commands_, stats_, registry_.memory_budget(), tick_, random_server_id(), options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
+      control_(avatars_, commands_, stats_, registry_.memory_budget(), tick_, server_id_, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
       listener_(io_,
                 [this](asio::ip::tcp::socket s) {
                   registry_.admit(std::make_shared<TcpSession>(std::move(s), registry_, control_, options_.session));
@@ -58,6 +59,9 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
       vmc_(io_, avatars_, avatars, options_.hz),
       vmc_in_(io_, avatars_, vmc_bone_maps(avatars)),
       udp_(io_, avatars_, stats_),
+      nats_(stats_),
+      nats_publisher_(avatars_, stats_),
+      nats_relay_(io_, avatars_, registry_, notifier_, stats_),
       tick_events_(io_, ::dup(notifier_.fd())),
       signals_(io_),
       stats_timer_(io_),
@@ -71,7 +75,26 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
   }
 }
 
-ServerApp::~ServerApp() { tick_.stop(); }
+ServerApp::~ServerApp() {
+  tick_.stop();
+  nats_relay_.close();
+  nats_publisher_.close();
+  nats_.close();
+}
+
+tl::expected<void, std::string> ServerApp::open_nats() {
+  if (options_.nats_url.empty()) return {};
+  const std::string name = options_.nats_name.empty() ? fmt::format("posecast-{:016x}", server_id_) : options_.nats_name;
+  if (auto c = nats_.connect(options_.nats_url, name, /*no_echo=*/true); !c) return c;
+  if (options_.relay) {
+    control_.set_relay(options_.relay->scene);
+    return nats_relay_.open(nats_, *options_.relay);
+  }
+  if (options_.publish_scene)
+    return nats_publisher_.open(nats_, {.scene = *options_.publish_scene, .kinds = options_.publish_kinds,
+                                        .server_name = name, .server_id = server_id_, .hz = options_.hz});
+  return {};
+}
 
 tl::expected<uint16_t, std::string> ServerApp::listen() {
   auto tcp = listener_.open(options_.bind, options_.port);
@@ -118,6 +141,7 @@ void ServerApp::wait_for_ticks() {
     registry_.fan_out();
     vmc_.on_fanout();  // reads the frames the fan-out took (io_latest)
     udp_.on_fanout();
+    nats_publisher_.on_fanout();
     wait_for_ticks();
   });
 }
@@ -147,6 +171,8 @@ void ServerApp::request_stop() {
     vmc_in_.close();
     udp_.close();
     tick_.stop();
+    nats_relay_.close();
+    nats_publisher_.close();
     boost::system::error_code ignored;
     signals_.cancel(ignored);
     stats_timer_.cancel();

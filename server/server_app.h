@@ -20,6 +20,9 @@
 #include "server/control_handler.h"
 #include "server/http_server.h"
 #include "server/listener.h"
+#include "server/nats_link.h"
+#include "server/nats_publisher.h"
+#include "server/nats_relay.h"
 #include "server/scene.h"
 #include "server/server_stats.h"
 #include "server/session_registry.h"
@@ -53,6 +56,13 @@ struct ServerOptions {
   std::vector<VmcTarget> vmc_out;  // --vmc-out
   uint32_t vmc_rate_divisor = 1;
   std::vector<VmcInputSpec> vmc_in;  // --vmc-in
+  // NATS (PROTOCOL.md §13): with a url, publish the avatars (publish_scene)
+  // or relay a scene (relay: then the server is built with no avatars).
+  std::string nats_url;
+  std::string nats_name;  // this server in errors and describe replies
+  std::optional<std::string> publish_scene;
+  std::vector<StreamKind> publish_kinds{StreamKind::kTrsQ};
+  std::optional<NatsRelayOptions> relay;
 };
 
 inline constexpr uint16_t kDefaultHttpPort = 7480;
@@ -72,6 +82,9 @@ class ServerApp {
   tl::expected<void, std::string> open_vmc();
   uint16_t vmc_input_port(std::size_t i) const { return vmc_in_.port(i); }
   VmcInputStats vmc_input_stats(std::size_t i) const { return vmc_in_.stats(i); }  // after run()
+  // Before run(): connects to NATS and opens the publisher or the relay.
+  // Nothing to do without nats_url.
+  tl::expected<void, std::string> open_nats();
   const VmcOutputStats& vmc_stats() const { return vmc_.stats(); }  // I/O thread, or after run()  // bound by listen(); 0 when off
   // Warnings from setting up the viewer's files, for the log.
   const std::vector<std::string>& warnings() const { return warnings_; }
@@ -90,6 +103,9 @@ class ServerApp {
   ServerOptions options_;
   boost::asio::io_context io_;
   std::vector<std::unique_ptr<AvatarSim>> avatars_;
+  // A relay's tick runs over none: its avatars belong to the I/O thread.
+  std::vector<std::unique_ptr<AvatarSim>> no_avatars_;
+  uint64_t server_id_;
   ServerStats stats_;
   CommandQueue commands_;
   TickNotifier notifier_;
@@ -103,6 +119,9 @@ class ServerApp {
   VmcOutput vmc_;
   VmcInput vmc_in_;
   UdpChannel udp_;
+  NatsLink nats_;
+  NatsPublisher nats_publisher_;
+  NatsRelay nats_relay_;
   std::vector<std::string> warnings_;
   uint16_t http_port_ = 0;
   boost::asio::posix::stream_descriptor tick_events_;

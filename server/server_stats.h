@@ -35,6 +35,13 @@ struct ServerStats {
   // carrying them, bytes sent, datagrams received and those dropped.
   std::atomic<uint64_t> udp_frames_sent{0}, udp_datagrams_sent{0}, udp_bytes_sent{0}, udp_send_dropped{0};
   std::atomic<uint64_t> udp_datagrams_received{0}, udp_malformed{0}, udp_wrong_token{0}, udp_replayed{0};
+  // NATS (PROTOCOL.md §13): the publisher's frames handed to libnats, their
+  // bytes, and those dropped (its queue full, or the link down); the relay's
+  // frames taken and rejected (malformed, unknown encoding); link events.
+  std::atomic<uint64_t> nats_published{0}, nats_published_bytes{0}, nats_queue_full{0}, nats_disconnected_drops{0};
+  std::atomic<uint64_t> nats_relayed{0}, nats_relay_rejected{0}, nats_relayed_avatars{0};
+  std::atomic<uint64_t> nats_slow_consumer{0}, nats_errors{0}, nats_disconnects{0}, nats_reconnects{0};
+  std::atomic<bool> nats_connected{false};
   TickHistogram tick_work;                                                 // tick thread
   // Last complete window (tick thread).
   std::atomic<double> tick_us_p50{0}, tick_us_p99{0}, tick_us_max{0}, tick_jitter_us_p99{0};

@@ -40,6 +40,9 @@ class SessionRegistry {
   std::size_t size() const { return sessions_.size(); }
   // Takes each subscribed stream's newest frame once, then offers it to every session.
   void fan_out();
+  // A server-initiated CONTROL message (an event about one avatar) to every
+  // peer subscribed to it; a peer whose limits it breaks is closed.
+  void send_to_subscribers(uint32_t avatar_id, const nlohmann::json& event);
   // A closed session leaves the registry on the next turn of the I/O loop
   // (deferred so a fan-out in progress can keep iterating).
   void remove_later();

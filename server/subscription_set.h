@@ -67,6 +67,7 @@ class SubscriptionSet {
   bool unsubscribe(uint32_t avatar_id);
   std::vector<uint32_t> subscribed_ids() const;
   std::size_t subscription_count() const { return active_.size(); }
+  bool subscribed(uint32_t avatar_id) const { return active_.contains(avatar_id); }
 
   // Fan-out: take each subscription's newest frame (AvatarSim::io_latest).
   void offer_frames();

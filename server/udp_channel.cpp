@@ -85,6 +85,7 @@ void UdpChannel::track(uint64_t token, AvatarSim& avatar) {
   const auto c = clients_.find(token);
   if (c == clients_.end()) return;
   c->second->acks.track(avatar.id());
+  if (frames_.size() < avatars_.size()) frames_.resize(avatars_.size());  // see on_fanout
   AvatarFrames& f = frames_[avatar.id()];
   if (!f.encoder) {
     f.encoder = std::make_unique<proto::UdpAvatarEncoder>(avatar.layout());
@@ -93,6 +94,8 @@ void UdpChannel::track(uint64_t token, AvatarSim& avatar) {
 }
 
 void UdpChannel::on_fanout() {
+  // A relay adds avatars at run time (on this thread); their entries start empty.
+  if (frames_.size() < avatars_.size()) frames_.resize(avatars_.size());
   for (std::size_t i = 0; i < frames_.size(); ++i) {
     AvatarFrames& f = frames_[i];
     f.fresh = false;
