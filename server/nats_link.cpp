@@ -20,20 +20,22 @@ int64_t reconnect_delay(natsConnection*, int attempts, void*) {
 }
 
 void on_error(natsConnection*, natsSubscription*, natsStatus err, void* closure) {
-  auto& stats = *static_cast<ServerStats*>(closure);
+  auto& stats = static_cast<NatsLink*>(closure)->stats();
   if (err == NATS_SLOW_CONSUMER) stats.nats_slow_consumer.fetch_add(1, std::memory_order_relaxed);
   else stats.nats_errors.fetch_add(1, std::memory_order_relaxed);
 }
 
 void on_disconnected(natsConnection*, void* closure) {
-  auto& stats = *static_cast<ServerStats*>(closure);
+  auto& link = *static_cast<NatsLink*>(closure);
+  if (link.closing()) return;  // our own close
+  auto& stats = link.stats();
   stats.nats_disconnects.fetch_add(1, std::memory_order_relaxed);
   stats.nats_connected.store(false, std::memory_order_relaxed);
   log_event(LogLevel::kWarn, "nats_disconnected", {});
 }
 
 void on_connected(natsConnection* nc, void* closure) {
-  auto& stats = *static_cast<ServerStats*>(closure);
+  auto& stats = static_cast<NatsLink*>(closure)->stats();
   stats.nats_connected.store(true, std::memory_order_relaxed);
   char url[256] = "";
   natsConnection_GetConnectedUrl(nc, url, sizeof url);
@@ -41,7 +43,7 @@ void on_connected(natsConnection* nc, void* closure) {
 }
 
 void on_reconnected(natsConnection* nc, void* closure) {
-  static_cast<ServerStats*>(closure)->nats_reconnects.fetch_add(1, std::memory_order_relaxed);
+  static_cast<NatsLink*>(closure)->stats().nats_reconnects.fetch_add(1, std::memory_order_relaxed);
   on_connected(nc, closure);
 }
 
@@ -61,10 +63,10 @@ tl::expected<void, std::string> NatsLink::connect(const std::string& url, const 
   // Frames published while disconnected are stale by the time it is back:
   // the publisher drops them itself; this only bounds what slips in between.
   if (s == NATS_OK) s = natsOptions_SetReconnectBufSize(opts, 1 << 20);
-  if (s == NATS_OK) s = natsOptions_SetErrorHandler(opts, on_error, &stats_);
-  if (s == NATS_OK) s = natsOptions_SetDisconnectedCB(opts, on_disconnected, &stats_);
-  if (s == NATS_OK) s = natsOptions_SetReconnectedCB(opts, on_reconnected, &stats_);
-  if (s == NATS_OK) s = natsOptions_SetRetryOnFailedConnect(opts, true, on_connected, &stats_);
+  if (s == NATS_OK) s = natsOptions_SetErrorHandler(opts, on_error, this);
+  if (s == NATS_OK) s = natsOptions_SetDisconnectedCB(opts, on_disconnected, this);
+  if (s == NATS_OK) s = natsOptions_SetReconnectedCB(opts, on_reconnected, this);
+  if (s == NATS_OK) s = natsOptions_SetRetryOnFailedConnect(opts, true, on_connected, this);
   if (s != NATS_OK) {
     natsOptions_Destroy(opts);
     return tl::unexpected(fmt::format("NATS options: {}", natsStatus_GetText(s)));
@@ -72,7 +74,7 @@ tl::expected<void, std::string> NatsLink::connect(const std::string& url, const 
   s = natsConnection_Connect(&nc_, opts);
   natsOptions_Destroy(opts);
   if (s == NATS_OK) {
-    on_connected(nc_, &stats_);
+    on_connected(nc_, this);
     return {};
   }
   if (s == NATS_NOT_YET_CONNECTED) {
@@ -99,6 +101,7 @@ void close_subscription(natsSubscription*& sub) {
 
 void NatsLink::close() {
   if (!nc_) return;
+  closing_.store(true, std::memory_order_relaxed);
   natsConnection_Close(nc_);
   natsConnection_Destroy(std::exchange(nc_, nullptr));
 }

@@ -6,6 +6,7 @@
 // clients ever wait on NATS. Disconnects, reconnects and slow-consumer
 // events (a subscription whose pending messages passed its limits; libnats
 // drops the excess) are counted in ServerStats. Any thread.
+#include <atomic>
 #include <chrono>
 #include <string>
 
@@ -34,10 +35,14 @@ class NatsLink {
   bool connected() const;
   // Closes the connection; subscriptions must be closed first.
   void close();
+  // For libnats' callbacks (their closure is this link).
+  ServerStats& stats() { return stats_; }
+  bool closing() const { return closing_.load(std::memory_order_relaxed); }
 
  private:
   ServerStats& stats_;
   __natsConnection* nc_ = nullptr;
+  std::atomic<bool> closing_{false};
 };
 
 // Unsubscribes an async subscription and waits (at most kNatsCloseWait) until

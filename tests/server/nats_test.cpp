@@ -1,0 +1,340 @@
+// Scale-out over NATS (PROTOCOL.md §13), on loopback: a real nats-server
+// (skipped when none is installed) on a free port, publishers and edge
+// relays in-process. The reference for what an edge's client receives is
+// what a direct client of the publisher receives: the same POSE bytes but
+// for avatar_id, sequence numbers intact. Every wait is bounded; the
+// nats-server process is killed when its holder goes.
+#include <fcntl.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <filesystem>
+#include <map>
+#include <set>
+#include <thread>
+
+#include <boost/asio/ip/tcp.hpp>
+#include <gtest/gtest.h>
+
+#include "client/connection.h"
+#include "proto/skeleton_message.h"
+#include "server/server_app.h"
+
+using namespace posecast;
+using namespace std::chrono_literals;
+namespace asio = boost::asio;
+using Clock = std::chrono::steady_clock;
+
+namespace {
+
+std::string find_nats_server() {
+  std::string path = std::getenv("PATH") ? std::getenv("PATH") : "";
+  path += ":/usr/sbin:/usr/local/sbin";
+  for (std::size_t start = 0; start <= path.size();) {
+    const std::size_t end = std::min(path.find(':', start), path.size());
+    const std::filesystem::path candidate = std::filesystem::path(path.substr(start, end - start)) / "nats-server";
+    if (::access(candidate.c_str(), X_OK) == 0) return candidate.string();
+    start = end + 1;
+  }
+  return {};
+}
+
+uint16_t free_port() {
+  asio::io_context io;
+  asio::ip::tcp::acceptor a(io, asio::ip::tcp::endpoint(asio::ip::make_address("127.0.0.1"), 0));
+  return a.local_endpoint().port();
+}
+
+bool accepts(uint16_t port) {
+  asio::io_context io;
+  asio::ip::tcp::socket s(io);
+  boost::system::error_code ec;
+  s.connect(asio::ip::tcp::endpoint(asio::ip::make_address("127.0.0.1"), port), ec);
+  return !ec;
+}
+
+// nats-server -a 127.0.0.1 -p PORT, killed by stop() or the destructor.
+struct NatsServer {
+  std::string binary;
+  uint16_t port = 0;
+  pid_t pid = -1;
+  explicit NatsServer(std::string b) : binary(std::move(b)), port(free_port()) {}
+  ~NatsServer() { stop(); }
+  bool start() {
+    const std::string p = std::to_string(port);
+    pid = ::fork();
+    if (pid == 0) {
+      // Its log would bury the test's: the test checks what it needs itself.
+      const int null = ::open("/dev/null", O_WRONLY);
+      ::dup2(null, 1);
+      ::dup2(null, 2);
+      ::execl(binary.c_str(), binary.c_str(), "-a", "127.0.0.1", "-p", p.c_str(), static_cast<char*>(nullptr));
+      ::_exit(127);
+    }
+    for (const auto until = Clock::now() + 5s; Clock::now() < until; std::this_thread::sleep_for(20ms))
+      if (accepts(port)) return true;
+    return false;
+  }
+  void stop() {
+    if (pid <= 0) return;
+    ::kill(pid, SIGKILL);
+    ::waitpid(pid, nullptr, 0);
+    pid = -1;
+  }
+  std::string url() const { return "nats://127.0.0.1:" + std::to_string(port); }
+};
+
+// One posecast server in-process: a publisher of `count` demo avatars named
+// PREFIX0…, or (count < 0) a relay of `scene`.
+struct Node {
+  std::unique_ptr<server::ServerApp> app;
+  std::thread thread;
+  uint16_t port = 0;
+  std::string nats_error;
+
+  Node(const std::string& nats_url, const std::string& scene, int count, const std::string& prefix = "",
+       const std::string& name = "") {
+    std::vector<server::AvatarSpec> specs;
+    if (count > 0) specs = server::demo_scene(count);
+    for (std::size_t i = 0; i < specs.size(); ++i) specs[i].name = prefix + std::to_string(i);
+    auto loaded = server::load_scene(specs);
+    EXPECT_TRUE(loaded);
+    server::ServerOptions opt;
+    opt.port = 0;
+    opt.hz = 30;
+    opt.handle_signals = false;
+    opt.log_connections = false;
+    opt.nats_url = nats_url;
+    opt.nats_name = name;
+    if (count > 0) opt.publish_scene = scene;
+    else opt.relay = server::NatsRelayOptions{.scene = scene};
+    app = std::make_unique<server::ServerApp>(*loaded, opt);
+    if (auto n = app->open_nats(); !n) {
+      nats_error = n.error();
+      return;
+    }
+    port = app->listen().value_or(0);
+    EXPECT_NE(port, 0);
+    thread = std::thread([this] { app->run(); });
+  }
+  void stop() {
+    if (!thread.joinable()) return;
+    app->request_stop();
+    thread.join();
+  }
+  ~Node() { stop(); }
+};
+
+struct Frame {
+  uint32_t sequence = 0;
+  std::vector<std::byte> rest;  // the POSE body after avatar_id
+};
+
+// A TCP client subscribed to every avatar in TRS_Q; it keeps frames and
+// SKELETONs by avatar name and the events it was sent.
+struct Watcher {
+  client::Connection c;
+  std::map<uint32_t, std::string> names;  // id -> name, from SKELETONs
+  std::map<std::string, std::vector<Frame>> frames;
+  std::map<std::string, proto::SkeletonMessage> skeletons;
+  std::vector<nlohmann::json> events;
+
+  bool open(uint16_t port) {
+    return c.connect("127.0.0.1", port, 2000ms) && c.handshake("nats-test", 2000ms) && subscribe();
+  }
+  bool subscribe() {
+    proto::ControlRequest r;
+    r.type = proto::RequestType::kSubscribe;
+    return bool(c.send_request(r)) && bool(c.await_reply("subscribed", 2000ms, [&](const client::Message& m) { take(m); }));
+  }
+  void take(const client::Message& m) {
+    if (m.type == proto::MessageType::kSkeleton) {
+      proto::SkeletonMessage s;
+      ASSERT_TRUE(proto::decode(m.body, s));
+      names[s.avatar_id] = s.avatar_name;
+      skeletons[s.avatar_name] = s;
+    } else if (m.type == proto::MessageType::kPose) {
+      ASSERT_GE(m.body.size(), 8u);
+      uint32_t id = 0, seq = 0;
+      for (int i = 0; i < 4; ++i) id |= uint32_t(uint8_t(m.body[i])) << (8 * i), seq |= uint32_t(uint8_t(m.body[4 + i])) << (8 * i);
+      ASSERT_TRUE(names.contains(id)) << "POSE before its SKELETON";
+      frames[names[id]].push_back({seq, {m.body.begin() + 4, m.body.end()}});
+    } else if (m.type == proto::MessageType::kControl) {
+      auto j = proto::parse_reply(proto::control_text(m.body));
+      if (j && (*j)["type"] == "event") events.push_back(*j);
+    }
+  }
+  // Reads until `done()` or the deadline; true if done.
+  template <typename F>
+  bool pump_until(F&& done, std::chrono::milliseconds timeout) {
+    for (const auto until = Clock::now() + timeout; !done();) {
+      const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(until - Clock::now());
+      if (left.count() <= 0) return false;
+      auto m = c.read(std::min(left, std::chrono::milliseconds(100)));
+      if (m) take(*m);
+      else if (m.error().code != client::ClientErrorCode::kTimeout) return false;
+    }
+    return true;
+  }
+  std::size_t count(const std::string& name) const { return frames.contains(name) ? frames.at(name).size() : 0; }
+  bool has_event(const std::string& event, const std::string& name) const {
+    for (const auto& e : events)
+      if (e["event"] == event && e["name"] == name) return true;
+    return false;
+  }
+  nlohmann::json request(proto::RequestType type) {
+    proto::ControlRequest r;
+    r.type = type;
+    EXPECT_TRUE(c.send_request(r));
+    auto reply = c.await_reply(type == proto::RequestType::kList ? "avatars" : "stats", 2000ms, [&](const client::Message& m) { take(m); });
+    EXPECT_TRUE(reply) << reply.error().message;
+    return reply ? *reply : nlohmann::json();
+  }
+};
+
+class Nats : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    const std::string binary = find_nats_server();
+    if (binary.empty()) GTEST_SKIP() << "nats-server is not installed (apt-get install nats-server)";
+    nats = std::make_unique<NatsServer>(binary);
+    ASSERT_TRUE(nats->start()) << "nats-server did not accept on port " << nats->port;
+  }
+  std::unique_ptr<NatsServer> nats;
+};
+
+// Waits until the edge lists `total` avatars (relays learn them from frames).
+bool wait_for_avatars(Watcher& w, std::size_t total) {
+  for (const auto until = Clock::now() + 5s; Clock::now() < until; std::this_thread::sleep_for(50ms))
+    if (w.request(proto::RequestType::kList)["total"] == total) return true;
+  return false;
+}
+
+uint64_t late_ticks(Watcher& w) { return w.request(proto::RequestType::kStats)["late_ticks"].get<uint64_t>(); }
+
+}  // namespace
+
+TEST_F(Nats, EdgeClientReceivesThePublishersBytesAndSequences) {
+  Node pub(nats->url(), "scene", 2, "a-", "pub-a");
+  ASSERT_EQ(pub.nats_error, "");
+  Node edge(nats->url(), "scene", -1);
+  ASSERT_EQ(edge.nats_error, "");
+  Watcher at_edge, direct;
+  ASSERT_TRUE(at_edge.c.connect("127.0.0.1", edge.port, 2000ms) && at_edge.c.handshake("nats-test", 2000ms));
+  ASSERT_TRUE(wait_for_avatars(at_edge, 2));
+  const nlohmann::json list = at_edge.request(proto::RequestType::kList);
+  EXPECT_EQ(list["relay"], "scene");
+  for (const auto& a : list["avatars"]) {
+    EXPECT_EQ(a["relay"]["server"], "pub-a");
+    EXPECT_EQ(a["relay"]["stale"], false);
+  }
+  ASSERT_TRUE(at_edge.subscribe());
+  ASSERT_TRUE(direct.open(pub.port));
+  auto enough = [&] { return at_edge.count("a-0") >= 40 && at_edge.count("a-1") >= 40; };
+  // Both clients read in turn; each frame is held by the server until read, latest wins.
+  for (const auto until = Clock::now() + 5s; !enough() && Clock::now() < until;) {
+    at_edge.pump_until([] { return false; }, 50ms);
+    direct.pump_until([] { return false; }, 50ms);
+  }
+  ASSERT_TRUE(enough());
+  for (const std::string name : {"a-0", "a-1"}) {
+    // The SKELETON is the publisher's but for avatar_id.
+    proto::SkeletonMessage e = at_edge.skeletons.at(name), d = direct.skeletons.at(name);
+    e.avatar_id = d.avatar_id = 0;
+    EXPECT_EQ(proto::measure(e), proto::measure(d));
+    std::vector<std::byte> eb(proto::measure(e)), db(proto::measure(d));
+    ASSERT_TRUE(proto::encode(e, eb) && proto::encode(d, db));
+    EXPECT_EQ(eb, db) << name;
+    std::map<uint32_t, const Frame*> reference;
+    for (const Frame& f : direct.frames[name]) reference[f.sequence] = &f;
+    std::size_t compared = 0;
+    uint32_t previous = 0;
+    for (const Frame& f : at_edge.frames[name]) {
+      if (previous != 0) EXPECT_TRUE(proto::sequence_newer(f.sequence, previous)) << name << " " << f.sequence;
+      previous = f.sequence;
+      const auto it = reference.find(f.sequence);
+      if (it == reference.end()) continue;
+      EXPECT_EQ(f.rest, it->second->rest) << name << " sequence " << f.sequence;
+      ++compared;
+    }
+    EXPECT_GE(compared, 20u) << name;
+  }
+  EXPECT_EQ(late_ticks(direct), 0u);
+}
+
+TEST_F(Nats, TwoPublishersMergedByOneEdgeAndADuplicateRefused) {
+  Node a(nats->url(), "scene", 2, "a-", "pub-a");
+  Node b(nats->url(), "scene", 3, "b-", "pub-b");
+  ASSERT_EQ(a.nats_error, "");
+  ASSERT_EQ(b.nats_error, "");
+  Node duplicate(nats->url(), "scene", 1, "b-", "pub-b2");
+  EXPECT_NE(duplicate.nats_error.find("pub-b"), std::string::npos) << duplicate.nats_error;
+  EXPECT_NE(duplicate.nats_error.find("\"pub-b2\""), std::string::npos) << duplicate.nats_error;
+  EXPECT_NE(duplicate.nats_error.find("\"b-0\""), std::string::npos) << duplicate.nats_error;
+  Node edge(nats->url(), "scene", -1);
+  Watcher w;
+  ASSERT_TRUE(w.c.connect("127.0.0.1", edge.port, 2000ms) && w.c.handshake("nats-test", 2000ms));
+  ASSERT_TRUE(wait_for_avatars(w, 5));
+  std::set<std::string> servers;
+  const nlohmann::json list = w.request(proto::RequestType::kList);
+  for (const auto& av : list["avatars"])
+    servers.insert(av["name"].get<std::string>().substr(0, 2) + av["relay"]["server"].get<std::string>());
+  EXPECT_EQ(servers, (std::set<std::string>{"a-pub-a", "b-pub-b"}));
+  ASSERT_TRUE(w.subscribe());
+  EXPECT_TRUE(w.pump_until([&] {
+    for (const char* n : {"a-0", "a-1", "b-0", "b-1", "b-2"})
+      if (w.count(n) < 10) return false;
+    return true;
+  }, 5s));
+}
+
+TEST_F(Nats, PublisherGoneMakesItsAvatarsStaleAndARestartFresh) {
+  auto pub = std::make_unique<Node>(nats->url(), "scene", 1, "a-", "pub-a");
+  Node edge(nats->url(), "scene", -1);
+  Watcher w;
+  ASSERT_TRUE(w.c.connect("127.0.0.1", edge.port, 2000ms) && w.c.handshake("nats-test", 2000ms));
+  ASSERT_TRUE(wait_for_avatars(w, 1));
+  ASSERT_TRUE(w.subscribe());
+  ASSERT_TRUE(w.pump_until([&] { return w.count("a-0") >= 5; }, 3s));
+  const auto stopped = Clock::now();
+  pub->stop();
+  pub.reset();
+  ASSERT_TRUE(w.pump_until([&] { return w.has_event("avatar_stale", "a-0"); }, 3s));
+  // The stated timeout (kRelayStale, 1 s) and its check period, with scheduling slack.
+  const auto after = Clock::now() - stopped;
+  EXPECT_GE(after, server::kRelayStale - 100ms);
+  EXPECT_LE(after, server::kRelayStale + 1000ms);
+  EXPECT_EQ(w.request(proto::RequestType::kList)["avatars"][0]["relay"]["stale"], true);
+  const std::size_t before = w.count("a-0");
+  pub = std::make_unique<Node>(nats->url(), "scene", 1, "a-", "pub-a");
+  ASSERT_EQ(pub->nats_error, "");
+  ASSERT_TRUE(w.pump_until([&] { return w.has_event("avatar_fresh", "a-0") && w.count("a-0") >= before + 5; }, 3s));
+  EXPECT_EQ(w.request(proto::RequestType::kList)["avatars"][0]["relay"]["stale"], false);
+}
+
+TEST_F(Nats, NatsServerRestartResumesWithinSeconds) {
+  Node pub(nats->url(), "scene", 1, "a-", "pub-a");
+  Node edge(nats->url(), "scene", -1);
+  Watcher w, direct;
+  ASSERT_TRUE(w.c.connect("127.0.0.1", edge.port, 2000ms) && w.c.handshake("nats-test", 2000ms));
+  ASSERT_TRUE(wait_for_avatars(w, 1));
+  ASSERT_TRUE(w.subscribe());
+  ASSERT_TRUE(direct.open(pub.port));
+  ASSERT_TRUE(w.pump_until([&] { return w.count("a-0") >= 5; }, 3s));
+  nats->stop();
+  std::this_thread::sleep_for(500ms);
+  // Local clients of the publisher keep their stream while NATS is down.
+  const std::size_t local = direct.count("a-0");
+  ASSERT_TRUE(direct.pump_until([&] { return direct.count("a-0") >= local + 10; }, 2s));
+  ASSERT_TRUE(nats->start());
+  const auto restarted = Clock::now();
+  const std::size_t before = w.count("a-0");
+  ASSERT_TRUE(w.pump_until([&] { return w.count("a-0") >= before + 5; }, 5s)) << "no frames within 5 s of the restart";
+  EXPECT_LE(Clock::now() - restarted, 4s);
+  const nlohmann::json stats = direct.request(proto::RequestType::kStats);
+  EXPECT_GE(stats["nats"]["reconnects"].get<uint64_t>(), 1u);
+  EXPECT_GE(stats["nats"]["disconnects"].get<uint64_t>(), 1u);
+  EXPECT_EQ(stats["late_ticks"], 0u);
+}
