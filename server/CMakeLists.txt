@@ -9,7 +9,7 @@ set_source_files_properties(shared_data.cpp PROPERTIES COMPILE_DEFINITIONS POSEC
 target_include_directories(posecast_server PUBLIC ${PROJECT_SOURCE_DIR})
 # libnats (Debian libnats-dev): the NATS publisher and relay (PROTOCOL.md §13).
 find_package(PkgConfig REQUIRED)
-pkg_check_modules(NATS REQUIRED IMPORTED_TARGET libnats)
+pkg_check_modules(NATS REQUIRED IMPORTED_TARGET GLOBAL libnats)
 target_link_libraries(posecast_server PRIVATE PkgConfig::NATS)
 target_link_libraries(posecast_server PUBLIC posecast_proto posecast_anim posecast_vmc posecast_version Boost::headers
   Threads::Threads fmt::fmt nlohmann_json::nlohmann_json)

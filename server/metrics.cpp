@@ -67,6 +67,18 @@ std::string prometheus_text(const MetricsInputs& in) {
   e.family("posecast_udp_datagrams_received_total", "counter", "UDP datagrams received.").sample(load(s.udp_datagrams_received));
   e.family("posecast_udp_datagrams_dropped_total", "counter", "UDP datagrams received and dropped (malformed, wrong token, replayed).")
       .sample(load(s.udp_malformed) + load(s.udp_wrong_token) + load(s.udp_replayed));
+  e.family("posecast_nats_connected", "gauge", "1 while the NATS connection is up (PROTOCOL.md §13).")
+      .sample(s.nats_connected.load(std::memory_order_relaxed) ? 1 : 0);
+  e.family("posecast_nats_published_total", "counter", "Frames handed to NATS.").sample(load(s.nats_published));
+  e.family("posecast_nats_published_bytes_total", "counter", "Bytes of the frames handed to NATS.").sample(load(s.nats_published_bytes));
+  e.family("posecast_nats_dropped_total", "counter", "Frames not published: queue full, or the NATS connection down.");
+  e.sample(load(s.nats_queue_full), "reason=\"queue_full\"").sample(load(s.nats_disconnected_drops), "reason=\"disconnected\"");
+  e.family("posecast_nats_relayed_total", "counter", "Frames an edge took from NATS.").sample(load(s.nats_relayed));
+  e.family("posecast_nats_relay_rejected_total", "counter", "Messages an edge dropped as malformed or unknown.")
+      .sample(load(s.nats_relay_rejected));
+  e.family("posecast_nats_slow_consumer_total", "counter", "libnats slow-consumer events (received messages dropped).")
+      .sample(load(s.nats_slow_consumer));
+  e.family("posecast_nats_reconnects_total", "counter", "NATS reconnections.").sample(load(s.nats_reconnects));
   e.family("posecast_dropped_frames_total", "counter", "Frames replaced by a newer one before a slow client took them.")
       .sample(load(s.dropped_frames));
   e.family("posecast_frames_per_second", "gauge", "Frames sent per second over the last stats window.")

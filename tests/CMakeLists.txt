@@ -45,7 +45,7 @@ if(POSECAST_BUILD_APPS)
   set_tests_properties(server_udp_test PROPERTIES TIMEOUT 60)
   # A nats-server on a free loopback port, publishers and edges in-process
   # (PROTOCOL.md §13); skipped without nats-server; about 12 s when it passes.
-  posecast_test(server_nats_test SOURCES server/nats_test.cpp LIBS posecast_server posecast_client_lib)
+  posecast_test(server_nats_test SOURCES server/nats_test.cpp LIBS posecast_server posecast_client_lib PkgConfig::NATS)
   set_tests_properties(server_nats_test PROPERTIES TIMEOUT 60)
   # Replaces malloc itself, which the sanitizers' runtimes own.
   if(NOT POSECAST_SANITIZE AND NOT POSECAST_TSAN)

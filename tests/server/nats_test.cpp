@@ -17,9 +17,11 @@
 
 #include <boost/asio/ip/tcp.hpp>
 #include <gtest/gtest.h>
+#include <nats/nats.h>
 
 #include "client/connection.h"
 #include "proto/skeleton_message.h"
+#include "server/nats_subjects.h"
 #include "server/server_app.h"
 
 using namespace posecast;
@@ -337,4 +339,105 @@ TEST_F(Nats, NatsServerRestartResumesWithinSeconds) {
   EXPECT_GE(stats["nats"]["reconnects"].get<uint64_t>(), 1u);
   EXPECT_GE(stats["nats"]["disconnects"].get<uint64_t>(), 1u);
   EXPECT_EQ(stats["late_ticks"], 0u);
+}
+
+// A hostile NATS peer: malformed frames on a real avatar's subject, frames of
+// an avatar nobody describes, and a describe reply that is garbage. The edge
+// drops and counts them, lists only the real avatar, and its client's bytes
+// stay the publisher's.
+TEST_F(Nats, EdgeDropsMalformedFramesAndDescriptions) {
+  Node pub(nats->url(), "scene", 1, "a-", "pub-a");
+  Node edge(nats->url(), "scene", -1);
+  Watcher w, direct;
+  ASSERT_TRUE(w.c.connect("127.0.0.1", edge.port, 2000ms) && w.c.handshake("nats-test", 2000ms));
+  ASSERT_TRUE(wait_for_avatars(w, 1));
+  natsConnection* raw = nullptr;
+  ASSERT_EQ(natsConnection_ConnectTo(&raw, nats->url().c_str()), NATS_OK);
+  // Answers describe requests for "liar" with bytes that are no description.
+  natsSubscription* liar = nullptr;
+  ASSERT_EQ(natsConnection_Subscribe(&liar, raw, "posecast.scene.liar.describe", [](natsConnection* nc, natsSubscription*, natsMsg* m, void*) {
+    const char junk[] = "\x05\x00\x00\x00{}{}{garbage";
+    natsConnection_Publish(nc, natsMsg_GetReply(m), junk, sizeof junk);
+    natsMsg_Destroy(m);
+  }, nullptr), NATS_OK);
+  ASSERT_TRUE(direct.open(pub.port));
+  ASSERT_TRUE(direct.pump_until([&] { return direct.count("a-0") >= 1; }, 2s));
+  const std::vector<std::byte> body = direct.frames["a-0"].back().rest;
+  for (int round = 0; round < 10; ++round) {
+    natsConnection_PublishString(raw, "posecast.scene.a-0.TRS_Q", "not a frame");
+    // A POSE cut short: the header says more than comes.
+    std::vector<std::byte> cut(8 + 4 + body.size() / 2);
+    const uint32_t n = uint32_t(4 + body.size());
+    for (int i = 0; i < 4; ++i) cut[i] = std::byte(uint8_t(n >> (8 * i)));
+    cut[4] = std::byte(5);
+    natsConnection_Publish(raw, "posecast.scene.a-0.TRS_Q", cut.data(), int(cut.size()));
+    natsConnection_PublishString(raw, "posecast.scene.ghost.TRS_Q", "nobody describes me");
+    natsConnection_PublishString(raw, "posecast.scene.liar.TRS_Q", "x");
+    natsConnection_PublishString(raw, "posecast.scene.a.b.c.d", "five tokens");
+    std::this_thread::sleep_for(20ms);
+  }
+  natsConnection_Flush(raw);
+  std::this_thread::sleep_for(300ms);
+  const nlohmann::json stats = w.request(proto::RequestType::kStats);
+  EXPECT_GE(stats["nats"]["relay_rejected"].get<uint64_t>(), 20u);
+  const nlohmann::json list = w.request(proto::RequestType::kList);
+  ASSERT_EQ(list["total"], 1u);
+  EXPECT_EQ(list["avatars"][0]["name"], "a-0");
+  natsSubscription_Unsubscribe(liar);
+  natsSubscription_Destroy(liar);
+  natsConnection_Destroy(raw);
+  // The real frames still pass, and still match.
+  ASSERT_TRUE(w.subscribe());
+  for (const auto until = Clock::now() + 3s; w.count("a-0") < 20 && Clock::now() < until;) {
+    w.pump_until([] { return false; }, 50ms);
+    direct.pump_until([] { return false; }, 50ms);
+  }
+  std::map<uint32_t, const Frame*> reference;
+  for (const Frame& f : direct.frames["a-0"]) reference[f.sequence] = &f;
+  std::size_t compared = 0;
+  for (const Frame& f : w.frames["a-0"])
+    if (const auto it = reference.find(f.sequence); it != reference.end()) {
+      EXPECT_EQ(f.rest, it->second->rest);
+      ++compared;
+    }
+  EXPECT_GE(compared, 5u);
+}
+
+TEST(NatsSubjects, FrameSubjectsSplitIntoCheckedTokens) {
+  const auto s = server::split_frame_subject("posecast.world.demo-0.TRS_Q");
+  ASSERT_TRUE(s);
+  EXPECT_EQ(s->scene, "world");
+  EXPECT_EQ(s->avatar, "demo-0");
+  EXPECT_EQ(s->encoding, "TRS_Q");
+  for (const char* bad : {"posecast.world.demo-0", "posecast.world.demo-0.TRS_Q.x", "other.world.a.TRS_Q", "posecast..a.TRS_Q",
+                          "posecast.world.a b.TRS_Q", "posecast.world.*.TRS_Q", ""})
+    EXPECT_FALSE(server::split_frame_subject(bad)) << bad;
+  EXPECT_FALSE(server::is_subject_token(std::string(server::kMaxSubjectToken + 1, 'a')));
+  EXPECT_TRUE(server::is_subject_token(std::string(server::kMaxSubjectToken, 'a')));
+  for (std::size_t k = 0; k < server::kStreamKinds; ++k)
+    EXPECT_EQ(server::parse_subject_token(server::subject_token(server::StreamKind(k))), server::StreamKind(k));
+  EXPECT_FALSE(server::parse_subject_token("describe"));
+}
+
+// Every truncation of a valid describe reply is an error, never a crash.
+TEST(NatsSubjects, DescriptionValidationAtEveryLength) {
+  auto loaded = server::load_scene(server::demo_scene(1));
+  ASSERT_TRUE(loaded);
+  server::AvatarSim a(0, (*loaded)[0]);
+  const server::AvatarDescription d{.server = "east", .server_id = "0123456789abcdef", .avatar = "demo-0", .hz = 30,
+                                    .kinds = {server::StreamKind::kTrsQ}};
+  const std::vector<std::byte> payload = server::encode_description(d, *a.skeleton_message());
+  const auto back = server::decode_description(payload);
+  ASSERT_TRUE(back) << back.error();
+  EXPECT_EQ(back->server, "east");
+  EXPECT_EQ(back->skeleton.avatar_name, "demo-0");
+  EXPECT_EQ(back->kinds, d.kinds);
+  for (std::size_t n = 0; n < payload.size(); ++n)
+    EXPECT_FALSE(server::decode_description(std::span(payload).first(n))) << n;
+  std::vector<std::byte> longer = payload;
+  longer.push_back(std::byte(0));
+  EXPECT_FALSE(server::decode_description(longer));
+  std::vector<std::byte> huge = payload;
+  huge[3] = std::byte(0x7f);  // json_bytes far past the limit
+  EXPECT_FALSE(server::decode_description(huge));
 }
