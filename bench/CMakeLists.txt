@@ -24,3 +24,8 @@ target_link_libraries(bench_tick PRIVATE posecast_server glm::glm benchmark::ben
 add_executable(bench_vmc vmc_bench.cpp)
 target_include_directories(bench_vmc PRIVATE ${PROJECT_SOURCE_DIR})
 target_link_libraries(bench_vmc PRIVATE posecast_server posecast_vmc benchmark::benchmark)
+
+# bench_nats: latency through publisher -> nats-server -> edge against a direct client.
+add_executable(bench_nats nats_bench.cpp)
+target_include_directories(bench_nats PRIVATE ${PROJECT_SOURCE_DIR})
+target_link_libraries(bench_nats PRIVATE posecast_server posecast_client_lib fmt::fmt Threads::Threads)

@@ -110,7 +110,8 @@ void NatsRelay::take_frame(std::string_view subject, std::span<const std::byte> 
   a->current_blended.store(h->flags & proto::kPoseFlagBlended, std::memory_order_relaxed);
   e.last_frame_ns.store(now, std::memory_order_relaxed);
   stats_.nats_relayed.fetch_add(1, std::memory_order_relaxed);
-  notifier_.notify();
+  // acq_rel: the frame's publish happens-before the I/O thread's on_wake() that reads this.
+  if (!wake_pending_.exchange(true, std::memory_order_acq_rel)) notifier_.notify();
 }
 
 void NatsRelay::describe(uint32_t index, int64_t now_ns) {

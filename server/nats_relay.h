@@ -72,6 +72,10 @@ class NatsRelay {
 
   tl::expected<void, std::string> open(NatsLink& link, const NatsRelayOptions& options);
   bool is_open() const { return frames_ != nullptr; }
+  // I/O thread, before SessionRegistry::fan_out: from now on the next frame
+  // wakes the I/O thread again. The frame thread wakes it once per fan-out,
+  // not once per frame: a fan-out takes every avatar's latest frame anyway.
+  void on_wake() { (void)wake_pending_.exchange(false, std::memory_order_acq_rel); }
   const std::string& scene() const { return scene_; }
   // Unsubscribes and waits for the callbacks to finish; then no thread but
   // the I/O thread touches the relayed avatars.
@@ -108,6 +112,7 @@ class NatsRelay {
   // them while the frame thread appends); entry_count_ publishes each new one.
   std::vector<std::unique_ptr<Entry>> entries_;
   std::atomic<uint32_t> entry_count_{0};
+  std::atomic<bool> wake_pending_{false};
   std::unordered_map<std::string, uint32_t, TransparentHash, std::equal_to<>> by_name_;  // frame thread
   std::vector<anim::Transform> scratch_locals_;  // the frame thread's decode target
   std::vector<anim::Mat34> scratch_matrices_;

@@ -138,6 +138,7 @@ void ServerApp::wait_for_ticks() {
   tick_events_.async_wait(asio::posix::stream_descriptor::wait_read, [this](const boost::system::error_code& ec) {
     if (ec || stopping_) return;
     notifier_.drain();
+    nats_relay_.on_wake();
     registry_.fan_out();
     vmc_.on_fanout();  // reads the frames the fan-out took (io_latest)
     udp_.on_fanout();
