@@ -81,6 +81,9 @@ tl::expected<void, std::string> NatsPublisher::open(NatsLink& link, const NatsPu
   if (s == NATS_OK) s = natsConnection_Subscribe(&servers, nc, servers_subject(o.scene).c_str(), on_request, this);
   if (s != NATS_OK) return tl::unexpected(fmt::format("NATS subscribe: {}", natsStatus_GetText(s)));
   servers_ = servers;
+  // A round trip: the NATS server has our subscriptions before open()
+  // returns, so a publisher started next finds this one in its survey.
+  if (link.connected()) (void)natsConnection_FlushTimeout(nc, 1000);
   ring_.resize(std::clamp<std::size_t>(channels_.size() * kPublishRingTicks, 16, kMaxPublishRingSlots));
   for (Slot& slot : ring_) slot.bytes = std::make_unique<std::byte[]>(max_bytes);
   ring_bytes_ = max_bytes;

@@ -50,6 +50,7 @@ tl::expected<void, std::string> NatsRelay::open(NatsLink& link, const NatsRelayO
   if (s == NATS_OK)
     s = natsConnection_Subscribe(&frames_, nc, fmt::format("{}.{}.{}.*", kSubjectRoot, o.scene, o.avatars).c_str(), on_frame, this);
   if (s == NATS_OK) s = natsSubscription_SetPendingLimits(frames_, kRelayPendingMessages, kRelayPendingBytes);
+  if (s == NATS_OK && link.connected()) (void)natsConnection_FlushTimeout(nc, 1000);  // subscribed at the NATS server on return
   if (s != NATS_OK) {
     close();
     return tl::unexpected(fmt::format("NATS subscribe: {}", natsStatus_GetText(s)));
