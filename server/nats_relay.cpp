@@ -151,7 +151,11 @@ void NatsRelay::adopt(uint32_t index, const std::vector<std::byte>& reply) {
   avatars_.push_back(std::move(sim));
   stats_.nats_relayed_avatars.store(avatars_.size(), std::memory_order_relaxed);
   log_event(LogLevel::kInfo, "relay_avatar", {{"avatar", e.name}, {"id", a->id()}, {"server", d->server}});
+  // Its first frame came before the description: fresh from now on.
+  e.last_frame_ns.store(steady_ns(), std::memory_order_relaxed);
   e.sim.store(a, std::memory_order_release);
+  // A client that subscribed before the avatar came learns of it here.
+  registry_.send_to_all({{"type", "event"}, {"event", "avatar_added"}, {"avatar", a->id()}, {"name", a->name()}});
 }
 
 void NatsRelay::check_stale() {

@@ -43,6 +43,11 @@ void SessionRegistry::send_to_subscribers(uint32_t avatar_id, const nlohmann::js
     if (!sessions_[i]->closed() && sessions_[i]->subscriptions().subscribed(avatar_id)) sessions_[i]->send_json(event);
 }
 
+void SessionRegistry::send_to_all(const nlohmann::json& event) {
+  for (std::size_t i = 0; i < sessions_.size(); ++i)
+    if (!sessions_[i]->closed()) sessions_[i]->send_json(event);
+}
+
 void SessionRegistry::remove_later() {
   if (dirty_) return;  // a purge is already on its way
   dirty_ = true;

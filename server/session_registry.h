@@ -43,6 +43,8 @@ class SessionRegistry {
   // A server-initiated CONTROL message (an event about one avatar) to every
   // peer subscribed to it; a peer whose limits it breaks is closed.
   void send_to_subscribers(uint32_t avatar_id, const nlohmann::json& event);
+  // The same to every connected peer (an avatar that appeared, say).
+  void send_to_all(const nlohmann::json& event);
   // A closed session leaves the registry on the next turn of the I/O loop
   // (deferred so a fan-out in progress can keep iterating).
   void remove_later();

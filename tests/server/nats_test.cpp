@@ -267,18 +267,25 @@ TEST_F(Nats, EdgeClientReceivesThePublishersBytesAndSequences) {
 }
 
 TEST_F(Nats, TwoPublishersMergedByOneEdgeAndADuplicateRefused) {
+  // The edge and its client first: each avatar then appears while the client watches.
+  Node edge(nats->url(), "scene", -1);
+  Watcher w;
+  ASSERT_TRUE(w.c.connect("127.0.0.1", edge.port, 2000ms) && w.c.handshake("nats-test", 2000ms));
+  EXPECT_EQ(w.request(proto::RequestType::kList)["total"], 0u);
   Node a(nats->url(), "scene", 2, "a-", "pub-a");
   Node b(nats->url(), "scene", 3, "b-", "pub-b");
   ASSERT_EQ(a.nats_error, "");
   ASSERT_EQ(b.nats_error, "");
   Node duplicate(nats->url(), "scene", 1, "b-", "pub-b2");
-  EXPECT_NE(duplicate.nats_error.find("pub-b"), std::string::npos) << duplicate.nats_error;
+  EXPECT_NE(duplicate.nats_error.find("\"pub-b\""), std::string::npos) << duplicate.nats_error;
   EXPECT_NE(duplicate.nats_error.find("\"pub-b2\""), std::string::npos) << duplicate.nats_error;
   EXPECT_NE(duplicate.nats_error.find("\"b-0\""), std::string::npos) << duplicate.nats_error;
-  Node edge(nats->url(), "scene", -1);
-  Watcher w;
-  ASSERT_TRUE(w.c.connect("127.0.0.1", edge.port, 2000ms) && w.c.handshake("nats-test", 2000ms));
   ASSERT_TRUE(wait_for_avatars(w, 5));
+  ASSERT_TRUE(w.pump_until([&] {
+    for (const char* n : {"a-0", "a-1", "b-0", "b-1", "b-2"})
+      if (!w.has_event("avatar_added", n)) return false;
+    return true;
+  }, 2s));
   std::set<std::string> servers;
   const nlohmann::json list = w.request(proto::RequestType::kList);
   for (const auto& av : list["avatars"])
