@@ -42,6 +42,9 @@ void on_connected(natsConnection* nc, void* closure) {
   log_event(LogLevel::kInfo, "nats_connected", {{"url", std::string(url)}});
 }
 
+// libnats' last callback for a connection: after it, none runs with this closure.
+void on_closed(natsConnection*, void* closure) { static_cast<NatsLink*>(closure)->note_closed(); }
+
 void on_reconnected(natsConnection* nc, void* closure) {
   static_cast<NatsLink*>(closure)->stats().nats_reconnects.fetch_add(1, std::memory_order_relaxed);
   on_connected(nc, closure);
@@ -66,6 +69,7 @@ tl::expected<void, std::string> NatsLink::connect(const std::string& url, const 
   if (s == NATS_OK) s = natsOptions_SetErrorHandler(opts, on_error, this);
   if (s == NATS_OK) s = natsOptions_SetDisconnectedCB(opts, on_disconnected, this);
   if (s == NATS_OK) s = natsOptions_SetReconnectedCB(opts, on_reconnected, this);
+  if (s == NATS_OK) s = natsOptions_SetClosedCB(opts, on_closed, this);
   if (s == NATS_OK) s = natsOptions_SetRetryOnFailedConnect(opts, true, on_connected, this);
   if (s != NATS_OK) {
     natsOptions_Destroy(opts);
@@ -83,6 +87,14 @@ tl::expected<void, std::string> NatsLink::connect(const std::string& url, const 
   }
   nc_ = nullptr;
   return tl::unexpected(fmt::format("NATS {}: {}", url, natsStatus_GetText(s)));
+}
+
+void NatsLink::note_closed() {
+  {
+    std::lock_guard lock(closed_mutex_);
+    closed_ = true;
+  }
+  closed_cv_.notify_all();
 }
 
 bool NatsLink::connected() const { return nc_ && natsConnection_Status(nc_) == NATS_CONN_STATUS_CONNECTED; }
@@ -103,6 +115,11 @@ void NatsLink::close() {
   if (!nc_) return;
   closing_.store(true, std::memory_order_relaxed);
   natsConnection_Close(nc_);
+  // Callbacks run on libnats' own thread, after Close returns: wait for the
+  // last one, so none runs on this link once it is gone.
+  std::unique_lock lock(closed_mutex_);
+  closed_cv_.wait_for(lock, kNatsCloseWait, [this] { return closed_; });
+  lock.unlock();
   natsConnection_Destroy(std::exchange(nc_, nullptr));
 }
 

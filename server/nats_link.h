@@ -8,6 +8,8 @@
 // drops the excess) are counted in ServerStats. Any thread.
 #include <atomic>
 #include <chrono>
+#include <condition_variable>
+#include <mutex>
 #include <string>
 
 #include <tl/expected.hpp>
@@ -38,11 +40,16 @@ class NatsLink {
   // For libnats' callbacks (their closure is this link).
   ServerStats& stats() { return stats_; }
   bool closing() const { return closing_.load(std::memory_order_relaxed); }
+  void note_closed();  // libnats' closed callback
 
  private:
   ServerStats& stats_;
   __natsConnection* nc_ = nullptr;
   std::atomic<bool> closing_{false};
+  // Set by libnats' closed callback (connect and close run off the tick, so a lock is fine).
+  std::mutex closed_mutex_;
+  std::condition_variable closed_cv_;
+  bool closed_ = false;
 };
 
 // Unsubscribes an async subscription and waits (at most kNatsCloseWait) until

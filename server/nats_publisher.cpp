@@ -64,11 +64,11 @@ tl::expected<void, std::string> NatsPublisher::open(NatsLink& link, const NatsPu
     AvatarSim& a = *ap;
     if (!is_subject_token(a.name()))
       return tl::unexpected(fmt::format("avatar \"{}\": its name cannot be a NATS subject token ([A-Za-z0-9_-], 1..{} bytes)", a.name(), kMaxSubjectToken));
-    AvatarDescription d{.server = o.server_name, .server_id = fmt::format("{:016x}", o.server_id), .avatar = a.name(), .hz = o.hz, .kinds = o.kinds};
+    AvatarDescription d{.server = o.server_name, .server_id = fmt::format("{:016x}", o.server_id), .avatar = a.name(), .hz = o.hz, .kinds = o.kinds, .skeleton = {}};
     descriptions_[a.name()] = encode_description(d, *a.skeleton_message());
     names.push_back(a.name());
     for (const StreamKind k : o.kinds) {
-      channels_.push_back({.avatar = &a, .kind = k, .subject = frame_subject(o.scene, a.name(), k)});
+      channels_.push_back({.avatar = &a, .kind = k, .subject = frame_subject(o.scene, a.name(), k), .subscriber = {}});
       max_bytes = std::max(max_bytes, a.max_frame_bytes(k));
     }
   }

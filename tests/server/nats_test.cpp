@@ -254,7 +254,9 @@ TEST_F(Nats, EdgeClientReceivesThePublishersBytesAndSequences) {
     std::size_t compared = 0;
     uint32_t previous = 0;
     for (const Frame& f : at_edge.frames[name]) {
-      if (previous != 0) EXPECT_TRUE(proto::sequence_newer(f.sequence, previous)) << name << " " << f.sequence;
+      if (previous != 0) {
+        EXPECT_TRUE(proto::sequence_newer(f.sequence, previous)) << name << " " << f.sequence;
+      }
       previous = f.sequence;
       const auto it = reference.find(f.sequence);
       if (it == reference.end()) continue;
@@ -432,7 +434,7 @@ TEST(NatsSubjects, DescriptionValidationAtEveryLength) {
   ASSERT_TRUE(loaded);
   server::AvatarSim a(0, (*loaded)[0]);
   const server::AvatarDescription d{.server = "east", .server_id = "0123456789abcdef", .avatar = "demo-0", .hz = 30,
-                                    .kinds = {server::StreamKind::kTrsQ}};
+                                    .kinds = {server::StreamKind::kTrsQ}, .skeleton = {}};
   const std::vector<std::byte> payload = server::encode_description(d, *a.skeleton_message());
   const auto back = server::decode_description(payload);
   ASSERT_TRUE(back) << back.error();
