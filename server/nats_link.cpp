@@ -90,10 +90,10 @@ tl::expected<void, std::string> NatsLink::connect(const std::string& url, const 
 }
 
 void NatsLink::note_closed() {
-  {
-    std::lock_guard lock(closed_mutex_);
-    closed_ = true;
-  }
+  // Notified under the lock: close() may destroy the link as soon as it can
+  // take the lock again, so this thread must be done with the condition first.
+  std::lock_guard lock(closed_mutex_);
+  closed_ = true;
   closed_cv_.notify_all();
 }
 
