@@ -1,9 +1,9 @@
 #include "server/nats_subjects.h"
 
+#include <cstring>
+
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
-
-#include <cstring>
 
 #include "proto/framing.h"
 
