@@ -7,13 +7,13 @@ add_library(posecast_server STATIC scene.cpp avatar_sim.cpp pose_stream.cpp tick
 # every object differ between checkouts.
 set_source_files_properties(shared_data.cpp PROPERTIES COMPILE_DEFINITIONS POSECAST_SOURCE_DATA_DIR="${PROJECT_SOURCE_DIR}")
 target_include_directories(posecast_server PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(posecast_server PUBLIC posecast_proto posecast_anim posecast_vmc posecast_version Boost::headers
+  Threads::Threads fmt::fmt nlohmann_json::nlohmann_json)
+target_compile_definitions(posecast_server PUBLIC BOOST_ASIO_NO_DEPRECATED)
 # libnats (Debian libnats-dev): the NATS publisher and relay (PROTOCOL.md §13).
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(NATS REQUIRED IMPORTED_TARGET GLOBAL libnats)
 target_link_libraries(posecast_server PRIVATE PkgConfig::NATS)
-target_link_libraries(posecast_server PUBLIC posecast_proto posecast_anim posecast_vmc posecast_version Boost::headers
-  Threads::Threads fmt::fmt nlohmann_json::nlohmann_json)
-target_compile_definitions(posecast_server PUBLIC BOOST_ASIO_NO_DEPRECATED)
 
 add_executable(posecast-server main.cpp)
 target_link_libraries(posecast-server PRIVATE posecast_server CLI11::CLI11)
