@@ -2,7 +2,9 @@
 # three times (Release, ASan, TSan), and -O0 took 40-45 % less CPU than the
 # build type's level (server_test.cpp: 17.6 s at -O3, 10.6 at -O0; ws_test.cpp
 # under ASan: 70 s at -O1, 40 at -O0; measured on the 2-core VM). What the
-# tests exercise, the libraries and the apps, keeps the build type's flags.
+# tests exercise, the libraries and the apps, keeps the build type's flags;
+# so does the support library, whose double-precision reference evaluator
+# is the one heavy computation in test code (6 s at -O0 for RandomRigs).
 set(POSECAST_TEST_CODE_OPTIONS -O0)
 
 # One executable and one ctest entry per test file (tests mirror the modules).
@@ -20,7 +22,6 @@ function(posecast_test name)
 endfunction()
 
 add_library(posecast_test_support STATIC support/reference_eval.cpp support/gltf_fixture.cpp)
-target_compile_options(posecast_test_support PRIVATE ${POSECAST_TEST_CODE_OPTIONS})
 # Test support may not depend on proto: the anim tests link it alone.
 target_include_directories(posecast_test_support PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(posecast_test_support PUBLIC posecast_anim glm::glm TinyGLTF::TinyGLTF nlohmann_json::nlohmann_json GTest::gtest)
