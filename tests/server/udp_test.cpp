@@ -64,16 +64,21 @@ proto::ControlRequest udp_subscribe(proto::Encoding e = proto::Encoding::kTrsQ) 
   return r;
 }
 
+// Connects `c` to the server on `port` and asks for a UDP subscription: the reply.
+client::ClientResult<nlohmann::json> subscribe_over_udp(client::Connection& c, uint16_t port) {
+  if (auto r = c.connect("127.0.0.1", port, 2000ms); !r) return tl::unexpected(r.error());
+  if (auto r = c.handshake("udp-test", 2000ms); !r) return tl::unexpected(r.error());
+  if (auto r = c.send_request(udp_subscribe()); !r) return tl::unexpected(r.error());
+  return c.await_reply("subscribed", 2000ms, [](const client::Message&) {});
+}
+
 }  // namespace
 
 TEST(ServerUdp, DeltasToTheTokensEndpointOnlyAndHostileDatagramsCounted) {
   test::TestServer s(2, 60, {}, 1024, false, true);
   ASSERT_NE(s.udp_port, 0);
   client::Connection c;
-  ASSERT_TRUE(c.connect("127.0.0.1", s.port, 2000ms));
-  ASSERT_TRUE(c.handshake("udp-test", 2000ms));
-  ASSERT_TRUE(c.send_request(udp_subscribe()));
-  auto reply = c.await_reply("subscribed", 2000ms, [](const client::Message&) {});
+  auto reply = subscribe_over_udp(c, s.port);
   ASSERT_TRUE(reply) << reply.error().message;
   ASSERT_TRUE(reply->contains("udp"));
   EXPECT_EQ((*reply)["udp"]["port"], s.udp_port);
@@ -157,10 +162,7 @@ TEST(ServerUdp, DeltasToTheTokensEndpointOnlyAndHostileDatagramsCounted) {
 TEST(ServerUdp, UdpSubscribeNeedsTheChannelAndTrsQ) {
   test::TestServer s(1, 60);  // no UDP port
   client::Connection c;
-  ASSERT_TRUE(c.connect("127.0.0.1", s.port, 2000ms));
-  ASSERT_TRUE(c.handshake("udp-test", 2000ms));
-  ASSERT_TRUE(c.send_request(udp_subscribe()));
-  auto r = c.await_reply("subscribed", 2000ms, [](const client::Message&) {});
+  auto r = subscribe_over_udp(c, s.port);
   ASSERT_FALSE(r);
   EXPECT_NE(r.error().message.find("udp_unavailable"), std::string::npos) << r.error().message;
   auto parsed = proto::parse_request(R"({"type":"subscribe","encoding":"MAT43_F32","udp":true})");
@@ -180,10 +182,7 @@ TEST(ServerUdp, ImpairedSendPathDelaysAndDropsAsSpecified) {
     opt.udp_impairment = *netsim::parse_impairment("delay=250ms,loss=20%,seed=4");
   });
   client::Connection c;
-  ASSERT_TRUE(c.connect("127.0.0.1", s.port, 2000ms));
-  ASSERT_TRUE(c.handshake("udp-test", 2000ms));
-  ASSERT_TRUE(c.send_request(udp_subscribe()));
-  auto reply = c.await_reply("subscribed", 2000ms, [](const client::Message&) {});
+  auto reply = subscribe_over_udp(c, s.port);
   ASSERT_TRUE(reply) << reply.error().message;
   proto::UdpReceiver receiver(std::stoull((*reply)["udp"]["token"].get<std::string>(), nullptr, 16));
   for (bool got = false; !got;) {
