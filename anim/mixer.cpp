@@ -104,6 +104,59 @@ void Mixer::set_time(double t) {
   for (Slot& s : slots_) s.time = t;
 }
 
+MixerState Mixer::state() const {
+  MixerState out;
+  for (std::size_t i = 0; i < active_count_; ++i) {
+    const Slot& s = slots_[active_[i]];
+    out.slots[out.slot_count++] = {.clip_index = s.layer.clip_index, .mask_index = s.layer.mask_index,
+                                   .additive = s.layer.additive, .time = s.time, .from = s.from, .to = s.to,
+                                   .fade_elapsed = s.fade_elapsed, .fade_duration = s.fade_duration};
+  }
+  out.rate = rate_;
+  out.rate_target = rate_target_;
+  out.rate_step_per_s = rate_step_per_s_;
+  out.paused = paused_;
+  out.wrap = wrap_;
+  return out;
+}
+
+bool Mixer::restore(const MixerState& state, std::span<const MixerLayer> layers) {
+  const auto finite_non_negative = [](double v) { return std::isfinite(v) && v >= 0; };
+  if (state.slot_count > kMaxMixerSlots || layers.size() != state.slot_count) return false;
+  if (!std::isfinite(state.rate) || !std::isfinite(state.rate_target) || !finite_non_negative(state.rate_step_per_s))
+    return false;
+  for (std::size_t k = 0; k < state.slot_count; ++k) {
+    const MixerSlotState& s = state.slots[k];
+    if (!layers[k].clip || (!layers[k].mask.empty() && layers[k].mask.size() < node_count_)) return false;
+    if (!std::isfinite(s.time) || !finite_non_negative(s.from) || !finite_non_negative(s.to) ||
+        !finite_non_negative(s.fade_elapsed) || !finite_non_negative(s.fade_duration))
+      return false;
+  }
+  for (Slot& s : slots_) s.active = false;
+  // Slots 0..n-1 in the state's order: the blend sums layers in slot order.
+  for (std::size_t k = 0; k < state.slot_count; ++k) {
+    const MixerSlotState& from = state.slots[k];
+    Slot& s = slots_[k];
+    s.layer = layers[k];
+    s.layer.clip_index = from.clip_index;
+    s.layer.mask_index = from.mask_index;
+    s.layer.additive = from.additive;
+    s.active = true;
+    s.time = from.time;
+    s.from = from.from;
+    s.to = from.to;
+    s.fade_elapsed = from.fade_elapsed;
+    s.fade_duration = from.fade_duration;
+  }
+  rate_ = state.rate;
+  rate_target_ = state.rate_target;
+  rate_step_per_s_ = state.rate_step_per_s;
+  paused_ = state.paused;
+  wrap_ = state.wrap;
+  list_active();
+  return true;
+}
+
 void Mixer::advance(double dt) {
   if (!paused_) {
     // The ramp moves the rate first, so a ramp of one tick reaches its target in that tick.

@@ -42,7 +42,29 @@ struct MixerLayer {
   int clip_index = 0;              // reported in frames (PROTOCOL.md §6)
   float weight = 1;                // >= 0
   std::span<const float> mask = {};  // per node, or empty: every node
+  int mask_index = -1;             // reported in state(): the caller's name for `mask`
   bool additive = false;
+};
+
+// A mixer's playback state by value, clips and masks as the caller's
+// indices: it crosses threads and the wire (PROTOCOL.md §4 `state`) and
+// rebuilds, through restore(), a mixer that evolves and evaluates as the
+// original does from then on.
+struct MixerSlotState {
+  int32_t clip_index = 0;
+  int32_t mask_index = -1;
+  bool additive = false;
+  double time = 0;  // unwrapped seconds
+  float from = 0, to = 0;
+  double fade_elapsed = 0, fade_duration = 0;
+};
+
+struct MixerState {
+  std::array<MixerSlotState, kMaxMixerSlots> slots{};  // the playing ones, in blending order
+  uint8_t slot_count = 0;
+  double rate = 1, rate_target = 1, rate_step_per_s = 0;
+  bool paused = false;
+  WrapMode wrap = WrapMode::kLoop;
 };
 
 // Sample buffers for one Mixer::evaluate() at a time: kMaxMixerSlots poses
@@ -80,6 +102,14 @@ class Mixer {
   void seek(double t);
   void set_wrap(WrapMode mode) { wrap_ = mode; }
   void set_time(double t);  // the start phase: every slot's unwrapped time
+
+  // What plays now, by value. restore() makes this mixer play `state`, with
+  // layers[k] the clip (additive when the slot is) and mask of state.slots[k];
+  // false (and nothing changed) for a state play() could not have produced:
+  // more slots than kMaxMixerSlots, a count unlike layers', a null clip, a
+  // short mask, a negative or non-finite number.
+  MixerState state() const;
+  bool restore(const MixerState& state, std::span<const MixerLayer> layers);
 
   // Clocks by rate * dt (unless paused), fades and the rate ramp by dt.
   void advance(double dt);

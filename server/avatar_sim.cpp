@@ -105,7 +105,7 @@ void AvatarSim::play(const AvatarCommand& c) {
     const LayerCommand& l = c.layers[k];
     layers[k] = {.clip = l.clip, .clip_index = l.clip_index, .weight = l.weight,
                  .mask = l.mask >= 0 ? std::span<const float>(masks_[l.mask].weights) : std::span<const float>(),
-                 .additive = l.additive};
+                 .mask_index = l.mask, .additive = l.additive};
   }
   // The handler checked every field, so play() accepts them.
   (void)mixer_.play({layers.data(), c.layer_count}, c.fade);
@@ -116,6 +116,7 @@ void AvatarSim::apply(const AvatarCommand& c) {
   if (c.set_rate) mixer_.set_rate(c.rate, c.rate_ramp);
   if (c.set_paused) mixer_.set_paused(c.paused);
   if (c.seek) mixer_.seek(c.seek_time);
+  mixer_changed_ = true;
   current_paused.store(mixer_.paused(), std::memory_order_relaxed);
 }
 
@@ -200,6 +201,8 @@ void AvatarSim::evaluate(anim::MixerScratch& scratch) {
 }
 
 std::size_t AvatarSim::encode(uint64_t tick) {
+  if (mixer_changed_ && !live_ && !relayed_) mixer_history.record(tick, mixer_.state());
+  mixer_changed_ = false;
   std::size_t frames = 0;
   bool produced = false;
   for (std::size_t k = 0; k < kStreamKinds; ++k) {

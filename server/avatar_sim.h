@@ -18,6 +18,7 @@
 #include "proto/pose_frame.h"
 #include "server/command_queue.h"
 #include "server/live_pose.h"
+#include "server/mixer_state_history.h"
 #include "server/pose_stream.h"
 #include "server/scene.h"
 
@@ -51,7 +52,9 @@ class AvatarSim {
   // Before the tick starts: the avatar's pose comes from `source` from now on
   // (its clip is no longer played; frames are flagged live, PROTOCOL.md §6).
   void set_live_source(LivePoseSource* source);
-  // Encodes every stream that has subscribers; returns frames encoded.
+  // Encodes every stream that has subscribers; returns frames encoded. First
+  // records the mixer's state in mixer_history when this tick changed it
+  // (an applied command, or the first tick).
   std::size_t encode(uint64_t tick);
 
   // Immutable after construction (any thread).
@@ -93,6 +96,8 @@ class AvatarSim {
   std::atomic<double> current_rate{1};
   std::atomic<bool> current_paused{false};
   std::atomic<LiveState> live_state{LiveState::kClip};
+  // The mixer states that produced this avatar's frames (`state` reply).
+  MixerStateHistory mixer_history;
   // Newest frame per stream taken by the I/O thread this fan-out round.
   std::array<const PoseStream::Slot*, kStreamKinds> io_latest{};
 
@@ -113,6 +118,7 @@ class AvatarSim {
   int clip_ = 0;  // the frame's clip and sample time: the dominant layer's
   float sample_time_ = 0;
   bool blended_ = false;
+  bool mixer_changed_ = true;  // record the state at the next encode(): the first tick's, then each command's
   void play(const AvatarCommand& c);
   anim::SkeletonPose pose_;
   std::vector<anim::Mat34> model_joints_;  // models of the joints only, for model-space frames
