@@ -2,6 +2,11 @@
 
 #include <fmt/format.h>
 
+#include "anim/blending.h"
+#include "anim/local_to_model.h"
+#include "anim/palette.h"
+#include "anim/sampling.h"
+
 namespace posecast::client {
 
 tl::expected<LocalReference, std::string> LocalReference::load(const std::string& path, int skin) {
@@ -15,6 +20,8 @@ tl::expected<LocalReference, std::string> LocalReference::load(const std::string
   const anim::Skeleton& sk = r.skeleton();
   r.rest_ = anim::build_rest_clip(sk.rest_pose);
   r.pose_ = anim::SkeletonPose(sk);
+  r.additive_.resize(r.clip_count());
+  r.scratch_ = anim::MixerScratch(sk.node_count());
   return r;
 }
 
@@ -34,6 +41,36 @@ const anim::SkeletonPose& LocalReference::sample(int clip, float time) {
   const anim::Clip& c = clip >= 0 && std::size_t(clip) < clips.size() ? clips[clip] : rest_;
   anim::update_pose(skeleton(), c, time, pose_);
   return pose_;
+}
+
+}  // namespace posecast::client
+
+namespace posecast::client {
+
+const anim::Clip& LocalReference::clip(int clip, bool additive) {
+  const auto& clips = skin().clips;
+  if (clip < 0 || std::size_t(clip) >= clips.size()) return rest_;
+  if (!additive) return clips[std::size_t(clip)];
+  auto& built = additive_[std::size_t(clip)];
+  if (!built) {
+    const anim::Clip& c = clips[std::size_t(clip)];
+    anim::SamplingContext context(c.node_count());
+    std::vector<anim::Transform> first(c.node_count());
+    (void)anim::SamplingJob{.clip = &c, .time = 0, .context = &context, .output = first}.Run();
+    built = std::make_unique<const anim::Clip>(anim::make_additive_clip(c, first));
+  }
+  return *built;
+}
+
+bool LocalReference::evaluate(anim::Mixer& mixer, const anim::SkeletonPose*& out) {
+  const anim::Skeleton& sk = skeleton();
+  if (!mixer.evaluate(pose_.locals, scratch_)) return false;
+  const anim::LocalToModelJob l2m{.parents = sk.parents, .locals = pose_.locals, .models = pose_.models};
+  const anim::PaletteJob palette{.models = pose_.models, .joint_nodes = sk.joint_nodes, .inverse_binds = sk.inverse_binds,
+                                 .palette = pose_.palette};
+  if (!(l2m.Run() && palette.Run())) return false;
+  out = &pose_;
+  return true;
 }
 
 }  // namespace posecast::client

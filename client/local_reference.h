@@ -1,11 +1,14 @@
 #pragma once
 // LocalReference: the same glTF the server plays, sampled here, to check a
 // stream against (verify --against) and to fit views to a whole clip.
+#include <memory>
 #include <string>
+#include <vector>
 
 #include <tl/expected.hpp>
 
 #include "anim/gltf_import.h"
+#include "anim/mixer.h"
 #include "anim/pose.h"
 #include "proto/skeleton_message.h"
 
@@ -19,6 +22,13 @@ class LocalReference {
   tl::expected<void, std::string> matches(const proto::SkeletonMessage& s) const;
   // Samples clip `clip` at clip-local `time` (already wrapped by the server).
   const anim::SkeletonPose& sample(int clip, float time);
+  // The clip the server plays for index `clip` (< clip_count(), or the rest
+  // pose for a file without clips), made additive against its first frame
+  // when `additive`, as the server builds it (server/avatar_sim.cpp).
+  const anim::Clip& clip(int clip, bool additive);
+  // `mixer` (of this skeleton) evaluated, with models and palette; false if
+  // the mixer refuses (a scratch or output too small cannot happen here).
+  bool evaluate(anim::Mixer& mixer, const anim::SkeletonPose*& out);
   const anim::Skeleton& skeleton() const { return asset_.skins[skin_].skeleton; }
   const anim::SkinAsset& skin() const { return asset_.skins[skin_]; }
   const anim::GltfAsset& asset() const { return asset_; }
@@ -29,6 +39,8 @@ class LocalReference {
   int skin_ = 0;
   anim::Clip rest_;  // for files without animation
   anim::SkeletonPose pose_;
+  std::vector<std::unique_ptr<const anim::Clip>> additive_;  // per clip, built on first use
+  anim::MixerScratch scratch_;
 };
 
 }  // namespace posecast::client

@@ -198,6 +198,8 @@ using Seconds = std::chrono::duration<double>;
 // The "plus 5 s" of the default --timeout; it is also all the default allows
 // before the first WELCOME, since the tick rate is not known until then.
 constexpr Seconds kVerifySlack{5.0};
+// Avatars per `state` request: the server answers at most 16 (kMaxStateAvatars).
+constexpr std::size_t kStateRequestAvatars = 16;
 
 int run_verify(const VerifyOptions& o) {
   std::optional<LocalReference> reference;
@@ -255,6 +257,22 @@ int run_verify(const VerifyOptions& o) {
       last_progress = elapsed;
       std::cerr << fmt::format("verify: {} of {} avatars complete, {:.0f} s left\n", done, (*s)->avatars.size(),
                                std::chrono::duration<double>(deadline - Clock::now()).count());
+    }
+  }
+  // Blended frames: the server's recorded mixer states (PROTOCOL.md §4
+  // `state`) for their ticks, replayed here by the same anim::Mixer.
+  if (const std::vector<uint32_t> blended = verifier.avatars_with_blended_frames(); !blended.empty() && !g_interrupted) {
+    for (std::size_t first = 0; first < blended.size(); first += kStateRequestAvatars) {
+      proto::ControlRequest state;
+      state.type = proto::RequestType::kState;
+      state.avatars.all = false;
+      for (std::size_t k = first; k < std::min(blended.size(), first + kStateRequestAvatars); ++k)
+        state.avatars.names.push_back(std::to_string(blended[k]));
+      // Frames that arrive meanwhile are newer than the held ones: not needed.
+      nlohmann::json reply;  // stays null (check_blended: a failure) if the server does not answer
+      if ((*s)->conn.send_request(state))
+        if (auto r = (*s)->conn.await_reply("state", 5000ms, [](const Message&) {})) reply = std::move(*r);
+      verifier.check_blended(reply);
     }
   }
   const VerifyReport rep = verifier.finish(o.frames);

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <numeric>
+#include <span>
 
 #include <fmt/format.h>
 
@@ -110,38 +111,216 @@ void StreamVerifier::check_frame(AvatarReport& r, const DecodedFrame& f, std::ch
   }
   // A live frame (a VMC sender's pose) was not sampled from a clip, and a
   // blended one (PROTOCOL.md §6 flags) not from its `clip` alone: every other
-  // check applies, the comparison with the file cannot.
+  // check applies, and a blended frame waits for the server's mixer state
+  // (check_blended) to be compared with the same blend run here.
   if (h.clip == proto::kLiveClip) ++r.live_frames;
   const bool blended = (h.flags & proto::kPoseFlagBlended) != 0;
   if (blended) ++r.blended_frames;
-  if (!reference_ || !r.matches_reference || h.clip == proto::kLiveClip || blended) return;
+  if (!reference_ || !r.matches_reference || h.clip == proto::kLiveClip) return;
+  if (blended) {
+    if (r.held.size() >= kMaxHeldBlendedFrames) {
+      ++r.blended_unverified;
+      return;
+    }
+    AvatarReport::HeldFrame& held = r.held.emplace_back();
+    held.header = h;
+    held.locals.assign(v.locals.begin(), v.locals.end());
+    held.palette.assign(v.palette.begin(), v.palette.end());
+    if (v.has_joint_models) held.joint_models.assign(v.joint_models.begin(), v.joint_models.end());
+    return;
+  }
+  ++r.checked;
+  const std::span<const anim::Mat34> joint_models = v.has_joint_models ? std::span<const anim::Mat34>(v.joint_models)
+                                                                       : std::span<const anim::Mat34>();
+  compare(r, h, v.locals, v.palette, joint_models, reference_->sample(h.clip, h.sample_time));
+}
+
+void StreamVerifier::compare(AvatarReport& r, const proto::PoseHeader& h, std::span<const anim::Transform> locals,
+                             std::span<const anim::Mat34> palette, std::span<const anim::Mat34> joint_models,
+                             const anim::SkeletonPose& ref) {
   r.compared = true;
-  const anim::SkeletonPose& ref = reference_->sample(h.clip, h.sample_time);
   const anim::Skeleton& sk = reference_->skeleton();
   if (h.space == proto::Space::kLocal) {
-    for (std::size_t i = 0; i < h.count; ++i) {
-      r.max_rotation_deg = std::max(r.max_rotation_deg, double(anim::angle_between(v.locals[i].rotation, ref.locals[i].rotation)) * 180.0 / anim::kPi);
-      r.max_translation_mm = std::max(r.max_translation_mm, double(anim::length(v.locals[i].translation - ref.locals[i].translation)) * 1000.0);
+    for (std::size_t i = 0; i < h.count && i < locals.size(); ++i) {
+      r.max_rotation_deg = std::max(r.max_rotation_deg, double(anim::angle_between(locals[i].rotation, ref.locals[i].rotation)) * 180.0 / anim::kPi);
+      r.max_translation_mm = std::max(r.max_translation_mm, double(anim::length(locals[i].translation - ref.locals[i].translation)) * 1000.0);
     }
   }
   for (std::size_t j = 0; j < sk.joint_count(); ++j) {
-    if (!v.palette.empty()) r.max_matrix_error = std::max(r.max_matrix_error, max_element_error(v.palette[j], ref.palette[j]));
-    if (v.has_joint_models) {
+    if (j < palette.size()) r.max_matrix_error = std::max(r.max_matrix_error, max_element_error(palette[j], ref.palette[j]));
+    if (j < joint_models.size()) {
       const anim::Mat34& m = ref.models[sk.joint_nodes[j]];
-      r.max_matrix_error = std::max(r.max_matrix_error, max_element_error(v.joint_models[j], m));
+      r.max_matrix_error = std::max(r.max_matrix_error, max_element_error(joint_models[j], m));
       if (h.space != proto::Space::kLocal) {
-        const anim::Vec3 dt{v.joint_models[j](0, 3) - m(0, 3), v.joint_models[j](1, 3) - m(1, 3), v.joint_models[j](2, 3) - m(2, 3)};
+        const anim::Vec3 dt{joint_models[j](0, 3) - m(0, 3), joint_models[j](1, 3) - m(1, 3), joint_models[j](2, 3) - m(2, 3)};
         r.max_translation_mm = std::max(r.max_translation_mm, double(anim::length(dt)) * 1000.0);
       }
     }
   }
 }
 
+std::vector<uint32_t> StreamVerifier::avatars_with_blended_frames() const {
+  std::vector<uint32_t> out;
+  for (const auto& [id, r] : reports_)
+    if (!r.held.empty()) out.push_back(id);
+  return out;
+}
+
+namespace {
+
+// A number field of a `state` entry, or nullopt when absent or not a finite number.
+std::optional<double> number_field(const nlohmann::json& j, const char* key) {
+  const auto it = j.find(key);
+  if (it == j.end() || !it->is_number()) return std::nullopt;
+  const double v = it->get<double>();
+  return std::isfinite(v) ? std::optional<double>(v) : std::nullopt;
+}
+
+struct RecordedState {
+  uint64_t generation = 0, tick = 0;
+  anim::MixerState mixer;
+  std::array<std::string, anim::kMaxMixerSlots> masks;  // empty: every node
+};
+
+tl::expected<RecordedState, std::string> parse_state(const nlohmann::json& j, std::size_t clip_count) {
+  auto bad = [](std::string why) { return tl::unexpected("state reply: " + why); };
+  if (!j.is_object()) return bad("a history entry is not an object");
+  RecordedState out;
+  const auto generation = j.find("generation"), tick = j.find("tick");
+  if (generation == j.end() || !generation->is_number_unsigned() || tick == j.end() || !tick->is_number_unsigned())
+    return bad("\"generation\" and \"tick\" must be non-negative integers");
+  out.generation = generation->get<uint64_t>();
+  out.tick = tick->get<uint64_t>();
+  anim::MixerState& m = out.mixer;
+  const auto rate = number_field(j, "rate"), target = number_field(j, "rate_target"), step = number_field(j, "rate_step_per_s");
+  if (!rate || !target || !step) return bad("\"rate\", \"rate_target\" and \"rate_step_per_s\" must be finite numbers");
+  m.rate = *rate, m.rate_target = *target, m.rate_step_per_s = *step;
+  const auto paused = j.find("paused"), wrap = j.find("wrap"), slots = j.find("slots");
+  if (paused == j.end() || !paused->is_boolean()) return bad("\"paused\" must be true or false");
+  m.paused = paused->get<bool>();
+  if (wrap == j.end() || !wrap->is_string() || (*wrap != "loop" && *wrap != "clamp")) return bad("\"wrap\" must be loop or clamp");
+  m.wrap = *wrap == "clamp" ? anim::WrapMode::kClamp : anim::WrapMode::kLoop;
+  if (slots == j.end() || !slots->is_array() || slots->size() > anim::kMaxMixerSlots)
+    return bad(fmt::format("\"slots\" must be an array of at most {}", anim::kMaxMixerSlots));
+  for (const nlohmann::json& e : *slots) {
+    if (!e.is_object()) return bad("a slot is not an object");
+    anim::MixerSlotState& s = m.slots[m.slot_count];
+    const auto clip = e.find("clip"), additive = e.find("additive"), mask = e.find("mask");
+    if (clip == e.end() || !clip->is_number_unsigned() || (clip_count > 0 && clip->get<uint64_t>() >= clip_count) ||
+        (clip_count == 0 && clip->get<uint64_t>() != 0))
+      return bad("a slot's \"clip\" is not a clip of the file");
+    s.clip_index = int32_t(clip->get<uint64_t>());
+    if (additive == e.end() || !additive->is_boolean()) return bad("a slot's \"additive\" must be true or false");
+    s.additive = additive->get<bool>();
+    if (mask == e.end() || !(mask->is_null() || mask->is_string())) return bad("a slot's \"mask\" must be a name or null");
+    if (mask->is_string()) out.masks[m.slot_count] = mask->get<std::string>();
+    const auto time = number_field(e, "time"), from = number_field(e, "from"), to = number_field(e, "to"),
+               elapsed = number_field(e, "fade_elapsed"), duration = number_field(e, "fade_duration");
+    if (!time || !from || !to || !elapsed || !duration) return bad("a slot's numbers must be finite");
+    s.time = *time, s.from = float(*from), s.to = float(*to), s.fade_elapsed = *elapsed, s.fade_duration = *duration;
+    ++m.slot_count;
+  }
+  return out;
+}
+
+}  // namespace
+
+void StreamVerifier::check_blended(const nlohmann::json& reply) {
+  const auto fail = [&](std::string why) {
+    stream_errors_.push_back(std::move(why));
+    for (auto& [id, r] : reports_) r.blended_unverified += r.held.size(), r.held.clear();
+  };
+  if (!reply.is_object() || reply.value("type", "") != "state") return fail("the server's `state` reply is missing or not one");
+  const auto tick_seconds = number_field(reply, "tick_seconds");
+  const auto avatars = reply.find("avatars");
+  if (!tick_seconds || !(*tick_seconds > 0) || avatars == reply.end() || !avatars->is_array())
+    return fail("state reply: \"tick_seconds\" must be positive and \"avatars\" an array");
+  for (const nlohmann::json& entry : *avatars) {
+    if (!entry.is_object() || !entry.contains("id") || !entry["id"].is_number_unsigned()) return fail("state reply: an avatar has no id");
+    auto it = reports_.find(uint32_t(entry["id"].get<uint64_t>()));
+    if (it == reports_.end()) continue;
+    if (auto ok = check_blended_avatar(it->second, entry, *tick_seconds); !ok) return fail(ok.error());
+  }
+  for (auto& [id, r] : reports_) r.blended_unverified += r.held.size(), r.held.clear();
+}
+
+tl::expected<void, std::string> StreamVerifier::check_blended_avatar(AvatarReport& r, const nlohmann::json& entry,
+                                                                     double tick_seconds) {
+  const auto history = entry.find("history");
+  if (history == entry.end() || !history->is_array()) return tl::unexpected(std::string("state reply: an avatar has no \"history\""));
+  std::vector<RecordedState> states;
+  for (const nlohmann::json& e : *history) {
+    auto s = parse_state(e, reference_->clip_count());
+    if (!s) return tl::unexpected(s.error());
+    states.push_back(std::move(*s));
+  }
+  std::sort(states.begin(), states.end(), [](const auto& a, const auto& b) { return a.generation < b.generation; });
+  // The masks the states name, by name: the per-node weights the server blends with.
+  std::map<std::string, std::vector<float>> masks;
+  const std::size_t nodes = reference_->skeleton().node_count();
+  if (const auto m = entry.find("masks"); m != entry.end()) {
+    if (!m->is_object()) return tl::unexpected(std::string("state reply: \"masks\" must be an object"));
+    for (const auto& [name, weights] : m->items()) {
+      if (!weights.is_array() || weights.size() != nodes) return tl::unexpected(fmt::format("state reply: mask \"{}\" is not {} weights", name, nodes));
+      std::vector<float>& w = masks[name];
+      for (const nlohmann::json& x : weights) {
+        if (!x.is_number() || !std::isfinite(x.get<double>()) || x.get<double>() < 0)
+          return tl::unexpected(fmt::format("state reply: mask \"{}\" has a weight that is not a non-negative number", name));
+        w.push_back(x.get<float>());
+      }
+    }
+  }
+  anim::Mixer mixer(nodes, reference_->skeleton().rest_pose);
+  const RecordedState* current = nullptr;
+  uint64_t mixer_tick = 0;
+  for (const AvatarReport::HeldFrame& f : r.held) {
+    const uint64_t t = f.header.tick;
+    // The newest state recorded at or before the frame's tick, if no change after it went unrecorded.
+    const RecordedState* s = nullptr;
+    std::size_t k = 0;
+    for (; k < states.size() && states[k].tick <= t; ++k) s = &states[k];
+    const bool next_known = k == states.size() || (s && states[k].generation == s->generation + 1);
+    if (!s || !next_known || t - s->tick > kMaxReplayTicks) {
+      ++r.blended_unverified;
+      continue;
+    }
+    if (s != current || t < mixer_tick) {
+      std::array<anim::MixerLayer, anim::kMaxMixerSlots> layers;
+      for (std::size_t i = 0; i < s->mixer.slot_count; ++i) {
+        const anim::MixerSlotState& slot = s->mixer.slots[i];
+        layers[i].clip = &reference_->clip(slot.clip_index, slot.additive);
+        if (!s->masks[i].empty()) {
+          const auto m = masks.find(s->masks[i]);
+          if (m == masks.end()) return tl::unexpected(fmt::format("state reply: mask \"{}\" is used but not given", s->masks[i]));
+          layers[i].mask = m->second;
+        }
+      }
+      if (!mixer.restore(s->mixer, {layers.data(), s->mixer.slot_count}))
+        return tl::unexpected(std::string("state reply: a mixer state the mixer refuses"));
+      current = s;
+      mixer_tick = s->tick;
+    }
+    // One advance per tick, as the server's tick loop does.
+    for (; mixer_tick < t; ++mixer_tick) mixer.advance(tick_seconds);
+    const anim::SkeletonPose* pose = nullptr;
+    if (!reference_->evaluate(mixer, pose)) return tl::unexpected(std::string("the local blend failed"));
+    compare(r, f.header, f.locals, f.palette, f.joint_models, *pose);
+    ++r.blended_checked;
+  }
+  r.held.clear();
+  return {};
+}
+
 void StreamVerifier::begin_epoch() {
   ++reconnects_;
   // A new server numbers sequences and ticks afresh and describes its avatars
   // again; comparing across the break would report gaps that are not drops.
-  for (auto& [id, r] : reports_) r.last.reset();
+  for (auto& [id, r] : reports_) {
+    r.last.reset();
+    // The next server's `state` speaks of its own ticks, not these.
+    r.blended_unverified += r.held.size();
+    r.held.clear();
+  }
   decoder_.avatars().clear();
 }
 
@@ -184,6 +363,8 @@ VerifyReport StreamVerifier::finish(std::size_t expected_frames) const {
     AvatarReport r = r0;
     r.jitter_mean_ms = r.jitter_ms.empty() ? 0 : std::accumulate(r.jitter_ms.begin(), r.jitter_ms.end(), 0.0) / double(r.jitter_ms.size());
     r.jitter_p99_ms = percentile(r.jitter_ms, 0.99);
+    r.blended_unverified += r.held.size();  // no `state` reply was given for them
+    r.held.clear();
     const VerifyThresholds t = thresholds_for(r);
     const std::string who = fmt::format("avatar {} \"{}\"", r.id, r.name);
     if (r.frames < expected_frames) fail(fmt::format("{}: {} of {} frames before the timeout", who, r.frames, expected_frames));
@@ -219,7 +400,8 @@ nlohmann::json VerifyReport::to_json() const {
   for (const auto& r : avatars) {
     nlohmann::json a{{"id", r.id}, {"name", r.name}, {"frames", r.frames}, {"gaps", r.gaps}, {"tick_skips", r.tick_skips},
                      {"non_finite_frames", r.non_finite}, {"decode_errors", r.decode_errors}, {"live_frames", r.live_frames},
-                     {"blended_frames", r.blended_frames},
+                     {"checked", r.checked}, {"blended_frames", r.blended_frames},
+                     {"blended_checked", r.blended_checked}, {"blended_unverified", r.blended_unverified},
                      {"jitter_mean_ms", r.jitter_mean_ms}, {"jitter_p99_ms", r.jitter_p99_ms},
                      {"max_quat_unit_error", r.max_unit_error}, {"max_local_orthogonality", r.max_orthogonality},
                      {"max_recompose_error", r.max_recompose_error}};
@@ -239,7 +421,8 @@ std::string VerifyReport::to_text() const {
     s += fmt::format("{:<12} frames {:5}  gaps {}  tick skips {}  jitter mean {:.2f} ms p99 {:.2f} ms  |q|-1 {:.1e}", r.name,
                      r.frames, r.gaps, r.tick_skips, r.jitter_mean_ms, r.jitter_p99_ms, r.max_unit_error);
     if (r.live_frames) s += fmt::format("  live {}", r.live_frames);
-    if (r.blended_frames) s += fmt::format("  blended {}", r.blended_frames);
+    if (r.blended_frames)
+      s += fmt::format("  blended {} (checked {}, unverified {})", r.blended_frames, r.blended_checked, r.blended_unverified);
     if (r.compared)
       s += fmt::format("  vs file: rot {:.4f} deg, trans {:.4f} mm, matrix {:.1e}", r.max_rotation_deg, r.max_translation_mm,
                        r.max_matrix_error);

@@ -10,7 +10,11 @@
 //    recompose;
 //  * with a LocalReference, agreement with sampling the same file at each
 //    frame's clip and sample time: rotation (deg), translation (mm), matrix
-//    elements.
+//    elements;
+//  * blended frames (PROTOCOL.md §6 flags): held, and once the server's
+//    `state` reply (§4) is given to check_blended(), compared with the same
+//    blend run here by anim::Mixer from the recorded mixer state of their
+//    tick, with the same thresholds.
 #include <chrono>
 #include <map>
 #include <optional>
@@ -45,13 +49,24 @@ struct AvatarReport {
   int64_t gaps = 0, tick_skips = 0, backwards = 0;
   uint64_t non_finite = 0, decode_errors = 0;
   uint64_t live_frames = 0;  // clip = live (PROTOCOL.md §6): no clip to compare --against with
-  uint64_t blended_frames = 0;  // flagged blended (§6): its clip alone does not reproduce it, not compared
+  uint64_t checked = 0;          // frames compared with sampling their clip
+  uint64_t blended_frames = 0;   // flagged blended (§6): its clip alone does not reproduce it
+  uint64_t blended_checked = 0;  // blended frames compared with the local blend (check_blended)
+  // Blended frames the `state` reply could not explain: older than its
+  // history, beyond kMaxHeldBlendedFrames, or no reply was asked for.
+  uint64_t blended_unverified = 0;
   double jitter_mean_ms = 0, jitter_p99_ms = 0;
   double max_unit_error = 0, max_orthogonality = 0, max_recompose_error = 0;
   double max_rotation_deg = 0, max_translation_mm = 0, max_matrix_error = 0;
   bool compared = false;  // --against was checked
   bool matches_reference = false;  // the SKELETON matches the --against file (checked once)
   // internal
+  struct HeldFrame {
+    proto::PoseHeader header;
+    std::vector<anim::Transform> locals;
+    std::vector<anim::Mat34> palette, joint_models;  // empty when the frame has none
+  };
+  std::vector<HeldFrame> held;  // blended frames awaiting check_blended
   std::optional<proto::PoseHeader> last;
   std::chrono::steady_clock::time_point last_arrival{};
   std::vector<double> jitter_ms;
@@ -66,6 +81,11 @@ struct VerifyReport {
   std::string to_text() const;
 };
 
+// Blended frames held per avatar for check_blended (about 1 KiB each for the demo).
+inline constexpr std::size_t kMaxHeldBlendedFrames = 4096;
+// Ticks the local mixer may be advanced from a recorded state to a frame's.
+inline constexpr uint64_t kMaxReplayTicks = 10'000'000;
+
 class StreamVerifier {
  public:
   StreamVerifier(int tick_hz, uint32_t divisor, VerifyThresholds thresholds, LocalReference* reference = nullptr)
@@ -76,6 +96,13 @@ class StreamVerifier {
   uint64_t frames(uint32_t avatar) const;
   std::size_t avatar_count() const { return reports_.size(); }
   VerifyReport finish(std::size_t expected_frames) const;
+  // Avatars with held blended frames: the ones to ask `state` about.
+  std::vector<uint32_t> avatars_with_blended_frames() const;
+  // Compares every held blended frame with the local blend from the `state`
+  // reply (PROTOCOL.md §4) and releases them. A reply that is not a `state`
+  // reply or is malformed (it is the network's input) is an error, reported
+  // by finish() as a failure; frames it does not cover count as unverified.
+  void check_blended(const nlohmann::json& state_reply);
   // Starts a new window of jitter samples (watch reports per second and would
   // otherwise keep every sample of a long session).
   void clear_jitter_samples();
@@ -87,6 +114,9 @@ class StreamVerifier {
 
  private:
   void check_frame(AvatarReport& r, const DecodedFrame& f, std::chrono::steady_clock::time_point arrival);
+  void compare(AvatarReport& r, const proto::PoseHeader& h, std::span<const anim::Transform> locals,
+               std::span<const anim::Mat34> palette, std::span<const anim::Mat34> joint_models, const anim::SkeletonPose& ref);
+  tl::expected<void, std::string> check_blended_avatar(AvatarReport& r, const nlohmann::json& entry, double tick_seconds);
   VerifyThresholds thresholds_for(const AvatarReport& r) const;
 
   int hz_;

@@ -132,8 +132,9 @@ Result<ControlRequest> parse_request(std::string_view text, RequestFailure* fail
     else if (t == "unsubscribe") r.type = RequestType::kUnsubscribe;
     else if (t == "set") r.type = RequestType::kSet;
     else if (t == "stats") r.type = RequestType::kStats;
+    else if (t == "state") r.type = RequestType::kState;
     else return bad(ProtoError::kBadField, "unknown request type \"" + t + "\"");
-    if (r.type == RequestType::kSubscribe || r.type == RequestType::kUnsubscribe) {
+    if (r.type == RequestType::kSubscribe || r.type == RequestType::kUnsubscribe || r.type == RequestType::kState) {
       if (const auto a = j.find("avatars"); a != j.end() && !read_selector(*a, r.avatars))
         return bad(ProtoError::kBadField, "\"avatars\" must be \"*\", a name, an id or a non-empty array of them");
     }
@@ -247,10 +248,10 @@ Result<ControlRequest> parse_request(std::string_view text, RequestFailure* fail
 }
 
 std::string to_json_text(const ControlRequest& r) {
-  static const char* kTypes[] = {"list", "subscribe", "unsubscribe", "set", "stats"};
+  static const char* kTypes[] = {"list", "subscribe", "unsubscribe", "set", "stats", "state"};
   json j{{"type", kTypes[int(r.type)]}};
   if (r.id) j["id"] = *r.id;
-  if (r.type == RequestType::kSubscribe || r.type == RequestType::kUnsubscribe) {
+  if (r.type == RequestType::kSubscribe || r.type == RequestType::kUnsubscribe || r.type == RequestType::kState) {
     if (r.avatars.all) j["avatars"] = "*";
     else j["avatars"] = r.avatars.names;
   }

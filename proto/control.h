@@ -16,7 +16,7 @@
 
 namespace posecast::proto {
 
-enum class RequestType { kList, kSubscribe, kUnsubscribe, kSet, kStats };
+enum class RequestType { kList, kSubscribe, kUnsubscribe, kSet, kStats, kState };
 
 inline constexpr uint32_t kMaxRateDivisor = 240;
 // Request ids: the integers every JSON implementation holds exactly
@@ -56,7 +56,7 @@ struct LayerRequest {
 struct ControlRequest {
   RequestType type = RequestType::kList;
   std::optional<int64_t> id;  // echoed in the reply; |id| <= kMaxRequestId
-  // subscribe / unsubscribe
+  // subscribe / unsubscribe / state
   AvatarSelector avatars{true, {}};
   Encoding encoding = Encoding::kTrsQ;
   Space space = Space::kLocal;

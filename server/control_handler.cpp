@@ -2,6 +2,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <charconv>
 #include <cstdio>
 
@@ -130,6 +131,7 @@ void ControlHandler::handle(Peer& peer, std::string_view text) {
     case proto::RequestType::kUnsubscribe: return on_unsubscribe(peer, *req);
     case proto::RequestType::kSet: return on_set(peer, *req);
     case proto::RequestType::kStats: return on_stats(peer, *req);
+    case proto::RequestType::kState: return on_state(peer, *req);
   }
 }
 
@@ -204,6 +206,68 @@ json ControlHandler::list_json(std::optional<int64_t> id, std::size_t offset) co
   }
   reply["next"] = i < avatars_.size() ? json(i) : json(nullptr);
   return reply;
+}
+
+namespace {
+
+json mixer_state_json(const MixerStateRecord& rec, const AvatarSim& a) {
+  const anim::MixerState& m = rec.mixer;
+  json slots = json::array();
+  for (std::size_t k = 0; k < m.slot_count; ++k) {
+    const anim::MixerSlotState& s = m.slots[k];
+    json e{{"clip", s.clip_index}, {"additive", s.additive}, {"time", s.time}, {"from", s.from}, {"to", s.to},
+           {"fade_elapsed", s.fade_elapsed}, {"fade_duration", s.fade_duration}};
+    e["mask"] = s.mask_index >= 0 && std::size_t(s.mask_index) < a.masks().size() ? json(a.masks()[std::size_t(s.mask_index)].name) : json(nullptr);
+    slots.push_back(std::move(e));
+  }
+  return {{"generation", rec.generation}, {"tick", rec.tick}, {"rate", m.rate}, {"rate_target", m.rate_target},
+          {"rate_step_per_s", m.rate_step_per_s}, {"paused", m.paused},
+          {"wrap", m.wrap == anim::WrapMode::kClamp ? "clamp" : "loop"}, {"slots", std::move(slots)}};
+}
+
+}  // namespace
+
+json ControlHandler::state_json(std::optional<int64_t> id, const std::vector<AvatarSim*>& targets) const {
+  json reply = proto::make_reply("state", id);
+  reply["tick"] = tick_.current_tick();
+  // The seconds one tick advances the mixer by, exactly as the tick loop computes them.
+  reply["tick_seconds"] = std::chrono::duration<double>(
+      std::chrono::duration_cast<TickLoop::Clock::duration>(std::chrono::duration<double>(1.0 / tick_.hz()))).count();
+  reply["avatars"] = json::array();
+  for (const AvatarSim* a : targets) {
+    json entry{{"id", a->id()}, {"name", a->name()}};
+    if (a->relayed() || a->live_state.load(std::memory_order_relaxed) != LiveState::kClip) {
+      entry["history"] = json::array();  // no mixer plays it
+      reply["avatars"].push_back(std::move(entry));
+      continue;
+    }
+    std::vector<MixerStateRecord> records;
+    for (std::size_t k = 0; k < kMixerStateHistory; ++k)
+      if (auto rec = a->mixer_history.read(k)) records.push_back(*rec);
+    std::sort(records.begin(), records.end(), [](const auto& x, const auto& y) { return x.generation < y.generation; });
+    json history = json::array();
+    for (const MixerStateRecord& rec : records) history.push_back(mixer_state_json(rec, *a));
+    // The per-node weights of the masks these states use: the client has the file, not the scene.
+    json masks = json::object();
+    for (const MixerStateRecord& rec : records)
+      for (std::size_t k = 0; k < rec.mixer.slot_count; ++k)
+        if (const int32_t m = rec.mixer.slots[k].mask_index; m >= 0 && std::size_t(m) < a->masks().size())
+          masks[a->masks()[std::size_t(m)].name] = a->masks()[std::size_t(m)].weights;
+    entry["history"] = std::move(history);
+    entry["masks"] = std::move(masks);
+    reply["avatars"].push_back(std::move(entry));
+  }
+  return reply;
+}
+
+void ControlHandler::on_state(Peer& peer, const proto::ControlRequest& req) const {
+  std::vector<AvatarSim*> targets;
+  if (!select(peer, req, targets)) return;
+  // Each avatar's entry is a few KiB: a request that would pass kMaxReplyBytes names fewer.
+  if (targets.size() > kMaxStateAvatars)
+    return peer.send_json(proto::make_error(req.id, "bad_field", fmt::format(
+        "\"state\" names at most {} avatars per request", kMaxStateAvatars)));
+  peer.send_json(state_json(req.id, targets));
 }
 
 void ControlHandler::on_subscribe(Peer& peer, const proto::ControlRequest& req) const {

@@ -1,6 +1,6 @@
 #pragma once
 // ControlHandler: executes a peer's CONTROL requests (list, subscribe,
-// unsubscribe, set, stats) against the avatars, and builds the replies; one
+// unsubscribe, set, stats, state) against the avatars, and builds the replies; one
 // function per request type. Talks to Peers, whatever their transport.
 // I/O thread only; `set` reaches the tick thread through the CommandQueue.
 #include <memory>
@@ -25,6 +25,10 @@ class UdpChannel;
 // A `list` reply holds avatars until its JSON passes this many bytes, then
 // names the next page's offset: pages stay far below kMaxReplyBytes.
 inline constexpr std::size_t kListPageBytes = 60u << 10;
+// A `state` reply's avatars: each carries up to kMixerStateHistory states
+// (about 4 KiB of JSON) and the weights of the masks they use, so 16 stay
+// below kMaxReplyBytes for all but masks of tens of thousands of nodes.
+inline constexpr std::size_t kMaxStateAvatars = 16;
 
 class ControlHandler {
  public:
@@ -37,6 +41,8 @@ class ControlHandler {
   nlohmann::json stats_json() const;
   // The `list` reply's page from `offset` (also GET /avatars).
   nlohmann::json list_json(std::optional<int64_t> id, std::size_t offset) const;
+  // The `state` reply for `targets`: each one's recorded mixer states.
+  nlohmann::json state_json(std::optional<int64_t> id, const std::vector<AvatarSim*>& targets) const;
   const std::vector<std::unique_ptr<AvatarSim>>& avatars() const { return avatars_; }
   // The UDP channel subscriptions with "udp": true use; none (the default):
   // such a subscribe gets `udp_unavailable`.
@@ -53,6 +59,7 @@ class ControlHandler {
   void on_unsubscribe(Peer& peer, const proto::ControlRequest& req) const;
   void on_set(Peer& peer, const proto::ControlRequest& req) const;
   void on_stats(Peer& peer, const proto::ControlRequest& req) const;
+  void on_state(Peer& peer, const proto::ControlRequest& req) const;
 
   std::vector<std::unique_ptr<AvatarSim>>& avatars_;
   CommandQueue& commands_;

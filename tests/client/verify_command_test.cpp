@@ -142,6 +142,10 @@ TEST(SetCommand, LayersMakeBlendedFramesThatVerifyCounts) {
   ASSERT_EQ(v.code, 0) << v.out;
   auto report = nlohmann::json::parse(v.out)["avatars"][0];
   EXPECT_EQ(report["blended_frames"], report["frames"]);
+  // Each one compared with the masked blend run locally from the server's `state` (PROTOCOL.md §4).
+  EXPECT_EQ(report["blended_checked"], report["frames"]);
+  EXPECT_EQ(report["checked"], 0);
+  EXPECT_LT(report["max_rotation_error_deg"].get<double>(), 0.001);
   // Over UDP the datagrams carry the flag (PROTOCOL.md §12 byte 7): counted,
   // and no playout between blended frames is compared with the file.
   const std::string verify_udp = "verify --udp --port " + std::to_string(s.port) +
@@ -163,6 +167,25 @@ TEST(SetCommand, LayersMakeBlendedFramesThatVerifyCounts) {
   report = nlohmann::json::parse(u.out)["avatars"][0];
   EXPECT_EQ(report["blended_frames"], 0);
   EXPECT_GT(report["checked"].get<int>(), 0);
+}
+
+// A crossfade from walk to wave, every frame of it verified against the file
+// from the server's recorded mixer state: the blended ones through the local
+// anim::Mixer, the rest by sampling. TRS_Q, so within TRS_Q's own bound. ~3 s.
+TEST(SetCommand, CrossfadeFramesVerifyAgainstTheFile) {
+  Server s;
+  const std::string demo = tmp("fade_demo.glb");
+  ASSERT_EQ(client("make-avatar " + demo).code, 0);
+  const std::string at = " --port " + std::to_string(s.port) + " --avatar demo-1";
+  ASSERT_EQ(client("set" + at + " --clip wave --fade 2 --rate 0.5 --ramp 1").code, 0);
+  const Result v = client("verify --port " + std::to_string(s.port) + " --avatar demo-1 --frames 45 --json --against " + demo +
+                          " --max-gaps 100 --max-tick-skips 100 --max-jitter-mean-ms 1000 --max-jitter-p99-ms 1000");
+  ASSERT_EQ(v.code, 0) << v.out;
+  const auto report = nlohmann::json::parse(v.out)["avatars"][0];
+  EXPECT_GT(report["blended_checked"].get<int>(), 0);  // 2 s of fade: the 45 frames (0.75 s at 60 Hz) are inside it
+  EXPECT_EQ(report["blended_checked"], report["blended_frames"]);
+  EXPECT_EQ(report["blended_unverified"], 0);
+  EXPECT_LT(report["max_rotation_error_deg"].get<double>(), 0.01);
 }
 
 // The demo as datagrams through loss 5 %, 80 ms ± 20 ms, played out by the

@@ -7,6 +7,8 @@
 #include <chrono>
 #include <cstring>
 #include <cmath>
+#include <filesystem>
+#include <fstream>
 #include <thread>
 
 #include <gtest/gtest.h>
@@ -15,6 +17,8 @@
 #include "anim/pose.h"
 #include "anim/rig_document.h"
 #include "client/connection.h"
+#include "client/local_reference.h"
+#include "client/stream_verifier.h"
 #include "client/stream_decoder.h"
 #include "proto/framing.h"
 #include "server/control_handler.h"
@@ -232,6 +236,69 @@ TEST(Server, CrossfadeFramesAreFlaggedBlendedUntilTheFadeEnds) {
   EXPECT_LE(blended, 31u);  // 0.5 s at 60 Hz: the fade's ticks (fewer if the server skipped some)
   EXPECT_EQ(frames.back().clip, 1);
   EXPECT_LE(worst_rot * 180 / anim::kPi, 1e-4f) << "an unflagged frame is its clip at its sample time";
+}
+
+// A crossfade into walk + wave on the upper body (the demo's built-in mask),
+// TRS_Q frames replayed through two StreamVerifiers against the file: with
+// the server's `state` reply every blended frame is compared with the local
+// blend and passes within TRS_Q's bound; with one slot's clock moved by
+// 0.2 s, the same frames fail. Bounded: about 2 s.
+TEST(Server, BlendedFramesMatchTheLocalBlendOfTheReportedStateAndAWrongStateFails) {
+  TestServer s(1, 60);
+  const std::string path = (std::filesystem::path(::testing::TempDir()) / "blend_state_demo.glb").string();
+  {
+    const std::vector<uint8_t> glb = anim::write_glb(anim::make_demo_humanoid());
+    std::ofstream(path, std::ios::binary).write(reinterpret_cast<const char*>(glb.data()), std::streamsize(glb.size()));
+  }
+  auto c = connect(s.port);
+  ASSERT_TRUE(c->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal, {"demo-0"})));
+  auto set = proto::parse_request(
+      R"({"type":"set","avatar":"demo-0","fade":0.4,"layers":[{"clip":"walk","weight":1},{"clip":"wave","weight":1,"mask":"upper_body"}]})");
+  ASSERT_TRUE(set);
+  ASSERT_TRUE(c->send_request(*set));
+  std::vector<client::Message> messages;
+  const auto deadline = std::chrono::steady_clock::now() + 4s;
+  std::size_t poses = 0;
+  while (poses < 60 && std::chrono::steady_clock::now() < deadline) {  // 1 s: the fade and the masked layers after it
+    auto m = c->read(200ms);
+    if (!m) continue;
+    poses += m->type == proto::MessageType::kPose;
+    messages.push_back(std::move(*m));
+  }
+  proto::ControlRequest state;
+  state.type = proto::RequestType::kState;
+  state.avatars = {false, {"demo-0"}};
+  ASSERT_TRUE(c->send_request(state));
+  auto reply = c->await_reply("state", 2000ms, [](const client::Message&) {});
+  ASSERT_TRUE(reply) << reply.error();
+  const auto& history = (*reply)["avatars"][0]["history"];
+  ASSERT_GE(history.size(), 2u);  // the first tick's state and the set's
+  EXPECT_EQ(history.back()["slots"].size(), 3u) << history.back().dump();  // walk fading out, walk and wave fading in
+
+  auto verify = [&](const nlohmann::json& r) {
+    auto ref = client::LocalReference::load(path);
+    EXPECT_TRUE(ref) << ref.error();
+    client::StreamVerifier v(60, 1, {.max_gaps = 100, .max_tick_skips = 100, .max_jitter_mean_ms = 1e3, .max_jitter_p99_ms = 1e3},
+                             &*ref);
+    for (const client::Message& m : messages) v.on_message(m, std::chrono::steady_clock::now());
+    v.check_blended(r);
+    return v.finish(1);
+  };
+  client::VerifyReport good = verify(*reply);
+  ASSERT_EQ(good.avatars.size(), 1u);
+  const client::AvatarReport& a = good.avatars[0];
+  EXPECT_TRUE(good.passed) << good.to_text();
+  EXPECT_GT(a.blended_frames, 30u);  // the set lands within a few ticks; every frame after it is blended
+  EXPECT_EQ(a.blended_checked, a.blended_frames);
+  EXPECT_EQ(a.blended_unverified, 0u);
+  EXPECT_LE(a.max_rotation_deg, 0.01);
+
+  nlohmann::json wrong = *reply;
+  wrong["avatars"][0]["history"].back()["slots"].back()["time"] =
+      wrong["avatars"][0]["history"].back()["slots"].back()["time"].get<double>() + 0.2;
+  const client::VerifyReport bad = verify(wrong);
+  EXPECT_FALSE(bad.passed);
+  EXPECT_NE(bad.to_text().find("rotation differs from the file"), std::string::npos) << bad.to_text();
 }
 
 TEST(Server, ListAndStatsReplies) {
