@@ -182,7 +182,7 @@ TEST(SetCommand, CrossfadeFramesVerifyAgainstTheFile) {
                           " --max-gaps 100 --max-tick-skips 100 --max-jitter-mean-ms 1000 --max-jitter-p99-ms 1000");
   ASSERT_EQ(v.code, 0) << v.out;
   const auto report = nlohmann::json::parse(v.out)["avatars"][0];
-  EXPECT_GT(report["blended_checked"].get<int>(), 0);  // 2 s of fade: the 45 frames (0.75 s at 60 Hz) are inside it
+  EXPECT_GT(report["blended_checked"].get<int>(), 0);  // 2 s of fade: the 45 frames (1.5 s at 30 Hz) are inside it
   EXPECT_EQ(report["blended_checked"], report["blended_frames"]);
   EXPECT_EQ(report["blended_unverified"], 0);
   EXPECT_LT(report["max_rotation_error_deg"].get<double>(), 0.01);

@@ -53,6 +53,23 @@ TEST(Control, SetListStatsUnsubscribe) {
   EXPECT_EQ(back->rate_divisor, 2u);
 }
 
+TEST(Control, StateNamesAvatarsLikeSubscribe) {
+  auto r = parse_request(R"({"type":"state","avatars":["demo-0",1],"id":7})");
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->type, RequestType::kState);
+  EXPECT_EQ(r->avatars.names, (std::vector<std::string>{"demo-0", "1"}));
+  EXPECT_TRUE(parse_request(R"({"type":"state"})")->avatars.all);  // default "*"
+  EXPECT_FALSE(parse_request(R"({"type":"state","avatars":[]})"));
+  EXPECT_FALSE(parse_request(R"({"type":"state","avatars":2.5})"));
+  ControlRequest req;
+  req.type = RequestType::kState;
+  req.avatars = {false, {"a"}};
+  auto back = parse_request(to_json_text(req));
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->type, RequestType::kState);
+  EXPECT_EQ(back->avatars.names, std::vector<std::string>{"a"});
+}
+
 TEST(Control, SetLayersFadeAndRamp) {
   auto r = parse_request(R"({"type":"set","avatar":"demo-0","fade":0.5,"rate":2,"ramp":1.5,"layers":[
       {"clip":"walk","weight":1},{"clip":1,"weight":0.25,"mask":"upper_body","additive":true}]})");

@@ -252,19 +252,23 @@ TEST(Server, BlendedFramesMatchTheLocalBlendOfTheReportedStateAndAWrongStateFail
   }
   auto c = connect(s.port);
   ASSERT_TRUE(c->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal, {"demo-0"})));
+  std::vector<std::pair<proto::MessageType, std::vector<std::byte>>> messages;  // copies: a Message lives until the next read
+  const auto deadline = std::chrono::steady_clock::now() + 4s;
+  std::size_t poses = 0;
+  auto read_until = [&](std::size_t n) {
+    while (poses < n && std::chrono::steady_clock::now() < deadline) {
+      auto m = c->read(200ms);
+      if (!m) continue;
+      poses += m->type == proto::MessageType::kPose;
+      messages.emplace_back(m->type, std::vector<std::byte>(m->body.begin(), m->body.end()));
+    }
+  };
+  read_until(3);  // walk alone first: the set is a change after the first recorded state
   auto set = proto::parse_request(
       R"({"type":"set","avatar":"demo-0","fade":0.4,"layers":[{"clip":"walk","weight":1},{"clip":"wave","weight":1,"mask":"upper_body"}]})");
   ASSERT_TRUE(set);
   ASSERT_TRUE(c->send_request(*set));
-  std::vector<client::Message> messages;
-  const auto deadline = std::chrono::steady_clock::now() + 4s;
-  std::size_t poses = 0;
-  while (poses < 60 && std::chrono::steady_clock::now() < deadline) {  // 1 s: the fade and the masked layers after it
-    auto m = c->read(200ms);
-    if (!m) continue;
-    poses += m->type == proto::MessageType::kPose;
-    messages.push_back(std::move(*m));
-  }
+  read_until(63);  // 1 s more: the fade and the masked layers after it
   proto::ControlRequest state;
   state.type = proto::RequestType::kState;
   state.avatars = {false, {"demo-0"}};
@@ -280,7 +284,7 @@ TEST(Server, BlendedFramesMatchTheLocalBlendOfTheReportedStateAndAWrongStateFail
     EXPECT_TRUE(ref) << ref.error();
     client::StreamVerifier v(60, 1, {.max_gaps = 100, .max_tick_skips = 100, .max_jitter_mean_ms = 1e3, .max_jitter_p99_ms = 1e3},
                              &*ref);
-    for (const client::Message& m : messages) v.on_message(m, std::chrono::steady_clock::now());
+    for (const auto& [type, body] : messages) v.on_message({type, body}, std::chrono::steady_clock::now());
     v.check_blended(r);
     return v.finish(1);
   };
@@ -289,6 +293,7 @@ TEST(Server, BlendedFramesMatchTheLocalBlendOfTheReportedStateAndAWrongStateFail
   const client::AvatarReport& a = good.avatars[0];
   EXPECT_TRUE(good.passed) << good.to_text();
   EXPECT_GT(a.blended_frames, 30u);  // the set lands within a few ticks; every frame after it is blended
+  EXPECT_GE(a.checked, 3u);          // the walk before it, by sampling
   EXPECT_EQ(a.blended_checked, a.blended_frames);
   EXPECT_EQ(a.blended_unverified, 0u);
   EXPECT_LE(a.max_rotation_deg, 0.01);
