@@ -132,6 +132,9 @@ Result<ControlRequest> parse_request(std::string_view text, RequestFailure* fail
     else if (t == "unsubscribe") r.type = RequestType::kUnsubscribe;
     else if (t == "set") r.type = RequestType::kSet;
     else if (t == "stats") r.type = RequestType::kStats;
+    else if (t == "add_avatar") r.type = RequestType::kAddAvatar;
+    else if (t == "remove_avatar") r.type = RequestType::kRemoveAvatar;
+    else if (t == "reload") r.type = RequestType::kReload;
     else return bad(ProtoError::kBadField, "unknown request type \"" + t + "\"");
     if (r.type == RequestType::kSubscribe || r.type == RequestType::kUnsubscribe) {
       if (const auto a = j.find("avatars"); a != j.end() && !read_selector(*a, r.avatars))
@@ -234,6 +237,29 @@ Result<ControlRequest> parse_request(std::string_view text, RequestFailure* fail
         r.offset = uint32_t(o->get<uint64_t>());
       }
     }
+    if (r.type == RequestType::kAddAvatar || r.type == RequestType::kRemoveAvatar || r.type == RequestType::kReload) {
+      const auto n = j.find("name");
+      if (n == j.end() || !n->is_string() || n->get_ref<const std::string&>().empty() ||
+          n->get_ref<const std::string&>().size() > kMaxAvatarNameBytes)
+        return bad(ProtoError::kBadField, "\"name\" must be a string of 1.." + std::to_string(kMaxAvatarNameBytes) + " bytes");
+      r.name = n->get<std::string>();
+    }
+    if (r.type == RequestType::kAddAvatar) {
+      const auto f = j.find("file");
+      const auto b = j.find("builtin");
+      if ((f == j.end()) == (b == j.end())) return bad(ProtoError::kBadField, "one of \"file\" and \"builtin\" is required");
+      if (f != j.end()) {
+        if (!f->is_string() || f->get_ref<const std::string&>().empty() ||
+            f->get_ref<const std::string&>().size() > kMaxAssetPathBytes ||
+            f->get_ref<const std::string&>().find('\0') != std::string::npos)
+          return bad(ProtoError::kBadField, "\"file\" must be a path of 1.." + std::to_string(kMaxAssetPathBytes) + " bytes");
+        r.file = f->get<std::string>();
+      } else {
+        if (!b->is_string() || b->get_ref<const std::string&>() != "demo")
+          return bad(ProtoError::kBadField, "\"builtin\" must be \"demo\"");
+        r.builtin = b->get<std::string>();
+      }
+    }
     if (r.type == RequestType::kStats) {
       if (const auto reset = j.find("reset"); reset != j.end()) {
         if (!reset->is_boolean()) return bad(ProtoError::kBadField, "\"reset\" must be true or false");
@@ -247,7 +273,7 @@ Result<ControlRequest> parse_request(std::string_view text, RequestFailure* fail
 }
 
 std::string to_json_text(const ControlRequest& r) {
-  static const char* kTypes[] = {"list", "subscribe", "unsubscribe", "set", "stats"};
+  static const char* kTypes[] = {"list", "subscribe", "unsubscribe", "set", "stats", "add_avatar", "remove_avatar", "reload"};
   json j{{"type", kTypes[int(r.type)]}};
   if (r.id) j["id"] = *r.id;
   if (r.type == RequestType::kSubscribe || r.type == RequestType::kUnsubscribe) {
@@ -281,6 +307,10 @@ std::string to_json_text(const ControlRequest& r) {
     if (r.seek) j["seek"] = *r.seek;
   }
   if (r.type == RequestType::kStats && r.reset) j["reset"] = true;
+  if (r.type == RequestType::kAddAvatar || r.type == RequestType::kRemoveAvatar || r.type == RequestType::kReload)
+    j["name"] = r.name;
+  if (r.file) j["file"] = *r.file;
+  if (r.builtin) j["builtin"] = *r.builtin;
   return j.dump();
 }
 

@@ -16,7 +16,7 @@
 
 namespace posecast::proto {
 
-enum class RequestType { kList, kSubscribe, kUnsubscribe, kSet, kStats };
+enum class RequestType { kList, kSubscribe, kUnsubscribe, kSet, kStats, kAddAvatar, kRemoveAvatar, kReload };
 
 inline constexpr uint32_t kMaxRateDivisor = 240;
 // Request ids: the integers every JSON implementation holds exactly
@@ -38,6 +38,10 @@ inline constexpr std::size_t kMaxLayers = anim::kMaxBlendLayers;
 inline constexpr double kMaxFadeSeconds = 60;
 inline constexpr double kMaxRampSeconds = 60;
 inline constexpr double kMaxLayerWeight = 1000;
+// add_avatar: a name (remove_avatar and reload name it too) and a file path
+// relative to the server's --assets folder.
+inline constexpr std::size_t kMaxAvatarNameBytes = 128;
+inline constexpr std::size_t kMaxAssetPathBytes = 1024;
 
 // Avatars by name or decimal id; `all` for "*".
 struct AvatarSelector {
@@ -74,6 +78,10 @@ struct ControlRequest {
   std::optional<double> ramp;  // seconds for rate to reach its new value (0..kMaxRampSeconds)
   std::optional<bool> paused;
   std::optional<double> seek;  // seconds, clip-local
+  // add_avatar (name, then file or builtin), remove_avatar and reload (name)
+  std::string name;
+  std::optional<std::string> file;     // relative to --assets
+  std::optional<std::string> builtin;  // "demo"
   // stats
   bool reset = false;  // restart the "since_reset" tick statistics
 };

@@ -31,7 +31,7 @@ proto::Space space_of(StreamKind k) {
 }
 
 AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded)
-    : id_(id), name_(loaded.spec.name), source_(loaded.source), asset_(loaded.asset) {
+    : id_(id), name_(loaded.spec.name), source_(loaded.source), spec_(loaded.spec), asset_(loaded.asset) {
   const anim::SkinAsset& skin = asset_->skins[loaded.spec.skin];
   skeleton_ = &skin.skeleton;
   clips_ = &skin.clips;

@@ -58,6 +58,8 @@ class AvatarSim {
   uint32_t id() const { return id_; }
   const std::string& name() const { return name_; }
   const std::string& source() const { return source_; }
+  // What it was loaded from (reload reads it again); empty for a relayed avatar.
+  const AvatarSpec& spec() const { return spec_; }
   const std::shared_ptr<const std::vector<std::byte>>& skeleton_message() const { return skeleton_message_; }
   const std::vector<std::string>& clip_names() const { return clip_names_; }
   // Clip by name, else by decimal index (anim::find_clip); -1 if neither.
@@ -73,6 +75,9 @@ class AvatarSim {
   // ozz's additive builder does), built on the first request and kept for the
   // avatar's life, so the pointer a command carries stays valid.
   const anim::Clip* additive_clip(int i);
+  // Held by a VMC input or output or the NATS publisher, which keep a pointer
+  // to it from start-up on: remove_avatar and reload refuse it.
+  bool pinned = false;
   // The layers of the last accepted `set` that named any, for `list`.
   AvatarCommand requested_layers;
   std::size_t joint_count() const { return layout_.joint_count; }
@@ -99,6 +104,7 @@ class AvatarSim {
  private:
   uint32_t id_;
   std::string name_, source_;
+  AvatarSpec spec_;
   bool relayed_ = false;
   std::string relay_server_;
   std::array<bool, kStreamKinds> relayed_kinds_{};

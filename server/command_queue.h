@@ -23,8 +23,13 @@ struct LayerCommand {
   bool additive = false;
 };
 
+class AvatarSim;
+
 struct AvatarCommand {
   uint32_t avatar = 0;
+  // The avatar it was built for: the tick drops it if `avatar` now names
+  // another (reloaded) or none (removed).
+  const AvatarSim* target = nullptr;
   // set_layers: play layers[0 .. layer_count) from now on, crossfading over
   // `fade` seconds (0: at once). A plain "clip" is one layer at weight 1.
   bool set_layers = false;

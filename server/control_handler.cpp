@@ -2,6 +2,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <charconv>
 #include <cstdio>
 
@@ -12,6 +13,7 @@
 #include "proto/control.h"
 #include "proto/handshake.h"
 #include "server/peer.h"
+#include "server/scene_editor.h"
 #include "server/tick_loop.h"
 #include "server/udp_channel.h"
 
@@ -54,7 +56,7 @@ std::shared_ptr<const std::vector<std::byte>> ControlHandler::welcome_message() 
 
 AvatarSim* ControlHandler::find(const std::string& key) const {
   for (const auto& a : avatars_)
-    if (a->name() == key) return a.get();
+    if (a && a->name() == key) return a.get();
   uint32_t id = 0;
   const auto [p, ec] = std::from_chars(key.data(), key.data() + key.size(), id);
   if (ec == std::errc() && p == key.data() + key.size() && id < avatars_.size()) return avatars_[id].get();
@@ -77,7 +79,7 @@ json ControlHandler::stats_json() const {
   j["tick_jitter_us_p99"] = r(stats_.tick_jitter_us_p99);
   j["late_ticks"] = u(stats_.late_ticks);
   j["skipped_ticks"] = u(stats_.skipped_ticks);
-  j["avatars"] = avatars_.size();
+  j["avatars"] = live_avatar_count();
   j["clients"] = stats_.clients.load(std::memory_order_relaxed);
   j["frames_per_s"] = r(stats_.frames_per_s);
   j["bytes_per_s"] = r(stats_.bytes_per_s);
@@ -130,12 +132,27 @@ void ControlHandler::handle(Peer& peer, std::string_view text) {
     case proto::RequestType::kUnsubscribe: return on_unsubscribe(peer, *req);
     case proto::RequestType::kSet: return on_set(peer, *req);
     case proto::RequestType::kStats: return on_stats(peer, *req);
+    case proto::RequestType::kAddAvatar:
+    case proto::RequestType::kRemoveAvatar:
+    case proto::RequestType::kReload: return on_scene_edit(peer, *req);
   }
+}
+
+void ControlHandler::on_scene_edit(Peer& peer, const proto::ControlRequest& req) {
+  if (!editor_) return peer.send_json(proto::make_error(req.id, "scene_fixed", "this server's scene cannot change"));
+  if (req.type == proto::RequestType::kAddAvatar) return editor_->add(peer, req);
+  if (req.type == proto::RequestType::kRemoveAvatar) return editor_->remove(peer, req);
+  editor_->reload(peer, req);
+}
+
+std::size_t ControlHandler::live_avatar_count() const {
+  return std::size_t(std::count_if(avatars_.begin(), avatars_.end(), [](const auto& a) { return a != nullptr; }));
 }
 
 bool ControlHandler::select(Peer& peer, const proto::ControlRequest& req, std::vector<AvatarSim*>& out) const {
   if (req.avatars.all)
-    for (const auto& a : avatars_) out.push_back(a.get());
+    for (const auto& a : avatars_)
+      if (a) out.push_back(a.get());
   for (const std::string& name : req.avatars.names) {
     AvatarSim* a = find(name);
     if (!a) {
@@ -177,11 +194,13 @@ json mask_names(const AvatarSim& a) {
 json ControlHandler::list_json(std::optional<int64_t> id, std::size_t offset) const {
   json reply = proto::make_reply("avatars", id);
   reply["avatars"] = json::array();
-  reply["total"] = avatars_.size();
+  reply["total"] = live_avatar_count();
   reply["offset"] = offset;
   if (!relay_scene_.empty()) reply["relay"] = relay_scene_;
   std::size_t bytes = 0, i = offset;
+  // Offsets are ids: a removed avatar's id is skipped, never reused.
   for (; i < avatars_.size() && bytes < kListPageBytes; ++i) {
+    if (!avatars_[i]) continue;
     const AvatarSim& a = *avatars_[i];
     json entry = {{"id", a.id()},
                   {"name", a.name()},
@@ -265,6 +284,7 @@ void ControlHandler::on_set(Peer& peer, const proto::ControlRequest& req) const 
         "avatar \"{}\" is played by server \"{}\"; send `set` there", a->name(), a->relay_server())));
   AvatarCommand c;
   c.avatar = a->id();
+  c.target = a;
   // A plain clip is one layer at weight 1.
   std::vector<proto::LayerRequest> layers;
   if (req.clip) layers.emplace_back().clip = *req.clip;

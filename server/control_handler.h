@@ -19,6 +19,7 @@
 namespace posecast::server {
 
 class Peer;
+class SceneEditor;
 class TickLoop;
 class UdpChannel;
 
@@ -41,6 +42,10 @@ class ControlHandler {
   // The UDP channel subscriptions with "udp": true use; none (the default):
   // such a subscribe gets `udp_unavailable`.
   void set_udp(UdpChannel* udp) { udp_ = udp; }
+  // Where add_avatar, remove_avatar and reload go; none: `scene_fixed` errors.
+  void set_scene_editor(SceneEditor* editor) { editor_ = editor; }
+  // Avatars not removed (the table keeps removed ids empty).
+  std::size_t live_avatar_count() const;
   // This server relays the scene (PROTOCOL.md §13): `list` says so.
   void set_relay(std::string scene) { relay_scene_ = std::move(scene); }
 
@@ -53,6 +58,7 @@ class ControlHandler {
   void on_unsubscribe(Peer& peer, const proto::ControlRequest& req) const;
   void on_set(Peer& peer, const proto::ControlRequest& req) const;
   void on_stats(Peer& peer, const proto::ControlRequest& req) const;
+  void on_scene_edit(Peer& peer, const proto::ControlRequest& req);
 
   std::vector<std::unique_ptr<AvatarSim>>& avatars_;
   CommandQueue& commands_;
@@ -62,6 +68,7 @@ class ControlHandler {
   uint64_t server_id_;
   double window_s_;
   UdpChannel* udp_ = nullptr;
+  SceneEditor* editor_ = nullptr;
   std::string relay_scene_;
 };
 

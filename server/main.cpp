@@ -53,6 +53,8 @@ int main(int argc, char** argv) {
   std::string log_format = "text";
   app.add_option("--config", config, "Scene file (JSON), see README")->check(CLI::ExistingFile);
   app.add_option("--demo", demo, "Demo avatar instances when no --config")->check(CLI::Range(1, 100000))->capture_default_str();
+  app.add_option("--assets", opt.assets, "Folder that add_avatar and reload read files from (none: builtin avatars only)")
+      ->check(CLI::ExistingDirectory);
   app.add_option("--hz", opt.hz, "Tick rate")->check(CLI::Range(kMinHz, kMaxHz))->capture_default_str();
   app.add_option("--port", opt.port, "TCP port (0 = ephemeral)")->capture_default_str();
   app.add_option("--bind", opt.bind, "Address to listen on")->capture_default_str();

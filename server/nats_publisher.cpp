@@ -62,6 +62,7 @@ tl::expected<void, std::string> NatsPublisher::open(NatsLink& link, const NatsPu
   std::size_t max_bytes = 0;
   for (auto& ap : avatars_) {
     AvatarSim& a = *ap;
+    a.pinned = true;  // channels_ keep its address
     if (!is_subject_token(a.name()))
       return tl::unexpected(fmt::format("avatar \"{}\": its name cannot be a NATS subject token ([A-Za-z0-9_-], 1..{} bytes)", a.name(), kMaxSubjectToken));
     AvatarDescription d{.server = o.server_name, .server_id = fmt::format("{:016x}", o.server_id), .avatar = a.name(), .hz = o.hz, .kinds = o.kinds, .skeleton = {}};

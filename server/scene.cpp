@@ -227,6 +227,29 @@ tl::expected<std::vector<float>, std::string> resolve_mask(const anim::Skeleton&
 
 }  // namespace
 
+tl::expected<LoadedAvatar, SceneError> load_avatar(const AvatarSpec& s, std::shared_ptr<const anim::GltfAsset> asset) {
+  if (s.skin < 0 || std::size_t(s.skin) >= asset->skins.size())
+    return Unexpected({fmt::format("avatar \"{}\": field \"skin\": {} has {} skins", s.name, s.file, asset->skins.size())});
+  const auto& clips = asset->skins[s.skin].clips;
+  int clip = 0;
+  if (!clips.empty()) {
+    clip = anim::find_clip(*asset, s.clip);
+    if (clip < 0) return Unexpected({fmt::format("avatar \"{}\": field \"clip\": {} has no clip \"{}\"", s.name, s.file, s.clip)});
+  }
+  const std::string source = s.file == kBuiltinDemo ? "demo.glb"
+                             : s.file == kBuiltinRandom ? fmt::format("random-{}-{}.glb", s.joints, s.seed)
+                                                        : std::filesystem::path(s.file).filename().string();
+  auto masks = s.masks;
+  if (s.file == kBuiltinDemo) masks.insert(demo_masks().begin(), demo_masks().end());  // keeps the scene's own
+  std::vector<NamedMask> resolved;
+  for (const auto& [name, joints] : masks) {
+    auto weights = resolve_mask(asset->skins[s.skin].skeleton, joints);
+    if (!weights) return Unexpected({fmt::format("avatar \"{}\": field \"masks\": mask \"{}\": {}", s.name, name, weights.error())});
+    resolved.push_back({name, std::move(*weights)});
+  }
+  return LoadedAvatar{s, std::move(asset), clip, source, std::move(resolved)};
+}
+
 tl::expected<std::vector<LoadedAvatar>, SceneError> load_scene(const std::vector<AvatarSpec>& specs) {
   std::map<std::string, std::shared_ptr<const anim::GltfAsset>> cache;
   std::vector<LoadedAvatar> out;
@@ -242,26 +265,9 @@ tl::expected<std::vector<LoadedAvatar>, SceneError> load_scene(const std::vector
       if (!imported) return Unexpected({fmt::format("avatar \"{}\": {}", s.name, imported.error().message)});
       asset = std::make_shared<const anim::GltfAsset>(std::move(*imported));
     }
-    if (s.skin < 0 || std::size_t(s.skin) >= asset->skins.size())
-      return Unexpected({fmt::format("avatar \"{}\": field \"skin\": {} has {} skins", s.name, s.file, asset->skins.size())});
-    const auto& clips = asset->skins[s.skin].clips;
-    int clip = 0;
-    if (!clips.empty()) {
-      clip = anim::find_clip(*asset, s.clip);
-      if (clip < 0) return Unexpected({fmt::format("avatar \"{}\": field \"clip\": {} has no clip \"{}\"", s.name, s.file, s.clip)});
-    }
-    const std::string source = s.file == kBuiltinDemo ? "demo.glb"
-                               : s.file == kBuiltinRandom ? fmt::format("random-{}-{}.glb", s.joints, s.seed)
-                                                          : std::filesystem::path(s.file).filename().string();
-    auto masks = s.masks;
-    if (s.file == kBuiltinDemo) masks.insert(demo_masks().begin(), demo_masks().end());  // keeps the scene's own
-    std::vector<NamedMask> resolved;
-    for (const auto& [name, joints] : masks) {
-      auto weights = resolve_mask(asset->skins[s.skin].skeleton, joints);
-      if (!weights) return Unexpected({fmt::format("avatar \"{}\": field \"masks\": mask \"{}\": {}", s.name, name, weights.error())});
-      resolved.push_back({name, std::move(*weights)});
-    }
-    out.push_back({s, asset, clip, source, std::move(resolved)});
+    auto loaded = load_avatar(s, asset);
+    if (!loaded) return Unexpected(loaded.error());
+    out.push_back(std::move(*loaded));
   }
   return out;
 }

@@ -79,6 +79,8 @@ tl::expected<SceneFile, SceneError> parse_scene(const std::string& json_text, co
 tl::expected<SceneFile, SceneError> read_scene_file(const std::string& path);
 // N instances of the built-in avatar, demo-0 .. demo-(N-1), phases spread over the walk.
 std::vector<AvatarSpec> demo_scene(int count);
+// One avatar of an imported asset: checks skin and clip, resolves the masks.
+tl::expected<LoadedAvatar, SceneError> load_avatar(const AvatarSpec& spec, std::shared_ptr<const anim::GltfAsset> asset);
 // Loads each distinct file once; checks skin and clip.
 tl::expected<std::vector<LoadedAvatar>, SceneError> load_scene(const std::vector<AvatarSpec>& specs);
 

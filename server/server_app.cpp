@@ -34,6 +34,13 @@ std::vector<std::map<std::string, std::string>> vmc_bone_maps(const std::vector<
   return out;
 }
 
+std::vector<AvatarSim*> tick_list(const std::vector<std::unique_ptr<AvatarSim>>& avatars, bool relay) {
+  std::vector<AvatarSim*> out;
+  if (relay) return out;
+  for (const auto& a : avatars) out.push_back(a.get());
+  return out;
+}
+
 uint64_t random_server_id() {
   std::random_device rd;
   return (uint64_t(rd()) << 32) | rd();
@@ -45,9 +52,11 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
     : options_(with_http_limits(std::move(options))),
       avatars_(make_avatars(avatars)),
       server_id_(random_server_id()),
-      tick_(options_.relay ? no_avatars_ : avatars_, commands_, notifier_, stats_, options_.hz, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
+      tick_avatars_(tick_list(avatars_, options_.relay.has_value())),
+      tick_(tick_avatars_, commands_, notifier_, stats_, options_.hz, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
       registry_(io_, avatars_, stats_, options_.memory_budget_bytes,
                 AdmissionLimits{options_.max_clients, options_.max_per_address}, options_.log_connections),
+      scene_editor_(io_, avatars_, tick_avatars_, registry_, options_.assets),
       control_(avatars_, commands_, stats_, registry_.memory_budget(), tick_, server_id_, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
       listener_(io_,
                 [this](asio::ip::tcp::socket s) {
@@ -73,6 +82,9 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
     signals_.add(SIGINT);
     signals_.add(SIGTERM);
   }
+  scene_editor_.set_relay(options_.relay.has_value());
+  scene_editor_.set_udp(&udp_);
+  control_.set_scene_editor(&scene_editor_);
 }
 
 ServerApp::~ServerApp() {
@@ -144,6 +156,7 @@ void ServerApp::wait_for_ticks() {
     vmc_.on_fanout();  // reads the frames the fan-out took (io_latest)
     udp_.on_fanout();
     nats_publisher_.on_fanout();
+    scene_editor_.collect();  // what the tick has passed since a scene change
     wait_for_ticks();
   });
 }

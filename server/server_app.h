@@ -24,6 +24,7 @@
 #include "server/nats_publisher.h"
 #include "server/nats_relay.h"
 #include "server/scene.h"
+#include "server/scene_editor.h"
 #include "server/server_stats.h"
 #include "server/session_registry.h"
 #include "server/tick_loop.h"
@@ -64,6 +65,8 @@ struct ServerOptions {
   std::optional<std::string> publish_scene;
   std::vector<StreamKind> publish_kinds{StreamKind::kTrsQ};
   std::optional<NatsRelayOptions> relay;
+  // --assets: the folder add_avatar and reload read files from; empty: builtin avatars only.
+  std::filesystem::path assets;
 };
 
 inline constexpr uint16_t kDefaultHttpPort = 7480;
@@ -93,7 +96,7 @@ class ServerApp {
   void run();
   // Any thread: graceful stop (stop accepting, flush within a deadline, exit).
   void request_stop();
-  std::size_t avatar_count() const { return avatars_.size(); }
+  std::size_t avatar_count() const { return control_.live_avatar_count(); }  // I/O thread, or before run()
   // Ticks, late and skipped ticks, …: atomics, readable from any thread (benchmarks).
   const ServerStats& stats() const { return stats_; }
 
@@ -104,14 +107,15 @@ class ServerApp {
   ServerOptions options_;
   boost::asio::io_context io_;
   std::vector<std::unique_ptr<AvatarSim>> avatars_;
-  // A relay's tick runs over none: its avatars belong to the I/O thread.
-  std::vector<std::unique_ptr<AvatarSim>> no_avatars_;
+  // What the tick plays. A relay's tick runs over none: its avatars belong to the I/O thread.
+  TickAvatars tick_avatars_;
   uint64_t server_id_;
   ServerStats stats_;
   CommandQueue commands_;
   TickNotifier notifier_;
   TickLoop tick_;
   SessionRegistry registry_;
+  SceneEditor scene_editor_;
   ControlHandler control_;
   Listener listener_;
   HttpContent http_content_;

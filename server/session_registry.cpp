@@ -7,6 +7,7 @@
 
 #include "server/log.h"
 #include "server/session.h"
+#include "server/udp_channel.h"
 
 namespace posecast::server {
 
@@ -28,6 +29,7 @@ void SessionRegistry::admit(const std::shared_ptr<Session>& s) {
 
 void SessionRegistry::fan_out() {
   for (auto& a : avatars_) {
+    if (!a) continue;  // removed
     for (std::size_t k = 0; k < kStreamKinds; ++k) {
       PoseStream& s = a->stream(StreamKind(k));
       a->io_latest[k] = s.subscribers.load(std::memory_order_relaxed) > 0 ? s.take_latest() : nullptr;
@@ -46,6 +48,31 @@ void SessionRegistry::send_to_subscribers(uint32_t avatar_id, const nlohmann::js
 void SessionRegistry::send_to_all(const nlohmann::json& event) {
   for (std::size_t i = 0; i < sessions_.size(); ++i)
     if (!sessions_[i]->closed()) sessions_[i]->send_json(event);
+}
+
+void SessionRegistry::drop_avatar(uint32_t avatar_id, const nlohmann::json& event) {
+  for (std::size_t i = 0; i < sessions_.size(); ++i) {
+    if (sessions_[i]->closed()) continue;
+    sessions_[i]->subscriptions().unsubscribe(avatar_id);
+    sessions_[i]->send_json(event);
+  }
+}
+
+void SessionRegistry::rebind(const AvatarSim& old, AvatarSim& replacement, const nlohmann::json& event, UdpChannel* udp) {
+  for (std::size_t i = 0; i < sessions_.size(); ++i) {
+    Session& s = *sessions_[i];
+    if (s.closed()) continue;
+    const auto params = s.subscriptions().params(old.id());
+    if (!params) continue;
+    s.subscriptions().unsubscribe(old.id());
+    s.send_json(event);
+    if (s.closed()) continue;
+    // The new slots may be larger: charged like a subscribe, the budget checked on the next one.
+    const auto added = s.subscriptions().subscribe(replacement, params->kind, params->divisor, params->udp);
+    if (added == SubscriptionSet::Subscribed::kClosed) continue;
+    if (params->udp && udp) udp->track(udp->token_for(s), replacement);
+    s.send_bytes(replacement.skeleton_message());
+  }
 }
 
 void SessionRegistry::remove_later() {

@@ -21,6 +21,8 @@
 
 namespace posecast::server {
 
+class UdpChannel;
+
 struct AdmissionLimits {
   std::size_t max_clients = 1024;
   std::size_t max_per_address = 256;  // connections from one source address; 0 = no cap
@@ -45,6 +47,12 @@ class SessionRegistry {
   void send_to_subscribers(uint32_t avatar_id, const nlohmann::json& event);
   // The same to every connected peer (an avatar that appeared, say).
   void send_to_all(const nlohmann::json& event);
+  // remove_avatar: every peer's subscription to it ends (its unsent frame
+  // with it), then every peer gets `event`.
+  void drop_avatar(uint32_t avatar_id, const nlohmann::json& event);
+  // reload: each subscription to `old` ends and one like it (kind, divisor,
+  // UDP) starts on `replacement` (same id): `event`, then its SKELETON.
+  void rebind(const AvatarSim& old, AvatarSim& replacement, const nlohmann::json& event, UdpChannel* udp);
   // A closed session leaves the registry on the next turn of the I/O loop
   // (deferred so a fan-out in progress can keep iterating).
   void remove_later();

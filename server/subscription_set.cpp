@@ -65,6 +65,12 @@ SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, Stream
   return existed ? Subscribed::kUpdated : Subscribed::kAdded;
 }
 
+std::optional<SubscriptionSet::Params> SubscriptionSet::params(uint32_t avatar_id) const {
+  const auto it = active_.find(avatar_id);
+  if (it == active_.end()) return std::nullopt;
+  return Params{it->second->kind, it->second->divisor, it->second->udp};
+}
+
 bool SubscriptionSet::unsubscribe(uint32_t avatar_id) {
   const auto it = active_.find(avatar_id);
   if (it == active_.end()) return false;

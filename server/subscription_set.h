@@ -65,6 +65,13 @@ class SubscriptionSet {
   // checks the budgets first with subscribe_cost.
   Subscribed subscribe(AvatarSim& avatar, StreamKind kind, uint32_t divisor, bool udp = false);
   bool unsubscribe(uint32_t avatar_id);
+  // The live subscription to an avatar, as subscribe() was given it.
+  struct Params {
+    StreamKind kind;
+    uint32_t divisor;
+    bool udp;
+  };
+  std::optional<Params> params(uint32_t avatar_id) const;
   std::vector<uint32_t> subscribed_ids() const;
   std::size_t subscription_count() const { return active_.size(); }
   bool subscribed(uint32_t avatar_id) const { return active_.contains(avatar_id); }

@@ -17,7 +17,7 @@ double process_cpu_us() {
 
 }  // namespace
 
-TickLoop::TickLoop(std::vector<std::unique_ptr<AvatarSim>>& avatars, CommandQueue& commands, TickNotifier& notifier,
+TickLoop::TickLoop(TickAvatars& avatars, CommandQueue& commands, TickNotifier& notifier,
                    ServerStats& stats, int hz, double stats_window_s)
     : avatars_(avatars),
       commands_(commands),
@@ -61,17 +61,23 @@ void TickLoop::on_tick() {
   const uint64_t tick = uint64_t((deadline - start_) / period_);
   tick_.store(tick, std::memory_order_relaxed);
 
+  // One list for the whole tick: the I/O thread may publish another meanwhile.
+  const AvatarList& list = avatars_.acquire();
+  // A command for an avatar removed or reloaded since it was queued is dropped:
+  // its clip pointers belong to the avatar it was built for.
   while (auto c = commands_.pop())
-    if (c->avatar < avatars_.size()) avatars_[c->avatar]->apply(*c);
+    if (c->avatar < list.by_id.size() && list.by_id[c->avatar] == c->target) list.by_id[c->avatar]->apply(*c);
   // Time follows the tick number, so a skipped tick still moves the clips on.
   const double dt = double(tick - last_sim_tick_) * std::chrono::duration<double>(period_).count();
   last_sim_tick_ = tick;
   uint64_t frames = 0;
-  for (auto& a : avatars_) {
+  for (AvatarSim* a : list.by_id) {
+    if (a == nullptr) continue;
     a->advance(dt);
     a->evaluate(mixer_scratch_);
     frames += a->encode(tick);
   }
+  avatars_.done(list);
   if (frames) notifier_.notify();
 
   const Clock::time_point end = Clock::now();

@@ -14,6 +14,7 @@
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/steady_timer.hpp>
 
+#include "server/avatar_list.h"
 #include "server/avatar_sim.h"
 #include "server/command_queue.h"
 #include "server/histogram.h"
@@ -26,7 +27,7 @@ class TickLoop {
  public:
   using Clock = std::chrono::steady_clock;
 
-  TickLoop(std::vector<std::unique_ptr<AvatarSim>>& avatars, CommandQueue& commands, TickNotifier& notifier,
+  TickLoop(TickAvatars& avatars, CommandQueue& commands, TickNotifier& notifier,
            ServerStats& stats, int hz, double stats_window_s);
   ~TickLoop();
 
@@ -44,7 +45,7 @@ class TickLoop {
   void close_window(Clock::time_point now);
   void record_since_reset(uint64_t work_us, uint64_t jitter_us, bool late, uint64_t skipped);
 
-  std::vector<std::unique_ptr<AvatarSim>>& avatars_;
+  TickAvatars& avatars_;  // loaded once per tick
   CommandQueue& commands_;
   TickNotifier& notifier_;
   ServerStats& stats_;

@@ -107,13 +107,17 @@ void UdpChannel::track(uint64_t token, AvatarSim& avatar) {
   }
 }
 
+void UdpChannel::forget(uint32_t avatar_id) {
+  if (avatar_id < frames_.size()) frames_[avatar_id] = AvatarFrames{};
+}
+
 void UdpChannel::on_fanout() {
   // A relay adds avatars at run time (on this thread); their entries start empty.
   if (frames_.size() < avatars_.size()) frames_.resize(avatars_.size());
   for (std::size_t i = 0; i < frames_.size(); ++i) {
     AvatarFrames& f = frames_[i];
     f.fresh = false;
-    if (!f.encoder) continue;
+    if (!f.encoder || !avatars_[i]) continue;
     const PoseStream::Slot* slot = avatars_[i]->io_latest[std::size_t(StreamKind::kTrsQ)];
     if (slot == nullptr || slot->size < proto::kHeaderBytes || (f.has_frame && slot->sequence == f.sequence)) continue;
     const std::span<const std::byte> body(slot->bytes.get() + proto::kHeaderBytes, slot->size - proto::kHeaderBytes);

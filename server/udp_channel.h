@@ -73,6 +73,8 @@ class UdpChannel {
   // After SubscriptionSet::subscribe(..., udp): the peer's acks for `avatar`
   // count from now on, and the avatar's encoder exists.
   void track(uint64_t token, AvatarSim& avatar);
+  // remove_avatar / reload: the avatar's datagram state goes (a reloaded one's layout may differ).
+  void forget(uint32_t avatar_id);
   // I/O thread, after SessionRegistry::fan_out (reads io_latest).
   void on_fanout();
 

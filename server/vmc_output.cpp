@@ -51,6 +51,7 @@ tl::expected<void, std::string> VmcOutput::open(const std::vector<VmcTarget>& ta
         if (!rig) return tl::unexpected(fmt::format("VMC output: avatar \"{}\": {}", avatar.name(), rig.error().message));
         auto c = std::make_unique<Channel>();
         c->avatar = &avatar;
+        avatar.pinned = true;  // the channel keeps its address
         c->rig = std::move(*rig);
         c->locals.resize(avatar.skeleton().node_count());
         c->bones.resize(c->rig.bones.size());

@@ -70,7 +70,8 @@ struct Handler {
   ServerStats stats;
   MemoryBudget budget;
   PeerLimits limits;
-  TickLoop tick{sims, commands, notifier, stats, 30, 1.0};
+  TickAvatars tick_avatars{{}};  // never started: the tick plays nothing here
+  TickLoop tick{tick_avatars, commands, notifier, stats, 30, 1.0};
   ControlHandler control{sims, commands, stats, budget, tick, 1, 1.0};
   QueuedPeer peer{budget, limits, stats};
 };

@@ -97,7 +97,7 @@ TEST(Histogram, PercentilesWithinOneBucketOfSorted) {
 // rescheduled and join() waited forever. Stopping at every phase of the period
 // many times must always return; a hang aborts the test with a message.
 TEST(TickLoop, StopAlwaysReturnsWhateverThePhaseOfTheTick) {
-  std::vector<std::unique_ptr<AvatarSim>> avatars;
+  TickAvatars avatars({});
   CommandQueue commands;
   TickNotifier notifier;
   ServerStats stats;
