@@ -12,7 +12,7 @@ void add_sample_command(CLI::App& app, int& exit_code);
 void add_stream_commands(CLI::App& app, int& exit_code);
 // vmc-send, vmc-dump.
 void add_vmc_commands(CLI::App& app, int& exit_code);
-// set (PROTOCOL.md §4).
+// set, add-avatar, remove-avatar, reload (PROTOCOL.md §4).
 void add_control_commands(CLI::App& app, int& exit_code);
 
 }  // namespace posecast::client

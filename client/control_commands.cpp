@@ -1,5 +1,6 @@
 // posecast-client set: one `set` request (PROTOCOL.md §4) from the command
 // line: a clip or layers, a crossfade, a rate and its ramp, pause, seek.
+// add-avatar, remove-avatar, reload: live scene changes (PROTOCOL.md §4).
 #include <iostream>
 
 #include <fmt/format.h>
@@ -57,6 +58,65 @@ tl::expected<proto::LayerRequest, std::string> parse_layer(const std::string& te
   return l;
 }
 
+// One request, its reply of type `expect` (an error reply is the exit code's).
+int send_one(const std::string& host, uint16_t port, double timeout_s, bool json, const proto::ControlRequest& req,
+             std::string_view expect) {
+  const Millis timeout(int64_t(timeout_s * 1000));
+  Connection conn;
+  auto fail = [](const ClientError& e) {
+    std::cerr << "posecast-client: " << e.message << "\n";
+    return exit_code_for(e.code);
+  };
+  if (auto c = conn.connect(host, port, timeout); !c) return fail(c.error());
+  if (auto w = conn.handshake("posecast-client", timeout); !w) return fail(w.error());
+  if (auto s = conn.send_request(req); !s) return fail(s.error());
+  auto reply = conn.await_reply(std::string(expect), timeout, [](const Message&) {});
+  if (!reply) return fail(reply.error());
+  if (json) std::cout << reply->dump() << "\n";
+  else if (reply->contains("avatar")) std::cout << (*reply)["avatar"].dump() << "\n";  // the avatar's id
+  return kExitOk;
+}
+
+struct SceneEditOptions {
+  std::string host = "127.0.0.1";
+  uint16_t port = 7400;
+  std::string name, file;
+  bool builtin_demo = false;
+  double timeout_s = 5;
+  bool json = false;
+};
+
+void add_scene_edit_command(CLI::App& app, int& exit_code, const std::string& name, const std::string& help,
+                            proto::RequestType type, std::string_view expect) {
+  auto o = std::make_shared<SceneEditOptions>();
+  auto* cmd = app.add_subcommand(name, help);
+  cmd->add_option("--host", o->host, "Server address")->capture_default_str();
+  cmd->add_option("--port", o->port, "Server port")->capture_default_str();
+  cmd->add_option("--name", o->name, "Avatar name")->required();
+  if (type == proto::RequestType::kAddAvatar) {
+    auto* file = cmd->add_option("--file", o->file, "glTF/GLB file, relative to the server's --assets folder");
+    auto* demo = cmd->add_flag("--builtin-demo", o->builtin_demo, "The built-in demo avatar instead of a file");
+    file->excludes(demo);
+  }
+  cmd->add_option("--timeout", o->timeout_s, "Seconds for connect, handshake and the reply, each")->capture_default_str();
+  cmd->add_flag("--json", o->json, "Print the server's reply as JSON on stdout (else the avatar's id)");
+  cmd->callback([o, type, expect, &exit_code] {
+    proto::ControlRequest req;
+    req.type = type;
+    req.name = o->name;
+    if (type == proto::RequestType::kAddAvatar) {
+      if (o->builtin_demo) req.builtin = "demo";
+      else if (!o->file.empty()) req.file = o->file;
+      else {
+        std::cerr << "posecast-client: add-avatar needs --file or --builtin-demo\n";
+        exit_code = kExitUsage;
+        return;
+      }
+    }
+    exit_code = send_one(o->host, o->port, o->timeout_s, o->json, req, expect);
+  });
+}
+
 int run_set(const SetOptions& o) {
   proto::ControlRequest req;
   req.type = proto::RequestType::kSet;
@@ -79,19 +139,7 @@ int run_set(const SetOptions& o) {
   req.seek = o.seek;
   req.paused = o.paused;
   // The server checks the request; what it refuses comes back as an error reply.
-  const Millis timeout(int64_t(o.timeout_s * 1000));
-  Connection conn;
-  auto fail = [](const ClientError& e) {
-    std::cerr << "posecast-client: " << e.message << "\n";
-    return exit_code_for(e.code);
-  };
-  if (auto c = conn.connect(o.host, o.port, timeout); !c) return fail(c.error());
-  if (auto w = conn.handshake("posecast-client", timeout); !w) return fail(w.error());
-  if (auto s = conn.send_request(req); !s) return fail(s.error());
-  auto reply = conn.await_reply("ok", timeout, [](const Message&) {});
-  if (!reply) return fail(reply.error());
-  if (o.json) std::cout << reply->dump() << "\n";
-  return kExitOk;
+  return send_one(o.host, o.port, o.timeout_s, o.json, req, "ok");
 }
 
 }  // namespace
@@ -116,6 +164,12 @@ void add_control_commands(CLI::App& app, int& exit_code) {
   cmd->add_option("--timeout", o->timeout_s, "Seconds for connect, handshake and the reply, each")->capture_default_str();
   cmd->add_flag("--json", o->json, "Print the server's reply as JSON on stdout");
   cmd->callback([o, &exit_code] { exit_code = run_set(*o); });
+  add_scene_edit_command(app, exit_code, "add-avatar", "Add an avatar to the running server's scene; prints its id",
+                         proto::RequestType::kAddAvatar, "added");
+  add_scene_edit_command(app, exit_code, "remove-avatar", "Remove an avatar: its subscribers get avatar_removed",
+                         proto::RequestType::kRemoveAvatar, "removed");
+  add_scene_edit_command(app, exit_code, "reload", "Re-import an avatar's file; a file that fails leaves the old one playing",
+                         proto::RequestType::kReload, "reloaded");
 }
 
 }  // namespace posecast::client

@@ -191,13 +191,11 @@ void SceneEditor::finish(const Job& job, Imported imported) {
     retired.push_back(std::move(avatars_[id]));
     avatars_[id] = std::move(sim);
     if (udp_) udp_->forget(id);  // its datagram encoder was sized for the old layout
-    // Its subscribers move to the new avatar: the event, then its SKELETON, then its frames.
-    registry_.rebind(*retired.back(), a, avatar_event("avatar_reloaded", a), udp_);
   } else {
     avatars_.push_back(std::move(sim));
     added_ids_.insert(id);
   }
-  publish(std::move(retired));
+  // The reply first: a requester that also subscribes reads it before the event.
   if (peer && !peer->closed()) {
     nlohmann::json reply = proto::make_reply(reloading ? "reloaded" : "added", job.request_id);
     reply["avatar"] = id;
@@ -205,6 +203,9 @@ void SceneEditor::finish(const Job& job, Imported imported) {
     reply["joints"] = a.joint_count();
     peer->send_json(reply);
   }
+  // Its subscribers move to the new avatar: the event, then its SKELETON, then its frames.
+  if (reloading) registry_.rebind(*retired.back(), a, avatar_event("avatar_reloaded", a), udp_);
+  publish(std::move(retired));
   // `*` was resolved when a peer subscribed: every peer hears of the new avatar and may subscribe.
   if (!reloading) registry_.send_to_all(avatar_event("avatar_added", a));
 }

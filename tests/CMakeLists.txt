@@ -52,6 +52,8 @@ if(POSECAST_BUILD_APPS)
   # Loopback UDP to an in-process server; every wait bounded (10 s), about 3 s when it passes.
   posecast_test(server_udp_test SOURCES server/udp_test.cpp LIBS posecast_server posecast_client_lib)
   set_tests_properties(server_udp_test PROPERTIES TIMEOUT 60)
+  posecast_test(server_scene_edit_test SOURCES server/scene_edit_test.cpp LIBS posecast_server posecast_client_lib)
+  set_tests_properties(server_scene_edit_test PROPERTIES TIMEOUT 60)
   # A nats-server on a free loopback port, publishers and edges in-process
   # (PROTOCOL.md §13); skipped without nats-server; about 12 s when it passes.
   posecast_test(server_nats_test SOURCES server/nats_test.cpp LIBS posecast_server posecast_client_lib PkgConfig::NATS)

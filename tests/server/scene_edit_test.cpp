@@ -1,0 +1,272 @@
+// Live scene changes (PROTOCOL.md §4 add_avatar, remove_avatar, reload) on an
+// in-process server on 127.0.0.1 port 0. The references are independent of
+// the server: joint counts come from importing the same files here, frames
+// are told apart by the avatar id in their header, and late ticks come from
+// the server's own clock (stats). Every wait is bounded.
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+
+#include <gtest/gtest.h>
+
+#include "anim/gltf_import.h"
+#include "anim/rig_document.h"
+#include "client/connection.h"
+#include "proto/pose_frame.h"
+#include "proto/skeleton_message.h"
+#include "tests/support/test_server.h"
+
+using namespace posecast;
+using namespace std::chrono_literals;
+namespace fs = std::filesystem;
+
+namespace {
+
+void write_file(const fs::path& p, std::span<const uint8_t> bytes) {
+  std::ofstream f(p, std::ios::binary | std::ios::trunc);
+  f.write(reinterpret_cast<const char*>(bytes.data()), std::streamsize(bytes.size()));
+}
+
+std::size_t joints_of(std::span<const uint8_t> glb) {
+  return anim::import_gltf_memory(glb, "ref.glb")->skins[0].skeleton.joint_count();
+}
+
+// A fresh assets folder: demo.glb (the humanoid) and rig.glb (a 12-joint random rig).
+struct Assets {
+  fs::path dir;
+  std::vector<uint8_t> demo = anim::write_glb(anim::make_demo_humanoid());
+  std::vector<uint8_t> rig = anim::write_glb(anim::make_random_rig(12, 3));
+  Assets() {
+    dir = fs::temp_directory_path() / ("posecast-assets-" + std::to_string(::getpid()) + "-" +
+                                       ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir);
+    fs::create_directories(dir);
+    write_file(dir / "demo.glb", demo);
+    write_file(dir / "rig.glb", rig);
+  }
+  ~Assets() { fs::remove_all(dir); }
+};
+
+test::TestServer server_with(const Assets& a, int hz = 60) {
+  return test::TestServer(2, hz, [&](server::ServerOptions& o) { o.assets = a.dir; });
+}
+
+std::unique_ptr<client::Connection> connect(uint16_t port) {
+  auto c = std::make_unique<client::Connection>();
+  EXPECT_TRUE(c->connect("127.0.0.1", port, 2000ms));
+  EXPECT_TRUE(c->handshake("scene-edit-test", 2000ms));
+  return c;
+}
+
+proto::ControlRequest edit(proto::RequestType t, std::string name, std::optional<std::string> file = std::nullopt) {
+  proto::ControlRequest r;
+  r.type = t;
+  r.name = std::move(name);
+  r.file = std::move(file);
+  return r;
+}
+
+// The reply of type `type`, or the server's error code as the error.
+tl::expected<nlohmann::json, std::string> ask(client::Connection& c, const proto::ControlRequest& r, std::string_view type) {
+  if (!c.send_request(r)) return tl::unexpected(std::string("send"));
+  auto reply = c.await_reply(type, 5000ms, [](const client::Message&) {});
+  if (!reply) return tl::unexpected(reply.error().server_code.empty() ? reply.error().message : reply.error().server_code);
+  return *reply;
+}
+
+proto::ControlRequest subscribe(std::string name) {
+  proto::ControlRequest r;
+  r.type = proto::RequestType::kSubscribe;
+  r.avatars = {false, {std::move(name)}};
+  return r;
+}
+
+std::optional<proto::SkeletonMessage> skeleton_of(const client::Message& m) {
+  proto::SkeletonMessage sk;
+  if (m.type != proto::MessageType::kSkeleton || !proto::decode(m.body, sk)) return std::nullopt;
+  return sk;
+}
+
+std::optional<uint32_t> pose_avatar(const client::Message& m) {
+  if (m.type != proto::MessageType::kPose) return std::nullopt;
+  auto h = proto::decode_pose_header(m.body);
+  return h ? std::optional(h->avatar_id) : std::nullopt;
+}
+
+bool is_event(const client::Message& m, std::string_view event) {
+  if (m.type != proto::MessageType::kControl) return false;
+  auto j = proto::parse_reply(proto::control_text(m.body));
+  return j && (*j)["type"] == "event" && (*j).value("event", "") == event;
+}
+
+uint64_t late_ticks(client::Connection& c) {
+  proto::ControlRequest r;
+  r.type = proto::RequestType::kStats;
+  return ask(c, r, "stats").value()["late_ticks"].get<uint64_t>();
+}
+
+}  // namespace
+
+TEST(SceneEdit, AddedAvatarGetsTheNextIdAndStreamsFramesOfItsFile) {
+  Assets assets;
+  auto s = server_with(assets);
+  auto c = connect(s.port);
+  auto added = ask(*c, edit(proto::RequestType::kAddAvatar, "extra", "rig.glb"), "added");
+  ASSERT_TRUE(added) << added.error();
+  EXPECT_EQ((*added)["avatar"], 2);  // after demo-0 and demo-1
+  EXPECT_EQ((*added)["joints"], joints_of(assets.rig));
+  ASSERT_TRUE(ask(*c, subscribe("extra"), "subscribed"));
+  std::optional<proto::SkeletonMessage> sk;
+  int frames = 0;
+  const auto deadline = std::chrono::steady_clock::now() + 3s;
+  while (frames < 10 && std::chrono::steady_clock::now() < deadline) {
+    auto m = c->read(1000ms);
+    ASSERT_TRUE(m);
+    if (auto k = skeleton_of(*m)) sk = k;
+    if (auto id = pose_avatar(*m)) {
+      ASSERT_TRUE(sk) << "a frame before its SKELETON";
+      EXPECT_EQ(*id, 2u);
+      ++frames;
+    }
+  }
+  EXPECT_EQ(frames, 10);
+  ASSERT_TRUE(sk);
+  EXPECT_EQ(sk->avatar_name, "extra");
+  EXPECT_EQ(sk->joints.size(), joints_of(assets.rig));
+  // `*` now includes it; `list` shows it.
+  proto::ControlRequest list;
+  list.type = proto::RequestType::kList;
+  auto l = ask(*c, list, "avatars");
+  ASSERT_TRUE(l);
+  EXPECT_EQ((*l)["total"], 3);
+}
+
+TEST(SceneEdit, RemovedAvatarsSubscriberGetsTheEventAndNoFrameAfterIt) {
+  Assets assets;
+  auto s = server_with(assets);
+  auto admin = connect(s.port), watcher = connect(s.port);
+  ASSERT_TRUE(ask(*admin, edit(proto::RequestType::kAddAvatar, "gone", "demo.glb"), "added"));
+  ASSERT_TRUE(ask(*watcher, subscribe("gone"), "subscribed"));
+  int before = 0;
+  while (before < 5) {
+    auto m = watcher->read(2000ms);
+    ASSERT_TRUE(m);
+    if (pose_avatar(*m) == 2u) ++before;
+  }
+  auto removed = ask(*admin, edit(proto::RequestType::kRemoveAvatar, "gone"), "removed");
+  ASSERT_TRUE(removed) << removed.error();
+  EXPECT_EQ((*removed)["avatar"], 2);
+  bool event = false;
+  int after = 0;
+  const auto until = std::chrono::steady_clock::now() + 2s;
+  while (std::chrono::steady_clock::now() < until) {
+    auto m = watcher->read(300ms);
+    if (!m) break;  // a quiet stream: nothing more arrives
+    if (is_event(*m, "avatar_removed")) event = true;
+    else if (event && pose_avatar(*m) == 2u) ++after;
+  }
+  EXPECT_TRUE(event);
+  EXPECT_EQ(after, 0);
+  proto::ControlRequest list;
+  list.type = proto::RequestType::kList;
+  auto l = ask(*admin, list, "avatars");
+  ASSERT_TRUE(l);
+  EXPECT_EQ((*l)["total"], 2);
+  for (const auto& a : (*l)["avatars"]) EXPECT_NE(a["name"], "gone");
+  EXPECT_EQ(ask(*admin, edit(proto::RequestType::kRemoveAvatar, "gone"), "removed").error(), "unknown_avatar");
+  // Its id is not reused.
+  auto again = ask(*admin, edit(proto::RequestType::kAddAvatar, "gone", "demo.glb"), "added");
+  ASSERT_TRUE(again);
+  EXPECT_EQ((*again)["avatar"], 3);
+}
+
+TEST(SceneEdit, ReloadSwapsToTheChangedFileAndABrokenFileKeepsTheOldOne) {
+  Assets assets;
+  auto s = server_with(assets);
+  auto c = connect(s.port);
+  ASSERT_TRUE(ask(*c, edit(proto::RequestType::kAddAvatar, "r", "rig.glb"), "added"));
+  ASSERT_TRUE(ask(*c, subscribe("r"), "subscribed"));
+  write_file(assets.dir / "rig.glb", assets.demo);  // the file changes: another skeleton
+  auto reloaded = ask(*c, edit(proto::RequestType::kReload, "r"), "reloaded");
+  ASSERT_TRUE(reloaded) << reloaded.error();
+  EXPECT_EQ((*reloaded)["joints"], joints_of(assets.demo));
+  // Its subscriber: avatar_reloaded, then the new SKELETON, then frames of the new layout.
+  bool event = false;
+  std::optional<proto::SkeletonMessage> sk;
+  int frames = 0;
+  const auto deadline = std::chrono::steady_clock::now() + 3s;
+  while (frames < 5 && std::chrono::steady_clock::now() < deadline) {
+    auto m = c->read(1000ms);
+    ASSERT_TRUE(m);
+    if (is_event(*m, "avatar_reloaded")) event = true;
+    if (auto k = skeleton_of(*m); k && event) sk = k;
+    if (pose_avatar(*m) == 2u && sk) ++frames;
+  }
+  ASSERT_TRUE(sk);
+  EXPECT_EQ(sk->joints.size(), joints_of(assets.demo));
+  EXPECT_EQ(frames, 5);
+  // A broken file: the error, and the avatar goes on playing the last good one.
+  const std::vector<uint8_t> junk{'n', 'o', 't', ' ', 'g', 'l', 'b'};
+  write_file(assets.dir / "rig.glb", junk);
+  EXPECT_EQ(ask(*c, edit(proto::RequestType::kReload, "r"), "reloaded").error(), "import_failed");
+  int still = 0;
+  while (still < 5) {
+    auto m = c->read(2000ms);
+    ASSERT_TRUE(m);
+    ASSERT_FALSE(skeleton_of(*m)) << "no new SKELETON after a failed reload";
+    if (pose_avatar(*m) == 2u) ++still;
+  }
+}
+
+TEST(SceneEdit, PathsOutsideTheAssetsFolderAndBadRequestsAreNamedErrors) {
+  Assets assets;
+  fs::create_symlink("/etc/passwd", assets.dir / "out.glb");
+  fs::create_directories(assets.dir / "sub");
+  fs::create_directory_symlink("/etc", assets.dir / "sub" / "etc");
+  auto s = server_with(assets);
+  auto c = connect(s.port);
+  auto add = [&](std::string file) { return ask(*c, edit(proto::RequestType::kAddAvatar, "x", std::move(file)), "added"); };
+  EXPECT_EQ(add("../demo.glb").error(), "outside_assets");
+  EXPECT_EQ(add("sub/../../demo.glb").error(), "outside_assets");
+  EXPECT_EQ(add((assets.dir / "demo.glb").string()).error(), "outside_assets");
+  EXPECT_EQ(add("/etc/passwd").error(), "outside_assets");
+  EXPECT_EQ(add("out.glb").error(), "outside_assets");
+  EXPECT_EQ(add("sub/etc/passwd").error(), "outside_assets");
+  EXPECT_EQ(add("missing.glb").error(), "import_failed");
+  EXPECT_EQ(add("sub").error(), "import_failed");  // a folder
+  ASSERT_TRUE(add("demo.glb"));
+  EXPECT_EQ(add("demo.glb").error(), "avatar_exists");
+  EXPECT_EQ(ask(*c, edit(proto::RequestType::kAddAvatar, "demo-0", "demo.glb"), "added").error(), "avatar_exists");
+  EXPECT_EQ(ask(*c, edit(proto::RequestType::kReload, "nobody"), "reloaded").error(), "unknown_avatar");
+  proto::ControlRequest builtin = edit(proto::RequestType::kAddAvatar, "b");
+  builtin.builtin = "demo";
+  auto b = ask(*c, builtin, "added");
+  ASSERT_TRUE(b) << b.error();
+  EXPECT_EQ((*b)["joints"], joints_of(assets.demo));
+}
+
+// Under TSan (./dev): the tick loads the list while the I/O thread swaps and frees.
+TEST(SceneEdit, AddRemoveLoopWithSubscribersMissesNoTick) {
+  Assets assets;
+  auto s = server_with(assets, 30);
+  auto admin = connect(s.port), watcher = connect(s.port);
+  proto::ControlRequest all;
+  all.type = proto::RequestType::kSubscribe;
+  ASSERT_TRUE(ask(*watcher, all, "subscribed"));
+  const uint64_t late_before = late_ticks(*admin);
+  constexpr int kCycles = 20;
+  for (int i = 0; i < kCycles; ++i) {
+    const std::string name = "loop-" + std::to_string(i);
+    auto added = ask(*admin, edit(proto::RequestType::kAddAvatar, name, "demo.glb"), "added");
+    ASSERT_TRUE(added) << added.error();
+    ASSERT_TRUE(ask(*watcher, subscribe(name), "subscribed"));
+    ASSERT_TRUE(ask(*admin, edit(proto::RequestType::kRemoveAvatar, name), "removed"));
+  }
+  std::this_thread::sleep_for(100ms);  // a few ticks over the last list
+  EXPECT_EQ(late_ticks(*admin), late_before);
+  proto::ControlRequest list;
+  list.type = proto::RequestType::kList;
+  auto l = ask(*admin, list, "avatars");
+  ASSERT_TRUE(l);
+  EXPECT_EQ((*l)["total"], 2);
+}
