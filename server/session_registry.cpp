@@ -52,9 +52,8 @@ void SessionRegistry::send_to_all(const nlohmann::json& event) {
 
 void SessionRegistry::drop_avatar(uint32_t avatar_id, const nlohmann::json& event) {
   for (std::size_t i = 0; i < sessions_.size(); ++i) {
-    if (sessions_[i]->closed()) continue;
-    sessions_[i]->subscriptions().unsubscribe(avatar_id);
-    sessions_[i]->send_json(event);
+    sessions_[i]->subscriptions().unsubscribe(avatar_id);  // closed ones too: nothing may point at the avatar
+    if (!sessions_[i]->closed()) sessions_[i]->send_json(event);
   }
 }
 

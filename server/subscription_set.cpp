@@ -59,7 +59,8 @@ SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, Stream
   stream.enable(max_bytes);
   s->subscriber = StreamSubscriber(stream);
   // The caller checked the budgets with subscribe_cost; released in erase_inactive.
-  account_.charge(slot_bytes(avatar, kind, udp));
+  s->charged = slot_bytes(avatar, kind, udp);
+  account_.charge(s->charged);
   active_[avatar.id()] = s.get();
   subs_.push_back(std::move(s));
   return existed ? Subscribed::kUpdated : Subscribed::kAdded;
@@ -83,7 +84,7 @@ void SubscriptionSet::erase_inactive() {
   if (subs_.size() == active_.size()) return;
   std::erase_if(subs_, [this](const std::unique_ptr<Subscription>& s) {
     if (s->subscriber.active() || s->in_batch) return false;
-    account_.release(slot_bytes(*s->avatar, s->kind, s->udp));
+    account_.release(s->charged);  // not from s->avatar: a removed avatar may be freed by now
     return true;
   });
 }

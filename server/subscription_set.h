@@ -104,7 +104,8 @@ class SubscriptionSet {
 
  private:
   struct Subscription {
-    AvatarSim* avatar = nullptr;
+    AvatarSim* avatar = nullptr;  // only while active: a removed or reloaded avatar is freed after its subscriptions end
+    std::size_t charged = 0;      // slot bytes charged to the account, released when it is erased
     StreamKind kind = StreamKind::kTrsQ;
     uint32_t divisor = 1;
     bool udp = false;

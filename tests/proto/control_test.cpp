@@ -53,6 +53,38 @@ TEST(Control, SetListStatsUnsubscribe) {
   EXPECT_EQ(back->rate_divisor, 2u);
 }
 
+TEST(Control, SceneEditRequests) {
+  auto add = parse_request(R"({"type":"add_avatar","id":7,"name":"guest","file":"people/guest.glb"})");
+  ASSERT_TRUE(add);
+  EXPECT_EQ(add->type, RequestType::kAddAvatar);
+  EXPECT_EQ(add->name, "guest");
+  EXPECT_EQ(*add->file, "people/guest.glb");
+  EXPECT_FALSE(add->builtin);
+  EXPECT_EQ(*parse_request(R"({"type":"add_avatar","name":"b","builtin":"demo"})")->builtin, "demo");
+  EXPECT_EQ(parse_request(R"({"type":"remove_avatar","name":"guest"})")->type, RequestType::kRemoveAvatar);
+  EXPECT_EQ(parse_request(R"({"type":"reload","name":"guest"})")->name, "guest");
+  const std::string long_name(kMaxAvatarNameBytes + 1, 'n');
+  const std::string long_path(kMaxAssetPathBytes + 1, 'p');
+  for (const std::string bad : {std::string(R"({"type":"add_avatar","name":"a"})"),                       // neither
+                                std::string(R"({"type":"add_avatar","name":"a","file":"x","builtin":"demo"})"),  // both
+                                std::string(R"({"type":"add_avatar","name":"a","builtin":"random"})"),
+                                std::string(R"({"type":"add_avatar","name":"a","file":""})"),
+                                std::string(R"({"type":"add_avatar","name":"a","file":7})"),
+                                R"({"type":"add_avatar","name":"a","file":")" + long_path + R"("})",
+                                std::string(R"({"type":"remove_avatar"})"),
+                                std::string(R"({"type":"reload","name":""})"),
+                                R"({"type":"reload","name":")" + long_name + R"("})"}) {
+    RequestFailure f;
+    EXPECT_EQ(parse_request(bad, &f).error(), ProtoError::kBadField) << bad;
+    EXPECT_FALSE(f.why.empty());
+  }
+  auto back = parse_request(to_json_text(*add));
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->type, RequestType::kAddAvatar);
+  EXPECT_EQ(back->name, "guest");
+  EXPECT_EQ(*back->file, "people/guest.glb");
+}
+
 TEST(Control, SetLayersFadeAndRamp) {
   auto r = parse_request(R"({"type":"set","avatar":"demo-0","fade":0.5,"rate":2,"ramp":1.5,"layers":[
       {"clip":"walk","weight":1},{"clip":1,"weight":0.25,"mask":"upper_body","additive":true}]})");
