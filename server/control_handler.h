@@ -1,6 +1,7 @@
 #pragma once
 // ControlHandler: executes a peer's CONTROL requests (list, subscribe,
-// unsubscribe, set, stats) against the avatars, and builds the replies; one
+// unsubscribe, set, stats; add_avatar, remove_avatar and reload go to the
+// SceneEditor) against the avatars, and builds the replies; one
 // function per request type. Talks to Peers, whatever their transport.
 // I/O thread only; `set` reaches the tick thread through the CommandQueue.
 #include <memory>
