@@ -1,6 +1,7 @@
 #pragma once
 // ControlHandler: executes a peer's CONTROL requests (list, subscribe,
-// unsubscribe, set, stats, state) against the avatars, and builds the replies; one
+// unsubscribe, set, stats, state; add_avatar, remove_avatar and reload go to
+// the SceneEditor) against the avatars, and builds the replies; one
 // function per request type. Talks to Peers, whatever their transport.
 // I/O thread only; `set` reaches the tick thread through the CommandQueue.
 #include <memory>
@@ -19,6 +20,7 @@
 namespace posecast::server {
 
 class Peer;
+class SceneEditor;
 class TickLoop;
 class UdpChannel;
 
@@ -47,6 +49,10 @@ class ControlHandler {
   // The UDP channel subscriptions with "udp": true use; none (the default):
   // such a subscribe gets `udp_unavailable`.
   void set_udp(UdpChannel* udp) { udp_ = udp; }
+  // Where add_avatar, remove_avatar and reload go; none: `scene_fixed` errors.
+  void set_scene_editor(SceneEditor* editor) { editor_ = editor; }
+  // Avatars not removed (the table keeps removed ids empty).
+  std::size_t live_avatar_count() const;
   // This server relays the scene (PROTOCOL.md §13): `list` says so.
   void set_relay(std::string scene) { relay_scene_ = std::move(scene); }
 
@@ -60,6 +66,7 @@ class ControlHandler {
   void on_set(Peer& peer, const proto::ControlRequest& req) const;
   void on_stats(Peer& peer, const proto::ControlRequest& req) const;
   void on_state(Peer& peer, const proto::ControlRequest& req) const;
+  void on_scene_edit(Peer& peer, const proto::ControlRequest& req);
 
   std::vector<std::unique_ptr<AvatarSim>>& avatars_;
   CommandQueue& commands_;
@@ -69,6 +76,7 @@ class ControlHandler {
   uint64_t server_id_;
   double window_s_;
   UdpChannel* udp_ = nullptr;
+  SceneEditor* editor_ = nullptr;
   std::string relay_scene_;
 };
 
