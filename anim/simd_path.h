@@ -32,4 +32,19 @@ bool set_simd_path(SimdPath path);
 std::optional<SimdPath> parse_simd_path(std::string_view name);
 const char* to_string(SimdPath path);
 
+// Forces `path` for the scope, when supported (ok()), and restores the path
+// that was current before it: tests and benchmarks that run each path.
+class ScopedSimdPath {
+ public:
+  explicit ScopedSimdPath(SimdPath path) : previous_(simd_path()), ok_(set_simd_path(path)) {}
+  ~ScopedSimdPath() { set_simd_path(previous_); }
+  ScopedSimdPath(const ScopedSimdPath&) = delete;
+  ScopedSimdPath& operator=(const ScopedSimdPath&) = delete;
+  bool ok() const { return ok_; }
+
+ private:
+  SimdPath previous_;
+  bool ok_;
+};
+
 }  // namespace posecast::anim

@@ -126,7 +126,7 @@ TEST(GltfImport, DemoHumanoidIsDeterministicAndMatchesReference) {
 // differ per path): the pipeline against the independent reference.
 TEST(GltfImport, RandomRigsMatchReference) {
   for (const SimdPath simd : posecast::test::kAllSimdPaths) {
-    const posecast::test::ScopedSimdPath forced(simd);
+    const posecast::anim::ScopedSimdPath forced(simd);
     if (!forced.ok()) continue;  // not in this build or CPU (SimdPath.ChoiceFollowsTheCpuAndCanBeForced checks which)
     for (uint64_t seed = 1; seed <= 6; ++seed) {
       const RigDocument doc = make_random_rig(seed % 2 ? 16 : 64, seed);

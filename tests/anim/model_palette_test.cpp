@@ -184,7 +184,7 @@ TEST(SimdPath, ChoiceFollowsTheCpuAndCanBeForced) {
   EXPECT_EQ(simd_path_supported(SimdPath::kAvx2), has_avx2);
   EXPECT_EQ(best_simd_path(), has_avx2 ? SimdPath::kAvx2 : SimdPath::kSse2);
   EXPECT_FALSE(set_simd_path(SimdPath::kReference));  // compiled out of the SIMD build's jobs
-  posecast::test::ScopedSimdPath sse(SimdPath::kSse2);
+  posecast::anim::ScopedSimdPath sse(SimdPath::kSse2);
   EXPECT_TRUE(sse.ok());
   EXPECT_EQ(simd_path(), SimdPath::kSse2);
 #endif

@@ -13,20 +13,6 @@ namespace posecast::test {
 inline constexpr anim::SimdPath kAllSimdPaths[] = {anim::SimdPath::kReference, anim::SimdPath::kSse2,
                                                    anim::SimdPath::kAvx2};
 
-// Forces a path for the scope and restores the previous one.
-class ScopedSimdPath {
- public:
-  explicit ScopedSimdPath(anim::SimdPath path) : previous_(anim::simd_path()), ok_(anim::set_simd_path(path)) {}
-  ~ScopedSimdPath() { anim::set_simd_path(previous_); }
-  ScopedSimdPath(const ScopedSimdPath&) = delete;
-  ScopedSimdPath& operator=(const ScopedSimdPath&) = delete;
-  bool ok() const { return ok_; }
-
- private:
-  anim::SimdPath previous_;
-  bool ok_;
-};
-
 inline std::string simd_path_name(const testing::TestParamInfo<anim::SimdPath>& info) {
   return anim::to_string(info.param);
 }
@@ -35,5 +21,5 @@ inline std::string simd_path_name(const testing::TestParamInfo<anim::SimdPath>& 
 
 // In a TEST_P over kAllSimdPaths: force GetParam() or skip the test.
 #define POSECAST_FORCE_SIMD_PATH_OR_SKIP()                                                         \
-  ::posecast::test::ScopedSimdPath simd_path_scope_(GetParam());                                   \
+  ::posecast::anim::ScopedSimdPath simd_path_scope_(GetParam());                                   \
   if (!simd_path_scope_.ok()) GTEST_SKIP() << ::posecast::anim::to_string(GetParam()) << " not supported here"
