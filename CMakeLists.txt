@@ -20,7 +20,14 @@ set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
 
 add_compile_options(-Wall -Wextra -Wpedantic)
 if(POSECAST_SANITIZE)
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  # Without three of UBSan's checks, which cost a third of the ASan build's
+  # compile time (server/ws_session.cpp: 71.6 s with them, 49.0 s without,
+  # alone on the 2-core VM), whose findings ASan or the code already rule out:
+  # null (a null dereference faults under ASan), alignment (the wire readers
+  # assemble fields byte by byte, proto/byte_io.h, and SSE's aligned loads
+  # fault by themselves) and vptr (the code casts no polymorphic class).
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize=vptr,alignment,null -fno-omit-frame-pointer
+                      -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
 endif()
 if(POSECAST_TSAN)
