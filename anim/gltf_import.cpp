@@ -734,22 +734,28 @@ tl::expected<GltfAsset, ImportError> import_gltf_memory(std::span<const uint8_t>
   }
 }
 
-tl::expected<std::vector<uint8_t>, ImportError> read_as_glb(const std::string& path) {
-  auto bytes = read_regular_file(path, kMaxGltfFileBytes);
-  if (!bytes) return Unexpected(ImportError{bytes.error().message});
-  if (bytes->size() >= 4 && std::memcmp(bytes->data(), "glTF", 4) == 0) return std::move(*bytes);
+tl::expected<std::vector<uint8_t>, ImportError> memory_as_glb(std::span<const uint8_t> bytes, const std::string& name,
+                                                              const std::string& base_dir) {
+  if (bytes.size() >= 4 && std::memcmp(bytes.data(), "glTF", 4) == 0)
+    return std::vector<uint8_t>(bytes.begin(), bytes.end());
   try {
-    auto model = load_model(*bytes, path, std::filesystem::path(path).parent_path().string());
+    auto model = load_model(bytes, name, base_dir);
     if (!model) return Unexpected(model.error());
     drop_textures(*model);
     std::ostringstream out;
     if (!tinygltf::TinyGLTF().WriteGltfSceneToStream(&*model, out, false, true))
-      return Unexpected(ImportError{path + ": could not be written as GLB"});
+      return Unexpected(ImportError{name + ": could not be written as GLB"});
     const std::string glb = std::move(out).str();
     return std::vector<uint8_t>(glb.begin(), glb.end());
   } catch (const std::exception& e) {
-    return Unexpected(ImportError{path + ": " + e.what()});
+    return Unexpected(ImportError{name + ": " + e.what()});
   }
+}
+
+tl::expected<std::vector<uint8_t>, ImportError> read_as_glb(const std::string& path) {
+  auto bytes = read_regular_file(path, kMaxGltfFileBytes);
+  if (!bytes) return Unexpected(ImportError{bytes.error().message});
+  return memory_as_glb(*bytes, path, std::filesystem::path(path).parent_path().string());
 }
 
 tl::expected<GltfAsset, ImportError> import_gltf_file(const std::string& path) {

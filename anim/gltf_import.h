@@ -53,6 +53,9 @@ tl::expected<GltfAsset, ImportError> import_gltf_memory(std::span<const uint8_t>
 // a .gltf (external buffers read as import reads them) repacked into one GLB
 // without its textures, which import never decodes.
 tl::expected<std::vector<uint8_t>, ImportError> read_as_glb(const std::string& path);
+// The same for a file already read: `name` for messages, `base_dir` as for import_gltf_memory.
+tl::expected<std::vector<uint8_t>, ImportError> memory_as_glb(std::span<const uint8_t> bytes, const std::string& name,
+                                                              const std::string& base_dir);
 
 // Index of a clip by name, else by a decimal index ("2"); -1 if neither.
 int find_clip(const GltfAsset& asset, const std::string& name_or_index);

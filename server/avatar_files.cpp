@@ -15,6 +15,7 @@ AvatarFiles::AvatarFiles(const std::vector<LoadedAvatar>& avatars) {
 }
 
 tl::expected<AvatarFiles::Glb, AvatarFiles::Failure> AvatarFiles::glb(const std::string& avatar_name) {
+  if (const auto imported = imported_.find(avatar_name); imported != imported_.end()) return imported->second;
   const auto it = by_name_.find(avatar_name);
   if (it == by_name_.end()) return tl::unexpected(Failure{Miss::kUnknownAvatar, "no avatar of that name"});
   const Source& source = it->second;
@@ -33,6 +34,13 @@ tl::expected<AvatarFiles::Glb, AvatarFiles::Failure> AvatarFiles::glb(const std:
   auto glb = std::make_shared<const std::vector<uint8_t>>(std::move(bytes));
   made_.emplace(source, glb);
   return glb;
+}
+
+void AvatarFiles::set(const std::string& avatar_name, Glb glb) { imported_.insert_or_assign(avatar_name, std::move(glb)); }
+
+void AvatarFiles::forget(const std::string& avatar_name) {
+  imported_.erase(avatar_name);
+  by_name_.erase(avatar_name);
 }
 
 }  // namespace posecast::server

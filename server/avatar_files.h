@@ -3,7 +3,9 @@
 // Only files named in the scene are served: the URL selects an avatar by
 // name, and the path read is the one the scene gave for it. Built-in
 // avatars are written by the code `make-avatar` uses. Bytes are made on the
-// first request and shared by every avatar of the same file.
+// first request and shared by every avatar of the same file. An avatar added
+// or reloaded at run time (SceneEditor) comes with the bytes it was imported
+// from, so the mesh served is the skeleton that plays. I/O thread only.
 #include <map>
 #include <memory>
 #include <string>
@@ -26,6 +28,9 @@ class AvatarFiles {
     std::string message;
   };
   tl::expected<Glb, Failure> glb(const std::string& avatar_name);
+  // A run-time add or reload: `glb` is served for the name from now on.
+  void set(const std::string& avatar_name, Glb glb);
+  void forget(const std::string& avatar_name);
 
  private:
   struct Source {
@@ -36,6 +41,7 @@ class AvatarFiles {
   };
   std::map<std::string, Source> by_name_;
   std::map<Source, Glb> made_;
+  std::map<std::string, Glb> imported_;  // by name: set() at run time; wins over by_name_
 };
 
 }  // namespace posecast::server

@@ -94,19 +94,23 @@ AvatarSim* SceneEditor::find(const std::string& name) const {
 
 SceneEditor::Imported SceneEditor::import(const fs::path& assets, AvatarSpec spec) {
   tl::expected<anim::GltfAsset, anim::ImportError> imported;
-  if (spec.file == kBuiltinDemo) {
-    imported = anim::import_gltf_memory(anim::write_glb(anim::make_demo_humanoid()), "demo.glb");
-  } else if (spec.file == kBuiltinRandom) {
-    imported = anim::import_gltf_memory(anim::write_glb(anim::make_random_rig(spec.joints, spec.seed)), "random.glb");
+  tl::expected<std::vector<uint8_t>, anim::ImportError> glb;
+  if (spec.file == kBuiltinDemo || spec.file == kBuiltinRandom) {
+    glb = anim::write_glb(spec.file == kBuiltinDemo ? anim::make_demo_humanoid()
+                                                    : anim::make_random_rig(spec.joints, spec.seed));
+    imported = anim::import_gltf_memory(*glb, spec.file == kBuiltinDemo ? "demo.glb" : "random.glb");
   } else {
     auto bytes = read_asset(assets, spec.file);
     if (!bytes) return tl::unexpected(bytes.error());
-    imported = anim::import_gltf_memory(bytes->bytes, spec.file, bytes->path.parent_path().string());
+    const std::string base_dir = bytes->path.parent_path().string();
+    imported = anim::import_gltf_memory(bytes->bytes, spec.file, base_dir);
+    if (imported) glb = anim::memory_as_glb(bytes->bytes, spec.file, base_dir);
   }
   if (!imported) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, imported.error().message));
+  if (!glb) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, glb.error().message));
   auto loaded = load_avatar(spec, std::make_shared<const anim::GltfAsset>(std::move(*imported)));
   if (!loaded) return edit_error("import_failed", loaded.error().message);
-  return std::move(*loaded);
+  return ImportedAvatar{std::move(*loaded), std::make_shared<const std::vector<uint8_t>>(std::move(*glb))};
 }
 
 bool SceneEditor::refuse_edit(Peer& peer, const proto::ControlRequest& req, AvatarSim** target) {
@@ -184,7 +188,7 @@ void SceneEditor::finish(const Job& job, Imported imported) {
     return reply_error("unknown_avatar", fmt::format("avatar \"{}\" was removed or reloaded meanwhile", job.name));
   if (!reloading && current) return reply_error("avatar_exists", fmt::format("avatar \"{}\" exists", job.name));
   const auto id = reloading ? job.old->id() : uint32_t(avatars_.size());
-  auto sim = std::make_unique<AvatarSim>(id, *imported);
+  auto sim = std::make_unique<AvatarSim>(id, imported->avatar);
   AvatarSim& a = *sim;
   std::vector<std::unique_ptr<AvatarSim>> retired;
   if (reloading) {
@@ -195,6 +199,7 @@ void SceneEditor::finish(const Job& job, Imported imported) {
     avatars_.push_back(std::move(sim));
     added_ids_.insert(id);
   }
+  if (files_) files_->set(job.name, std::move(imported->glb));
   // The reply first: a requester that also subscribes reads it before the event.
   if (peer && !peer->closed()) {
     nlohmann::json reply = proto::make_reply(reloading ? "reloaded" : "added", job.request_id);
@@ -220,6 +225,7 @@ void SceneEditor::remove(Peer& peer, const proto::ControlRequest& req) {
   // Unsubscribed before the event is queued, so no frame of it can follow the event.
   registry_.drop_avatar(id, avatar_event("avatar_removed", *a));
   if (udp_) udp_->forget(id);
+  if (files_) files_->forget(a->name());
   std::vector<std::unique_ptr<AvatarSim>> retired;
   retired.push_back(std::move(avatars_[id]));
   added_ids_.erase(id);

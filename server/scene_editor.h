@@ -18,6 +18,7 @@
 #include <tl/expected.hpp>
 
 #include "proto/control.h"
+#include "server/avatar_files.h"
 #include "server/avatar_list.h"
 #include "server/avatar_sim.h"
 #include "server/scene.h"
@@ -57,6 +58,8 @@ class SceneEditor {
               SessionRegistry& registry, std::filesystem::path assets);
   ~SceneEditor();  // waits for the import in progress
   void set_udp(UdpChannel* udp) { udp_ = udp; }
+  // GET /avatars/NAME.glb: told of every add, reload and remove.
+  void set_avatar_files(AvatarFiles* files) { files_ = files; }
   // A relay server's avatars come from NATS only: edits are refused.
   void set_relay(bool relay) { relay_ = relay; }
 
@@ -68,7 +71,11 @@ class SceneEditor {
   std::size_t live_avatars() const;
 
  private:
-  using Imported = tl::expected<LoadedAvatar, SceneEditError>;
+  struct ImportedAvatar {
+    LoadedAvatar avatar;
+    AvatarFiles::Glb glb;  // the file imported, as GLB (AvatarFiles)
+  };
+  using Imported = tl::expected<ImportedAvatar, SceneEditError>;
   // Worker thread: resolve, read, import.
   static Imported import(const std::filesystem::path& assets, AvatarSpec spec);
   struct Job {
@@ -92,6 +99,7 @@ class SceneEditor {
   SessionRegistry& registry_;
   std::filesystem::path assets_;
   UdpChannel* udp_ = nullptr;
+  AvatarFiles* files_ = nullptr;
   bool relay_ = false;
   std::set<std::string> pending_;  // names with an import on the worker
   std::set<uint32_t> added_ids_;  // live avatars that add_avatar made (kMaxAddedAvatars)

@@ -51,8 +51,8 @@ uint64_t random_server_id() {
 ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions options)
     : options_(with_http_limits(std::move(options))),
       avatars_(make_avatars(avatars)),
-      server_id_(random_server_id()),
       tick_avatars_(tick_list(avatars_, options_.relay.has_value())),
+      server_id_(random_server_id()),
       tick_(tick_avatars_, commands_, notifier_, stats_, options_.hz, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
       registry_(io_, avatars_, stats_, options_.memory_budget_bytes,
                 AdmissionLimits{options_.max_clients, options_.max_per_address}, options_.log_connections),
@@ -84,6 +84,7 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
   }
   scene_editor_.set_relay(options_.relay.has_value());
   scene_editor_.set_udp(&udp_);
+  scene_editor_.set_avatar_files(&http_content_.avatars);
   control_.set_scene_editor(&scene_editor_);
 }
 

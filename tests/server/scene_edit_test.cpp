@@ -14,6 +14,7 @@
 #include "client/connection.h"
 #include "proto/pose_frame.h"
 #include "proto/skeleton_message.h"
+#include "tests/support/http_exchange.h"
 #include "tests/support/test_server.h"
 
 using namespace posecast;
@@ -216,6 +217,34 @@ TEST(SceneEdit, ReloadSwapsToTheChangedFileAndABrokenFileKeepsTheOldOne) {
     ASSERT_FALSE(skeleton_of(*m)) << "no new SKELETON after a failed reload";
     if (pose_avatar(*m) == 2u) ++still;
   }
+}
+
+// GET /avatars/NAME.glb serves what plays: an added avatar's file, a reloaded
+// avatar's new file, nothing for a removed one (start-up avatars included).
+TEST(SceneEdit, AvatarFilesOverHttpFollowAddReloadAndRemove) {
+  Assets assets;
+  test::TestServer s(2, 60, [&](server::ServerOptions& o) {
+    o.assets = assets.dir;
+    o.http_port = 0;
+  });
+  auto glb_of = [&](const std::string& name) { return test::http_get(s.http_port, "/avatars/" + name + ".glb"); };
+  auto bytes = [](const std::vector<uint8_t>& b) { return std::string(b.begin(), b.end()); };
+  auto c = connect(s.port);
+  EXPECT_EQ(test::status_line(glb_of("extra")), "HTTP/1.1 404 Not Found");
+  ASSERT_TRUE(ask(*c, edit(proto::RequestType::kAddAvatar, "extra", "rig.glb"), "added"));
+  auto got = glb_of("extra");
+  ASSERT_EQ(test::status_line(got), "HTTP/1.1 200 OK");
+  EXPECT_EQ(test::body_of(got), bytes(assets.rig));
+
+  write_file(assets.dir / "rig.glb", assets.demo);
+  ASSERT_TRUE(ask(*c, edit(proto::RequestType::kReload, "extra"), "reloaded"));
+  EXPECT_EQ(test::body_of(glb_of("extra")), bytes(assets.demo));
+
+  ASSERT_TRUE(ask(*c, edit(proto::RequestType::kRemoveAvatar, "extra"), "removed"));
+  EXPECT_EQ(test::status_line(glb_of("extra")), "HTTP/1.1 404 Not Found");
+  ASSERT_EQ(test::status_line(glb_of("demo-0")), "HTTP/1.1 200 OK");
+  ASSERT_TRUE(ask(*c, edit(proto::RequestType::kRemoveAvatar, "demo-0"), "removed"));
+  EXPECT_EQ(test::status_line(glb_of("demo-0")), "HTTP/1.1 404 Not Found");
 }
 
 TEST(SceneEdit, PathsOutsideTheAssetsFolderAndBadRequestsAreNamedErrors) {

@@ -29,6 +29,7 @@
 #include "proto/framing.h"
 #include "proto/handshake.h"
 #include "server/corked_stream.h"
+#include "tests/support/http_exchange.h"
 #include "tests/support/test_server.h"
 
 using namespace posecast;
@@ -37,17 +38,16 @@ namespace asio = boost::asio;
 namespace beast = boost::beast;
 namespace websocket = beast::websocket;
 using test::TestServer;
+using test::body_of;
+using test::http_exchange;
+using test::set_receive_timeout;
+using test::status_line;
 
 namespace {
 
 // Every blocking read in these tests gives up after this: a failing test
 // fails, it never hangs.
-constexpr auto kReadTimeout = 5s;
-
-void set_receive_timeout(asio::ip::tcp::socket& s, std::chrono::milliseconds t) {
-  timeval tv{long(t.count() / 1000), long(t.count() % 1000) * 1000};
-  ::setsockopt(s.native_handle(), SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
-}
+constexpr auto kReadTimeout = test::kHttpReadTimeout;
 
 std::vector<std::byte> hello_message() {
   std::vector<std::byte> b(proto::kHeaderBytes + 64);
@@ -140,28 +140,6 @@ void welcome(WsClient& c, uint16_t port) {
 }
 
 // One raw HTTP exchange: sends `request`, returns everything until the server closes.
-std::string http_exchange(uint16_t port, const std::string& request) {
-  asio::io_context io;
-  asio::ip::tcp::socket s(io);
-  s.connect({asio::ip::make_address("127.0.0.1"), port});
-  set_receive_timeout(s, kReadTimeout);
-  asio::write(s, asio::buffer(request));
-  std::string out;
-  beast::error_code ec;
-  asio::read(s, asio::dynamic_buffer(out), ec);
-  return out;
-}
-
-std::string get(uint16_t port, const std::string& target, const std::string& extra = "") {
-  return http_exchange(port, fmt::format("GET {} HTTP/1.1\r\nHost: 127.0.0.1\r\n{}Connection: close\r\n\r\n", target, extra));
-}
-
-std::string status_line(const std::string& response) { return response.substr(0, response.find("\r\n")); }
-std::string body_of(const std::string& response) {
-  const auto p = response.find("\r\n\r\n");
-  return p == std::string::npos ? "" : response.substr(p + 4);
-}
-
 }  // namespace
 
 TEST(WebSocket, StreamsTheSameMessagesAsTcp) {
@@ -298,22 +276,22 @@ TEST(WebSocket, UpgradesFromForeignOriginsAreRefused) {
   EXPECT_EQ(foreign.response().result(), beast::http::status::forbidden);
   WsClient same;  // the viewer's page, served from this host
   EXPECT_FALSE(same.open(s.http_port, fmt::format("http://127.0.0.1:{}", s.http_port)));
-  const std::string plain = get(s.http_port, "/stream");
+  const std::string plain = test::http_get(s.http_port, "/stream");
   EXPECT_EQ(status_line(plain), "HTTP/1.1 426 Upgrade Required");
 }
 
 TEST(Http, AvatarsListAndFilesAndMetrics) {
   TestServer s(3, 60, {}, 1024, true);
-  const std::string list = get(s.http_port, "/avatars");
+  const std::string list = test::http_get(s.http_port, "/avatars");
   ASSERT_EQ(status_line(list), "HTTP/1.1 200 OK") << list;
   const auto j = nlohmann::json::parse(body_of(list));
   EXPECT_EQ(j["total"], 3);
   EXPECT_EQ(j["avatars"][2]["name"], "demo-2");
-  EXPECT_EQ(nlohmann::json::parse(body_of(get(s.http_port, "/avatars?offset=2")))["avatars"][0]["name"], "demo-2");
-  EXPECT_EQ(status_line(get(s.http_port, "/avatars?offset=x")), "HTTP/1.1 400 Bad Request");
+  EXPECT_EQ(nlohmann::json::parse(body_of(test::http_get(s.http_port, "/avatars?offset=2")))["avatars"][0]["name"], "demo-2");
+  EXPECT_EQ(status_line(test::http_get(s.http_port, "/avatars?offset=x")), "HTTP/1.1 400 Bad Request");
 
   // The built-in avatar is the file make-avatar writes, byte for byte.
-  const std::string glb = get(s.http_port, "/avatars/demo-1.glb");
+  const std::string glb = test::http_get(s.http_port, "/avatars/demo-1.glb");
   ASSERT_EQ(status_line(glb), "HTTP/1.1 200 OK");
   EXPECT_NE(glb.find("Content-Type: model/gltf-binary"), std::string::npos);
   const auto expected = anim::write_glb(anim::make_demo_humanoid());
@@ -323,7 +301,7 @@ TEST(Http, AvatarsListAndFilesAndMetrics) {
 
   WsClient viewer;  // one WebSocket client, counted by transport
   welcome(viewer, s.http_port);
-  const std::string metrics = body_of(get(s.http_port, "/metrics"));
+  const std::string metrics = body_of(test::http_get(s.http_port, "/metrics"));
   for (const char* line : {"# TYPE posecast_tick_seconds histogram", "posecast_tick_seconds_bucket{le=\"+Inf\"} ",
                            "posecast_clients{transport=\"ws\"} 1\n", "posecast_clients{transport=\"tcp\"} 0\n",
                            "posecast_avatars 3\n", "# TYPE posecast_ticks_total counter", "posecast_late_ticks_total ",
@@ -340,23 +318,23 @@ TEST(Http, RefusesPathsOutsideTheSceneBadMethodsAndOversizedRequests) {
   for (const char* target : {"/avatars/demo-1.glb", "/avatars/..%2F..%2Fetc%2Fpasswd.glb", "/avatars/%2Fetc%2Fpasswd.glb",
                              "/../CMakeLists.txt", "/server/main.cpp", "/test/posecast.test.js", "/package.json",
                              "/avatars/demo-0.gltf", "/avatars/demo-0%00.glb"}) {
-    const std::string st = status_line(get(s.http_port, target));
+    const std::string st = status_line(test::http_get(s.http_port, target));
     EXPECT_TRUE(st == "HTTP/1.1 404 Not Found" || st == "HTTP/1.1 400 Bad Request") << target << ": " << st;
   }
-  EXPECT_EQ(status_line(get(s.http_port, "/avatars/demo-0.glb")), "HTTP/1.1 200 OK");
+  EXPECT_EQ(status_line(test::http_get(s.http_port, "/avatars/demo-0.glb")), "HTTP/1.1 200 OK");
   const std::string post = http_exchange(s.http_port, "POST /avatars HTTP/1.1\r\nHost: x\r\nContent-Length: 0\r\n\r\n");
   EXPECT_EQ(status_line(post), "HTTP/1.1 405 Method Not Allowed");
   EXPECT_NE(post.find("Allow: GET, HEAD"), std::string::npos);
   const std::string body = http_exchange(s.http_port, "GET /avatars HTTP/1.1\r\nHost: x\r\nContent-Length: 5\r\n\r\nhello");
   EXPECT_EQ(status_line(body), "HTTP/1.1 413 Payload Too Large");
-  const std::string huge = get(s.http_port, "/avatars", fmt::format("X-Pad: {}\r\n", std::string(server::kMaxHttpHeaderBytes, 'a')));
+  const std::string huge = test::http_get(s.http_port, "/avatars", fmt::format("X-Pad: {}\r\n", std::string(server::kMaxHttpHeaderBytes, 'a')));
   EXPECT_EQ(status_line(huge), "HTTP/1.1 431 Request Header Fields Too Large");
   EXPECT_EQ(status_line(http_exchange(s.http_port, "GARBAGE\r\n\r\n")), "HTTP/1.1 400 Bad Request");
   const std::string head = http_exchange(s.http_port, "HEAD /avatars/demo-0.glb HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n");
   EXPECT_EQ(status_line(head), "HTTP/1.1 200 OK");
   EXPECT_EQ(body_of(head), "");
   // The server still serves after all of that.
-  EXPECT_EQ(status_line(get(s.http_port, "/avatars")), "HTTP/1.1 200 OK");
+  EXPECT_EQ(status_line(test::http_get(s.http_port, "/avatars")), "HTTP/1.1 200 OK");
 }
 
 // The frames the server writes itself, against RFC 6455 §5.7's examples of
