@@ -11,7 +11,8 @@ target_include_directories(bench_proto PRIVATE ${PROJECT_SOURCE_DIR})
 target_link_libraries(bench_proto PRIVATE posecast_proto posecast_anim glm::glm benchmark::benchmark)
 
 # posecast-loadtest: the load test (orchestrator + client fleet process).
-add_executable(posecast-loadtest loadtest/loadtest_main.cpp loadtest/child_process.cpp loadtest/client_fleet.cpp)
+add_executable(posecast-loadtest loadtest/loadtest_main.cpp loadtest/child_process.cpp loadtest/client_fleet.cpp
+               loadtest/cpu_usage.cpp)
 target_include_directories(posecast-loadtest PRIVATE ${PROJECT_SOURCE_DIR})
 target_link_libraries(posecast-loadtest PRIVATE posecast_client_lib posecast_proto posecast_version CLI11::CLI11 fmt::fmt
   Threads::Threads)

@@ -1,9 +1,11 @@
 #include "server/tick_loop.h"
 
+#include <pthread.h>
 #include <time.h>
 
 #include <cmath>
 
+#include "server/thread_names.h"
 
 namespace posecast::server {
 
@@ -37,7 +39,10 @@ void TickLoop::start() {
   window_cpu_us_ = process_cpu_us();
   timer_.expires_at(start_ + period_);
   schedule();
-  thread_ = std::thread([this] { io_.run(); });
+  thread_ = std::thread([this] {
+    ::pthread_setname_np(::pthread_self(), kTickThreadName);
+    io_.run();
+  });
 }
 
 void TickLoop::stop() {

@@ -114,6 +114,8 @@ if(POSECAST_BUILD_APPS)
     set_tests_properties(web_browser_test PROPERTIES TIMEOUT 90 RUN_SERIAL TRUE)
   endif()
   if(POSECAST_BUILD_BENCH)
+    posecast_test(loadtest_cpu_usage_test SOURCES loadtest/cpu_usage_test.cpp ${PROJECT_SOURCE_DIR}/bench/loadtest/cpu_usage.cpp
+                  LIBS fmt::fmt Threads::Threads)
     # Installs this build into a temporary prefix and runs only what was
     # installed (needs every binary, the load test included). About 3 s.
     add_test(NAME install_test COMMAND ${PROJECT_SOURCE_DIR}/tests/install/install_test.sh ${PROJECT_BINARY_DIR}

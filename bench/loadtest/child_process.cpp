@@ -1,6 +1,7 @@
 #include "bench/loadtest/child_process.h"
 
 #include <fcntl.h>
+#include <sched.h>
 #include <poll.h>
 #include <signal.h>
 #include <sys/resource.h>
@@ -35,7 +36,10 @@ ChildProcess::~ChildProcess() {
   if (out_ >= 0) close(out_);
 }
 
-bool ChildProcess::start(const std::vector<std::string>& argv, bool quiet_stderr) {
+bool ChildProcess::start(const std::vector<std::string>& argv, bool quiet_stderr, const std::vector<int>& cpus) {
+  cpu_set_t affinity;  // made before fork: the child only makes system calls
+  CPU_ZERO(&affinity);
+  for (const int c : cpus) CPU_SET(c, &affinity);
   int fds[2];
   if (pipe(fds) != 0) return false;
   pid_ = fork();
@@ -48,6 +52,7 @@ bool ChildProcess::start(const std::vector<std::string>& argv, bool quiet_stderr
       const int null = open("/dev/null", O_WRONLY);
       dup2(null, 2);
     }
+    if (!cpus.empty() && sched_setaffinity(0, sizeof affinity, &affinity) != 0) _exit(126);
     std::vector<char*> args;
     for (const auto& a : argv) args.push_back(const_cast<char*>(a.c_str()));
     args.push_back(nullptr);

@@ -23,7 +23,8 @@ class ChildProcess {
   ChildProcess& operator=(const ChildProcess&) = delete;
   ~ChildProcess();
 
-  bool start(const std::vector<std::string>& argv, bool quiet_stderr);
+  // `cpus`: the cores the child may run on (empty: wherever it inherits).
+  bool start(const std::vector<std::string>& argv, bool quiet_stderr, const std::vector<int>& cpus = {});
   // Next line of the child's stdout, without the newline; nullopt on EOF or timeout.
   std::optional<std::string> read_line(std::chrono::milliseconds timeout);
   // Everything left on stdout until EOF (bounded by timeout).

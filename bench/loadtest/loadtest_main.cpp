@@ -17,10 +17,12 @@
 
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
+#include <fmt/ranges.h>
 #include <nlohmann/json.hpp>
 
 #include "bench/loadtest/child_process.h"
 #include "bench/loadtest/client_fleet.h"
+#include "bench/loadtest/cpu_usage.h"
 #include "client/connection.h"
 #include "posecast/version.h"
 
@@ -45,11 +47,13 @@ struct Options {
   double budget = 0.5;  // fraction of the period for the tick p99
   int64_t max_late = -1, max_dropped = -1;
   std::string server_bin;
+  std::vector<int> server_cpus, fleet_cpus;  // empty: not pinned
 };
 
 struct Measurement {
   int avatars = 0, clients = 0;
   json server, fleet;
+  loadtest::StageCpu server_cpu;  // measured seconds, by stage (a started server only)
   bool ok = false;  // the run completed
   std::string error;
 };
@@ -91,7 +95,7 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
     if (o.transport == "udp") argv.insert(argv.end(), {"--udp-port", "0"});
     if (o.file.empty()) argv.insert(argv.end(), {"--demo", std::to_string(avatars)});
     else argv.insert(argv.end(), {"--config", scene = scene_for_file(o.file, avatars)});
-    if (!server.start(argv, true)) return m.error = "cannot start " + o.server_bin, m;
+    if (!server.start(argv, true, o.server_cpus)) return m.error = "cannot start " + o.server_bin, m;
     auto line = server.read_line(120s);
     unsigned p = 0;
     if (!line || std::sscanf(line->c_str(), "listening on %*[^:]:%u", &p) != 1)
@@ -122,10 +126,11 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
         "--clients", std::to_string(clients), "--per-client", std::to_string(o.per_client), "--avatars", std::to_string(avatars),
         "--encoding", o.encoding, "--warmup", std::to_string(o.warmup), "--seconds", std::to_string(o.seconds),
         "--transport", o.transport, "--http-port", std::to_string(http_port)};
-    if (!fleet.start(argv, false)) return m.error = "cannot start the client fleet", m;
+    if (!fleet.start(argv, false, o.fleet_cpus)) return m.error = "cannot start the client fleet", m;
   }
   std::this_thread::sleep_for(std::chrono::duration<double>(o.warmup));
   if (auto r = request_stats(stats, true); !r) return m.error = r.error().message, m;
+  const auto threads_before = o.host.empty() ? loadtest::thread_cpu(server.pid()) : std::map<pid_t, loadtest::ThreadCpu>{};
   const auto start = std::chrono::steady_clock::now();
   for (int s = 1; std::chrono::steady_clock::now() - start < std::chrono::duration<double>(o.seconds); ++s) {
     std::this_thread::sleep_for(1s);
@@ -140,6 +145,7 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
   }
   auto final_stats = request_stats(stats, false);
   if (!final_stats) return m.error = final_stats.error().message, m;
+  if (o.host.empty()) m.server_cpu = loadtest::stage_cpu(server.pid(), threads_before, loadtest::thread_cpu(server.pid()));
   m.server = *final_stats;
   if (clients > 0) {
     const std::string out = fleet.read_all(30s);
@@ -170,6 +176,12 @@ json to_json(const Options& o, const Measurement& m) {
          {"dropped_frames", m.server["dropped_frames"]}, {"bytes_per_s", m.server["bytes_per_s"]},
          {"cpu_us_per_tick", m.server["cpu_us_per_tick"]}, {"rss_bytes", m.server["rss_bytes"]}};
   if (m.server.contains("udp")) j["udp"] = m.server["udp"];
+  if (o.host.empty()) {  // CPU per stage over the measured seconds, as a share of one core
+    const double s = o.seconds;
+    j["server_cpu_share"] = {{"tick", m.server_cpu.tick / s}, {"io", m.server_cpu.io / s}, {"other", m.server_cpu.other / s}};
+  }
+  j["server_cpus"] = o.server_cpus;
+  j["fleet_cpus"] = o.fleet_cpus;
   if (m.fleet.is_object()) {
     j["fleet"] = m.fleet;
     // What one subscription costs as the clients receive it: payload bytes
@@ -196,6 +208,12 @@ void print_text(const json& j) {
                j["udp"]["bytes_sent"].get<uint64_t>(), j["udp"]["send_dropped"].get<uint64_t>());
   fmt::print("  server    {:.2f} MB/s out  cpu {:.0f} us/tick  rss {:.1f} MB\n", j["bytes_per_s"].get<double>() / 1e6,
              j["cpu_us_per_tick"].get<double>(), j["rss_bytes"].get<double>() / 1e6);
+  if (j.contains("server_cpu_share")) {
+    const json& c = j["server_cpu_share"];
+    fmt::print("  stages    tick thread {:.0f} %  I/O thread {:.0f} %  other threads {:.0f} % of a core{}\n",
+               100 * c["tick"].get<double>(), 100 * c["io"].get<double>(), 100 * c["other"].get<double>(),
+               j["server_cpus"].empty() ? "" : fmt::format("  (server on CPU {})", fmt::join(j["server_cpus"].get<std::vector<int>>(), ",")));
+  }
   if (j.contains("fleet")) {
     const json& f = j["fleet"];
     fmt::print("  received  {:.0f} bytes/s per subscription (payload)\n", j["fleet_bytes_per_s_per_subscription"].get<double>());
@@ -283,6 +301,9 @@ int main(int argc, char** argv) {
   app.add_option("--budget", o.budget, "Tick p99 budget as a fraction of the period")->check(CLI::Range(0.01, 1.0))->capture_default_str();
   app.add_option("--max-late", o.max_late, "Exit 1 when more ticks than this were late");
   app.add_option("--max-dropped", o.max_dropped, "Exit 1 when more frames than this were dropped");
+  std::string server_cpus, fleet_cpus;
+  app.add_option("--server-cpus", server_cpus, "Pin the started server to these CPUs (e.g. 0 or 0-3,6)");
+  app.add_option("--fleet-cpus", fleet_cpus, "Pin the client fleet to these CPUs");
   app.add_option("--server-bin", o.server_bin, "posecast-server to start (default: beside this binary, else in its build tree)");
   app.add_flag("--fleet", fleet_mode, "(internal) run as the client fleet process")->group("");
   try {
@@ -294,6 +315,17 @@ int main(int argc, char** argv) {
   } catch (const CLI::ParseError& e) {
     app.exit(e);
     return 2;
+  }
+  for (auto [text, out, flag] : {std::tuple{&server_cpus, &o.server_cpus, "--server-cpus"},
+                                 std::tuple{&fleet_cpus, &o.fleet_cpus, "--fleet-cpus"}}) {
+    if (text->empty()) continue;
+    auto cpus = loadtest::parse_cpu_list(*text);
+    std::string why = cpus ? loadtest::unavailable_cpus(*cpus) : cpus.error();
+    if (!why.empty()) {
+      std::cerr << "posecast-loadtest: " << flag << ": " << why << "\n";
+      return 2;
+    }
+    *out = std::move(*cpus);
   }
   loadtest::raise_file_limit();
   if (fleet_mode) {

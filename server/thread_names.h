@@ -1,0 +1,9 @@
+#pragma once
+// Names the server gives its threads (pthread_setname_np: at most 15
+// characters). They show in top -H and /proc/PID/task/*/comm, and the load
+// test tells the tick's CPU from the I/O thread's by them.
+namespace posecast::server {
+
+inline constexpr const char* kTickThreadName = "posecast-tick";
+
+}  // namespace posecast::server

@@ -1,0 +1,71 @@
+// The load test's CPU lists and per-thread accounting: lists parsed against
+// hand-written expectations, and the stages of this very process, whose
+// threads' names and work the test chooses.
+#include <pthread.h>
+
+#include <atomic>
+#include <chrono>
+#include <thread>
+
+#include <gtest/gtest.h>
+
+#include "bench/loadtest/cpu_usage.h"
+#include "server/thread_names.h"
+
+using namespace posecast::loadtest;
+
+TEST(CpuList, SinglesRangesAndListsInAscendingOrderOnce) {
+  EXPECT_EQ(parse_cpu_list("0").value(), std::vector<int>({0}));
+  EXPECT_EQ(parse_cpu_list("0-3").value(), std::vector<int>({0, 1, 2, 3}));
+  EXPECT_EQ(parse_cpu_list("6,0-1,1").value(), std::vector<int>({0, 1, 6}));
+  EXPECT_EQ(parse_cpu_list("1023").value(), std::vector<int>({1023}));
+}
+
+TEST(CpuList, MalformedListsAreNamedErrors) {
+  EXPECT_EQ(parse_cpu_list("").error(), "the CPU list is empty");
+  EXPECT_EQ(parse_cpu_list("x").error(), "\"x\" is not a CPU number");
+  EXPECT_EQ(parse_cpu_list("0,").error(), "\"\" is not a CPU number");
+  EXPECT_EQ(parse_cpu_list("-1").error(), "\"\" is not a CPU number");
+  EXPECT_EQ(parse_cpu_list("3-1").error(), "\"3-1\" is a reversed range");
+  EXPECT_EQ(parse_cpu_list("1024").error(), "CPU 1024 is above 1023");
+  EXPECT_EQ(parse_cpu_list("0-2x").error(), "\"2x\" is not a CPU number");
+}
+
+TEST(CpuList, CpusOutsideThisProcessAffinityAreNamed) {
+  cpu_set_t allowed;
+  ASSERT_EQ(sched_getaffinity(0, sizeof allowed, &allowed), 0);
+  int first = 0;
+  while (!CPU_ISSET(first, &allowed)) ++first;
+  EXPECT_EQ(unavailable_cpus({first}), "");
+  if (!CPU_ISSET(kMaxCpuNumber, &allowed)) {
+    EXPECT_NE(unavailable_cpus({first, kMaxCpuNumber}).find("CPU 1023 not available here"), std::string::npos);
+  }
+}
+
+// A thread named as the server names its tick spins while this (main)
+// thread sleeps: the spin is the tick stage, the main thread's CPU the I/O
+// stage, and nothing is left for `other`.
+TEST(StageCpu, TheTickThreadByNameAndTheMainThreadAsIo) {
+  const pid_t self = ::getpid();
+  std::atomic<bool> named{false}, stop{false};
+  std::thread spinner([&] {
+    ::pthread_setname_np(::pthread_self(), posecast::server::kTickThreadName);
+    named = true;
+    volatile double x = 0;
+    while (!stop) x = x + 1;
+  });
+  while (!named) std::this_thread::yield();
+  const auto before = thread_cpu(self);
+  ASSERT_TRUE(before.contains(self));
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  const auto after = thread_cpu(self);  // read while it still runs: an ended thread drops out
+  stop = true;
+  spinner.join();
+  int named_tick = 0;
+  for (const auto& [tid, t] : after) named_tick += t.name == posecast::server::kTickThreadName;
+  EXPECT_EQ(named_tick, 1);
+  const StageCpu s = stage_cpu(self, before, after);
+  EXPECT_GT(s.tick, 0.0);  // 300 ms of spinning: at least one clock tick (10 ms) even on a busy machine
+  EXPECT_GT(s.tick, s.io);
+  EXPECT_EQ(s.other, 0.0);
+}
