@@ -169,6 +169,16 @@ RigDocument make_demo_humanoid() {
     });
     rot(b.find("forearm" + s), [=](double p) { return axis_angle(0, 1, 0, -sx * (15 + 10 * std::sin(p + off))); });
   }
+  // Walk forward: the walk with the hips advancing along +Z at kStrideSpeed,
+  // for root motion (root_motion.h). Its horizontal travel over one loop is
+  // exactly (0, 0, kStrideSpeed): the x sway returns to 0 and z is linear in
+  // the key times, so a linear track holds it exactly between keys too.
+  // Appended after wave: the clip indices of walk (0) and wave (1) stay.
+  RigAnimation walk_forward{"walk_forward", walk.channels};
+  for (RigChannel& c : walk_forward.channels) {
+    if (c.node != hips || c.path != RigPath::kTranslation) continue;
+    for (int k = 0; k <= kWalkKeys; ++k) c.values[std::size_t(k) * 3 + 2] = float(kDemoStrideSpeed * c.times[std::size_t(k)]);
+  }
   b.doc.animations.push_back(std::move(walk));
 
   // Wave: 2 s loop at 20 Hz; the right arm raised and waving, the left arm down.
@@ -183,6 +193,7 @@ RigDocument make_demo_humanoid() {
   wrot(b.find("forearm.R"), [](double p) { return axis_angle(0, 0, 1, -30 - 25 * std::sin(4 * p)); });
   wrot(b.find("head"), [](double p) { return axis_angle(0, 1, 0, -10 + 5 * std::sin(p)); });
   b.doc.animations.push_back(std::move(wave));
+  b.doc.animations.push_back(std::move(walk_forward));
   return b.doc;
 }
 

@@ -71,7 +71,7 @@ bool Mixer::play(std::span<const MixerLayer> layers, double fade_seconds) {
     if (!s) return false;  // cannot happen: at most kMaxBlendLayers slots are taken by this loop
     s->layer = layers[k];
     s->active = true;
-    s->time = start[k];
+    s->time = s->time_before_advance = start[k];
     s->from = fade ? 0.0f : layers[k].weight;
     s->to = layers[k].weight;
     s->fade_elapsed = 0;
@@ -96,12 +96,12 @@ void Mixer::seek(double t) {
     if (s.active) {
       // Reduced here, in double: a clock left at 1e300 would never advance.
       const double d = s.layer.clip->duration;
-      s.time = d > 0 ? double(wrap_time(t, d, wrap_)) : 0.0;
+      s.time = s.time_before_advance = d > 0 ? double(wrap_time(t, d, wrap_)) : 0.0;
     }
 }
 
 void Mixer::set_time(double t) {
-  for (Slot& s : slots_) s.time = t;
+  for (Slot& s : slots_) s.time = s.time_before_advance = t;
 }
 
 MixerState Mixer::state() const {
@@ -142,7 +142,7 @@ bool Mixer::restore(const MixerState& state, std::span<const MixerLayer> layers)
     s.layer.mask_index = from.mask_index;
     s.layer.additive = from.additive;
     s.active = true;
-    s.time = from.time;
+    s.time = s.time_before_advance = from.time;
     s.from = from.from;
     s.to = from.to;
     s.fade_elapsed = from.fade_elapsed;
@@ -158,6 +158,7 @@ bool Mixer::restore(const MixerState& state, std::span<const MixerLayer> layers)
 }
 
 void Mixer::advance(double dt) {
+  for (std::size_t i = 0; i < active_count_; ++i) slots_[active_[i]].time_before_advance = slots_[active_[i]].time;
   if (!paused_) {
     // The ramp moves the rate first, so a ramp of one tick reaches its target in that tick.
     if (rate_ != rate_target_) {
@@ -221,6 +222,25 @@ bool Mixer::evaluate(std::span<Transform> output, MixerScratch& scratch) {
   const BlendingJob job{.layers = {normal.data(), normal_count}, .additive_layers = {additive.data(), additive_count},
                         .rest_pose = rest_pose_, .output = output};
   return ok && job.Run();
+}
+
+bool Mixer::root_motion(int root, PlanarMotion& out) const {
+  if (root < 0 || std::size_t(root) >= node_count_) return false;
+  double x = 0, z = 0, yaw = 0, sum = 0;
+  for (std::size_t i = 0; i < active_count_; ++i) {
+    const Slot& s = slots_[active_[i]];
+    if (s.layer.additive) continue;
+    const float w = s.weight() * (s.layer.mask.empty() ? 1.0f : std::max(0.0f, s.layer.mask[std::size_t(root)]));
+    if (!(w > 0)) continue;
+    PlanarMotion d;
+    if (!RootMotionJob{.clip = s.layer.clip, .root = root, .from = s.time_before_advance, .to = s.time, .wrap = wrap_, .output = &d}
+             .Run())
+      continue;  // a clip of other nodes than the mixer's: it does not move the root
+    x += w * d.x, z += w * d.z, yaw += w * d.yaw, sum += w;
+  }
+  const double norm = std::max(sum, double(kDefaultBlendThreshold));
+  out = {x / norm, z / norm, yaw / norm};
+  return true;
 }
 
 }  // namespace posecast::anim

@@ -30,6 +30,7 @@
 #include "anim/clip.h"
 #include "anim/limits.h"
 #include "anim/playback.h"
+#include "anim/root_motion.h"
 #include "anim/sampling.h"
 
 namespace posecast::anim {
@@ -117,6 +118,18 @@ class Mixer {
   // (max_nodes >= node count); false if either is too small (or a job's
   // Validate() fails, which sizes fixed at construction rule out).
   bool evaluate(std::span<Transform> output, MixerScratch& scratch);
+  // The root motion (anim/root_motion.h) of node `root` over the last
+  // advance(): each playing non-additive slot's RootMotionJob delta from its
+  // clock before that advance to its clock now, weighted like the blend at
+  // the root (weight x the mask's weight at `root`) and normalised by the
+  // sum of those weights, or by kDefaultBlendThreshold when the sum is below
+  // it (the rest pose, which fills the difference, does not move). Additive
+  // layers carry no travel. The deltas are blended component-wise (x, z,
+  // yaw): they are one tick's motion, small, so this is the blend of the
+  // motions. A jump of the clocks (play, seek, set_time, restore) is not
+  // motion: it moves nothing until the next advance. False (out untouched)
+  // when `root` is not a node.
+  bool root_motion(int root, PlanarMotion& out) const;
 
   // After evaluate(): whether the pose is more than one clip at one time
   // (several slots, a mask, an additive layer, or one layer whose weight is
@@ -134,6 +147,7 @@ class Mixer {
     MixerLayer layer;
     bool active = false;
     double time = 0;  // unwrapped seconds
+    double time_before_advance = 0;  // `time` before the last advance() (root motion)
     float from = 0, to = 0;
     double fade_elapsed = 0, fade_duration = 0;  // duration 0: at `to`
     SamplingContext context;

@@ -58,7 +58,11 @@ struct RigDocument {
 std::vector<uint8_t> write_glb(const RigDocument& doc);
 
 // The built-in demo avatar: a 22-joint humanoid under a helper root, a
-// seamlessly looping "walk" (clip 0) and a "wave", and a low-poly skinned body.
+// seamlessly looping "walk" (clip 0, in place: the hips sway around x = 0,
+// z = 0), a "wave" (clip 1) and "walk_forward" (clip 2: the walk with the
+// hips advancing along +Z at kDemoStrideSpeed, for root motion), and a
+// low-poly skinned body.
+inline constexpr double kDemoStrideSpeed = 1.2;  // metres per second
 RigDocument make_demo_humanoid();
 
 // A random rig for tests: `joints` joints in a random hierarchy under an

@@ -31,8 +31,7 @@ struct Hermite {
 
 using Interval = SamplingContext::Interval;
 
-[[gnu::always_inline]] inline Vec3 sample_vec(const Clip& clip, const Track& tr, const Interval* intervals, float t) {
-  const Interval& iv = intervals[tr.time_track];
+[[gnu::always_inline]] inline Vec3 sample_vec(const Clip& clip, const Track& tr, const Interval& iv, float t) {
   const Vec3* v = clip.vec_values.data() + tr.first_value;
   const uint32_t c = iv.cursor;
   if (tr.interpolation == Interpolation::kLinear) [[likely]] {
@@ -48,8 +47,7 @@ using Interval = SamplingContext::Interval;
   return v[c] * h.h00 + tan[c].out * h.h10 + v[c + 1] * h.h01 + tan[c + 1].in * h.h11;
 }
 
-[[gnu::always_inline]] inline Quat sample_quat(const Clip& clip, const Track& tr, const Interval* intervals, float t) {
-  const Interval& iv = intervals[tr.time_track];
+[[gnu::always_inline]] inline Quat sample_quat(const Clip& clip, const Track& tr, const Interval& iv, float t) {
   const QuatKey* keys = clip.quat_keys.data() + tr.first_value;
   const uint32_t c = iv.cursor;
   if (tr.interpolation == Interpolation::kLinear) [[likely]] {
@@ -70,7 +68,26 @@ using Interval = SamplingContext::Interval;
   return len2 > 0 ? scale(q, 1.0f / std::sqrt(len2)) : Quat{};
 }
 
+// The interval of time track k at t, from the cursor hint `iv.cursor`.
+[[gnu::always_inline]] inline void locate(const Clip& c, std::size_t k, float t, Interval& iv) {
+  const TimeTrack& tt = c.time_tracks[k];
+  const float* times = c.times.data() + tt.first_key;
+  const uint32_t i = iv.cursor = find_interval(times, tt.key_count, t, iv.cursor);
+  iv.u = std::clamp((t - times[i]) * c.inv_dt[tt.first_key + i], 0.0f, 1.0f);
+  iv.step = t >= times[i + 1] ? i + 1 : i;
+}
+
 }  // namespace
+
+Transform sample_node(const Clip& clip, std::size_t node, float time) {
+  const NodeTracks& tracks = clip.tracks[node];
+  Interval t{}, r{}, s{};
+  locate(clip, tracks.translation.time_track, time, t);
+  locate(clip, tracks.rotation.time_track, time, r);
+  locate(clip, tracks.scale.time_track, time, s);
+  return {sample_vec(clip, tracks.translation, t, time), sample_quat(clip, tracks.rotation, r, time),
+          sample_vec(clip, tracks.scale, s, time)};
+}
 
 bool SamplingJob::Validate() const {
   bool valid = clip != nullptr && context != nullptr;
@@ -90,14 +107,7 @@ bool SamplingJob::Run() const {
     context->clip_ = clip;
   }
   // Once per distinct time array: the interval and the fraction into it.
-  for (std::size_t k = 0; k < c.time_tracks.size(); ++k) {
-    const TimeTrack& tt = c.time_tracks[k];
-    const float* times = c.times.data() + tt.first_key;
-    Interval& iv = intervals[k];
-    const uint32_t i = iv.cursor = find_interval(times, tt.key_count, time, iv.cursor);
-    iv.u = std::clamp((time - times[i]) * c.inv_dt[tt.first_key + i], 0.0f, 1.0f);
-    iv.step = time >= times[i + 1] ? i + 1 : i;
-  }
+  for (std::size_t k = 0; k < c.time_tracks.size(); ++k) locate(c, k, time, intervals[k]);
   const std::size_t n = c.node_count();
   std::size_t i = 0;
 #if defined(POSECAST_HAVE_SSE)
@@ -108,8 +118,8 @@ bool SamplingJob::Run() const {
     bool all_linear = true;
     for (int k = 0; k < 4; ++k) all_linear &= tracks[k].rotation.interpolation == Interpolation::kLinear;
     for (int k = 0; k < 4; ++k) {
-      output[i + k].translation = sample_vec(c, tracks[k].translation, intervals, time);
-      output[i + k].scale = sample_vec(c, tracks[k].scale, intervals, time);
+      output[i + k].translation = sample_vec(c, tracks[k].translation, intervals[tracks[k].translation.time_track], time);
+      output[i + k].scale = sample_vec(c, tracks[k].scale, intervals[tracks[k].scale.time_track], time);
     }
     if (all_linear) [[likely]] {
       const QuatKey* first[4];
@@ -122,16 +132,16 @@ bool SamplingJob::Run() const {
       }
       simd::sse::slerp_keys4(first, u, &output[i]);
     } else {
-      for (int k = 0; k < 4; ++k) output[i + k].rotation = sample_quat(c, tracks[k].rotation, intervals, time);
+      for (int k = 0; k < 4; ++k) output[i + k].rotation = sample_quat(c, tracks[k].rotation, intervals[tracks[k].rotation.time_track], time);
     }
   }
 #endif
   for (; i < n; ++i) {
     const NodeTracks& tracks = c.tracks[i];
     Transform& out = output[i];
-    out.translation = sample_vec(c, tracks.translation, intervals, time);
-    out.rotation = sample_quat(c, tracks.rotation, intervals, time);
-    out.scale = sample_vec(c, tracks.scale, intervals, time);
+    out.translation = sample_vec(c, tracks.translation, intervals[tracks.translation.time_track], time);
+    out.rotation = sample_quat(c, tracks.rotation, intervals[tracks.rotation.time_track], time);
+    out.scale = sample_vec(c, tracks.scale, intervals[tracks.scale.time_track], time);
   }
   return true;
 }

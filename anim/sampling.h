@@ -57,6 +57,12 @@ struct SamplingJob {
   bool Run() const;
 };
 
+// One node of `clip` at clip-local `time` (finite; node < clip.node_count()),
+// exactly as SamplingJob gives it, without a context: each track's interval
+// is found by binary search (O(log k)), so it suits a few nodes per tick
+// (root motion), not a whole pose. No allocation.
+Transform sample_node(const Clip& clip, std::size_t node, float time);
+
 // Seek or loop wrap: binary search, counting the inner keys at or before t.
 [[gnu::noinline]] inline uint32_t seek_interval(const float* times, uint32_t key_count, float t) {
   uint32_t lo = 1, hi = key_count - 1;  // first inner key with time > t, in [1, key_count - 1]

@@ -32,6 +32,7 @@ posecast_test(anim_sampling_test SOURCES anim/sampling_test.cpp LIBS ${ANIM_LIBS
 posecast_test(anim_model_palette_test SOURCES anim/model_palette_test.cpp LIBS ${ANIM_LIBS})
 posecast_test(anim_blending_test SOURCES anim/blending_test.cpp LIBS ${ANIM_LIBS})
 posecast_test(anim_mixer_test SOURCES anim/mixer_test.cpp LIBS ${ANIM_LIBS})
+posecast_test(anim_root_motion_test SOURCES anim/root_motion_test.cpp LIBS ${ANIM_LIBS})
 posecast_test(anim_gltf_import_test SOURCES anim/gltf_import_test.cpp LIBS ${ANIM_LIBS})
 posecast_test(anim_gltf_errors_test SOURCES anim/gltf_errors_test.cpp LIBS ${ANIM_LIBS})
 

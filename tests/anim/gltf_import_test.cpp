@@ -104,15 +104,18 @@ TEST(GltfImport, DemoHumanoidIsDeterministicAndMatchesReference) {
   const SkinAsset& s = asset->skins[0];
   EXPECT_GE(s.skeleton.joint_count(), 20u);
   EXPECT_LE(s.skeleton.joint_count(), 60u);
-  ASSERT_EQ(s.clips.size(), 2u);
+  ASSERT_EQ(s.clips.size(), 3u);
   EXPECT_EQ(s.clips[0].name, "walk");
   EXPECT_EQ(s.clips[1].name, "wave");
+  EXPECT_EQ(s.clips[2].name, "walk_forward");
   EXPECT_FLOAT_EQ(s.clips[0].duration, 1.0f);
   EXPECT_FLOAT_EQ(s.clips[1].duration, 2.0f);
+  EXPECT_FLOAT_EQ(s.clips[2].duration, 1.0f);
   ASSERT_TRUE(s.mesh.has_value());
   for (const auto& w : s.mesh->weights) EXPECT_NEAR(w[0] + w[1] + w[2] + w[3], 1.0f, 1e-6f);
   EXPECT_LT(compare_with_reference(path, 0, 0, times_over(1.0f, 47)), 2e-5f);
   EXPECT_LT(compare_with_reference(path, 0, 1, times_over(2.0f, 31)), 2e-5f);
+  EXPECT_LT(compare_with_reference(path, 0, 2, times_over(1.0f, 47)), 2e-5f);
   // The walk loops seamlessly: the pose just before the end equals the pose at 0.
   SkeletonPose p0(s.skeleton), p1(s.skeleton);
   update_pose(s.skeleton, s.clips[0], 0.0f, p0);
