@@ -31,7 +31,7 @@ std::size_t max_pose_bytes(const PoseLayout& layout, Encoding e) {
     case Encoding::kTrsQ: payload = (n * trs_q_max_entry_bits(layout.quantization) + 7) / 8; break;
     case Encoding::kDelta: break;  // UDP datagrams only (udp_datagram.h)
   }
-  return kHeaderBytes + kPoseHeaderBytes + payload;
+  return kHeaderBytes + kPoseHeaderBytes + kWorldTransformBytes + payload;
 }
 
 Result<std::size_t> encode_pose(const PoseLayout& layout, const PoseHeader& h, const PoseInput& in,
@@ -41,7 +41,7 @@ Result<std::size_t> encode_pose(const PoseLayout& layout, const PoseHeader& h, c
   const bool uses_locals = h.encoding != Encoding::kMat43F32 || h.space == Space::kLocal;
   if (uses_locals ? in.locals.size() < count : in.matrices.size() < count) return Fail(ProtoError::kBadCount);
   if (layout.rest_translations.size() < layout.node_count) return Fail(ProtoError::kBadCount);
-  if (out.size() < kHeaderBytes + kPoseHeaderBytes) return Fail(ProtoError::kTooLarge);
+  if (out.size() < kHeaderBytes + h.payload_offset()) return Fail(ProtoError::kTooLarge);
   ByteWriter w(out);
   write_header(w, MessageType::kPose, 0);  // length patched below
   w.u32(h.avatar_id);
@@ -53,6 +53,12 @@ Result<std::size_t> encode_pose(const PoseLayout& layout, const PoseHeader& h, c
   w.f32(h.sample_time);
   w.u16(count);
   w.u16(h.flags);
+  if (h.root_moved()) {
+    w.f32(h.world.translation.x);
+    w.f32(h.world.translation.y);
+    w.f32(h.world.translation.z);
+    w.f32(h.world.yaw);
+  }
   std::size_t size = 0;
   if (h.encoding == Encoding::kTrsQ) {
     BitWriter bw(out.subspan(w.size()));
@@ -108,6 +114,14 @@ Result<PoseHeader> decode_pose_header(std::span<const std::byte> body) {
   if (!encoding_allows(h.encoding, h.space)) return Fail(ProtoError::kUnsupportedEncoding);
   if ((h.flags & ~kKnownPoseFlags) != 0) return Fail(ProtoError::kBadReserved);
   if (!std::isfinite(h.sample_time)) return Fail(ProtoError::kNonFinite);
+  if (h.root_moved()) {
+    WorldTransform& w = h.world;
+    if (!r.f32(w.translation.x) || !r.f32(w.translation.y) || !r.f32(w.translation.z) || !r.f32(w.yaw))
+      return Fail(ProtoError::kTruncated);
+    for (float v : {w.translation.x, w.translation.y, w.translation.z, w.yaw})
+      if (!std::isfinite(v)) return Fail(ProtoError::kNonFinite);
+    if (std::fabs(w.yaw) > kMaxWorldYaw) return Fail(ProtoError::kOutOfRange);
+  }
   return h;
 }
 
@@ -120,7 +134,7 @@ Result<PoseHeader> decode_pose(const PoseLayout& layout, std::span<const std::by
   const bool to_locals = h.encoding != Encoding::kMat43F32;
   if (to_locals ? out.locals.size() < h.count : out.matrices.size() < h.count) return Fail(ProtoError::kBadCount);
   if (layout.rest_translations.size() < layout.node_count) return Fail(ProtoError::kBadCount);
-  const std::span<const std::byte> payload = body.subspan(kPoseHeaderBytes);
+  const std::span<const std::byte> payload = body.subspan(h.payload_offset());
   if (h.encoding == Encoding::kTrsQ) {
     BitReader br(payload);
     // Read in chunks on the stack, then dequantised together (four at a time).

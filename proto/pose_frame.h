@@ -22,9 +22,29 @@ static_assert(kLiveClip >= kMaxClips, "a live frame's clip must not be a clip in
 // POSE flags (PROTOCOL.md §6). Blended: the pose is a blend of layers (a
 // crossfade, layers, masks or an additive layer), so `clip` and `sample_time`
 // name only its dominant layer and sampling that clip alone does not
-// reproduce it. The other bits are reserved and must be 0.
+// reproduce it. Root moved: the avatar plays with root motion (in place or
+// applied); the pose is in place (the root's horizontal translation and yaw
+// removed, anim/root_motion.h) and a world transform block follows the
+// header. The other bits are reserved and must be 0.
 inline constexpr uint16_t kPoseFlagBlended = 0x0001;
-inline constexpr uint16_t kKnownPoseFlags = kPoseFlagBlended;
+inline constexpr uint16_t kPoseFlagRootMoved = 0x0002;
+inline constexpr uint16_t kKnownPoseFlags = kPoseFlagBlended | kPoseFlagRootMoved;
+
+// The world transform block of a root-moved frame: f32 x, y, z, then f32 yaw
+// about +Y in radians, |yaw| <= pi (as an f32: 3.14159274).
+inline constexpr std::size_t kWorldTransformBytes = 16;
+inline constexpr float kMaxWorldYaw = 3.14159265358979323846f;
+
+// Where the avatar stands: the in-place pose is drawn at
+// T(translation) * Ry(yaw) (Ry turns +Z towards +X for yaw > 0).
+struct WorldTransform {
+  anim::Vec3 translation{};
+  float yaw = 0;
+  bool operator==(const WorldTransform& o) const {
+    return translation.x == o.translation.x && translation.y == o.translation.y && translation.z == o.translation.z &&
+           yaw == o.yaw;
+  }
+};
 
 struct PoseHeader {
   uint32_t avatar_id = 0;
@@ -36,6 +56,11 @@ struct PoseHeader {
   float sample_time = 0;  // clip-local seconds
   uint16_t count = 0;     // entries: nodes (local) or joints (model, palette)
   uint16_t flags = 0;     // kPoseFlag*
+  WorldTransform world{};  // on the wire only with kPoseFlagRootMoved; else identity
+
+  bool root_moved() const { return (flags & kPoseFlagRootMoved) != 0; }
+  // Body bytes before the payload: the header, and the world block when root moved.
+  std::size_t payload_offset() const { return kPoseHeaderBytes + (root_moved() ? kWorldTransformBytes : 0); }
 };
 
 struct PoseLayout {
@@ -60,7 +85,8 @@ struct PoseOutput {
   std::span<anim::Mat34> matrices;
 };
 
-// Largest message (header + body) for a layout and encoding: size buffers with it.
+// Largest message (header + body) for a layout and encoding, world block
+// included: size buffers with it.
 std::size_t max_pose_bytes(const PoseLayout& layout, Encoding e);
 // Writes the whole message (framing header + body); returns its size.
 Result<std::size_t> encode_pose(const PoseLayout& layout, const PoseHeader& h, const PoseInput& in,

@@ -167,9 +167,9 @@ bool finite_scales(std::span<const QuantizedNode> nodes) {
 }  // namespace
 
 uint16_t datagram_range_nodes(const QuantizationInfo& q) {
-  return uint16_t((kMaxDatagramBytes - kPoseDatagramHeaderBytes) * 8 / max_delta_entry_bits(q));
+  return uint16_t((kMaxDatagramBytes - kPoseDatagramHeaderBytes - kWorldTransformBytes) * 8 / max_delta_entry_bits(q));
 }
-static_assert((kMaxDatagramBytes - kPoseDatagramHeaderBytes) * 8 /
+static_assert((kMaxDatagramBytes - kPoseDatagramHeaderBytes - kWorldTransformBytes) * 8 /
                   max_delta_entry_bits({.rotation_bits = kMaxRotationBits, .translation_bits = kMaxTranslationBits}) >=
               32, "even the widest quantization fits 32 nodes a datagram");
 static_assert(kMaxWireNodes / 32 <= 32, "an avatar has at most 32 ranges (a client tracks them in a u32)");
@@ -191,7 +191,7 @@ std::size_t measure_pose_datagram(const PoseLayout& layout, const PoseDatagramHe
   if (!encodable(layout, h, current, baseline)) return 0;
   BitCounter bits;
   put_payload(bits, layout.quantization, h, current, baseline);
-  return kPoseDatagramHeaderBytes + bits.finish();
+  return h.payload_offset() + bits.finish();
 }
 
 Result<std::size_t> encode_pose_datagram(const PoseLayout& layout, const PoseDatagramHeader& h,
@@ -213,6 +213,12 @@ Result<std::size_t> encode_pose_datagram(const PoseLayout& layout, const PoseDat
   w.f32(h.sample_time);
   w.u16(h.range_first);
   w.u16(h.range_count);
+  if (h.root_moved()) {
+    w.f32(h.world.translation.x);
+    w.f32(h.world.translation.y);
+    w.f32(h.world.translation.z);
+    w.f32(h.world.yaw);
+  }
   if (!w.ok()) return Fail(ProtoError::kTooLarge);
   BitWriter bw(w.buffer().subspan(w.size()));
   put_payload(bw, layout.quantization, h, current, baseline);
@@ -253,6 +259,14 @@ Result<PoseDatagramHeader> decode_pose_datagram_header(std::span<const std::byte
   if (h.node_count == 0 || h.node_count > kMaxWireNodes) return Fail(ProtoError::kBadCount);
   if (h.range_count == 0 || uint32_t(h.range_first) + h.range_count > h.node_count) return Fail(ProtoError::kOutOfRange);
   if (!std::isfinite(h.sample_time)) return Fail(ProtoError::kNonFinite);
+  if (h.root_moved()) {
+    WorldTransform& w = h.world;
+    if (!r.f32(w.translation.x) || !r.f32(w.translation.y) || !r.f32(w.translation.z) || !r.f32(w.yaw))
+      return Fail(ProtoError::kTruncated);
+    for (float v : {w.translation.x, w.translation.y, w.translation.z, w.yaw})
+      if (!std::isfinite(v)) return Fail(ProtoError::kNonFinite);
+    if (std::fabs(w.yaw) > kMaxWorldYaw) return Fail(ProtoError::kOutOfRange);
+  }
   return h;
 }
 
@@ -268,7 +282,7 @@ Result<PoseDatagramHeader> decode_pose_datagram(const PoseLayout& layout, std::s
   const bool delta = h.encoding == Encoding::kDelta;
   if (delta && baseline.empty()) return Fail(ProtoError::kNoBaseline);
   if (delta && baseline.size() != layout.node_count) return Fail(ProtoError::kBadCount);
-  const std::span<const std::byte> payload = datagram.subspan(kPoseDatagramHeaderBytes);
+  const std::span<const std::byte> payload = datagram.subspan(h.payload_offset());
   const auto nodes = out.subspan(h.range_first, h.range_count);
   BitReader br(payload);
   const QuantizationInfo& q = layout.quantization;
@@ -304,10 +318,10 @@ Result<PoseHeader> decode_pose_quantized(const PoseLayout& layout, std::span<con
   if (!h) return h;
   if (h->encoding != Encoding::kTrsQ) return Fail(ProtoError::kUnsupportedEncoding);
   if (h->count != layout.node_count || out.size() < h->count) return Fail(ProtoError::kBadCount);
-  BitReader br(body.subspan(kPoseHeaderBytes));
+  BitReader br(body.subspan(h->payload_offset()));
   for (uint16_t i = 0; i < h->count; ++i)
     if (!read_trs_q_entry(br, layout.quantization, out[i])) return Fail(ProtoError::kTruncated);
-  if (br.bytes_consumed() != body.size() - kPoseHeaderBytes) return Fail(ProtoError::kTrailingBytes);
+  if (br.bytes_consumed() != body.size() - h->payload_offset()) return Fail(ProtoError::kTrailingBytes);
   return h;
 }
 

@@ -50,16 +50,20 @@ struct PoseDatagramHeader {
   uint16_t node_count = 0;  // the avatar's nodes (local space); the range below is part of them
   uint16_t range_first = 0, range_count = 0;
   uint16_t flags = 0;  // POSE flags (kPoseFlag*, PROTOCOL.md §6), a u8 on the wire
+  WorldTransform world{};  // with kPoseFlagRootMoved: in every range's datagram, right after the header
 
   uint32_t baseline_sequence() const { return sequence - baseline_age; }
+  bool root_moved() const { return (flags & kPoseFlagRootMoved) != 0; }
+  std::size_t payload_offset() const { return kPoseDatagramHeaderBytes + (root_moved() ? kWorldTransformBytes : 0); }
 };
 
 struct NodeRange {
   uint16_t first = 0, count = 0;
 };
 
-// Nodes per datagram: as many as fit kMaxDatagramBytes when every one takes
-// its largest delta code. An avatar's nodes split into ranges of this size
+// Nodes per datagram: as many as fit kMaxDatagramBytes after the header and
+// a world transform block (so that the ranges do not depend on the flags)
+// when every one takes its largest delta code. An avatar's nodes split into ranges of this size
 // (the last one shorter), the same for keyframes and deltas.
 uint16_t datagram_range_nodes(const QuantizationInfo& q);
 uint16_t datagram_range_count(const PoseLayout& layout);

@@ -124,7 +124,7 @@ void UdpChannel::on_fanout() {
     const auto h = proto::decode_pose_quantized(f.encoder->layout(), body, f.nodes);
     if (!h) continue;  // our own encoder's frame: cannot fail
     f.encoder->set_frame({.avatar_id = h->avatar_id, .sequence = h->sequence, .tick = h->tick, .clip = h->clip,
-                          .sample_time = h->sample_time, .flags = h->flags},
+                          .sample_time = h->sample_time, .flags = h->flags, .world = h->world},
                          f.nodes);
     f.sequence = h->sequence;
     f.has_frame = f.fresh = true;

@@ -153,11 +153,11 @@ TEST(PoseFrameValidation, HostileFields) {
   EXPECT_EQ(mutate(20, {0, 0, 0xC0, 0x7F}).error(), ProtoError::kNonFinite);  // NaN sample time
   EXPECT_EQ(mutate(24, {3, 0}).error(), ProtoError::kBadCount);           // count != nodes
   EXPECT_EQ(mutate(24, {0xFF, 0xFF}).error(), ProtoError::kBadCount);
-  // Flags (§6): bit 0 (blended) is known, every other bit is reserved.
+  // Flags (§6): bits 0 (blended) and 1 (root moved) are known, every other bit is reserved.
   const auto blended = mutate(26, {1, 0});
   ASSERT_TRUE(blended);
   EXPECT_EQ(blended->flags, kPoseFlagBlended);
-  EXPECT_EQ(mutate(26, {2, 0}).error(), ProtoError::kBadReserved);
+  EXPECT_EQ(mutate(26, {4, 0}).error(), ProtoError::kBadReserved);
   EXPECT_EQ(mutate(26, {0, 0x80}).error(), ProtoError::kBadReserved);
   EXPECT_EQ(mutate(16, {0xFF, 0x7F}).error(), ProtoError::kOutOfRange);   // clip index
   EXPECT_EQ(mutate(kPoseHeaderBytes, {0, 0, 0x80, 0x7F}).error(), ProtoError::kNonFinite);  // +inf translation
@@ -194,4 +194,82 @@ TEST(Sequence, WrapAroundComparison) {
   EXPECT_FALSE(sequence_newer(5, 5));
   EXPECT_EQ(sequence_delta(2, 0xFFFFFFFEu), 4);
   EXPECT_EQ(sequence_delta(0xFFFFFFFEu, 2), -4);
+}
+
+namespace {
+
+// A one-node layout and a root-moved TRS_F32 frame of it, written by hand
+// (PROTOCOL.md §6): avatar 3, sequence 9, tick 5, clip 2, encoding 2 (TRS_F32),
+// space 0, sample time 0.25, count 1, flags 02 00 (root moved); world
+// (1.5, 0, -2), yaw pi/2 (f32 0x3fc90fdb); the node at (0, 0.5, 0), identity, scale 1.
+PoseLayout one_node_layout() {
+  PoseLayout l;
+  l.node_count = l.joint_count = 1;
+  l.clip_count = 3;
+  l.rest_translations = {{0, 0, 0}};
+  return l;
+}
+
+std::vector<std::byte> root_moved_body() {
+  const uint8_t bytes[] = {
+      0x03, 0, 0, 0, 0x09, 0, 0, 0, 0x05, 0, 0, 0, 0, 0, 0, 0,  // avatar, sequence, tick
+      0x02, 0, 0x02, 0x00, 0x00, 0x00, 0x80, 0x3e, 0x01, 0x00, 0x02, 0x00,  // clip, enc, space, 0.25, count, flags
+      0x00, 0x00, 0xc0, 0x3f, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0xc0, 0xdb, 0x0f, 0xc9, 0x3f,  // world
+      0, 0, 0, 0, 0, 0, 0, 0x3f, 0, 0, 0, 0,  // translation
+      0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x80, 0x3f,  // rotation
+      0, 0, 0x80, 0x3f, 0, 0, 0x80, 0x3f, 0, 0, 0x80, 0x3f};  // scale
+  std::vector<std::byte> out;
+  for (uint8_t b : bytes) out.push_back(std::byte(b));
+  return out;
+}
+
+}  // namespace
+
+TEST(PoseFrame, RootMovedBlockMatchesHandWrittenBytes) {
+  const PoseLayout l = one_node_layout();
+  const std::vector<std::byte> want = root_moved_body();
+  const anim::Transform node{{0, 0.5f, 0}, {}, {1, 1, 1}};
+  const PoseHeader h{.avatar_id = 3, .sequence = 9, .tick = 5, .clip = 2, .encoding = Encoding::kTrsF32,
+                     .space = Space::kLocal, .sample_time = 0.25f, .flags = kPoseFlagRootMoved,
+                     .world = {{1.5f, 0, -2}, 1.57079633f}};
+  const auto msg = encode(l, h, {std::span(&node, 1), {}});
+  const auto body = body_of(msg);
+  EXPECT_EQ(std::vector<std::byte>(body.begin(), body.end()), want);
+  EXPECT_LE(msg.size(), max_pose_bytes(l, Encoding::kTrsF32));
+  anim::Transform out;
+  const auto d = decode_pose(l, want, {std::span(&out, 1), {}});
+  ASSERT_TRUE(d) << to_string(d.error());
+  EXPECT_TRUE(d->root_moved());
+  EXPECT_EQ(d->world.translation.x, 1.5f);
+  EXPECT_EQ(d->world.translation.y, 0.0f);
+  EXPECT_EQ(d->world.translation.z, -2.0f);
+  EXPECT_EQ(d->world.yaw, 1.57079633f);
+  EXPECT_EQ(out.translation.y, 0.5f);
+  EXPECT_EQ(out.rotation.w, 1.0f);
+}
+
+TEST(PoseFrameValidation, RootMovedBlock) {
+  const PoseLayout l = one_node_layout();
+  const std::vector<std::byte> good = root_moved_body();
+  anim::Transform out;
+  auto mutate = [&](std::size_t offset, std::vector<uint8_t> bytes) {
+    std::vector<std::byte> b = good;
+    for (std::size_t i = 0; i < bytes.size(); ++i) b[offset + i] = std::byte(bytes[i]);
+    return decode_pose(l, b, {std::span(&out, 1), {}});
+  };
+  // Every truncation, inside the block too, is refused.
+  for (std::size_t n = 0; n < good.size(); ++n) EXPECT_FALSE(decode_pose(l, std::span(good).first(n), {std::span(&out, 1), {}})) << n;
+  EXPECT_EQ(decode_pose_header(std::span(good).first(kPoseHeaderBytes + 15)).error(), ProtoError::kTruncated);
+  EXPECT_EQ(mutate(28, {0x00, 0x00, 0xc0, 0x7f}).error(), ProtoError::kNonFinite);  // x NaN
+  EXPECT_EQ(mutate(32, {0x00, 0x00, 0x80, 0xff}).error(), ProtoError::kNonFinite);  // y -inf
+  EXPECT_EQ(mutate(36, {0x00, 0x00, 0x80, 0x7f}).error(), ProtoError::kNonFinite);  // z +inf
+  EXPECT_EQ(mutate(40, {0x00, 0x00, 0xc0, 0x7f}).error(), ProtoError::kNonFinite);  // yaw NaN
+  EXPECT_EQ(mutate(40, {0x00, 0x00, 0x80, 0x40}).error(), ProtoError::kOutOfRange);  // yaw 4 > pi
+  EXPECT_TRUE(mutate(40, {0xdb, 0x0f, 0x49, 0xc0}));  // yaw -pi (f32) is allowed
+  // Without the flag the 16 bytes are payload: one entry too many.
+  EXPECT_EQ(mutate(26, {0x00, 0x00}).error(), ProtoError::kTrailingBytes);
+  // Both known flags together.
+  const auto both = mutate(26, {0x03, 0x00});
+  ASSERT_TRUE(both);
+  EXPECT_EQ(both->flags, kPoseFlagBlended | kPoseFlagRootMoved);
 }

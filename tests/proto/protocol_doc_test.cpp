@@ -168,3 +168,29 @@ TEST(ProtocolDocument, PaletteExampleProseMatchesItsBytes) {
     EXPECT_NEAR(mats[0](r, 3), by_hand[r], 1e-6f);  // the bytes agree with the maths
   }
 }
+
+// The root-moved examples (§6, §9, §12): the world block decodes to the
+// documented (1.5, 0, -2) and yaw pi/2, and the pose is the TRS_Q example's.
+TEST(ProtocolDocument, RootMovedExamplesDecodeToDocumentedValues) {
+  auto doc = examples_in_document();
+  const PoseLayout layout = PoseLayout::from(test::example_skeleton());
+  auto split = split_message(doc["pose_root_moved"]);
+  ASSERT_TRUE(split);
+  std::vector<anim::Transform> locals(3), plain(3);
+  const auto h = decode_pose(layout, split->body, {locals, {}});
+  ASSERT_TRUE(h) << to_string(h.error());
+  EXPECT_EQ(h->flags, kPoseFlagRootMoved);
+  EXPECT_EQ(h->world.translation.x, 1.5f);
+  EXPECT_EQ(h->world.translation.y, 0.0f);
+  EXPECT_EQ(h->world.translation.z, -2.0f);
+  EXPECT_NEAR(h->world.yaw, 3.14159265358979 / 2, 1e-7);
+  auto plain_split = split_message(doc["pose_trs_q"]);
+  ASSERT_TRUE(plain_split);
+  ASSERT_TRUE(decode_pose(layout, plain_split->body, {plain, {}}));
+  for (std::size_t i = 0; i < 3; ++i) EXPECT_EQ(locals[i].rotation.z, plain[i].rotation.z);
+  std::vector<QuantizedNode> nodes(3);
+  const auto u = decode_pose_datagram(layout, doc["udp_pose_root_moved"], {}, nodes);
+  ASSERT_TRUE(u) << to_string(u.error());
+  EXPECT_EQ(u->world, h->world);
+  EXPECT_EQ(nodes, test::example_quantized(test::example_locals()));
+}

@@ -14,6 +14,8 @@ namespace posecast::test {
 
 using namespace posecast::proto;
 
+WorldTransform example_world() { return {{1.5f, 0, -2}, 1.57079633f}; }
+
 SkeletonMessage example_skeleton() {
   SkeletonMessage m;
   m.avatar_id = 1;
@@ -96,6 +98,11 @@ std::vector<ProtocolExample> protocol_examples() {
   out.push_back({"pose_trs_f32", bytes_of(1024, [&](auto b) { return encode_pose(layout, h, {locals, {}}, b); })});
   h.encoding = Encoding::kTrsQ;
   out.push_back({"pose_trs_q", bytes_of(1024, [&](auto b) { return encode_pose(layout, h, {locals, {}}, b); })});
+  // Root moved (§6): the same TRS_Q pose, standing at (1.5, 0, -2) turned a quarter to the left.
+  PoseHeader moved = h;
+  moved.flags = kPoseFlagRootMoved;
+  moved.world = example_world();
+  out.push_back({"pose_root_moved", bytes_of(1024, [&](auto b) { return encode_pose(layout, moved, {locals, {}}, b); })});
   // UDP (PROTOCOL.md §12): the same pose as a keyframe, then the next frame
   // as a delta against it, then the client's ack of both.
   const std::vector<QuantizedNode> key = example_quantized(example_locals()), next = example_quantized(example_next_locals());
@@ -106,6 +113,10 @@ std::vector<ProtocolExample> protocol_examples() {
   PoseDatagramHeader blended = udp;
   blended.flags = kPoseFlagBlended;
   out.push_back({"udp_pose_blended", bytes_of(kMaxDatagramBytes, [&](auto b) { return encode_pose_datagram(layout, blended, key, {}, b); })});
+  PoseDatagramHeader udp_moved = udp;
+  udp_moved.flags = kPoseFlagRootMoved;
+  udp_moved.world = example_world();
+  out.push_back({"udp_pose_root_moved", bytes_of(kMaxDatagramBytes, [&](auto b) { return encode_pose_datagram(layout, udp_moved, key, {}, b); })});
   PoseDatagramHeader delta = udp;
   delta.sequence = 42;
   delta.tick = 1235;

@@ -19,6 +19,8 @@ struct ProtocolExample {
 
 // A two-joint skeleton under one helper: root (helper) -> hip -> knee.
 proto::SkeletonMessage example_skeleton();
+// The root-moved examples' world transform: (1.5, 0, -2), yaw pi/2.
+proto::WorldTransform example_world();
 // Its pose: hip turned 90 degrees about Z, knee at its rest translation.
 std::vector<anim::Transform> example_locals();
 // The frame after it (UDP delta example): the hip turned on to 1.58 rad.

@@ -136,7 +136,7 @@ struct InFlight {
 // reordered; some acks lost or replayed.
 TEST(UdpDelta, DecodesBitForBitAsTrsQUnderLossReorderAndRandomAcks) {
   constexpr uint64_t kToken = 0x1122334455667788ull;
-  // 23 nodes: one datagram, as the demo; 120 nodes: three ranges (53, 53, 14).
+  // 23 nodes: one datagram, as the demo; 120 nodes: three ranges (52, 52, 16).
   for (uint16_t nodes : {uint16_t(23), uint16_t(120)}) {
     const PoseLayout l = make_layout(nodes, nodes);
     ASSERT_EQ(datagram_range_count(l), nodes == 23 ? 1 : 3);
@@ -257,7 +257,7 @@ TEST(UdpDelta, EveryDatagramOfAFrameCarriesItsFlags) {
   }
   const auto q = quantize(l, stream.next());
   PoseDatagramHeader reserved = header_for(l, 4, 0, 0);
-  reserved.flags = 0x0002;
+  reserved.flags = 0x0004;
   std::vector<std::byte> buf(kMaxDatagramBytes);
   EXPECT_EQ(measure_pose_datagram(l, reserved, q, {}), 0u);
   EXPECT_FALSE(encode_pose_datagram(l, reserved, q, {}, buf));
@@ -396,7 +396,7 @@ TEST(UdpDatagram, KeyframeRoundTripsAsTrsQ) {
 }
 
 TEST(UdpDatagram, PoseDatagramValidation) {
-  const PoseLayout l = make_layout(60, 4);  // two ranges: 53 + 7
+  const PoseLayout l = make_layout(60, 4);  // two ranges: 52 + 8
   PoseStream stream(l, 4);
   const auto base = quantize(l, stream.next());
   const auto cur = quantize(l, stream.next());
@@ -424,9 +424,10 @@ TEST(UdpDatagram, PoseDatagramValidation) {
     if (age) {
       EXPECT_EQ(mutate(6, {32}).error(), ProtoError::kOutOfRange);  // past kMaxBaselineAge
     }
-    // Byte 7 is the POSE flags: bit 0 (blended) decodes, bits 1-7 are reserved.
+    // Byte 7 is the POSE flags: bit 0 (blended) decodes, bit 1 (root moved)
+    // adds a block (UdpDatagram.RootMovedBlock), bits 2-7 are reserved.
     EXPECT_EQ(mutate(7, {0x01})->flags, kPoseFlagBlended);
-    for (uint8_t bit = 1; bit < 8; ++bit)
+    for (uint8_t bit = 2; bit < 8; ++bit)
       EXPECT_EQ(mutate(7, {uint8_t(1u << bit)}).error(), ProtoError::kBadReserved) << int(bit);
     EXPECT_EQ(mutate(32, {5, 0}).error(), ProtoError::kOutOfRange);                    // clip >= clip_count
     EXPECT_EQ(mutate(34, {59, 0}).error(), ProtoError::kBadCount);                     // node_count != layout
@@ -434,9 +435,9 @@ TEST(UdpDatagram, PoseDatagramValidation) {
     EXPECT_EQ(mutate(34, {0x01, 0x04}).error(), ProtoError::kBadCount);                // 1025 > kMaxWireNodes
     EXPECT_EQ(mutate(36, {0, 0, 0xC0, 0x7F}).error(), ProtoError::kNonFinite);        // NaN sample time
     EXPECT_EQ(mutate(40, {1, 0}).error(), ProtoError::kOutOfRange);                    // not a range start
-    EXPECT_EQ(mutate(42, {52, 0}).error(), ProtoError::kOutOfRange);                   // not the range's length
+    EXPECT_EQ(mutate(42, {51, 0}).error(), ProtoError::kOutOfRange);                   // not the range's length
     EXPECT_EQ(mutate(42, {0, 0}).error(), ProtoError::kOutOfRange);
-    EXPECT_EQ(mutate(40, {53, 0, 53, 0}).error(), ProtoError::kOutOfRange);           // past node_count
+    EXPECT_EQ(mutate(40, {52, 0, 52, 0}).error(), ProtoError::kOutOfRange);           // past node_count
     std::vector<QuantizedNode> small(59);
     EXPECT_EQ(decode_pose_datagram(l, good, base, small).error(), ProtoError::kBadCount);
     if (age) {
@@ -571,4 +572,51 @@ TEST(FrameHistory, AssemblesRangesAndKeepsBaselinesAcrossTheWrap) {
   EXPECT_TRUE(h.complete(s + 32).empty());  // cleared, no range yet
   h.clear();
   EXPECT_TRUE(h.complete(s + 1).empty());
+}
+
+// Root moved (PROTOCOL.md §12): every range's datagram carries the world
+// transform block after the 44-byte header, so each decodes alone; the
+// ranges are the same with and without it, and the block is checked.
+TEST(UdpDatagram, RootMovedBlock) {
+  const PoseLayout l = make_layout(60, 4);  // two ranges: 52 + 8
+  ASSERT_EQ(datagram_range_nodes(l.quantization), 52);
+  PoseStream stream(l, 4);
+  const auto base = quantize(l, stream.next());
+  const auto cur = quantize(l, stream.next());
+  const WorldTransform world{{1.5f, 0, -2}, 1.57079633f};
+  for (uint16_t age : {uint16_t(0), uint16_t(1)}) {
+    for (uint16_t r = 0; r < 2; ++r) {
+      PoseDatagramHeader h = header_for(l, 3, age, r);
+      const auto plain = encode_datagram(l, h, cur, base);
+      h.flags = kPoseFlagRootMoved;
+      h.world = world;
+      const auto good = encode_datagram(l, h, cur, base);
+      ASSERT_EQ(good.size(), plain.size() + kWorldTransformBytes);
+      ASSERT_LE(good.size(), kMaxDatagramBytes);
+      // f32 1.5 = 00 00 c0 3f, -2 = 00 00 00 c0, pi/2 = db 0f c9 3f, right after the header.
+      const uint8_t block[] = {0, 0, 0xc0, 0x3f, 0, 0, 0, 0, 0, 0, 0, 0xc0, 0xdb, 0x0f, 0xc9, 0x3f};
+      for (std::size_t i = 0; i < 16; ++i) EXPECT_EQ(good[kPoseDatagramHeaderBytes + i], std::byte(block[i])) << i;
+      // The rest is the plain datagram's payload.
+      for (std::size_t i = kPoseDatagramHeaderBytes; i < plain.size(); ++i)
+        EXPECT_EQ(good[i + kWorldTransformBytes], plain[i]) << i;
+      std::vector<QuantizedNode> out(60), plain_out(60);
+      const auto d = decode_pose_datagram(l, good, base, out);
+      ASSERT_TRUE(d) << to_string(d.error());
+      EXPECT_EQ(d->world, world);
+      ASSERT_TRUE(decode_pose_datagram(l, plain, base, plain_out));
+      EXPECT_EQ(out, plain_out);
+      for (std::size_t n = 0; n < good.size(); ++n)
+        EXPECT_EQ(decode_pose_datagram(l, std::span(good).first(n), base, out).error(), ProtoError::kTruncated) << n;
+      auto mutate = [&](std::size_t at, std::initializer_list<uint8_t> v) {
+        auto m = good;
+        std::size_t i = at;
+        for (uint8_t b : v) m[i++] = std::byte(b);
+        return decode_pose_datagram(l, m, base, out);
+      };
+      EXPECT_EQ(mutate(44, {0, 0, 0xc0, 0x7f}).error(), ProtoError::kNonFinite);  // x NaN
+      EXPECT_EQ(mutate(52, {0, 0, 0x80, 0xff}).error(), ProtoError::kNonFinite);  // z -inf
+      EXPECT_EQ(mutate(56, {0, 0, 0xc0, 0x7f}).error(), ProtoError::kNonFinite);  // yaw NaN
+      EXPECT_EQ(mutate(56, {0, 0, 0x80, 0x40}).error(), ProtoError::kOutOfRange);  // yaw 4 > pi
+    }
+  }
 }
