@@ -230,6 +230,10 @@ Result<ControlRequest> parse_request(std::string_view text, RequestFailure* fail
         if (!p->is_boolean()) return bad(ProtoError::kBadField, "\"paused\" must be true or false");
         r.paused = p->get<bool>();
       }
+      if (const auto m = j.find("root_motion"); m != j.end()) {
+        r.root_motion = m->is_string() ? anim::parse_root_motion_mode(m->get_ref<const std::string&>()) : std::nullopt;
+        if (!r.root_motion) return bad(ProtoError::kBadField, "\"root_motion\" must be \"off\", \"in_place\" or \"apply\"");
+      }
     }
     if (r.type == RequestType::kList) {
       if (const auto o = j.find("offset"); o != j.end()) {
@@ -306,6 +310,7 @@ std::string to_json_text(const ControlRequest& r) {
     if (r.ramp) j["ramp"] = *r.ramp;
     if (r.paused) j["paused"] = *r.paused;
     if (r.seek) j["seek"] = *r.seek;
+    if (r.root_motion) j["root_motion"] = anim::to_string(*r.root_motion);
   }
   if (r.type == RequestType::kStats && r.reset) j["reset"] = true;
   if (r.type == RequestType::kAddAvatar || r.type == RequestType::kRemoveAvatar || r.type == RequestType::kReload)

@@ -12,6 +12,7 @@
 #include <nlohmann/json.hpp>
 
 #include "anim/limits.h"
+#include "anim/root_motion.h"
 #include "proto/result.h"
 
 namespace posecast::proto {
@@ -78,6 +79,7 @@ struct ControlRequest {
   std::optional<double> ramp;  // seconds for rate to reach its new value (0..kMaxRampSeconds)
   std::optional<bool> paused;
   std::optional<double> seek;  // seconds, clip-local
+  std::optional<anim::RootMotionMode> root_motion;  // "off", "in_place", "apply" (PROTOCOL.md §6)
   // add_avatar (name, then file or builtin), remove_avatar and reload (name)
   std::string name;
   std::optional<std::string> file;     // relative to --assets

@@ -51,6 +51,8 @@ AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded)
   mixer_.set_rate(loaded.spec.rate, 0);
   current_clip = clip_;
   current_rate = loaded.spec.rate;
+  root_node_ = anim::root_motion_node(*skeleton_);
+  set_root_motion(loaded.spec.root_motion);
   pose_ = anim::SkeletonPose(*skeleton_);
   model_joints_.resize(skeleton_->joint_count());
   const proto::SkeletonMessage msg = proto::describe_avatar(skin, clip_names_, id_, name_, source_);
@@ -111,7 +113,23 @@ void AvatarSim::play(const AvatarCommand& c) {
   (void)mixer_.play({layers.data(), c.layer_count}, c.fade);
 }
 
+void AvatarSim::set_root_motion(anim::RootMotionMode mode) {
+  root_motion_ = mode;
+  current_root_motion.store(mode, std::memory_order_relaxed);
+}
+
+void AvatarSim::advance(double dt) {
+  mixer_.advance(dt);
+  anim::PlanarMotion step;
+  if (root_motion_ != anim::RootMotionMode::kApply || live_ != nullptr || !mixer_.root_motion(root_node_, step)) return;
+  world_ = anim::compose(world_, step);
+  current_world[0].store(float(world_.x), std::memory_order_relaxed);
+  current_world[2].store(float(world_.z), std::memory_order_relaxed);
+  current_world[3].store(float(world_.yaw), std::memory_order_relaxed);
+}
+
 void AvatarSim::apply(const AvatarCommand& c) {
+  if (c.set_root_motion) set_root_motion(c.root_motion);
   if (c.set_layers) play(c);
   if (c.set_rate) mixer_.set_rate(c.rate, c.rate_ramp);
   if (c.set_paused) mixer_.set_paused(c.paused);
@@ -191,6 +209,8 @@ void AvatarSim::update_models() {
 void AvatarSim::evaluate(anim::MixerScratch& scratch) {
   if (live_ != nullptr) return evaluate_live();
   (void)mixer_.evaluate(pose_.locals, scratch);  // sized at creation (scratch: by the caller): cannot fail
+  if (root_motion_ != anim::RootMotionMode::kOff && root_node_ >= 0)
+    pose_.locals[std::size_t(root_node_)] = anim::make_in_place(pose_.locals[std::size_t(root_node_)]);
   clip_ = mixer_.dominant_clip();
   sample_time_ = mixer_.dominant_time();
   blended_ = mixer_.blended();
@@ -205,6 +225,9 @@ std::size_t AvatarSim::encode(uint64_t tick) {
   mixer_changed_ = false;
   std::size_t frames = 0;
   bool produced = false;
+  const bool root_moved = !live_ && root_motion_ != anim::RootMotionMode::kOff && root_node_ >= 0;
+  const auto flags = uint16_t((!live_ && blended_ ? proto::kPoseFlagBlended : 0) | (root_moved ? proto::kPoseFlagRootMoved : 0));
+  const proto::WorldTransform world{{float(world_.x), 0, float(world_.z)}, float(world_.yaw)};
   for (std::size_t k = 0; k < kStreamKinds; ++k) {
     PoseStream& s = streams_[k];
     if (s.subscribers.load(std::memory_order_relaxed) == 0 || !s.enabled()) continue;
@@ -216,7 +239,7 @@ std::size_t AvatarSim::encode(uint64_t tick) {
       for (std::size_t j = 0; j < model_joints_.size(); ++j) model_joints_[j] = pose_.models[skeleton_->joint_nodes[j]];
     const proto::PoseHeader h{.avatar_id = id_, .sequence = sequence_, .tick = tick, .clip = live_ ? proto::kLiveClip : uint16_t(clip_),
                               .encoding = encoding_of(kind), .space = space_of(kind), .sample_time = sample_time_,
-                              .flags = uint16_t(!live_ && blended_ ? proto::kPoseFlagBlended : 0)};
+                              .flags = flags, .world = world};
     const proto::PoseInput in{pose_.locals, kind == StreamKind::kMat43Model ? std::span<const anim::Mat34>(model_joints_)
                                                                            : std::span<const anim::Mat34>(pose_.palette)};
     auto size = proto::encode_pose(layout_, h, in, s.back_buffer());

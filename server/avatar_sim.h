@@ -45,7 +45,9 @@ class AvatarSim {
 
   // Tick thread.
   void apply(const AvatarCommand& c);
-  void advance(double dt) { mixer_.advance(dt); }
+  // Clocks, fades and ramps by dt; with root motion "apply", the root
+  // motion of that step composed onto the world transform (no allocation).
+  void advance(double dt);
   // `scratch` (max_nodes >= this skeleton's node count) holds the layers'
   // samples while they are blended; the tick shares one among all avatars.
   void evaluate(anim::MixerScratch& scratch);
@@ -101,6 +103,10 @@ class AvatarSim {
   std::atomic<double> current_rate{1};
   std::atomic<bool> current_paused{false};
   std::atomic<LiveState> live_state{LiveState::kClip};
+  std::atomic<anim::RootMotionMode> current_root_motion{anim::RootMotionMode::kOff};
+  // The world transform frames carry (PROTOCOL.md §6), for `list`: written
+  // by the tick, each field on its own (a reader may mix two ticks' fields).
+  std::array<std::atomic<float>, 4> current_world{};  // x, y, z, yaw
   // The mixer states that produced this avatar's frames (`state` reply).
   MixerStateHistory mixer_history;
   // Newest frame per stream taken by the I/O thread this fan-out round.
@@ -124,7 +130,14 @@ class AvatarSim {
   int clip_ = 0;  // the frame's clip and sample time: the dominant layer's
   float sample_time_ = 0;
   bool blended_ = false;
-  bool mixer_changed_ = true;  // record the state at the next encode(): the first tick's, then each command's
+  bool mixer_changed_ = true;
+  // Root motion (anim/root_motion.h): the mode, the node it reads (-1: no
+  // joint, root motion does nothing), and the world transform it integrates
+  // in double (y stays 0: the motion is horizontal).
+  anim::RootMotionMode root_motion_ = anim::RootMotionMode::kOff;
+  int root_node_ = -1;
+  anim::PlanarMotion world_;
+  void set_root_motion(anim::RootMotionMode mode);  // record the state at the next encode(): the first tick's, then each command's
   void play(const AvatarCommand& c);
   anim::SkeletonPose pose_;
   std::vector<anim::Mat34> model_joints_;  // models of the joints only, for model-space frames

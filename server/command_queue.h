@@ -10,6 +10,7 @@
 
 #include "anim/clip.h"
 #include "anim/limits.h"
+#include "anim/root_motion.h"
 
 namespace posecast::server {
 
@@ -36,7 +37,8 @@ struct AvatarCommand {
   uint8_t layer_count = 0;
   std::array<LayerCommand, anim::kMaxBlendLayers> layers{};
   double fade = 0;
-  bool set_rate = false, set_paused = false, seek = false;
+  bool set_rate = false, set_paused = false, seek = false, set_root_motion = false;
+  anim::RootMotionMode root_motion = anim::RootMotionMode::kOff;
   double rate = 1;
   double rate_ramp = 0;  // seconds from the current rate to `rate`
   bool paused = false;

@@ -213,7 +213,14 @@ json ControlHandler::list_json(std::optional<int64_t> id, std::size_t offset) co
                   {"joints", a.joint_count()},
                   {"blended", a.current_blended.load(std::memory_order_relaxed)},
                   {"layers", layers_json(a)},
-                  {"masks", mask_names(a)}};
+                  {"masks", mask_names(a)},
+                  {"root_motion", anim::to_string(a.current_root_motion.load(std::memory_order_relaxed))}};
+    // Where frames place the avatar (PROTOCOL.md §6): x, y, z, yaw.
+    if (a.current_root_motion.load(std::memory_order_relaxed) != anim::RootMotionMode::kOff) {
+      json world = json::array();
+      for (const auto& v : a.current_world) world.push_back(v.load(std::memory_order_relaxed));
+      entry["world"] = std::move(world);
+    }
     // A live avatar (PROTOCOL.md §6): "waiting" for its sender, "live", or "stale" (holding the last pose).
     if (const LiveState live = a.live_state.load(std::memory_order_relaxed); live != LiveState::kClip)
       entry["live"] = to_string(live);
@@ -253,7 +260,8 @@ json ControlHandler::state_json(std::optional<int64_t> id, const std::vector<Ava
       std::chrono::duration_cast<TickLoop::Clock::duration>(std::chrono::duration<double>(1.0 / tick_.hz()))).count();
   reply["avatars"] = json::array();
   for (const AvatarSim* a : targets) {
-    json entry{{"id", a->id()}, {"name", a->name()}};
+    json entry{{"id", a->id()}, {"name", a->name()},
+               {"root_motion", anim::to_string(a->current_root_motion.load(std::memory_order_relaxed))}};
     if (a->relayed() || a->live_state.load(std::memory_order_relaxed) != LiveState::kClip) {
       entry["history"] = json::array();  // no mixer plays it
       reply["avatars"].push_back(std::move(entry));
@@ -376,6 +384,7 @@ void ControlHandler::on_set(Peer& peer, const proto::ControlRequest& req) const 
   if (req.rate) c.set_rate = true, c.rate = *req.rate, c.rate_ramp = req.ramp.value_or(0);
   if (req.paused) c.set_paused = true, c.paused = *req.paused;
   if (req.seek) c.seek = true, c.seek_time = *req.seek;
+  if (req.root_motion) c.set_root_motion = true, c.root_motion = *req.root_motion;
   if (!commands_.push(c)) return peer.send_json(proto::make_error(req.id, "too_many_requests", "command queue full"));
   if (c.set_layers) a->requested_layers = c;
   peer.send_json(proto::make_reply("ok", req.id));

@@ -24,8 +24,8 @@ using Unexpected = tl::unexpected<SceneError>;
 using nlohmann::json;
 
 // Every field an avatar may have (README's table); others draw a warning.
-constexpr std::array<std::string_view, 12> kAvatarFields = {"name",  "file",   "skin", "clip",      "rate",   "wrap",
-                                                            "phase", "joints", "seed", "vmc_bones", "source", "masks"};
+constexpr std::array<std::string_view, 13> kAvatarFields = {"name",  "file",   "skin",      "clip",   "rate",  "wrap",       "phase",
+                                                            "joints", "seed", "vmc_bones", "source", "masks", "root_motion"};
 // As many as --vmc-out takes (kMaxVmcTargets).
 constexpr std::size_t kMaxSceneVmcOutputs = 64;
 // HumanBodyBones has 55 bones; each may be named once.
@@ -116,6 +116,12 @@ tl::expected<SceneFile, SceneError> parse_scene(const std::string& text, const s
     if (a.contains("phase")) {
       if (!a["phase"].is_number()) return field_error("phase", "a number of seconds");
       s.phase = a["phase"];
+    }
+    if (a.contains("root_motion")) {
+      const json& m = a["root_motion"];
+      const auto mode = m.is_string() ? anim::parse_root_motion_mode(m.get<std::string>()) : std::nullopt;
+      if (!mode) return field_error("root_motion", "\"off\", \"in_place\" or \"apply\"");
+      s.root_motion = *mode;
     }
     if (a.contains("joints")) {
       const auto joints = unsigned_in_range(a["joints"], 1, kMaxRandomJoints);

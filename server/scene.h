@@ -12,6 +12,7 @@
 
 #include "anim/gltf_import.h"
 #include "anim/playback.h"
+#include "anim/root_motion.h"
 #include "server/vmc_target.h"
 
 namespace posecast::server {
@@ -36,6 +37,8 @@ struct AvatarSpec {
   double rate = 1;
   anim::WrapMode wrap = anim::WrapMode::kLoop;
   double phase = 0;  // start offset, seconds
+  // "root_motion": "off" | "in_place" | "apply" (anim/root_motion.h, PROTOCOL.md §6).
+  anim::RootMotionMode root_motion = anim::RootMotionMode::kOff;
   int joints = 32;   // builtin:random only
   uint64_t seed = 1;  // builtin:random only
   std::optional<uint16_t> vmc_in_port;  // "source": {"vmc": {"port": P}}: played from a VMC sender (--vmc-in)

@@ -16,6 +16,7 @@
 #include "anim/gltf_import.h"
 #include "anim/pose.h"
 #include "anim/rig_document.h"
+#include "anim/root_motion.h"
 #include "client/connection.h"
 #include "client/local_reference.h"
 #include "client/stream_verifier.h"
@@ -304,6 +305,72 @@ TEST(Server, BlendedFramesMatchTheLocalBlendOfTheReportedStateAndAWrongStateFail
   const client::VerifyReport bad = verify(wrong);
   EXPECT_FALSE(bad.passed);
   EXPECT_NE(bad.to_text().find("rotation differs from the file"), std::string::npos) << bad.to_text();
+}
+
+// Root motion on the wire (issue 13 item 3): `set` walk_forward with
+// root_motion apply. Every frame after it is flagged root moved, its pose in
+// place (the hips' horizontal translation removed), and its world z advances
+// at the clip's stride speed: the demo's walk_forward keys z = 1.2 t exactly
+// (anim/demo_avatar.cpp), so between two frames dz = 1.2 m/s x the ticks
+// between them x 1/60 s, across loop wraps (the clip lasts 1 s; 100 frames
+// cover more than one) without ever going back. The tolerance is the f32
+// rounding of the keys and of the world z on the wire (< 1e-6 m at z < 4 m).
+TEST(Server, RootMotionApplyWalksAcrossTheFloorAtStrideSpeed) {
+  TestServer s(1, 60);
+  auto c = connect(s.port);
+  ASSERT_TRUE(c->send_request(subscribe(proto::Encoding::kTrsF32, proto::Space::kLocal, {"demo-0"})));
+  auto set = proto::parse_request(R"({"type":"set","avatar":"demo-0","clip":"walk_forward","root_motion":"apply"})");
+  ASSERT_TRUE(set);
+  ASSERT_TRUE(c->send_request(*set));
+  StreamDecoder dec;
+  const int hips = anim::root_motion_node(demo_asset().skins[0].skeleton);
+  ASSERT_GE(hips, 0);
+  struct Moved { proto::PoseHeader h; anim::Vec3 hips; };
+  std::vector<Moved> moved;
+  const auto deadline = std::chrono::steady_clock::now() + 6s;
+  while (moved.size() < 100 && std::chrono::steady_clock::now() < deadline) {
+    auto m = c->read(200ms);
+    if (!m) continue;
+    auto f = dec.handle(*m);
+    ASSERT_TRUE(f) << f.error().message;
+    if (!*f || !(*f)->header.root_moved()) continue;
+    moved.push_back({(*f)->header, (*f)->avatar->locals[std::size_t(hips)].translation});
+  }
+  ASSERT_GE(moved.size(), 100u);
+  constexpr double kSpeed = anim::kDemoStrideSpeed, kTick = 1.0 / 60;
+  bool wrapped = false;
+  for (std::size_t i = 0; i < moved.size(); ++i) {
+    const proto::PoseHeader& h = moved[i].h;
+    EXPECT_EQ(h.clip, 2) << i;  // walk_forward, alone: not blended
+    EXPECT_EQ(h.flags, proto::kPoseFlagRootMoved) << i;
+    EXPECT_EQ(moved[i].hips.x, 0.0f) << i;  // in place
+    EXPECT_EQ(moved[i].hips.z, 0.0f) << i;
+    EXPECT_NEAR(moved[i].hips.y, 0.93f, 0.021f) << i;  // the walk's bob is kept
+    if (i == 0) continue;
+    const proto::PoseHeader& p = moved[i - 1].h;
+    const double dz = double(h.world.translation.z) - double(p.world.translation.z);
+    const double want = kSpeed * double(h.tick - p.tick) * kTick;
+    EXPECT_NEAR(dz, want, 1e-5) << "frame " << i << " ticks " << p.tick << ".." << h.tick;
+    EXPECT_GT(dz, 0) << i;
+    wrapped |= h.sample_time < p.sample_time;
+  }
+  EXPECT_TRUE(wrapped) << "no loop wrap in " << moved.size() << " frames";
+  // The clip started at 0 with the set, so z is 1.2 m/s times its unwrapped
+  // time: a whole number of 1.2 m loops plus 1.2 x sample_time.
+  const proto::PoseHeader& last = moved.back().h;
+  const double loops = (last.world.translation.z - kSpeed * last.sample_time) / kSpeed;
+  EXPECT_NEAR(loops, std::round(loops), 1e-4);
+  EXPECT_GE(std::round(loops), 1.0);
+
+  proto::ControlRequest list;
+  list.type = proto::RequestType::kList;
+  ASSERT_TRUE(c->send_request(list));
+  auto avatars = c->await_reply("avatars", 2000ms, [](const client::Message&) {});
+  ASSERT_TRUE(avatars) << avatars.error();
+  EXPECT_EQ((*avatars)["avatars"][0]["root_motion"], "apply");
+  EXPECT_GT((*avatars)["avatars"][0]["world"][2].get<double>(), kSpeed);
+  auto bad = proto::parse_request(R"({"type":"set","avatar":"demo-0","root_motion":"on"})");
+  EXPECT_FALSE(bad);
 }
 
 TEST(Server, ListAndStatsReplies) {
