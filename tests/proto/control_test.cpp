@@ -37,6 +37,18 @@ TEST(Control, SetListStatsUnsubscribe) {
   EXPECT_TRUE(*r->paused);
   EXPECT_EQ(*r->seek, 1.25);
   EXPECT_EQ(parse_request(R"({"type":"set","avatar":3,"clip":1})")->clip, "1");
+  // root_motion (PROTOCOL.md §4, §6): one of three names, nothing else.
+  EXPECT_EQ(parse_request(R"({"type":"set","avatar":"a","root_motion":"apply"})")->root_motion, posecast::anim::RootMotionMode::kApply);
+  EXPECT_EQ(parse_request(R"({"type":"set","avatar":"a","root_motion":"in_place"})")->root_motion, posecast::anim::RootMotionMode::kInPlace);
+  EXPECT_EQ(parse_request(R"({"type":"set","avatar":"a","root_motion":"off"})")->root_motion, posecast::anim::RootMotionMode::kOff);
+  EXPECT_FALSE(parse_request(R"({"type":"set","avatar":"a"})")->root_motion);
+  for (const char* bad : {R"("on")", "true", "1", R"("APPLY")", "null"})
+    EXPECT_EQ(parse_request(std::string(R"({"type":"set","avatar":"a","root_motion":)") + bad + "}").error(), ProtoError::kBadField) << bad;
+  ControlRequest rm;
+  rm.type = RequestType::kSet;
+  rm.avatar = "a";
+  rm.root_motion = posecast::anim::RootMotionMode::kInPlace;
+  EXPECT_EQ(parse_request(to_json_text(rm))->root_motion, posecast::anim::RootMotionMode::kInPlace);
   EXPECT_EQ(parse_request(R"({"type":"list"})")->type, RequestType::kList);
   EXPECT_EQ(parse_request(R"({"type":"stats","id":-5})")->id, -5);
   EXPECT_EQ(parse_request(R"({"type":"unsubscribe","avatars":"*"})")->type, RequestType::kUnsubscribe);

@@ -44,6 +44,21 @@ TEST(Scene, ShippedExampleLoads) {
   EXPECT_EQ((*loaded)[0].asset, (*loaded)[1].asset);  // one import per file
 }
 
+TEST(Scene, RootMotionField) {
+  auto s = parse_scene(R"({"avatars":[{"name":"a","file":"builtin:demo","clip":"walk_forward","root_motion":"apply"},
+                                      {"name":"b","file":"builtin:demo"}]})", "/x/s.json");
+  ASSERT_TRUE(s) << s.error().message;
+  EXPECT_TRUE(s->warnings.empty());
+  EXPECT_EQ(s->avatars[0].root_motion, posecast::anim::RootMotionMode::kApply);
+  EXPECT_EQ(s->avatars[1].root_motion, posecast::anim::RootMotionMode::kOff);  // the default: today's behaviour
+  auto loaded = load_scene(s->avatars);
+  ASSERT_TRUE(loaded) << loaded.error().message;
+  EXPECT_EQ((*loaded)[0].clip, 2);  // walk_forward, appended after walk and wave
+  EXPECT_EQ(parse_error(R"({"avatars":[{"name":"a","file":"builtin:demo","root_motion":"on"}]})"),
+            "/x/s.json: avatar 0 \"a\": field \"root_motion\" must be \"off\", \"in_place\" or \"apply\"");
+  EXPECT_NE(parse_error(R"({"avatars":[{"name":"a","file":"builtin:demo","root_motion":2}]})").find("root_motion"), std::string::npos);
+}
+
 TEST(Scene, DemoSceneNamesAndPhases) {
   const auto s = demo_scene(4);
   ASSERT_EQ(s.size(), 4u);
