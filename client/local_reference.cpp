@@ -5,6 +5,7 @@
 #include "anim/blending.h"
 #include "anim/local_to_model.h"
 #include "anim/palette.h"
+#include "anim/root_motion.h"
 #include "anim/sampling.h"
 
 namespace posecast::client {
@@ -36,10 +37,15 @@ tl::expected<void, std::string> LocalReference::matches(const proto::SkeletonMes
   return {};
 }
 
-const anim::SkeletonPose& LocalReference::sample(int clip, float time) {
+const anim::SkeletonPose& LocalReference::sample(int clip, float time, bool in_place) {
   const auto& clips = skin().clips;
   const anim::Clip& c = clip >= 0 && std::size_t(clip) < clips.size() ? clips[clip] : rest_;
   anim::update_pose(skeleton(), c, time, pose_);
+  const int root = anim::root_motion_node(skeleton());
+  if (in_place && root >= 0) {
+    pose_.locals[std::size_t(root)] = anim::make_in_place(pose_.locals[std::size_t(root)]);
+    (void)update_models();  // the skeleton's own sizes: cannot fail
+  }
   return pose_;
 }
 
@@ -62,15 +68,21 @@ const anim::Clip& LocalReference::clip(int clip, bool additive) {
   return *built;
 }
 
-bool LocalReference::evaluate(anim::Mixer& mixer, const anim::SkeletonPose*& out) {
-  const anim::Skeleton& sk = skeleton();
+bool LocalReference::evaluate(anim::Mixer& mixer, const anim::SkeletonPose*& out, bool in_place) {
   if (!mixer.evaluate(pose_.locals, scratch_)) return false;
+  const int root = anim::root_motion_node(skeleton());
+  if (in_place && root >= 0) pose_.locals[std::size_t(root)] = anim::make_in_place(pose_.locals[std::size_t(root)]);
+  if (!update_models()) return false;
+  out = &pose_;
+  return true;
+}
+
+bool LocalReference::update_models() {
+  const anim::Skeleton& sk = skeleton();
   const anim::LocalToModelJob l2m{.parents = sk.parents, .locals = pose_.locals, .models = pose_.models};
   const anim::PaletteJob palette{.models = pose_.models, .joint_nodes = sk.joint_nodes, .inverse_binds = sk.inverse_binds,
                                  .palette = pose_.palette};
-  if (!(l2m.Run() && palette.Run())) return false;
-  out = &pose_;
-  return true;
+  return l2m.Run() && palette.Run();
 }
 
 }  // namespace posecast::client

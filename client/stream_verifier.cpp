@@ -95,6 +95,21 @@ void StreamVerifier::check_frame(AvatarReport& r, const DecodedFrame& f, std::ch
       r.jitter_ms.push_back(std::fabs(dt_ms - 1000.0 * divisor_ / hz_));
     }
   }
+  if (h.root_moved()) {
+    ++r.root_moved_frames;
+    const int64_t ticks = r.last_root_moved ? int64_t(h.tick - r.last_root_moved->tick) : 0;
+    if (ticks > 0) {
+      const proto::WorldTransform& a = r.last_root_moved->world;
+      const double dx = double(h.world.translation.x) - double(a.translation.x);
+      const double dz = double(h.world.translation.z) - double(a.translation.z);
+      const double speed = std::sqrt(dx * dx + dz * dz) * hz_ / double(ticks);
+      r.max_world_speed_mps = std::max(r.max_world_speed_mps, speed);
+      if (speed > thresholds_.max_world_speed_mps) ++r.world_jumps;
+    }
+    r.last_root_moved = h;
+  } else {
+    r.last_root_moved.reset();
+  }
   r.last = h;
   r.last_arrival = arrival;
 
@@ -132,7 +147,7 @@ void StreamVerifier::check_frame(AvatarReport& r, const DecodedFrame& f, std::ch
   ++r.checked;
   const std::span<const anim::Mat34> joint_models = v.has_joint_models ? std::span<const anim::Mat34>(v.joint_models)
                                                                        : std::span<const anim::Mat34>();
-  compare(r, h, v.locals, v.palette, joint_models, reference_->sample(h.clip, h.sample_time));
+  compare(r, h, v.locals, v.palette, joint_models, reference_->sample(h.clip, h.sample_time, h.root_moved()));
 }
 
 void StreamVerifier::compare(AvatarReport& r, const proto::PoseHeader& h, std::span<const anim::Transform> locals,
@@ -303,7 +318,7 @@ tl::expected<void, std::string> StreamVerifier::check_blended_avatar(AvatarRepor
     // One advance per tick, as the server's tick loop does.
     for (; mixer_tick < t; ++mixer_tick) mixer.advance(tick_seconds);
     const anim::SkeletonPose* pose = nullptr;
-    if (!reference_->evaluate(mixer, pose)) return tl::unexpected(std::string("the local blend failed"));
+    if (!reference_->evaluate(mixer, pose, f.header.root_moved())) return tl::unexpected(std::string("the local blend failed"));
     compare(r, f.header, f.locals, f.palette, f.joint_models, *pose);
     ++r.blended_checked;
   }
@@ -317,6 +332,7 @@ void StreamVerifier::begin_epoch() {
   // again; comparing across the break would report gaps that are not drops.
   for (auto& [id, r] : reports_) {
     r.last.reset();
+    r.last_root_moved.reset();
     // The next server's `state` speaks of its own ticks, not these.
     r.blended_unverified += r.held.size();
     r.held.clear();
@@ -382,6 +398,9 @@ VerifyReport StreamVerifier::finish(std::size_t expected_frames) const {
       fail(fmt::format("{}: local matrix basis not orthogonal (|cos| {:.2e})", who, r.max_orthogonality));
     if (r.max_recompose_error > t.max_recompose_error)
       fail(fmt::format("{}: decompose -> recompose error {:.2e}", who, r.max_recompose_error));
+    if (r.world_jumps)
+      fail(fmt::format("{}: world position jumped {} times (up to {:.1f} m/s > {:.1f}: a snap back?)", who, r.world_jumps,
+                       r.max_world_speed_mps, t.max_world_speed_mps));
     if (r.compared) {
       if (r.max_rotation_deg > t.max_rotation_deg)
         fail(fmt::format("{}: rotation differs from the file by {:.4f} deg (> {:.4f})", who, r.max_rotation_deg, t.max_rotation_deg));
@@ -402,6 +421,8 @@ nlohmann::json VerifyReport::to_json() const {
                      {"non_finite_frames", r.non_finite}, {"decode_errors", r.decode_errors}, {"live_frames", r.live_frames},
                      {"checked", r.checked}, {"blended_frames", r.blended_frames},
                      {"blended_checked", r.blended_checked}, {"blended_unverified", r.blended_unverified},
+                     {"root_moved_frames", r.root_moved_frames}, {"world_jumps", r.world_jumps},
+                     {"max_world_speed_mps", r.max_world_speed_mps},
                      {"jitter_mean_ms", r.jitter_mean_ms}, {"jitter_p99_ms", r.jitter_p99_ms},
                      {"max_quat_unit_error", r.max_unit_error}, {"max_local_orthogonality", r.max_orthogonality},
                      {"max_recompose_error", r.max_recompose_error}};
@@ -423,6 +444,8 @@ std::string VerifyReport::to_text() const {
     if (r.live_frames) s += fmt::format("  live {}", r.live_frames);
     if (r.blended_frames)
       s += fmt::format("  blended {} (checked {}, unverified {})", r.blended_frames, r.blended_checked, r.blended_unverified);
+    if (r.root_moved_frames)
+      s += fmt::format("  root moved {} (max {:.2f} m/s, jumps {})", r.root_moved_frames, r.max_world_speed_mps, r.world_jumps);
     if (r.compared)
       s += fmt::format("  vs file: rot {:.4f} deg, trans {:.4f} mm, matrix {:.1e}", r.max_rotation_deg, r.max_translation_mm,
                        r.max_matrix_error);

@@ -11,6 +11,11 @@
 //  * with a LocalReference, agreement with sampling the same file at each
 //    frame's clip and sample time: rotation (deg), translation (mm), matrix
 //    elements;
+//  * root-moved frames (PROTOCOL.md §6 flags bit 1): the world transform
+//    continuous, its horizontal speed between two frames at most
+//    max_world_speed_mps, so a walk that snaps back at a loop wrap fails;
+//    with a LocalReference the in-place pose is compared with the clip (or
+//    the blend) sampled here and made in place the same way;
 //  * blended frames (PROTOCOL.md §6 flags): held, and once the server's
 //    `state` reply (§4) is given to check_blended(), compared with the same
 //    blend run here by anim::Mixer from the recorded mixer state of their
@@ -40,6 +45,10 @@ struct VerifyThresholds {
   double max_rotation_deg = -1;     // --against; default 0.01 (TRS_Q) / 0.001
   double max_translation_mm = -1;   // --against; default from the TRS_Q bounds / 0.01
   double max_matrix_error = -1;     // --against; default 1e-3 (TRS_Q) / 1e-4
+  // Root-moved frames: horizontal speed of the world position between two
+  // frames of one avatar. 10 m/s is a sprint; a walk snapping back 1.2 m
+  // in one 60 Hz tick moves at 72 m/s.
+  double max_world_speed_mps = 10;
 };
 
 struct AvatarReport {
@@ -55,6 +64,9 @@ struct AvatarReport {
   // Blended frames the `state` reply could not explain: older than its
   // history, beyond kMaxHeldBlendedFrames, or no reply was asked for.
   uint64_t blended_unverified = 0;
+  uint64_t root_moved_frames = 0;  // flagged root moved (§6): an in-place pose at a world transform
+  uint64_t world_jumps = 0;        // consecutive root-moved frames faster than max_world_speed_mps apart
+  double max_world_speed_mps = 0;
   double jitter_mean_ms = 0, jitter_p99_ms = 0;
   double max_unit_error = 0, max_orthogonality = 0, max_recompose_error = 0;
   double max_rotation_deg = 0, max_translation_mm = 0, max_matrix_error = 0;
@@ -68,6 +80,7 @@ struct AvatarReport {
   };
   std::vector<HeldFrame> held;  // blended frames awaiting check_blended
   std::optional<proto::PoseHeader> last;
+  std::optional<proto::PoseHeader> last_root_moved;  // the previous frame, when it was root moved
   std::chrono::steady_clock::time_point last_arrival{};
   std::vector<double> jitter_ms;
 };

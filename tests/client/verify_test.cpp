@@ -9,6 +9,7 @@
 #include <gtest/gtest.h>
 
 #include "anim/rig_document.h"
+#include "anim/root_motion.h"
 #include "client/stream_verifier.h"
 #include "proto/describe.h"
 #include "proto/framing.h"
@@ -162,7 +163,7 @@ TEST(Verify, BlendedFramesAreCheckedButNotComparedWithTheFile) {
   EXPECT_FALSE(r.passed);
   EXPECT_TRUE(has_failure(r, "NaN or infinite")) << r.to_text();
   // A reserved flag bit is a protocol error, not a blend.
-  r = run(2, false);
+  r = run(4, false);
   EXPECT_FALSE(r.passed) << r.to_text();
   // Unflagged, the same poses fail the comparison: the flag is what exempts them.
   r = run(0, false);
@@ -286,4 +287,52 @@ TEST(Decompose, Mat43LocalFramesDecodeToKnownTrs) {
     EXPECT_NEAR(back[i].scale.z, locals[i].scale.z, 1e-5f) << i;
     EXPECT_NEAR(back[i].translation.z, locals[i].translation.z, 1e-6f) << i;
   }
+}
+
+// Root-moved frames (PROTOCOL.md §6 flags bit 1) of walk_forward (clip 2,
+// z = 1.2 t at the hips): the in-place pose compares with the clip made in
+// place, the world z walking on at 1.2 m/s passes; a world that snaps back
+// 1.2 m at the loop wrap fails, and so does a pose that is not in place.
+TEST(Verify, RootMovedFramesAreInPlaceAndTheirWorldIsContinuous) {
+  FakeStream fs;
+  const int hips = anim::root_motion_node(fs.reference->skeleton());
+  ASSERT_GE(hips, 0);
+  auto run = [&](bool snap_back, bool in_place) {
+    StreamVerifier v(30, 1, {}, &*fs.reference);
+    const auto t0 = std::chrono::steady_clock::now();
+    FakeStream::feed(v, fs.skeleton_bytes, t0);
+    for (uint32_t k = 1; k <= 45; ++k) {  // 1.5 s: one wrap at k = 30
+      const double unwrapped = k / 30.0;
+      const float t = anim::wrap_time(unwrapped, 1.0, anim::WrapMode::kLoop);
+      std::vector<anim::Transform> locals = fs.reference->sample(2, t).locals;
+      // The hips' horizontal translation removed; walk_forward's hips yaw
+      // (5 sin(2 pi t) degrees about Y) removed from their rotation.
+      if (in_place) {
+        locals[std::size_t(hips)].translation.x = locals[std::size_t(hips)].translation.z = 0;
+        const float yaw = float(5 * std::sin(2 * 3.14159265358979 * t) * 3.14159265358979 / 180);
+        locals[std::size_t(hips)].rotation = anim::normalize(
+            anim::multiply(anim::quat_from_axis_angle({0, 1, 0}, -yaw), locals[std::size_t(hips)].rotation));
+      }
+      const float z = float(anim::kDemoStrideSpeed * (snap_back ? double(t) : unwrapped));
+      const proto::PoseHeader h{.avatar_id = 0, .sequence = k, .tick = k, .clip = 2, .encoding = proto::Encoding::kTrsF32,
+                                .space = proto::Space::kLocal, .sample_time = t, .flags = proto::kPoseFlagRootMoved,
+                                .world = {{0, 0, z}, 0}};
+      std::vector<std::byte> buf(proto::max_pose_bytes(fs.layout, h.encoding));
+      buf.resize(*proto::encode_pose(fs.layout, h, {locals, {}}, buf));
+      FakeStream::feed(v, buf, t0 + k * std::chrono::microseconds(33333));
+    }
+    return v.finish(45);
+  };
+  VerifyReport r = run(false, true);
+  EXPECT_TRUE(r.passed) << r.to_text();
+  EXPECT_EQ(r.avatars[0].root_moved_frames, 45u);
+  EXPECT_EQ(r.avatars[0].checked, 45u);
+  EXPECT_NEAR(r.avatars[0].max_world_speed_mps, anim::kDemoStrideSpeed, 1e-3);
+  EXPECT_EQ(r.to_json()["avatars"][0]["world_jumps"], 0);
+  r = run(true, true);
+  EXPECT_FALSE(r.passed);
+  EXPECT_TRUE(has_failure(r, "world position jumped 1 times")) << r.to_text();
+  r = run(false, false);
+  EXPECT_FALSE(r.passed);
+  EXPECT_TRUE(has_failure(r, "translation differs from the file")) << r.to_text();
 }
