@@ -23,6 +23,13 @@ AsciiFrame render_ascii(const PoseDrawing& d, View view, const Viewport& vp) {
   auto put = [&](long c, long r, char ch) {
     if (c >= 0 && r >= 0 && c < f.width && r < f.height) f.rows[std::size_t(r)][std::size_t(c)] = ch;
   };
+  if (d.floor_marks) {  // the floor grid's crossings, so a walk shows as the floor passing by
+    for (int i = -4; i <= 4; ++i)
+      for (int k = -4; k <= 4; ++k) {
+        const Projected q = project(view, {float(i) * kFloorSpacing + d.floor_shift.x, 0, float(k) * kFloorSpacing + d.floor_shift.z});
+        put(std::lround(vp.col(q.x)), std::lround(vp.row(q.y)), '.');
+      }
+  }
   std::vector<std::pair<float, float>> cells;
   for (const anim::Vec3& p : d.joints) {
     const Projected q = project(view, p);

@@ -22,6 +22,7 @@ struct SetOptions {
   bool no_layers = false;
   std::optional<double> fade, rate, ramp, seek;
   std::optional<bool> paused;
+  std::string root_motion;  // "off" | "in_place" | "apply"; empty: unchanged
   double timeout_s = 5;
   bool json = false;
 };
@@ -138,6 +139,7 @@ int run_set(const SetOptions& o) {
   req.ramp = o.ramp;
   req.seek = o.seek;
   req.paused = o.paused;
+  if (!o.root_motion.empty()) req.root_motion = anim::parse_root_motion_mode(o.root_motion);
   // The server checks the request; what it refuses comes back as an error reply.
   return send_one(o.host, o.port, o.timeout_s, o.json, req, "ok");
 }
@@ -161,6 +163,9 @@ void add_control_commands(CLI::App& app, int& exit_code) {
   cmd->add_option("--ramp", o->ramp, "Reach --rate linearly over this many seconds (0..60)");
   cmd->add_option("--paused", o->paused, "true or false");
   cmd->add_option("--seek", o->seek, "Seconds, clip-local, for every playing layer");
+  cmd->add_option("--root-motion", o->root_motion,
+                  "off (the clip as it is), in_place (horizontal travel and yaw removed) or apply (and walked across the floor)")
+      ->check(CLI::IsMember({"off", "in_place", "apply"}));
   cmd->add_option("--timeout", o->timeout_s, "Seconds for connect, handshake and the reply, each")->capture_default_str();
   cmd->add_flag("--json", o->json, "Print the server's reply as JSON on stdout");
   cmd->callback([o, &exit_code] { exit_code = run_set(*o); });

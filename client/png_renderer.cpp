@@ -67,13 +67,14 @@ Image render_png(const PoseDrawing& d, View view, const Viewport& vp, const PngS
     const Projected q = project(view, p);
     return std::pair{vp.col(q.x), vp.row(q.y)};
   };
-  if (style.grid) {  // the ground plane y = 0, 4 m square, 0.5 m spacing
+  if (style.grid) {  // the ground plane y = 0, 4 m square, 0.5 m spacing (shifted under a walking avatar)
+    const anim::Vec3 s = d.floor_shift;
     for (int i = -4; i <= 4; ++i) {
-      const float v = float(i) * 0.5f;
-      const auto [ax, ay] = to_px({v, 0, -2});
-      const auto [bx, by] = to_px({v, 0, 2});
-      const auto [cx, cy] = to_px({-2, 0, v});
-      const auto [dx, dy] = to_px({2, 0, v});
+      const float v = float(i) * kFloorSpacing;
+      const auto [ax, ay] = to_px({v + s.x, 0, -2});
+      const auto [bx, by] = to_px({v + s.x, 0, 2});
+      const auto [cx, cy] = to_px({-2, 0, v + s.z});
+      const auto [dx, dy] = to_px({2, 0, v + s.z});
       img.line(ax, ay, bx, by, 0.6f, kGrid);
       img.line(cx, cy, dx, dy, 0.6f, kGrid);
     }

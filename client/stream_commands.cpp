@@ -613,8 +613,14 @@ int run_render(const RenderOptions& o) {
       if (drawing.joint_parents.empty()) drawing.joint_parents = joint_parents(v.skeleton);
       set_joints(drawing, v.joint_models);
       if (o.mesh) set_skinned_mesh(drawing, *ref->skin().mesh, v.palette);
-      const std::string status = fmt::format("{}  seq {}  tick {}  clip {}  t {:.3f} s   (Ctrl-C to quit)",
-                                             v.skeleton.avatar_name, v.last.sequence, v.last.tick, v.last.clip, v.last.sample_time);
+      std::string status = fmt::format("{}  seq {}  tick {}  clip {}  t {:.3f} s", v.skeleton.avatar_name, v.last.sequence,
+                                       v.last.tick, v.last.clip, v.last.sample_time);
+      if (v.last.root_moved()) {  // PROTOCOL.md §6: the in-place pose at its world transform, the camera following
+        place_at_world(drawing, v.last.world);
+        status += fmt::format("  world ({:.2f}, {:.2f}) m yaw {:.0f} deg", v.last.world.translation.x, v.last.world.translation.z,
+                              v.last.world.yaw * 180 / anim::kPi);
+      }
+      status += "   (Ctrl-C to quit)";
       if (!renderer.draw(drawing, status, drawn)) return kExitUsage;
       ++drawn;
       if (o.once || (!o.ascii && drawn >= o.frames)) break;

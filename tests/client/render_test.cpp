@@ -111,3 +111,35 @@ TEST(PngRender, FilledTriangleSilhouette) {
   EXPECT_NE(inside.b, kBackground.b);  // mesh colour blended over the background
   EXPECT_EQ(outside.b, kBackground.b);
 }
+
+// Root motion (PROTOCOL.md §6): the camera follows the avatar. A joint 1 m in
+// front of the origin turned by yaw pi/2 (+Z towards +X) lands at +X; the
+// world y lifts it; the floor grid moves by minus the world x and z modulo
+// 0.5 m: at (1.2, 0, 3.1) the nearest lines sit -0.2 m and -0.1 m away.
+TEST(PoseDrawing, PlaceAtWorldTurnsLiftsAndShiftsTheFloor) {
+  PoseDrawing d;
+  d.joints = {Vec3{0, 1, 1}};
+  d.joint_parents = {-1};
+  place_at_world(d, {{1.2f, 0.5f, 3.1f}, 1.5707963f});
+  EXPECT_NEAR(d.joints[0].x, 1, 1e-6);
+  EXPECT_NEAR(d.joints[0].y, 1.5, 1e-6);
+  EXPECT_NEAR(d.joints[0].z, 0, 1e-6);
+  EXPECT_NEAR(d.floor_shift.x, -0.2, 1e-6);
+  EXPECT_NEAR(d.floor_shift.z, -0.1, 1e-6);
+  EXPECT_TRUE(d.floor_marks);
+  // One step of 0.05 m along +Z moves the floor 0.05 m back.
+  PoseDrawing e;
+  place_at_world(e, {{1.2f, 0, 3.15f}, 0});
+  EXPECT_NEAR(e.floor_shift.z, -0.15, 1e-6);
+}
+
+TEST(AsciiRender, FloorMarksOnlyForRootMovedDrawings) {
+  // Top view, 2 m square in 41 x 21 cells: the floor crossings show as '.'.
+  PoseDrawing d;
+  d.joints = {Vec3{-1, 0, -1}, Vec3{1, 0, 1}};
+  d.joint_parents = {-1, 0};
+  const Viewport vp = Viewport::fit(bounds_of(d, View::kTop), 41, 21, kCellAspect, 0.0f);
+  EXPECT_EQ(render_ascii(d, View::kTop, vp).to_string().find('.'), std::string::npos);
+  d.floor_marks = true;
+  EXPECT_NE(render_ascii(d, View::kTop, vp).to_string().find('.'), std::string::npos);
+}
