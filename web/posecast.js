@@ -36,9 +36,14 @@ export const HEADER_BYTES = 8;
 export const MAX_BODY = 1048576; // §2: any message, CONTROL replies from the server included
 export const MAX_CLIENT_BODY = 65536; // §2: what the server accepts from a client
 export const POSE_HEADER_BYTES = 28;
-/** POSE flags (§6): bit 0 blended (clip and sampleTime name the dominant layer only); the rest are reserved. */
+/** POSE flags (§6): bit 0 blended (clip and sampleTime name the dominant layer only); bit 1 root moved
+ * (an in-place pose at a world transform, a 16-byte block after the header); the rest are reserved. */
 export const POSE_FLAG_BLENDED = 1;
-const KNOWN_POSE_FLAGS = POSE_FLAG_BLENDED;
+export const POSE_FLAG_ROOT_MOVED = 2;
+const KNOWN_POSE_FLAGS = POSE_FLAG_BLENDED | POSE_FLAG_ROOT_MOVED;
+/** §6: the world block of a root-moved frame: f32 x, y, z, yaw; |yaw| <= pi as an f32. */
+export const WORLD_BLOCK_BYTES = 16;
+const MAX_WORLD_YAW = Math.fround(Math.PI);
 export const MAX_NODES = 1024;
 export const MAX_CLIPS = 1024;
 
@@ -479,7 +484,9 @@ class AvatarState {
     this.world = matrices(N);      // per node
     this.jointWorld = matrices(J); // per joint, skin order
     this.palette = matrices(J);    // per joint, skin order
-    this.header = { avatarId: sk.avatarId, sequence: 0, tick: 0, clip: 0, encoding: 0, space: 0, sampleTime: 0, count: 0, flags: 0 };
+    // world: {x, y, z, yaw} of a root-moved frame (flags bit 1), else null.
+    this.worldTransform = { x: 0, y: 0, z: 0, yaw: 0 };
+    this.header = { avatarId: sk.avatarId, sequence: 0, tick: 0, clip: 0, encoding: 0, space: 0, sampleTime: 0, count: 0, flags: 0, world: null };
     this.result = {
       kind: 'pose', avatarId: sk.avatarId, header: this.header, skeleton: sk,
       locals: null, localMatrices: null, world: null, jointWorld: null, palette: null,
@@ -503,7 +510,9 @@ class AvatarState {
  *   world       Float32Array(16·nodes): world matrix per node        local-space frames
  *   jointWorld  Float32Array(16·joints): world matrix per joint      local and model frames
  *   palette     Float32Array(16·joints): world · inverse_bind        every frame
- * header: {avatarId, sequence, tick, clip, encoding, space, sampleTime, count, flags}; tick is a
+ * header: {avatarId, sequence, tick, clip, encoding, space, sampleTime, count, flags, world}; world is
+ * {x, y, z, yaw} for a root-moved frame (the avatar's place: draw the in-place pose under
+ * T(x, y, z)·Ry(yaw)) and null otherwise; tick is a
  * Number (exact below 2^53). Option {rebuild: false} skips world/jointWorld/palette for
  * local frames (decode only).
  */
@@ -574,7 +583,17 @@ export class StreamDecoder {
     const h = st.header;
     h.sequence = rdU32(b, o + 4); h.tick = rdU64n(b, o + 8); h.clip = rdU16(b, o + 16);
     h.encoding = encoding; h.space = space; h.sampleTime = sampleTime; h.count = count; h.flags = flags;
-    const p = o + POSE_HEADER_BYTES, pn = n - POSE_HEADER_BYTES;
+    let p = o + POSE_HEADER_BYTES, pn = n - POSE_HEADER_BYTES;
+    h.world = null;
+    if (flags & POSE_FLAG_ROOT_MOVED) {
+      if (pn < WORLD_BLOCK_BYTES) throw FAIL.truncated;
+      const w = st.worldTransform;
+      w.x = rdF32(b, p); w.y = rdF32(b, p + 4); w.z = rdF32(b, p + 8); w.yaw = rdF32(b, p + 12);
+      if (!Number.isFinite(w.x) || !Number.isFinite(w.y) || !Number.isFinite(w.z) || !Number.isFinite(w.yaw)) throw FAIL.non_finite;
+      if (Math.abs(w.yaw) > MAX_WORLD_YAW) throw FAIL.out_of_range;
+      h.world = w;
+      p += WORLD_BLOCK_BYTES; pn -= WORLD_BLOCK_BYTES;
+    }
     const r = st.result;
     r.locals = null; r.localMatrices = null; r.world = null; r.jointWorld = null; r.palette = null;
 

@@ -7,7 +7,7 @@ import { readFileSync } from 'node:fs';
 import { fileURLToPath } from 'node:url';
 import {
   StreamDecoder, FrameReader, encodeHello, encodeControl, decodeHello, decodeBody, isError,
-  ERROR_NAMES, MSG, MAX_BODY, POSE_FLAG_BLENDED, sequenceNewer, sequenceStep, _internal,
+  ERROR_NAMES, MSG, MAX_BODY, POSE_FLAG_BLENDED, POSE_FLAG_ROOT_MOVED, sequenceNewer, sequenceStep, _internal,
 } from '../posecast.js';
 import {
   frame, skeletonBody, poseMat43Body, poseTrsF32Body, poseTrsQBody, welcomeBody, toHalf, Writer,
@@ -91,8 +91,8 @@ function angleBetween(q, p) {
 // ---------------------------------------------------------------------------------------
 // §9 worked examples.
 
-test('PROTOCOL.md §9 has the seven examples, each one well-framed message', () => {
-  assert.deepEqual([...EX.keys()].sort(), ['control_subscribe', 'hello', 'pose_mat43_palette', 'pose_trs_f32',
+test('PROTOCOL.md §9 has the eight examples, each one well-framed message', () => {
+  assert.deepEqual([...EX.keys()].sort(), ['control_subscribe', 'hello', 'pose_mat43_palette', 'pose_root_moved', 'pose_trs_f32',
     'pose_trs_q', 'skeleton', 'welcome']);
   for (const [name, msg] of EX) {
     const len = msg[0] | (msg[1] << 8) | (msg[2] << 16) | (msg[3] << 24);
@@ -151,7 +151,7 @@ test('skeleton: the two-joint leg as the prose describes it', () => {
 });
 
 function checkPoseHeader(h, encoding, space, count) {
-  assert.deepEqual({ ...h }, { avatarId: 1, sequence: 41, tick: 1234, clip: 0, encoding, space, sampleTime: 0.5, count, flags: 0 });
+  assert.deepEqual({ ...h }, { avatarId: 1, sequence: 41, tick: 1234, clip: 0, encoding, space, sampleTime: 0.5, count, flags: 0, world: null });
 }
 
 test('pose_mat43_palette: header and both palette matrices as derived from the prose pose', () => {
@@ -302,7 +302,7 @@ test('FrameReader splits a stream cut into arbitrary chunks, in order', () => {
       }
     }
     assert.equal(fr.pending, 0);
-    const one = ['unknown_type', 'welcome', 'reply', 'skeleton', 'pose', 'pose', 'pose'];
+    const one = ['unknown_type', 'welcome', 'reply', 'skeleton', 'pose', 'pose', 'pose', 'pose'];
     assert.deepEqual(kinds, [...one, ...one, ...one]);
   }
 });
@@ -326,11 +326,12 @@ test('POSE: unknown avatar, count, encoding, space, reserved, non-finite', () =>
     assert.equal(err(poseWith('pose_trs_f32', (b) => { b[19] = s; })), 'unsupported_encoding', `TRS_F32 space ${s}`);
     assert.equal(err(poseWith('pose_trs_q', (b) => { b[19] = s; })), 'unsupported_encoding', `TRS_Q space ${s}`);
   }
-  // Flags: bit 0 (blended) decodes and is reported; any other bit is reserved.
+  // Flags: bit 0 (blended) decodes and is reported; bit 1 (root moved) adds a block; any other bit is reserved.
   const blended = d.handleMessage(poseWith('pose_trs_q', (b, v) => v.setUint16(26, 1, true)));
   assert.equal(blended.kind, 'pose');
   assert.equal(blended.header.flags, POSE_FLAG_BLENDED);
-  for (const f of [2, 0x8000, 3]) assert.equal(err(poseWith('pose_trs_q', (b, v) => v.setUint16(26, f, true))), 'bad_reserved', `flags ${f}`);
+  assert.equal(blended.header.world, null);
+  for (const f of [4, 0x8000, 5]) assert.equal(err(poseWith('pose_trs_q', (b, v) => v.setUint16(26, f, true))), 'bad_reserved', `flags ${f}`);
   for (const t of [NaN, Infinity, -Infinity]) assert.equal(err(poseWith('pose_trs_q', (b, v) => v.setFloat32(20, t, true))), 'non_finite');
   assert.equal(err(poseWith('pose_mat43_palette', (b, v) => v.setFloat32(28 + 4 * 7, NaN, true))), 'non_finite');
   assert.equal(err(poseWith('pose_trs_f32', (b, v) => v.setFloat32(28 + 40 + 4, Infinity, true))), 'non_finite');
@@ -611,4 +612,33 @@ test('handleMessage takes an ArrayBuffer (WebSocket binaryType "arraybuffer") or
   assert.equal(d.handle(MSG.POSE, ab.slice(8)).kind, 'pose');
   assert.equal(d.handleMessage('not bytes').error, 'internal');
   assert.equal(d.handle(MSG.POSE, m, 8, m.length).error, 'internal', 'a range past the end of the buffer');
+});
+
+// §6 / §9 root moved: the world block after the header, hand-checked bytes
+// (1.5 = 00 00 c0 3f, -2 = 00 00 00 c0, pi/2 = db 0f c9 3f), then the TRS_Q
+// example's payload; malformed blocks are refused with named errors.
+test('pose_root_moved: world (1.5, 0, -2) yaw pi/2 before the same TRS_Q payload', () => {
+  const m = EX.get('pose_root_moved');
+  assert.deepEqual([...m.subarray(8 + 26, 8 + 44)],
+    [0x02, 0x00, 0x00, 0x00, 0xc0, 0x3f, 0, 0, 0, 0, 0x00, 0x00, 0x00, 0xc0, 0xdb, 0x0f, 0xc9, 0x3f]);
+  assert.deepEqual([...m.subarray(8 + 44)], [...EX.get('pose_trs_q').subarray(8 + 28)]);
+  const d = withSkeleton();
+  const r = d.handleMessage(m);
+  assert.equal(r.kind, 'pose');
+  assert.equal(r.header.flags, POSE_FLAG_ROOT_MOVED);
+  assert.deepEqual({ ...r.header.world }, { x: 1.5, y: 0, z: -2, yaw: Math.fround(Math.PI / 2) });
+  const plain = withSkeleton().handleMessage(EX.get('pose_trs_q'));
+  assert.deepEqual([...r.locals], [...plain.locals]);
+  const err = (mm) => withSkeleton().handleMessage(mm).error;
+  for (const at of [28, 32, 36, 40]) {
+    assert.equal(err(poseWith('pose_root_moved', (b, v) => v.setFloat32(at, NaN, true))), 'non_finite', `NaN at ${at}`);
+    assert.equal(err(poseWith('pose_root_moved', (b, v) => v.setFloat32(at, -Infinity, true))), 'non_finite', `-inf at ${at}`);
+  }
+  assert.equal(err(poseWith('pose_root_moved', (b, v) => v.setFloat32(40, 4, true))), 'out_of_range');
+  assert.equal(withSkeleton().handleMessage(poseWith('pose_root_moved', (b, v) => v.setFloat32(40, -Math.PI, true))).kind, 'pose');
+  // Cut inside the block: the body is too short for it.
+  const cut = m.slice(0, 8 + 36); new DataView(cut.buffer).setUint32(0, 36, true);
+  assert.equal(err(cut), 'truncated');
+  // The flag cleared, the block reads as payload: 16 bytes too many.
+  assert.equal(err(poseWith('pose_root_moved', (b, v) => v.setUint16(26, 0, true))), 'trailing_bytes');
 });
