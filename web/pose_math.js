@@ -199,3 +199,20 @@ export function interpolateTRS(out, oo, A, ao, B, bo, u) {
   if (w < 0) n = -n;
   out[oo + 3] = x * n; out[oo + 4] = y * n; out[oo + 5] = z * n; out[oo + 6] = w * n;
 }
+
+// ---------------------------------------------------------------------------------------
+// Root motion (PROTOCOL.md §6).
+
+/**
+ * out[oo..oo+10) = the TRS of a root-moved frame's world transform {x, y, z, yaw}:
+ * translation (x, y, z), rotation Ry(yaw) = (0, sin(yaw/2), 0, cos(yaw/2)) (yaw > 0 turns +Z
+ * towards +X), scale 1; the identity for world = null (a frame without root motion). The
+ * in-place pose drawn under it stands where the stream says: world(node) = T·Ry·model(node).
+ * As a TRS it interpolates between frames like any node.
+ */
+export function worldTRS(out, oo, world) {
+  const x = world ? world.x : 0, y = world ? world.y : 0, z = world ? world.z : 0, yaw = world ? world.yaw : 0;
+  out[oo] = x; out[oo + 1] = y; out[oo + 2] = z;
+  out[oo + 3] = 0; out[oo + 4] = Math.sin(yaw / 2); out[oo + 5] = 0; out[oo + 6] = Math.cos(yaw / 2);
+  out[oo + 7] = 1; out[oo + 8] = 1; out[oo + 9] = 1;
+}

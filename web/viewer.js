@@ -46,7 +46,7 @@ import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { clone as cloneSkinned } from 'three/addons/utils/SkeletonUtils.js';
 import { StreamDecoder, encodeHello, encodeControl, isError, ENCODING_NAMES, SPACE_NAMES } from './posecast.js';
-import { PoseAdapter } from './pose_math.js';
+import { PoseAdapter, worldTRS } from './pose_math.js';
 import { RenderClock, PoseBuffer, StreamStats, SAMPLED } from './playback.js';
 
 const STATS_REQUEST_MS = 2000;
@@ -182,6 +182,11 @@ class Avatar {
     this.group = new THREE.Group();
     this.group.position.copy(gridPosition(slot, Math.max(1, listedCount)));
     scene.add(this.group);
+    // Root motion (PROTOCOL.md §6): the mesh stands under the frame's world transform, inside
+    // the avatar's grid slot; the identity for frames without root motion.
+    this.mover = new THREE.Group();
+    this.group.add(this.mover);
+    this.rootMoved = false;  // the newest frame was root moved: the camera follows this avatar
     this.tint = new THREE.Color().setHSL((slot * 0.13 + 0.55) % 1, 0.35, 0.62);
     this.mesh = null;        // {root, nodes: Map(glTF node -> Object3D)}
     this.helper = null;
@@ -204,7 +209,7 @@ class Avatar {
   load() {
     loadModel(`avatars/${encodeURIComponent(this.name)}.glb`).then((model) => {
       this.mesh = instantiate(model, this.tint);
-      this.group.add(this.mesh.root);
+      this.mover.add(this.mesh.root);
       this.helper = new THREE.SkeletonHelper(this.mesh.root);
       this.helper.renderOrder = 1; // drawn after, and through, the mesh
       this.helper.visible = $('show-skeleton').checked;
@@ -220,9 +225,11 @@ class Avatar {
     this.adapter = new PoseAdapter(skeleton);
     if (this.adapter.singularBind >= 0) report(`avatar ${this.name}: joint ${this.adapter.singularBind} has a singular inverse bind matrix`);
     const N = skeleton.nodes.length, J = skeleton.joints.length;
-    this.buffer = new PoseBuffer(N);
+    // One entry more than the nodes: the world transform, interpolated with the pose.
+    this.buffer = new PoseBuffer(N + 1);
     this.stats = new StreamStats({ periodMs, divisor });
-    this.shown = new Float32Array(N * 10);
+    this.shown = new Float32Array((N + 1) * 10);
+    this.framed = new Float32Array((N + 1) * 10);
     this.lastLocals = new Float32Array(N * 10);
     this.lastWorld = new Float32Array(J * 16);
     const locals = this.lastLocals;
@@ -265,13 +272,17 @@ class Avatar {
   pose(result, arrivalMs, bytes) {
     const h = result.header;
     const locals = this.adapter.locals(result);
-    this.buffer.push(h.tick, locals);
+    this.framed.set(locals);
+    worldTRS(this.framed, locals.length, h.world);
+    this.rootMoved = h.world !== null;
+    this.buffer.push(h.tick, this.framed);
     this.stats.frame(arrivalMs, h.sequence, bytes);
     this.lastLocals.set(locals);
     this.lastWorld.set(this.adapter.jointWorld(result));
     const f = this.exposed.lastFrame;
     f.sequence = h.sequence; f.tick = h.tick; f.clip = h.clip; f.sampleTime = h.sampleTime;
     f.encoding = ENCODING_NAMES[h.encoding]; f.space = SPACE_NAMES[h.space];
+    f.worldTransform = h.world ? { ...h.world } : null;
     this.exposed.framesDecoded++;
   }
 
@@ -289,6 +300,9 @@ class Avatar {
       o.quaternion.set(L[k + 3], L[k + 4], L[k + 5], L[k + 6]);
       o.scale.set(L[k + 7], L[k + 8], L[k + 9]);
     }
+    const w = this.nodeObjects.length * 10;
+    this.mover.position.set(L[w], L[w + 1], L[w + 2]);
+    this.mover.quaternion.set(L[w + 3], L[w + 4], L[w + 5], L[w + 6]);
     return s;
   }
 
@@ -489,11 +503,29 @@ function refreshPanel() {
 // ---------------------------------------------------------------------------------------
 // The frame loop.
 
+// The camera follows the first avatar that walks with root motion: it and the orbit target move
+// by that avatar's step, so the user keeps the angle and zoom they chose.
+const followed = { avatar: null, last: new THREE.Vector3() };
+function followWalker() {
+  let av = followed.avatar;
+  if (!av || !av.rootMoved) {
+    av = [...avatarsById.values()].find((a) => a.rootMoved && a.nodeObjects) || null;
+    followed.avatar = av;
+    if (av) followed.last.copy(av.mover.position);
+    return;
+  }
+  const step = av.mover.position.clone().sub(followed.last);
+  followed.last.copy(av.mover.position);
+  camera.position.add(step);
+  controls.target.add(step);
+}
+
 function frame() {
   requestAnimationFrame(frame);
   const r = clock ? clock.tickAt(performance.now()) : null;
   if (r !== null) {
     for (const av of avatarsById.values()) av.late = av.draw(r) === SAMPLED.HELD_NEWEST;
+    followWalker();
   }
   controls.update();
   renderer.render(scene, camera);

@@ -7,7 +7,7 @@ import { readFileSync } from 'node:fs';
 import { fileURLToPath } from 'node:url';
 import { StreamDecoder, MSG, _internal } from '../posecast.js';
 import { frame, poseMat43Body } from '../bench/encoder.js';
-import { decomposeAffine, invertAffine, mulAffine, PoseAdapter, interpolateTRS } from '../pose_math.js';
+import { decomposeAffine, invertAffine, mulAffine, PoseAdapter, interpolateTRS, worldTRS } from '../pose_math.js';
 
 const S = Math.SQRT1_2;
 /** Column-major 4x4 from columns x axis, y axis, z axis, translation. */
@@ -167,4 +167,20 @@ test('interpolateTRS: constant angular speed (slerp, not nlerp) over a 120° ste
     interpolateTRS(out, 0, A, 0, B, 0, u);
     assert.ok(Math.abs(angleBetween([0, 0, 0, 1], Array.from(out.subarray(3, 7))) - u * th) < 1e-6, `u ${u}`);
   }
+});
+
+test('worldTRS: the world transform as a TRS entry (PROTOCOL.md §6), identity without one', () => {
+  const out = new Float32Array(20);
+  worldTRS(out, 10, { x: 1.5, y: 0, z: -2, yaw: Math.PI / 2 });
+  // Ry(90°) = (0, sin 45°, 0, cos 45°): +Z turns to +X.
+  const expect = [1.5, 0, -2, 0, Math.SQRT1_2, 0, Math.SQRT1_2, 1, 1, 1];
+  for (let k = 0; k < 10; k++) assert.ok(Math.abs(out[10 + k] - expect[k]) < 1e-6, `entry ${k}: ${out[10 + k]} vs ${expect[k]}`);
+  worldTRS(out, 0, null);
+  assert.deepEqual([...out.subarray(0, 10)], [0, 0, 0, 0, 0, 0, 1, 1, 1, 1]);
+  // Halfway between two frames a walker is halfway along (interpolateTRS lerps the translation).
+  const a = new Float32Array(10), b = new Float32Array(10), mid = new Float32Array(10);
+  worldTRS(a, 0, { x: 0, y: 0, z: 1.0, yaw: 0 });
+  worldTRS(b, 0, { x: 0, y: 0, z: 1.04, yaw: 0 });
+  interpolateTRS(mid, 0, a, 0, b, 0, 0.5);
+  assert.ok(Math.abs(mid[2] - 1.02) < 1e-6);
 });
