@@ -82,6 +82,15 @@ void VmcOutput::on_fanout() {
     const std::span<const std::byte> body(slot->bytes.get() + proto::kHeaderBytes, slot->size - proto::kHeaderBytes);
     const auto header = proto::decode_pose(c.avatar->layout(), body, proto::PoseOutput{c.locals, {}});
     if (!header) continue;  // our own encoder's frame: cannot fail
+    // Root motion (PROTOCOL.md §6): the in-place pose stands at the world
+    // transform, which VMC carries in /VMC/Ext/Root/Pos: put it above the
+    // top node of the root chain, whose composition the root pose is.
+    if (header->root_moved() && !c.rig.root_chain.empty()) {
+      const proto::WorldTransform& w = header->world;
+      const anim::Transform world{w.translation, anim::quat_from_axis_angle({0, 1, 0}, w.yaw), {1, 1, 1}};
+      anim::Transform& top = c.locals[std::size_t(c.rig.root_chain.front())];
+      top = vmc::compose(world, top);
+    }
     const vmc::VmcPoseJob job{.rig = &c.rig, .locals = c.locals, .root = &c.root_pose, .bones = c.bones};
     if (!job.Run()) continue;
     if (!c.writer->write(c.root_pose, c.bones, float(double(header->tick) / hz_))) continue;

@@ -181,6 +181,43 @@ TEST(VmcOutput, DemoAvatarAgreesWithSampling) {
   }
 }
 
+// Root motion (PROTOCOL.md §6) over VMC: demo-0 plays walk_forward with
+// root_motion apply from the start, so at tick k (clip time k / hz, phase 0)
+// the world transform is the clip's hips frame unrolled: z = 1.2 k / hz, the
+// sway x = 0.02 sin(2 pi t), yaw 5 sin(2 pi t) degrees (anim/demo_avatar.cpp).
+// /VMC/Ext/Root/Pos carries it (in Unity space: x mirrored, quaternion
+// (x, -y, -z, w)); the Hips bone is in place (no horizontal translation).
+TEST(VmcOutput, RootMotionRidesInRootPos) {
+  constexpr int kHz = 60;
+  Receiver rx;
+  const auto server = std::make_unique<test::TestServer>(
+      1, kHz, [&](server::ServerOptions& opt) { opt.vmc_out = {{"127.0.0.1", rx.port(), "demo-0"}}; },
+      [](std::vector<server::AvatarSpec>& specs) {
+        specs[0].clip = "walk_forward";
+        specs[0].root_motion = anim::RootMotionMode::kApply;
+      });
+  rx.receive(80, std::chrono::seconds(10));
+  ASSERT_GE(rx.frames.size(), 80u);
+  EXPECT_TRUE(rx.errors.empty()) << rx.errors.front();
+  double prev_z = -1;
+  for (const VmcFrame& f : rx.frames) {
+    const double t = std::round(double(f.time) * kHz) / kHz, p = 2 * 3.14159265358979 * t;
+    const double yaw = 5 * 3.14159265358979 / 180 * std::sin(p);
+    EXPECT_NEAR(f.root.v[2], anim::kDemoStrideSpeed * t, 1e-3) << "t " << t;
+    EXPECT_NEAR(f.root.v[0], -0.02 * std::sin(p), 2e-4) << "t " << t;  // 30 keys of a sine: chord error 1.1e-4
+    EXPECT_NEAR(f.root.v[1], 0, 1e-6);
+    // The yaw's 30 keys of a 5-degree sine interpolate within 0.0873 (2 pi / 30)^2 / 8 = 4.8e-4 rad
+    // of it (the chord error), half of that in sin(yaw / 2).
+    EXPECT_NEAR(f.root.v[4], -std::sin(yaw / 2), 2.5e-4) << "t " << t;
+    EXPECT_GT(f.root.v[2], prev_z);
+    prev_z = f.root.v[2];
+    const BoneValues& hips = f.bones.at("Hips");
+    EXPECT_EQ(hips.v[0], 0.0f);
+    EXPECT_EQ(hips.v[2], 0.0f);
+  }
+  EXPECT_GT(prev_z, anim::kDemoStrideSpeed);  // past one loop (1 s) without snapping back
+}
+
 TEST(VmcOutput, RateDivisorSendsEveryDthTick) {
   constexpr int kHz = 60;
   Receiver rx;

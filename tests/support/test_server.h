@@ -17,6 +17,7 @@ namespace posecast::test {
 
 struct TestServer {
   using Configure = std::function<void(server::ServerOptions&)>;
+  using EditScene = std::function<void(std::vector<server::AvatarSpec>&)>;
 
   std::unique_ptr<server::ServerApp> app;
   std::thread thread;
@@ -32,8 +33,11 @@ struct TestServer {
           if (udp) opt.udp_port = 0;
         }) {}
 
-  TestServer(int avatars, int hz, const Configure& configure) {
-    auto loaded = server::load_scene(server::demo_scene(avatars));
+  // `edit_scene` changes the demo avatars' specs before they load.
+  TestServer(int avatars, int hz, const Configure& configure, const EditScene& edit_scene = {}) {
+    std::vector<server::AvatarSpec> specs = server::demo_scene(avatars);
+    if (edit_scene) edit_scene(specs);
+    auto loaded = server::load_scene(specs);
     EXPECT_TRUE(loaded);
     server::ServerOptions opt;
     opt.port = 0;
