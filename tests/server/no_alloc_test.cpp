@@ -72,9 +72,11 @@ TEST(ServerAllocation, TickAndFanOutAllocateNothingInSteadyState) {
     ASSERT_TRUE(c.send_request(sub));
   }
   // Blending in steady state too (issue 13): masked layers, a crossfade that
-  // outlasts the measurement, an additive layer, a rate ramp.
+  // outlasts the measurement, an additive layer, a rate ramp; root motion
+  // applied under masked layers (its deltas across loop wraps, the in-place
+  // removal and the world block in every frame).
   for (const char* text : {
-           R"({"type":"set","avatar":"demo-0","layers":[{"clip":"walk","mask":"lower_body"},{"clip":"wave","mask":"upper_body"}]})",
+           R"({"type":"set","avatar":"demo-0","root_motion":"apply","layers":[{"clip":"walk_forward","mask":"lower_body"},{"clip":"wave","mask":"upper_body"}]})",
            R"({"type":"set","avatar":"demo-1","clip":"wave","fade":30})",
            R"({"type":"set","avatar":"demo-2","layers":[{"clip":"walk"},{"clip":"wave","weight":0.5,"additive":true}]})",
            R"({"type":"set","avatar":"demo-3","rate":2,"ramp":30})"}) {
