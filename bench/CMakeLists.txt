@@ -29,3 +29,7 @@ target_link_libraries(bench_vmc PRIVATE posecast_server posecast_vmc benchmark::
 add_executable(bench_nats nats_bench.cpp)
 target_include_directories(bench_nats PRIVATE ${PROJECT_SOURCE_DIR})
 target_link_libraries(bench_nats PRIVATE posecast_server posecast_client_lib fmt::fmt Threads::Threads)
+
+add_executable(bench_root_motion root_motion_bench.cpp)
+target_include_directories(bench_root_motion PRIVATE ${PROJECT_SOURCE_DIR})
+target_link_libraries(bench_root_motion PRIVATE posecast_anim benchmark::benchmark)
