@@ -115,9 +115,10 @@ TEST(SkeletonMessage, RoundTripDemoAvatar) {
   }
   for (std::size_t j = 0; j < m.joints.size(); ++j)
     for (int k = 0; k < 12; ++k) EXPECT_EQ(back.joints[j].inverse_bind.m[k], m.joints[j].inverse_bind.m[k]);
-  ASSERT_EQ(back.clips.size(), 2u);
+  ASSERT_EQ(back.clips.size(), 3u);  // walk, wave, walk_forward
   EXPECT_EQ(back.clips[1].name, "wave");
   EXPECT_EQ(back.clips[1].duration, 2.0f);
+  EXPECT_EQ(back.clips[2].name, "walk_forward");
   EXPECT_EQ(back.quantization.rotation_bits, 15);
   // Bounds cover the rest pose and the walk's hip bob (0.91..0.95 m).
   EXPECT_LE(back.quantization.translation_min.y, -0.42f);
