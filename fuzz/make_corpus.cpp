@@ -147,12 +147,19 @@ int main(int argc, char** argv) {
     const std::size_t n = *proto::encode_pose(layout, h, {pose.locals, pose.palette}, std::span(buf).subspan(sk_size));
     write(frames, c.name, std::span(buf).subspan(sk_size, n));
     write(frames, std::string(c.name) + "_after_skeleton", std::span(buf).first(sk_size + n));  // a session
+    // Root moved (PROTOCOL.md §6): the world block after the header.
+    proto::PoseHeader moved = h;
+    moved.flags = proto::kPoseFlagRootMoved;
+    moved.world = {{1.5f, 0, -2}, 1.5707964f};
+    const std::size_t m = *proto::encode_pose(layout, moved, {pose.locals, pose.palette}, std::span(buf).subspan(sk_size));
+    write(frames, std::string(c.name) + "_root_moved_after_skeleton", std::span(buf).first(sk_size + m));
   }
   write_udp_seeds(udp, asset.skins[0], layout);
   const char* requests[] = {R"({"type":"list","id":1})", R"({"type":"subscribe","avatars":"*"})",
                             R"({"type":"subscribe","avatars":["demo-0",1],"encoding":"MAT43_F32","space":"model","rate_divisor":2})",
                             R"({"type":"unsubscribe","avatars":"demo-0"})",
                             R"({"type":"set","avatar":"demo-0","clip":"wave","rate":0.5,"paused":false,"seek":1.5})",
+                            R"({"type":"set","avatar":"demo-0","clip":"walk_forward","root_motion":"apply"})",
                             R"({"type":"stats"})"};
   int i = 0;
   for (const char* r : requests) {
