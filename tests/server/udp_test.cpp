@@ -15,6 +15,7 @@
 #include "anim/gltf_import.h"
 #include "anim/pose.h"
 #include "anim/rig_document.h"
+#include "anim/root_motion.h"
 #include "client/connection.h"
 #include "netsim/impairment.h"
 #include "proto/skeleton_message.h"
@@ -219,4 +220,59 @@ TEST(ServerUdp, ImpairedSendPathDelaysAndDropsAsSpecified) {
   const double missing = 1.0 - double(sequences.size()) / double(highest - lowest + 1);
   EXPECT_GE(missing, 0.05);  // 20 %, and deltas whose baseline was lost wait for the next keyframe
   EXPECT_LE(missing, 0.45);  // 5 binomial sigmas over ~90 frames
+}
+
+// Root motion over UDP (PROTOCOL.md §12): demo-0 plays walk_forward with
+// root_motion apply from the start; every frame's datagrams carry the world
+// block, keyframes and deltas alike, and its z advances 1.2 m/s x the ticks
+// between frames (the clip keys z = 1.2 t: anim/demo_avatar.cpp) across the
+// loop wrap at 1 s, never back; the f32 rounding on the wire is < 1e-6 m.
+TEST(ServerUdp, RootMovedFramesCarryTheWorldBlock) {
+  test::TestServer s(
+      1, 60, [](server::ServerOptions& opt) { opt.udp_port = 0; },
+      [](std::vector<server::AvatarSpec>& specs) {
+        specs[0].clip = "walk_forward";
+        specs[0].root_motion = anim::RootMotionMode::kApply;
+      });
+  client::Connection c;
+  auto reply = subscribe_over_udp(c, s.port);
+  ASSERT_TRUE(reply) << reply.error().message;
+  proto::UdpReceiver receiver(std::stoull((*reply)["udp"]["token"].get<std::string>(), nullptr, 16));
+  for (bool got = false; !got;) {
+    auto m = c.read(2000ms);
+    ASSERT_TRUE(m);
+    if (m->type != proto::MessageType::kSkeleton) continue;
+    proto::SkeletonMessage sk;
+    ASSERT_TRUE(proto::decode(m->body, sk));
+    receiver.add_avatar(sk.avatar_id, proto::PoseLayout::from(sk));
+    got = true;
+  }
+  UdpClient u(s.udp_port);
+  u.send(receiver.make_ack());
+  std::byte buf[proto::kMaxDatagramBytes + 1];
+  std::vector<proto::PoseDatagramHeader> frames;
+  int deltas = 0;
+  const auto deadline = std::chrono::steady_clock::now() + 10s;
+  while (std::chrono::steady_clock::now() < deadline && frames.size() < 90) {
+    const std::size_t n = u.receive(buf);
+    if (n == 0) continue;
+    const auto r = receiver.receive(std::span(buf, n));
+    ASSERT_NE(r.outcome, proto::UdpReceiver::Outcome::kMalformed) << proto::to_string(r.error);
+    if (r.outcome != proto::UdpReceiver::Outcome::kFrame) continue;
+    deltas += r.header.encoding == proto::Encoding::kDelta;
+    frames.push_back(r.header);
+    u.send(receiver.make_ack());
+  }
+  ASSERT_GE(frames.size(), 90u);
+  EXPECT_GT(deltas, 0);
+  bool wrapped = false;
+  for (std::size_t i = 1; i < frames.size(); ++i) {
+    const proto::PoseDatagramHeader &a = frames[i - 1], &b = frames[i];
+    ASSERT_TRUE(b.root_moved()) << i;
+    const double dz = double(b.world.translation.z) - double(a.world.translation.z);
+    EXPECT_NEAR(dz, anim::kDemoStrideSpeed * double(b.tick - a.tick) / 60, 1e-5) << i;
+    EXPECT_GT(dz, 0) << i;
+    wrapped |= b.sample_time < a.sample_time;
+  }
+  EXPECT_TRUE(wrapped);
 }
