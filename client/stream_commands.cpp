@@ -526,6 +526,7 @@ int run_render_udp(const RenderOptions& o, const proto::ControlRequest& sub, Ren
       last_plain = Clock::now();
       set_joints(drawing, v.joint_models);
       if (o.mesh) set_skinned_mesh(drawing, *ref->skin().mesh, v.palette);
+      if (a.world) place_at_world(drawing, *a.world);  // the newest frame's, PROTOCOL.md §6
       const char* kind = a.last.kind == Playout::Kind::kInterpolated   ? "interpolated"
                          : a.last.kind == Playout::Kind::kExtrapolated ? "extrapolated"
                                                                        : "held";

@@ -24,7 +24,9 @@ ClientError bad_reply(std::string what) { return ClientError{ClientErrorCode::kB
 void UdpAvatarPlayout::remember(const proto::PoseDatagramHeader& h, uint32_t step) {
   step_ = step;
   const bool blended = (h.flags & proto::kPoseFlagBlended) != 0;
-  frames_[(h.sequence / step) % frames_.size()] = {.used = true, .sampled = !blended && h.clip != proto::kLiveClip,
+  // A root-moved frame's pose is in place (PROTOCOL.md §6): not its clip as sampled.
+  const bool root_moved = (h.flags & proto::kPoseFlagRootMoved) != 0;
+  frames_[(h.sequence / step) % frames_.size()] = {.used = true, .sampled = !blended && !root_moved && h.clip != proto::kLiveClip,
                                                    .sequence = h.sequence, .clip = h.clip};
 }
 
@@ -128,6 +130,7 @@ std::size_t UdpPlayback::receive(Micros now) {
     a.remember(r.header, divisor_);
     ++a.frames;
     if (r.header.flags & proto::kPoseFlagBlended) ++a.blended;
+    a.world = r.header.root_moved() ? std::optional(r.header.world) : std::nullopt;
     ++completed;
   }
   if (completed) any_frame_ = true;

@@ -53,6 +53,9 @@ struct UdpAvatarPlayout {
   std::unique_ptr<JitterBuffer> buffer;
   Playout last;  // the newest play(): kEmpty until the first frame
   uint64_t frames = 0, blended = 0, bytes = 0;  // complete frames; blended ones (§6 flags); datagram bytes
+  // The newest complete frame's world transform when it was root moved (§6),
+  // not interpolated: render --udp draws the played pose there.
+  std::optional<proto::WorldTransform> world;
   // Stalls count from the first moving playout: before it the buffer holds
   // its first frame while it fills (the playout delay).
   bool started = false;
@@ -66,7 +69,7 @@ struct UdpAvatarPlayout {
 
   // The clip `p` shows when one clip at the played times explains it (both
   // its frames held here, neither blended nor live, the same clip).
-  std::optional<uint16_t> checkable_clip(const Playout& p) const;
+  std::optional<uint16_t> checkable_clip(const Playout& p) const;  // never for root-moved frames (in place)
   void remember(const proto::PoseDatagramHeader& h, uint32_t step);
 
  private:
