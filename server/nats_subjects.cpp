@@ -44,6 +44,31 @@ std::string describe_subject(std::string_view scene, std::string_view avatar) {
 
 std::string servers_subject(std::string_view scene) { return fmt::format("{}.{}.servers", kSubjectRoot, scene); }
 
+std::string notice_subject(std::string_view scene, std::string_view avatar, std::string_view notice) {
+  return fmt::format("{}.{}.{}.{}", kSubjectRoot, scene, avatar, notice);
+}
+
+namespace {
+
+// A u32 field of a parsed JSON object; false if missing or out of range.
+bool u32_field(const nlohmann::json& j, const char* key, uint32_t& out) {
+  const auto it = j.find(key);
+  if (it == j.end() || !it->is_number_unsigned()) return false;
+  const auto v = it->get<uint64_t>();
+  if (v > UINT32_MAX) return false;
+  out = uint32_t(v);
+  return true;
+}
+
+bool str8_field(const nlohmann::json& j, const char* key, std::string& out) {
+  const auto it = j.find(key);
+  if (it == j.end() || !it->is_string()) return false;
+  out = it->get<std::string>();
+  return proto::is_str8(out);
+}
+
+}  // namespace
+
 std::optional<FrameSubject> split_frame_subject(std::string_view subject) {
   std::string_view parts[4];
   std::size_t n = 0;
@@ -64,7 +89,7 @@ std::optional<FrameSubject> split_frame_subject(std::string_view subject) {
 }
 
 std::vector<std::byte> encode_description(const AvatarDescription& d, std::span<const std::byte> skeleton_message) {
-  nlohmann::json j = {{"server", d.server}, {"server_id", d.server_id}, {"avatar", d.avatar}, {"hz", d.hz}};
+  nlohmann::json j = {{"server", d.server}, {"server_id", d.server_id}, {"generation", d.generation}, {"avatar", d.avatar}, {"hz", d.hz}};
   j["encodings"] = nlohmann::json::array();
   for (const StreamKind k : d.kinds) j["encodings"].push_back(subject_token(k));
   const std::string text = j.dump();
@@ -87,14 +112,9 @@ tl::expected<AvatarDescription, std::string> decode_description(std::span<const 
   const nlohmann::json j = nlohmann::json::parse(text, nullptr, /*allow_exceptions=*/false);
   if (!j.is_object()) return unexpected(std::string("describe reply: not a JSON object"));
   AvatarDescription d;
-  auto str = [&](const char* key, std::string& out) {
-    const auto it = j.find(key);
-    if (it == j.end() || !it->is_string()) return false;
-    out = it->get<std::string>();
-    return proto::is_str8(out);
-  };
-  if (!str("server", d.server) || !str("server_id", d.server_id) || !str("avatar", d.avatar))
+  if (!str8_field(j, "server", d.server) || !str8_field(j, "server_id", d.server_id) || !str8_field(j, "avatar", d.avatar))
     return unexpected(std::string("describe reply: server, server_id and avatar must be strings"));
+  if (!u32_field(j, "generation", d.generation)) return unexpected(std::string("describe reply: generation must be a u32"));
   if (const auto it = j.find("hz"); it != j.end() && it->is_number_integer()) d.hz = it->get<int>();
   const auto enc = j.find("encodings");
   if (enc == j.end() || !enc->is_array() || enc->size() > kStreamKinds)
@@ -112,6 +132,22 @@ tl::expected<AvatarDescription, std::string> decode_description(std::span<const 
     return unexpected(fmt::format("describe reply: SKELETON: {}", proto::to_string(r.error())));
   if (d.skeleton.avatar_name != d.avatar) return unexpected(std::string("describe reply: SKELETON names another avatar"));
   return d;
+}
+
+std::string encode_notice(const AvatarNotice& n) {
+  return nlohmann::json{{"server", n.server}, {"server_id", n.server_id}, {"generation", n.generation}}.dump();
+}
+
+tl::expected<AvatarNotice, std::string> decode_notice(std::span<const std::byte> payload) {
+  using tl::unexpected;
+  if (payload.size() > kMaxNoticeBytes) return unexpected(fmt::format("notice: {} bytes (limit {})", payload.size(), kMaxNoticeBytes));
+  const std::string_view text(reinterpret_cast<const char*>(payload.data()), payload.size());
+  const nlohmann::json j = nlohmann::json::parse(text, nullptr, /*allow_exceptions=*/false);
+  AvatarNotice n;
+  if (!j.is_object() || !str8_field(j, "server", n.server) || !str8_field(j, "server_id", n.server_id) ||
+      !u32_field(j, "generation", n.generation))
+    return unexpected(std::string("notice: not {\"server\": string, \"server_id\": string, \"generation\": u32}"));
+  return n;
 }
 
 }  // namespace posecast::server

@@ -9,6 +9,8 @@
 
 #include "anim/limits.h"
 #include "anim/rig_document.h"
+#include "server/nats_publisher.h"
+#include "server/nats_subjects.h"
 #include "server/peer.h"
 #include "server/session_registry.h"
 #include "server/udp_channel.h"
@@ -123,7 +125,7 @@ bool SceneEditor::refuse_edit(Peer& peer, const proto::ControlRequest& req, Avat
   if (*target == nullptr) return refuse("unknown_avatar", fmt::format("no avatar \"{}\"", req.name));
   if ((*target)->relayed()) return refuse("relayed_avatar", fmt::format("avatar \"{}\" is relayed from another server", req.name));
   if ((*target)->pinned)
-    return refuse("avatar_in_use", fmt::format("avatar \"{}\" is played through VMC or published to NATS", req.name));
+    return refuse("avatar_in_use", fmt::format("avatar \"{}\" is played through VMC", req.name));
   return false;
 }
 
@@ -136,6 +138,9 @@ void SceneEditor::publish(std::vector<std::unique_ptr<AvatarSim>> retired) {
 void SceneEditor::add(Peer& peer, const proto::ControlRequest& req) {
   if (refuse_edit(peer, req, nullptr)) return;
   if (find(req.name)) return peer.send_json(proto::make_error(req.id, "avatar_exists", fmt::format("avatar \"{}\" exists", req.name)));
+  // Its name becomes a subject token on NATS: one that cannot be is refused before the import.
+  if (publisher_ && publisher_->is_open() && !is_subject_token(req.name))
+    return peer.send_json(proto::make_error(req.id, "bad_field", fmt::format("name \"{}\": this server publishes to NATS, where a name is 1..{} bytes of [A-Za-z0-9_-]", req.name, kMaxSubjectToken)));
   if (added_ids_.size() + pending_.size() >= kMaxAddedAvatars)
     return peer.send_json(proto::make_error(req.id, "avatar_limit", fmt::format("{} added avatars (limit {})", added_ids_.size(), kMaxAddedAvatars)));
   if (avatars_.size() + pending_.size() >= kMaxAvatarIds)
@@ -205,6 +210,10 @@ void SceneEditor::finish(const Job& job, Imported imported) {
   }
   // Its subscribers move to the new avatar: the event, then its SKELETON, then its frames.
   if (reloading) registry_.rebind(*retired.back(), a, avatar_event("avatar_reloaded", a), udp_);
+  if (publisher_) {
+    if (reloading) publisher_->on_avatar_replaced(*retired.back(), a);
+    else publisher_->on_avatar_added(a);
+  }
   publish(std::move(retired));
   // `*` was resolved when a peer subscribed: every peer hears of the new avatar and may subscribe.
   if (!reloading) registry_.send_to_all(avatar_event("avatar_added", a));
@@ -220,6 +229,7 @@ void SceneEditor::remove(Peer& peer, const proto::ControlRequest& req) {
   // Unsubscribed before the event is queued, so no frame of it can follow the event.
   registry_.drop_avatar(id, avatar_event("avatar_removed", *a));
   if (udp_) udp_->forget(id);
+  if (publisher_) publisher_->on_avatar_removed(*a);
   std::vector<std::unique_ptr<AvatarSim>> retired;
   retired.push_back(std::move(avatars_[id]));
   added_ids_.erase(id);

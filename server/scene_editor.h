@@ -24,6 +24,7 @@
 
 namespace posecast::server {
 
+class NatsPublisher;
 class Peer;
 class SessionRegistry;
 class UdpChannel;
@@ -57,6 +58,8 @@ class SceneEditor {
               SessionRegistry& registry, std::filesystem::path assets);
   ~SceneEditor();  // waits for the import in progress
   void set_udp(UdpChannel* udp) { udp_ = udp; }
+  // A publishing server's changes go to NATS too (PROTOCOL.md §13).
+  void set_nats_publisher(NatsPublisher* publisher) { publisher_ = publisher; }
   // A relay server's avatars come from NATS only: edits are refused.
   void set_relay(bool relay) { relay_ = relay; }
 
@@ -92,6 +95,7 @@ class SceneEditor {
   SessionRegistry& registry_;
   std::filesystem::path assets_;
   UdpChannel* udp_ = nullptr;
+  NatsPublisher* publisher_ = nullptr;
   bool relay_ = false;
   std::set<std::string> pending_;  // names with an import on the worker
   std::set<uint32_t> added_ids_;  // live avatars that add_avatar made (kMaxAddedAvatars)

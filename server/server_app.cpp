@@ -84,6 +84,8 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
   }
   scene_editor_.set_relay(options_.relay.has_value());
   scene_editor_.set_udp(&udp_);
+  scene_editor_.set_nats_publisher(&nats_publisher_);
+  nats_relay_.set_udp(&udp_);
   control_.set_scene_editor(&scene_editor_);
 }
 
