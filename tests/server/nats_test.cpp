@@ -11,6 +11,8 @@
 
 #include <chrono>
 #include <filesystem>
+#include <fstream>
+#include <functional>
 #include <map>
 #include <set>
 #include <thread>
@@ -19,6 +21,7 @@
 #include <gtest/gtest.h>
 #include <nats/nats.h>
 
+#include "anim/rig_document.h"
 #include "client/connection.h"
 #include "proto/skeleton_message.h"
 #include "server/nats_subjects.h"
@@ -89,7 +92,8 @@ struct NatsServer {
 };
 
 // One posecast server in-process: a publisher of `count` demo avatars named
-// PREFIX0…, or (count < 0) a relay of `scene`.
+// PREFIX0…, or (count < 0) a relay of `scene`; `configure` may change the
+// options (assets, forget_after) and `specs` replace the demo avatars.
 struct Node {
   std::unique_ptr<server::ServerApp> app;
   std::thread thread;
@@ -97,10 +101,11 @@ struct Node {
   std::string nats_error;
 
   Node(const std::string& nats_url, const std::string& scene, int count, const std::string& prefix = "",
-       const std::string& name = "") {
-    std::vector<server::AvatarSpec> specs;
-    if (count > 0) specs = server::demo_scene(count);
-    for (std::size_t i = 0; i < specs.size(); ++i) specs[i].name = prefix + std::to_string(i);
+       const std::string& name = "", const std::function<void(server::ServerOptions&)>& configure = {},
+       std::vector<server::AvatarSpec> specs = {}) {
+    if (count > 0 && specs.empty()) specs = server::demo_scene(count);
+    if (count > 0 && !prefix.empty())
+      for (std::size_t i = 0; i < specs.size(); ++i) specs[i].name = prefix + std::to_string(i);
     auto loaded = server::load_scene(specs);
     EXPECT_TRUE(loaded);
     server::ServerOptions opt;
@@ -112,6 +117,7 @@ struct Node {
     opt.nats_name = name;
     if (count > 0) opt.publish_scene = scene;
     else opt.relay = server::NatsRelayOptions{.scene = scene};
+    if (configure) configure(opt);
     app = std::make_unique<server::ServerApp>(*loaded, opt);
     if (auto n = app->open_nats(); !n) {
       nats_error = n.error();
@@ -140,7 +146,10 @@ struct Watcher {
   client::Connection c;
   std::map<uint32_t, std::string> names;  // id -> name, from SKELETONs
   std::map<std::string, std::vector<Frame>> frames;
-  std::map<std::string, proto::SkeletonMessage> skeletons;
+  std::map<std::string, proto::SkeletonMessage> skeletons;  // the latest per name
+  std::map<std::string, std::size_t> skeleton_count;
+  std::map<std::string, std::size_t> skeleton_at;  // frames[name].size() when its latest SKELETON came
+  std::map<std::string, std::size_t> removed_at;   // frames[name].size() when avatar_removed came
   std::vector<nlohmann::json> events;
 
   bool open(uint16_t port) {
@@ -157,6 +166,8 @@ struct Watcher {
       ASSERT_TRUE(proto::decode(m.body, s));
       names[s.avatar_id] = s.avatar_name;
       skeletons[s.avatar_name] = s;
+      ++skeleton_count[s.avatar_name];
+      skeleton_at[s.avatar_name] = count(s.avatar_name);
     } else if (m.type == proto::MessageType::kPose) {
       ASSERT_GE(m.body.size(), 8u);
       uint32_t id = 0, seq = 0;
@@ -165,7 +176,10 @@ struct Watcher {
       frames[names[id]].push_back({seq, {m.body.begin() + 4, m.body.end()}});
     } else if (m.type == proto::MessageType::kControl) {
       auto j = proto::parse_reply(proto::control_text(m.body));
-      if (j && (*j)["type"] == "event") events.push_back(*j);
+      if (j && (*j)["type"] == "event") {
+        events.push_back(*j);
+        if ((*j)["event"] == "avatar_removed") removed_at[(*j)["name"].get<std::string>()] = count((*j)["name"]);
+      }
     }
   }
   // Reads until `done()` or the deadline; true if done.
@@ -181,6 +195,28 @@ struct Watcher {
     return true;
   }
   std::size_t count(const std::string& name) const { return frames.contains(name) ? frames.at(name).size() : 0; }
+  // The frames since the latest SKELETON of `name`: its current instance's.
+  std::span<const Frame> current(const std::string& name) const {
+    if (!frames.contains(name)) return {};
+    const auto& f = frames.at(name);
+    return std::span(f).subspan(std::min(f.size(), skeleton_at.contains(name) ? skeleton_at.at(name) : 0));
+  }
+  // Subscribes to one avatar and reads until its SKELETON (which follows the reply).
+  bool subscribe_to(const std::string& name) {
+    proto::ControlRequest r;
+    r.type = proto::RequestType::kSubscribe;
+    r.avatars = {false, {name}};
+    const std::size_t seen = skeleton_count[name];
+    return bool(c.send_request(r)) && bool(c.await_reply("subscribed", 2000ms, [&](const client::Message& m) { take(m); })) &&
+           pump_until([&] { return skeleton_count[name] > seen; }, 2000ms);
+  }
+  // A request whose reply is `type`; the reply, or the error code.
+  tl::expected<nlohmann::json, std::string> ask(const proto::ControlRequest& r, std::string_view type) {
+    if (!c.send_request(r)) return tl::unexpected(std::string("send"));
+    auto reply = c.await_reply(type, 5000ms, [&](const client::Message& m) { take(m); });
+    if (!reply) return tl::unexpected(reply.error().server_code.empty() ? reply.error().message : reply.error().server_code);
+    return *reply;
+  }
   bool has_event(const std::string& event, const std::string& name) const {
     for (const auto& e : events)
       if (e["event"] == event && e["name"] == name) return true;
@@ -412,6 +448,241 @@ TEST_F(Nats, EdgeDropsMalformedFramesAndDescriptions) {
   EXPECT_GE(compared, 5u);
 }
 
+namespace {
+
+proto::ControlRequest scene_edit(proto::RequestType t, std::string name, std::optional<std::string> file = std::nullopt) {
+  proto::ControlRequest r;
+  r.type = t;
+  r.name = std::move(name);
+  if (t == proto::RequestType::kAddAvatar && !file) r.builtin = "demo";
+  r.file = std::move(file);
+  return r;
+}
+
+void write_file(const std::filesystem::path& p, std::span<const uint8_t> bytes) {
+  std::ofstream f(p, std::ios::binary | std::ios::trunc);
+  f.write(reinterpret_cast<const char*>(bytes.data()), std::streamsize(bytes.size()));
+}
+
+// A fresh --assets folder holding rig.glb (a 12-joint random rig).
+struct Assets {
+  std::filesystem::path dir;
+  Assets() {
+    dir = std::filesystem::temp_directory_path() /
+          ("posecast-nats-" + std::to_string(::getpid()) + "-" + ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    std::filesystem::remove_all(dir);
+    std::filesystem::create_directories(dir);
+    write_file(dir / "rig.glb", anim::write_glb(anim::make_random_rig(12, 3)));
+  }
+  ~Assets() { std::filesystem::remove_all(dir); }
+};
+
+// Pumps both clients in turn until `done` or the deadline (each holds the
+// other's frames back otherwise: latest wins on the server).
+template <typename F>
+bool pump_both(Watcher& a, Watcher& b, F&& done, std::chrono::milliseconds timeout) {
+  for (const auto until = Clock::now() + timeout; !done();) {
+    if (Clock::now() >= until) return false;
+    a.pump_until([] { return false; }, 30ms);
+    b.pump_until([] { return false; }, 30ms);
+  }
+  return true;
+}
+
+// The edge's frames of one instance against the publisher's direct client's
+// (the reference): same bytes but avatar_id for every sequence both hold,
+// sequences strictly increasing. Returns how many were compared.
+std::size_t compare_frames(std::span<const Frame> edge, std::span<const Frame> direct, const std::string& what) {
+  std::map<uint32_t, const Frame*> reference;
+  for (const Frame& f : direct) reference[f.sequence] = &f;
+  std::size_t compared = 0;
+  for (std::size_t i = 0; i < edge.size(); ++i) {
+    if (i > 0) EXPECT_TRUE(proto::sequence_newer(edge[i].sequence, edge[i - 1].sequence)) << what << " " << edge[i].sequence;
+    const auto it = reference.find(edge[i].sequence);
+    if (it == reference.end()) continue;
+    EXPECT_EQ(edge[i].rest, it->second->rest) << what << " sequence " << edge[i].sequence;
+    ++compared;
+  }
+  return compared;
+}
+
+// The SKELETONs an edge and a publisher send for one avatar: equal but for avatar_id.
+void expect_same_skeleton(proto::SkeletonMessage e, proto::SkeletonMessage d) {
+  e.avatar_id = d.avatar_id = 0;
+  std::vector<std::byte> eb(proto::measure(e)), db(proto::measure(d));
+  ASSERT_TRUE(proto::encode(e, eb) && proto::encode(d, db));
+  EXPECT_EQ(eb, db) << d.avatar_name;
+}
+
+bool listed(Watcher& w, const std::string& name) {
+  const nlohmann::json list = w.request(proto::RequestType::kList);  // held: the loop reads into it
+  for (const auto& a : list["avatars"])
+    if (a["name"] == name) return true;
+  return false;
+}
+
+}  // namespace
+
+// Issue 15 item 1 (a, b): an avatar added on a publisher at run time is
+// published and described like a start-up one; removed, it leaves every edge.
+TEST_F(Nats, AvatarAddedAtRunTimeIsRelayedAndRemovedFromEveryEdge) {
+  Node pub(nats->url(), "scene", 1, "a-", "pub-a");
+  ASSERT_EQ(pub.nats_error, "");
+  Node edge(nats->url(), "scene", -1);
+  Watcher at_edge, direct;
+  ASSERT_TRUE(at_edge.c.connect("127.0.0.1", edge.port, 2000ms) && at_edge.c.handshake("nats-test", 2000ms));
+  ASSERT_TRUE(wait_for_avatars(at_edge, 1));
+  ASSERT_TRUE(direct.open(pub.port));
+  ASSERT_TRUE(direct.ask(scene_edit(proto::RequestType::kAddAvatar, "guest"), "added"));
+  // Every client of the edge hears of it, as on a simulating server.
+  ASSERT_TRUE(at_edge.pump_until([&] { return at_edge.has_event("avatar_added", "guest"); }, 3s));
+  EXPECT_EQ(at_edge.request(proto::RequestType::kList)["total"], 2u);
+  // It answers describe: the publisher's SKELETON.
+  natsConnection* raw = nullptr;
+  ASSERT_EQ(natsConnection_ConnectTo(&raw, nats->url().c_str()), NATS_OK);
+  natsMsg* reply = nullptr;
+  ASSERT_EQ(natsConnection_Request(&reply, raw, "posecast.scene.guest.describe", nullptr, 0, 2000), NATS_OK);
+  const auto described = server::decode_description({reinterpret_cast<const std::byte*>(natsMsg_GetData(reply)), std::size_t(natsMsg_GetDataLength(reply))});
+  natsMsg_Destroy(reply);
+  ASSERT_TRUE(described) << described.error();
+  EXPECT_EQ(described->server, "pub-a");
+  ASSERT_TRUE(direct.subscribe_to("guest"));
+  ASSERT_TRUE(direct.skeletons.contains("guest"));
+  expect_same_skeleton(described->skeleton, direct.skeletons.at("guest"));
+  // Its frames reach the edge's subscriber byte for byte.
+  ASSERT_TRUE(at_edge.subscribe_to("guest"));
+  expect_same_skeleton(at_edge.skeletons.at("guest"), direct.skeletons.at("guest"));
+  ASSERT_TRUE(pump_both(at_edge, direct, [&] { return at_edge.count("guest") >= 20; }, 5s));
+  EXPECT_GE(compare_frames(at_edge.current("guest"), direct.current("guest"), "guest"), 10u);
+
+  ASSERT_TRUE(direct.ask(scene_edit(proto::RequestType::kRemoveAvatar, "guest"), "removed"));
+  ASSERT_TRUE(at_edge.pump_until([&] { return at_edge.removed_at.contains("guest"); }, 3s));
+  // No frame after the event, and gone from list.
+  at_edge.pump_until([] { return false; }, 300ms);
+  EXPECT_EQ(at_edge.count("guest"), at_edge.removed_at.at("guest"));
+  EXPECT_FALSE(listed(at_edge, "guest"));
+  EXPECT_EQ(at_edge.request(proto::RequestType::kList)["total"], 1u);
+  // Nobody describes it any more.
+  EXPECT_NE(natsConnection_Request(&reply, raw, "posecast.scene.guest.describe", nullptr, 0, 300), NATS_OK);
+  natsConnection_Destroy(raw);
+  // Added again: a new avatar (a new id) on the edge, with frames.
+  ASSERT_TRUE(direct.ask(scene_edit(proto::RequestType::kAddAvatar, "guest"), "added"));
+  at_edge.events.clear();
+  ASSERT_TRUE(at_edge.pump_until([&] { return at_edge.has_event("avatar_added", "guest"); }, 3s));
+  EXPECT_TRUE(listed(at_edge, "guest"));
+  EXPECT_EQ(late_ticks(direct), 0u);
+}
+
+// Issue 15 item 1 (c): a reload that changes the skeleton reaches the edge's
+// subscribers as on the publisher: avatar_reloaded, the new SKELETON, then
+// frames of it.
+TEST_F(Nats, ReloadWithAnotherSkeletonIsRedescribedOnTheEdge) {
+  Assets assets;
+  Node pub(nats->url(), "scene", 1, "a-", "pub-a", [&](server::ServerOptions& o) { o.assets = assets.dir; });
+  ASSERT_EQ(pub.nats_error, "");
+  Node edge(nats->url(), "scene", -1);
+  Watcher at_edge, direct;
+  ASSERT_TRUE(direct.open(pub.port));
+  ASSERT_TRUE(direct.ask(scene_edit(proto::RequestType::kAddAvatar, "guest", "rig.glb"), "added"));
+  ASSERT_TRUE(direct.subscribe_to("guest"));
+  ASSERT_TRUE(at_edge.c.connect("127.0.0.1", edge.port, 2000ms) && at_edge.c.handshake("nats-test", 2000ms));
+  ASSERT_TRUE(wait_for_avatars(at_edge, 2));
+  ASSERT_TRUE(at_edge.subscribe_to("guest"));
+  const uint32_t edge_id = at_edge.skeletons.at("guest").avatar_id;
+  const std::size_t joints_before = at_edge.skeletons.at("guest").joints.size();
+  ASSERT_TRUE(pump_both(at_edge, direct, [&] { return at_edge.count("guest") >= 5; }, 3s));
+
+  // The file changes: the demo humanoid under the same name.
+  write_file(assets.dir / "rig.glb", anim::write_glb(anim::make_demo_humanoid()));
+  ASSERT_TRUE(direct.ask(scene_edit(proto::RequestType::kReload, "guest"), "reloaded"));
+  ASSERT_TRUE(pump_both(at_edge, direct, [&] {
+    return at_edge.skeleton_count["guest"] >= 2 && direct.skeleton_count["guest"] >= 2 && at_edge.current("guest").size() >= 20;
+  }, 5s));
+  EXPECT_TRUE(at_edge.has_event("avatar_reloaded", "guest"));
+  const proto::SkeletonMessage& now = at_edge.skeletons.at("guest");
+  EXPECT_EQ(now.avatar_id, edge_id);  // same id, as a reload on a simulating server
+  EXPECT_NE(now.joints.size(), joints_before);
+  expect_same_skeleton(now, direct.skeletons.at("guest"));
+  EXPECT_GE(compare_frames(at_edge.current("guest"), direct.current("guest"), "reloaded guest"), 10u);
+}
+
+// Issue 15 item 2: a publisher restarted at once (not yet stale on the edge)
+// with another skeleton under the same name is re-described, not rejected.
+TEST_F(Nats, RestartedPublisherWithAnotherSkeletonIsRedescribed) {
+  auto pub = std::make_unique<Node>(nats->url(), "scene", 1, "r-", "pub-a");
+  ASSERT_EQ(pub->nats_error, "");
+  Node edge(nats->url(), "scene", -1);
+  Watcher at_edge;
+  ASSERT_TRUE(at_edge.c.connect("127.0.0.1", edge.port, 2000ms) && at_edge.c.handshake("nats-test", 2000ms));
+  ASSERT_TRUE(wait_for_avatars(at_edge, 1));
+  const std::string name = "r-0";
+  ASSERT_TRUE(at_edge.subscribe_to(name));
+  const std::size_t joints_before = at_edge.skeletons.at(name).joints.size();
+  ASSERT_TRUE(at_edge.pump_until([&] { return at_edge.count(name) >= 5; }, 3s));
+  pub->stop();
+  pub.reset();
+  server::AvatarSpec other;
+  other.name = name;
+  other.file = "builtin:random";
+  other.joints = 12;
+  pub = std::make_unique<Node>(nats->url(), "scene", 1, "", "pub-b", nullptr, std::vector{other});
+  ASSERT_EQ(pub->nats_error, "");
+  Watcher direct;
+  ASSERT_TRUE(direct.open(pub->port));
+  ASSERT_TRUE(pump_both(at_edge, direct, [&] { return at_edge.skeleton_count[name] >= 2 && at_edge.current(name).size() >= 20; }, 5s));
+  EXPECT_TRUE(at_edge.has_event("avatar_reloaded", name));
+  EXPECT_EQ(at_edge.skeletons.at(name).joints.size(), 12u);
+  EXPECT_NE(joints_before, 12u);
+  expect_same_skeleton(at_edge.skeletons.at(name), direct.skeletons.at(name));
+  EXPECT_GE(compare_frames(at_edge.current(name), direct.current(name), "restarted"), 10u);
+  const nlohmann::json list = at_edge.request(proto::RequestType::kList);
+  EXPECT_EQ(list["total"], 1u);
+  EXPECT_EQ(list["avatars"][0]["relay"]["server"], "pub-b");
+}
+
+// A publisher gone for good: its avatars go stale, then leave the edge after
+// forget_after (here shortened) with avatar_removed.
+TEST_F(Nats, DeadPublishersAvatarsAreRemovedAfterTheForgetTimeout) {
+  constexpr auto kForget = 1500ms;
+  auto pub = std::make_unique<Node>(nats->url(), "scene", 1, "a-", "pub-a");
+  Node edge(nats->url(), "scene", -1, "", "", [&](server::ServerOptions& o) { o.relay->forget_after = kForget; });
+  Watcher w;
+  ASSERT_TRUE(w.c.connect("127.0.0.1", edge.port, 2000ms) && w.c.handshake("nats-test", 2000ms));
+  ASSERT_TRUE(wait_for_avatars(w, 1));
+  ASSERT_TRUE(w.subscribe());
+  ASSERT_TRUE(w.pump_until([&] { return w.count("a-0") >= 5; }, 3s));
+  const auto stopped = Clock::now();
+  pub->stop();
+  pub.reset();
+  ASSERT_TRUE(w.pump_until([&] { return w.has_event("avatar_stale", "a-0"); }, 3s));
+  ASSERT_TRUE(w.pump_until([&] { return w.removed_at.contains("a-0"); }, 5s));
+  EXPECT_GE(Clock::now() - stopped, kForget);  // never early (a lower bound only: the machine is noisy)
+  EXPECT_EQ(w.request(proto::RequestType::kList)["total"], 0u);
+  // Back later: a new avatar.
+  w.events.clear();
+  pub = std::make_unique<Node>(nats->url(), "scene", 1, "a-", "pub-a");
+  ASSERT_TRUE(w.pump_until([&] { return w.has_event("avatar_added", "a-0"); }, 3s));
+}
+
+// Issue 15 item 3: two publishers of one name starting at once; the later
+// started (by start time, then server id) refuses, naming both. Three rounds,
+// each on its own scene.
+TEST_F(Nats, TwoPublishersStartingAtOnceOneRefuses) {
+  for (int round = 0; round < 3; ++round) {
+    const std::string scene = "race" + std::to_string(round);
+    std::unique_ptr<Node> x, y;
+    std::thread tx([&] { x = std::make_unique<Node>(nats->url(), scene, 1, "d-", "pub-x"); });
+    std::thread ty([&] { y = std::make_unique<Node>(nats->url(), scene, 1, "d-", "pub-y"); });
+    tx.join();
+    ty.join();
+    EXPECT_NE(x->nats_error.empty(), y->nats_error.empty()) << "round " << round << ": x \"" << x->nats_error << "\", y \"" << y->nats_error << "\"";
+    const std::string& error = x->nats_error.empty() ? y->nats_error : x->nats_error;
+    EXPECT_NE(error.find("\"pub-x\""), std::string::npos) << error;
+    EXPECT_NE(error.find("\"pub-y\""), std::string::npos) << error;
+    EXPECT_NE(error.find("\"d-0\""), std::string::npos) << error;
+  }
+}
+
 TEST(NatsSubjects, FrameSubjectsSplitIntoCheckedTokens) {
   const auto s = server::split_frame_subject("posecast.world.demo-0.TRS_Q");
   ASSERT_TRUE(s);
@@ -449,4 +720,23 @@ TEST(NatsSubjects, DescriptionValidationAtEveryLength) {
   std::vector<std::byte> huge = payload;
   huge[3] = std::byte(0x7f);  // json_bytes far past the limit
   EXPECT_FALSE(server::decode_description(huge));
+}
+
+// Every truncation of a notice is an error, never a crash; so are wrong
+// types, a generation past u32 and a notice over kMaxNoticeBytes.
+TEST(NatsSubjects, NoticeValidation) {
+  const server::AvatarNotice n{.server = "east", .server_id = "0123456789abcdef", .generation = 7};
+  const std::string text = server::encode_notice(n);
+  const auto bytes = std::as_bytes(std::span(text));
+  const auto back = server::decode_notice(bytes);
+  ASSERT_TRUE(back) << back.error();
+  EXPECT_EQ(back->server, "east");
+  EXPECT_EQ(back->server_id, "0123456789abcdef");
+  EXPECT_EQ(back->generation, 7u);
+  for (std::size_t k = 0; k < bytes.size(); ++k) EXPECT_FALSE(server::decode_notice(bytes.first(k))) << k;
+  for (const char* bad : {R"({"server":"e","server_id":"x","generation":4294967296})", R"({"server":"e","server_id":"x","generation":-1})",
+                          R"({"server":1,"server_id":"x","generation":1})", R"({"server":"e","generation":1})", "[]"})
+    EXPECT_FALSE(server::decode_notice(std::as_bytes(std::span(std::string_view(bad))))) << bad;
+  const std::string huge = R"({"server":")" + std::string(server::kMaxNoticeBytes, 'a') + R"(","server_id":"x","generation":1})";
+  EXPECT_FALSE(server::decode_notice(std::as_bytes(std::span(huge))));
 }
