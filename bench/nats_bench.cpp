@@ -173,9 +173,15 @@ int main(int argc, char** argv) {
     for (int j = 0; j < per_client; ++j) names.push_back(fmt::format("p{}-{}", p, j));
     threads.emplace_back(run_client, pubs[p]->port, names, origins[p], 30, until, std::ref(direct));
   }
-  uint64_t published0 = 0, bytes0 = 0, relayed0 = 0;
-  for (auto& p : pubs) published0 += p->app->stats().nats_published, bytes0 += p->app->stats().nats_published_bytes;
-  for (auto& e : edge_nodes) relayed0 += e->app->stats().nats_relayed;
+  // Counters at the start of the window: late ticks and drops of the set-up
+  // (loading, describing) are not the load's.
+  uint64_t published0 = 0, bytes0 = 0, relayed0 = 0, late0 = 0, queue_full0 = 0, slow0 = 0, dropped0 = 0;
+  for (auto& p : pubs) {
+    const auto& s = p->app->stats();
+    published0 += s.nats_published, bytes0 += s.nats_published_bytes, late0 += s.late_ticks, queue_full0 += s.nats_queue_full;
+    dropped0 += s.dropped_frames;
+  }
+  for (auto& e : edge_nodes) relayed0 += e->app->stats().nats_relayed, slow0 += e->app->stats().nats_slow_consumer, dropped0 += e->app->stats().dropped_frames;
   const auto t0 = Clock::now();
   for (auto& t : threads) t.join();
   const double elapsed = std::chrono::duration<double>(Clock::now() - t0).count();
@@ -183,6 +189,7 @@ int main(int argc, char** argv) {
   for (auto& p : pubs) {
     const auto& s = p->app->stats();
     published += s.nats_published, bytes += s.nats_published_bytes, late += s.late_ticks, queue_full += s.nats_queue_full;
+    dropped += s.dropped_frames;  // the direct clients'
   }
   for (auto& e : edge_nodes) {
     const auto& s = e->app->stats();
@@ -194,7 +201,11 @@ int main(int argc, char** argv) {
   fmt::print("via NATS frames {:7}  latency p50 {:7.0f} us  p99 {:7.0f} us\n", via_nats.frames, pct(via_nats.us, 0.5), pct(via_nats.us, 0.99));
   fmt::print("NATS published {:.0f} msgs/s, {:.0f} bytes/s; relayed (all edges) {:.0f} msgs/s\n", double(published - published0) / elapsed,
              double(bytes - bytes0) / elapsed, double(relayed - relayed0) / elapsed);
-  fmt::print("late ticks {}  publish queue full {}  edge slow-consumer events {}  edge client drops {}\n", late, queue_full, slow, dropped);
+  late -= late0, queue_full -= queue_full0, slow -= slow0, dropped -= dropped0;
+  fmt::print("in the window: late ticks {}  publish queue full {}  edge slow-consumer events {}  client drops (edges and direct) {}\n",
+             late, queue_full, slow, dropped);
+  // The sweep's criterion (issue 15): no late tick and no drop anywhere.
+  fmt::print("holds {}\n", late == 0 && queue_full == 0 && slow == 0 && dropped == 0 ? "yes" : "no");
   for (auto& n : edge_nodes) n->app->request_stop(), n->thread.join();
   for (auto& n : pubs) n->app->request_stop(), n->thread.join();
   ::kill(nats, SIGKILL);

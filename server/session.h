@@ -67,6 +67,8 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   const std::string& name() const final { return peer_; }
   std::shared_ptr<Peer> shared_peer() final { return shared_from_this(); }
   const std::string& client_name() const { return client_name_; }  // from HELLO; empty before it
+  // WELCOME sent: from then on the client reads CONTROL messages (events).
+  bool welcomed() const { return welcomed_; }
   const boost::asio::ip::address& address() const { return address_; }
   Transport transport() const { return transport_; }
 

@@ -46,14 +46,16 @@ void SessionRegistry::send_to_subscribers(uint32_t avatar_id, const nlohmann::js
 }
 
 void SessionRegistry::send_to_all(const nlohmann::json& event) {
+  // Not before WELCOME: a client in its handshake expects WELCOME first, and
+  // learns of every avatar there is from `list` after it.
   for (std::size_t i = 0; i < sessions_.size(); ++i)
-    if (!sessions_[i]->closed()) sessions_[i]->send_json(event);
+    if (!sessions_[i]->closed() && sessions_[i]->welcomed()) sessions_[i]->send_json(event);
 }
 
 void SessionRegistry::drop_avatar(uint32_t avatar_id, const nlohmann::json& event) {
   for (std::size_t i = 0; i < sessions_.size(); ++i) {
     sessions_[i]->subscriptions().unsubscribe(avatar_id);  // closed ones too: nothing may point at the avatar
-    if (!sessions_[i]->closed()) sessions_[i]->send_json(event);
+    if (!sessions_[i]->closed() && sessions_[i]->welcomed()) sessions_[i]->send_json(event);  // as send_to_all
   }
 }
 

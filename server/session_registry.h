@@ -45,7 +45,7 @@ class SessionRegistry {
   // A server-initiated CONTROL message (an event about one avatar) to every
   // peer subscribed to it; a peer whose limits it breaks is closed.
   void send_to_subscribers(uint32_t avatar_id, const nlohmann::json& event);
-  // The same to every connected peer (an avatar that appeared, say).
+  // The same to every peer past its handshake (an avatar that appeared, say).
   void send_to_all(const nlohmann::json& event);
   // remove_avatar: every peer's subscription to it ends (its unsent frame
   // with it), then every peer gets `event`.
