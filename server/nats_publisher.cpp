@@ -115,6 +115,10 @@ tl::expected<void, std::string> NatsPublisher::open(NatsLink& link, const NatsPu
   // The tick does not run yet: subscribing the streams now costs it nothing.
   for (auto& a : avatars_)
     if (a) publish_avatar(*a);
+  {
+    std::lock_guard lock(replies_mutex_);
+    rebuild_servers_reply();
+  }
   natsConnection* nc = link.connection();
   // Answering `servers` before asking: a publisher that starts while we
   // survey finds us, and its request tells us about it (contest()).
@@ -161,7 +165,8 @@ void NatsPublisher::publish_avatar(AvatarSim& a) {
   {
     std::lock_guard lock(replies_mutex_);
     descriptions_[a.name()] = std::move(description);
-    rebuild_servers_reply();
+    // open() builds it once for all the start-up avatars (each rebuild lists every name).
+    if (is_open()) rebuild_servers_reply();
   }
   for (const StreamKind k : options_.kinds) {
     PoseStream& stream = a.stream(k);
