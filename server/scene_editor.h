@@ -25,6 +25,7 @@
 
 namespace posecast::server {
 
+class NatsPublisher;
 class Peer;
 class SessionRegistry;
 class UdpChannel;
@@ -60,6 +61,8 @@ class SceneEditor {
   void set_udp(UdpChannel* udp) { udp_ = udp; }
   // GET /avatars/NAME.glb: told of every add, reload and remove.
   void set_avatar_files(AvatarFiles* files) { files_ = files; }
+  // A publishing server's changes go to NATS too (PROTOCOL.md §13).
+  void set_nats_publisher(NatsPublisher* publisher) { publisher_ = publisher; }
   // A relay server's avatars come from NATS only: edits are refused.
   void set_relay(bool relay) { relay_ = relay; }
 
@@ -100,6 +103,7 @@ class SceneEditor {
   std::filesystem::path assets_;
   UdpChannel* udp_ = nullptr;
   AvatarFiles* files_ = nullptr;
+  NatsPublisher* publisher_ = nullptr;
   bool relay_ = false;
   std::set<std::string> pending_;  // names with an import on the worker
   std::set<uint32_t> added_ids_;  // live avatars that add_avatar made (kMaxAddedAvatars)
