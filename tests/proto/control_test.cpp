@@ -94,7 +94,7 @@ TEST(Control, SceneEditRequests) {
   EXPECT_EQ(parse_request(R"({"type":"reload","name":"guest"})")->name, "guest");
   const std::string long_name(kMaxAvatarNameBytes + 1, 'n');
   const std::string long_path(kMaxAssetPathBytes + 1, 'p');
-  for (const std::string bad : {std::string(R"({"type":"add_avatar","name":"a"})"),                       // neither
+  for (const std::string& bad : {std::string(R"({"type":"add_avatar","name":"a"})"),                       // neither
                                 std::string(R"({"type":"add_avatar","name":"a","file":"x","builtin":"demo"})"),  // both
                                 std::string(R"({"type":"add_avatar","name":"a","builtin":"random"})"),
                                 std::string(R"({"type":"add_avatar","name":"a","file":""})"),

@@ -302,7 +302,9 @@ TEST_F(Nats, EdgeClientReceivesThePublishersBytesAndSequences) {
     }
     EXPECT_GE(compared, 20u) << name;
   }
-  if (test::kTimingIsJudged) EXPECT_EQ(late_ticks(direct), 0u);
+  if (test::kTimingIsJudged) {
+    EXPECT_EQ(late_ticks(direct), 0u);
+  }
 }
 
 TEST_F(Nats, TwoPublishersMergedByOneEdgeAndADuplicateRefused) {
@@ -384,7 +386,9 @@ TEST_F(Nats, NatsServerRestartResumesWithinSeconds) {
   const nlohmann::json stats = direct.request(proto::RequestType::kStats);
   EXPECT_GE(stats["nats"]["reconnects"].get<uint64_t>(), 1u);
   EXPECT_GE(stats["nats"]["disconnects"].get<uint64_t>(), 1u);
-  if (test::kTimingIsJudged) EXPECT_EQ(stats["late_ticks"], 0u);
+  if (test::kTimingIsJudged) {
+    EXPECT_EQ(stats["late_ticks"], 0u);
+  }
 }
 
 // A hostile NATS peer: malformed frames on a real avatar's subject, frames of
@@ -498,7 +502,9 @@ std::size_t compare_frames(std::span<const Frame> edge, std::span<const Frame> d
   for (const Frame& f : direct) reference[f.sequence] = &f;
   std::size_t compared = 0;
   for (std::size_t i = 0; i < edge.size(); ++i) {
-    if (i > 0) EXPECT_TRUE(proto::sequence_newer(edge[i].sequence, edge[i - 1].sequence)) << what << " " << edge[i].sequence;
+    if (i > 0) {
+      EXPECT_TRUE(proto::sequence_newer(edge[i].sequence, edge[i - 1].sequence)) << what << " " << edge[i].sequence;
+    }
     const auto it = reference.find(edge[i].sequence);
     if (it == reference.end()) continue;
     EXPECT_EQ(edge[i].rest, it->second->rest) << what << " sequence " << edge[i].sequence;
@@ -571,7 +577,9 @@ TEST_F(Nats, AvatarAddedAtRunTimeIsRelayedAndRemovedFromEveryEdge) {
   at_edge.events.clear();
   ASSERT_TRUE(at_edge.pump_until([&] { return at_edge.has_event("avatar_added", "guest"); }, 3s));
   EXPECT_TRUE(listed(at_edge, "guest"));
-  if (test::kTimingIsJudged) EXPECT_EQ(late_ticks(direct), 0u);
+  if (test::kTimingIsJudged) {
+    EXPECT_EQ(late_ticks(direct), 0u);
+  }
 }
 
 // Issue 15 item 1 (c): a reload that changes the skeleton reaches the edge's
