@@ -230,6 +230,12 @@ Result<ControlRequest> parse_request(std::string_view text, RequestFailure* fail
         if (!p->is_boolean()) return bad(ProtoError::kBadField, "\"paused\" must be true or false");
         r.paused = p->get<bool>();
       }
+      if (const auto l = j.find("lod"); l != j.end()) {
+        const auto rate = integer_in<1, kMaxLodRate>(*l);
+        if (*l == "auto") r.lod = kLodAuto;
+        else if (rate && is_lod_rate(uint64_t(*rate))) r.lod = uint8_t(*rate);
+        else return bad(ProtoError::kBadField, "\"lod\" must be 1, 2, 4 or \"auto\"");
+      }
     }
     if (r.type == RequestType::kList) {
       if (const auto o = j.find("offset"); o != j.end()) {
@@ -306,6 +312,7 @@ std::string to_json_text(const ControlRequest& r) {
     if (r.ramp) j["ramp"] = *r.ramp;
     if (r.paused) j["paused"] = *r.paused;
     if (r.seek) j["seek"] = *r.seek;
+    if (r.lod) j["lod"] = *r.lod == kLodAuto ? json("auto") : json(*r.lod);
   }
   if (r.type == RequestType::kStats && r.reset) j["reset"] = true;
   if (r.type == RequestType::kAddAvatar || r.type == RequestType::kRemoveAvatar || r.type == RequestType::kReload)

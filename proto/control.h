@@ -57,6 +57,12 @@ struct LayerRequest {
   bool additive = false;            // the clip made additive against its first frame
 };
 
+// `set`'s "lod": "auto" (the tick budget chooses the rate) as a value.
+inline constexpr uint8_t kLodAuto = 0;
+// Update rates an avatar runs at: every tick, every 2nd, every 4th.
+inline constexpr uint8_t kMaxLodRate = 4;
+constexpr bool is_lod_rate(uint64_t r) { return r == 1 || r == 2 || r == 4; }
+
 struct ControlRequest {
   RequestType type = RequestType::kList;
   std::optional<int64_t> id;  // echoed in the reply; |id| <= kMaxRequestId
@@ -78,6 +84,9 @@ struct ControlRequest {
   std::optional<double> ramp;  // seconds for rate to reach its new value (0..kMaxRampSeconds)
   std::optional<bool> paused;
   std::optional<double> seek;  // seconds, clip-local
+  // The avatar's update-rate policy (PROTOCOL.md §4 "Level of detail"):
+  // kLodAuto, or a fixed rate 1, 2 or 4 (an update every that many ticks).
+  std::optional<uint8_t> lod;
   // add_avatar (name, then file or builtin), remove_avatar and reload (name)
   std::string name;
   std::optional<std::string> file;     // relative to --assets

@@ -106,7 +106,7 @@ Result<PoseHeader> decode_pose_header(std::span<const std::byte> body) {
   h.encoding = Encoding(enc);
   h.space = Space(space);
   if (!encoding_allows(h.encoding, h.space)) return Fail(ProtoError::kUnsupportedEncoding);
-  if ((h.flags & ~kKnownPoseFlags) != 0) return Fail(ProtoError::kBadReserved);
+  if (!pose_flags_valid(h.flags)) return Fail(ProtoError::kBadReserved);
   if (!std::isfinite(h.sample_time)) return Fail(ProtoError::kNonFinite);
   return h;
 }

@@ -24,7 +24,22 @@ static_assert(kLiveClip >= kMaxClips, "a live frame's clip must not be a clip in
 // name only its dominant layer and sampling that clip alone does not
 // reproduce it. The other bits are reserved and must be 0.
 inline constexpr uint16_t kPoseFlagBlended = 0x0001;
-inline constexpr uint16_t kKnownPoseFlags = kPoseFlagBlended;
+// Bits 1-2: log2 of the avatar's update rate when the frame was produced
+// (0: every tick, 1: every 2nd, 2: every 4th; 3 is reserved): the frame's
+// tick step from the avatar's previous frame is at most that rate
+// (PROTOCOL.md §6 "Level of detail").
+inline constexpr uint16_t kPoseFlagLodShift = 1;
+inline constexpr uint16_t kPoseFlagLodMask = 0x0006;
+inline constexpr uint16_t kMaxPoseLodLog2 = 2;
+inline constexpr uint16_t kKnownPoseFlags = kPoseFlagBlended | kPoseFlagLodMask;
+constexpr uint32_t pose_lod_rate(uint16_t flags) { return 1u << ((flags & kPoseFlagLodMask) >> kPoseFlagLodShift); }
+constexpr uint16_t pose_lod_flags(uint32_t rate) {
+  return uint16_t((rate >= 4 ? 2 : rate >= 2 ? 1 : 0) << kPoseFlagLodShift);
+}
+// Whether flags hold only known bits and a defined lod value.
+constexpr bool pose_flags_valid(uint16_t flags) {
+  return (flags & ~kKnownPoseFlags) == 0 && ((flags & kPoseFlagLodMask) >> kPoseFlagLodShift) <= kMaxPoseLodLog2;
+}
 
 struct PoseHeader {
   uint32_t avatar_id = 0;

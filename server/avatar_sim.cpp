@@ -51,6 +51,10 @@ AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded)
   mixer_.set_rate(loaded.spec.rate, 0);
   current_clip = clip_;
   current_rate = loaded.spec.rate;
+  lod_policy_ = loaded.spec.lod;
+  update_rate_ = lod_policy_ == proto::kLodAuto ? 1 : lod_policy_;
+  current_lod = lod_policy_;
+  current_update_rate = update_rate_;
   pose_ = anim::SkeletonPose(*skeleton_);
   model_joints_.resize(skeleton_->joint_count());
   const proto::SkeletonMessage msg = proto::describe_avatar(skin, clip_names_, id_, name_, source_);
@@ -116,12 +120,23 @@ void AvatarSim::apply(const AvatarCommand& c) {
   if (c.set_rate) mixer_.set_rate(c.rate, c.rate_ramp);
   if (c.set_paused) mixer_.set_paused(c.paused);
   if (c.seek) mixer_.seek(c.seek_time);
+  if (c.set_lod) {
+    lod_policy_ = c.lod;
+    current_lod.store(lod_policy_, std::memory_order_relaxed);
+    // A fixed rate takes over at once; "auto" starts from every tick and
+    // leaves the rest to the budget.
+    if (live_ == nullptr) update_rate_ = lod_policy_ == proto::kLodAuto ? 1 : lod_policy_;
+  }
+  // The command shows in this tick's frame, whatever the rate.
+  next_update_tick_ = 0;
   mixer_changed_ = true;
   current_paused.store(mixer_.paused(), std::memory_order_relaxed);
 }
 
 void AvatarSim::set_live_source(LivePoseSource* source) {
   live_ = source;
+  update_rate_ = 1;  // a live pose is passed on as it comes
+  current_update_rate = 1;
   live_state.store(LiveState::kWaiting, std::memory_order_relaxed);
   // Until a sender speaks, the rest pose.
   for (std::size_t n = 0; n < pose_.locals.size(); ++n) pose_.locals[n] = skeleton_->rest_pose[n];
@@ -216,7 +231,7 @@ std::size_t AvatarSim::encode(uint64_t tick) {
       for (std::size_t j = 0; j < model_joints_.size(); ++j) model_joints_[j] = pose_.models[skeleton_->joint_nodes[j]];
     const proto::PoseHeader h{.avatar_id = id_, .sequence = sequence_, .tick = tick, .clip = live_ ? proto::kLiveClip : uint16_t(clip_),
                               .encoding = encoding_of(kind), .space = space_of(kind), .sample_time = sample_time_,
-                              .flags = uint16_t(!live_ && blended_ ? proto::kPoseFlagBlended : 0)};
+                              .flags = uint16_t((!live_ && blended_ ? proto::kPoseFlagBlended : 0) | proto::pose_lod_flags(update_rate_))};
     const proto::PoseInput in{pose_.locals, kind == StreamKind::kMat43Model ? std::span<const anim::Mat34>(model_joints_)
                                                                            : std::span<const anim::Mat34>(pose_.palette)};
     auto size = proto::encode_pose(layout_, h, in, s.back_buffer());
@@ -225,6 +240,36 @@ std::size_t AvatarSim::encode(uint64_t tick) {
     ++frames;
   }
   return frames;
+}
+
+void AvatarSim::updated(uint64_t tick) {
+  updated_ = true;
+  last_update_tick_ = tick;
+  schedule_next_update();
+}
+
+void AvatarSim::set_update_rate(uint8_t rate) {
+  if (!lod_auto() || rate == update_rate_ || !proto::is_lod_rate(rate)) return;
+  update_rate_ = rate;
+  current_update_rate.store(rate, std::memory_order_relaxed);
+  if (updated_) schedule_next_update();
+}
+
+// The first tick after the last update on this avatar's phase: at most
+// update_rate_ ticks later, so a frame's tick step never passes the rate its
+// flags name (PROTOCOL.md §6), also right after the rate changed.
+void AvatarSim::schedule_next_update() {
+  const uint64_t r = update_rate_;
+  const uint64_t phase = id_ % r;
+  const uint64_t after = last_update_tick_ + 1;
+  next_update_tick_ = after + (phase + r - after % r) % r;
+  current_update_rate.store(update_rate_, std::memory_order_relaxed);
+}
+
+uint32_t AvatarSim::subscriber_count() const {
+  uint32_t n = 0;
+  for (const PoseStream& s : streams_) n += s.subscribers.load(std::memory_order_relaxed);
+  return n;
 }
 
 }  // namespace posecast::server

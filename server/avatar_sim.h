@@ -45,6 +45,15 @@ class AvatarSim {
 
   // Tick thread.
   void apply(const AvatarCommand& c);
+  // Level of detail (PROTOCOL.md §4): an avatar at update rate r is advanced,
+  // evaluated and encoded on the ticks t with t % r == id % r (phases spread
+  // by id, so rate-r avatars share their cost across r ticks), and on the
+  // tick a command is applied. due() says whether `tick` is one; the caller
+  // then advances it by ticks_since_update(tick) periods.
+  bool due(uint64_t tick) const { return tick >= next_update_tick_; }
+  // Ticks since its last update; 0 before its first, which the caller
+  // advances as far as the tick loop's own step.
+  uint64_t ticks_since_update(uint64_t tick) const { return updated_ ? tick - last_update_tick_ : 0; }
   void advance(double dt) { mixer_.advance(dt); }
   // `scratch` (max_nodes >= this skeleton's node count) holds the layers'
   // samples while they are blended; the tick shares one among all avatars.
@@ -56,6 +65,17 @@ class AvatarSim {
   // records the mixer's state in mixer_history when this tick changed it
   // (an applied command, or the first tick).
   std::size_t encode(uint64_t tick);
+  // After encode() on a due tick: schedules the next update.
+  void updated(uint64_t tick);
+  // Tick thread: the rate from the next update on (1, 2 or 4); a rate that
+  // the policy fixes, or a live avatar's (always 1), is kept.
+  void set_update_rate(uint8_t rate);
+  uint8_t update_rate() const { return update_rate_; }
+  // Whether the tick budget chooses this avatar's rate (lod "auto", not live).
+  bool lod_auto() const { return lod_policy_ == proto::kLodAuto && live_ == nullptr; }
+  // Subscribers over all its streams (relaxed: a hint for the budget's order).
+  uint32_t subscriber_count() const;
+  int32_t priority() const { return spec_.priority; }
 
   // Immutable after construction (any thread).
   uint32_t id() const { return id_; }
@@ -101,6 +121,9 @@ class AvatarSim {
   std::atomic<double> current_rate{1};
   std::atomic<bool> current_paused{false};
   std::atomic<LiveState> live_state{LiveState::kClip};
+  // The lod policy (proto::kLodAuto or 1, 2, 4) and the rate it runs at, for `list`.
+  std::atomic<uint8_t> current_lod{proto::kLodAuto};
+  std::atomic<uint8_t> current_update_rate{1};
   // The mixer states that produced this avatar's frames (`state` reply).
   MixerStateHistory mixer_history;
   // Newest frame per stream taken by the I/O thread this fan-out round.
@@ -132,6 +155,12 @@ class AvatarSim {
   std::shared_ptr<const std::vector<std::byte>> skeleton_message_;
   std::array<PoseStream, kStreamKinds> streams_;
   uint32_t sequence_ = 0;
+  // Level of detail (tick thread).
+  uint8_t lod_policy_ = proto::kLodAuto;
+  uint8_t update_rate_ = 1;
+  bool updated_ = false;  // once it has been updated by a tick
+  uint64_t last_update_tick_ = 0, next_update_tick_ = 0;
+  void schedule_next_update();
   LivePoseSource* live_ = nullptr;
   int64_t live_received_ns_ = 0;
   void evaluate_live();

@@ -1,5 +1,5 @@
 #pragma once
-// CommandQueue: avatar commands (set layers / fade / rate / pause / seek)
+// CommandQueue: avatar commands (set layers / fade / rate / pause / seek / lod)
 // from the I/O thread to the tick thread. A fixed single-producer single-consumer ring of
 // plain structs: no allocation, no lock; a full ring refuses the command.
 #include <array>
@@ -10,6 +10,7 @@
 
 #include "anim/clip.h"
 #include "anim/limits.h"
+#include "proto/control.h"
 
 namespace posecast::server {
 
@@ -41,6 +42,10 @@ struct AvatarCommand {
   double rate_ramp = 0;  // seconds from the current rate to `rate`
   bool paused = false;
   double seek_time = 0;
+  // set_lod: the avatar's update-rate policy from now on: proto::kLodAuto
+  // (the tick budget chooses) or a fixed rate 1, 2 or 4.
+  bool set_lod = false;
+  uint8_t lod = proto::kLodAuto;
 };
 
 class CommandQueue {

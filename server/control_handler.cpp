@@ -84,6 +84,11 @@ json ControlHandler::stats_json() const {
   j["frames_per_s"] = r(stats_.frames_per_s);
   j["bytes_per_s"] = r(stats_.bytes_per_s);
   j["dropped_frames"] = u(stats_.dropped_frames);
+  j["lod"] = {{"tick_budget_us", r(stats_.lod_budget_us)},
+              {"smoothed_tick_us", r(stats_.lod_smoothed_tick_us)},
+              {"avatars_by_rate", {{"1", u(stats_.lod_avatars_by_rate[0])},
+                                   {"2", u(stats_.lod_avatars_by_rate[1])},
+                                   {"4", u(stats_.lod_avatars_by_rate[2])}}}};
   j["udp"] = {{"frames_sent", u(stats_.udp_frames_sent)},
               {"datagrams_sent", u(stats_.udp_datagrams_sent)},
               {"bytes_sent", u(stats_.udp_bytes_sent)},
@@ -214,6 +219,11 @@ json ControlHandler::list_json(std::optional<int64_t> id, std::size_t offset) co
                   {"blended", a.current_blended.load(std::memory_order_relaxed)},
                   {"layers", layers_json(a)},
                   {"masks", mask_names(a)}};
+    // Level of detail (§4): the policy and the update rate it runs at now.
+    const uint8_t lod = a.current_lod.load(std::memory_order_relaxed);
+    entry["lod"] = lod == proto::kLodAuto ? json("auto") : json(lod);
+    entry["update_rate"] = a.current_update_rate.load(std::memory_order_relaxed);
+    entry["priority"] = a.priority();
     // A live avatar (PROTOCOL.md §6): "waiting" for its sender, "live", or "stale" (holding the last pose).
     if (const LiveState live = a.live_state.load(std::memory_order_relaxed); live != LiveState::kClip)
       entry["live"] = to_string(live);
@@ -376,6 +386,7 @@ void ControlHandler::on_set(Peer& peer, const proto::ControlRequest& req) const 
   if (req.rate) c.set_rate = true, c.rate = *req.rate, c.rate_ramp = req.ramp.value_or(0);
   if (req.paused) c.set_paused = true, c.paused = *req.paused;
   if (req.seek) c.seek = true, c.seek_time = *req.seek;
+  if (req.lod) c.set_lod = true, c.lod = *req.lod;
   if (!commands_.push(c)) return peer.send_json(proto::make_error(req.id, "too_many_requests", "command queue full"));
   if (c.set_layers) a->requested_layers = c;
   peer.send_json(proto::make_reply("ok", req.id));

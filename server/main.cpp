@@ -56,6 +56,10 @@ int main(int argc, char** argv) {
   app.add_option("--assets", opt.assets, "Folder that add_avatar and reload read files from (none: builtin avatars only)")
       ->check(CLI::ExistingDirectory);
   app.add_option("--hz", opt.hz, "Tick rate")->check(CLI::Range(kMinHz, kMaxHz))->capture_default_str();
+  app.add_option("--tick-budget", opt.tick_budget_percent,
+                 "Level of detail: when the smoothed tick work nears this percentage of the period, avatars with lod "
+                 "\"auto\" update every 2nd or 4th tick, least important first (0 = off)")
+      ->check(CLI::Range(0.0, 100.0))->capture_default_str();
   app.add_option("--port", opt.port, "TCP port (0 = ephemeral)")->capture_default_str();
   app.add_option("--bind", opt.bind, "Address to listen on")->capture_default_str();
   app.add_option("--max-clients", opt.max_clients, "Clients beyond this are refused")->check(CLI::Range(1, 100000))->capture_default_str();

@@ -55,6 +55,12 @@ std::string prometheus_text(const MetricsInputs& in) {
   e.family("posecast_tick_p99_seconds", "gauge", "99th percentile tick work time over the last stats window.")
       .sample(load(s.tick_us_p99) / 1e6);
   e.family("posecast_tick_rate_hertz", "gauge", "Configured tick rate.").sample(in.tick_hz);
+  e.family("posecast_tick_budget_seconds", "gauge", "The level-of-detail tick budget (0: off).").sample(load(s.lod_budget_us) / 1e6);
+  e.family("posecast_tick_smoothed_seconds", "gauge", "Smoothed tick work time the budget is compared with.")
+      .sample(load(s.lod_smoothed_tick_us) / 1e6);
+  e.family("posecast_avatars_by_update_rate", "gauge", "Avatars by update rate (level of detail: updated every 1, 2 or 4 ticks).");
+  for (std::size_t k = 0; k < s.lod_avatars_by_rate.size(); ++k)
+    e.sample(load(s.lod_avatars_by_rate[k]), fmt::format("rate=\"{}\"", 1u << k));
   e.family("posecast_avatars", "gauge", "Avatars the server plays.").sample(double(in.avatars));
   e.family("posecast_clients", "gauge", "Connected clients by transport.");
   for (std::size_t t = 0; t < kTransports; ++t)

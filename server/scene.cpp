@@ -24,8 +24,8 @@ using Unexpected = tl::unexpected<SceneError>;
 using nlohmann::json;
 
 // Every field an avatar may have (README's table); others draw a warning.
-constexpr std::array<std::string_view, 12> kAvatarFields = {"name",  "file",   "skin", "clip",      "rate",   "wrap",
-                                                            "phase", "joints", "seed", "vmc_bones", "source", "masks"};
+constexpr std::array<std::string_view, 14> kAvatarFields = {"name",  "file",   "skin", "clip",      "rate",   "wrap",  "phase",
+                                                            "joints", "seed", "vmc_bones", "source", "masks", "lod", "priority"};
 // As many as --vmc-out takes (kMaxVmcTargets).
 constexpr std::size_t kMaxSceneVmcOutputs = 64;
 // HumanBodyBones has 55 bones; each may be named once.
@@ -125,6 +125,21 @@ tl::expected<SceneFile, SceneError> parse_scene(const std::string& text, const s
     if (a.contains("seed")) {
       if (!a["seed"].is_number_unsigned()) return field_error("seed", "a non-negative integer");
       s.seed = a["seed"].get<uint64_t>();
+    }
+    if (a.contains("lod")) {
+      const json& l = a["lod"];
+      if (l == "auto") s.lod = proto::kLodAuto;
+      else if (l.is_number_unsigned() && proto::is_lod_rate(l.get<uint64_t>())) s.lod = uint8_t(l.get<uint64_t>());
+      else return field_error("lod", "1, 2, 4 or \"auto\"");
+    }
+    if (a.contains("priority")) {
+      const json& p = a["priority"];
+      // Unsigned first: a huge unsigned value read as int64 would wrap negative.
+      const bool in_range = p.is_number_unsigned() ? p.get<uint64_t>() <= uint64_t(kMaxLodPriority)
+                                                   : p.is_number_integer() && p.get<int64_t>() >= -kMaxLodPriority;
+      if (!in_range)
+        return field_error("priority", fmt::format("an integer in -{0}..{0}", kMaxLodPriority));
+      s.priority = int32_t(p.get<int64_t>());
     }
     if (a.contains("source")) {
       const json& src = a["source"];

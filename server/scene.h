@@ -12,6 +12,7 @@
 
 #include "anim/gltf_import.h"
 #include "anim/playback.h"
+#include "proto/control.h"
 #include "server/vmc_target.h"
 
 namespace posecast::server {
@@ -27,6 +28,8 @@ inline constexpr std::uint64_t kMaxSceneFileBytes = std::uint64_t(16) << 20;
 // Named masks per avatar, and the joints one mask names.
 inline constexpr std::size_t kMaxMasks = 32;
 inline constexpr std::size_t kMaxMaskJoints = 256;
+// A scene's "priority" range (signed; higher is degraded later).
+inline constexpr int64_t kMaxLodPriority = 1000000;
 
 struct AvatarSpec {
   std::string name;
@@ -38,6 +41,11 @@ struct AvatarSpec {
   double phase = 0;  // start offset, seconds
   int joints = 32;   // builtin:random only
   uint64_t seed = 1;  // builtin:random only
+  // Level of detail (PROTOCOL.md §4): proto::kLodAuto (the tick budget
+  // chooses the update rate) or a fixed rate 1, 2 or 4; under the budget a
+  // higher priority is degraded later.
+  uint8_t lod = proto::kLodAuto;
+  int32_t priority = 0;
   std::optional<uint16_t> vmc_in_port;  // "source": {"vmc": {"port": P}}: played from a VMC sender (--vmc-in)
   std::vector<std::string> vmc_in_allow;  // "source": {"vmc": {…, "allow": [HOST, …]}} (--vmc-in-allow)
   std::map<std::string, std::string> vmc_bones;  // glTF node name -> HumanBodyBones name; empty: built-in or automatic

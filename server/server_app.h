@@ -45,6 +45,8 @@ struct ServerOptions {
   std::size_t max_per_address = 256;  // connections from one source address; 0 = no cap
   std::size_t memory_budget_bytes = kDefaultMemoryBudgetBytes;
   double stats_interval_s = 0;  // 0: no periodic stats line
+  // --tick-budget: the level-of-detail budget, percent of the period; 0: off.
+  double tick_budget_percent = kDefaultTickBudgetPercent;
   bool handle_signals = true;
   bool log_connections = true;
   SessionConfig session;

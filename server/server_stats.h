@@ -46,6 +46,11 @@ struct ServerStats {
   // Last complete window (tick thread).
   std::atomic<double> tick_us_p50{0}, tick_us_p99{0}, tick_us_max{0}, tick_jitter_us_p99{0};
   std::atomic<double> frames_per_s{0}, bytes_per_s{0}, cpu_us_per_tick{0};
+  // Level of detail (tick thread): the budget (0: off), the smoothed tick
+  // cost it is compared with, and how many avatars run at update rates 1,
+  // 2 and 4, published every kLodAdjustTicks.
+  std::atomic<double> lod_budget_us{0}, lod_smoothed_tick_us{0};
+  std::array<std::atomic<uint64_t>, 3> lod_avatars_by_rate{};
   // Since the last reset (stats request with "reset": true), for load tests:
   // published by the tick thread every few ticks.
   std::atomic<bool> reset_requested{false};

@@ -4,6 +4,8 @@
 
 #include <cmath>
 
+#include "server/scene_editor.h"
+
 
 namespace posecast::server {
 
@@ -18,7 +20,7 @@ double process_cpu_us() {
 }  // namespace
 
 TickLoop::TickLoop(TickAvatars& avatars, CommandQueue& commands, TickNotifier& notifier,
-                   ServerStats& stats, int hz, double stats_window_s)
+                   ServerStats& stats, int hz, double stats_window_s, double tick_budget_percent)
     : avatars_(avatars),
       commands_(commands),
       notifier_(notifier),
@@ -27,7 +29,17 @@ TickLoop::TickLoop(TickAvatars& avatars, CommandQueue& commands, TickNotifier& n
       period_(std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(1.0 / hz))),
       window_ticks_(std::max<uint64_t>(1, uint64_t(std::llround(stats_window_s * hz)))),
       mixer_scratch_(anim::kMaxNodes),
-      timer_(io_) {}
+      budget_us_(std::max(0.0, tick_budget_percent) / 100.0 * 1e6 / hz),
+      timer_(io_) {
+  const std::size_t capacity = avatars.acquire().by_id.size() + kMaxAddedAvatars;
+  lod_avatars_.resize(capacity);
+  lod_priorities_.resize(capacity);
+  lod_subscribers_.resize(capacity);
+  lod_auto_.resize(capacity);
+  lod_rates_.resize(capacity);
+  lod_order_.resize(capacity);
+  stats_.lod_budget_us.store(budget_us_, std::memory_order_relaxed);
+}
 
 TickLoop::~TickLoop() { stop(); }
 
@@ -70,13 +82,26 @@ void TickLoop::on_tick() {
   // Time follows the tick number, so a skipped tick still moves the clips on.
   const double dt = double(tick - last_sim_tick_) * std::chrono::duration<double>(period_).count();
   last_sim_tick_ = tick;
+  const double period_s = std::chrono::duration<double>(period_).count();
   uint64_t frames = 0;
+  std::size_t gathered = 0;
   for (AvatarSim* a : list.by_id) {
     if (a == nullptr) continue;
-    a->advance(dt);
+    if (gathered < lod_avatars_.size()) {
+      lod_avatars_[gathered] = a;
+      lod_rates_[gathered] = a->update_rate();
+      lod_auto_[gathered] = a->lod_auto();
+      ++gathered;
+    }
+    if (!a->due(tick)) continue;  // a lower level of detail: this tick is not its own
+    const uint64_t ticks = a->ticks_since_update(tick);
+    a->advance(ticks ? double(ticks) * period_s : dt);
     a->evaluate(mixer_scratch_);
     frames += a->encode(tick);
+    a->updated(tick);
   }
+  // Rates change only between ticks' loops, so this tick's frames carry the
+  // rate they were scheduled with.
   avatars_.done(list);
   if (frames) notifier_.notify();
 
@@ -98,6 +123,7 @@ void TickLoop::on_tick() {
     stats_.skipped_ticks.fetch_add(behind, std::memory_order_relaxed);
   }
   record_since_reset(work_us, jitter_us, late, behind);
+  budget_lod(tick, work_us, gathered);
   if (tick + 1 - window_start_tick_ >= window_ticks_) close_window(end);
   timer_.expires_at(next);
   schedule();
@@ -122,6 +148,34 @@ void TickLoop::record_since_reset(uint64_t work_us, uint64_t jitter_us, bool lat
   stats_.sr_tick_us_p99.store(double(since_reset_work_us_.percentile(0.99)), std::memory_order_relaxed);
   stats_.sr_tick_us_max.store(double(since_reset_work_us_.max()), std::memory_order_relaxed);
   stats_.sr_jitter_us_p99.store(double(since_reset_jitter_us_.percentile(0.99)), std::memory_order_relaxed);
+}
+
+void TickLoop::budget_lod(uint64_t tick, uint64_t work_us, std::size_t gathered) {
+  smoothed_cost_us_ += kLodCostSmoothing * (double(work_us) - smoothed_cost_us_);
+  stats_.lod_smoothed_tick_us.store(smoothed_cost_us_, std::memory_order_relaxed);
+  if (tick % kLodAdjustTicks != 0) return;
+  // The avatar list cannot change before the next tick, so these pointers
+  // are the ones this tick played; only their priorities and subscriber
+  // counts are read now, on decision ticks.
+  if (budget_us_ > 0) {
+    for (std::size_t i = 0; i < gathered; ++i) {
+      lod_priorities_[i] = lod_avatars_[i]->priority();
+      lod_subscribers_[i] = lod_avatars_[i]->subscriber_count();
+    }
+    const LodBudgetJob job{.cost_us = smoothed_cost_us_, .budget_us = budget_us_,
+                           .priorities = std::span(lod_priorities_).first(gathered),
+                           .subscribers = std::span(lod_subscribers_).first(gathered),
+                           .auto_lod = std::span(lod_auto_).first(gathered),
+                           .rates = std::span(lod_rates_).first(gathered), .order = lod_order_};
+    if (job.Run() > 0)
+      for (std::size_t i = 0; i < gathered; ++i) lod_avatars_[i]->set_update_rate(lod_rates_[i]);
+  }
+  std::array<uint64_t, 3> by_rate{};  // rates 1, 2, 4
+  for (std::size_t i = 0; i < gathered; ++i) {
+    const uint8_t r = lod_avatars_[i]->update_rate();
+    ++by_rate[r >= 4 ? 2 : r >= 2 ? 1 : 0];
+  }
+  for (std::size_t k = 0; k < by_rate.size(); ++k) stats_.lod_avatars_by_rate[k].store(by_rate[k], std::memory_order_relaxed);
 }
 
 void TickLoop::close_window(Clock::time_point now) {

@@ -18,6 +18,7 @@
 #include "server/avatar_sim.h"
 #include "server/command_queue.h"
 #include "server/histogram.h"
+#include "server/lod_budget.h"
 #include "server/server_stats.h"
 #include "server/tick_notifier.h"
 
@@ -27,8 +28,12 @@ class TickLoop {
  public:
   using Clock = std::chrono::steady_clock;
 
+  // tick_budget_percent: the level-of-detail budget (lod_budget.h) as a
+  // percentage of the period; 0 turns the budget off (auto avatars then run
+  // every tick; fixed lods still apply).
   TickLoop(TickAvatars& avatars, CommandQueue& commands, TickNotifier& notifier,
-           ServerStats& stats, int hz, double stats_window_s);
+           ServerStats& stats, int hz, double stats_window_s,
+           double tick_budget_percent = kDefaultTickBudgetPercent);
   ~TickLoop();
 
   void start();
@@ -44,6 +49,9 @@ class TickLoop {
   void on_tick();
   void close_window(Clock::time_point now);
   void record_since_reset(uint64_t work_us, uint64_t jitter_us, bool late, uint64_t skipped);
+  // Smooths this tick's cost and, every kLodAdjustTicks, lets LodBudgetJob
+  // move rates; publishes the rate counts.
+  void budget_lod(uint64_t tick, uint64_t work_us, std::size_t gathered);
 
   TickAvatars& avatars_;  // loaded once per tick
   CommandQueue& commands_;
@@ -55,6 +63,17 @@ class TickLoop {
   // The layers' samples while an avatar blends (tick thread only): one for
   // all avatars, sized for the largest skeleton there can be.
   anim::MixerScratch mixer_scratch_;
+  // The budget's inputs, gathered during the tick (tick thread only), sized
+  // at start for every avatar there can be (the scene's plus
+  // kMaxAddedAvatars): the tick never allocates for them. Avatars beyond the
+  // capacity (none with the editor's limits) keep their rate.
+  const double budget_us_;  // 0: off
+  double smoothed_cost_us_ = 0;
+  std::vector<AvatarSim*> lod_avatars_;
+  std::vector<int32_t> lod_priorities_;
+  std::vector<uint32_t> lod_subscribers_;
+  std::vector<uint8_t> lod_auto_, lod_rates_;
+  std::vector<uint32_t> lod_order_;
   boost::asio::io_context io_;
   boost::asio::steady_timer timer_;
   std::thread thread_;

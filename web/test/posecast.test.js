@@ -7,7 +7,7 @@ import { readFileSync } from 'node:fs';
 import { fileURLToPath } from 'node:url';
 import {
   StreamDecoder, FrameReader, encodeHello, encodeControl, decodeHello, decodeBody, isError,
-  ERROR_NAMES, MSG, MAX_BODY, POSE_FLAG_BLENDED, sequenceNewer, sequenceStep, _internal,
+  ERROR_NAMES, MSG, MAX_BODY, POSE_FLAG_BLENDED, poseLodRate, sequenceNewer, sequenceStep, _internal,
 } from '../posecast.js';
 import {
   frame, skeletonBody, poseMat43Body, poseTrsF32Body, poseTrsQBody, welcomeBody, toHalf, Writer,
@@ -330,7 +330,13 @@ test('POSE: unknown avatar, count, encoding, space, reserved, non-finite', () =>
   const blended = d.handleMessage(poseWith('pose_trs_q', (b, v) => v.setUint16(26, 1, true)));
   assert.equal(blended.kind, 'pose');
   assert.equal(blended.header.flags, POSE_FLAG_BLENDED);
-  for (const f of [2, 0x8000, 3]) assert.equal(err(poseWith('pose_trs_q', (b, v) => v.setUint16(26, f, true))), 'bad_reserved', `flags ${f}`);
+  // Bits 1-2: the update rate (lod 0..2); lod 3 is reserved.
+  for (const [f, rate] of [[2, 2], [4, 4], [5, 4]]) {
+    const lod = d.handleMessage(poseWith('pose_trs_q', (b, v) => v.setUint16(26, f, true)));
+    assert.equal(lod.kind, 'pose', `flags ${f}`);
+    assert.equal(poseLodRate(lod.header.flags), rate);
+  }
+  for (const f of [6, 7, 8, 0x8000]) assert.equal(err(poseWith('pose_trs_q', (b, v) => v.setUint16(26, f, true))), 'bad_reserved', `flags ${f}`);
   for (const t of [NaN, Infinity, -Infinity]) assert.equal(err(poseWith('pose_trs_q', (b, v) => v.setFloat32(20, t, true))), 'non_finite');
   assert.equal(err(poseWith('pose_mat43_palette', (b, v) => v.setFloat32(28 + 4 * 7, NaN, true))), 'non_finite');
   assert.equal(err(poseWith('pose_trs_f32', (b, v) => v.setFloat32(28 + 40 + 4, Infinity, true))), 'non_finite');
