@@ -8,6 +8,7 @@
 #include <fmt/format.h>
 
 #include "proto/byte_io.h"
+#include "proto/control.h"
 #include "proto/framing.h"
 
 namespace posecast::client {
@@ -88,11 +89,21 @@ void StreamVerifier::check_frame(AvatarReport& r, const DecodedFrame& f, std::ch
     if (step <= 0) ++r.backwards;
     else if (step > int64_t(divisor_)) r.gaps += step / int64_t(divisor_) - 1;
     const int64_t tick_step = int64_t(h.tick - r.last->tick);
-    const int64_t expected = step > 0 ? step : int64_t(divisor_);
+    // Level of detail (PROTOCOL.md §6): an avatar at update rate r produces
+    // a frame at most r ticks after its previous one, so frames of rate r
+    // may be up to r ticks apart per sequence step; across a rate change
+    // the frames between may have run at any rate up to the largest.
+    const uint32_t rate = proto::pose_lod_rate(h.flags), last_rate = proto::pose_lod_rate(r.last->flags);
+    const int64_t ticks_per_frame = rate == last_rate ? rate : proto::kMaxLodRate;
+    const int64_t expected = (step > 0 ? step : int64_t(divisor_)) * ticks_per_frame;
     if (tick_step > expected) r.tick_skips += tick_step - expected;
     if (step == int64_t(divisor_)) {
+      // At a reduced rate the interval is the ticks between the frames (not
+      // always r: phases move when rates change), so the jitter is measured
+      // against that.
+      const double period_ms = 1000.0 * double(rate == 1 && last_rate == 1 ? divisor_ : uint64_t(std::max<int64_t>(tick_step, 1))) / hz_;
       const double dt_ms = std::chrono::duration<double, std::milli>(arrival - r.last_arrival).count();
-      r.jitter_ms.push_back(std::fabs(dt_ms - 1000.0 * divisor_ / hz_));
+      r.jitter_ms.push_back(std::fabs(dt_ms - period_ms));
     }
   }
   r.last = h;

@@ -2,7 +2,8 @@
 // StreamVerifier: the checks of `posecast-client verify`, fed message by
 // message (so tests can feed it recorded or corrupted streams):
 //  * sequence continuity (steps of the rate divisor, wrap-aware), server tick
-//    cadence (tick steps equal to the divisor: skipped ticks show as gaps),
+//    cadence (tick steps equal to the divisor, times at most the update rate
+//    of a reduced level of detail: skipped ticks show as gaps),
 //    within each stream epoch (one per connection, see begin_epoch);
 //  * arrival jitter |inter-arrival - period * d| (CONVENTIONS.md 10), mean and p99;
 //  * every value finite, quaternions unit length, local matrices decomposable

@@ -56,6 +56,7 @@ int main(int argc, char** argv) {
   app.add_option("--assets", opt.assets, "Folder that add_avatar and reload read files from (none: builtin avatars only)")
       ->check(CLI::ExistingDirectory);
   app.add_option("--hz", opt.hz, "Tick rate")->check(CLI::Range(kMinHz, kMaxHz))->capture_default_str();
+  opt.tick_budget_percent = kDefaultTickBudgetPercent;
   app.add_option("--tick-budget", opt.tick_budget_percent,
                  "Level of detail: when the smoothed tick work nears this percentage of the period, avatars with lod "
                  "\"auto\" update every 2nd or 4th tick, least important first (0 = off)")

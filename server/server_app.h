@@ -46,7 +46,10 @@ struct ServerOptions {
   std::size_t memory_budget_bytes = kDefaultMemoryBudgetBytes;
   double stats_interval_s = 0;  // 0: no periodic stats line
   // --tick-budget: the level-of-detail budget, percent of the period; 0: off.
-  double tick_budget_percent = kDefaultTickBudgetPercent;
+  // Off unless asked for (the binary asks for kDefaultTickBudgetPercent), so
+  // that an embedding, or a test, never sees its rates depend on how fast
+  // the machine is.
+  double tick_budget_percent = 0;
   bool handle_signals = true;
   bool log_connections = true;
   SessionConfig session;

@@ -33,7 +33,7 @@ class TickLoop {
   // every tick; fixed lods still apply).
   TickLoop(TickAvatars& avatars, CommandQueue& commands, TickNotifier& notifier,
            ServerStats& stats, int hz, double stats_window_s,
-           double tick_budget_percent = kDefaultTickBudgetPercent);
+           double tick_budget_percent = 0);
   ~TickLoop();
 
   void start();

@@ -637,3 +637,136 @@ TEST(Server, AStopEndsOnceTheLastClientHasClosed) {
   ASSERT_GE(collect(*c, dec, 1, 10, 2000ms).frames.at(0).size(), 10u);
   EXPECT_LT(s.stop().count(), 300) << "a reading client flushes at once";
 }
+
+namespace {
+
+proto::ControlRequest set_lod(const std::string& avatar, uint8_t lod) {
+  proto::ControlRequest set;
+  set.type = proto::RequestType::kSet;
+  set.avatar = avatar;
+  set.lod = lod;
+  return set;
+}
+
+nlohmann::json request_reply(Connection& c, StreamDecoder& dec, proto::RequestType type, const char* reply) {
+  proto::ControlRequest r;
+  r.type = type;
+  EXPECT_TRUE(c.send_request(r));
+  auto j = c.await_reply(reply, 2000ms, [&](const client::Message& m) { (void)dec.handle(m); });
+  EXPECT_TRUE(j) << j.error();
+  return j ? *j : nlohmann::json();
+}
+
+}  // namespace
+
+// Level of detail (PROTOCOL.md §4, §6), the budget off: `set` lod 2 makes an
+// avatar produce a frame every 2nd tick, on the ticks of its phase (id % 2),
+// each sequence step 1 and flagged rate 2, sampled exactly at its
+// sample_time; the other avatar stays at every tick; "auto" brings it back.
+TEST(Server, AForcedLodTwoSendsEverySecondTickFlaggedAndExact) {
+  TestServer s(2, 60);
+  auto c = connect(s.port);
+  ASSERT_TRUE(c->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal)));
+  StreamDecoder dec;
+  ASSERT_TRUE(c->send_request(set_lod("demo-1", 2)));
+  auto ok = c->await_reply("ok", 2000ms, [&](const client::Message& m) { (void)dec.handle(m); });
+  ASSERT_TRUE(ok) << ok.error();
+  const anim::SkinAsset& skin = demo_asset().skins[0];
+  anim::SkeletonPose ref(skin.skeleton);
+  float worst_rot = 0;
+  Received r = collect(*c, dec, 2, 40, 5000ms, [&](const client::DecodedFrame& f) {
+    anim::update_pose(skin.skeleton, skin.clips[f.header.clip], f.header.sample_time, ref);
+    for (std::size_t i = 0; i < ref.locals.size(); ++i)
+      worst_rot = std::max(worst_rot, anim::angle_between(f.avatar->locals[i].rotation, ref.locals[i].rotation));
+  });
+  ASSERT_EQ(r.frames.size(), 2u);
+  // The first frames may predate the command (the reply and frames race).
+  const auto& slow = r.frames[1];
+  ASSERT_GE(slow.size(), 40u);
+  std::size_t two_steps = 0;
+  for (std::size_t i = 6; i < slow.size(); ++i) {
+    EXPECT_EQ(proto::pose_lod_rate(slow[i].flags), 2u) << i;
+    EXPECT_EQ(slow[i].sequence, slow[i - 1].sequence + 1) << i;  // no frame lost: one per update
+    const uint64_t step = slow[i].tick - slow[i - 1].tick;
+    EXPECT_GE(step, 2u) << i;  // never two updates in a row at rate 2
+    // On its phase; a tick the server skipped (a busy machine) may delay one update.
+    if (step == 2) {
+      ++two_steps;
+      EXPECT_EQ(slow[i].tick % 2, 1u) << i;
+    }
+  }
+  EXPECT_GE(two_steps, slow.size() - 6 - 4);
+  for (std::size_t i = 1; i < r.frames[0].size(); ++i) EXPECT_EQ(proto::pose_lod_rate(r.frames[0][i].flags), 1u);
+  // A frame at rate 2 is the clip at its sample time, as at rate 1 (TRS_Q's bound).
+  EXPECT_LE(worst_rot * 180 / anim::kPi, 0.009f);
+  // Its clock keeps wall time: 2 ticks of playback per frame.
+  const double played = double(slow.back().sample_time) - double(slow[6].sample_time);
+  const double expected = double(slow.back().tick - slow[6].tick) / 60.0;
+  const double off = played - expected;
+  EXPECT_NEAR(off - std::round(off), 0.0, 1e-3);  // the walk loops every second
+
+  const nlohmann::json list = request_reply(*c, dec, proto::RequestType::kList, "avatars");
+  EXPECT_EQ(list["avatars"][0]["lod"], "auto");
+  EXPECT_EQ(list["avatars"][0]["update_rate"], 1);
+  EXPECT_EQ(list["avatars"][1]["lod"], 2);
+  EXPECT_EQ(list["avatars"][1]["update_rate"], 2);
+  std::this_thread::sleep_for(200ms);  // the counts are published every 8 ticks
+  const nlohmann::json stats = request_reply(*c, dec, proto::RequestType::kStats, "stats");
+  EXPECT_EQ(stats["lod"]["avatars_by_rate"]["1"], 1);
+  EXPECT_EQ(stats["lod"]["avatars_by_rate"]["2"], 1);
+  EXPECT_EQ(stats["lod"]["avatars_by_rate"]["4"], 0);
+  EXPECT_EQ(stats["lod"]["tick_budget_us"], 0.0);  // off in this server
+
+  ASSERT_TRUE(c->send_request(set_lod("demo-1", proto::kLodAuto)));
+  ok = c->await_reply("ok", 2000ms, [&](const client::Message& m) { (void)dec.handle(m); });
+  ASSERT_TRUE(ok) << ok.error();
+  r = collect(*c, dec, 2, 20, 3000ms);
+  const auto& back = r.frames[1];
+  ASSERT_GE(back.size(), 20u);
+  for (std::size_t i = 6; i < back.size(); ++i) EXPECT_EQ(proto::pose_lod_rate(back[i].flags), 1u) << i;
+
+  proto::ControlRequest bad = set_lod("demo-0", 3);
+  ASSERT_TRUE(c->send_request(bad));
+  auto err = c->await_reply("ok", 2000ms, [&](const client::Message& m) { (void)dec.handle(m); });
+  ASSERT_FALSE(err);
+  EXPECT_EQ(err.error().server_code, "bad_field");
+}
+
+// The budget at work without depending on the machine's speed: a budget of
+// 10^-6 % of the period (0.17 ns) is passed by any tick that does work, so
+// every auto avatar ends at rate 4, on its phase (id % 4); an avatar fixed
+// at lod 1 stays at every tick; stats counts them.
+TEST(Server, OverTheBudgetAutoAvatarsDropToRateFourAndFixedOnesStay) {
+  TestServer s(4, 60, [](server::ServerOptions& opt) { opt.tick_budget_percent = 1e-6; });
+  auto c = connect(s.port);
+  StreamDecoder dec;
+  ASSERT_TRUE(c->send_request(set_lod("demo-3", 1)));
+  auto ok = c->await_reply("ok", 2000ms, [&](const client::Message& m) { (void)dec.handle(m); });
+  ASSERT_TRUE(ok) << ok.error();
+  ASSERT_TRUE(c->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal)));
+  // Three decisions (8 ticks apart) take an avatar 1 -> 2 -> 4; wait for
+  // frames at rate 4 from each auto avatar, then for a run of them.
+  Received r = collect(*c, dec, 4, 40, 8000ms);
+  ASSERT_EQ(r.frames.size(), 4u);
+  for (uint32_t id = 0; id < 3; ++id) {
+    const auto& f = r.frames[id];
+    std::size_t first4 = 0;
+    while (first4 < f.size() && proto::pose_lod_rate(f[first4].flags) != 4) ++first4;
+    ASSERT_LT(first4 + 10, f.size()) << "avatar " << id << " never ran at rate 4";
+    for (std::size_t i = first4 + 2; i < f.size(); ++i) {
+      EXPECT_EQ(proto::pose_lod_rate(f[i].flags), 4u) << id << " " << i;  // no recovery: the cost never falls below
+      EXPECT_EQ(f[i].sequence, f[i - 1].sequence + 1);
+      EXPECT_GE(f[i].tick - f[i - 1].tick, 4u);
+      if (f[i].tick - f[i - 1].tick == 4) EXPECT_EQ(f[i].tick % 4, id) << i;
+    }
+  }
+  for (const auto& h : r.frames[3]) EXPECT_EQ(proto::pose_lod_rate(h.flags), 1u);
+  const nlohmann::json stats = request_reply(*c, dec, proto::RequestType::kStats, "stats");
+  EXPECT_EQ(stats["lod"]["avatars_by_rate"]["1"], 1);
+  EXPECT_EQ(stats["lod"]["avatars_by_rate"]["2"], 0);
+  EXPECT_EQ(stats["lod"]["avatars_by_rate"]["4"], 3);
+  EXPECT_GT(stats["lod"]["smoothed_tick_us"].get<double>(), stats["lod"]["tick_budget_us"].get<double>());
+  const nlohmann::json list = request_reply(*c, dec, proto::RequestType::kList, "avatars");
+  EXPECT_EQ(list["avatars"][0]["update_rate"], 4);
+  EXPECT_EQ(list["avatars"][3]["update_rate"], 1);
+}
