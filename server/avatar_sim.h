@@ -71,6 +71,8 @@ class AvatarSim {
   // the policy fixes, or a live avatar's (always 1), is kept.
   void set_update_rate(uint8_t rate);
   uint8_t update_rate() const { return update_rate_; }
+  // Where due(), update_rate() and lod_auto() read (for a prefetch).
+  const void* schedule_state() const { return &next_update_tick_; }
   // Whether the tick budget chooses this avatar's rate (lod "auto", not live).
   bool lod_auto() const { return lod_policy_ == proto::kLodAuto && live_ == nullptr; }
   // Subscribers over all its streams (relaxed: a hint for the budget's order).

@@ -14,11 +14,19 @@ bool LodBudgetJob::Validate() const {
   return valid;
 }
 
-std::size_t LodBudgetJob::Run() const {
-  if (!Validate()) return 0;
+bool LodBudgetJob::acts() const {
   const bool degrade = cost_us > budget_us * kLodDegradeAbove;
-  const bool recover = cost_us < budget_us * kLodRecoverBelow;
-  if (!degrade && !recover) return 0;
+  const bool recover = may_recover && cost_us < budget_us * kLodRecoverBelow;
+  if (!degrade && !recover) return false;
+  const std::size_t n = std::min(rates.size(), auto_lod.size());
+  for (std::size_t i = 0; i < n; ++i)
+    if (auto_lod[i] && (degrade ? rates[i] < proto::kMaxLodRate : rates[i] > 1)) return true;
+  return false;
+}
+
+std::size_t LodBudgetJob::Run() const {
+  if (!Validate() || !acts()) return 0;
+  const bool degrade = cost_us > budget_us * kLodDegradeAbove;
   const std::size_t n = rates.size();
   double updates_per_tick = 0;  // sum of 1 / rate
   for (const uint8_t r : rates) updates_per_tick += 1.0 / r;

@@ -35,6 +35,11 @@ static_assert(kLodAdjustTicks >= 2 * proto::kMaxLodRate);
 // Weight of the newest tick in the smoothed cost (an exponential moving
 // average): after kLodAdjustTicks ticks an old cost keeps 0.75^8 = 10 %.
 inline constexpr double kLodCostSmoothing = 0.25;
+// Recovery waits until the cost has stayed below kLodRecoverBelow for this
+// many decisions in a row (about a second at 30 Hz): degrading is urgent,
+// recovering is not, and a cost that dips for a moment (a quiet spell on a
+// shared machine) would otherwise bring avatars back only to drop them again.
+inline constexpr uint32_t kLodRecoverAfterDecisions = 4;
 // Default budget: half the tick period (--tick-budget).
 inline constexpr double kDefaultTickBudgetPercent = 50;
 
@@ -47,7 +52,7 @@ inline constexpr double kDefaultTickBudgetPercent = 50;
 //    avatar on, each steps down (1 -> 2 -> 4, the least important reaching
 //    4 before the next one moves) until the estimated saving brings the cost
 //    to budget_us * kLodTarget, or every auto avatar runs at 4.
-//  * cost_us < budget_us * kLodRecoverBelow: from the most important
+//  * cost_us < budget_us * kLodRecoverBelow and may_recover: from the most important
 //    degraded auto avatar on, each steps up while the estimated cost stays
 //    at most budget_us * kLodTarget.
 //  * otherwise nothing changes.
@@ -56,6 +61,7 @@ inline constexpr double kDefaultTickBudgetPercent = 50;
 struct LodBudgetJob {
   double cost_us = 0;    // smoothed tick cost
   double budget_us = 0;  // > 0
+  bool may_recover = true;  // the caller's kLodRecoverAfterDecisions
   std::span<const int32_t> priorities;
   std::span<const uint32_t> subscribers;
   std::span<const uint8_t> auto_lod;  // 1: the allocator chooses this avatar's rate
@@ -63,6 +69,10 @@ struct LodBudgetJob {
   std::span<uint32_t> order;          // scratch, at least rates.size()
 
   bool Validate() const;
+  // Whether Run() may change a rate: a threshold is passed and an auto avatar
+  // can move that way. Reads only the costs, auto_lod and rates, so a caller
+  // can fill priorities and subscribers (scattered reads) only when it does.
+  bool acts() const;
   // 0 when Validate() fails.
   std::size_t Run() const;
 };

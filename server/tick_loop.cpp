@@ -11,6 +11,10 @@ namespace posecast::server {
 
 namespace {
 
+// Avatars ahead whose schedule is prefetched: enough to cover a memory
+// latency (~100 ns) at the ~10 ns a skipped avatar takes.
+constexpr std::size_t kLodPrefetchAhead = 8;
+
 double process_cpu_us() {
   timespec ts{};
   clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
@@ -37,6 +41,7 @@ TickLoop::TickLoop(TickAvatars& avatars, CommandQueue& commands, TickNotifier& n
   lod_subscribers_.resize(capacity);
   lod_auto_.resize(capacity);
   lod_rates_.resize(capacity);
+  lod_previous_rates_.resize(capacity);
   lod_order_.resize(capacity);
   stats_.lod_budget_us.store(budget_us_, std::memory_order_relaxed);
 }
@@ -85,7 +90,13 @@ void TickLoop::on_tick() {
   const double period_s = std::chrono::duration<double>(period_).count();
   uint64_t frames = 0;
   std::size_t gathered = 0;
-  for (AvatarSim* a : list.by_id) {
+  const std::size_t count = list.by_id.size();
+  for (std::size_t i = 0; i < count; ++i) {
+    AvatarSim* a = list.by_id[i];
+    // Most avatars at a reduced rate are only looked at: fetch the state
+    // that decides it a few avatars ahead, so the look costs no cache miss.
+    if (i + kLodPrefetchAhead < count && list.by_id[i + kLodPrefetchAhead] != nullptr)
+      __builtin_prefetch(list.by_id[i + kLodPrefetchAhead]->schedule_state());
     if (a == nullptr) continue;
     if (gathered < lod_avatars_.size()) {
       lod_avatars_[gathered] = a;
@@ -155,24 +166,34 @@ void TickLoop::budget_lod(uint64_t tick, uint64_t work_us, std::size_t gathered)
   stats_.lod_smoothed_tick_us.store(smoothed_cost_us_, std::memory_order_relaxed);
   if (tick % kLodAdjustTicks != 0) return;
   // The avatar list cannot change before the next tick, so these pointers
-  // are the ones this tick played; only their priorities and subscriber
-  // counts are read now, on decision ticks.
+  // are the ones this tick played. Priorities and subscriber counts (one
+  // cache miss each per avatar) are read only when the job will act, and
+  // only avatars whose rate changed are written.
   if (budget_us_ > 0) {
-    for (std::size_t i = 0; i < gathered; ++i) {
-      lod_priorities_[i] = lod_avatars_[i]->priority();
-      lod_subscribers_[i] = lod_avatars_[i]->subscriber_count();
-    }
+    const bool below = smoothed_cost_us_ < budget_us_ * kLodRecoverBelow;
+    decisions_below_recover_ = below ? decisions_below_recover_ + 1 : 0;
     const LodBudgetJob job{.cost_us = smoothed_cost_us_, .budget_us = budget_us_,
+                           .may_recover = decisions_below_recover_ >= kLodRecoverAfterDecisions,
                            .priorities = std::span(lod_priorities_).first(gathered),
                            .subscribers = std::span(lod_subscribers_).first(gathered),
                            .auto_lod = std::span(lod_auto_).first(gathered),
                            .rates = std::span(lod_rates_).first(gathered), .order = lod_order_};
-    if (job.Run() > 0)
-      for (std::size_t i = 0; i < gathered; ++i) lod_avatars_[i]->set_update_rate(lod_rates_[i]);
+    if (job.acts()) {
+      for (std::size_t i = 0; i < gathered; ++i) {
+        lod_priorities_[i] = lod_avatars_[i]->priority();
+        lod_subscribers_[i] = lod_avatars_[i]->subscriber_count();
+        lod_previous_rates_[i] = lod_rates_[i];
+      }
+      if (job.Run() > 0)
+        for (std::size_t i = 0; i < gathered; ++i)
+          if (lod_rates_[i] != lod_previous_rates_[i]) lod_avatars_[i]->set_update_rate(lod_rates_[i]);
+    }
   }
+  // lod_rates_ now holds every avatar's rate from the next tick on (fixed
+  // ones as gathered, auto ones as the job left them).
   std::array<uint64_t, 3> by_rate{};  // rates 1, 2, 4
   for (std::size_t i = 0; i < gathered; ++i) {
-    const uint8_t r = lod_avatars_[i]->update_rate();
+    const uint8_t r = lod_rates_[i];
     ++by_rate[r >= 4 ? 2 : r >= 2 ? 1 : 0];
   }
   for (std::size_t k = 0; k < by_rate.size(); ++k) stats_.lod_avatars_by_rate[k].store(by_rate[k], std::memory_order_relaxed);

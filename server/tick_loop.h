@@ -69,10 +69,11 @@ class TickLoop {
   // capacity (none with the editor's limits) keep their rate.
   const double budget_us_;  // 0: off
   double smoothed_cost_us_ = 0;
+  uint32_t decisions_below_recover_ = 0;  // in a row (kLodRecoverAfterDecisions)
   std::vector<AvatarSim*> lod_avatars_;
   std::vector<int32_t> lod_priorities_;
   std::vector<uint32_t> lod_subscribers_;
-  std::vector<uint8_t> lod_auto_, lod_rates_;
+  std::vector<uint8_t> lod_auto_, lod_rates_, lod_previous_rates_;
   std::vector<uint32_t> lod_order_;
   boost::asio::io_context io_;
   boost::asio::steady_timer timer_;

@@ -8,11 +8,13 @@
 // frames, bytes/s, server CPU per tick and memory.
 // --sweep doubles N (then bisects) until the tick p99 exceeds the budget;
 // --sweep-clients does the same for M.
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <optional>
 #include <thread>
 
 #include <CLI/CLI.hpp>
@@ -43,6 +45,7 @@ struct Options {
   uint16_t http_port = 7480;      // of --host, for --transport ws
   bool json = false, sweep = false, sweep_clients = false;
   double budget = 0.5;  // fraction of the period for the tick p99
+  std::optional<double> tick_budget;  // the server's --tick-budget (percent; 0 = off); unset: its default
   int64_t max_late = -1, max_dropped = -1;
   std::string server_bin;
 };
@@ -89,6 +92,7 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
                                      "--max-per-address", "0", "--client-budget", "1GiB", "--memory-budget", "16GiB"};
     // The fleet learns the UDP port from its subscribed replies.
     if (o.transport == "udp") argv.insert(argv.end(), {"--udp-port", "0"});
+    if (o.tick_budget) argv.insert(argv.end(), {"--tick-budget", fmt::format("{}", *o.tick_budget)});
     if (o.file.empty()) argv.insert(argv.end(), {"--demo", std::to_string(avatars)});
     else argv.insert(argv.end(), {"--config", scene = scene_for_file(o.file, avatars)});
     if (!server.start(argv, true)) return m.error = "cannot start " + o.server_bin, m;
@@ -127,11 +131,28 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
   std::this_thread::sleep_for(std::chrono::duration<double>(o.warmup));
   if (auto r = request_stats(stats, true); !r) return m.error = r.error().message, m;
   const auto start = std::chrono::steady_clock::now();
+  // Avatars per update rate (level of detail), sampled once a second: the
+  // mean over the run, and its range, say how far the budget degraded.
+  std::array<double, 3> rate_sum{};
+  std::array<uint64_t, 3> rate_min{UINT64_MAX, UINT64_MAX, UINT64_MAX}, rate_max{};
+  int samples = 0;
+  const auto sample_rates = [&](const json& r) {
+    if (!r.contains("lod")) return;  // a server without level of detail
+    const char* names[3] = {"1", "2", "4"};
+    for (std::size_t k = 0; k < 3; ++k) {
+      const uint64_t n = r["lod"]["avatars_by_rate"][names[k]].get<uint64_t>();
+      rate_sum[k] += double(n);
+      rate_min[k] = std::min(rate_min[k], n);
+      rate_max[k] = std::max(rate_max[k], n);
+    }
+    ++samples;
+  };
   for (int s = 1; std::chrono::steady_clock::now() - start < std::chrono::duration<double>(o.seconds); ++s) {
     std::this_thread::sleep_for(1s);
-    if (!progress) continue;
     auto r = request_stats(stats, false);
     if (!r) return m.error = r.error().message, m;
+    sample_rates(*r);
+    if (!progress) continue;
     const json& sr = (*r)["since_reset"];
     std::cerr << fmt::format("loadtest: N={} M={}  {:.0f}/{:.0f} s  tick p99 {:.0f} us  late {}  clients {}  {:.2f} MB/s  dropped {}\n",
                              avatars, clients, std::min(double(s), o.seconds), o.seconds, sr["tick_us_p99"].get<double>(),
@@ -141,6 +162,13 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
   auto final_stats = request_stats(stats, false);
   if (!final_stats) return m.error = final_stats.error().message, m;
   m.server = *final_stats;
+  if (samples > 0) {
+    json by_rate = json::object();
+    const char* names[3] = {"1", "2", "4"};
+    for (std::size_t k = 0; k < 3; ++k)
+      by_rate[names[k]] = {{"mean", rate_sum[k] / samples}, {"min", rate_min[k]}, {"max", rate_max[k]}};
+    m.server["lod_over_run"] = std::move(by_rate);
+  }
   if (clients > 0) {
     const std::string out = fleet.read_all(30s);
     fleet.wait(5s);
@@ -170,6 +198,10 @@ json to_json(const Options& o, const Measurement& m) {
          {"dropped_frames", m.server["dropped_frames"]}, {"bytes_per_s", m.server["bytes_per_s"]},
          {"cpu_us_per_tick", m.server["cpu_us_per_tick"]}, {"rss_bytes", m.server["rss_bytes"]}};
   if (m.server.contains("udp")) j["udp"] = m.server["udp"];
+  if (m.server.contains("lod")) {
+    j["lod"] = m.server["lod"];
+    if (m.server.contains("lod_over_run")) j["lod"]["avatars_by_rate_over_run"] = m.server["lod_over_run"];
+  }
   if (m.fleet.is_object()) {
     j["fleet"] = m.fleet;
     // What one subscription costs as the clients receive it: payload bytes
@@ -190,6 +222,21 @@ void print_text(const json& j) {
              j["budget_us"].get<double>(), j["tick_jitter_us_p99"].get<double>());
   fmt::print("  late ticks {}  skipped {}  dropped frames {}\n", j["late_ticks"].get<uint64_t>(), j["skipped_ticks"].get<uint64_t>(),
              j["dropped_frames"].get<uint64_t>());
+  if (j.contains("lod")) {
+    const json& l = j["lod"];
+    fmt::print("  lod       tick budget {:.0f} us (0: off), smoothed tick {:.0f} us; avatars by update rate at the end: "
+               "every tick {}, every 2nd {}, every 4th {}\n",
+               l["tick_budget_us"].get<double>(), l["smoothed_tick_us"].get<double>(), l["avatars_by_rate"]["1"].get<uint64_t>(),
+               l["avatars_by_rate"]["2"].get<uint64_t>(), l["avatars_by_rate"]["4"].get<uint64_t>());
+    if (l.contains("avatars_by_rate_over_run")) {
+      const json& o = l["avatars_by_rate_over_run"];
+      fmt::print("            over the run (mean, min-max of 1 s samples): every tick {:.0f} ({}-{}), every 2nd {:.0f} ({}-{}), "
+                 "every 4th {:.0f} ({}-{})\n",
+                 o["1"]["mean"].get<double>(), o["1"]["min"].get<uint64_t>(), o["1"]["max"].get<uint64_t>(),
+                 o["2"]["mean"].get<double>(), o["2"]["min"].get<uint64_t>(), o["2"]["max"].get<uint64_t>(),
+                 o["4"]["mean"].get<double>(), o["4"]["min"].get<uint64_t>(), o["4"]["max"].get<uint64_t>());
+    }
+  }
   if (j["transport"] == "udp")
     fmt::print("  udp       {} frames, {} datagrams, {} bytes sent; {} send drops (socket buffer full)\n",
                j["udp"]["frames_sent"].get<uint64_t>(), j["udp"]["datagrams_sent"].get<uint64_t>(),
@@ -281,6 +328,9 @@ int main(int argc, char** argv) {
   app.add_flag("--sweep", o.sweep, "Double N, then bisect, until the tick p99 exceeds the budget");
   app.add_flag("--sweep-clients", o.sweep_clients, "The same for M, with N fixed (no late tick, no drop)");
   app.add_option("--budget", o.budget, "Tick p99 budget as a fraction of the period")->check(CLI::Range(0.01, 1.0))->capture_default_str();
+  app.add_option("--tick-budget", o.tick_budget,
+                 "The server's level-of-detail budget, percent of the period (0 = off; default: the server's, 50)")
+      ->check(CLI::Range(0.0, 100.0));
   app.add_option("--max-late", o.max_late, "Exit 1 when more ticks than this were late");
   app.add_option("--max-dropped", o.max_dropped, "Exit 1 when more frames than this were dropped");
   app.add_option("--server-bin", o.server_bin, "posecast-server to start (default: beside this binary, else in its build tree)");

@@ -23,8 +23,8 @@ struct Case {
   std::vector<uint8_t> rates;
   std::vector<uint32_t> order = std::vector<uint32_t>(priorities.size());
 
-  std::size_t run(double cost_us, double budget_us) {
-    return LodBudgetJob{.cost_us = cost_us, .budget_us = budget_us, .priorities = priorities, .subscribers = subscribers,
+  std::size_t run(double cost_us, double budget_us, bool may_recover = true) {
+    return LodBudgetJob{.cost_us = cost_us, .budget_us = budget_us, .may_recover = may_recover, .priorities = priorities, .subscribers = subscribers,
                         .auto_lod = auto_lod, .rates = rates, .order = order}
         .Run();
   }
@@ -90,6 +90,8 @@ TEST(LodBudget, UnderBudgetTheMostImportantRecoverFirstUpToTheTarget) {
   // Avatar 1: 4 -> 2 adds 6.25 (75 <= 75), 2 -> 1 would reach 87.5: it
   // stops at 2, and avatar 2, less important, waits for it.
   Case c = equal_avatars({4, 4, 2, 1});
+  EXPECT_EQ(c.run(50, 100, false), 0u);  // not below the threshold for long enough yet
+  EXPECT_EQ(c.rates, (std::vector<uint8_t>{4, 4, 2, 1}));
   EXPECT_EQ(c.run(50, 100), 3u);
   EXPECT_EQ(c.rates, (std::vector<uint8_t>{1, 2, 2, 1}));
 }
