@@ -37,6 +37,13 @@ TEST(Control, SetListStatsUnsubscribe) {
   EXPECT_TRUE(*r->paused);
   EXPECT_EQ(*r->seek, 1.25);
   EXPECT_EQ(parse_request(R"({"type":"set","avatar":3,"clip":1})")->clip, "1");
+  // lod (§4 Level of detail): 1, 2, 4 (2.0 is the integer 2) or "auto".
+  EXPECT_EQ(parse_request(R"({"type":"set","avatar":"a","lod":4})")->lod, 4);
+  EXPECT_EQ(parse_request(R"({"type":"set","avatar":"a","lod":2.0})")->lod, 2);
+  EXPECT_EQ(parse_request(R"({"type":"set","avatar":"a","lod":"auto"})")->lod, kLodAuto);
+  EXPECT_FALSE(parse_request(R"({"type":"set","avatar":"a"})")->lod);
+  for (const char* bad : {"0", "3", "8", "-1", "1.5", "\"fast\"", "null", "true"})
+    EXPECT_EQ(parse_request(std::string(R"({"type":"set","avatar":"a","lod":)") + bad + "}").error(), ProtoError::kBadField) << bad;
   EXPECT_EQ(parse_request(R"({"type":"list"})")->type, RequestType::kList);
   EXPECT_EQ(parse_request(R"({"type":"stats","id":-5})")->id, -5);
   EXPECT_EQ(parse_request(R"({"type":"unsubscribe","avatars":"*"})")->type, RequestType::kUnsubscribe);

@@ -108,3 +108,55 @@ TEST(ServerAllocation, TickAndFanOutAllocateNothingInSteadyState) {
   app.request_stop();
   io.join();
 }
+
+// Level of detail (issue 13 item 6): the budget's decision itself, and a
+// server whose every auto avatar the budget holds at every 4th tick (a
+// budget no tick can meet), allocate nothing.
+TEST(ServerAllocation, TheTickBudgetAllocatesNothing) {
+  std::vector<int32_t> priorities(1000);
+  std::vector<uint32_t> subscribers(1000);
+  std::vector<uint8_t> auto_lod(1000, 1), rates(1000, 1);
+  std::vector<uint32_t> order(1000);
+  for (std::size_t i = 0; i < priorities.size(); ++i) priorities[i] = int32_t(i % 7), subscribers[i] = uint32_t(i % 3);
+  const server::LodBudgetJob degrade{.cost_us = 1000, .budget_us = 100, .priorities = priorities, .subscribers = subscribers,
+                                     .auto_lod = auto_lod, .rates = rates, .order = order};
+  uint64_t before = g_allocations.load();
+  EXPECT_GT(degrade.Run(), 0u);
+  server::LodBudgetJob recover = degrade;
+  recover.cost_us = 1;
+  EXPECT_GT(recover.Run(), 0u);
+  EXPECT_EQ(g_allocations.load() - before, 0u) << "allocations in LodBudgetJob::Run";
+
+  auto loaded = server::load_scene(server::demo_scene(8));
+  ASSERT_TRUE(loaded);
+  server::ServerOptions opt;
+  opt.port = 0;
+  opt.hz = 60;
+  opt.handle_signals = false;
+  opt.log_connections = false;
+  opt.tick_budget_percent = 1e-6;
+  server::ServerApp app(*loaded, opt);
+  const uint16_t port = *app.listen();
+  std::thread io([&] { app.run(); });
+  client::Connection c;
+  ASSERT_TRUE(c.connect("127.0.0.1", port, 2000ms));
+  ASSERT_TRUE(c.handshake("alloc-test", 2000ms));
+  proto::ControlRequest sub;
+  sub.type = proto::RequestType::kSubscribe;
+  ASSERT_TRUE(c.send_request(sub));
+  static char sink[1 << 16];
+  std::atomic<bool> stop{false};
+  std::thread reader([&] {
+    pollfd p{c.native_handle(), POLLIN, 0};
+    while (!stop)
+      if (poll(&p, 1, 50) > 0 && ::recv(c.native_handle(), sink, sizeof sink, 0) <= 0) break;
+  });
+  std::this_thread::sleep_for(1000ms);  // warm-up: three decisions take every avatar to rate 4
+  before = g_allocations.load();
+  std::this_thread::sleep_for(1000ms);
+  EXPECT_EQ(g_allocations.load() - before, 0u) << "allocations while the budget holds avatars at rate 4";
+  stop = true;
+  reader.join();
+  app.request_stop();
+  io.join();
+}

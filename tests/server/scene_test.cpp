@@ -125,6 +125,32 @@ TEST(Scene, HugeIntegersAreRefusedNotWrapped) {
   EXPECT_EQ(ok->avatars[0].seed, 18446744073709551615u);
 }
 
+TEST(Scene, LodAndPriority) {
+  auto ok = parse_scene(R"({"avatars": [{"name": "a", "file": "builtin:demo", "lod": 4, "priority": -3},
+                                        {"name": "b", "file": "builtin:demo", "lod": "auto", "priority": 1000000},
+                                        {"name": "c", "file": "builtin:demo"}]})", "/x/s.json");
+  ASSERT_TRUE(ok) << ok.error().message;
+  EXPECT_TRUE(ok->warnings.empty());
+  EXPECT_EQ(ok->avatars[0].lod, 4);
+  EXPECT_EQ(ok->avatars[0].priority, -3);
+  EXPECT_EQ(ok->avatars[1].lod, posecast::proto::kLodAuto);
+  EXPECT_EQ(ok->avatars[1].priority, 1000000);
+  EXPECT_EQ(ok->avatars[2].lod, posecast::proto::kLodAuto);  // the default
+  EXPECT_EQ(ok->avatars[2].priority, 0);
+  const struct { const char* field; const char* value; const char* expect; } cases[] = {
+      {"lod", "3", "avatar 0 \"a\": field \"lod\" must be 1, 2, 4 or \"auto\""},
+      {"lod", "\"fast\"", "field \"lod\" must be 1, 2, 4 or \"auto\""},
+      {"priority", "1000001", "field \"priority\" must be an integer in -1000000..1000000"},
+      {"priority", "-1000001", "field \"priority\" must be an integer in -1000000..1000000"},
+      {"priority", "18446744073709551615", "field \"priority\" must be an integer in -1000000..1000000"},  // not -1
+      {"priority", "0.5", "field \"priority\" must be an integer"},
+  };
+  for (const auto& c : cases) {
+    const std::string json = std::string(R"({"avatars": [{"name": "a", "file": "builtin:demo", ")") + c.field + "\": " + c.value + "}]}";
+    EXPECT_NE(parse_error(json).find(c.expect), std::string::npos) << json << ": " << parse_error(json);
+  }
+}
+
 TEST(Scene, UnknownFieldsWarnAndLoadingGoesOn) {
   auto r = parse_scene(R"({"avatars": [{"name": "a", "file": "builtin:demo", "colour": "red"},
                                        {"name": "b", "file": "builtin:demo", "rat": 2}],
