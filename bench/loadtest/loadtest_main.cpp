@@ -92,7 +92,11 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
                                      "--max-per-address", "0", "--client-budget", "1GiB", "--memory-budget", "16GiB"};
     // The fleet learns the UDP port from its subscribed replies.
     if (o.transport == "udp") argv.insert(argv.end(), {"--udp-port", "0"});
-    if (o.tick_budget) argv.insert(argv.end(), {"--tick-budget", fmt::format("{}", *o.tick_budget)});
+    // A sweep measures what the tick costs at full rate (the avatars that
+    // hold, BENCHMARKS.md), so the level of detail is off unless asked for.
+    const std::optional<double> tick_budget = o.tick_budget ? o.tick_budget
+                                              : o.sweep || o.sweep_clients ? std::optional<double>(0) : std::nullopt;
+    if (tick_budget) argv.insert(argv.end(), {"--tick-budget", fmt::format("{}", *tick_budget)});
     if (o.file.empty()) argv.insert(argv.end(), {"--demo", std::to_string(avatars)});
     else argv.insert(argv.end(), {"--config", scene = scene_for_file(o.file, avatars)});
     if (!server.start(argv, true)) return m.error = "cannot start " + o.server_bin, m;
@@ -329,7 +333,7 @@ int main(int argc, char** argv) {
   app.add_flag("--sweep-clients", o.sweep_clients, "The same for M, with N fixed (no late tick, no drop)");
   app.add_option("--budget", o.budget, "Tick p99 budget as a fraction of the period")->check(CLI::Range(0.01, 1.0))->capture_default_str();
   app.add_option("--tick-budget", o.tick_budget,
-                 "The server's level-of-detail budget, percent of the period (0 = off; default: the server's, 50)")
+                 "The server's level-of-detail budget, percent of the period (0 = off; default: the server's, 50; off for --sweep and --sweep-clients)")
       ->check(CLI::Range(0.0, 100.0));
   app.add_option("--max-late", o.max_late, "Exit 1 when more ticks than this were late");
   app.add_option("--max-dropped", o.max_dropped, "Exit 1 when more frames than this were dropped");
