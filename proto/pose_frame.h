@@ -24,12 +24,13 @@ static_assert(kLiveClip >= kMaxClips, "a live frame's clip must not be a clip in
 // name only its dominant layer and sampling that clip alone does not
 // reproduce it. The other bits are reserved and must be 0.
 inline constexpr uint16_t kPoseFlagBlended = 0x0001;
-// Bits 1-2: log2 of the avatar's update rate when the frame was produced
+// Bits 2-3: log2 of the avatar's update rate when the frame was produced
 // (0: every tick, 1: every 2nd, 2: every 4th; 3 is reserved): the frame's
 // tick step from the avatar's previous frame is at most that rate
-// (PROTOCOL.md §6 "Level of detail").
-inline constexpr uint16_t kPoseFlagLodShift = 1;
-inline constexpr uint16_t kPoseFlagLodMask = 0x0006;
+// (PROTOCOL.md §6 "Level of detail"). Bit 1 is left to root motion (issue 13
+// item 3, developed beside this).
+inline constexpr uint16_t kPoseFlagLodShift = 2;
+inline constexpr uint16_t kPoseFlagLodMask = 0x000C;
 inline constexpr uint16_t kMaxPoseLodLog2 = 2;
 inline constexpr uint16_t kKnownPoseFlags = kPoseFlagBlended | kPoseFlagLodMask;
 constexpr uint32_t pose_lod_rate(uint16_t flags) { return 1u << ((flags & kPoseFlagLodMask) >> kPoseFlagLodShift); }

@@ -36,13 +36,13 @@ export const HEADER_BYTES = 8;
 export const MAX_BODY = 1048576; // §2: any message, CONTROL replies from the server included
 export const MAX_CLIENT_BODY = 65536; // §2: what the server accepts from a client
 export const POSE_HEADER_BYTES = 28;
-/** POSE flags (§6): bit 0 blended (clip and sampleTime name the dominant layer only); bits 1-2 log2 of the
+/** POSE flags (§6): bit 0 blended (clip and sampleTime name the dominant layer only); bits 2-3 log2 of the
  * avatar's update rate (level of detail: 0 every tick, 1 every 2nd, 2 every 4th; 3 reserved); the rest are reserved. */
 export const POSE_FLAG_BLENDED = 1;
-export const POSE_FLAG_LOD_MASK = 6;
+export const POSE_FLAG_LOD_MASK = 12;
 const KNOWN_POSE_FLAGS = POSE_FLAG_BLENDED | POSE_FLAG_LOD_MASK;
 /** The avatar's update rate (ticks per update) a frame's flags name. */
-export function poseLodRate(flags) { return 1 << ((flags & POSE_FLAG_LOD_MASK) >> 1); }
+export function poseLodRate(flags) { return 1 << ((flags & POSE_FLAG_LOD_MASK) >> 2); }
 export const MAX_NODES = 1024;
 export const MAX_CLIPS = 1024;
 

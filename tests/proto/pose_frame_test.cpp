@@ -153,18 +153,18 @@ TEST(PoseFrameValidation, HostileFields) {
   EXPECT_EQ(mutate(20, {0, 0, 0xC0, 0x7F}).error(), ProtoError::kNonFinite);  // NaN sample time
   EXPECT_EQ(mutate(24, {3, 0}).error(), ProtoError::kBadCount);           // count != nodes
   EXPECT_EQ(mutate(24, {0xFF, 0xFF}).error(), ProtoError::kBadCount);
-  // Flags (§6): bit 0 (blended) and bits 1-2 (lod 0..2, rates 1, 2, 4) are
-  // known; lod 3 and every other bit are reserved.
+  // Flags (§6): bit 0 (blended) and bits 2-3 (lod 0..2, rates 1, 2, 4) are
+  // known; lod 3 and bits 4-15 are reserved.
   const auto blended = mutate(26, {1, 0});
   ASSERT_TRUE(blended);
   EXPECT_EQ(blended->flags, kPoseFlagBlended);
-  for (const auto [flags, rate] : {std::pair{0x00u, 1u}, {0x02u, 2u}, {0x04u, 4u}, {0x05u, 4u}}) {
+  for (const auto [flags, rate] : {std::pair{0x00u, 1u}, {0x04u, 2u}, {0x08u, 4u}, {0x09u, 4u}}) {
     const auto lod = mutate(26, {uint8_t(flags), 0});
     ASSERT_TRUE(lod) << flags;
     EXPECT_EQ(pose_lod_rate(lod->flags), rate) << flags;
   }
-  EXPECT_EQ(mutate(26, {6, 0}).error(), ProtoError::kBadReserved);  // lod 3
-  EXPECT_EQ(mutate(26, {8, 0}).error(), ProtoError::kBadReserved);
+  EXPECT_EQ(mutate(26, {0x0C, 0}).error(), ProtoError::kBadReserved);  // lod 3
+  EXPECT_EQ(mutate(26, {0x10, 0}).error(), ProtoError::kBadReserved);
   EXPECT_EQ(mutate(26, {0, 0x80}).error(), ProtoError::kBadReserved);
   EXPECT_EQ(mutate(16, {0xFF, 0x7F}).error(), ProtoError::kOutOfRange);   // clip index
   EXPECT_EQ(mutate(kPoseHeaderBytes, {0, 0, 0x80, 0x7F}).error(), ProtoError::kNonFinite);  // +inf translation

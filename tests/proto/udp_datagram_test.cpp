@@ -257,7 +257,7 @@ TEST(UdpDelta, EveryDatagramOfAFrameCarriesItsFlags) {
   }
   const auto q = quantize(l, stream.next());
   PoseDatagramHeader reserved = header_for(l, 4, 0, 0);
-  reserved.flags = 0x0008;
+  reserved.flags = 0x0010;
   std::vector<std::byte> buf(kMaxDatagramBytes);
   EXPECT_EQ(measure_pose_datagram(l, reserved, q, {}), 0u);
   EXPECT_FALSE(encode_pose_datagram(l, reserved, q, {}, buf));
@@ -424,12 +424,12 @@ TEST(UdpDatagram, PoseDatagramValidation) {
     if (age) {
       EXPECT_EQ(mutate(6, {32}).error(), ProtoError::kOutOfRange);  // past kMaxBaselineAge
     }
-    // Byte 7 is the POSE flags: bit 0 (blended) and bits 1-2 (lod 0..2)
-    // decode; lod 3 and bits 3-7 are reserved.
+    // Byte 7 is the POSE flags: bit 0 (blended) and bits 2-3 (lod 0..2)
+    // decode; lod 3 and bits 4-7 are reserved.
     EXPECT_EQ(mutate(7, {0x01})->flags, kPoseFlagBlended);
-    EXPECT_EQ(mutate(7, {0x04})->flags, 0x04);  // lod 2: every 4th tick
-    EXPECT_EQ(mutate(7, {0x06}).error(), ProtoError::kBadReserved);
-    for (uint8_t bit = 3; bit < 8; ++bit)
+    EXPECT_EQ(mutate(7, {0x08})->flags, 0x08);  // lod 2: every 4th tick
+    EXPECT_EQ(mutate(7, {0x0C}).error(), ProtoError::kBadReserved);
+    for (uint8_t bit = 4; bit < 8; ++bit)
       EXPECT_EQ(mutate(7, {uint8_t(1u << bit)}).error(), ProtoError::kBadReserved) << int(bit);
     EXPECT_EQ(mutate(32, {5, 0}).error(), ProtoError::kOutOfRange);                    // clip >= clip_count
     EXPECT_EQ(mutate(34, {59, 0}).error(), ProtoError::kBadCount);                     // node_count != layout

@@ -330,13 +330,13 @@ test('POSE: unknown avatar, count, encoding, space, reserved, non-finite', () =>
   const blended = d.handleMessage(poseWith('pose_trs_q', (b, v) => v.setUint16(26, 1, true)));
   assert.equal(blended.kind, 'pose');
   assert.equal(blended.header.flags, POSE_FLAG_BLENDED);
-  // Bits 1-2: the update rate (lod 0..2); lod 3 is reserved.
-  for (const [f, rate] of [[2, 2], [4, 4], [5, 4]]) {
+  // Bits 2-3: the update rate (lod 0..2); lod 3 is reserved.
+  for (const [f, rate] of [[4, 2], [8, 4], [9, 4]]) {
     const lod = d.handleMessage(poseWith('pose_trs_q', (b, v) => v.setUint16(26, f, true)));
     assert.equal(lod.kind, 'pose', `flags ${f}`);
     assert.equal(poseLodRate(lod.header.flags), rate);
   }
-  for (const f of [6, 7, 8, 0x8000]) assert.equal(err(poseWith('pose_trs_q', (b, v) => v.setUint16(26, f, true))), 'bad_reserved', `flags ${f}`);
+  for (const f of [2, 12, 13, 16, 0x8000]) assert.equal(err(poseWith('pose_trs_q', (b, v) => v.setUint16(26, f, true))), 'bad_reserved', `flags ${f}`);
   for (const t of [NaN, Infinity, -Infinity]) assert.equal(err(poseWith('pose_trs_q', (b, v) => v.setFloat32(20, t, true))), 'non_finite');
   assert.equal(err(poseWith('pose_mat43_palette', (b, v) => v.setFloat32(28 + 4 * 7, NaN, true))), 'non_finite');
   assert.equal(err(poseWith('pose_trs_f32', (b, v) => v.setFloat32(28 + 40 + 4, Infinity, true))), 'non_finite');
