@@ -234,6 +234,12 @@ Result<ControlRequest> parse_request(std::string_view text, RequestFailure* fail
         r.root_motion = m->is_string() ? anim::parse_root_motion_mode(m->get_ref<const std::string&>()) : std::nullopt;
         if (!r.root_motion) return bad(ProtoError::kBadField, "\"root_motion\" must be \"off\", \"in_place\" or \"apply\"");
       }
+      if (const auto l = j.find("lod"); l != j.end()) {
+        const auto rate = integer_in<1, kMaxLodRate>(*l);
+        if (*l == "auto") r.lod = kLodAuto;
+        else if (rate && is_lod_rate(uint64_t(*rate))) r.lod = uint8_t(*rate);
+        else return bad(ProtoError::kBadField, "\"lod\" must be 1, 2, 4 or \"auto\"");
+      }
     }
     if (r.type == RequestType::kList) {
       if (const auto o = j.find("offset"); o != j.end()) {
@@ -311,6 +317,7 @@ std::string to_json_text(const ControlRequest& r) {
     if (r.paused) j["paused"] = *r.paused;
     if (r.seek) j["seek"] = *r.seek;
     if (r.root_motion) j["root_motion"] = anim::to_string(*r.root_motion);
+    if (r.lod) j["lod"] = *r.lod == kLodAuto ? json("auto") : json(*r.lod);
   }
   if (r.type == RequestType::kStats && r.reset) j["reset"] = true;
   if (r.type == RequestType::kAddAvatar || r.type == RequestType::kRemoveAvatar || r.type == RequestType::kReload)

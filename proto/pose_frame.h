@@ -25,10 +25,26 @@ static_assert(kLiveClip >= kMaxClips, "a live frame's clip must not be a clip in
 // reproduce it. Root moved: the avatar plays with root motion (in place or
 // applied); the pose is in place (the root's horizontal translation and yaw
 // removed, anim/root_motion.h) and a world transform block follows the
-// header. The other bits are reserved and must be 0.
+// header. Bits 4-15 are reserved and must be 0.
 inline constexpr uint16_t kPoseFlagBlended = 0x0001;
 inline constexpr uint16_t kPoseFlagRootMoved = 0x0002;
-inline constexpr uint16_t kKnownPoseFlags = kPoseFlagBlended | kPoseFlagRootMoved;
+
+// Bits 2-3: log2 of the avatar's update rate when the frame was produced
+// (0: every tick, 1: every 2nd, 2: every 4th; 3 is reserved): the frame's
+// tick step from the avatar's previous frame is at most that rate
+// (PROTOCOL.md §6 "Level of detail").
+inline constexpr uint16_t kPoseFlagLodShift = 2;
+inline constexpr uint16_t kPoseFlagLodMask = 0x000C;
+inline constexpr uint16_t kMaxPoseLodLog2 = 2;
+inline constexpr uint16_t kKnownPoseFlags = kPoseFlagBlended | kPoseFlagRootMoved | kPoseFlagLodMask;
+constexpr uint32_t pose_lod_rate(uint16_t flags) { return 1u << ((flags & kPoseFlagLodMask) >> kPoseFlagLodShift); }
+constexpr uint16_t pose_lod_flags(uint32_t rate) {
+  return uint16_t((rate >= 4 ? 2 : rate >= 2 ? 1 : 0) << kPoseFlagLodShift);
+}
+// Whether flags hold only known bits and a defined lod value.
+constexpr bool pose_flags_valid(uint16_t flags) {
+  return (flags & ~kKnownPoseFlags) == 0 && ((flags & kPoseFlagLodMask) >> kPoseFlagLodShift) <= kMaxPoseLodLog2;
+}
 
 // The world transform block of a root-moved frame: f32 x, y, z, then f32 yaw
 // about +Y in radians, |yaw| <= pi (as an f32: 3.14159274).

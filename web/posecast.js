@@ -37,10 +37,14 @@ export const MAX_BODY = 1048576; // §2: any message, CONTROL replies from the s
 export const MAX_CLIENT_BODY = 65536; // §2: what the server accepts from a client
 export const POSE_HEADER_BYTES = 28;
 /** POSE flags (§6): bit 0 blended (clip and sampleTime name the dominant layer only); bit 1 root moved
- * (an in-place pose at a world transform, a 16-byte block after the header); the rest are reserved. */
+ * (an in-place pose at a world transform, a 16-byte block after the header); bits 2-3 log2 of the avatar's
+ * update rate (level of detail: 0 every tick, 1 every 2nd, 2 every 4th; 3 reserved); the rest are reserved. */
 export const POSE_FLAG_BLENDED = 1;
 export const POSE_FLAG_ROOT_MOVED = 2;
-const KNOWN_POSE_FLAGS = POSE_FLAG_BLENDED | POSE_FLAG_ROOT_MOVED;
+export const POSE_FLAG_LOD_MASK = 12;
+const KNOWN_POSE_FLAGS = POSE_FLAG_BLENDED | POSE_FLAG_ROOT_MOVED | POSE_FLAG_LOD_MASK;
+/** The avatar's update rate (ticks per update) a frame's flags name. */
+export function poseLodRate(flags) { return 1 << ((flags & POSE_FLAG_LOD_MASK) >> 2); }
 /** §6: the world block of a root-moved frame: f32 x, y, z, yaw; |yaw| <= pi as an f32. */
 export const WORLD_BLOCK_BYTES = 16;
 const MAX_WORLD_YAW = Math.fround(Math.PI);
@@ -572,7 +576,7 @@ export class StreamDecoder {
     if (space > SPACE.PALETTE) throw FAIL.out_of_range;
     if (encoding !== ENCODING.MAT43_F32 && space !== SPACE.LOCAL) throw FAIL.unsupported_encoding;
     const flags = rdU16(b, o + 26);
-    if ((flags & ~KNOWN_POSE_FLAGS) !== 0) throw FAIL.bad_reserved;
+    if ((flags & ~KNOWN_POSE_FLAGS) !== 0 || (flags & POSE_FLAG_LOD_MASK) === POSE_FLAG_LOD_MASK) throw FAIL.bad_reserved;
     const sampleTime = rdF32(b, o + 20);
     if (!Number.isFinite(sampleTime)) throw FAIL.non_finite;
     const st = this.avatars.get(avatarId);

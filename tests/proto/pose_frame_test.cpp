@@ -153,11 +153,19 @@ TEST(PoseFrameValidation, HostileFields) {
   EXPECT_EQ(mutate(20, {0, 0, 0xC0, 0x7F}).error(), ProtoError::kNonFinite);  // NaN sample time
   EXPECT_EQ(mutate(24, {3, 0}).error(), ProtoError::kBadCount);           // count != nodes
   EXPECT_EQ(mutate(24, {0xFF, 0xFF}).error(), ProtoError::kBadCount);
-  // Flags (§6): bits 0 (blended) and 1 (root moved) are known, every other bit is reserved.
+  // Flags (§6): bit 0 (blended), bit 1 (root moved, with its block: below)
+  // and bits 2-3 (lod 0..2, rates 1, 2, 4) are known; lod 3 and bits 4-15
+  // are reserved.
   const auto blended = mutate(26, {1, 0});
   ASSERT_TRUE(blended);
   EXPECT_EQ(blended->flags, kPoseFlagBlended);
-  EXPECT_EQ(mutate(26, {4, 0}).error(), ProtoError::kBadReserved);
+  for (const auto [flags, rate] : {std::pair{0x00u, 1u}, {0x04u, 2u}, {0x08u, 4u}, {0x09u, 4u}}) {
+    const auto lod = mutate(26, {uint8_t(flags), 0});
+    ASSERT_TRUE(lod) << flags;
+    EXPECT_EQ(pose_lod_rate(lod->flags), rate) << flags;
+  }
+  EXPECT_EQ(mutate(26, {0x0C, 0}).error(), ProtoError::kBadReserved);  // lod 3
+  EXPECT_EQ(mutate(26, {0x10, 0}).error(), ProtoError::kBadReserved);
   EXPECT_EQ(mutate(26, {0, 0x80}).error(), ProtoError::kBadReserved);
   EXPECT_EQ(mutate(16, {0xFF, 0x7F}).error(), ProtoError::kOutOfRange);   // clip index
   EXPECT_EQ(mutate(kPoseHeaderBytes, {0, 0, 0x80, 0x7F}).error(), ProtoError::kNonFinite);  // +inf translation
