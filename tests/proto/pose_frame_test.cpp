@@ -159,7 +159,7 @@ TEST(PoseFrameValidation, HostileFields) {
   const auto blended = mutate(26, {1, 0});
   ASSERT_TRUE(blended);
   EXPECT_EQ(blended->flags, kPoseFlagBlended);
-  for (const auto [flags, rate] : {std::pair{0x00u, 1u}, {0x04u, 2u}, {0x08u, 4u}, {0x09u, 4u}}) {
+  for (const auto& [flags, rate] : {std::pair{0x00u, 1u}, {0x04u, 2u}, {0x08u, 4u}, {0x09u, 4u}}) {
     const auto lod = mutate(26, {uint8_t(flags), 0});
     ASSERT_TRUE(lod) << flags;
     EXPECT_EQ(pose_lod_rate(lod->flags), rate) << flags;

@@ -118,7 +118,9 @@ TEST(LodBudget, Validity) {
                         .auto_lod = c.auto_lod, .rates = c.rates, .order = c.order};
   };
   EXPECT_TRUE(job(ok).Validate());
-  EXPECT_TRUE((LodBudgetJob{.budget_us = 1}.Validate()));  // no avatars
+  LodBudgetJob empty;  // no avatars
+  empty.budget_us = 1;
+  EXPECT_TRUE(empty.Validate());
   Case c = ok;
   c.priorities.pop_back();
   EXPECT_FALSE(job(c).Validate());

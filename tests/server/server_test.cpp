@@ -824,7 +824,9 @@ TEST(Server, OverTheBudgetAutoAvatarsDropToRateFourAndFixedOnesStay) {
       EXPECT_EQ(proto::pose_lod_rate(f[i].flags), 4u) << id << " " << i;  // no recovery: the cost never falls below
       EXPECT_EQ(f[i].sequence, f[i - 1].sequence + 1);
       EXPECT_GE(f[i].tick - f[i - 1].tick, 4u);
-      if (f[i].tick - f[i - 1].tick == 4) EXPECT_EQ(f[i].tick % 4, id) << i;
+      if (f[i].tick - f[i - 1].tick == 4) {
+        EXPECT_EQ(f[i].tick % 4, id) << i;
+      }
     }
   }
   for (const auto& h : r.frames[3]) EXPECT_EQ(proto::pose_lod_rate(h.flags), 1u);
