@@ -9,6 +9,7 @@
 #include "proto/framing.h"
 #include "proto/quantize.h"
 #include "proto/trs_q.h"
+#include "proto/world_block.h"
 
 namespace posecast::proto {
 
@@ -53,12 +54,7 @@ Result<std::size_t> encode_pose(const PoseLayout& layout, const PoseHeader& h, c
   w.f32(h.sample_time);
   w.u16(count);
   w.u16(h.flags);
-  if (h.root_moved()) {
-    w.f32(h.world.translation.x);
-    w.f32(h.world.translation.y);
-    w.f32(h.world.translation.z);
-    w.f32(h.world.yaw);
-  }
+  if (h.root_moved()) write_world_block(w, h.world);
   std::size_t size = 0;
   if (h.encoding == Encoding::kTrsQ) {
     BitWriter bw(out.subspan(w.size()));
@@ -115,12 +111,9 @@ Result<PoseHeader> decode_pose_header(std::span<const std::byte> body) {
   if (!pose_flags_valid(h.flags)) return Fail(ProtoError::kBadReserved);
   if (!std::isfinite(h.sample_time)) return Fail(ProtoError::kNonFinite);
   if (h.root_moved()) {
-    WorldTransform& w = h.world;
-    if (!r.f32(w.translation.x) || !r.f32(w.translation.y) || !r.f32(w.translation.z) || !r.f32(w.yaw))
-      return Fail(ProtoError::kTruncated);
-    for (float v : {w.translation.x, w.translation.y, w.translation.z, w.yaw})
-      if (!std::isfinite(v)) return Fail(ProtoError::kNonFinite);
-    if (std::fabs(w.yaw) > kMaxWorldYaw) return Fail(ProtoError::kOutOfRange);
+    auto world = read_world_block(r);
+    if (!world) return Fail(world.error());
+    h.world = *world;
   }
   return h;
 }

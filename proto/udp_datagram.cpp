@@ -4,6 +4,7 @@
 
 #include "proto/bit_io.h"
 #include "proto/byte_io.h"
+#include "proto/world_block.h"
 
 namespace posecast::proto {
 
@@ -213,12 +214,7 @@ Result<std::size_t> encode_pose_datagram(const PoseLayout& layout, const PoseDat
   w.f32(h.sample_time);
   w.u16(h.range_first);
   w.u16(h.range_count);
-  if (h.root_moved()) {
-    w.f32(h.world.translation.x);
-    w.f32(h.world.translation.y);
-    w.f32(h.world.translation.z);
-    w.f32(h.world.yaw);
-  }
+  if (h.root_moved()) write_world_block(w, h.world);
   if (!w.ok()) return Fail(ProtoError::kTooLarge);
   BitWriter bw(w.buffer().subspan(w.size()));
   put_payload(bw, layout.quantization, h, current, baseline);
@@ -260,12 +256,9 @@ Result<PoseDatagramHeader> decode_pose_datagram_header(std::span<const std::byte
   if (h.range_count == 0 || uint32_t(h.range_first) + h.range_count > h.node_count) return Fail(ProtoError::kOutOfRange);
   if (!std::isfinite(h.sample_time)) return Fail(ProtoError::kNonFinite);
   if (h.root_moved()) {
-    WorldTransform& w = h.world;
-    if (!r.f32(w.translation.x) || !r.f32(w.translation.y) || !r.f32(w.translation.z) || !r.f32(w.yaw))
-      return Fail(ProtoError::kTruncated);
-    for (float v : {w.translation.x, w.translation.y, w.translation.z, w.yaw})
-      if (!std::isfinite(v)) return Fail(ProtoError::kNonFinite);
-    if (std::fabs(w.yaw) > kMaxWorldYaw) return Fail(ProtoError::kOutOfRange);
+    auto world = read_world_block(r);
+    if (!world) return Fail(world.error());
+    h.world = *world;
   }
   return h;
 }
