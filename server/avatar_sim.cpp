@@ -54,9 +54,8 @@ AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded)
   root_node_ = anim::root_motion_node(*skeleton_);
   set_root_motion(loaded.spec.root_motion);
   lod_policy_ = loaded.spec.lod;
-  update_rate_ = lod_policy_ == proto::kLodAuto ? 1 : lod_policy_;
+  set_rate(lod_policy_ == proto::kLodAuto ? 1 : lod_policy_);
   current_lod = lod_policy_;
-  current_update_rate = update_rate_;
   pose_ = anim::SkeletonPose(*skeleton_);
   model_joints_.resize(skeleton_->joint_count());
   const proto::SkeletonMessage msg = proto::describe_avatar(skin, clip_names_, id_, name_, source_);
@@ -143,7 +142,7 @@ void AvatarSim::apply(const AvatarCommand& c) {
     current_lod.store(lod_policy_, std::memory_order_relaxed);
     // A fixed rate takes over at once; "auto" starts from every tick and
     // leaves the rest to the budget.
-    if (live_ == nullptr) update_rate_ = lod_policy_ == proto::kLodAuto ? 1 : lod_policy_;
+    if (live_ == nullptr) set_rate(lod_policy_ == proto::kLodAuto ? 1 : lod_policy_);
   }
   // The command shows in this tick's frame, whatever the rate.
   next_update_tick_ = 0;
@@ -153,8 +152,7 @@ void AvatarSim::apply(const AvatarCommand& c) {
 
 void AvatarSim::set_live_source(LivePoseSource* source) {
   live_ = source;
-  update_rate_ = 1;  // a live pose is passed on as it comes
-  current_update_rate = 1;
+  set_rate(1);  // a live pose is passed on as it comes
   live_state.store(LiveState::kWaiting, std::memory_order_relaxed);
   // Until a sender speaks, the rest pose.
   for (std::size_t n = 0; n < pose_.locals.size(); ++n) pose_.locals[n] = skeleton_->rest_pose[n];
@@ -274,9 +272,13 @@ void AvatarSim::updated(uint64_t tick) {
 
 void AvatarSim::set_update_rate(uint8_t rate) {
   if (!lod_auto() || rate == update_rate_ || !proto::is_lod_rate(rate)) return;
+  set_rate(rate);
+  if (updated_) schedule_next_update();
+}
+
+void AvatarSim::set_rate(uint8_t rate) {
   update_rate_ = rate;
   current_update_rate.store(rate, std::memory_order_relaxed);
-  if (updated_) schedule_next_update();
 }
 
 // The first tick after the last update on this avatar's phase: at most
@@ -287,7 +289,6 @@ void AvatarSim::schedule_next_update() {
   const uint64_t phase = id_ % r;
   const uint64_t after = last_update_tick_ + 1;
   next_update_tick_ = after + (phase + r - after % r) % r;
-  current_update_rate.store(update_rate_, std::memory_order_relaxed);
 }
 
 uint32_t AvatarSim::subscriber_count() const {

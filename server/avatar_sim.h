@@ -156,14 +156,14 @@ class AvatarSim {
   int clip_ = 0;  // the frame's clip and sample time: the dominant layer's
   float sample_time_ = 0;
   bool blended_ = false;
-  bool mixer_changed_ = true;
+  bool mixer_changed_ = true;  // record the state at the next encode(): the first tick's, then each command's
   // Root motion (anim/root_motion.h): the mode, the node it reads (-1: no
   // joint, root motion does nothing), and the world transform it integrates
   // in double (y stays 0: the motion is horizontal).
   anim::RootMotionMode root_motion_ = anim::RootMotionMode::kOff;
   int root_node_ = -1;
   anim::PlanarMotion world_;
-  void set_root_motion(anim::RootMotionMode mode);  // record the state at the next encode(): the first tick's, then each command's
+  void set_root_motion(anim::RootMotionMode mode);
   void play(const AvatarCommand& c);
   anim::SkeletonPose pose_;
   std::vector<anim::Mat34> model_joints_;  // models of the joints only, for model-space frames
@@ -177,6 +177,7 @@ class AvatarSim {
   bool updated_ = false;  // once it has been updated by a tick
   uint64_t last_update_tick_ = 0, next_update_tick_ = 0;
   void schedule_next_update();
+  void set_rate(uint8_t rate);  // update_rate_ and current_update_rate together
   LivePoseSource* live_ = nullptr;
   int64_t live_received_ns_ = 0;
   void evaluate_live();

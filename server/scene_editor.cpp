@@ -84,10 +84,6 @@ SceneEditor::SceneEditor(boost::asio::io_context& io, std::vector<std::unique_pt
 
 SceneEditor::~SceneEditor() { worker_.join(); }
 
-std::size_t SceneEditor::live_avatars() const {
-  return std::size_t(std::count_if(avatars_.begin(), avatars_.end(), [](const auto& a) { return a != nullptr; }));
-}
-
 AvatarSim* SceneEditor::find(const std::string& name) const {
   for (const auto& a : avatars_)
     if (a && a->name() == name) return a.get();

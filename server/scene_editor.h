@@ -71,7 +71,6 @@ class SceneEditor {
   void reload(Peer& peer, const proto::ControlRequest& req);
   // Frees the lists and avatars the tick has passed (after each tick's fan-out).
   void collect() { tick_avatars_.collect(); }
-  std::size_t live_avatars() const;
 
  private:
   struct ImportedAvatar {
