@@ -93,6 +93,9 @@ void TickLoop::on_tick() {
   last_sim_tick_ = tick;
   const double period_s = std::chrono::duration<double>(period_).count();
   uint64_t frames = 0;
+  // The budget decides every kLodAdjustTicks ticks, on this tick's avatars:
+  // only then are they gathered for it.
+  const bool deciding = tick % kLodAdjustTicks == 0;
   std::size_t gathered = 0;
   const std::size_t count = list.by_id.size();
   for (std::size_t i = 0; i < count; ++i) {
@@ -102,7 +105,7 @@ void TickLoop::on_tick() {
     if (i + kLodPrefetchAhead < count && list.by_id[i + kLodPrefetchAhead] != nullptr)
       __builtin_prefetch(list.by_id[i + kLodPrefetchAhead]->schedule_state());
     if (a == nullptr) continue;
-    if (gathered < lod_avatars_.size()) {
+    if (deciding && gathered < lod_avatars_.size()) {
       lod_avatars_[gathered] = a;
       lod_rates_[gathered] = a->update_rate();
       lod_auto_[gathered] = a->lod_auto();
