@@ -138,9 +138,14 @@ tl::expected<void, std::string> NatsPublisher::open(NatsLink& link, const NatsPu
   }
   {
     std::lock_guard lock(replies_mutex_);
-    surveying_ = false;
     if (surveyed && !refusal_.empty()) surveyed = tl::unexpected(refusal_);
-    rebuild_servers_reply();
+    // Only a publisher that keeps its names answers as their holder: one that
+    // gave way goes on answering as still surveying until it closes, or a
+    // rival asking in between would give way to it too and both would refuse.
+    if (surveyed) {
+      surveying_ = false;
+      rebuild_servers_reply();
+    }
   }
   if (!surveyed) {
     close();
