@@ -59,11 +59,7 @@ void BM_Tick(benchmark::State& state) {
   anim::MixerScratch scratch(anim::kMaxNodes);  // as the tick loop holds it
   for (auto _ : state) {
     ++tick;
-    for (auto& a : f.avatars) {
-      a->advance(1.0 / 30);
-      a->evaluate(scratch);
-      a->encode(tick);
-    }
+    for (auto& a : f.avatars) a->run_tick(tick, 1.0 / 30, 1.0 / 30, scratch);
     benchmark::ClobberMemory();
   }
   bench::set_per_joint_time(state, f.joints() * f.avatars.size());

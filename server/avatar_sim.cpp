@@ -264,10 +264,14 @@ std::size_t AvatarSim::encode(uint64_t tick) {
   return frames;
 }
 
-void AvatarSim::updated(uint64_t tick) {
+std::size_t AvatarSim::update(uint64_t tick, double dt, double period_s, anim::MixerScratch& scratch) {
+  advance(updated_ ? double(tick - last_update_tick_) * period_s : dt);
+  evaluate(scratch);
+  const std::size_t frames = encode(tick);
   updated_ = true;
   last_update_tick_ = tick;
   schedule_next_update();
+  return frames;
 }
 
 void AvatarSim::set_update_rate(uint8_t rate) {

@@ -45,15 +45,17 @@ class AvatarSim {
 
   // Tick thread.
   void apply(const AvatarCommand& c);
-  // Level of detail (PROTOCOL.md §4): an avatar at update rate r is advanced,
+  // This tick's work for the avatar; returns the frames encoded. Level of
+  // detail (PROTOCOL.md §4): an avatar at update rate r is advanced,
   // evaluated and encoded on the ticks t with t % r == id % r (phases spread
   // by id, so rate-r avatars share their cost across r ticks), and on the
-  // tick a command is applied. due() says whether `tick` is one; the caller
-  // then advances it by ticks_since_update(tick) periods.
+  // tick a command is applied; on its other ticks this returns at once. An
+  // update advances it by the periods (`period_s` each) since its last one,
+  // or by `dt`, the tick loop's own step, before its first.
+  std::size_t run_tick(uint64_t tick, double dt, double period_s, anim::MixerScratch& scratch) {
+    return due(tick) ? update(tick, dt, period_s, scratch) : 0;
+  }
   bool due(uint64_t tick) const { return tick >= next_update_tick_; }
-  // Ticks since its last update; 0 before its first, which the caller
-  // advances as far as the tick loop's own step.
-  uint64_t ticks_since_update(uint64_t tick) const { return updated_ ? tick - last_update_tick_ : 0; }
   // Clocks, fades and ramps by dt; with root motion "apply", the root
   // motion of that step composed onto the world transform (no allocation).
   void advance(double dt);
@@ -67,8 +69,6 @@ class AvatarSim {
   // records the mixer's state in mixer_history when this tick changed it
   // (an applied command, or the first tick).
   std::size_t encode(uint64_t tick);
-  // After encode() on a due tick: schedules the next update.
-  void updated(uint64_t tick);
   // Tick thread: the rate from the next update on (1, 2 or 4); a rate that
   // the policy fixes, or a live avatar's (always 1), is kept.
   void set_update_rate(uint8_t rate);
@@ -176,6 +176,7 @@ class AvatarSim {
   uint8_t update_rate_ = 1;
   bool updated_ = false;  // once it has been updated by a tick
   uint64_t last_update_tick_ = 0, next_update_tick_ = 0;
+  std::size_t update(uint64_t tick, double dt, double period_s, anim::MixerScratch& scratch);
   void schedule_next_update();
   void set_rate(uint8_t rate);  // update_rate_ and current_update_rate together
   LivePoseSource* live_ = nullptr;

@@ -111,12 +111,7 @@ void TickLoop::on_tick() {
       lod_auto_[gathered] = a->lod_auto();
       ++gathered;
     }
-    if (!a->due(tick)) continue;  // a lower level of detail: this tick is not its own
-    const uint64_t ticks = a->ticks_since_update(tick);
-    a->advance(ticks ? double(ticks) * period_s : dt);
-    a->evaluate(mixer_scratch_);
-    frames += a->encode(tick);
-    a->updated(tick);
+    frames += a->run_tick(tick, dt, period_s, mixer_scratch_);
   }
   // Rates change only between ticks' loops, so this tick's frames carry the
   // rate they were scheduled with.
