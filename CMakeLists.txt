@@ -34,11 +34,19 @@ if(POSECAST_TSAN)
   add_compile_options(-fsanitize=thread -Wno-tsan)
   add_link_options(-fsanitize=thread)
 endif()
-if(POSECAST_SANITIZE OR POSECAST_TSAN OR POSECAST_FUZZ)
-  # -O1 (what the sanitizers' documentation advises) and line tables only
-  # (-g1: reports still name file:line). The Beast sessions are the longest
-  # files to compile: server/ws_session.cpp took 142 s under ASan at -O2 -g,
-  # 87 s at -O1 -g1 (measured alone on the 2-core VM).
+# Line tables only (-g1: reports still name file:line) in the sanitizer
+# builds, and -O1 as the sanitizers' documentation advises, except that the
+# ASan build compiles at -O0 all but the hot path (anim/, proto/:
+# POSECAST_HOT_PATH_OPTIONS), where its tests spend their time. The cost of
+# these builds is the code generated for Boost.Beast/Asio's templates:
+# server/ws_session.cpp took 142 s under ASan at -O2 -g, 51 s at -O1 -g1 and
+# 29 s at -O0 -g1 (measured alone on the 2-core VM). TSan stays at -O1: it
+# builds only the threaded tests, and at -O0 server_test's tick cadence
+# skipped ticks on the loaded VM.
+if(POSECAST_SANITIZE)
+  add_compile_options(-O0 -g1)
+  set(POSECAST_HOT_PATH_OPTIONS -O1)
+elseif(POSECAST_TSAN OR POSECAST_FUZZ)
   add_compile_options(-O1 -g1)
 endif()
 if(POSECAST_FUZZ)

@@ -8,3 +8,4 @@ target_link_libraries(posecast_anim PUBLIC tl::expected PRIVATE TinyGLTF::TinyGL
 if(POSECAST_SIMD_REF)
   target_compile_definitions(posecast_anim PUBLIC POSECAST_SIMD_REF=1)
 endif()
+target_compile_options(posecast_anim PRIVATE ${POSECAST_HOT_PATH_OPTIONS})

@@ -4,3 +4,4 @@ add_library(posecast_proto STATIC wire.cpp framing.cpp handshake.cpp skeleton_me
   control.cpp describe.cpp)
 target_include_directories(posecast_proto PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(posecast_proto PUBLIC posecast_anim tl::expected nlohmann_json::nlohmann_json)
+target_compile_options(posecast_proto PRIVATE ${POSECAST_HOT_PATH_OPTIONS})
