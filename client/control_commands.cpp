@@ -1,5 +1,6 @@
 // posecast-client set: one `set` request (PROTOCOL.md §4) from the command
-// line: a clip or layers, a crossfade, a rate and its ramp, pause, seek.
+// line: a clip or layers, a crossfade, a rate and its ramp, pause, seek, root
+// motion, level of detail.
 // add-avatar, remove-avatar, reload: live scene changes (PROTOCOL.md §4).
 #include <iostream>
 
@@ -23,6 +24,7 @@ struct SetOptions {
   std::optional<double> fade, rate, ramp, seek;
   std::optional<bool> paused;
   std::string root_motion;  // "off" | "in_place" | "apply"; empty: unchanged
+  std::string lod;          // "auto" | "1" | "2" | "4"; empty: unchanged
   double timeout_s = 5;
   bool json = false;
 };
@@ -140,6 +142,7 @@ int run_set(const SetOptions& o) {
   req.seek = o.seek;
   req.paused = o.paused;
   if (!o.root_motion.empty()) req.root_motion = anim::parse_root_motion_mode(o.root_motion);
+  if (!o.lod.empty()) req.lod = o.lod == "auto" ? proto::kLodAuto : uint8_t(std::stoi(o.lod));  // checked by CLI11
   // The server checks the request; what it refuses comes back as an error reply.
   return send_one(o.host, o.port, o.timeout_s, o.json, req, "ok");
 }
@@ -148,7 +151,7 @@ int run_set(const SetOptions& o) {
 
 void add_control_commands(CLI::App& app, int& exit_code) {
   auto o = std::make_shared<SetOptions>();
-  auto* cmd = app.add_subcommand("set", "Change what an avatar plays: clip or layers, crossfade, rate and ramp, pause, seek");
+  auto* cmd = app.add_subcommand("set", "Change what an avatar plays: clip or layers, crossfade, rate and ramp, pause, seek, root motion, level of detail");
   cmd->add_option("--host", o->host, "Server address")->capture_default_str();
   cmd->add_option("--port", o->port, "Server port")->capture_default_str();
   cmd->add_option("--avatar", o->avatar, "Avatar name or id")->required();
@@ -166,6 +169,9 @@ void add_control_commands(CLI::App& app, int& exit_code) {
   cmd->add_option("--root-motion", o->root_motion,
                   "off (the clip as it is), in_place (horizontal travel and yaw removed) or apply (and walked across the floor)")
       ->check(CLI::IsMember({"off", "in_place", "apply"}));
+  cmd->add_option("--lod", o->lod,
+                  "Level of detail: update every tick (1), every 2nd (2) or 4th (4), or auto (the tick budget chooses)")
+      ->check(CLI::IsMember({"auto", "1", "2", "4"}));
   cmd->add_option("--timeout", o->timeout_s, "Seconds for connect, handshake and the reply, each")->capture_default_str();
   cmd->add_flag("--json", o->json, "Print the server's reply as JSON on stdout");
   cmd->callback([o, &exit_code] { exit_code = run_set(*o); });

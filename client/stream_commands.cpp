@@ -40,6 +40,7 @@ struct StreamOptions {
   std::string encoding = "TRS_Q";
   std::string space;  // default per encoding (CONVENTIONS.md 9)
   uint32_t divisor = 1;
+  bool fill = false;  // subscribe "fill": interpolated frames between a reduced level of detail's (PROTOCOL.md §6)
   double timeout_s = 5;  // connect, handshake and subscribe, each
   bool reconnect = false;
 };
@@ -53,6 +54,9 @@ void add_stream_options(CLI::App* cmd, StreamOptions& o) {
   cmd->add_option("--space", o.space, "local | model | palette (default: palette for MAT43_F32, else local)")
       ->check(CLI::IsMember({"local", "model", "palette"}));
   cmd->add_option("--rate-divisor", o.divisor, "Receive every d-th tick")->check(CLI::Range(1, 240));
+  cmd->add_flag("--fill", o.fill,
+                "A frame on every tick: the server interpolates the ticks an avatar's level of detail skips (not with --udp "
+                "or --rate-divisor)");
 }
 
 // --udp and its options, the same for verify, watch and render.
@@ -90,6 +94,8 @@ tl::expected<proto::ControlRequest, std::string> subscribe_request(const StreamO
   if (!proto::encoding_allows(sub.encoding, sub.space))
     return tl::unexpected(fmt::format("{} carries local space only", o.encoding));
   sub.rate_divisor = o.divisor;
+  if (o.fill && o.divisor != 1) return tl::unexpected(std::string("--fill needs --rate-divisor 1"));
+  sub.fill = o.fill;
   return sub;
 }
 
@@ -212,6 +218,7 @@ int run_verify(const VerifyOptions& o) {
   if (!sub) return usage_error(sub.error());
   if (o.udp) {
     if (sub->encoding != proto::Encoding::kTrsQ) return usage_error("--udp streams are TRS_Q");
+    if (sub->fill) return usage_error("--fill is for TCP and WebSocket streams: --udp interpolates in its jitter buffer");
     auto u = open_udp_stream(o.stream, *sub, o.udp_playout, reference ? &*reference : nullptr);
     if (!u) return stream_error(u.error());
     const Seconds timeout = o.timeout_s > 0 ? Seconds(o.timeout_s)
@@ -359,6 +366,7 @@ int run_watch(const WatchOptions& o) {
   if (!sub) return usage_error(sub.error());
   if (o.udp) {
     if (sub->encoding != proto::Encoding::kTrsQ) return usage_error("--udp streams are TRS_Q");
+    if (sub->fill) return usage_error("--fill is for TCP and WebSocket streams: --udp interpolates in its jitter buffer");
     return run_watch_udp(o, *sub);
   }
   const auto start = Clock::now();
@@ -583,6 +591,7 @@ int run_render(const RenderOptions& o) {
   if (!sub) return usage_error(sub.error());
   if (o.udp) {
     if (sub->encoding != proto::Encoding::kTrsQ) return usage_error("--udp streams are TRS_Q");
+    if (sub->fill) return usage_error("--fill is for TCP and WebSocket streams: --udp interpolates in its jitter buffer");
     return run_render_udp(o, *sub, renderer, drawing, ref ? &*ref : nullptr);
   }
   auto s = open_stream(o.stream, *sub, Millis(int64_t(o.stream.timeout_s * 1000)));

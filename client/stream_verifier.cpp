@@ -86,7 +86,9 @@ void StreamVerifier::check_frame(AvatarReport& r, const DecodedFrame& f, std::ch
   ++r.frames;
   if (r.last) {
     const int64_t step = proto::sequence_delta(h.sequence, r.last->sequence);
-    if (step <= 0) ++r.backwards;
+    // An interpolated frame repeats the sequence of the exact one before it.
+    const bool fill_step = step == 0 && h.interpolated() && h.tick > r.last->tick;
+    if (step <= 0 && !fill_step) ++r.backwards;
     else if (step > int64_t(divisor_)) r.gaps += step / int64_t(divisor_) - 1;
     const int64_t tick_step = int64_t(h.tick - r.last->tick);
     // Level of detail (PROTOCOL.md §6): an avatar at update rate r produces
@@ -97,7 +99,7 @@ void StreamVerifier::check_frame(AvatarReport& r, const DecodedFrame& f, std::ch
     const int64_t ticks_per_frame = rate == last_rate ? rate : proto::kMaxLodRate;
     const int64_t expected = (step > 0 ? step : int64_t(divisor_)) * ticks_per_frame;
     if (tick_step > expected) r.tick_skips += tick_step - expected;
-    if (step == int64_t(divisor_)) {
+    if (step == int64_t(divisor_) || fill_step) {
       // At a reduced rate the interval is the ticks between the frames (not
       // always r: phases move when rates change), so the jitter is measured
       // against that.
@@ -139,6 +141,8 @@ void StreamVerifier::check_frame(AvatarReport& r, const DecodedFrame& f, std::ch
   // blended one (PROTOCOL.md §6 flags) not from its `clip` alone: every other
   // check applies, and a blended frame waits for the server's mixer state
   // (check_blended) to be compared with the same blend run here.
+  check_fill(r, h, trs ? v.locals : std::span<const anim::Transform>());
+  if (h.interpolated()) return;  // its clip and sample time are its exact frame's
   if (h.clip == proto::kLiveClip) ++r.live_frames;
   const bool blended = (h.flags & proto::kPoseFlagBlended) != 0;
   if (blended) ++r.blended_frames;
@@ -159,6 +163,48 @@ void StreamVerifier::check_frame(AvatarReport& r, const DecodedFrame& f, std::ch
   const std::span<const anim::Mat34> joint_models = v.has_joint_models ? std::span<const anim::Mat34>(v.joint_models)
                                                                        : std::span<const anim::Mat34>();
   compare(r, h, v.locals, v.palette, joint_models, reference_->sample(h.clip, h.sample_time, h.root_moved()));
+}
+
+void StreamVerifier::check_fill(AvatarReport& r, const proto::PoseHeader& h, std::span<const anim::Transform> locals) {
+  if (h.interpolated()) {
+    ++r.interpolated_frames;
+    if (locals.empty() || !r.fill_from || r.fill_from->sequence != h.sequence || r.fill_pending.size() + 1 >= proto::kMaxLodRate) {
+      ++r.interpolated_unverified;
+      return;
+    }
+    AvatarReport::FillFrame& f = r.fill_pending.emplace_back();
+    f.tick = h.tick;
+    f.sequence = h.sequence;
+    f.locals.assign(locals.begin(), locals.end());
+    return;
+  }
+  if (!r.fill_pending.empty()) {
+    const AvatarReport::FillFrame& a = *r.fill_from;
+    // Interpolated towards the update planned r ticks on; a `set` or a
+    // skipped tick in between made another one (PROTOCOL.md §6).
+    if (locals.size() != a.locals.size() || proto::sequence_delta(h.sequence, a.sequence) != 1 || h.tick - a.tick != a.rate) {
+      r.interpolated_unverified += r.fill_pending.size();
+    } else {
+      for (const AvatarReport::FillFrame& f : r.fill_pending) {
+        const float u = float(double(f.tick - a.tick) / double(h.tick - a.tick));
+        for (std::size_t i = 0; i < locals.size(); ++i) {
+          const anim::Quat q = anim::nlerp(a.locals[i].rotation, locals[i].rotation, u);
+          const anim::Vec3 t = anim::lerp(a.locals[i].translation, locals[i].translation, u);
+          r.max_fill_rotation_deg = std::max(r.max_fill_rotation_deg,
+                                             double(anim::angle_between(f.locals[i].rotation, q)) * 180.0 / anim::kPi);
+          r.max_fill_translation_mm = std::max(r.max_fill_translation_mm, double(anim::length(f.locals[i].translation - t)) * 1000.0);
+        }
+        ++r.interpolated_checked;
+      }
+    }
+    r.fill_pending.clear();
+  }
+  if (locals.empty()) return r.fill_from.reset();
+  if (!r.fill_from) r.fill_from.emplace();
+  r.fill_from->tick = h.tick;
+  r.fill_from->sequence = h.sequence;
+  r.fill_from->rate = proto::pose_lod_rate(h.flags);
+  r.fill_from->locals.assign(locals.begin(), locals.end());
 }
 
 void StreamVerifier::compare(AvatarReport& r, const proto::PoseHeader& h, std::span<const anim::Transform> locals,
@@ -412,6 +458,12 @@ VerifyReport StreamVerifier::finish(std::size_t expected_frames) const {
     if (r.world_jumps)
       fail(fmt::format("{}: world position jumped {} times (up to {:.1f} m/s > {:.1f}: a snap back?)", who, r.world_jumps,
                        r.max_world_speed_mps, t.max_world_speed_mps));
+    if (r.max_fill_rotation_deg > 2 * t.max_rotation_deg)
+      fail(fmt::format("{}: interpolated frames differ from their exact frames' interpolation by {:.4f} deg (> {:.4f})", who,
+                       r.max_fill_rotation_deg, 2 * t.max_rotation_deg));
+    if (r.max_fill_translation_mm > 2 * t.max_translation_mm)
+      fail(fmt::format("{}: interpolated frames differ from their exact frames' interpolation by {:.4f} mm (> {:.4f})", who,
+                       r.max_fill_translation_mm, 2 * t.max_translation_mm));
     if (r.compared) {
       if (r.max_rotation_deg > t.max_rotation_deg)
         fail(fmt::format("{}: rotation differs from the file by {:.4f} deg (> {:.4f})", who, r.max_rotation_deg, t.max_rotation_deg));
@@ -432,6 +484,10 @@ nlohmann::json VerifyReport::to_json() const {
                      {"non_finite_frames", r.non_finite}, {"decode_errors", r.decode_errors}, {"live_frames", r.live_frames},
                      {"checked", r.checked}, {"blended_frames", r.blended_frames},
                      {"blended_checked", r.blended_checked}, {"blended_unverified", r.blended_unverified},
+                     {"interpolated_frames", r.interpolated_frames}, {"interpolated_checked", r.interpolated_checked},
+                     {"interpolated_unverified", r.interpolated_unverified},
+                     {"max_fill_rotation_error_deg", r.max_fill_rotation_deg},
+                     {"max_fill_translation_error_mm", r.max_fill_translation_mm},
                      {"root_moved_frames", r.root_moved_frames}, {"world_jumps", r.world_jumps},
                      {"max_world_speed_mps", r.max_world_speed_mps},
                      {"jitter_mean_ms", r.jitter_mean_ms}, {"jitter_p99_ms", r.jitter_p99_ms},
@@ -455,6 +511,9 @@ std::string VerifyReport::to_text() const {
     if (r.live_frames) s += fmt::format("  live {}", r.live_frames);
     if (r.blended_frames)
       s += fmt::format("  blended {} (checked {}, unverified {})", r.blended_frames, r.blended_checked, r.blended_unverified);
+    if (r.interpolated_frames)
+      s += fmt::format("  interpolated {} (checked {}, unverified {}; rot {:.4f} deg, trans {:.4f} mm)", r.interpolated_frames,
+                       r.interpolated_checked, r.interpolated_unverified, r.max_fill_rotation_deg, r.max_fill_translation_mm);
     if (r.root_moved_frames)
       s += fmt::format("  root moved {} (max {:.2f} m/s, jumps {})", r.root_moved_frames, r.max_world_speed_mps, r.world_jumps);
     if (r.compared)

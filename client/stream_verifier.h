@@ -17,6 +17,14 @@
 //    max_world_speed_mps, so a walk that snaps back at a loop wrap fails;
 //    with a LocalReference the in-place pose is compared with the clip (or
 //    the blend) sampled here and made in place the same way;
+//  * interpolated frames (PROTOCOL.md §6, a "fill" subscription): the
+//    sequence of the exact frame before them, a tick between it and the
+//    next; once that next exact frame arrives, each is compared with the
+//    interpolation of the two (TRS encodings: rotations nlerped,
+//    translations lerped) within twice the --against thresholds (three
+//    quantised poses), when the two are the update rate apart (otherwise a
+//    `set` or a skipped tick changed the next update: unverified); never
+//    with sampling;
 //  * blended frames (PROTOCOL.md §6 flags): held, and once the server's
 //    `state` reply (§4) is given to check_blended(), compared with the same
 //    blend run here by anim::Mixer from the recorded mixer state of their
@@ -65,6 +73,10 @@ struct AvatarReport {
   // Blended frames the `state` reply could not explain: older than its
   // history, beyond kMaxHeldBlendedFrames, or no reply was asked for.
   uint64_t blended_unverified = 0;
+  uint64_t interpolated_frames = 0;      // flagged interpolated (§6): fill frames between two exact ones
+  uint64_t interpolated_checked = 0;     // compared with the interpolation of their exact frames
+  uint64_t interpolated_unverified = 0;  // an exact frame around them was lost, or MAT43 (no locals)
+  double max_fill_rotation_deg = 0, max_fill_translation_mm = 0;
   uint64_t root_moved_frames = 0;  // flagged root moved (§6): an in-place pose at a world transform
   uint64_t world_jumps = 0;        // consecutive root-moved frames faster than max_world_speed_mps apart
   double max_world_speed_mps = 0;
@@ -80,6 +92,14 @@ struct AvatarReport {
     std::vector<anim::Mat34> palette, joint_models;  // empty when the frame has none
   };
   std::vector<HeldFrame> held;  // blended frames awaiting check_blended
+  struct FillFrame {
+    uint64_t tick = 0;
+    uint32_t sequence = 0;
+    uint32_t rate = 1;  // its level of detail's update rate
+    std::vector<anim::Transform> locals;
+  };
+  std::optional<FillFrame> fill_from;  // the last exact TRS frame
+  std::vector<FillFrame> fill_pending;  // interpolated frames since, at most kMaxLodRate - 1
   std::optional<proto::PoseHeader> last;
   std::optional<proto::PoseHeader> last_root_moved;  // the previous frame, when it was root moved
   std::chrono::steady_clock::time_point last_arrival{};
@@ -128,6 +148,7 @@ class StreamVerifier {
 
  private:
   void check_frame(AvatarReport& r, const DecodedFrame& f, std::chrono::steady_clock::time_point arrival);
+  void check_fill(AvatarReport& r, const proto::PoseHeader& h, std::span<const anim::Transform> locals);
   void compare(AvatarReport& r, const proto::PoseHeader& h, std::span<const anim::Transform> locals,
                std::span<const anim::Mat34> palette, std::span<const anim::Mat34> joint_models, const anim::SkeletonPose& ref);
   tl::expected<void, std::string> check_blended_avatar(AvatarReport& r, const nlohmann::json& entry, double tick_seconds);

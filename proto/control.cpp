@@ -171,6 +171,14 @@ Result<ControlRequest> parse_request(std::string_view text, RequestFailure* fail
         // Datagrams carry TRS_Q keyframes and deltas of its integers (PROTOCOL.md §12).
         if (r.udp && r.encoding != Encoding::kTrsQ) return bad(ProtoError::kBadField, "\"udp\" streams are TRS_Q");
       }
+      if (const auto k = j.find("fill"); k != j.end()) {
+        if (!k->is_boolean()) return bad(ProtoError::kBadField, "\"fill\" must be true or false");
+        r.fill = k->get<bool>();
+        // A UDP client's jitter buffer interpolates itself (§12); a divisor
+        // asks for fewer frames, fill for one on every tick.
+        if (r.fill && r.udp) return bad(ProtoError::kBadField, "\"fill\" is for TCP and WebSocket streams, not \"udp\"");
+        if (r.fill && r.rate_divisor != 1) return bad(ProtoError::kBadField, "\"fill\" needs \"rate_divisor\" 1");
+      }
     }
     if (r.type == RequestType::kSet) {
       const auto a = j.find("avatar");
@@ -297,6 +305,7 @@ std::string to_json_text(const ControlRequest& r) {
     j["rate_divisor"] = r.rate_divisor;
     if (r.resend_skeleton) j["resend_skeleton"] = true;
     if (r.udp) j["udp"] = true;
+    if (r.fill) j["fill"] = true;
   }
   if (r.type == RequestType::kList && r.offset) j["offset"] = r.offset;
   if (r.type == RequestType::kSet) {

@@ -74,6 +74,7 @@ struct ControlRequest {
   uint32_t rate_divisor = 1;
   bool resend_skeleton = false;  // also for avatars already subscribed
   bool udp = false;              // frames as UDP datagrams (PROTOCOL.md §12), TRS_Q only
+  bool fill = false;             // interpolated frames on the ticks a reduced level of detail skips (§6), not UDP
   // list
   uint32_t offset = 0;  // first avatar of the page
   // set

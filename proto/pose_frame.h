@@ -25,9 +25,13 @@ static_assert(kLiveClip >= kMaxClips, "a live frame's clip must not be a clip in
 // reproduce it. Root moved: the avatar plays with root motion (in place or
 // applied); the pose is in place (the root's horizontal translation and yaw
 // removed, anim/root_motion.h) and a world transform block follows the
-// header. Bits 4-15 are reserved and must be 0.
+// header. Interpolated (bit 4): a fill frame of a reduced level of detail,
+// between two exact frames (PROTOCOL.md §6 "Interpolated frames"); it
+// repeats the sequence of the exact frame before it. Bits 5-15 are reserved
+// and must be 0.
 inline constexpr uint16_t kPoseFlagBlended = 0x0001;
 inline constexpr uint16_t kPoseFlagRootMoved = 0x0002;
+inline constexpr uint16_t kPoseFlagInterpolated = 0x0010;
 
 // Bits 2-3: log2 of the avatar's update rate when the frame was produced
 // (0: every tick, 1: every 2nd, 2: every 4th; 3 is reserved): the frame's
@@ -36,7 +40,7 @@ inline constexpr uint16_t kPoseFlagRootMoved = 0x0002;
 inline constexpr uint16_t kPoseFlagLodShift = 2;
 inline constexpr uint16_t kPoseFlagLodMask = 0x000C;
 inline constexpr uint16_t kMaxPoseLodLog2 = 2;
-inline constexpr uint16_t kKnownPoseFlags = kPoseFlagBlended | kPoseFlagRootMoved | kPoseFlagLodMask;
+inline constexpr uint16_t kKnownPoseFlags = kPoseFlagBlended | kPoseFlagRootMoved | kPoseFlagLodMask | kPoseFlagInterpolated;
 constexpr uint32_t pose_lod_rate(uint16_t flags) { return 1u << ((flags & kPoseFlagLodMask) >> kPoseFlagLodShift); }
 constexpr uint16_t pose_lod_flags(uint32_t rate) {
   return uint16_t((rate >= 4 ? 2 : rate >= 2 ? 1 : 0) << kPoseFlagLodShift);
@@ -75,6 +79,7 @@ struct PoseHeader {
   WorldTransform world{};  // on the wire only with kPoseFlagRootMoved; else identity
 
   bool root_moved() const { return (flags & kPoseFlagRootMoved) != 0; }
+  bool interpolated() const { return (flags & kPoseFlagInterpolated) != 0; }
   // Body bytes before the payload: the header, and the world block when root moved.
   std::size_t payload_offset() const { return kPoseHeaderBytes + (root_moved() ? kWorldTransformBytes : 0); }
 };

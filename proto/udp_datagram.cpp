@@ -151,7 +151,7 @@ bool is_range(const PoseLayout& layout, uint16_t first, uint16_t count) {
 bool encodable(const PoseLayout& layout, const PoseDatagramHeader& h, std::span<const QuantizedNode> current,
                std::span<const QuantizedNode> baseline) {
   const bool delta = h.encoding == Encoding::kDelta;
-  return (h.encoding == Encoding::kTrsQ || delta) && pose_flags_valid(h.flags) &&
+  return (h.encoding == Encoding::kTrsQ || delta) && datagram_flags_valid(h.flags) &&
          (delta ? h.baseline_age >= 1 && h.baseline_age <= kMaxBaselineAge : h.baseline_age == 0) &&
          h.node_count == layout.node_count && current.size() == layout.node_count &&
          (!delta || baseline.size() == layout.node_count) && is_range(layout, h.range_first, h.range_count);
@@ -249,7 +249,7 @@ Result<PoseDatagramHeader> decode_pose_datagram_header(std::span<const std::byte
   h.encoding = Encoding(enc);
   h.baseline_age = age;
   h.flags = flags;
-  if (!pose_flags_valid(h.flags)) return Fail(ProtoError::kBadReserved);
+  if (!datagram_flags_valid(h.flags)) return Fail(ProtoError::kBadReserved);
   if (h.encoding == Encoding::kTrsQ ? h.baseline_age != 0 : h.baseline_age < 1 || h.baseline_age > kMaxBaselineAge)
     return Fail(ProtoError::kOutOfRange);
   if (h.node_count == 0 || h.node_count > kMaxWireNodes) return Fail(ProtoError::kBadCount);

@@ -33,6 +33,11 @@ static_assert(kMaxAcksPerDatagram == 98);
 // The pose datagram carries POSE flags in one byte (PROTOCOL.md §12): a POSE
 // flag above bit 7 needs a new datagram layout first.
 static_assert(kKnownPoseFlags <= 0xFF);
+// Interpolated frames (fill) are never datagrams: a UDP client interpolates
+// in its own jitter buffer (PROTOCOL.md §12).
+constexpr bool datagram_flags_valid(uint16_t flags) {
+  return pose_flags_valid(flags) && (flags & kPoseFlagInterpolated) == 0;
+}
 static_assert(kMaxBaselineAge <= 0xFF);
 static_assert(kAckDatagramHeaderBytes + kMaxAcksPerDatagram * kAckEntryBytes <= kMaxDatagramBytes);
 

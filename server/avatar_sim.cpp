@@ -41,15 +41,15 @@ AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded)
   clip_names_ = asset_->clip_names;
   masks_ = loaded.masks;
   additive_clips_.resize(clips_->size());
-  clip_ = loaded.clip;
+  frame_.clip = loaded.clip;
   mixer_ = anim::Mixer(skeleton_->node_count(), skeleton_->rest_pose);
   mixer_.set_wrap(loaded.spec.wrap);
   requested_layers.layer_count = 1;
-  requested_layers.layers[0] = {.clip = clip(clip_), .clip_index = clip_};
+  requested_layers.layers[0] = {.clip = clip(frame_.clip), .clip_index = frame_.clip};
   play(requested_layers);
   mixer_.set_time(loaded.spec.phase);
   mixer_.set_rate(loaded.spec.rate, 0);
-  current_clip = clip_;
+  current_clip = frame_.clip;
   current_rate = loaded.spec.rate;
   root_node_ = anim::root_motion_node(*skeleton_);
   set_root_motion(loaded.spec.root_motion);
@@ -126,12 +126,10 @@ void AvatarSim::advance(double dt) {
   anim::PlanarMotion step;
   if (root_motion_ != anim::RootMotionMode::kApply || live_ != nullptr || !mixer_.root_motion(root_node_, step)) return;
   world_ = anim::compose(world_, step);
-  current_world[0].store(float(world_.x), std::memory_order_relaxed);
-  current_world[2].store(float(world_.z), std::memory_order_relaxed);
-  current_world[3].store(float(world_.yaw), std::memory_order_relaxed);
 }
 
 void AvatarSim::apply(const AvatarCommand& c) {
+  if (ahead_tick_ != 0) rewind();
   if (c.set_root_motion) set_root_motion(c.root_motion);
   if (c.set_layers) play(c);
   if (c.set_rate) mixer_.set_rate(c.rate, c.rate_ramp);
@@ -156,7 +154,7 @@ void AvatarSim::set_live_source(LivePoseSource* source) {
   live_state.store(LiveState::kWaiting, std::memory_order_relaxed);
   // Until a sender speaks, the rest pose.
   for (std::size_t n = 0; n < pose_.locals.size(); ++n) pose_.locals[n] = skeleton_->rest_pose[n];
-  sample_time_ = 0;
+  frame_.sample_time = 0;
   evaluate_live();
 }
 
@@ -219,65 +217,168 @@ void AvatarSim::update_models() {
   (void)(l2m.Run() && palette.Run());  // sized at creation: cannot fail
 }
 
+AvatarSim::FrameInfo AvatarSim::sample(std::span<anim::Transform> out, anim::MixerScratch& scratch) {
+  (void)mixer_.evaluate(out, scratch);  // sized at creation (scratch: by the caller): cannot fail
+  if (root_motion_ != anim::RootMotionMode::kOff && root_node_ >= 0)
+    out[std::size_t(root_node_)] = anim::make_in_place(out[std::size_t(root_node_)]);
+  return {.clip = mixer_.dominant_clip(), .sample_time = mixer_.dominant_time(), .blended = mixer_.blended(), .world = world_};
+}
+
 void AvatarSim::evaluate(anim::MixerScratch& scratch) {
   if (live_ != nullptr) return evaluate_live();
-  (void)mixer_.evaluate(pose_.locals, scratch);  // sized at creation (scratch: by the caller): cannot fail
-  if (root_motion_ != anim::RootMotionMode::kOff && root_node_ >= 0)
-    pose_.locals[std::size_t(root_node_)] = anim::make_in_place(pose_.locals[std::size_t(root_node_)]);
-  clip_ = mixer_.dominant_clip();
-  sample_time_ = mixer_.dominant_time();
-  blended_ = mixer_.blended();
-  current_clip.store(clip_, std::memory_order_relaxed);
-  current_blended.store(blended_, std::memory_order_relaxed);
-  current_rate.store(mixer_.rate(), std::memory_order_relaxed);
+  frame_ = sample(pose_.locals, scratch);
   update_models();
+}
+
+void AvatarSim::publish_mirrors() {
+  if (live_ != nullptr) return;
+  current_clip.store(frame_.clip, std::memory_order_relaxed);
+  current_blended.store(frame_.blended, std::memory_order_relaxed);
+  current_rate.store(mixer_.rate(), std::memory_order_relaxed);
+  if (root_motion_ != anim::RootMotionMode::kApply) return;
+  current_world[0].store(float(frame_.world.x), std::memory_order_relaxed);
+  current_world[2].store(float(frame_.world.z), std::memory_order_relaxed);
+  current_world[3].store(float(frame_.world.yaw), std::memory_order_relaxed);
 }
 
 std::size_t AvatarSim::encode(uint64_t tick) {
   if (mixer_changed_ && !live_ && !relayed_) mixer_history.record(tick, mixer_.state());
   mixer_changed_ = false;
+  return encode_streams(tick, false, update_rate_);
+}
+
+// An interpolated frame repeats the sequence of the exact frame before it
+// (PROTOCOL.md §6) and goes only to the streams with fill subscribers.
+std::size_t AvatarSim::encode_streams(uint64_t tick, bool interpolated, uint8_t rate) {
   std::size_t frames = 0;
   bool produced = false;
   const bool root_moved = !live_ && root_motion_ != anim::RootMotionMode::kOff && root_node_ >= 0;
-  const auto flags = uint16_t((!live_ && blended_ ? proto::kPoseFlagBlended : 0) | (root_moved ? proto::kPoseFlagRootMoved : 0) |
-                              proto::pose_lod_flags(update_rate_));
-  const proto::WorldTransform world{{float(world_.x), 0, float(world_.z)}, float(world_.yaw)};
+  const auto flags = uint16_t((!live_ && frame_.blended ? proto::kPoseFlagBlended : 0) |
+                              (root_moved ? proto::kPoseFlagRootMoved : 0) | proto::pose_lod_flags(rate) |
+                              (interpolated ? proto::kPoseFlagInterpolated : 0));
+  const proto::WorldTransform world{{float(frame_.world.x), 0, float(frame_.world.z)}, float(frame_.world.yaw)};
   for (std::size_t k = 0; k < kStreamKinds; ++k) {
     PoseStream& s = streams_[k];
-    if (s.subscribers.load(std::memory_order_relaxed) == 0 || !s.enabled()) continue;
+    const std::atomic<uint32_t>& takers = interpolated ? s.fill_subscribers : s.subscribers;
+    if (takers.load(std::memory_order_relaxed) == 0 || !s.enabled()) continue;
     // CONVENTIONS.md 8: +1 for every tick the avatar's frame is produced, once
     // however many streams carry it.
-    if (!produced) ++sequence_, produced = true;
+    if (!produced && !interpolated) ++sequence_;
+    produced = true;
     const StreamKind kind = StreamKind(k);
     if (kind == StreamKind::kMat43Model)
       for (std::size_t j = 0; j < model_joints_.size(); ++j) model_joints_[j] = pose_.models[skeleton_->joint_nodes[j]];
-    const proto::PoseHeader h{.avatar_id = id_, .sequence = sequence_, .tick = tick, .clip = live_ ? proto::kLiveClip : uint16_t(clip_),
-                              .encoding = encoding_of(kind), .space = space_of(kind), .sample_time = sample_time_,
-                              .flags = flags, .world = world};
+    const proto::PoseHeader h{.avatar_id = id_, .sequence = sequence_, .tick = tick,
+                              .clip = live_ ? proto::kLiveClip : uint16_t(frame_.clip), .encoding = encoding_of(kind),
+                              .space = space_of(kind), .sample_time = frame_.sample_time, .flags = flags, .world = world};
     const proto::PoseInput in{pose_.locals, kind == StreamKind::kMat43Model ? std::span<const anim::Mat34>(model_joints_)
                                                                            : std::span<const anim::Mat34>(pose_.palette)};
     auto size = proto::encode_pose(layout_, h, in, s.back_buffer());
     if (!size) continue;  // cannot happen with buffers sized by max_pose_bytes
-    s.publish(*size, sequence_);
+    s.publish(*size, sequence_, interpolated);
     ++frames;
   }
   return frames;
 }
 
 std::size_t AvatarSim::update(uint64_t tick, double dt, double period_s, anim::MixerScratch& scratch) {
-  advance(updated_ ? double(tick - last_update_tick_) * period_s : dt);
-  evaluate(scratch);
+  if (ahead_tick_ != 0 && ahead_tick_ == tick) {
+    // Sampled for this tick at the last update, and the clock stands here.
+    std::copy(fill_poses_->ahead.begin(), fill_poses_->ahead.end(), pose_.locals.begin());
+    frame_ = fill_poses_->ahead_info;
+    update_models();
+  } else {
+    // Ahead of a tick the server skipped: on from there.
+    advance(updated_ ? double(tick - clock_tick_) * period_s : dt);
+    clock_tick_ = tick;
+    evaluate(scratch);
+  }
+  ahead_tick_ = 0;
   const std::size_t frames = encode(tick);
+  publish_mirrors();
   updated_ = true;
   last_update_tick_ = tick;
   schedule_next_update();
+  if (wants_fill()) sample_ahead(period_s, scratch);
   return frames;
+}
+
+void AvatarSim::enable_fill() {
+  if (fill_enabled_.load(std::memory_order_acquire) || relayed_) return;
+  auto f = std::make_unique<FillPoses>();
+  f->from.resize(skeleton_->node_count());
+  f->ahead.resize(skeleton_->node_count());
+  fill_poses_ = std::move(f);
+  fill_enabled_.store(true, std::memory_order_release);
+}
+
+bool AvatarSim::has_fill_subscribers() const {
+  for (const PoseStream& s : streams_)
+    if (s.fill_subscribers.load(std::memory_order_relaxed) > 0) return true;
+  return false;
+}
+
+bool AvatarSim::wants_fill() const {
+  return update_rate_ != 1 && live_ == nullptr && fill_enabled_.load(std::memory_order_acquire) && has_fill_subscribers();
+}
+
+// After the exact frame of last_update_tick_: its pose and the mixer's state
+// are kept, and the clock moves on to the next update, whose pose is sampled
+// now instead of then (the cost of the update moves, it does not double).
+void AvatarSim::sample_ahead(double period_s, anim::MixerScratch& scratch) {
+  FillPoses& f = *fill_poses_;
+  std::copy(pose_.locals.begin(), pose_.locals.end(), f.from.begin());
+  f.from_info = frame_;
+  f.from_tick = last_update_tick_;
+  f.from_rate = update_rate_;
+  f.behind = mixer_.state();
+  f.behind_world = world_;
+  advance(double(next_update_tick_ - clock_tick_) * period_s);
+  clock_tick_ = next_update_tick_;
+  f.ahead_info = sample(f.ahead, scratch);
+  ahead_tick_ = next_update_tick_;
+}
+
+// The mixer back to the exact frame of from_tick, as if nothing had been
+// sampled ahead. Its layers are the ones that played then: their clips and
+// masks outlive this avatar's commands (additive clips are built once).
+void AvatarSim::rewind() {
+  FillPoses& f = *fill_poses_;
+  std::array<anim::MixerLayer, anim::kMaxMixerSlots> layers;
+  for (std::size_t k = 0; k < f.behind.slot_count; ++k) {
+    const anim::MixerSlotState& st = f.behind.slots[k];
+    layers[k] = {.clip = st.additive ? additive_clips_[std::size_t(st.clip_index)].get() : clip(st.clip_index),
+                 .clip_index = st.clip_index,
+                 .mask = st.mask_index >= 0 ? std::span<const float>(masks_[std::size_t(st.mask_index)].weights)
+                                            : std::span<const float>(),
+                 .mask_index = st.mask_index, .additive = st.additive};
+  }
+  (void)mixer_.restore(f.behind, {layers.data(), f.behind.slot_count});  // its own state(): cannot fail
+  world_ = f.behind_world;
+  clock_tick_ = f.from_tick;
+  ahead_tick_ = 0;
+}
+
+std::size_t AvatarSim::fill(uint64_t tick) {
+  // Past it: the server skipped the update's tick, and due() takes it next.
+  if (tick >= ahead_tick_ || !has_fill_subscribers()) return 0;
+  const FillPoses& f = *fill_poses_;
+  const float u = float(double(tick - f.from_tick) / double(ahead_tick_ - f.from_tick));
+  const anim::BlendLayer between[] = {{.transforms = f.from, .weight = 1 - u}, {.transforms = f.ahead, .weight = u}};
+  (void)anim::BlendingJob{.layers = between, .rest_pose = skeleton_->rest_pose, .output = pose_.locals}.Run();  // sized at creation
+  update_models();
+  frame_ = f.from_info;
+  const anim::PlanarMotion& a = f.from_info.world;
+  const anim::PlanarMotion& b = f.ahead_info.world;
+  frame_.world = {a.x + (b.x - a.x) * u, a.z + (b.z - a.z) * u, anim::wrap_angle(a.yaw + anim::wrap_angle(b.yaw - a.yaw) * u)};
+  return encode_streams(tick, true, f.from_rate);
 }
 
 void AvatarSim::set_update_rate(uint8_t rate) {
   if (!lod_auto() || rate == update_rate_ || !proto::is_lod_rate(rate)) return;
   set_rate(rate);
-  if (updated_) schedule_next_update();
+  // A pose sampled ahead keeps its tick: the new rate schedules from there.
+  if (updated_ && ahead_tick_ == 0) schedule_next_update();
 }
 
 void AvatarSim::set_rate(uint8_t rate) {

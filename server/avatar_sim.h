@@ -49,11 +49,13 @@ class AvatarSim {
   // detail (PROTOCOL.md §4): an avatar at update rate r is advanced,
   // evaluated and encoded on the ticks t with t % r == id % r (phases spread
   // by id, so rate-r avatars share their cost across r ticks), and on the
-  // tick a command is applied; on its other ticks this returns at once. An
-  // update advances it by the periods (`period_s` each) since its last one,
-  // or by `dt`, the tick loop's own step, before its first.
+  // tick a command is applied; on its other ticks it costs nothing, unless
+  // a stream has fill subscribers (below). An update advances it by the
+  // periods (`period_s` each) since its last one, or by `dt`, the tick
+  // loop's own step, before its first.
   std::size_t run_tick(uint64_t tick, double dt, double period_s, anim::MixerScratch& scratch) {
-    return due(tick) ? update(tick, dt, period_s, scratch) : 0;
+    if (due(tick)) return update(tick, dt, period_s, scratch);
+    return ahead_tick_ != 0 ? fill(tick) : 0;
   }
   bool due(uint64_t tick) const { return tick >= next_update_tick_; }
   // Clocks, fades and ramps by dt; with root motion "apply", the root
@@ -69,6 +71,15 @@ class AvatarSim {
   // records the mixer's state in mixer_history when this tick changed it
   // (an applied command, or the first tick).
   std::size_t encode(uint64_t tick);
+  // Fill (PROTOCOL.md §6 "Interpolated frames"): subscribers that need a
+  // frame on every tick (subscribe "fill", VMC output) count themselves in a
+  // stream's PoseStream::fill_subscribers. While one does and the avatar
+  // runs below every tick, each update also samples the pose of the next
+  // update ahead, and the ticks between get frames of those streams
+  // interpolated between the two exact poses (anim::BlendingJob at weights
+  // 1 - u, u: translations and scales lerped, rotations nlerped). I/O
+  // thread, before the first fill subscriber: allocates the two poses.
+  void enable_fill();
   // Tick thread: the rate from the next update on (1, 2 or 4); a rate that
   // the policy fixes, or a live avatar's (always 1), is kept.
   void set_update_rate(uint8_t rate);
@@ -153,9 +164,15 @@ class AvatarSim {
   std::vector<NamedMask> masks_;
   std::vector<std::unique_ptr<const anim::Clip>> additive_clips_;  // per clip, I/O thread
   anim::Mixer mixer_;
-  int clip_ = 0;  // the frame's clip and sample time: the dominant layer's
-  float sample_time_ = 0;
-  bool blended_ = false;
+  // What a frame says besides its pose (PROTOCOL.md §6): the dominant
+  // layer's clip and sample time, whether it is blended, the world transform.
+  struct FrameInfo {
+    int clip = 0;
+    float sample_time = 0;
+    bool blended = false;
+    anim::PlanarMotion world;
+  };
+  FrameInfo frame_;  // of the pose in pose_
   bool mixer_changed_ = true;  // record the state at the next encode(): the first tick's, then each command's
   // Root motion (anim/root_motion.h): the mode, the node it reads (-1: no
   // joint, root motion does nothing), and the world transform it integrates
@@ -165,12 +182,38 @@ class AvatarSim {
   anim::PlanarMotion world_;
   void set_root_motion(anim::RootMotionMode mode);
   void play(const AvatarCommand& c);
+  // The mixer's pose into `out`, made in place for root motion.
+  FrameInfo sample(std::span<anim::Transform> out, anim::MixerScratch& scratch);
   anim::SkeletonPose pose_;
   std::vector<anim::Mat34> model_joints_;  // models of the joints only, for model-space frames
   proto::PoseLayout layout_;
   std::shared_ptr<const std::vector<std::byte>> skeleton_message_;
   std::array<PoseStream, kStreamKinds> streams_;
   uint32_t sequence_ = 0;
+  // The tick the mixer's clock stands at (its last advance).
+  uint64_t clock_tick_ = 0;
+  // Fill state (enable_fill). Between the exact frames of from_tick and
+  // ahead_tick_ (0: nothing sampled ahead, no fill), the mixer stands at
+  // ahead_tick_; a command in between rewinds it to `behind` first, so that
+  // it shows in its own tick's frame as without fill.
+  struct FillPoses {
+    std::vector<anim::Transform> from, ahead;  // per node
+    FrameInfo from_info, ahead_info;
+    uint64_t from_tick = 0;
+    uint8_t from_rate = 1;  // the exact frame's update rate, which its interpolated frames carry
+    anim::MixerState behind;
+    anim::PlanarMotion behind_world;
+  };
+  std::unique_ptr<FillPoses> fill_poses_;  // I/O thread allocates, then sets fill_enabled_
+  std::atomic<bool> fill_enabled_{false};
+  uint64_t ahead_tick_ = 0;
+  bool has_fill_subscribers() const;
+  bool wants_fill() const;
+  void sample_ahead(double period_s, anim::MixerScratch& scratch);
+  void rewind();
+  std::size_t fill(uint64_t tick);
+  std::size_t encode_streams(uint64_t tick, bool interpolated, uint8_t rate);
+  void publish_mirrors();
   // Level of detail (tick thread).
   uint8_t lod_policy_ = proto::kLodAuto;
   uint8_t update_rate_ = 1;

@@ -340,7 +340,7 @@ void ControlHandler::on_subscribe(Peer& peer, const proto::ControlRequest& req) 
   peer.send_json(reply);
   for (AvatarSim* a : targets) {
     if (peer.closed()) return;
-    const auto added = subs.subscribe(*a, kind, req.rate_divisor, req.udp);
+    const auto added = subs.subscribe(*a, kind, req.rate_divisor, req.udp, req.fill);
     if (req.udp && added != SubscriptionSet::Subscribed::kClosed) udp_->track(token, *a);
     if (added == SubscriptionSet::Subscribed::kAdded || (added == SubscriptionSet::Subscribed::kUpdated && req.resend_skeleton))
       peer.send_bytes(a->skeleton_message());

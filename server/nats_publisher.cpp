@@ -278,7 +278,8 @@ void NatsPublisher::on_fanout() {
   }
   for (const Channel& c : channels_) {
     const PoseStream::Slot* frame = c.avatar->io_latest[std::size_t(c.kind)];
-    if (frame == nullptr) continue;
+    // An edge's clients interpolate for themselves: fill frames are local (§6).
+    if (frame == nullptr || frame->interpolated) continue;
     if (!push(c.subject, frame->bytes.get(), frame->size)) {
       stats_.nats_queue_full.fetch_add(1, std::memory_order_relaxed);
       continue;

@@ -9,9 +9,10 @@ void PoseStream::enable(std::size_t max_frame_bytes) {
   enabled_.store(true, std::memory_order_release);
 }
 
-void PoseStream::publish(std::size_t size, uint32_t sequence) {
+void PoseStream::publish(std::size_t size, uint32_t sequence, bool interpolated) {
   slots_[back_].size = size;
   slots_[back_].sequence = sequence;
+  slots_[back_].interpolated = interpolated;
   // acq_rel: the slot's bytes happen-before the reader's acquire of it, and we
   // get back a slot the reader has released.
   back_ = middle_.exchange(back_ | kNewFlag, std::memory_order_acq_rel) & ~kNewFlag;

@@ -23,6 +23,9 @@ class PoseStream {
     std::unique_ptr<std::byte[]> bytes;
     std::size_t size = 0;
     uint32_t sequence = 0;
+    // A fill frame (PROTOCOL.md §6 "Interpolated frames"): only subscribers
+    // that asked for fill take it.
+    bool interpolated = false;
   };
 
   PoseStream() = default;
@@ -36,7 +39,7 @@ class PoseStream {
 
   // Tick thread: the slot to encode into, then publish it.
   std::span<std::byte> back_buffer() { return {slots_[back_].bytes.get(), capacity_}; }
-  void publish(std::size_t size, uint32_t sequence);
+  void publish(std::size_t size, uint32_t sequence, bool interpolated = false);
 
   // I/O thread: the newest published frame, or nullptr if nothing new since
   // the last call. Valid until the next call.
@@ -44,6 +47,9 @@ class PoseStream {
 
   // Subscribers of this stream; the tick encodes only while it is above zero.
   std::atomic<uint32_t> subscribers{0};
+  // Those of them that take fill frames (AvatarSim::enable_fill): the tick
+  // interpolates the skipped ticks of a reduced level of detail for them.
+  std::atomic<uint32_t> fill_subscribers{0};
 
  private:
   static constexpr uint32_t kNewFlag = 0x4;
@@ -55,27 +61,29 @@ class PoseStream {
   std::atomic<bool> enabled_{false};
 };
 
-// One count of a stream's subscribers, held for as long as this lives: a
-// subscription that ends by any path (unsubscribe, a close, an error while
-// replying) stops costing the tick its encode. Move-only.
+// One count of a stream's subscribers (or of its fill subscribers), held for
+// as long as this lives: a subscription that ends by any path (unsubscribe,
+// a close, an error while replying) stops costing the tick its encode.
+// Move-only.
 class StreamSubscriber {
  public:
   StreamSubscriber() = default;
-  explicit StreamSubscriber(PoseStream& s) : stream_(&s) { s.subscribers.fetch_add(1, std::memory_order_relaxed); }
-  StreamSubscriber(StreamSubscriber&& o) noexcept : stream_(std::exchange(o.stream_, nullptr)) {}
+  explicit StreamSubscriber(PoseStream& s) : StreamSubscriber(s.subscribers) {}
+  explicit StreamSubscriber(std::atomic<uint32_t>& count) : count_(&count) { count.fetch_add(1, std::memory_order_relaxed); }
+  StreamSubscriber(StreamSubscriber&& o) noexcept : count_(std::exchange(o.count_, nullptr)) {}
   StreamSubscriber& operator=(StreamSubscriber&& o) noexcept {
-    if (this != &o) reset(), stream_ = std::exchange(o.stream_, nullptr);
+    if (this != &o) reset(), count_ = std::exchange(o.count_, nullptr);
     return *this;
   }
   ~StreamSubscriber() { reset(); }
   void reset() {
-    if (stream_) stream_->subscribers.fetch_sub(1, std::memory_order_relaxed);
-    stream_ = nullptr;
+    if (count_) count_->fetch_sub(1, std::memory_order_relaxed);
+    count_ = nullptr;
   }
-  bool active() const { return stream_ != nullptr; }
+  bool active() const { return count_ != nullptr; }
 
  private:
-  PoseStream* stream_ = nullptr;
+  std::atomic<uint32_t>* count_ = nullptr;
 };
 
 }  // namespace posecast::server

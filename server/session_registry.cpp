@@ -69,7 +69,7 @@ void SessionRegistry::rebind(const AvatarSim& old, AvatarSim& replacement, const
     s.send_json(event);
     if (s.closed()) continue;
     // The new slots may be larger: charged like a subscribe, the budget checked on the next one.
-    const auto added = s.subscriptions().subscribe(replacement, params->kind, params->divisor, params->udp);
+    const auto added = s.subscriptions().subscribe(replacement, params->kind, params->divisor, params->udp, params->fill);
     if (added == SubscriptionSet::Subscribed::kClosed) continue;
     if (params->udp && udp) udp->track(udp->token_for(s), replacement);
     s.send_bytes(replacement.skeleton_message());

@@ -35,11 +35,13 @@ std::size_t SubscriptionSet::subscribe_cost(std::span<AvatarSim* const> avatars,
   return cost;
 }
 
-SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, StreamKind kind, uint32_t divisor, bool udp) {
+SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, StreamKind kind, uint32_t divisor, bool udp,
+                                                       bool fill) {
   if (released_) return Subscribed::kClosed;
   const auto it = active_.find(avatar.id());
   if (it != active_.end() && it->second->kind == kind && it->second->udp == udp) {
     it->second->divisor = divisor;  // same slots, same stream: nothing to allocate
+    set_fill(*it->second, fill);
     return Subscribed::kUpdated;
   }
   // Another kind for this avatar: the old subscription ends (its slots are
@@ -58,6 +60,7 @@ SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, Stream
   PoseStream& stream = avatar.stream(kind);
   stream.enable(max_bytes);
   s->subscriber = StreamSubscriber(stream);
+  set_fill(*s, fill);
   // The caller checked the budgets with subscribe_cost; released in erase_inactive.
   s->charged = slot_bytes(avatar, kind, udp);
   account_.charge(s->charged);
@@ -69,13 +72,21 @@ SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, Stream
 std::optional<SubscriptionSet::Params> SubscriptionSet::params(uint32_t avatar_id) const {
   const auto it = active_.find(avatar_id);
   if (it == active_.end()) return std::nullopt;
-  return Params{it->second->kind, it->second->divisor, it->second->udp};
+  return Params{it->second->kind, it->second->divisor, it->second->udp, it->second->fill_subscriber.active()};
+}
+
+void SubscriptionSet::set_fill(Subscription& s, bool fill) {
+  if (fill == s.fill_subscriber.active()) return;
+  if (!fill) return s.fill_subscriber.reset();
+  s.avatar->enable_fill();  // before the count the tick reads
+  s.fill_subscriber = StreamSubscriber(s.avatar->stream(s.kind).fill_subscribers);
 }
 
 bool SubscriptionSet::unsubscribe(uint32_t avatar_id) {
   const auto it = active_.find(avatar_id);
   if (it == active_.end()) return false;
   it->second->subscriber.reset();
+  it->second->fill_subscriber.reset();
   active_.erase(it);
   return true;
 }
@@ -102,7 +113,7 @@ void SubscriptionSet::offer_frames() {
     Subscription& s = *sp;
     if (!s.subscriber.active() || s.udp) continue;
     const PoseStream::Slot* slot = s.avatar->io_latest[std::size_t(s.kind)];
-    if (slot == nullptr || slot->sequence % s.divisor != 0) continue;
+    if (slot == nullptr || slot->sequence % s.divisor != 0 || (slot->interpolated && !s.fill_subscriber.active())) continue;
     // Frames of this subscription that never reached it: the tick published
     // more than one between two fan-outs (after a late tick), so only the
     // newest was taken. Sequences are u32 and wrap.

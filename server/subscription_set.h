@@ -61,15 +61,17 @@ class SubscriptionSet {
   std::size_t subscribe_cost(std::span<AvatarSim* const> avatars, StreamKind kind, bool udp = false) const;
   enum class Subscribed { kAdded, kUpdated, kClosed };
   // Adds a subscription, or updates the peer's subscription to that avatar
-  // (kind and divisor). The caller queues the SKELETON for kAdded; the caller
-  // checks the budgets first with subscribe_cost.
-  Subscribed subscribe(AvatarSim& avatar, StreamKind kind, uint32_t divisor, bool udp = false);
+  // (kind, divisor, fill). The caller queues the SKELETON for kAdded; the
+  // caller checks the budgets first with subscribe_cost. With `fill` (PROTOCOL.md §4,
+  // not for UDP) the subscription also takes the avatar's interpolated frames.
+  Subscribed subscribe(AvatarSim& avatar, StreamKind kind, uint32_t divisor, bool udp = false, bool fill = false);
   bool unsubscribe(uint32_t avatar_id);
   // The live subscription to an avatar, as subscribe() was given it.
   struct Params {
     StreamKind kind;
     uint32_t divisor;
     bool udp;
+    bool fill;
   };
   std::optional<Params> params(uint32_t avatar_id) const;
   std::vector<uint32_t> subscribed_ids() const;
@@ -110,6 +112,7 @@ class SubscriptionSet {
     uint32_t divisor = 1;
     bool udp = false;
     StreamSubscriber subscriber;  // inactive once unsubscribed or closed
+    StreamSubscriber fill_subscriber;  // active while it takes interpolated frames
     std::vector<std::byte> pending, inflight;
     std::size_t pending_size = 0, inflight_size = 0;
     bool has_pending = false;
@@ -122,6 +125,7 @@ class SubscriptionSet {
     bool is_reply = false;
   };
   static std::size_t slot_bytes(const AvatarSim& avatar, StreamKind kind, bool udp);
+  static void set_fill(Subscription& s, bool fill);
   // Frees subscriptions that ended and are in no batch; runs after each write.
   void erase_inactive();
 

@@ -119,7 +119,8 @@ void UdpChannel::on_fanout() {
     f.fresh = false;
     if (!f.encoder || !avatars_[i]) continue;
     const PoseStream::Slot* slot = avatars_[i]->io_latest[std::size_t(StreamKind::kTrsQ)];
-    if (slot == nullptr || slot->size < proto::kHeaderBytes || (f.has_frame && slot->sequence == f.sequence)) continue;
+    if (slot == nullptr || slot->interpolated || slot->size < proto::kHeaderBytes || (f.has_frame && slot->sequence == f.sequence))
+      continue;
     const std::span<const std::byte> body(slot->bytes.get() + proto::kHeaderBytes, slot->size - proto::kHeaderBytes);
     const auto h = proto::decode_pose_quantized(f.encoder->layout(), body, f.nodes);
     if (!h) continue;  // our own encoder's frame: cannot fail

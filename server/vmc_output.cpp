@@ -69,6 +69,10 @@ tl::expected<void, std::string> VmcOutput::open(const std::vector<VmcTarget>& ta
     PoseStream& stream = c->avatar->stream(StreamKind::kTrsF32);
     stream.enable(c->avatar->max_frame_bytes(StreamKind::kTrsF32));
     c->subscriber = StreamSubscriber(stream);
+    if (divisor_ == 1) {
+      c->avatar->enable_fill();
+      c->fill_subscriber = StreamSubscriber(stream.fill_subscribers);
+    }
   }
   return {};
 }
@@ -78,7 +82,9 @@ void VmcOutput::on_fanout() {
     Channel& c = *cp;
     if (!c.subscriber.active()) continue;
     const PoseStream::Slot* slot = c.avatar->io_latest[std::size_t(StreamKind::kTrsF32)];
-    if (slot == nullptr || slot->sequence % divisor_ != 0 || slot->size < proto::kHeaderBytes) continue;
+    if (slot == nullptr || slot->sequence % divisor_ != 0 || slot->size < proto::kHeaderBytes ||
+        (slot->interpolated && !c.fill_subscriber.active()))
+      continue;
     const std::span<const std::byte> body(slot->bytes.get() + proto::kHeaderBytes, slot->size - proto::kHeaderBytes);
     const auto header = proto::decode_pose(c.avatar->layout(), body, proto::PoseOutput{c.locals, {}});
     if (!header) continue;  // our own encoder's frame: cannot fail
@@ -110,7 +116,7 @@ void VmcOutput::on_fanout() {
 }
 
 void VmcOutput::close() {
-  for (auto& c : channels_) c->subscriber.reset();
+  for (auto& c : channels_) c->subscriber.reset(), c->fill_subscriber.reset();
   boost::system::error_code ignored;
   socket_v4_.close(ignored);
   socket_v6_.close(ignored);

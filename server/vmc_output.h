@@ -71,6 +71,9 @@ class VmcOutput {
     std::unique_ptr<vmc::VmcBundleWriter> writer;
     std::vector<boost::asio::ip::udp::endpoint> destinations;
     StreamSubscriber subscriber;
+    // VMC receivers show what arrives: without a divisor, an avatar at a
+    // reduced level of detail sends them interpolated frames in between.
+    StreamSubscriber fill_subscriber;
   };
 
   boost::asio::io_context& io_;

@@ -38,11 +38,13 @@ export const MAX_CLIENT_BODY = 65536; // §2: what the server accepts from a cli
 export const POSE_HEADER_BYTES = 28;
 /** POSE flags (§6): bit 0 blended (clip and sampleTime name the dominant layer only); bit 1 root moved
  * (an in-place pose at a world transform, a 16-byte block after the header); bits 2-3 log2 of the avatar's
- * update rate (level of detail: 0 every tick, 1 every 2nd, 2 every 4th; 3 reserved); the rest are reserved. */
+ * update rate (level of detail: 0 every tick, 1 every 2nd, 2 every 4th; 3 reserved); bit 4 interpolated (a fill
+ * frame between two exact ones, sent only to a "fill" subscription); the rest are reserved. */
 export const POSE_FLAG_BLENDED = 1;
 export const POSE_FLAG_ROOT_MOVED = 2;
 export const POSE_FLAG_LOD_MASK = 12;
-const KNOWN_POSE_FLAGS = POSE_FLAG_BLENDED | POSE_FLAG_ROOT_MOVED | POSE_FLAG_LOD_MASK;
+export const POSE_FLAG_INTERPOLATED = 16;
+const KNOWN_POSE_FLAGS = POSE_FLAG_BLENDED | POSE_FLAG_ROOT_MOVED | POSE_FLAG_LOD_MASK | POSE_FLAG_INTERPOLATED;
 /** The avatar's update rate (ticks per update) a frame's flags name. */
 export function poseLodRate(flags) { return 1 << ((flags & POSE_FLAG_LOD_MASK) >> 2); }
 /** §6: the world block of a root-moved frame: f32 x, y, z, yaw; |yaw| <= pi as an f32. */

@@ -188,6 +188,29 @@ TEST(SetCommand, CrossfadeFramesVerifyAgainstTheFile) {
   EXPECT_LT(report["max_rotation_error_deg"].get<double>(), 0.01);
 }
 
+// Level of detail with fill (PROTOCOL.md §6): `set --lod 4`, and `verify
+// --fill` gets a frame on every tick, three of four interpolated, each
+// checked against the interpolation of the exact frames around it, which are
+// checked against the file. ~2 s.
+TEST(SetCommand, LodFourWithFillVerifiesEveryTick) {
+  Server s;
+  const std::string demo = tmp("fill_demo.glb");
+  ASSERT_EQ(client("make-avatar " + demo).code, 0);
+  const std::string port = " --port " + std::to_string(s.port);
+  EXPECT_EQ(client("set" + port + " --avatar demo-1 --lod 3").code, 2);  // usage: not one of auto, 1, 2, 4
+  ASSERT_EQ(client("set" + port + " --avatar demo-1 --lod 4 --clip walk_forward --root-motion apply").code, 0);
+  const Result v = client("verify" + port + " --avatar demo-1 --fill --frames 40 --json --against " + demo +
+                          " --max-gaps 100 --max-tick-skips 100 --max-jitter-mean-ms 1000 --max-jitter-p99-ms 1000");
+  ASSERT_EQ(v.code, 0) << v.out;
+  const auto report = nlohmann::json::parse(v.out)["avatars"][0];
+  EXPECT_GE(report["interpolated_frames"].get<int>(), 40 * 3 / 4 - 4);
+  EXPECT_GE(report["interpolated_checked"].get<int>(), 40 * 3 / 4 - 8);
+  EXPECT_GE(report["checked"].get<int>(), 40 / 4 - 2);
+  EXPECT_EQ(report["root_moved_frames"], report["frames"]);
+  EXPECT_EQ(report["world_jumps"], 0);
+  EXPECT_EQ(client("verify --udp --fill" + port + " --frames 5").code, 2);  // usage: UDP clients interpolate themselves
+}
+
 // The demo as datagrams through loss 5 %, 80 ms ± 20 ms, played out by the
 // jitter buffer and checked against the same file within the tolerance
 // client/playout_check.h derives; about 4 s.

@@ -26,6 +26,10 @@ TEST(Control, SubscribeDefaultsAndFields) {
   EXPECT_EQ(r->rate_divisor, 3u);
   r = parse_request(R"({"type":"subscribe","encoding":"MAT43_F32","space":"model"})");
   EXPECT_EQ(r->space, Space::kModel);
+  EXPECT_FALSE(r->fill);
+  r = parse_request(R"({"type":"subscribe","fill":true})");
+  ASSERT_TRUE(r);
+  EXPECT_TRUE(r->fill);
 }
 
 TEST(Control, SetListStatsUnsubscribe) {
@@ -66,6 +70,14 @@ TEST(Control, SetListStatsUnsubscribe) {
   req.encoding = Encoding::kTrsF32;
   req.rate_divisor = 2;
   auto back = parse_request(to_json_text(req));
+  ASSERT_TRUE(back);
+  EXPECT_FALSE(back->fill);
+  req.rate_divisor = 1;
+  req.fill = true;
+  EXPECT_TRUE(parse_request(to_json_text(req))->fill);
+  req.fill = false;
+  req.rate_divisor = 2;
+  back = parse_request(to_json_text(req));
   ASSERT_TRUE(back);
   EXPECT_EQ(back->avatars.names.size(), 2u);
   EXPECT_EQ(back->encoding, Encoding::kTrsF32);
@@ -172,6 +184,9 @@ TEST(ControlValidation, WrongTypesAreErrorsWithReasons) {
       {R"({"type":"subscribe","rate_divisor":-2.0})", ProtoError::kBadField, "rate_divisor"},
       {R"({"type":"subscribe","rate_divisor":0.0})", ProtoError::kBadField, "rate_divisor"},
       {R"({"type":"subscribe","rate_divisor":1e300})", ProtoError::kBadField, "rate_divisor"},
+      {R"({"type":"subscribe","fill":1})", ProtoError::kBadField, "\"fill\" must be"},
+      {R"({"type":"subscribe","fill":true,"udp":true})", ProtoError::kBadField, "not \"udp\""},
+      {R"({"type":"subscribe","fill":true,"rate_divisor":2})", ProtoError::kBadField, "\"rate_divisor\" 1"},
       {R"({"type":"subscribe","avatars":[1.5]})", ProtoError::kBadField, "\"avatars\""},
       {R"({"type":"subscribe","avatars":-1})", ProtoError::kBadField, "\"avatars\""},
       {R"({"type":"subscribe","avatars":4294967296})", ProtoError::kBadField, "\"avatars\""},

@@ -154,8 +154,8 @@ TEST(PoseFrameValidation, HostileFields) {
   EXPECT_EQ(mutate(24, {3, 0}).error(), ProtoError::kBadCount);           // count != nodes
   EXPECT_EQ(mutate(24, {0xFF, 0xFF}).error(), ProtoError::kBadCount);
   // Flags (§6): bit 0 (blended), bit 1 (root moved, with its block: below)
-  // and bits 2-3 (lod 0..2, rates 1, 2, 4) are known; lod 3 and bits 4-15
-  // are reserved.
+  // bits 2-3 (lod 0..2, rates 1, 2, 4) and bit 4 (interpolated) are known;
+  // lod 3 and bits 5-15 are reserved.
   const auto blended = mutate(26, {1, 0});
   ASSERT_TRUE(blended);
   EXPECT_EQ(blended->flags, kPoseFlagBlended);
@@ -165,7 +165,11 @@ TEST(PoseFrameValidation, HostileFields) {
     EXPECT_EQ(pose_lod_rate(lod->flags), rate) << flags;
   }
   EXPECT_EQ(mutate(26, {0x0C, 0}).error(), ProtoError::kBadReserved);  // lod 3
-  EXPECT_EQ(mutate(26, {0x10, 0}).error(), ProtoError::kBadReserved);
+  const auto interpolated = mutate(26, {0x18, 0});
+  ASSERT_TRUE(interpolated);
+  EXPECT_TRUE(interpolated->interpolated());
+  EXPECT_EQ(pose_lod_rate(interpolated->flags), 4u);
+  EXPECT_EQ(mutate(26, {0x20, 0}).error(), ProtoError::kBadReserved);
   EXPECT_EQ(mutate(26, {0, 0x80}).error(), ProtoError::kBadReserved);
   EXPECT_EQ(mutate(16, {0xFF, 0x7F}).error(), ProtoError::kOutOfRange);   // clip index
   EXPECT_EQ(mutate(kPoseHeaderBytes, {0, 0, 0x80, 0x7F}).error(), ProtoError::kNonFinite);  // +inf translation

@@ -7,7 +7,7 @@ import { readFileSync } from 'node:fs';
 import { fileURLToPath } from 'node:url';
 import {
   StreamDecoder, FrameReader, encodeHello, encodeControl, decodeHello, decodeBody, isError,
-  ERROR_NAMES, MSG, MAX_BODY, POSE_FLAG_BLENDED, POSE_FLAG_ROOT_MOVED, poseLodRate, sequenceNewer, sequenceStep, _internal,
+  ERROR_NAMES, MSG, MAX_BODY, POSE_FLAG_BLENDED, POSE_FLAG_ROOT_MOVED, POSE_FLAG_INTERPOLATED, poseLodRate, sequenceNewer, sequenceStep, _internal,
 } from '../posecast.js';
 import {
   frame, skeletonBody, poseMat43Body, poseTrsF32Body, poseTrsQBody, welcomeBody, toHalf, Writer,
@@ -337,7 +337,11 @@ test('POSE: unknown avatar, count, encoding, space, reserved, non-finite', () =>
     assert.equal(lod.kind, 'pose', `flags ${f}`);
     assert.equal(poseLodRate(lod.header.flags), rate);
   }
-  for (const f of [12, 13, 16, 0x8000]) assert.equal(err(poseWith('pose_trs_q', (b, v) => v.setUint16(26, f, true))), 'bad_reserved', `flags ${f}`);
+  // Bit 4: interpolated (a fill frame between two exact ones, §6), here at lod 2.
+  const fill = d.handleMessage(poseWith('pose_trs_q', (b, v) => v.setUint16(26, 16 | 8, true)));
+  assert.equal(fill.kind, 'pose');
+  assert.equal(fill.header.flags & POSE_FLAG_INTERPOLATED, POSE_FLAG_INTERPOLATED);
+  for (const f of [12, 13, 32, 0x8000]) assert.equal(err(poseWith('pose_trs_q', (b, v) => v.setUint16(26, f, true))), 'bad_reserved', `flags ${f}`);
   for (const t of [NaN, Infinity, -Infinity]) assert.equal(err(poseWith('pose_trs_q', (b, v) => v.setFloat32(20, t, true))), 'non_finite');
   assert.equal(err(poseWith('pose_mat43_palette', (b, v) => v.setFloat32(28 + 4 * 7, NaN, true))), 'non_finite');
   assert.equal(err(poseWith('pose_trs_f32', (b, v) => v.setFloat32(28 + 40 + 4, Infinity, true))), 'non_finite');
