@@ -68,16 +68,20 @@ TEST(ServerAllocation, TickAndFanOutAllocateNothingInSteadyState) {
     sub.type = proto::RequestType::kSubscribe;
     proto::parse_encoding(enc, sub.encoding);
     sub.space = sub.encoding == proto::Encoding::kMat43F32 ? proto::Space::kPalette : proto::Space::kLocal;
-    if (std::string(enc) == "MAT43_F32") sub.avatars = {false, {"demo-0", "demo-1"}};
+    if (std::string(enc) == "MAT43_F32") {
+      sub.avatars = {false, {"demo-0", "demo-1"}};
+      sub.fill = true;  // their lod 4 below: sampled ahead, the ticks between interpolated
+    }
     ASSERT_TRUE(c.send_request(sub));
   }
   // Blending in steady state too (issue 13): masked layers, a crossfade that
   // outlasts the measurement, an additive layer, a rate ramp; root motion
   // applied under masked layers (its deltas across loop wraps, the in-place
-  // removal and the world block in every frame).
+  // removal and the world block in every frame); level-of-detail fill of
+  // both (lod 4, a fill subscription: sampling ahead, interpolating).
   for (const char* text : {
-           R"({"type":"set","avatar":"demo-0","root_motion":"apply","layers":[{"clip":"walk_forward","mask":"lower_body"},{"clip":"wave","mask":"upper_body"}]})",
-           R"({"type":"set","avatar":"demo-1","clip":"wave","fade":30})",
+           R"({"type":"set","avatar":"demo-0","lod":4,"root_motion":"apply","layers":[{"clip":"walk_forward","mask":"lower_body"},{"clip":"wave","mask":"upper_body"}]})",
+           R"({"type":"set","avatar":"demo-1","lod":4,"clip":"wave","fade":30})",
            R"({"type":"set","avatar":"demo-2","layers":[{"clip":"walk"},{"clip":"wave","weight":0.5,"additive":true}]})",
            R"({"type":"set","avatar":"demo-3","rate":2,"ramp":30})"}) {
     auto set = proto::parse_request(text);
