@@ -80,11 +80,24 @@ int send_one(const std::string& host, uint16_t port, double timeout_s, bool json
   return kExitOk;
 }
 
+void add_lod_option(CLI::App* cmd, std::string& lod) {
+  cmd->add_option("--lod", lod, "Level of detail: update every tick (1), every 2nd (2) or 4th (4), or auto (the tick budget chooses)")
+      ->check(CLI::IsMember({"auto", "1", "2", "4"}));
+}
+
+// --lod's text, which add_lod_option checked, as the request's value; empty: not sent.
+std::optional<uint8_t> lod_value(const std::string& lod) {
+  if (lod.empty()) return std::nullopt;
+  return lod == "auto" ? proto::kLodAuto : uint8_t(std::stoi(lod));
+}
+
 struct SceneEditOptions {
   std::string host = "127.0.0.1";
   uint16_t port = 7400;
   std::string name, file;
   bool builtin_demo = false;
+  std::string lod;  // add-avatar: "auto" | "1" | "2" | "4"; empty: the server's default (auto)
+  std::optional<int32_t> priority;
   double timeout_s = 5;
   bool json = false;
 };
@@ -100,6 +113,9 @@ void add_scene_edit_command(CLI::App& app, int& exit_code, const std::string& na
     auto* file = cmd->add_option("--file", o->file, "glTF/GLB file, relative to the server's --assets folder");
     auto* demo = cmd->add_flag("--builtin-demo", o->builtin_demo, "The built-in demo avatar instead of a file");
     file->excludes(demo);
+    add_lod_option(cmd, o->lod);
+    cmd->add_option("--priority", o->priority, "Level of detail: higher is degraded later (default 0)")
+        ->check(CLI::Range(-int32_t(proto::kMaxLodPriority), int32_t(proto::kMaxLodPriority)));
   }
   cmd->add_option("--timeout", o->timeout_s, "Seconds for connect, handshake and the reply, each")->capture_default_str();
   cmd->add_flag("--json", o->json, "Print the server's reply as JSON on stdout (else the avatar's id)");
@@ -115,6 +131,8 @@ void add_scene_edit_command(CLI::App& app, int& exit_code, const std::string& na
         exit_code = kExitUsage;
         return;
       }
+      req.lod = lod_value(o->lod);
+      req.priority = o->priority;
     }
     exit_code = send_one(o->host, o->port, o->timeout_s, o->json, req, expect);
   });
@@ -142,7 +160,7 @@ int run_set(const SetOptions& o) {
   req.seek = o.seek;
   req.paused = o.paused;
   if (!o.root_motion.empty()) req.root_motion = anim::parse_root_motion_mode(o.root_motion);
-  if (!o.lod.empty()) req.lod = o.lod == "auto" ? proto::kLodAuto : uint8_t(std::stoi(o.lod));  // checked by CLI11
+  req.lod = lod_value(o.lod);
   // The server checks the request; what it refuses comes back as an error reply.
   return send_one(o.host, o.port, o.timeout_s, o.json, req, "ok");
 }
@@ -169,9 +187,7 @@ void add_control_commands(CLI::App& app, int& exit_code) {
   cmd->add_option("--root-motion", o->root_motion,
                   "off (the clip as it is), in_place (horizontal travel and yaw removed) or apply (and walked across the floor)")
       ->check(CLI::IsMember({"off", "in_place", "apply"}));
-  cmd->add_option("--lod", o->lod,
-                  "Level of detail: update every tick (1), every 2nd (2) or 4th (4), or auto (the tick budget chooses)")
-      ->check(CLI::IsMember({"auto", "1", "2", "4"}));
+  add_lod_option(cmd, o->lod);
   cmd->add_option("--timeout", o->timeout_s, "Seconds for connect, handshake and the reply, each")->capture_default_str();
   cmd->add_flag("--json", o->json, "Print the server's reply as JSON on stdout");
   cmd->callback([o, &exit_code] { exit_code = run_set(*o); });

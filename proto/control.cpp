@@ -242,6 +242,8 @@ Result<ControlRequest> parse_request(std::string_view text, RequestFailure* fail
         r.root_motion = m->is_string() ? anim::parse_root_motion_mode(m->get_ref<const std::string&>()) : std::nullopt;
         if (!r.root_motion) return bad(ProtoError::kBadField, "\"root_motion\" must be \"off\", \"in_place\" or \"apply\"");
       }
+    }
+    if (r.type == RequestType::kSet || r.type == RequestType::kAddAvatar) {
       if (const auto l = j.find("lod"); l != j.end()) {
         const auto rate = integer_in<1, kMaxLodRate>(*l);
         if (*l == "auto") r.lod = kLodAuto;
@@ -277,6 +279,12 @@ Result<ControlRequest> parse_request(std::string_view text, RequestFailure* fail
         if (!b->is_string() || b->get_ref<const std::string&>() != "demo")
           return bad(ProtoError::kBadField, "\"builtin\" must be \"demo\"");
         r.builtin = b->get<std::string>();
+      }
+      if (const auto p = j.find("priority"); p != j.end()) {
+        const auto priority = integer_in<-kMaxLodPriority, kMaxLodPriority>(*p);
+        if (!priority) return bad(ProtoError::kBadField, "\"priority\" must be an integer in -" + std::to_string(kMaxLodPriority) + ".." +
+                                                            std::to_string(kMaxLodPriority));
+        r.priority = int32_t(*priority);
       }
     }
     if (r.type == RequestType::kStats) {
@@ -326,13 +334,14 @@ std::string to_json_text(const ControlRequest& r) {
     if (r.paused) j["paused"] = *r.paused;
     if (r.seek) j["seek"] = *r.seek;
     if (r.root_motion) j["root_motion"] = anim::to_string(*r.root_motion);
-    if (r.lod) j["lod"] = *r.lod == kLodAuto ? json("auto") : json(*r.lod);
   }
+  if (r.lod) j["lod"] = *r.lod == kLodAuto ? json("auto") : json(*r.lod);
   if (r.type == RequestType::kStats && r.reset) j["reset"] = true;
   if (r.type == RequestType::kAddAvatar || r.type == RequestType::kRemoveAvatar || r.type == RequestType::kReload)
     j["name"] = r.name;
   if (r.file) j["file"] = *r.file;
   if (r.builtin) j["builtin"] = *r.builtin;
+  if (r.priority) j["priority"] = *r.priority;
   return j.dump();
 }
 

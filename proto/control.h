@@ -63,6 +63,8 @@ inline constexpr uint8_t kLodAuto = 0;
 // Update rates an avatar runs at: every tick, every 2nd, every 4th.
 inline constexpr uint8_t kMaxLodRate = 4;
 constexpr bool is_lod_rate(uint64_t r) { return r == 1 || r == 2 || r == 4; }
+// An avatar's "priority" range (scene file, add_avatar; higher is degraded later).
+inline constexpr int64_t kMaxLodPriority = 1000000;
 
 struct ControlRequest {
   RequestType type = RequestType::kList;
@@ -89,7 +91,8 @@ struct ControlRequest {
   std::optional<anim::RootMotionMode> root_motion;  // "off", "in_place", "apply" (PROTOCOL.md §6)
   // The avatar's update-rate policy (PROTOCOL.md §4 "Level of detail"):
   // kLodAuto, or a fixed rate 1, 2 or 4 (an update every that many ticks).
-  std::optional<uint8_t> lod;
+  std::optional<uint8_t> lod;  // also add_avatar's
+  std::optional<int32_t> priority;  // add_avatar: -kMaxLodPriority..kMaxLodPriority
   // add_avatar (name, then file or builtin), remove_avatar and reload (name)
   std::string name;
   std::optional<std::string> file;     // relative to --assets

@@ -29,8 +29,7 @@ inline constexpr std::uint64_t kMaxSceneFileBytes = std::uint64_t(16) << 20;
 // Named masks per avatar, and the joints one mask names.
 inline constexpr std::size_t kMaxMasks = 32;
 inline constexpr std::size_t kMaxMaskJoints = 256;
-// A scene's "priority" range (signed; higher is degraded later).
-inline constexpr int64_t kMaxLodPriority = 1000000;
+using proto::kMaxLodPriority;
 
 struct AvatarSpec {
   std::string name;

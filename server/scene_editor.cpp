@@ -148,6 +148,8 @@ void SceneEditor::add(Peer& peer, const proto::ControlRequest& req) {
   AvatarSpec spec;
   spec.name = req.name;
   spec.file = req.builtin ? kBuiltinDemo : *req.file;
+  spec.lod = req.lod.value_or(proto::kLodAuto);
+  spec.priority = req.priority.value_or(0);
   start_import(peer, req, std::move(spec), nullptr);
 }
 

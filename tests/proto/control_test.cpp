@@ -109,6 +109,16 @@ TEST(Control, SceneEditRequests) {
   EXPECT_EQ(*add->file, "people/guest.glb");
   EXPECT_FALSE(add->builtin);
   EXPECT_EQ(*parse_request(R"({"type":"add_avatar","name":"b","builtin":"demo"})")->builtin, "demo");
+  EXPECT_FALSE(add->lod);
+  EXPECT_FALSE(add->priority);
+  const auto ranked = parse_request(R"({"type":"add_avatar","name":"b","builtin":"demo","lod":4,"priority":-1000000})");
+  ASSERT_TRUE(ranked);
+  EXPECT_EQ(*ranked->lod, 4);
+  EXPECT_EQ(*ranked->priority, -1000000);
+  const auto back_ranked = parse_request(to_json_text(*ranked));
+  ASSERT_TRUE(back_ranked);
+  EXPECT_EQ(*back_ranked->priority, -1000000);
+  EXPECT_EQ(*back_ranked->lod, 4);
   EXPECT_EQ(parse_request(R"({"type":"remove_avatar","name":"guest"})")->type, RequestType::kRemoveAvatar);
   EXPECT_EQ(parse_request(R"({"type":"reload","name":"guest"})")->name, "guest");
   const std::string long_name(kMaxAvatarNameBytes + 1, 'n');
@@ -118,6 +128,9 @@ TEST(Control, SceneEditRequests) {
                                 std::string(R"({"type":"add_avatar","name":"a","builtin":"random"})"),
                                 std::string(R"({"type":"add_avatar","name":"a","file":""})"),
                                 std::string(R"({"type":"add_avatar","name":"a","file":7})"),
+                                std::string(R"({"type":"add_avatar","name":"a","builtin":"demo","lod":3})"),
+                                std::string(R"({"type":"add_avatar","name":"a","builtin":"demo","priority":1000001})"),
+                                std::string(R"({"type":"add_avatar","name":"a","builtin":"demo","priority":0.5})"),
                                 R"({"type":"add_avatar","name":"a","file":")" + long_path + R"("})",
                                 std::string(R"({"type":"remove_avatar"})"),
                                 std::string(R"({"type":"reload","name":""})"),

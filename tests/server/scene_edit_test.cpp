@@ -140,6 +140,18 @@ TEST(SceneEdit, AddedAvatarGetsTheNextIdAndStreamsFramesOfItsFile) {
   auto l = ask(*c, list, "avatars");
   ASSERT_TRUE(l);
   EXPECT_EQ((*l)["total"], 3);
+  EXPECT_EQ((*l)["avatars"][2]["lod"], "auto");  // the defaults
+  EXPECT_EQ((*l)["avatars"][2]["priority"], 0);
+  // A level of detail and a priority of its own, as a scene file gives them.
+  proto::ControlRequest ranked = edit(proto::RequestType::kAddAvatar, "ranked", "rig.glb");
+  ranked.lod = 2;
+  ranked.priority = 7;
+  ASSERT_TRUE(ask(*c, ranked, "added"));
+  l = ask(*c, list, "avatars");
+  ASSERT_TRUE(l);
+  EXPECT_EQ((*l)["avatars"][3]["lod"], 2);
+  EXPECT_EQ((*l)["avatars"][3]["update_rate"], 2);
+  EXPECT_EQ((*l)["avatars"][3]["priority"], 7);
 }
 
 TEST(SceneEdit, RemovedAvatarsSubscriberGetsTheEventAndNoFrameAfterIt) {
