@@ -20,14 +20,18 @@ struct Fleet {
   std::shared_ptr<const anim::GltfAsset> asset;
   std::vector<std::unique_ptr<server::AvatarSim>> avatars;
   bench::NaiveRig naive;
+  // On across benchmark runs and repetitions: each avatar's next update is
+  // scheduled by tick, and a tick number that started again would find none due.
+  uint64_t tick = 0;
 
-  Fleet(anim::RigDocument d, int count) : doc(std::move(d)), naive(doc) {
+  Fleet(anim::RigDocument d, int count, uint8_t lod = proto::kLodAuto) : doc(std::move(d)), naive(doc) {
     asset = std::make_shared<const anim::GltfAsset>(*anim::import_gltf_memory(anim::write_glb(doc), "bench.glb"));
     for (int i = 0; i < count; ++i) {
       server::LoadedAvatar la;
       la.spec.name = "a";
       la.spec.name += std::to_string(i);  // not "a" + ...: GCC 12 warns falsely (-Wrestrict)
       la.spec.phase = double(i) * 0.618;
+      la.spec.lod = lod;
       la.asset = asset;
       la.source = "bench.glb";
       avatars.push_back(std::make_unique<server::AvatarSim>(uint32_t(i), la));
@@ -55,15 +59,39 @@ void BM_Tick(benchmark::State& state) {
   const bench::SimdPathArg simd(state, 2);
   if (!simd.ok()) return;
   Fleet& f = fleet(int(state.range(0)), int(state.range(1)));
-  uint64_t tick = 0;
   anim::MixerScratch scratch(anim::kMaxNodes);  // as the tick loop holds it
   for (auto _ : state) {
-    ++tick;
-    for (auto& a : f.avatars) a->run_tick(tick, 1.0 / 30, 1.0 / 30, scratch);
+    ++f.tick;
+    for (auto& a : f.avatars) a->run_tick(f.tick, 1.0 / 30, 1.0 / 30, scratch);
     benchmark::ClobberMemory();
   }
   bench::set_per_joint_time(state, f.joints() * f.avatars.size());
   label(state, int(state.range(0)));
+}
+
+// Level of detail: 100 demo avatars at lod 4, without (fill 0) and with
+// (fill 1) a fill subscriber on their stream (PROTOCOL.md §6 "Interpolated
+// frames"): a quarter are updated each tick; with fill the update also
+// samples one ahead and the other three quarters' frames are interpolated.
+// Per joint of every avatar per tick: compare with BM_Tick/rig:0/avatars:100
+// (every avatar updated every tick) in the same run.
+void BM_TickLod4(benchmark::State& state) {
+  static std::map<bool, std::unique_ptr<Fleet>> cache;
+  const bool fill = state.range(0) != 0;
+  auto& f = cache[fill];
+  if (!f) {
+    f = std::make_unique<Fleet>(anim::make_demo_humanoid(), 100, uint8_t(4));
+    for (auto& a : f->avatars)
+      if (fill) a->enable_fill(), a->stream(server::StreamKind::kTrsQ).fill_subscribers = 1;
+  }
+  anim::MixerScratch scratch(anim::kMaxNodes);
+  for (auto _ : state) {
+    ++f->tick;
+    for (auto& a : f->avatars) a->run_tick(f->tick, 1.0 / 30, 1.0 / 30, scratch);
+    benchmark::ClobberMemory();
+  }
+  bench::set_per_joint_time(state, f->joints() * f->avatars.size());
+  state.SetLabel(fill ? "demo lod4 fill" : "demo lod4");
 }
 
 void BM_TickNaive(benchmark::State& state) {
@@ -90,6 +118,7 @@ void BM_TickNaive(benchmark::State& state) {
 BENCHMARK(BM_Tick)
     ->ArgsProduct({{0, 1, 2}, {1, 100, 1000}, {bench::kSse2Arg, bench::kAvx2Arg}})
     ->ArgNames({"rig", "avatars", "simd"})->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_TickLod4)->Arg(0)->Arg(1)->ArgName("fill")->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_TickNaive)->ArgsProduct({{0, 1, 2}, {1, 100, 1000}})->ArgNames({"rig", "avatars"})->Unit(benchmark::kMicrosecond);
 
 BENCHMARK_MAIN();

@@ -366,7 +366,11 @@ std::size_t AvatarSim::fill(uint64_t tick) {
   const float u = float(double(tick - f.from_tick) / double(ahead_tick_ - f.from_tick));
   const anim::BlendLayer between[] = {{.transforms = f.from, .weight = 1 - u}, {.transforms = f.ahead, .weight = u}};
   (void)anim::BlendingJob{.layers = between, .rest_pose = skeleton_->rest_pose, .output = pose_.locals}.Run();  // sized at creation
-  update_models();
+  // Model space and the palette only for the matrix streams that take fill
+  // frames: TRS frames carry the locals.
+  if (streams_[std::size_t(StreamKind::kMat43Model)].fill_subscribers.load(std::memory_order_relaxed) > 0 ||
+      streams_[std::size_t(StreamKind::kMat43Palette)].fill_subscribers.load(std::memory_order_relaxed) > 0)
+    update_models();
   frame_ = f.from_info;
   const anim::PlanarMotion& a = f.from_info.world;
   const anim::PlanarMotion& b = f.ahead_info.world;

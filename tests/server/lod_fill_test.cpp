@@ -9,6 +9,7 @@
 #include <optional>
 #include <vector>
 
+#include <glm/gtc/matrix_transform.hpp>
 #include <glm/gtc/quaternion.hpp>
 #include <glm/glm.hpp>
 #include <gtest/gtest.h>
@@ -193,4 +194,52 @@ TEST(LodFill, OnlyWhileAFillSubscriberIsThere) {
     if (auto f = filled.tick(t, scratch)) ++frames, interpolated += f->header.interpolated();
   EXPECT_EQ(interpolated, 0u);
   EXPECT_EQ(frames, 10u);  // every 2nd tick
+}
+
+// A palette stream's fill frames: model space and the palette of the
+// interpolated locals (the TRS_F32 stream's fill frame of the same tick),
+// composed here with GLM: parent x T x R x S, then x the inverse bind.
+TEST(LodFill, PaletteFillFramesAreThePaletteOfTheInterpolatedLocals) {
+  const std::vector<LoadedAvatar> loaded = *load_scene(demo_scene(1));
+  Played played(loaded[0], true);
+  AvatarSim& a = played.avatar;
+  PoseStream& palette_stream = a.stream(StreamKind::kMat43Palette);
+  palette_stream.enable(a.max_frame_bytes(StreamKind::kMat43Palette));
+  StreamSubscriber sub(palette_stream), fill(palette_stream.fill_subscribers);
+  anim::MixerScratch scratch(anim::kMaxNodes);
+  AvatarCommand c = command_for(a);
+  c.set_lod = true;
+  c.lod = 4;
+  a.apply(c);
+  const anim::Skeleton& sk = a.skeleton();
+  std::vector<anim::Mat34> palette(sk.joint_count());
+  std::size_t compared = 0;
+  for (uint64_t t = 1; t <= 12; ++t) {
+    const std::optional<Frame> trs = played.tick(t, scratch);
+    ASSERT_TRUE(trs);
+    const PoseStream::Slot* slot = palette_stream.take_latest();
+    ASSERT_NE(slot, nullptr);
+    const std::span<const std::byte> body(slot->bytes.get() + proto::kHeaderBytes, slot->size - proto::kHeaderBytes);
+    const auto h = proto::decode_pose(a.layout(), body, {{}, palette});
+    ASSERT_TRUE(h);
+    EXPECT_EQ(h->interpolated(), trs->header.interpolated());
+    if (!h->interpolated()) continue;
+    std::vector<glm::dmat4> models(sk.node_count());
+    for (std::size_t n = 0; n < sk.node_count(); ++n) {
+      const anim::Transform& l = trs->locals[n];
+      const glm::dmat4 local = glm::translate(glm::dmat4(1), vec(l.translation)) * glm::mat4_cast(quat(l.rotation)) *
+                               glm::scale(glm::dmat4(1), vec(l.scale));
+      models[n] = sk.parents[n] < 0 ? local : models[std::size_t(sk.parents[n])] * local;
+    }
+    for (std::size_t j = 0; j < sk.joint_count(); ++j) {
+      glm::dmat4 inverse_bind(1);
+      for (int r = 0; r < 3; ++r)
+        for (int col = 0; col < 4; ++col) inverse_bind[col][r] = sk.inverse_binds[j](r, col);
+      const glm::dmat4 want = models[std::size_t(sk.joint_nodes[j])] * inverse_bind;
+      for (int r = 0; r < 3; ++r)
+        for (int col = 0; col < 4; ++col) EXPECT_NEAR(palette[j](r, col), want[col][r], 1e-4) << "joint " << j << " tick " << t;
+    }
+    ++compared;
+  }
+  EXPECT_EQ(compared, 8u);  // updates at 1 (the command), 4, 8 and 12 (phase 0); the 8 ticks between
 }
