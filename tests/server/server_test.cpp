@@ -726,6 +726,43 @@ nlohmann::json request_reply(Connection& c, StreamDecoder& dec, proto::RequestTy
 
 }  // namespace
 
+// Fill across the threads (PROTOCOL.md §6 "Interpolated frames"): a fill
+// subscription to an avatar at lod 4 gets a frame on every tick, three of
+// four flagged interpolated with the sequence of the exact frame before them;
+// a plain subscription on another connection gets only the exact ones.
+TEST(Server, AFillSubscriptionGetsEveryTickAndAPlainOneOnlyTheExactFrames) {
+  TestServer s(1, 60);
+  auto filled = connect(s.port);
+  auto plain = connect(s.port);
+  proto::ControlRequest sub = subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal);
+  ASSERT_TRUE(plain->send_request(sub));
+  sub.fill = true;
+  ASSERT_TRUE(filled->send_request(sub));
+  StreamDecoder dec, plain_dec;
+  ASSERT_TRUE(filled->send_request(set_lod("demo-0", 4)));
+  auto ok = filled->await_reply("ok", 2000ms, [&](const client::Message& m) { (void)dec.handle(m); });
+  ASSERT_TRUE(ok) << ok.error();
+  const Received f = collect(*filled, dec, 1, 48, 5000ms);
+  const Received p = collect(*plain, plain_dec, 1, 12, 5000ms);
+  const auto& fill = f.frames.at(0);
+  ASSERT_GE(fill.size(), 48u);
+  std::size_t interpolated = 0;
+  // The first frames may predate the command (the reply and frames race).
+  for (std::size_t i = 9; i < fill.size(); ++i) {
+    EXPECT_EQ(proto::pose_lod_rate(fill[i].flags), 4u) << i;
+    if (!fill[i].interpolated()) {
+      EXPECT_EQ(fill[i].sequence, fill[i - 1].sequence + 1) << i;
+      continue;
+    }
+    ++interpolated;
+    EXPECT_EQ(fill[i].sequence, fill[i - 1].sequence) << i;
+    // One tick on, unless the loaded machine made the server skip one.
+    EXPECT_GE(fill[i].tick, fill[i - 1].tick + 1) << i;
+  }
+  EXPECT_GE(interpolated, (fill.size() - 9) * 3 / 4 - 3);
+  for (const proto::PoseHeader& h : p.frames.at(0)) EXPECT_FALSE(h.interpolated());
+}
+
 // Level of detail (PROTOCOL.md §4, §6), the budget off: `set` lod 2 makes an
 // avatar produce a frame every 2nd tick, on the ticks of its phase (id % 2),
 // each sequence step 1 and flagged rate 2, sampled exactly at its
