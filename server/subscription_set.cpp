@@ -85,8 +85,7 @@ void SubscriptionSet::set_fill(Subscription& s, bool fill) {
 bool SubscriptionSet::unsubscribe(uint32_t avatar_id) {
   const auto it = active_.find(avatar_id);
   if (it == active_.end()) return false;
-  it->second->subscriber.reset();
-  it->second->fill_subscriber.reset();
+  it->second->end();
   active_.erase(it);
   return true;
 }
@@ -157,7 +156,7 @@ void SubscriptionSet::write_done() {
 
 void SubscriptionSet::release_all() {
   released_ = true;
-  for (auto& [id, s] : active_) s->subscriber.reset();
+  for (auto& [id, s] : active_) s->end();
   active_.clear();
 }
 

@@ -113,6 +113,8 @@ class SubscriptionSet {
     bool udp = false;
     StreamSubscriber subscriber;  // inactive once unsubscribed or closed
     StreamSubscriber fill_subscriber;  // active while it takes interpolated frames
+    // Both counts released: after this nothing here points into the avatar.
+    void end() { subscriber.reset(), fill_subscriber.reset(); }
     std::vector<std::byte> pending, inflight;
     std::size_t pending_size = 0, inflight_size = 0;
     bool has_pending = false;

@@ -208,3 +208,29 @@ TEST(SubscriptionSet, SlowPeerVerdicts) {
   ASSERT_TRUE(too_slow);
   EXPECT_NE(too_slow->find("dropped 9 of 10"), std::string::npos) << *too_slow;
 }
+
+// Fill (PROTOCOL.md §6) is a second count on the stream: it follows the
+// subscription's kind, ends with unsubscribe, and with release_all (a closed
+// peer; before, a closed peer's fill count stayed up, the tick kept filling,
+// and the count pointed into an avatar that a removal could free).
+TEST(SubscriptionSet, FillCountFollowsTheSubscriptionAndEndsWithIt) {
+  Fixture f;
+  auto fills = [&](StreamKind k) { return f.a.stream(k).fill_subscribers.load(); };
+  SubscriptionSet s(f.server_budget, f.limits, f.stats);
+  ASSERT_EQ(s.subscribe(f.a, StreamKind::kTrsQ, 1, false, true), SubscriptionSet::Subscribed::kAdded);
+  EXPECT_EQ(fills(StreamKind::kTrsQ), 1u);
+  EXPECT_TRUE(s.params(f.a.id())->fill);
+  ASSERT_EQ(s.subscribe(f.a, StreamKind::kTrsQ, 1, false, false), SubscriptionSet::Subscribed::kUpdated);
+  EXPECT_EQ(fills(StreamKind::kTrsQ), 0u);
+  ASSERT_EQ(s.subscribe(f.a, StreamKind::kTrsQ, 1, false, true), SubscriptionSet::Subscribed::kUpdated);
+  ASSERT_EQ(s.subscribe(f.a, StreamKind::kMat43Palette, 1, false, true), SubscriptionSet::Subscribed::kUpdated);
+  EXPECT_EQ(fills(StreamKind::kTrsQ), 0u);
+  EXPECT_EQ(fills(StreamKind::kMat43Palette), 1u);
+  EXPECT_TRUE(s.unsubscribe(f.a.id()));
+  EXPECT_EQ(fills(StreamKind::kMat43Palette), 0u);
+  ASSERT_EQ(s.subscribe(f.b, StreamKind::kTrsF32, 1, false, true), SubscriptionSet::Subscribed::kAdded);
+  EXPECT_EQ(f.b.stream(StreamKind::kTrsF32).fill_subscribers.load(), 1u);
+  s.release_all();
+  EXPECT_EQ(f.b.stream(StreamKind::kTrsF32).fill_subscribers.load(), 0u);
+  EXPECT_EQ(f.b.stream(StreamKind::kTrsF32).subscribers.load(), 0u);
+}
