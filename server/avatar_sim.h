@@ -1,7 +1,8 @@
 #pragma once
 // AvatarSim: one avatar's playback state, pose buffers and outgoing streams.
-// Everything is sized at creation; advance/evaluate/encode run on the tick
-// thread and never allocate. Fields the I/O thread reads are either
+// Everything is sized at creation (the fill poses by the I/O thread, before
+// the first fill subscriber); advance/evaluate/encode run on the tick thread
+// and never allocate. Fields the I/O thread reads are either
 // immutable after construction or atomics.
 #include <array>
 #include <atomic>
