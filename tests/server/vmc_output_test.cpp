@@ -218,6 +218,32 @@ TEST(VmcOutput, RootMotionRidesInRootPos) {
   EXPECT_GT(prev_z, anim::kDemoStrideSpeed);  // past one loop (1 s) without snapping back
 }
 
+// An avatar at every 4th tick (lod 4) still reaches a VMC receiver on every
+// tick: the output takes fill frames (PROTOCOL.md §6), which interpolate the
+// world transform too, so the walk's z (linear in time) stays on its line.
+TEST(VmcOutput, ALodFourAvatarIsSentOnEveryTickInterpolated) {
+  constexpr int kHz = 60;
+  Receiver rx;
+  const auto server = std::make_unique<test::TestServer>(
+      1, kHz, [&](server::ServerOptions& opt) { opt.vmc_out = {{"127.0.0.1", rx.port(), "demo-0"}}; },
+      [](std::vector<server::AvatarSpec>& specs) {
+        specs[0].clip = "walk_forward";
+        specs[0].root_motion = anim::RootMotionMode::kApply;
+        specs[0].lod = 4;
+      });
+  rx.receive(40, std::chrono::seconds(10));
+  ASSERT_GE(rx.frames.size(), 40u);
+  EXPECT_TRUE(rx.errors.empty()) << rx.errors.front();
+  std::size_t one_tick_steps = 0;
+  for (std::size_t i = 1; i < rx.frames.size(); ++i) {
+    const double t = std::round(double(rx.frames[i].time) * kHz) / kHz;
+    one_tick_steps += std::round(double(rx.frames[i].time - rx.frames[i - 1].time) * kHz) == 1;
+    EXPECT_NEAR(rx.frames[i].root.v[2], anim::kDemoStrideSpeed * t, 1e-3) << "t " << t;
+  }
+  // Not every 4th: a loaded machine may skip a tick or the I/O thread pass one over.
+  EXPECT_GE(one_tick_steps, (rx.frames.size() - 1) * 3 / 4);
+}
+
 TEST(VmcOutput, RateDivisorSendsEveryDthTick) {
   constexpr int kHz = 60;
   Receiver rx;
