@@ -61,6 +61,18 @@ int main(int argc, char** argv) {
                  "Level of detail: when the smoothed tick work nears this percentage of the period, avatars with lod "
                  "\"auto\" update every 2nd or 4th tick, least important first (0 = off)")
       ->check(CLI::Range(0.0, 100.0))->capture_default_str();
+  opt.tick_threads = default_tick_threads();
+  app.add_option("--tick-threads", opt.tick_threads,
+                 fmt::format("Threads that run the tick's avatars, the tick thread included (1..{}; default: the CPUs "
+                             "this process may use, less one for the I/O thread, at least 1)", kMaxTickThreads))
+      ->check([](const std::string& v) -> std::string {
+        int n = 0;
+        const auto [end, err] = std::from_chars(v.data(), v.data() + v.size(), n);
+        if (err != std::errc() || end != v.data() + v.size()) return v + " is not a whole number";
+        auto checked = check_tick_threads(n);
+        return checked ? "" : checked.error();
+      })
+      ->capture_default_str();
   app.add_option("--port", opt.port, "TCP port (0 = ephemeral)")->capture_default_str();
   app.add_option("--bind", opt.bind, "Address to listen on")->capture_default_str();
   app.add_option("--max-clients", opt.max_clients, "Clients beyond this are refused")->check(CLI::Range(1, 100000))->capture_default_str();
@@ -240,7 +252,7 @@ int main(int argc, char** argv) {
   std::fflush(stdout);
   for (const std::string& w : server.warnings()) log_event(LogLevel::kWarn, "web_root_warning", {{"warning", w}});
   log_event(LogLevel::kInfo, "serving",
-            {{"avatars", server.avatar_count()}, {"hz", opt.hz}, {"bind", opt.bind}, {"port", *port},
+            {{"avatars", server.avatar_count()}, {"hz", opt.hz}, {"tick_threads", opt.tick_threads}, {"bind", opt.bind}, {"port", *port},
              {"http_port", opt.http_port ? nlohmann::json(server.http_port()) : nlohmann::json(nullptr)},
              {"udp_port", opt.udp_port ? nlohmann::json(server.udp_port()) : nlohmann::json(nullptr)},
              {"web_root", opt.web_root}, {"shared_dir", shared_data_dir().string()},

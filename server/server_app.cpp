@@ -54,7 +54,7 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
       tick_avatars_(tick_list(avatars_, options_.relay.has_value())),
       server_id_(random_server_id()),
       tick_(tick_avatars_, commands_, notifier_, stats_, options_.hz, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0,
-            options_.tick_budget_percent),
+            options_.tick_budget_percent, options_.tick_threads),
       registry_(io_, avatars_, stats_, options_.memory_budget_bytes,
                 AdmissionLimits{options_.max_clients, options_.max_per_address}, options_.log_connections),
       scene_editor_(io_, avatars_, tick_avatars_, registry_, options_.assets),
@@ -113,6 +113,7 @@ tl::expected<void, std::string> ServerApp::open_nats() {
 }
 
 tl::expected<uint16_t, std::string> ServerApp::listen() {
+  if (auto threads = check_tick_threads(options_.tick_threads); !threads) return tl::unexpected("tick_threads: " + threads.error());
   auto tcp = listener_.open(options_.bind, options_.port);
   if (!tcp) return tcp;
   if (options_.udp_port) {

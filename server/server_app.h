@@ -50,6 +50,11 @@ struct ServerOptions {
   // that an embedding, or a test, never sees its rates depend on how fast
   // the machine is.
   double tick_budget_percent = 0;
+  // --tick-threads: the tick thread plus workers over the avatars (1 ..
+  // kMaxTickThreads). 1 unless asked for (the binary asks for
+  // default_tick_threads()): an embedding, or a test, gets no threads it
+  // did not ask for.
+  int tick_threads = 1;
   bool handle_signals = true;
   bool log_connections = true;
   SessionConfig session;
@@ -82,7 +87,8 @@ class ServerApp {
   ~ServerApp();
 
   // Opens the TCP port, then the HTTP and UDP ports when there are; returns
-  // the bound TCP port (the real one for port 0).
+  // the bound TCP port (the real one for port 0). Refuses, first, a
+  // tick_threads out of check_tick_threads' range.
   tl::expected<uint16_t, std::string> listen();
   uint16_t http_port() const { return http_port_; }
   uint16_t udp_port() const { return udp_.port(); }  // bound by listen(); 0 when off

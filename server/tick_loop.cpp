@@ -12,10 +12,6 @@ namespace posecast::server {
 
 namespace {
 
-// Avatars ahead whose schedule is prefetched: enough to cover a memory
-// latency (~100 ns) at the ~10 ns a skipped avatar takes.
-constexpr std::size_t kLodPrefetchAhead = 8;
-
 double process_cpu_us() {
   timespec ts{};
   clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
@@ -25,7 +21,7 @@ double process_cpu_us() {
 }  // namespace
 
 TickLoop::TickLoop(TickAvatars& avatars, CommandQueue& commands, TickNotifier& notifier,
-                   ServerStats& stats, int hz, double stats_window_s, double tick_budget_percent)
+                   ServerStats& stats, int hz, double stats_window_s, double tick_budget_percent, int tick_threads)
     : avatars_(avatars),
       commands_(commands),
       notifier_(notifier),
@@ -33,7 +29,7 @@ TickLoop::TickLoop(TickAvatars& avatars, CommandQueue& commands, TickNotifier& n
       hz_(hz),
       period_(std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(1.0 / hz))),
       window_ticks_(std::max<uint64_t>(1, uint64_t(std::llround(stats_window_s * hz)))),
-      mixer_scratch_(anim::kMaxNodes),
+      workers_(tick_threads, avatars.acquire().by_id.size() + kMaxAddedAvatars),
       budget_us_(std::max(0.0, tick_budget_percent) / 100.0 * 1e6 / hz),
       timer_(io_) {
   const std::size_t capacity = avatars.acquire().by_id.size() + kMaxAddedAvatars;
@@ -55,6 +51,7 @@ void TickLoop::start() {
   window_cpu_us_ = process_cpu_us();
   timer_.expires_at(start_ + period_);
   schedule();
+  workers_.start();
   thread_ = std::thread([this] {
     ::pthread_setname_np(::pthread_self(), kTickThreadName);
     io_.run();
@@ -67,6 +64,7 @@ void TickLoop::stop() {
   // Wakes a thread waiting on the timer; a tick already running sees the flag.
   io_.stop();
   thread_.join();
+  workers_.stop();  // after the tick thread: no tick is in progress
 }
 
 void TickLoop::schedule() {
@@ -92,27 +90,14 @@ void TickLoop::on_tick() {
   const double dt = double(tick - last_sim_tick_) * std::chrono::duration<double>(period_).count();
   last_sim_tick_ = tick;
   const double period_s = std::chrono::duration<double>(period_).count();
-  uint64_t frames = 0;
   // The budget decides every kLodAdjustTicks ticks, on this tick's avatars:
   // only then are they gathered for it.
   const bool deciding = tick % kLodAdjustTicks == 0;
-  std::size_t gathered = 0;
-  const std::size_t count = list.by_id.size();
-  for (std::size_t i = 0; i < count; ++i) {
-    AvatarSim* a = list.by_id[i];
-    // Most avatars at a reduced rate are only looked at: fetch the state
-    // that decides it a few avatars ahead, so the look costs no cache miss.
-    if (i + kLodPrefetchAhead < count && list.by_id[i + kLodPrefetchAhead] != nullptr)
-      __builtin_prefetch(list.by_id[i + kLodPrefetchAhead]->schedule_state());
-    if (a == nullptr) continue;
-    if (deciding && gathered < lod_avatars_.size()) {
-      lod_avatars_[gathered] = a;
-      lod_rates_[gathered] = a->update_rate();
-      lod_auto_[gathered] = a->lod_auto();
-      ++gathered;
-    }
-    frames += a->run_tick(tick, dt, period_s, mixer_scratch_);
-  }
+  const TickWorkResult done = workers_.run({.list = &list, .tick = tick, .dt = dt, .period_s = period_s,
+                                            .lod_avatars = deciding ? std::span(lod_avatars_) : std::span<AvatarSim*>(),
+                                            .lod_rates = lod_rates_, .lod_auto = lod_auto_});
+  const uint64_t frames = done.frames;
+  const std::size_t gathered = done.gathered;
   // Rates change only between ticks' loops, so this tick's frames carry the
   // rate they were scheduled with.
   avatars_.done(list);
@@ -126,7 +111,9 @@ void TickLoop::on_tick() {
   stats_.tick_work.add(work_us);
   stats_.ticks.fetch_add(1, std::memory_order_relaxed);
   Clock::time_point next = deadline + period_;
-  const bool late = end > next;  // CONVENTIONS.md 10: work ended after the next deadline
+  // CONVENTIONS.md 10: work ended after the next deadline; `end` is after
+  // run() joined the workers, so it is the last worker's end.
+  const bool late = end > next;
   if (late) stats_.late_ticks.fetch_add(1, std::memory_order_relaxed);
   uint64_t behind = 0;
   if (next <= end) {

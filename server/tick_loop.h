@@ -3,8 +3,10 @@
 // absolute (start + k * period, steady_timer::expires_at); an overrun moves
 // the deadline to the first period boundary after now and counts the
 // skipped ticks instead of bursting to catch up. Each tick: apply queued
-// commands, advance / sample / model space / palette for every avatar, encode
-// each subscribed stream once, publish, and wake the I/O thread.
+// commands (on the tick thread, before any worker runs), then advance /
+// sample / model space / palette for every avatar and encode each subscribed
+// stream once, spread over the tick threads (TickWorkers), publish, and wake
+// the I/O thread once the last worker is done.
 #include <atomic>
 #include <chrono>
 #include <memory>
@@ -21,6 +23,7 @@
 #include "server/lod_budget.h"
 #include "server/server_stats.h"
 #include "server/tick_notifier.h"
+#include "server/tick_workers.h"
 
 namespace posecast::server {
 
@@ -30,10 +33,11 @@ class TickLoop {
 
   // tick_budget_percent: the level-of-detail budget (lod_budget.h) as a
   // percentage of the period; 0 turns the budget off (auto avatars then run
-  // every tick; fixed lods still apply).
+  // every tick; fixed lods still apply). tick_threads: the tick thread plus
+  // workers (1 .. kMaxTickThreads, check_tick_threads).
   TickLoop(TickAvatars& avatars, CommandQueue& commands, TickNotifier& notifier,
            ServerStats& stats, int hz, double stats_window_s,
-           double tick_budget_percent = 0);
+           double tick_budget_percent = 0, int tick_threads = 1);
   ~TickLoop();
 
   void start();
@@ -41,6 +45,7 @@ class TickLoop {
   // further tick starts, and the thread is joined. Idempotent.
   void stop();
   int hz() const { return hz_; }
+  int tick_threads() const { return workers_.threads(); }
   uint64_t current_tick() const { return tick_.load(std::memory_order_relaxed); }
   Clock::time_point start_time() const { return start_; }
 
@@ -60,10 +65,11 @@ class TickLoop {
   const int hz_;
   const Clock::duration period_;
   const uint64_t window_ticks_;
-  // The layers' samples while an avatar blends (tick thread only): one for
-  // all avatars, sized for the largest skeleton there can be.
-  anim::MixerScratch mixer_scratch_;
-  // The budget's inputs, gathered during the tick (tick thread only), sized
+  // The avatars' work each tick, on the tick thread and the workers (each
+  // with its own mixer scratch).
+  TickWorkers workers_;
+  // The budget's inputs, gathered during the tick (each worker over its
+  // range, copied here in id order after the join: tick thread only), sized
   // at start for every avatar there can be (the scene's plus
   // kMaxAddedAvatars): the tick never allocates for them. Avatars beyond the
   // capacity (none with the editor's limits) keep their rate.

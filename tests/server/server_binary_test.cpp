@@ -118,6 +118,9 @@ TEST(ServerBinary, BadOptionsAndScenesExitTwo) {
   fclose(f);
   for (const auto& args : std::vector<std::vector<std::string>>{
            {POSECAST_SERVER_BIN, "--hz", "10"},
+           {POSECAST_SERVER_BIN, "--tick-threads", "0"},
+           {POSECAST_SERVER_BIN, "--tick-threads", "65"},
+           {POSECAST_SERVER_BIN, "--tick-threads", "two"},
            {POSECAST_SERVER_BIN, "--config", bad},
            {POSECAST_SERVER_BIN, "--config", "/nonexistent.json"},
            {POSECAST_SERVER_BIN, "--bind", "not-an-address", "--port", "0"},

@@ -1,0 +1,340 @@
+// The tick spread over worker threads (issue 14 item 1, TickWorkers). The
+// references are independent of the pool: the frames come from a plain loop
+// over AvatarSim::run_tick with one scratch (what the tick did before it had
+// workers), the level-of-detail gather from reading the list here, the
+// partition from a brute-force search over every split, and late ticks from
+// a work time this test measures with its own clock.
+#include <algorithm>
+#include <chrono>
+#include <map>
+#include <memory>
+#include <random>
+#include <thread>
+#include <tuple>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "server/avatar_list.h"
+#include "server/server_app.h"
+#include "server/tick_loop.h"
+#include "server/tick_workers.h"
+
+using namespace posecast;
+using namespace posecast::server;
+using namespace std::chrono_literals;
+
+namespace {
+
+constexpr double kPeriodS = 1.0 / 30;
+constexpr std::array kKinds{StreamKind::kTrsQ, StreamKind::kMat43Palette, StreamKind::kMat43Model};
+
+// Random rigs of different joint counts (one clip each) interleaved with
+// demo avatars (several clips, so they can blend): rig, demo, rig, demo, ...
+// Costs differ from avatar to avatar.
+std::vector<LoadedAvatar> mixed_scene(int demo, std::vector<int> rig_joints) {
+  std::vector<AvatarSpec> specs = demo_scene(demo);
+  for (std::size_t i = 0; i < rig_joints.size(); ++i) {
+    AvatarSpec s;
+    s.name = "rig-" + std::to_string(i);
+    s.file = "builtin:random";
+    s.joints = rig_joints[i];
+    s.seed = 10 + i;
+    specs.insert(specs.begin() + std::ptrdiff_t(std::min(specs.size(), 2 * i)), s);
+  }
+  auto loaded = load_scene(specs);
+  EXPECT_TRUE(loaded) << (loaded ? "" : loaded.error().message);
+  return loaded ? *loaded : std::vector<LoadedAvatar>{};
+}
+
+// Each with the streams `kinds` subscribed.
+struct Avatars {
+  std::vector<std::unique_ptr<AvatarSim>> owned;
+  AvatarList list;
+  explicit Avatars(const std::vector<LoadedAvatar>& scene, std::span<const StreamKind> kinds = kKinds) {
+    for (std::size_t i = 0; i < scene.size(); ++i) {
+      owned.push_back(std::make_unique<AvatarSim>(uint32_t(i), scene[i]));
+      for (StreamKind k : kinds) {
+        owned.back()->stream(k).enable(owned.back()->max_frame_bytes(k));
+        owned.back()->stream(k).subscribers = 1;
+      }
+      list.by_id.push_back(owned.back().get());
+    }
+  }
+};
+
+// (avatar, kind, tick) -> the encoded frame.
+using Frames = std::map<std::tuple<uint32_t, int, uint64_t>, std::vector<std::byte>>;
+
+void take_frames(AvatarList& list, uint64_t tick, Frames& out) {
+  for (AvatarSim* a : list.by_id) {
+    if (a == nullptr) continue;
+    for (StreamKind k : kKinds)
+      if (const PoseStream::Slot* s = a->stream(k).take_latest())
+        out[{a->id(), int(k), tick}] = std::vector<std::byte>(s->bytes.get(), s->bytes.get() + s->size);
+  }
+}
+
+// What the tick's own loop does at these ticks, besides run_tick: the commands
+// (crossfades and masked layers, so the mixer scratch is used; applied
+// before the avatars run, as the tick does) and reduced update rates.
+void before_tick(AvatarList& list, uint64_t tick) {
+  for (AvatarSim* a : list.by_id) {
+    if (a == nullptr) continue;
+    if (tick == 1 && a->id() % 3 == 1) a->set_update_rate(a->id() % 2 ? 2 : 4);
+    if (tick == 4 && a->clip_count() > 1) {
+      AvatarCommand c{.avatar = a->id(), .target = a, .set_layers = true, .layer_count = 1};
+      c.layers[0] = {.clip = a->clip(1), .clip_index = 1};
+      c.fade = 20 * kPeriodS;  // still blending at the end
+      if (const int mask = a->find_mask("upper_body"); mask >= 0 && a->id() % 2 == 0) {
+        c.layer_count = 2;
+        c.layers[1] = {.clip = a->clip(0), .clip_index = 0, .weight = 0.7f, .mask = int16_t(mask)};
+      }
+      a->apply(c);
+    }
+  }
+}
+
+TickWork no_gather(const AvatarList& list, uint64_t tick) {
+  return {.list = &list, .tick = tick, .dt = kPeriodS, .period_s = kPeriodS, .lod_avatars = {}, .lod_rates = {}, .lod_auto = {}};
+}
+
+constexpr uint64_t kTicks = 2 * kLodAdjustTicks + 3;  // two rebalances
+
+Frames reference_frames(const std::vector<LoadedAvatar>& scene, bool with_hole) {
+  Avatars avatars(scene);
+  if (with_hole) avatars.list.by_id[3] = nullptr;  // a removed avatar
+  anim::MixerScratch scratch(anim::kMaxNodes);
+  Frames frames;
+  for (uint64_t tick = 1; tick <= kTicks; ++tick) {
+    before_tick(avatars.list, tick);
+    for (AvatarSim* a : avatars.list.by_id)
+      if (a != nullptr) a->run_tick(tick, kPeriodS, kPeriodS, scratch);
+    take_frames(avatars.list, tick, frames);
+  }
+  return frames;
+}
+
+}  // namespace
+
+// The same scene with 1, 2 and 3 tick threads gives the frames a single
+// loop gives, byte for byte, tick by tick, across rebalances, blends and
+// reduced rates; each decision tick gathers every avatar in id order.
+TEST(TickWorkers, FramesAreBitForBitThoseOfOneLoop) {
+  // The costly rigs in the first half: the equal-count start is
+  // unbalanced, so the boundaries move during the run. Every range holds
+  // demo avatars, which blend: the workers use their scratch at once.
+  const std::vector<LoadedAvatar> scene = mixed_scene(6, {250, 200, 150, 4, 3, 2});
+  for (bool with_hole : {false, true}) {
+    const Frames expected = reference_frames(scene, with_hole);
+    ASSERT_FALSE(expected.empty());
+    for (int threads : {1, 2, 3}) {
+      SCOPED_TRACE(::testing::Message() << threads << " threads, hole " << with_hole);
+      Avatars avatars(scene);
+      if (with_hole) avatars.list.by_id[3] = nullptr;
+      TickWorkers workers(threads, avatars.list.by_id.size());
+      workers.start();
+      std::vector<std::vector<std::size_t>> bounds_seen;
+      std::vector<AvatarSim*> lod_avatars(avatars.list.by_id.size());
+      std::vector<uint8_t> lod_rates(lod_avatars.size()), lod_auto(lod_avatars.size());
+      Frames frames;
+      uint64_t frame_count = 0;
+      for (uint64_t tick = 1; tick <= kTicks; ++tick) {
+        before_tick(avatars.list, tick);
+        const bool deciding = tick % kLodAdjustTicks == 0;
+        // The reference gather, read before the tick (run_tick changes no rate).
+        std::vector<std::pair<AvatarSim*, uint8_t>> want;
+        for (AvatarSim* a : avatars.list.by_id)
+          if (a != nullptr) want.emplace_back(a, a->update_rate());
+        std::fill(lod_avatars.begin(), lod_avatars.end(), nullptr);
+        const TickWorkResult r =
+            workers.run({.list = &avatars.list, .tick = tick, .dt = kPeriodS, .period_s = kPeriodS,
+                         .lod_avatars = deciding ? std::span(lod_avatars) : std::span<AvatarSim*>(),
+                         .lod_rates = lod_rates, .lod_auto = lod_auto});
+        bounds_seen.emplace_back(workers.bounds().begin(), workers.bounds().end());
+        frame_count += r.frames;
+        if (deciding) {
+          ASSERT_EQ(r.gathered, want.size()) << tick;
+          for (std::size_t i = 0; i < want.size(); ++i) {
+            EXPECT_EQ(lod_avatars[i], want[i].first) << tick << " " << i;
+            EXPECT_EQ(lod_rates[i], want[i].second) << tick << " " << i;
+            EXPECT_EQ(lod_auto[i], want[i].first->lod_auto()) << tick << " " << i;
+          }
+        } else {
+          EXPECT_EQ(r.gathered, 0u);
+        }
+        take_frames(avatars.list, tick, frames);
+      }
+      workers.stop();
+      EXPECT_EQ(frame_count, expected.size());
+      ASSERT_EQ(frames.size(), expected.size());
+      for (const auto& [key, bytes] : expected) {
+        const auto it = frames.find(key);
+        ASSERT_NE(it, frames.end()) << "avatar " << std::get<0>(key) << " tick " << std::get<2>(key);
+        ASSERT_EQ(it->second, bytes) << "avatar " << std::get<0>(key) << " kind " << std::get<1>(key) << " tick "
+                                     << std::get<2>(key);
+      }
+      if (threads > 1) {
+        EXPECT_TRUE(std::any_of(bounds_seen.begin(), bounds_seen.end(), [&](const auto& b) { return b != bounds_seen.front(); }))
+            << "the partition never followed the costs";
+      }
+    }
+  }
+}
+
+// More threads than avatars, an empty list, a list that grows and shrinks
+// between ticks: every avatar still runs once per tick.
+TEST(TickWorkers, EveryAvatarRunsOnceWhateverTheListsSize) {
+  const std::vector<LoadedAvatar> scene = mixed_scene(3, {5, 12});
+  Avatars avatars(scene, std::array{StreamKind::kTrsQ});
+  TickWorkers workers(4, 3);  // room for fewer avatars than the list holds at times
+  workers.start();
+  AvatarList list;
+  const std::vector<std::size_t> sizes{0, 1, 2, 5, 5, 3, 5, 0, 4};
+  for (uint64_t tick = 1; tick <= 3 * sizes.size(); ++tick) {
+    const std::size_t n = sizes[tick % sizes.size()];
+    list.by_id.assign(avatars.list.by_id.begin(), avatars.list.by_id.begin() + std::ptrdiff_t(n));
+    const TickWorkResult r = workers.run(no_gather(list, tick));
+    EXPECT_EQ(r.frames, n) << tick;  // one TRS_Q frame per avatar, each at rate 1
+    for (std::size_t i = 0; i < n; ++i) {
+      const PoseStream::Slot* s = list.by_id[i]->stream(StreamKind::kTrsQ).take_latest();
+      ASSERT_NE(s, nullptr) << tick << " " << i;
+    }
+    ASSERT_EQ(workers.bounds().back(), n);
+    ASSERT_TRUE(std::is_sorted(workers.bounds().begin(), workers.bounds().end()));
+  }
+}
+
+// Against a brute-force search over every split into 2 and 3 ranges: no
+// range of the result costs more than the best split's costliest range plus
+// one item (the boundary rounds to whole items), or that divided by
+// 1 - kRebalanceMinGain when the old boundaries are kept.
+TEST(TickWorkers, PartitionIsWithinOneItemOfTheBestContiguousSplit) {
+  std::mt19937 rng(5);
+  std::lognormal_distribution<float> cost(0, 1);
+  for (int trial = 0; trial < 60; ++trial) {
+    const std::size_t items = 2 + std::size_t(trial) * 5, ranges = trial % 2 ? 3 : 2;
+    std::vector<float> item_cost(items);
+    for (float& c : item_cost) c = cost(rng);
+    if (trial % 3 == 0) std::sort(item_cost.rbegin(), item_cost.rend());  // the costly ones together
+    std::vector<double> prefix(items + 1);  // prefix[i]: items [0, i)
+    for (std::size_t i = 0; i < items; ++i) prefix[i + 1] = prefix[i] + item_cost[i];
+    const auto range_cost = [&](std::size_t lo, std::size_t hi) { return prefix[hi] - prefix[lo]; };
+    double best = 1e300;
+    for (std::size_t a = 0; a <= items; ++a)
+      for (std::size_t b = ranges == 3 ? a : items; b <= items; ++b)
+        best = std::min(best, std::max({range_cost(0, a), range_cost(a, b), ranges == 3 ? range_cost(b, items) : 0.0}));
+    std::vector<std::size_t> bounds(ranges + 1), next(ranges + 1);
+    for (std::size_t k = 0; k <= ranges; ++k) bounds[k] = items * k / ranges;
+    const bool moved = rebalance_partition(item_cost, items, bounds, next);
+    if (!moved) {
+      EXPECT_EQ(next, bounds);
+    }
+    ASSERT_EQ(next.front(), 0u);
+    ASSERT_EQ(next.back(), items);
+    ASSERT_TRUE(std::is_sorted(next.begin(), next.end()));
+    double worst = 0;
+    for (std::size_t w = 0; w < ranges; ++w) worst = std::max(worst, range_cost(next[w], next[w + 1]));
+    const double largest = *std::max_element(item_cost.begin(), item_cost.end());
+    EXPECT_LE(worst, (moved ? 1 : 1 / (1 - kRebalanceMinGain)) * (best + largest) * (1 + 1e-6)) << "trial " << trial;
+  }
+}
+
+TEST(TickWorkers, PartitionMovesToTheEqualCostItem) {
+  // 50 items of cost 3, then 50 of cost 1, two ranges: half the total (200)
+  // lies between item 33 (sum 99) and 34 (sum 102); 99 is nearer.
+  std::vector<float> costs(100, 1.0f);
+  std::fill_n(costs.begin(), 50, 3.0f);
+  std::vector<std::size_t> next(3);
+  EXPECT_TRUE(rebalance_partition(costs, 100, std::vector<std::size_t>{0, 50, 100}, next));
+  EXPECT_EQ(next, (std::vector<std::size_t>{0, 33, 100}));
+  // Unmeasured items (past the costs) count at the mean, 2: 3 3 1 1 | 2 2 2 2.
+  EXPECT_TRUE(rebalance_partition(std::vector<float>{3, 3, 1, 1}, 8, std::vector<std::size_t>{0, 2, 8}, next));
+  EXPECT_EQ(next, (std::vector<std::size_t>{0, 4, 8}));
+  // One costly item cannot be split: moving it only moves the cost, so
+  // nothing moves (and nothing takes turns).
+  EXPECT_FALSE(rebalance_partition(std::vector<float>{1, 100}, 2, std::vector<std::size_t>{0, 1, 2}, next));
+  EXPECT_EQ(next, (std::vector<std::size_t>{0, 1, 2}));
+  // Within the minimum gain of balanced: nothing moves.
+  EXPECT_FALSE(rebalance_partition(std::vector<float>{10, 10, 10, 10, 11}, 5, std::vector<std::size_t>{0, 2, 5}, next));
+  EXPECT_EQ(next, (std::vector<std::size_t>{0, 2, 5}));
+}
+
+TEST(TickWorkers, ThreadCountOutOfRangeIsAnError) {
+  for (int bad : {0, -1, kMaxTickThreads + 1}) {
+    const auto r = check_tick_threads(bad);
+    ASSERT_FALSE(r) << bad;
+    EXPECT_NE(r.error().find(std::to_string(bad)), std::string::npos) << r.error();
+    EXPECT_NE(r.error().find(std::to_string(kMaxTickThreads)), std::string::npos) << r.error();
+  }
+  EXPECT_EQ(check_tick_threads(1).value_or(0), 1);
+  EXPECT_EQ(check_tick_threads(kMaxTickThreads).value_or(0), kMaxTickThreads);
+  EXPECT_GE(default_tick_threads(), 1);
+  EXPECT_LE(default_tick_threads(), kMaxTickThreads);
+  // An embedding's ServerOptions: listen() refuses it before opening a port.
+  auto loaded = load_scene(demo_scene(1));
+  ASSERT_TRUE(loaded);
+  ServerOptions opt;
+  opt.port = 0;
+  opt.handle_signals = false;
+  opt.tick_threads = 0;
+  ServerApp app(*loaded, opt);
+  const auto port = app.listen();
+  ASSERT_FALSE(port);
+  EXPECT_NE(port.error().find("tick_threads"), std::string::npos) << port.error();
+}
+
+// CONVENTIONS.md 10 with workers: a tick is late when its last worker ends
+// after the next deadline. Avatar 0 is a 2-joint rig (the tick thread's part),
+// avatar 1 a large one (the worker's; one avatar cannot be split, so it stays
+// there). The period is set from the work this test measures: at a 20th of
+// the fastest tick (which a busy machine may have slowed), every tick is late although the tick thread's own part
+// ends in time; at 25 times the median, none is.
+TEST(TickWorkers, LateWhenTheLastWorkerEndsAfterTheNextDeadline) {
+  const std::vector<LoadedAvatar> ordered = mixed_scene(0, {2, 300});
+  const auto all_kinds = std::array{StreamKind::kMat43Local, StreamKind::kMat43Model, StreamKind::kMat43Palette,
+                                    StreamKind::kTrsF32, StreamKind::kTrsQ};
+  // The fastest of a few ticks bounds the tick's work from below (a loaded
+  // machine only slows it), the median is the typical one.
+  double fastest_s = 0, median_s = 0;
+  {
+    Avatars probe(ordered, all_kinds);
+    TickWorkers workers(2, probe.list.by_id.size());
+    workers.start();
+    std::vector<double> times;
+    for (uint64_t tick = 1; tick <= 9; ++tick) {
+      const auto t0 = std::chrono::steady_clock::now();
+      workers.run(no_gather(probe.list, tick));
+      times.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    }
+    std::sort(times.begin(), times.end());
+    fastest_s = times.front();
+    median_s = times[times.size() / 2];
+  }
+  ASSERT_GT(fastest_s, 0);
+  for (const bool late : {true, false}) {
+    SCOPED_TRACE(late ? "period = fastest work / 20" : "period = 25 x median work");
+    Avatars avatars(ordered, all_kinds);
+    std::vector<AvatarSim*> by_id = avatars.list.by_id;
+    TickAvatars tick_avatars(by_id);
+    CommandQueue commands;
+    TickNotifier notifier;
+    ServerStats stats;
+    const int hz = late ? std::max(1, int(20 / fastest_s)) : std::clamp(int(1 / (25 * median_s)), 1, 30);
+    TickLoop loop(tick_avatars, commands, notifier, stats, hz, 1.0, 0, 2);
+    ASSERT_EQ(loop.tick_threads(), 2);
+    loop.start();
+    const auto until = std::chrono::steady_clock::now() + std::max(300ms, std::chrono::milliseconds(10 * 1000 / hz));
+    while (std::chrono::steady_clock::now() < until && stats.ticks.load() < (late ? 30u : 4u)) std::this_thread::sleep_for(5ms);
+    loop.stop();
+    const uint64_t ticks = stats.ticks.load();
+    ASSERT_GE(ticks, 3u);
+    if (late) {
+      EXPECT_EQ(stats.late_ticks.load(), ticks);
+      EXPECT_GE(stats.skipped_ticks.load(), ticks);  // each late tick skips at least the deadline it missed
+    } else {
+      EXPECT_EQ(stats.late_ticks.load(), 0u);
+      EXPECT_EQ(stats.skipped_ticks.load(), 0u);
+    }
+  }
+}
