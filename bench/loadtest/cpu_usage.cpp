@@ -92,7 +92,7 @@ StageCpu stage_cpu(pid_t pid, const std::map<pid_t, ThreadCpu>& before, const st
   for (const auto& [tid, t] : after) {
     const auto b = before.find(tid);
     const double used = t.seconds - (b == before.end() ? 0.0 : b->second.seconds);
-    if (t.name == server::kTickThreadName) s.tick += used;
+    if (t.name.starts_with(server::kTickThreadName)) s.tick += used;  // the tick thread and its workers (posecast-tickN)
     else if (tid == pid) s.io += used;
     else s.other += used;
   }

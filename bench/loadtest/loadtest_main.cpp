@@ -7,7 +7,9 @@
 // skipped ticks, frames received vs expected, arrival jitter, dropped
 // frames, bytes/s, server CPU per tick and memory.
 // --sweep doubles N (then bisects) until the tick p99 exceeds the budget;
-// --sweep-clients does the same for M.
+// --sweep-clients does the same for M; --sweep-tick-threads measures N
+// avatars with 1, 2, ... --tick-threads tick threads, one server each, back
+// to back, and prints the scaling.
 #include <array>
 #include <cmath>
 #include <cstdio>
@@ -45,7 +47,8 @@ struct Options {
   uint16_t port = 7400;
   std::string transport = "tcp";  // of the fleet; stats always over TCP
   uint16_t http_port = 7480;      // of --host, for --transport ws
-  bool json = false, sweep = false, sweep_clients = false;
+  bool json = false, sweep = false, sweep_clients = false, sweep_tick_threads = false;
+  std::optional<int> tick_threads;  // the server's --tick-threads; unset: its default
   double budget = 0.5;  // fraction of the period for the tick p99
   std::optional<double> tick_budget;  // the server's --tick-budget (percent; 0 = off); unset: its default
   int64_t max_late = -1, max_dropped = -1;
@@ -99,8 +102,10 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
     // A sweep measures what the tick costs at full rate (the avatars that
     // hold, BENCHMARKS.md), so the level of detail is off unless asked for.
     const std::optional<double> tick_budget = o.tick_budget ? o.tick_budget
-                                              : o.sweep || o.sweep_clients ? std::optional<double>(0) : std::nullopt;
+                                              : o.sweep || o.sweep_clients || o.sweep_tick_threads ? std::optional<double>(0)
+                                                                                                   : std::nullopt;
     if (tick_budget) argv.insert(argv.end(), {"--tick-budget", fmt::format("{}", *tick_budget)});
+    if (o.tick_threads) argv.insert(argv.end(), {"--tick-threads", std::to_string(*o.tick_threads)});
     if (o.file.empty()) argv.insert(argv.end(), {"--demo", std::to_string(avatars)});
     else argv.insert(argv.end(), {"--config", scene = scene_for_file(o.file, avatars)});
     if (!server.start(argv, true, o.server_cpus)) return m.error = "cannot start " + o.server_bin, m;
@@ -199,6 +204,7 @@ json to_json(const Options& o, const Measurement& m) {
   const json& sr = m.server["since_reset"];
   json j{{"avatars", m.avatars}, {"clients", m.clients}, {"per_client", o.per_client}, {"encoding", o.encoding},
          {"transport", o.transport}, {"hz", o.hz},
+         {"tick_threads", o.tick_threads ? json(*o.tick_threads) : json(nullptr)},
          {"seconds", o.seconds},
          {"budget_us", o.budget * 1e6 / o.hz},
          {"ticks", sr["ticks"]},
@@ -322,6 +328,44 @@ int sweep(Options o, bool over_clients) {
   return lo > 0 ? 0 : 1;
 }
 
+// One server per tick thread count, 1 .. max_threads, the same N avatars
+// and fleet: the tick's median and p99 work, the late ticks, and the
+// speedup of the median over one thread (the p99 on a shared machine is
+// the noisier of the two).
+int sweep_tick_threads(Options o, int max_threads) {
+  json steps = json::array();
+  double p50_one = 0;
+  std::vector<std::string> rows;
+  for (int t = 1; t <= max_threads; ++t) {
+    o.tick_threads = t;
+    const Measurement m = measure(o, o.avatars, o.clients, false);
+    if (!m.ok) {
+      std::cerr << "posecast-loadtest: tick threads " << t << ": " << m.error << "\n";
+      return 2;
+    }
+    const json j = to_json(o, m);
+    const double p50 = j["tick_us_p50"].get<double>(), p99 = j["tick_us_p99"].get<double>();
+    if (t == 1) p50_one = p50;
+    const double speedup = p50 > 0 ? p50_one / p50 : 0;
+    steps.push_back({{"tick_threads", t}, {"speedup_p50", speedup}, {"result", j}});
+    rows.push_back(fmt::format("  {:>7} {:>8} {:>10.0f} {:>10.0f} {:>10.0f} {:>6} {:>8.2f} {:>10.2f} {:>10.0f}", t, m.avatars, p50, p99,
+                               j["tick_us_max"].get<double>(), j["late_ticks"].get<uint64_t>(), speedup, speedup / t,
+                               100 * j["server_cpu_share"]["tick"].get<double>()));
+    std::cerr << "sweep:" << rows.back() << "\n";
+  }
+  if (o.json) {
+    std::cout << json{{"sweep", "tick_threads"}, {"avatars", o.avatars}, {"encoding", o.encoding}, {"hz", o.hz}, {"steps", steps}}.dump()
+              << "\n";
+    return 0;
+  }
+  fmt::print("posecast-loadtest: {} avatars {} at {} Hz, {} clients, {:.0f} s per step (budget {:.0f} us)\n", o.avatars, o.encoding,
+             o.hz, o.clients, o.seconds, o.budget * 1e6 / o.hz);
+  fmt::print("  {:>7} {:>8} {:>10} {:>10} {:>10} {:>6} {:>8} {:>10} {:>10}\n", "threads", "avatars", "p50 us", "p99 us", "max us",
+             "late", "speedup", "per thread", "tick cpu %");
+  for (const std::string& r : rows) fmt::print("{}\n", r);
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -349,6 +393,11 @@ int main(int argc, char** argv) {
   app.add_flag("--json", o.json, "Machine-readable output on stdout");
   app.add_flag("--sweep", o.sweep, "Double N, then bisect, until the tick p99 exceeds the budget");
   app.add_flag("--sweep-clients", o.sweep_clients, "The same for M, with N fixed (no late tick, no drop)");
+  app.add_option("--tick-threads", o.tick_threads, "The started server's --tick-threads (default: the server's)")
+      ->check(CLI::Range(1, 64));
+  app.add_flag("--sweep-tick-threads", o.sweep_tick_threads,
+               "Measure N avatars with 1, 2, ... --tick-threads tick threads (default: the CPUs of --server-cpus, else "
+               "this machine's) and print the speedup of the tick's median");
   app.add_option("--budget", o.budget, "Tick p99 budget as a fraction of the period")->check(CLI::Range(0.01, 1.0))->capture_default_str();
   app.add_option("--tick-budget", o.tick_budget,
                  "The server's level-of-detail budget, percent of the period (0 = off; default: the server's, 50; off for --sweep and --sweep-clients)")
@@ -409,6 +458,16 @@ int main(int argc, char** argv) {
   if (o.host.empty() && !std::filesystem::exists(o.server_bin)) {
     std::cerr << "posecast-loadtest: no server binary at " << o.server_bin << " (use --server-bin)\n";
     return 2;
+  }
+  if (o.sweep_tick_threads) {
+    if (!o.host.empty() || o.sweep || o.sweep_clients) {
+      std::cerr << "posecast-loadtest: --sweep-tick-threads starts its own servers: no --host, --sweep or --sweep-clients\n";
+      return 2;
+    }
+    const int max_threads = o.tick_threads ? *o.tick_threads
+                            : !o.server_cpus.empty() ? int(o.server_cpus.size())
+                                                     : int(std::max(1u, std::thread::hardware_concurrency()));
+    return sweep_tick_threads(o, max_threads);
   }
   if (o.sweep || o.sweep_clients) return sweep(o, o.sweep_clients);
   const Measurement m = measure(o, o.avatars, o.clients, true);
