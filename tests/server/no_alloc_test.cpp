@@ -113,7 +113,10 @@ TEST(ServerAllocation, TickAndFanOutAllocateNothingInSteadyState) {
 
 // Level of detail (issue 13 item 6): the budget's decision itself, and a
 // server whose every auto avatar the budget holds at every 4th tick (a
-// budget no tick can meet), allocate nothing.
+// budget no tick can meet), allocate nothing. That server runs two tick
+// threads (issue 14 item 1): the release, the join, the gather copied out
+// of the workers and the rebalances allocate nothing either (the test
+// above covers the one-thread tick).
 TEST(ServerAllocation, TheTickBudgetAllocatesNothing) {
   std::vector<int32_t> priorities(1000);
   std::vector<uint32_t> subscribers(1000);
@@ -137,6 +140,7 @@ TEST(ServerAllocation, TheTickBudgetAllocatesNothing) {
   opt.handle_signals = false;
   opt.log_connections = false;
   opt.tick_budget_percent = 1e-6;
+  opt.tick_threads = 2;
   server::ServerApp app(*loaded, opt);
   const uint16_t port = *app.listen();
   std::thread io([&] { app.run(); });
