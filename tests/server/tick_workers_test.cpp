@@ -15,10 +15,13 @@
 
 #include <gtest/gtest.h>
 
+#include "client/connection.h"
+#include "proto/pose_frame.h"
 #include "server/avatar_list.h"
 #include "server/server_app.h"
 #include "server/tick_loop.h"
 #include "server/tick_workers.h"
+#include "tests/support/test_server.h"
 
 using namespace posecast;
 using namespace posecast::server;
@@ -337,4 +340,44 @@ TEST(TickWorkers, LateWhenTheLastWorkerEndsAfterTheNextDeadline) {
       EXPECT_EQ(stats.skipped_ticks.load(), 0u);
     }
   }
+}
+
+// The whole server with three tick threads, on 127.0.0.1 port 0: a client
+// subscribed to every avatar gets each one's frames with its sequence
+// growing by one from tick to tick (CONVENTIONS.md 8), whichever worker
+// encoded them. Bounded: about half a second of frames, 3 s at most.
+TEST(TickWorkers, ServerWithWorkersStreamsEveryAvatarInSequence) {
+  constexpr int kAvatars = 7;
+  test::TestServer s(kAvatars, 60, [](ServerOptions& o) { o.tick_threads = 3; });
+  client::Connection c;
+  ASSERT_TRUE(c.connect("127.0.0.1", s.port, 2000ms));
+  ASSERT_TRUE(c.handshake("tick-workers-test", 2000ms));
+  proto::ControlRequest sub;
+  sub.type = proto::RequestType::kSubscribe;
+  sub.avatars = {true, {}};
+  ASSERT_TRUE(c.send_request(sub));
+  std::map<uint32_t, std::vector<proto::PoseHeader>> frames;
+  const auto deadline = std::chrono::steady_clock::now() + 3s;
+  const auto enough = [&] {
+    if (frames.size() < std::size_t(kAvatars)) return false;
+    for (const auto& [id, f] : frames)
+      if (f.size() < 30) return false;
+    return true;
+  };
+  while (!enough() && std::chrono::steady_clock::now() < deadline) {
+    auto m = c.read(200ms);
+    if (!m || m->type != proto::MessageType::kPose) continue;
+    auto h = proto::decode_pose_header(m->body);
+    ASSERT_TRUE(h);
+    frames[h->avatar_id].push_back(*h);
+  }
+  ASSERT_EQ(frames.size(), std::size_t(kAvatars));
+  for (const auto& [id, f] : frames) {
+    ASSERT_GE(f.size(), 30u) << "avatar " << id;
+    for (std::size_t i = 1; i < f.size(); ++i) {
+      EXPECT_EQ(f[i].sequence, f[i - 1].sequence + 1) << "avatar " << id << " frame " << i;
+      EXPECT_GT(f[i].tick, f[i - 1].tick) << "avatar " << id << " frame " << i;
+    }
+  }
+  EXPECT_EQ(s.app->stats().dropped_frames.load(), 0u);
 }
