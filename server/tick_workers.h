@@ -10,6 +10,9 @@
 // one range per tick and the ranges move only between ticks, so an avatar's
 // state, streams and history are written by one thread at a time and need
 // no lock; run() returning happens-after every worker's writes.
+// Contiguous ranges rather than work stealing or an interleave: an avatar
+// stays in one core's cache from tick to tick, the workers' gathers
+// concatenate into id order, and a tick costs one release and one join.
 //
 // The ranges follow measured cost: each worker times every avatar it
 // updates (one clock read per update; the ~10 ns look at an avatar that is
@@ -35,8 +38,9 @@
 
 namespace posecast::server {
 
-// --tick-threads: worker 0 plus at most 63 threads. Beyond this a machine
-// has more cores than a tick of avatars can use one range each on.
+// --tick-threads: worker 0 plus at most 63 threads, so that every worker's
+// name fits pthread's 15 characters (posecast-tick63) and the workers'
+// scratch (one anim::MixerScratch each, sized for kMaxNodes) stays bounded.
 inline constexpr int kMaxTickThreads = 64;
 // A rebalance moves the boundaries only when the model predicts that the
 // costliest worker gets at least this much cheaper: measurements on a shared

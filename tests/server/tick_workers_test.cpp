@@ -3,7 +3,8 @@
 // over AvatarSim::run_tick with one scratch (what the tick did before it had
 // workers), the level-of-detail gather from reading the list here, the
 // partition from a brute-force search over every split, and late ticks from
-// a work time this test measures with its own clock.
+// a work time this test measures with its own clock. Last, the whole server
+// with workers, on 127.0.0.1 port 0, against the sequence rule.
 #include <algorithm>
 #include <chrono>
 #include <map>
