@@ -38,8 +38,9 @@ struct ThreadCpu {
 std::map<pid_t, ThreadCpu> thread_cpu(pid_t pid);
 
 // The server's stages from two thread_cpu() reads of it: `tick` is the
-// thread named kTickThreadName and its workers (that name and a number), `io` the main thread (the I/O thread), `other`
-// every other thread (NATS, the import worker, libnats' own).
+// thread named kTickThreadName and its workers (that name and a number),
+// `io` the main thread (the I/O thread), `other` every other thread (NATS,
+// the import worker, libnats' own).
 struct StageCpu {
   double tick = 0, io = 0, other = 0;
 };

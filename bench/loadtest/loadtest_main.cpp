@@ -393,14 +393,15 @@ int main(int argc, char** argv) {
   app.add_flag("--json", o.json, "Machine-readable output on stdout");
   app.add_flag("--sweep", o.sweep, "Double N, then bisect, until the tick p99 exceeds the budget");
   app.add_flag("--sweep-clients", o.sweep_clients, "The same for M, with N fixed (no late tick, no drop)");
+  // The server checks the upper bound (kMaxTickThreads) and says so.
   app.add_option("--tick-threads", o.tick_threads, "The started server's --tick-threads (default: the server's)")
-      ->check(CLI::Range(1, 64));
+      ->check(CLI::PositiveNumber);
   app.add_flag("--sweep-tick-threads", o.sweep_tick_threads,
                "Measure N avatars with 1, 2, ... --tick-threads tick threads (default: the CPUs of --server-cpus, else "
                "this machine's) and print the speedup of the tick's median");
   app.add_option("--budget", o.budget, "Tick p99 budget as a fraction of the period")->check(CLI::Range(0.01, 1.0))->capture_default_str();
   app.add_option("--tick-budget", o.tick_budget,
-                 "The server's level-of-detail budget, percent of the period (0 = off; default: the server's, 50; off for --sweep and --sweep-clients)")
+                 "The server's level-of-detail budget, percent of the period (0 = off; default: the server's, 50; off for the sweeps)")
       ->check(CLI::Range(0.0, 100.0));
   app.add_option("--max-late", o.max_late, "Exit 1 when more ticks than this were late");
   app.add_option("--max-dropped", o.max_dropped, "Exit 1 when more frames than this were dropped");
