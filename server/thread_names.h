@@ -4,6 +4,8 @@
 // test tells the tick's CPU from the I/O thread's by them.
 namespace posecast::server {
 
+// The tick's workers (--tick-threads, TickWorkers) are this name and their
+// number: posecast-tick1, posecast-tick2, ...
 inline constexpr const char* kTickThreadName = "posecast-tick";
 
 }  // namespace posecast::server
