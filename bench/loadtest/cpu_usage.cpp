@@ -92,7 +92,10 @@ StageCpu stage_cpu(pid_t pid, const std::map<pid_t, ThreadCpu>& before, const st
   for (const auto& [tid, t] : after) {
     const auto b = before.find(tid);
     const double used = t.seconds - (b == before.end() ? 0.0 : b->second.seconds);
-    if (t.name.starts_with(server::kTickThreadName)) s.tick += used;  // the tick thread and its workers (posecast-tickN)
+    if (t.name.starts_with(server::kTickThreadName)) {  // the tick thread and its workers (posecast-tickN)
+      s.tick += used;
+      if (t.name != server::kTickThreadName) s.tick_workers += used;
+    }
     else if (tid == pid) s.io += used;
     else s.other += used;
   }

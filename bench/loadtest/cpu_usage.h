@@ -40,9 +40,12 @@ std::map<pid_t, ThreadCpu> thread_cpu(pid_t pid);
 // The server's stages from two thread_cpu() reads of it: `tick` is the
 // thread named kTickThreadName and its workers (that name and a number),
 // `io` the main thread (the I/O thread), `other` every other thread (NATS,
-// the import worker, libnats' own).
+// the import worker, libnats' own). `tick_workers` is the workers' part of
+// `tick` (the names with a number), so a report can tell how the tick's
+// CPU was shared.
 struct StageCpu {
   double tick = 0, io = 0, other = 0;
+  double tick_workers = 0;
 };
 StageCpu stage_cpu(pid_t pid, const std::map<pid_t, ThreadCpu>& before, const std::map<pid_t, ThreadCpu>& after);
 

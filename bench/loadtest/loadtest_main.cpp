@@ -216,7 +216,8 @@ json to_json(const Options& o, const Measurement& m) {
   if (m.server.contains("udp")) j["udp"] = m.server["udp"];
   if (o.host.empty()) {  // CPU per stage over the measured seconds, as a share of one core
     const double s = o.seconds;
-    j["server_cpu_share"] = {{"tick", m.server_cpu.tick / s}, {"io", m.server_cpu.io / s}, {"other", m.server_cpu.other / s}};
+    j["server_cpu_share"] = {{"tick", m.server_cpu.tick / s}, {"tick_workers", m.server_cpu.tick_workers / s},
+                             {"io", m.server_cpu.io / s}, {"other", m.server_cpu.other / s}};
   }
   j["server_cpus"] = o.server_cpus;
   j["fleet_cpus"] = o.fleet_cpus;
@@ -267,8 +268,9 @@ void print_text(const json& j) {
              j["cpu_us_per_tick"].get<double>(), j["rss_bytes"].get<double>() / 1e6);
   if (j.contains("server_cpu_share")) {
     const json& c = j["server_cpu_share"];
-    fmt::print("  stages    tick thread {:.0f} %  I/O thread {:.0f} %  other threads {:.0f} % of a core{}\n",
-               100 * c["tick"].get<double>(), 100 * c["io"].get<double>(), 100 * c["other"].get<double>(),
+    fmt::print("  stages    tick threads {:.0f} % (workers {:.0f} %)  I/O thread {:.0f} %  other threads {:.0f} % of a core{}\n",
+               100 * c["tick"].get<double>(), 100 * c["tick_workers"].get<double>(), 100 * c["io"].get<double>(),
+               100 * c["other"].get<double>(),
                j["server_cpus"].empty() ? "" : fmt::format("  (server on CPU {})", fmt::join(j["server_cpus"].get<std::vector<int>>(), ",")));
   }
   if (j.contains("fleet")) {
@@ -348,9 +350,10 @@ int sweep_tick_threads(Options o, int max_threads) {
     if (t == 1) p50_one = p50;
     const double speedup = p50 > 0 ? p50_one / p50 : 0;
     steps.push_back({{"tick_threads", t}, {"speedup_p50", speedup}, {"result", j}});
-    rows.push_back(fmt::format("  {:>7} {:>8} {:>10.0f} {:>10.0f} {:>10.0f} {:>6} {:>8.2f} {:>10.2f} {:>10.0f}", t, m.avatars, p50, p99,
-                               j["tick_us_max"].get<double>(), j["late_ticks"].get<uint64_t>(), speedup, speedup / t,
-                               100 * j["server_cpu_share"]["tick"].get<double>()));
+    rows.push_back(fmt::format("  {:>7} {:>8} {:>10.0f} {:>10.0f} {:>10.0f} {:>6} {:>8.2f} {:>10.2f} {:>10.0f} {:>9.0f}", t, m.avatars,
+                               p50, p99, j["tick_us_max"].get<double>(), j["late_ticks"].get<uint64_t>(), speedup, speedup / t,
+                               100 * j["server_cpu_share"]["tick"].get<double>(),
+                               100 * j["server_cpu_share"]["tick_workers"].get<double>()));
     std::cerr << "sweep:" << rows.back() << "\n";
   }
   if (o.json) {
@@ -360,8 +363,8 @@ int sweep_tick_threads(Options o, int max_threads) {
   }
   fmt::print("posecast-loadtest: {} avatars {} at {} Hz, {} clients, {:.0f} s per step (budget {:.0f} us)\n", o.avatars, o.encoding,
              o.hz, o.clients, o.seconds, o.budget * 1e6 / o.hz);
-  fmt::print("  {:>7} {:>8} {:>10} {:>10} {:>10} {:>6} {:>8} {:>10} {:>10}\n", "threads", "avatars", "p50 us", "p99 us", "max us",
-             "late", "speedup", "per thread", "tick cpu %");
+  fmt::print("  {:>7} {:>8} {:>10} {:>10} {:>10} {:>6} {:>8} {:>10} {:>10} {:>9}\n", "threads", "avatars", "p50 us", "p99 us",
+             "max us", "late", "speedup", "per thread", "tick cpu %", "workers %");
   for (const std::string& r : rows) fmt::print("{}\n", r);
   return 0;
 }

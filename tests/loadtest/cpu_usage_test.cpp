@@ -42,30 +42,37 @@ TEST(CpuList, CpusOutsideThisProcessAffinityAreNamed) {
   }
 }
 
-// A thread named as the server names its tick spins while this (main)
-// thread sleeps: the spin is the tick stage, the main thread's CPU the I/O
+// A thread named as the server names its tick, and one named as its first
+// worker, spin while this (main) thread sleeps: both spins are the tick
+// stage, the worker's also its workers' part, the main thread's CPU the I/O
 // stage, and nothing is left for `other`.
-TEST(StageCpu, TheTickThreadByNameAndTheMainThreadAsIo) {
+TEST(StageCpu, TheTickThreadAndItsWorkersByNameAndTheMainThreadAsIo) {
   const pid_t self = ::getpid();
-  std::atomic<bool> named{false}, stop{false};
-  std::thread spinner([&] {
-    ::pthread_setname_np(::pthread_self(), posecast::server::kTickThreadName);
-    named = true;
+  std::atomic<int> named{0};
+  std::atomic<bool> stop{false};
+  const auto spin = [&](std::string name) {
+    ::pthread_setname_np(::pthread_self(), name.c_str());
+    ++named;
     volatile double x = 0;
     while (!stop) x = x + 1;
-  });
-  while (!named) std::this_thread::yield();
+  };
+  std::thread spinner(spin, std::string(posecast::server::kTickThreadName));
+  std::thread worker(spin, std::string(posecast::server::kTickThreadName) + "1");
+  while (named < 2) std::this_thread::yield();
   const auto before = thread_cpu(self);
   ASSERT_TRUE(before.contains(self));
   std::this_thread::sleep_for(std::chrono::milliseconds(300));
   const auto after = thread_cpu(self);  // read while it still runs: an ended thread drops out
   stop = true;
   spinner.join();
+  worker.join();
   int named_tick = 0;
   for (const auto& [tid, t] : after) named_tick += t.name == posecast::server::kTickThreadName;
   EXPECT_EQ(named_tick, 1);
   const StageCpu s = stage_cpu(self, before, after);
   EXPECT_GT(s.tick, 0.0);  // 300 ms of spinning: at least one clock tick (10 ms) even on a busy machine
   EXPECT_GT(s.tick, s.io);
+  EXPECT_GT(s.tick_workers, 0.0);
+  EXPECT_LT(s.tick_workers, s.tick);  // the tick thread spun too
   EXPECT_EQ(s.other, 0.0);
 }
