@@ -2,6 +2,7 @@
 
 #include <pthread.h>
 #include <sched.h>
+#include <time.h>
 
 #include <algorithm>
 #include <cassert>
@@ -18,6 +19,12 @@ namespace {
 // Avatars ahead whose schedule is prefetched: enough to cover a memory
 // latency (~100 ns) at the ~10 ns a skipped avatar takes.
 constexpr std::size_t kLodPrefetchAhead = 8;
+
+double thread_cpu_ns() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return double(ts.tv_sec) * 1e9 + double(ts.tv_nsec);
+}
 
 }  // namespace
 
@@ -182,7 +189,9 @@ void TickWorkers::run_part(Worker& w) {
   const bool timed = !costs_.empty();
   std::size_t gathered = 0;
   uint64_t frames = 0;
+  const double cpu_begin = timed ? thread_cpu_ns() : 0;
   Clock::time_point last = timed ? Clock::now() : Clock::time_point();
+  double wall_ns = 0;
   for (std::size_t i = w.begin; i < end; ++i) {
     AvatarSim* a = by_id[i];
     // Most avatars at a reduced rate are only looked at: fetch the state
@@ -200,16 +209,32 @@ void TickWorkers::run_part(Worker& w) {
     frames += a->run_tick(work.tick, work.dt, work.period_s, w.scratch);
     if (due && i < costs_.size()) {
       const Clock::time_point now = Clock::now();
-      costs_[i] += float(std::chrono::duration<double, std::nano>(now - last).count());
+      const double ns = std::chrono::duration<double, std::nano>(now - last).count();
+      costs_[i] += float(ns);
+      wall_ns += ns;
       last = now;
     }
   }
   w.frames = frames;
   w.gathered = gathered;
+  if (timed) {
+    w.window_cpu_ns += thread_cpu_ns() - cpu_begin;
+    w.window_wall_ns += wall_ns;
+  }
 }
 
 void TickWorkers::rebalance() {
   const std::size_t count = bounds_.back();
+  // The ranges have not moved since the window began (only the last one
+  // grows with the list), so each worker's times are the ones in its range.
+  for (std::size_t w = 0; w < workers_.size(); ++w) {
+    Worker& worker = *workers_[w];
+    if (worker.window_wall_ns > 0) {
+      const auto scale = float(worker.window_cpu_ns / worker.window_wall_ns);
+      for (std::size_t i = bounds_[w]; i < std::min(bounds_[w + 1], costs_.size()); ++i) costs_[i] *= scale;
+    }
+    worker.window_cpu_ns = worker.window_wall_ns = 0;
+  }
   if (rebalance_partition(std::span<const float>(costs_).first(std::min(count, costs_.size())), count, bounds_, next_bounds_))
     bounds_.swap(next_bounds_);
   std::fill(costs_.begin(), costs_.end(), 0.0f);

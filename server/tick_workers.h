@@ -17,9 +17,12 @@
 // The ranges follow measured cost: each worker times every avatar it
 // updates (one clock read per update; the ~10 ns look at an avatar that is
 // not due is charged to the next one) and sums the times per avatar over
-// kLodAdjustTicks ticks, which hold every level-of-detail phase. On the
-// decision ticks the boundaries move to where the summed costs split
-// evenly (rebalance_partition). Avatars added since the last move run on
+// kLodAdjustTicks ticks, which hold every level-of-detail phase. Those are
+// wall times, which a preempted worker inflates: each range's are scaled to
+// the thread CPU time its worker spent on it (two reads per worker per
+// tick), so the ranges' totals are what their avatars cost and the
+// per-avatar times only say how it is spread. On the decision ticks the
+// boundaries move to where the costs split evenly (rebalance_partition). Avatars added since the last move run on
 // the last worker until the next one.
 #include <atomic>
 #include <chrono>
@@ -121,6 +124,9 @@ class TickWorkers {
     std::size_t gathered = 0;
     std::vector<AvatarSim*> lod_avatars;
     std::vector<uint8_t> lod_rates, lod_auto;
+    // Since the last rebalance: the thread's CPU time in its ranges, and the
+    // wall times it added to costs_.
+    double window_cpu_ns = 0, window_wall_ns = 0;
     std::thread thread;
   };
   void serve(Worker& w);
