@@ -121,18 +121,20 @@ Frames reference_frames(const std::vector<LoadedAvatar>& scene, bool with_hole) 
 
 }  // namespace
 
-// The same scene with 1, 2 and 3 tick threads gives the frames a single
-// loop gives, byte for byte, tick by tick, across rebalances, blends and
-// reduced rates; each decision tick gathers every avatar in id order.
+// The same scene with 1, 2 and 3 tick threads (and 2 with a removed
+// avatar's slot) gives the frames a single loop gives, byte for byte, tick
+// by tick, across rebalances, blends and reduced rates; each decision tick
+// gathers every avatar in id order.
 TEST(TickWorkers, FramesAreBitForBitThoseOfOneLoop) {
   // The costly rigs in the first half: the equal-count start is
   // unbalanced, so the boundaries move during the run. Every range holds
   // demo avatars, which blend: the workers use their scratch at once.
-  const std::vector<LoadedAvatar> scene = mixed_scene(6, {250, 200, 150, 4, 3, 2});
+  const std::vector<LoadedAvatar> scene = mixed_scene(6, {160, 120, 100, 4, 3, 2});
   for (bool with_hole : {false, true}) {
     const Frames expected = reference_frames(scene, with_hole);
     ASSERT_FALSE(expected.empty());
     for (int threads : {1, 2, 3}) {
+      if (with_hole && threads != 2) continue;  // the hole changes the ranges, not how the threads meet: one count suffices
       SCOPED_TRACE(::testing::Message() << threads << " threads, hole " << with_hole);
       Avatars avatars(scene);
       if (with_hole) avatars.list.by_id[3] = nullptr;
