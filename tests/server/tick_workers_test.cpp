@@ -6,6 +6,7 @@
 // a work time this test measures with its own clock. Last, the whole server
 // with workers, on 127.0.0.1 port 0, against the sequence rule.
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <map>
 #include <memory>
