@@ -23,6 +23,7 @@ struct Fleet {
   // On across benchmark runs and repetitions: each avatar's next update is
   // scheduled by tick, and a tick number that started again would find none due.
   uint64_t tick = 0;
+  std::vector<server::StreamSubscriber> fills;  // BM_TickLod4's fill subscribers
 
   Fleet(anim::RigDocument d, int count, uint8_t lod = proto::kLodAuto) : doc(std::move(d)), naive(doc) {
     asset = std::make_shared<const anim::GltfAsset>(*anim::import_gltf_memory(anim::write_glb(doc), "bench.glb"));
@@ -82,7 +83,7 @@ void BM_TickLod4(benchmark::State& state) {
   if (!f) {
     f = std::make_unique<Fleet>(anim::make_demo_humanoid(), 100, uint8_t(4));
     for (auto& a : f->avatars)
-      if (fill) a->enable_fill(), a->stream(server::StreamKind::kTrsQ).fill_subscribers = 1;
+      if (fill) f->fills.push_back(a->subscribe_fill(server::StreamKind::kTrsQ));
   }
   anim::MixerScratch scratch(anim::kMaxNodes);
   for (auto _ : state) {

@@ -303,6 +303,11 @@ std::size_t AvatarSim::update(uint64_t tick, double dt, double period_s, anim::M
   return frames;
 }
 
+StreamSubscriber AvatarSim::subscribe_fill(StreamKind k) {
+  enable_fill();
+  return StreamSubscriber(stream(k).fill_subscribers);
+}
+
 void AvatarSim::enable_fill() {
   if (fill_enabled_.load(std::memory_order_acquire) || relayed_) return;
   auto f = std::make_unique<FillPoses>();

@@ -79,8 +79,9 @@ class AvatarSim {
   // update ahead, and the ticks between get frames of those streams
   // interpolated between the two exact poses (anim::BlendingJob at weights
   // 1 - u, u: translations and scales lerped, rotations nlerped). I/O
-  // thread, before the first fill subscriber: allocates the two poses.
-  void enable_fill();
+  // thread: one fill subscriber of stream `k`; the first allocates the two
+  // poses, before the count the tick reads.
+  StreamSubscriber subscribe_fill(StreamKind k);
   // Tick thread: the rate from the next update on (1, 2 or 4); a rate that
   // the policy fixes, or a live avatar's (always 1), is kept.
   void set_update_rate(uint8_t rate);
@@ -208,6 +209,7 @@ class AvatarSim {
   std::unique_ptr<FillPoses> fill_poses_;  // I/O thread allocates, then sets fill_enabled_
   std::atomic<bool> fill_enabled_{false};
   uint64_t ahead_tick_ = 0;
+  void enable_fill();
   bool has_fill_subscribers() const;
   bool wants_fill() const;
   void sample_ahead(double period_s, anim::MixerScratch& scratch);

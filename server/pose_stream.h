@@ -47,7 +47,7 @@ class PoseStream {
 
   // Subscribers of this stream; the tick encodes only while it is above zero.
   std::atomic<uint32_t> subscribers{0};
-  // Those of them that take fill frames (AvatarSim::enable_fill): the tick
+  // Those of them that take fill frames (AvatarSim::subscribe_fill): the tick
   // interpolates the skipped ticks of a reduced level of detail for them.
   std::atomic<uint32_t> fill_subscribers{0};
 

@@ -78,8 +78,7 @@ std::optional<SubscriptionSet::Params> SubscriptionSet::params(uint32_t avatar_i
 void SubscriptionSet::set_fill(Subscription& s, bool fill) {
   if (fill == s.fill_subscriber.active()) return;
   if (!fill) return s.fill_subscriber.reset();
-  s.avatar->enable_fill();  // before the count the tick reads
-  s.fill_subscriber = StreamSubscriber(s.avatar->stream(s.kind).fill_subscribers);
+  s.fill_subscriber = s.avatar->subscribe_fill(s.kind);
 }
 
 bool SubscriptionSet::unsubscribe(uint32_t avatar_id) {

@@ -69,10 +69,7 @@ tl::expected<void, std::string> VmcOutput::open(const std::vector<VmcTarget>& ta
     PoseStream& stream = c->avatar->stream(StreamKind::kTrsF32);
     stream.enable(c->avatar->max_frame_bytes(StreamKind::kTrsF32));
     c->subscriber = StreamSubscriber(stream);
-    if (divisor_ == 1) {
-      c->avatar->enable_fill();
-      c->fill_subscriber = StreamSubscriber(stream.fill_subscribers);
-    }
+    if (divisor_ == 1) c->fill_subscriber = c->avatar->subscribe_fill(StreamKind::kTrsF32);
   }
   return {};
 }

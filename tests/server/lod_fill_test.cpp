@@ -40,10 +40,7 @@ struct Played {
     PoseStream& s = avatar.stream(kKind);
     s.enable(avatar.max_frame_bytes(kKind));
     subscriber = StreamSubscriber(s);
-    if (fill) {
-      avatar.enable_fill();
-      fill_subscriber = StreamSubscriber(s.fill_subscribers);
-    }
+    if (fill) fill_subscriber = avatar.subscribe_fill(kKind);
   }
   // This tick's frame, if the avatar produced one.
   std::optional<Frame> tick(uint64_t t, anim::MixerScratch& scratch) {
@@ -205,7 +202,7 @@ TEST(LodFill, PaletteFillFramesAreThePaletteOfTheInterpolatedLocals) {
   AvatarSim& a = played.avatar;
   PoseStream& palette_stream = a.stream(StreamKind::kMat43Palette);
   palette_stream.enable(a.max_frame_bytes(StreamKind::kMat43Palette));
-  StreamSubscriber sub(palette_stream), fill(palette_stream.fill_subscribers);
+  StreamSubscriber sub(palette_stream), fill = a.subscribe_fill(StreamKind::kMat43Palette);
   anim::MixerScratch scratch(anim::kMaxNodes);
   AvatarCommand c = command_for(a);
   c.set_lod = true;

@@ -132,6 +132,18 @@ std::unique_ptr<test::TestServer> vmc_server(int avatars, int hz, std::vector<se
   });
 }
 
+// One demo avatar walking (walk_forward, root motion "apply") at update
+// policy `lod`, sent to a VMC receiver on `port`.
+std::unique_ptr<test::TestServer> walking_vmc_server(int hz, uint16_t port, uint8_t lod) {
+  return std::make_unique<test::TestServer>(
+      1, hz, [&](server::ServerOptions& opt) { opt.vmc_out = {{"127.0.0.1", port, "demo-0"}}; },
+      [&](std::vector<server::AvatarSpec>& specs) {
+        specs[0].clip = "walk_forward";
+        specs[0].root_motion = anim::RootMotionMode::kApply;
+        specs[0].lod = lod;
+      });
+}
+
 float wrap01(double t) { return float(t - std::floor(t)); }
 
 TEST(VmcOutput, DemoAvatarAgreesWithSampling) {
@@ -190,12 +202,7 @@ TEST(VmcOutput, DemoAvatarAgreesWithSampling) {
 TEST(VmcOutput, RootMotionRidesInRootPos) {
   constexpr int kHz = 60;
   Receiver rx;
-  const auto server = std::make_unique<test::TestServer>(
-      1, kHz, [&](server::ServerOptions& opt) { opt.vmc_out = {{"127.0.0.1", rx.port(), "demo-0"}}; },
-      [](std::vector<server::AvatarSpec>& specs) {
-        specs[0].clip = "walk_forward";
-        specs[0].root_motion = anim::RootMotionMode::kApply;
-      });
+  const auto server = walking_vmc_server(kHz, rx.port(), proto::kLodAuto);
   rx.receive(80, std::chrono::seconds(10));
   ASSERT_GE(rx.frames.size(), 80u);
   EXPECT_TRUE(rx.errors.empty()) << rx.errors.front();
@@ -224,13 +231,7 @@ TEST(VmcOutput, RootMotionRidesInRootPos) {
 TEST(VmcOutput, ALodFourAvatarIsSentOnEveryTickInterpolated) {
   constexpr int kHz = 60;
   Receiver rx;
-  const auto server = std::make_unique<test::TestServer>(
-      1, kHz, [&](server::ServerOptions& opt) { opt.vmc_out = {{"127.0.0.1", rx.port(), "demo-0"}}; },
-      [](std::vector<server::AvatarSpec>& specs) {
-        specs[0].clip = "walk_forward";
-        specs[0].root_motion = anim::RootMotionMode::kApply;
-        specs[0].lod = 4;
-      });
+  const auto server = walking_vmc_server(kHz, rx.port(), 4);
   rx.receive(40, std::chrono::seconds(10));
   ASSERT_GE(rx.frames.size(), 40u);
   EXPECT_TRUE(rx.errors.empty()) << rx.errors.front();
