@@ -64,6 +64,8 @@ AvatarSim* ControlHandler::find(const std::string& key) const {
 }
 
 json ControlHandler::stats_json() const {
+  // Before the counts: they are then those of that tick or a later one.
+  const double last_tick_end = double(stats_.last_tick_end_us.load(std::memory_order_acquire)) / 1e6;
   const double uptime = std::chrono::duration<double>(TickLoop::Clock::now() - tick_.start_time()).count();
   auto r = [](const std::atomic<double>& v) { return v.load(std::memory_order_relaxed); };
   auto u = [](const std::atomic<uint64_t>& v) { return v.load(std::memory_order_relaxed); };
@@ -71,6 +73,7 @@ json ControlHandler::stats_json() const {
   j["version"] = kVersion;
   j["git_commit"] = kGitCommit;
   j["uptime_s"] = uptime;
+  j["last_tick_end_s"] = last_tick_end;
   j["tick_hz"] = tick_.hz();
   j["ticks"] = u(stats_.ticks);
   j["tick_us_p50"] = r(stats_.tick_us_p50);

@@ -29,6 +29,10 @@ struct TickHistogram {
 struct ServerStats {
   // Totals.
   std::atomic<uint64_t> ticks{0}, late_ticks{0}, skipped_ticks{0};
+  // When the last tick's work ended, in µs since the start (tick thread,
+  // stored with release after the counts above, so a reader that loads it
+  // first with acquire sees at least that tick's counts).
+  std::atomic<uint64_t> last_tick_end_us{0};
   std::atomic<uint64_t> frames_sent{0}, bytes_sent{0}, dropped_frames{0};  // I/O thread
   std::atomic<uint32_t> clients{0};                                        // I/O thread
   // UDP datagrams (PROTOCOL.md §12), I/O thread: frames and the datagrams

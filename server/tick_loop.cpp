@@ -122,6 +122,8 @@ void TickLoop::on_tick() {
     next += behind * period_;
     stats_.skipped_ticks.fetch_add(behind, std::memory_order_relaxed);
   }
+  stats_.last_tick_end_us.store(uint64_t(std::chrono::duration_cast<std::chrono::microseconds>(end - start_).count()),
+                                 std::memory_order_release);
   record_since_reset(work_us, jitter_us, late, behind);
   budget_lod(tick, work_us, gathered);
   if (tick + 1 - window_start_tick_ >= window_ticks_) close_window(end);

@@ -530,15 +530,17 @@ TEST(Server, OverrunsSkipTicksInsteadOfBursting) {
   auto st = c->await_reply("stats", 5000ms, [](const client::Message&) {});
   ASSERT_TRUE(st) << st.error();
   const double ran = (*st)["ticks"].get<double>(), skipped = (*st)["skipped_ticks"].get<double>();
-  const double expected = (*st)["uptime_s"].get<double>() * 240;
+  const double uptime = (*st)["uptime_s"].get<double>(), last_end = (*st)["last_tick_end_s"].get<double>();
   EXPECT_GT((*st)["late_ticks"].get<uint64_t>(), 0u);
   EXPECT_GT(skipped, 0);
-  EXPECT_LT(ran, expected * 0.9);  // it did not try to run every deadline (no burst)
-  // Every deadline was either run or counted as skipped: tick numbers keep wall time. The
-  // deadlines passed during the tick still running are counted when it ends: allow one tick's work.
-  const double in_flight = (*st)["tick_us_max"].get<double>() / (1e6 / 240);
-  EXPECT_LE(ran + skipped, expected + 2);
-  EXPECT_GE(ran + skipped, expected - in_flight - expected * 0.02 - 2);
+  EXPECT_LT(ran, uptime * 240 * 0.9);  // it did not try to run every deadline (no burst)
+  // Every deadline was either run or counted as skipped: tick numbers keep wall time. When the
+  // last tick ended, the deadlines then passed were all accounted for (the next one is the one
+  // after); a tick still running accounts for its own when it ends, so the reference is when the
+  // last one ended, never now. The counts may be a tick newer than `last_end`.
+  ASSERT_LE(last_end, uptime);
+  EXPECT_GE(ran + skipped, std::floor(last_end * 240));
+  EXPECT_LE(ran + skipped, std::floor(uptime * 240) + 2);
 }
 
 namespace {
