@@ -3,6 +3,7 @@
 #include <fmt/format.h>
 
 #include "anim/rig_document.h"
+#include "server/avatar_sim.h"
 
 namespace posecast::server {
 
@@ -14,7 +15,7 @@ AvatarFiles::AvatarFiles(const std::vector<LoadedAvatar>& avatars) {
   }
 }
 
-tl::expected<AvatarFiles::Glb, AvatarFiles::Failure> AvatarFiles::glb(const std::string& avatar_name) {
+tl::expected<Glb, AvatarFiles::Failure> AvatarFiles::glb(const std::string& avatar_name) {
   if (const auto imported = imported_.find(avatar_name); imported != imported_.end()) return imported->second;
   const auto it = by_name_.find(avatar_name);
   if (it == by_name_.end()) return tl::unexpected(Failure{Miss::kUnknownAvatar, "no avatar of that name"});
@@ -36,11 +37,15 @@ tl::expected<AvatarFiles::Glb, AvatarFiles::Failure> AvatarFiles::glb(const std:
   return glb;
 }
 
-void AvatarFiles::set(const std::string& avatar_name, Glb glb) { imported_.insert_or_assign(avatar_name, std::move(glb)); }
+void AvatarFiles::on_avatar_added(AvatarSim& added, const Glb& glb) { imported_.insert_or_assign(added.name(), glb); }
 
-void AvatarFiles::forget(const std::string& avatar_name) {
-  imported_.erase(avatar_name);
-  by_name_.erase(avatar_name);
+void AvatarFiles::on_avatar_replaced(const AvatarSim&, AvatarSim& replacement, const Glb& glb) {
+  imported_.insert_or_assign(replacement.name(), glb);
+}
+
+void AvatarFiles::on_avatar_removed(const AvatarSim& removed) {
+  imported_.erase(removed.name());
+  by_name_.erase(removed.name());
 }
 
 }  // namespace posecast::server

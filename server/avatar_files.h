@@ -14,12 +14,12 @@
 #include <tl/expected.hpp>
 
 #include "server/scene.h"
+#include "server/scene_observer.h"
 
 namespace posecast::server {
 
-class AvatarFiles {
+class AvatarFiles final : public SceneObserver {
  public:
-  using Glb = std::shared_ptr<const std::vector<uint8_t>>;
   explicit AvatarFiles(const std::vector<LoadedAvatar>& avatars);
 
   enum class Miss { kUnknownAvatar, kUnreadable };
@@ -29,8 +29,9 @@ class AvatarFiles {
   };
   tl::expected<Glb, Failure> glb(const std::string& avatar_name);
   // A run-time add or reload: `glb` is served for the name from now on.
-  void set(const std::string& avatar_name, Glb glb);
-  void forget(const std::string& avatar_name);
+  void on_avatar_added(AvatarSim& added, const Glb& glb) override;
+  void on_avatar_replaced(const AvatarSim& old, AvatarSim& replacement, const Glb& glb) override;
+  void on_avatar_removed(const AvatarSim& removed) override;
 
  private:
   struct Source {

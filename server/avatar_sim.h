@@ -115,9 +115,10 @@ class AvatarSim {
   // ozz's additive builder does), built on the first request and kept for the
   // avatar's life, so the pointer a command carries stays valid.
   const anim::Clip* additive_clip(int i);
-  // Held by a VMC input or output, which keep a pointer to it from start-up
-  // on: remove_avatar and reload refuse it. (The NATS publisher follows scene
-  // changes instead: SceneEditor tells it.)
+  // Held by a VMC input, whose port keeps a pointer to it from start-up on:
+  // remove_avatar and reload refuse it. (The VMC output, the NATS publisher
+  // and the others that keep state per avatar follow scene changes instead:
+  // SceneObserver.)
   bool pinned = false;
   // The layers of the last accepted `set` that named any, for `list`.
   AvatarCommand requested_layers;

@@ -191,7 +191,13 @@ void NatsPublisher::queue_notice(const std::string& avatar, std::string_view not
                               encode_notice({.server = options_.server_name, .server_id = server_id_hex_, .generation = generation})});
 }
 
-void NatsPublisher::on_avatar_added(AvatarSim& a) {
+std::optional<std::string> NatsPublisher::refuse_name(const std::string& name) const {
+  if (!is_open() || is_subject_token(name)) return std::nullopt;
+  return fmt::format("name \"{}\": this server publishes to NATS, where a name is 1..{} bytes of [A-Za-z0-9_-]", name,
+                     kMaxSubjectToken);
+}
+
+void NatsPublisher::on_avatar_added(AvatarSim& a, const Glb&) {
   if (!is_open()) return;
   if (!is_subject_token(a.name())) {  // SceneEditor refuses such names while publishing
     log_event(LogLevel::kWarn, "nats_unpublishable_avatar", {{"avatar", a.name()}});
@@ -215,7 +221,7 @@ void NatsPublisher::on_avatar_removed(const AvatarSim& a) {
   queue_notice(a.name(), kLeftToken, generation);
 }
 
-void NatsPublisher::on_avatar_replaced(const AvatarSim& old, AvatarSim& replacement) {
+void NatsPublisher::on_avatar_replaced(const AvatarSim& old, AvatarSim& replacement, const Glb&) {
   if (!is_open() || !generations_.contains(old.name())) return;
   std::erase_if(channels_, [&](const Channel& c) { return c.avatar == &old; });
   publish_avatar(replacement);

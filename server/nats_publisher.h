@@ -32,6 +32,7 @@
 #include "server/avatar_sim.h"
 #include "server/nats_link.h"
 #include "server/nats_subjects.h"
+#include "server/scene_observer.h"
 #include "server/server_stats.h"
 
 struct __natsSubscription;
@@ -58,7 +59,7 @@ struct NatsPublishOptions {
   int hz = 30;
 };
 
-class NatsPublisher {
+class NatsPublisher final : public SceneObserver {
  public:
   NatsPublisher(std::vector<std::unique_ptr<AvatarSim>>& avatars, ServerStats& stats) : avatars_(avatars), stats_(stats) {}
   ~NatsPublisher() { close(); }
@@ -78,9 +79,11 @@ class NatsPublisher {
   // now (call before the avatar is retired), `left` follows its last frame.
   // Replaced (reload, same name): the channels move to `replacement`, with a
   // new generation and `joined`.
-  void on_avatar_added(AvatarSim& a);
-  void on_avatar_removed(const AvatarSim& a);
-  void on_avatar_replaced(const AvatarSim& old, AvatarSim& replacement);
+  void on_avatar_added(AvatarSim& a, const Glb&) override;
+  void on_avatar_removed(const AvatarSim& a) override;
+  void on_avatar_replaced(const AvatarSim& old, AvatarSim& replacement, const Glb&) override;
+  // While open: an added avatar's name becomes a subject token.
+  std::optional<std::string> refuse_name(const std::string& name) const override;
   // Stops answering and publishing; joins the thread.
   void close();
 

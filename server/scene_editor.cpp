@@ -9,8 +9,6 @@
 
 #include "anim/limits.h"
 #include "anim/rig_document.h"
-#include "server/nats_publisher.h"
-#include "server/nats_subjects.h"
 #include "server/peer.h"
 #include "server/session_registry.h"
 #include "server/udp_channel.h"
@@ -139,8 +137,8 @@ void SceneEditor::add(Peer& peer, const proto::ControlRequest& req) {
   if (refuse_edit(peer, req, nullptr)) return;
   if (find(req.name)) return peer.send_json(proto::make_error(req.id, "avatar_exists", fmt::format("avatar \"{}\" exists", req.name)));
   // Its name becomes a subject token on NATS: one that cannot be is refused before the import.
-  if (publisher_ && publisher_->is_open() && !is_subject_token(req.name))
-    return peer.send_json(proto::make_error(req.id, "bad_field", fmt::format("name \"{}\": this server publishes to NATS, where a name is 1..{} bytes of [A-Za-z0-9_-]", req.name, kMaxSubjectToken)));
+  for (const SceneObserver* o : observers_)
+    if (auto why = o->refuse_name(req.name)) return peer.send_json(proto::make_error(req.id, "bad_field", *why));
   if (added_ids_.size() + pending_.size() >= kMaxAddedAvatars)
     return peer.send_json(proto::make_error(req.id, "avatar_limit", fmt::format("{} added avatars (limit {})", added_ids_.size(), kMaxAddedAvatars)));
   if (avatars_.size() + pending_.size() >= kMaxAvatarIds)
@@ -197,12 +195,16 @@ void SceneEditor::finish(const Job& job, Imported imported) {
   if (reloading) {
     retired.push_back(std::move(avatars_[id]));
     avatars_[id] = std::move(sim);
-    if (udp_) udp_->forget(id);  // its datagram encoder was sized for the old layout
   } else {
     avatars_.push_back(std::move(sim));
     added_ids_.insert(id);
   }
-  if (files_) files_->set(job.name, std::move(imported->glb));
+  // Before the reply (a requester may fetch the GLB next) and before the
+  // rebind (the UDP channel forgets the old layout's encoder first).
+  for (SceneObserver* o : observers_) {
+    if (reloading) o->on_avatar_replaced(*retired.back(), a, imported->glb);
+    else o->on_avatar_added(a, imported->glb);
+  }
   // The reply first: a requester that also subscribes reads it before the event.
   if (peer && !peer->closed()) {
     nlohmann::json reply = proto::make_reply(reloading ? "reloaded" : "added", job.request_id);
@@ -213,10 +215,6 @@ void SceneEditor::finish(const Job& job, Imported imported) {
   }
   // Its subscribers move to the new avatar: the event, then its SKELETON, then its frames.
   if (reloading) registry_.rebind(*retired.back(), a, avatar_event("avatar_reloaded", a), udp_);
-  if (publisher_) {
-    if (reloading) publisher_->on_avatar_replaced(*retired.back(), a);
-    else publisher_->on_avatar_added(a);
-  }
   publish(std::move(retired));
   // `*` was resolved when a peer subscribed: every peer hears of the new avatar and may subscribe.
   if (!reloading) registry_.send_to_all(avatar_event("avatar_added", a));
@@ -231,9 +229,7 @@ void SceneEditor::remove(Peer& peer, const proto::ControlRequest& req) {
   reply["name"] = a->name();
   // Unsubscribed before the event is queued, so no frame of it can follow the event.
   registry_.drop_avatar(id, avatar_event("avatar_removed", *a));
-  if (udp_) udp_->forget(id);
-  if (files_) files_->forget(a->name());
-  if (publisher_) publisher_->on_avatar_removed(*a);
+  for (SceneObserver* o : observers_) o->on_avatar_removed(*a);
   std::vector<std::unique_ptr<AvatarSim>> retired;
   retired.push_back(std::move(avatars_[id]));
   added_ids_.erase(id);

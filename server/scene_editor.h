@@ -22,10 +22,10 @@
 #include "server/avatar_list.h"
 #include "server/avatar_sim.h"
 #include "server/scene.h"
+#include "server/scene_observer.h"
 
 namespace posecast::server {
 
-class NatsPublisher;
 class Peer;
 class SessionRegistry;
 class UdpChannel;
@@ -58,11 +58,10 @@ class SceneEditor {
   SceneEditor(boost::asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars, TickAvatars& tick_avatars,
               SessionRegistry& registry, std::filesystem::path assets);
   ~SceneEditor();  // waits for the import in progress
+  // A reload moves UDP subscriptions too (SessionRegistry::rebind).
   void set_udp(UdpChannel* udp) { udp_ = udp; }
-  // GET /avatars/NAME.glb: told of every add, reload and remove.
-  void set_avatar_files(AvatarFiles* files) { files_ = files; }
-  // A publishing server's changes go to NATS too (PROTOCOL.md §13).
-  void set_nats_publisher(NatsPublisher* publisher) { publisher_ = publisher; }
+  // Told of every add, reload and remove, in the order added.
+  void add_observer(SceneObserver* observer) { observers_.push_back(observer); }
   // A relay server's avatars come from NATS only: edits are refused.
   void set_relay(bool relay) { relay_ = relay; }
 
@@ -75,7 +74,7 @@ class SceneEditor {
  private:
   struct ImportedAvatar {
     LoadedAvatar avatar;
-    AvatarFiles::Glb glb;  // the file imported, as GLB (AvatarFiles)
+    Glb glb;  // the file imported, as GLB (AvatarFiles)
   };
   using Imported = tl::expected<ImportedAvatar, SceneEditError>;
   // Worker thread: resolve, read, import.
@@ -101,8 +100,7 @@ class SceneEditor {
   SessionRegistry& registry_;
   std::filesystem::path assets_;
   UdpChannel* udp_ = nullptr;
-  AvatarFiles* files_ = nullptr;
-  NatsPublisher* publisher_ = nullptr;
+  std::vector<SceneObserver*> observers_;
   bool relay_ = false;
   std::set<std::string> pending_;  // names with an import on the worker
   std::set<uint32_t> added_ids_;  // live avatars that add_avatar made (kMaxAddedAvatars)

@@ -66,7 +66,7 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
       http_content_{StaticFiles{}, AvatarFiles(avatars), control_, registry_, options_.hz},
       http_(http_content_, options_.http, options_.session),
       http_listener_(io_, [this](asio::ip::tcp::socket s) { http_.serve(std::move(s)); }),
-      vmc_(io_, avatars_, avatars, options_.hz),
+      vmc_(io_, avatars_, options_.hz),
       vmc_in_(io_, avatars_, vmc_bone_maps(avatars)),
       udp_(io_, avatars_, stats_),
       nats_(stats_),
@@ -85,8 +85,8 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
   }
   scene_editor_.set_relay(options_.relay.has_value());
   scene_editor_.set_udp(&udp_);
-  scene_editor_.set_avatar_files(&http_content_.avatars);
-  scene_editor_.set_nats_publisher(&nats_publisher_);
+  for (SceneObserver* o : std::initializer_list<SceneObserver*>{&udp_, &http_content_.avatars, &nats_publisher_, &vmc_})
+    scene_editor_.add_observer(o);
   nats_relay_.set_udp(&udp_);
   control_.set_scene_editor(&scene_editor_);
 }

@@ -48,11 +48,12 @@
 #include "proto/udp_sender.h"
 #include "server/avatar_sim.h"
 #include "server/peer.h"
+#include "server/scene_observer.h"
 #include "server/server_stats.h"
 
 namespace posecast::server {
 
-class UdpChannel {
+class UdpChannel final : public SceneObserver {
  public:
   UdpChannel(boost::asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars, ServerStats& stats);
   UdpChannel(const UdpChannel&) = delete;
@@ -73,8 +74,13 @@ class UdpChannel {
   // After SubscriptionSet::subscribe(..., udp): the peer's acks for `avatar`
   // count from now on, and the avatar's encoder exists.
   void track(uint64_t token, AvatarSim& avatar);
-  // remove_avatar / reload: the avatar's datagram state goes (a reloaded one's layout may differ).
+  // remove_avatar / reload (SceneEditor), a relayed avatar that left
+  // (NatsRelay): the avatar's datagram state goes (a reloaded one's layout
+  // may differ).
   void forget(uint32_t avatar_id);
+  void on_avatar_added(AvatarSim&, const Glb&) override {}
+  void on_avatar_replaced(const AvatarSim& old, AvatarSim&, const Glb&) override { forget(old.id()); }
+  void on_avatar_removed(const AvatarSim& removed) override { forget(removed.id()); }
   // I/O thread, after SessionRegistry::fan_out (reads io_latest).
   void on_fanout();
 

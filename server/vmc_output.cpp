@@ -1,5 +1,6 @@
 #include "server/vmc_output.h"
 
+#include <algorithm>
 #include <charconv>
 
 #include <boost/asio/ip/address.hpp>
@@ -7,17 +8,15 @@
 
 #include "proto/pose_frame.h"
 #include "proto/wire.h"
+#include "server/log.h"
 
 namespace posecast::server {
 
 namespace asio = boost::asio;
 using asio::ip::udp;
 
-VmcOutput::VmcOutput(asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars,
-                     const std::vector<LoadedAvatar>& loaded, int hz)
-    : io_(io), avatars_(avatars), hz_(hz), socket_v4_(io), socket_v6_(io) {
-  for (const LoadedAvatar& a : loaded) explicit_maps_.push_back(a.spec.vmc_bones);
-}
+VmcOutput::VmcOutput(asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars, int hz)
+    : io_(io), avatars_(avatars), hz_(hz), socket_v4_(io), socket_v6_(io) {}
 
 VmcOutput::~VmcOutput() { close(); }
 
@@ -28,7 +27,6 @@ tl::expected<void, std::string> VmcOutput::open(const std::vector<VmcTarget>& ta
     return tl::unexpected(fmt::format("VMC rate divisor {} (must be 1..{})", rate_divisor, kMaxVmcRateDivisor));
   divisor_ = rate_divisor;
   udp::resolver resolver(io_);
-  std::vector<Channel*> by_avatar(avatars_.size(), nullptr);
   for (const VmcTarget& t : targets) {
     boost::system::error_code ec;
     const auto results = resolver.resolve(t.host, std::to_string(t.port), udp::resolver::numeric_service, ec);
@@ -41,38 +39,71 @@ tl::expected<void, std::string> VmcOutput::open(const std::vector<VmcTarget>& ta
       if (!ec) socket.non_blocking(true, ec);  // the I/O thread never waits on UDP
       if (ec) return tl::unexpected(fmt::format("VMC output {}:{}: socket: {}", t.host, t.port, ec.message()));
     }
-    bool matched = false;
-    for (std::size_t i = 0; i < avatars_.size(); ++i) {
-      AvatarSim& avatar = *avatars_[i];
-      if (!t.avatar.empty() && avatar.name() != t.avatar) continue;
-      matched = true;
-      if (by_avatar[i] == nullptr) {
-        auto rig = vmc::build_vmc_rig(avatar.skeleton(), explicit_maps_[i]);
-        if (!rig) return tl::unexpected(fmt::format("VMC output: avatar \"{}\": {}", avatar.name(), rig.error().message));
-        auto c = std::make_unique<Channel>();
-        c->avatar = &avatar;
-        avatar.pinned = true;  // the channel keeps its address
-        c->rig = std::move(*rig);
-        c->locals.resize(avatar.skeleton().node_count());
-        c->bones.resize(c->rig.bones.size());
-        c->writer = std::make_unique<vmc::VmcBundleWriter>(c->rig);
-        if (!c->writer->valid()) return tl::unexpected(fmt::format("VMC output: avatar \"{}\": liblo could not build the bundles", avatar.name()));
-        by_avatar[i] = c.get();
-        channels_.push_back(std::move(c));
-      }
-      by_avatar[i]->destinations.push_back(destination);
-    }
+    const bool matched = t.avatar.empty() || std::any_of(avatars_.begin(), avatars_.end(), [&](const auto& a) {
+                           return a && a->name() == t.avatar;
+                         });
     if (!matched) return tl::unexpected(fmt::format("VMC output {}:{}: no avatar \"{}\"", t.host, t.port, t.avatar));
+    targets_.push_back({t.avatar, destination});
   }
+  for (const auto& a : avatars_)
+    if (a)
+      if (auto attached = attach(*a, false); !attached) return attached;
   // Subscribed last, once nothing can fail: the tick starts encoding TRS_F32 for them.
-  for (auto& c : channels_) {
-    PoseStream& stream = c->avatar->stream(StreamKind::kTrsF32);
-    stream.enable(c->avatar->max_frame_bytes(StreamKind::kTrsF32));
-    c->subscriber = StreamSubscriber(stream);
-    if (divisor_ == 1) c->fill_subscriber = c->avatar->subscribe_fill(StreamKind::kTrsF32);
-  }
+  for (auto& c : channels_) subscribe(*c);
   return {};
 }
+
+tl::expected<void, std::string> VmcOutput::attach(AvatarSim& avatar, bool subscribe_now) {
+  std::vector<udp::endpoint> destinations;
+  for (const Target& t : targets_)
+    if (t.avatar.empty() || t.avatar == avatar.name()) destinations.push_back(t.destination);
+  if (destinations.empty()) return {};
+  auto rig = vmc::build_vmc_rig(avatar.skeleton(), avatar.spec().vmc_bones);
+  if (!rig) return tl::unexpected(fmt::format("VMC output: avatar \"{}\": {}", avatar.name(), rig.error().message));
+  auto c = std::make_unique<Channel>();
+  c->avatar = &avatar;
+  c->rig = std::move(*rig);
+  c->locals.resize(avatar.skeleton().node_count());
+  c->bones.resize(c->rig.bones.size());
+  c->writer = std::make_unique<vmc::VmcBundleWriter>(c->rig);
+  if (!c->writer->valid()) return tl::unexpected(fmt::format("VMC output: avatar \"{}\": liblo could not build the bundles", avatar.name()));
+  c->destinations = std::move(destinations);
+  if (subscribe_now) subscribe(*c);
+  channels_.push_back(std::move(c));
+  return {};
+}
+
+void VmcOutput::subscribe(Channel& c) {
+  PoseStream& stream = c.avatar->stream(StreamKind::kTrsF32);
+  stream.enable(c.avatar->max_frame_bytes(StreamKind::kTrsF32));
+  c.subscriber = StreamSubscriber(stream);
+  if (divisor_ == 1) c.fill_subscriber = c.avatar->subscribe_fill(StreamKind::kTrsF32);
+}
+
+void VmcOutput::detach(const AvatarSim& avatar) {
+  // The subscribers end here, while the avatar is still allocated.
+  std::erase_if(channels_, [&](const std::unique_ptr<Channel>& c) { return c->avatar == &avatar; });
+}
+
+void VmcOutput::attach_live(AvatarSim& avatar) {
+  if (targets_.empty()) return;
+  if (auto attached = attach(avatar, true); !attached) {
+    // A start-up avatar without a bone map stops the server; one added at
+    // run time plays on for its other clients, and the log says why VMC
+    // receivers do not see it.
+    ++stats_.unmapped_avatars;
+    log_event(LogLevel::kWarn, "vmc_out_skipped", {{"avatar", avatar.name()}, {"reason", attached.error()}});
+  }
+}
+
+void VmcOutput::on_avatar_added(AvatarSim& added, const Glb&) { attach_live(added); }
+
+void VmcOutput::on_avatar_replaced(const AvatarSim& old, AvatarSim& replacement, const Glb&) {
+  detach(old);
+  attach_live(replacement);
+}
+
+void VmcOutput::on_avatar_removed(const AvatarSim& removed) { detach(removed); }
 
 void VmcOutput::on_fanout() {
   for (auto& cp : channels_) {

@@ -14,6 +14,10 @@
 // avatar with non-blocking send_to on one UDP socket: the tick never waits
 // on UDP, and a full socket buffer drops the datagram (counted). Everything
 // is sized in open(); on_fanout() allocates nothing.
+// The avatars sent follow the scene (SceneObserver): an avatar added at run
+// time that a target names, or any with a target for every avatar, gets a
+// channel; a removed one loses its channel before it is retired; a reloaded
+// one gets a new channel for its new skeleton.
 #include <cstdint>
 #include <map>
 #include <memory>
@@ -26,6 +30,7 @@
 
 #include "server/avatar_sim.h"
 #include "server/scene.h"
+#include "server/scene_observer.h"
 #include "server/vmc_target.h"
 #include "vmc/bone_map.h"
 #include "vmc/osc_bundles.h"
@@ -41,12 +46,12 @@ struct VmcOutputStats {
   uint64_t datagrams_dropped = 0;  // socket buffer full (would block)
   uint64_t send_errors = 0;        // e.g. ICMP port unreachable reported on a later send
   uint64_t frames = 0;             // avatar frames written
+  uint64_t unmapped_avatars = 0;   // added or reloaded at run time, targeted, but with no VMC bone map (logged)
 };
 
-class VmcOutput {
+class VmcOutput final : public SceneObserver {
  public:
-  VmcOutput(boost::asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars,
-            const std::vector<LoadedAvatar>& loaded, int hz);
+  VmcOutput(boost::asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars, int hz);
   ~VmcOutput();
   VmcOutput(const VmcOutput&) = delete;
   VmcOutput& operator=(const VmcOutput&) = delete;
@@ -61,7 +66,16 @@ class VmcOutput {
   const VmcOutputStats& stats() const { return stats_; }
   std::size_t channel_count() const { return channels_.size(); }
 
+  // I/O thread, live scene changes (nothing while closed).
+  void on_avatar_added(AvatarSim& added, const Glb&) override;
+  void on_avatar_replaced(const AvatarSim& old, AvatarSim& replacement, const Glb&) override;
+  void on_avatar_removed(const AvatarSim& removed) override;
+
  private:
+  struct Target {
+    std::string avatar;  // empty: every avatar
+    boost::asio::ip::udp::endpoint destination;
+  };
   struct Channel {
     AvatarSim* avatar = nullptr;
     vmc::VmcRig rig;
@@ -77,9 +91,18 @@ class VmcOutput {
   };
 
   boost::asio::io_context& io_;
+  // A channel for `avatar` to every target naming it (or every avatar), or
+  // none when no target does; an error names the avatar. Subscribes the
+  // channel when `subscribe` (open() subscribes last, once nothing failed).
+  tl::expected<void, std::string> attach(AvatarSim& avatar, bool subscribe);
+  void detach(const AvatarSim& avatar);
+  void subscribe(Channel& c);
+  // A run-time add or reload.
+  void attach_live(AvatarSim& avatar);
+
   std::vector<std::unique_ptr<AvatarSim>>& avatars_;
-  std::vector<std::map<std::string, std::string>> explicit_maps_;  // per avatar: the scene's vmc_bones
   const int hz_;
+  std::vector<Target> targets_;
   uint32_t divisor_ = 1;
   std::vector<std::unique_ptr<Channel>> channels_;
   boost::asio::ip::udp::socket socket_v4_, socket_v6_;

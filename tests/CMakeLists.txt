@@ -48,7 +48,7 @@ if(POSECAST_BUILD_APPS)
   posecast_test(server_test SOURCES server/server_test.cpp LIBS posecast_server posecast_client_lib posecast_test_support)
   posecast_test(server_ws_test SOURCES server/ws_test.cpp LIBS posecast_server posecast_client_lib)
   # Loopback UDP to an in-process server; every wait bounded (10 s), about 2 s when it passes.
-  posecast_test(server_vmc_output_test SOURCES server/vmc_output_test.cpp LIBS posecast_server)
+  posecast_test(server_vmc_output_test SOURCES server/vmc_output_test.cpp LIBS posecast_server posecast_client_lib)
   posecast_test(server_vmc_input_test SOURCES server/vmc_input_test.cpp LIBS posecast_server posecast_client_lib)
   set_tests_properties(server_vmc_output_test server_vmc_input_test PROPERTIES TIMEOUT 60)
   # Loopback UDP to an in-process server; every wait bounded (10 s), about 3 s when it passes.

@@ -4,9 +4,13 @@
 // against the VMC spec (addresses, type tags, <= 1,200 bytes, the bone set)
 // and against sampling the same avatar with anim/, converted to Unity
 // coordinates by the closed form (-x, y, z) / (x, -y, -z, w).
+#include <unistd.h>
+
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <filesystem>
+#include <fstream>
 #include <map>
 #include <set>
 #include <string>
@@ -21,6 +25,7 @@
 #include "anim/gltf_import.h"
 #include "anim/pose.h"
 #include "anim/rig_document.h"
+#include "client/connection.h"
 #include "server/server_app.h"
 #include "tests/support/test_server.h"
 #include "vmc/lo_args.h"
@@ -263,6 +268,83 @@ TEST(VmcOutput, RateDivisorSendsEveryDthTick) {
     steps_of_three += step == 3;
   }
   EXPECT_GE(2 * steps_of_three, rx.frames.size() - 1);
+}
+
+// How many frames arrived per /VMC/Ext/T: one per avatar sent on that tick.
+std::map<float, int> frames_per_tick(const std::vector<VmcFrame>& frames) {
+  std::map<float, int> n;
+  for (const VmcFrame& f : frames) ++n[f.time];
+  return n;
+}
+
+// Reads what was sent before a change took effect, so what follows is after it.
+void drain(Receiver& rx) {
+  std::this_thread::sleep_for(std::chrono::milliseconds(150));
+  rx.socket.non_blocking(true);
+  std::byte buffer[65536];
+  udp::endpoint from;
+  boost::system::error_code ec;
+  while (!ec) rx.socket.receive_from(asio::buffer(buffer), from, 0, ec);
+  rx.frames.clear();
+}
+
+TEST(VmcOutput, FollowsAvatarsAddedAndRemovedAtRunTime) {
+  // An assets folder with a rig that has no humanoid bones: added, it plays
+  // for clients but has no VMC bone map.
+  namespace fs = std::filesystem;
+  const fs::path assets = fs::temp_directory_path() / ("posecast-vmc-assets-" + std::to_string(::getpid()));
+  fs::create_directories(assets);
+  {
+    const std::vector<uint8_t> rig = anim::write_glb(anim::make_random_rig(12, 3));
+    std::ofstream(assets / "rig.glb", std::ios::binary).write(reinterpret_cast<const char*>(rig.data()), std::streamsize(rig.size()));
+  }
+  Receiver rx;
+  auto server = std::make_unique<test::TestServer>(1, 60, [&](server::ServerOptions& opt) {
+    opt.vmc_out = {{"127.0.0.1", rx.port(), ""}};  // every avatar
+    opt.assets = assets;
+  });
+  client::Connection control;
+  ASSERT_TRUE(control.connect("127.0.0.1", server->port, std::chrono::milliseconds(2000)));
+  ASSERT_TRUE(control.handshake("vmc-scene-test", std::chrono::milliseconds(2000)));
+  auto ask = [&](proto::RequestType type, const char* name, std::optional<std::string> file, std::string_view reply) {
+    proto::ControlRequest r;
+    r.type = type;
+    r.name = name;
+    r.file = std::move(file);
+    if (type == proto::RequestType::kAddAvatar && !r.file) r.builtin = "demo";
+    ASSERT_TRUE(control.send_request(r));
+    auto got = control.await_reply(reply, std::chrono::milliseconds(5000), [](const client::Message&) {});
+    ASSERT_TRUE(got) << name << ": " << got.error();
+  };
+  auto ticks_with = [&](int avatars) {
+    drain(rx);
+    rx.receive(24, std::chrono::seconds(10));
+    int n = 0;
+    for (const auto& [t, count] : frames_per_tick(rx.frames)) {
+      EXPECT_LE(count, avatars) << "tick " << t * 60;
+      n += count == avatars;
+    }
+    return n;
+  };
+
+  EXPECT_GE(ticks_with(1), 20);
+  ask(proto::RequestType::kAddAvatar, "late", std::nullopt, "added");  // the built-in humanoid
+  EXPECT_GE(ticks_with(2), 10);  // both avatars on (nearly) every tick
+  ask(proto::RequestType::kAddAvatar, "rig", "rig.glb", "added");
+  EXPECT_GE(ticks_with(2), 10);  // the rig is not sent
+  ask(proto::RequestType::kReload, "late", std::nullopt, "reloaded");
+  EXPECT_GE(ticks_with(2), 10);  // the reloaded humanoid is sent on
+  ask(proto::RequestType::kRemoveAvatar, "late", std::nullopt, "removed");
+  EXPECT_GE(ticks_with(1), 20);
+  // A start-up avatar a VMC output sends can be removed too; then nothing is sent.
+  ask(proto::RequestType::kRemoveAvatar, "demo-0", std::nullopt, "removed");
+  drain(rx);
+  rx.receive(1, std::chrono::seconds(1));
+  EXPECT_TRUE(rx.frames.empty());
+  EXPECT_TRUE(rx.errors.empty()) << rx.errors.front();
+  server->stop();
+  EXPECT_EQ(server->app->vmc_stats().unmapped_avatars, 1u);  // the rig, logged as vmc_out_skipped
+  fs::remove_all(assets);
 }
 
 TEST(VmcOutput, TargetsParseAndOpenErrorsAreNamed) {
