@@ -171,6 +171,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     for (std::size_t t = 0; t < kTransports; ++t) in.clients_by_transport[t] = c.registry.clients(Transport(t));
     in.avatars = c.control.live_avatar_count();
     in.tick_hz = c.tick_hz;
+    in.tick_threads = c.tick_threads;
     in.resident_bytes = resident_bytes();
     respond_text(http::status::ok, prometheus_text(in), "text/plain; version=0.0.4; charset=utf-8");
   }

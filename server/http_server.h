@@ -43,6 +43,7 @@ struct HttpContent {
   ControlHandler& control;
   SessionRegistry& registry;
   int tick_hz = 0;
+  int tick_threads = 1;
 };
 
 // Serves the connections the HTTP port's Listener accepts. I/O thread only.

@@ -19,6 +19,7 @@ struct MetricsInputs {
   std::array<std::size_t, kTransports> clients_by_transport{};
   std::size_t avatars = 0;
   int tick_hz = 0;
+  int tick_threads = 1;
   uint64_t resident_bytes = 0;
 };
 

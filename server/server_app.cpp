@@ -63,7 +63,7 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
                 [this](asio::ip::tcp::socket s) {
                   registry_.admit(std::make_shared<TcpSession>(std::move(s), registry_, control_, options_.session));
                 }),
-      http_content_{StaticFiles{}, AvatarFiles(avatars), control_, registry_, options_.hz},
+      http_content_{StaticFiles{}, AvatarFiles(avatars), control_, registry_, options_.hz, options_.tick_threads},
       http_(http_content_, options_.http, options_.session),
       http_listener_(io_, [this](asio::ip::tcp::socket s) { http_.serve(std::move(s)); }),
       vmc_(io_, avatars_, options_.hz),

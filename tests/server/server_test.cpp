@@ -394,6 +394,7 @@ TEST(Server, ListAndStatsReplies) {
                         "bytes_per_s", "dropped_frames", "cpu_us_per_tick", "rss_bytes", "ticks", "avatars"})
     EXPECT_TRUE(st->contains(f)) << f;
   EXPECT_EQ((*st)["clients"], 1);
+  EXPECT_EQ((*st)["tick_threads"], 1);  // ServerOptions' default
   EXPECT_GE((*st)["ticks"].get<int>(), 60);
   EXPECT_GT((*st)["rss_bytes"].get<double>(), 0);
 }

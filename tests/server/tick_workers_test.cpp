@@ -384,4 +384,10 @@ TEST(TickWorkers, ServerWithWorkersStreamsEveryAvatarInSequence) {
     }
   }
   EXPECT_EQ(s.app->stats().dropped_frames.load(), 0u);
+  proto::ControlRequest stats;
+  stats.type = proto::RequestType::kStats;
+  ASSERT_TRUE(c.send_request(stats));
+  auto st = c.await_reply("stats", 3000ms, [](const client::Message&) {});
+  ASSERT_TRUE(st) << st.error();
+  EXPECT_EQ((*st)["tick_threads"], 3);
 }
