@@ -12,9 +12,9 @@ target_link_libraries(bench_proto PRIVATE posecast_proto posecast_anim glm::glm 
 
 # posecast-loadtest: the load test (orchestrator + client fleet process).
 add_executable(posecast-loadtest loadtest/loadtest_main.cpp loadtest/child_process.cpp loadtest/client_fleet.cpp
-               loadtest/cpu_usage.cpp)
+               loadtest/cpu_usage.cpp loadtest/bare_server.cpp)
 target_include_directories(posecast-loadtest PRIVATE ${PROJECT_SOURCE_DIR})
-target_link_libraries(posecast-loadtest PRIVATE posecast_client_lib posecast_proto posecast_version CLI11::CLI11 fmt::fmt
+target_link_libraries(posecast-loadtest PRIVATE posecast_server posecast_client_lib posecast_proto posecast_version CLI11::CLI11 fmt::fmt
   Threads::Threads)
 add_dependencies(posecast-loadtest posecast-server)
 

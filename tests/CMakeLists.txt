@@ -144,6 +144,10 @@ if(POSECAST_BUILD_APPS)
     add_test(NAME loadtest_smoke_udp COMMAND posecast-loadtest --transport udp --avatars 20 --clients 4 --per-client 5
              --seconds 2 --warmup 0.5 --max-late 1000 --max-dropped 1000)
     set_tests_properties(loadtest_smoke_udp PROPERTIES TIMEOUT 60 RUN_SERIAL TRUE)
+    # The same fleet against the bare epoll + writev bound afterwards (--bare).
+    add_test(NAME loadtest_smoke_bare COMMAND posecast-loadtest --avatars 20 --clients 4 --per-client 5 --seconds 1
+             --warmup 0.5 --bare --max-late 1000 --max-dropped 1000)
+    set_tests_properties(loadtest_smoke_bare PROPERTIES TIMEOUT 60 RUN_SERIAL TRUE)
   endif()
 endif()
 posecast_test(netsim_impairment_test SOURCES netsim/impairment_test.cpp LIBS posecast_netsim)

@@ -24,6 +24,9 @@
 #include <fmt/ranges.h>
 #include <nlohmann/json.hpp>
 
+#include <signal.h>
+
+#include "bench/loadtest/bare_server.h"
 #include "bench/loadtest/child_process.h"
 #include "bench/loadtest/client_fleet.h"
 #include "bench/loadtest/cpu_usage.h"
@@ -48,6 +51,7 @@ struct Options {
   std::string transport = "tcp";  // of the fleet; stats always over TCP
   uint16_t http_port = 7480;      // of --host, for --transport ws
   bool json = false, sweep = false, sweep_clients = false, sweep_tick_threads = false;
+  bool bare = false;  // then the same fleet against the bare bound (bare_server.h)
   std::optional<int> tick_threads;  // the server's --tick-threads; unset: its default
   double budget = 0.5;  // fraction of the period for the tick p99
   std::optional<double> tick_budget;  // the server's --tick-budget (percent; 0 = off); unset: its default
@@ -80,6 +84,15 @@ client::ClientResult<json> request_stats(client::Connection& c, bool reset) {
   r.reset = reset;
   if (auto s = c.send_request(r); !s) return client::ClientFail(std::move(s.error()));
   return c.await_reply("stats", 5000ms, [](const client::Message&) {});
+}
+
+// This binary in --fleet mode, against host:port.
+std::vector<std::string> fleet_argv(const Options& o, const std::string& host, uint16_t port, uint16_t http_port, int avatars,
+                                    int clients) {
+  return {loadtest::self_dir() + "/posecast-loadtest", "--fleet", "--host", host, "--port", std::to_string(port),
+          "--clients", std::to_string(clients), "--per-client", std::to_string(o.per_client), "--avatars", std::to_string(avatars),
+          "--encoding", o.encoding, "--warmup", std::to_string(o.warmup), "--seconds", std::to_string(o.seconds),
+          "--transport", o.transport, "--http-port", std::to_string(http_port)};
 }
 
 Measurement measure(const Options& o, int avatars, int clients, bool progress) {
@@ -133,14 +146,8 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
     m.avatars = avatars = int((*l)["total"].get<uint64_t>());
   }
   loadtest::ChildProcess fleet;
-  if (clients > 0) {
-    const std::vector<std::string> argv = {
-        loadtest::self_dir() + "/posecast-loadtest", "--fleet", "--host", host, "--port", std::to_string(port),
-        "--clients", std::to_string(clients), "--per-client", std::to_string(o.per_client), "--avatars", std::to_string(avatars),
-        "--encoding", o.encoding, "--warmup", std::to_string(o.warmup), "--seconds", std::to_string(o.seconds),
-        "--transport", o.transport, "--http-port", std::to_string(http_port)};
-    if (!fleet.start(argv, false, o.fleet_cpus)) return m.error = "cannot start the client fleet", m;
-  }
+  if (clients > 0 && !fleet.start(fleet_argv(o, host, port, http_port, avatars, clients), false, o.fleet_cpus))
+    return m.error = "cannot start the client fleet", m;
   std::this_thread::sleep_for(std::chrono::duration<double>(o.warmup));
   if (auto r = request_stats(stats, true); !r) return m.error = r.error().message, m;
   const auto threads_before = o.host.empty() ? loadtest::thread_cpu(server.pid()) : std::map<pid_t, loadtest::ThreadCpu>{};
@@ -198,6 +205,56 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
   }
   m.ok = m.error.empty();
   return m;
+}
+
+// The same fleet against the bare bound (bare_server.h), pinned as the
+// server would be; its window opens and closes when measure() would reset
+// and read the server's stats.
+struct BareMeasurement {
+  json server, fleet;
+  std::string error;
+};
+
+BareMeasurement measure_bare(const Options& o) {
+  BareMeasurement m;
+  loadtest::ChildProcess bare;
+  const std::vector<std::string> argv = {loadtest::self_dir() + "/posecast-loadtest", "--bare-server", "--avatars",
+                                         std::to_string(o.avatars), "--hz", std::to_string(o.hz)};
+  if (!bare.start(argv, true, o.server_cpus)) return m.error = "cannot start the bare server", m;
+  auto line = bare.read_line(120s);
+  unsigned p = 0;
+  if (!line || std::sscanf(line->c_str(), "listening on %*[^:]:%u", &p) != 1) return m.error = "the bare server did not start", m;
+  loadtest::ChildProcess fleet;
+  if (!fleet.start(fleet_argv(o, "127.0.0.1", uint16_t(p), 0, o.avatars, o.clients), false, o.fleet_cpus))
+    return m.error = "cannot start the client fleet", m;
+  std::this_thread::sleep_for(std::chrono::duration<double>(o.warmup));
+  ::kill(bare.pid(), SIGUSR1);
+  std::this_thread::sleep_for(std::chrono::duration<double>(o.seconds));
+  ::kill(bare.pid(), SIGUSR2);
+  m.fleet = json::parse(fleet.read_all(30s), nullptr, false);
+  fleet.wait(5s);
+  if (const int code = bare.stop(3s); code != 0) return m.error = fmt::format("the bare server exited with {}", code), m;
+  m.server = json::parse(bare.read_all(5s), nullptr, false);
+  if (!m.server.is_object() || !m.fleet.is_object()) m.error = "the bare server or the fleet gave no result";
+  return m;
+}
+
+// --bare: posecast's fan-out beside the bound, per frame the fleet received.
+json bare_comparison(const Options& o, const json& posecast, const BareMeasurement& bare) {
+  const double seconds = o.seconds;
+  const double posecast_frames = posecast["fleet"]["frames"].get<double>(), bare_frames = bare.fleet["frames"].get<double>();
+  const double io_s = posecast["server_cpu_share"]["io"].get<double>() * seconds;
+  const double server_s = io_s + (posecast["server_cpu_share"]["tick"].get<double>() +
+                                  posecast["server_cpu_share"]["tick_workers"].get<double>() +
+                                  posecast["server_cpu_share"]["other"].get<double>()) * seconds;
+  const double bare_s = bare.server["cpu_s"].get<double>();
+  auto per = [](double s, double frames) { return frames > 0 ? s * 1e6 / frames : 0.0; };
+  return {{"bare", bare.server},
+          {"bare_fleet", bare.fleet},
+          {"bare_cpu_us_per_frame", per(bare_s, bare_frames)},
+          {"io_thread_cpu_us_per_frame", per(io_s, posecast_frames)},
+          {"server_cpu_us_per_frame", per(server_s, posecast_frames)},
+          {"io_thread_over_bare", per(bare_s, bare_frames) > 0 ? per(io_s, posecast_frames) / per(bare_s, bare_frames) : 0.0}};
 }
 
 json to_json(const Options& o, const Measurement& m) {
@@ -272,6 +329,18 @@ void print_text(const json& j) {
                100 * c["tick"].get<double>(), 100 * c["tick_workers"].get<double>(), 100 * c["io"].get<double>(),
                100 * c["other"].get<double>(),
                j["server_cpus"].empty() ? "" : fmt::format("  (server on CPU {})", fmt::join(j["server_cpus"].get<std::vector<int>>(), ",")));
+  }
+  if (j.contains("bare_bound")) {
+    const json& b = j["bare_bound"];
+    const json& bf = b["bare_fleet"];
+    fmt::print("  bare bound  epoll + writev, the same fleet right after: frames {} of {} (min client {:.1f} %), gaps {}, "
+               "dropped {}, missed ticks {}, cpu {:.2f} us per frame\n",
+               bf["frames"].get<uint64_t>(), bf["expected"].get<uint64_t>(), 100 * bf["min_client_ratio"].get<double>(),
+               bf["gaps"].get<uint64_t>(), b["bare"]["dropped_frames"].get<uint64_t>(), b["bare"]["missed_ticks"].get<uint64_t>(),
+               b["bare_cpu_us_per_frame"].get<double>());
+    fmt::print("  fan-out     I/O thread {:.2f} us per frame received ({:.2f} x the bound); the whole server {:.2f} us\n",
+               b["io_thread_cpu_us_per_frame"].get<double>(), b["io_thread_over_bare"].get<double>(),
+               b["server_cpu_us_per_frame"].get<double>());
   }
   if (j.contains("fleet")) {
     const json& f = j["fleet"];
@@ -412,7 +481,12 @@ int main(int argc, char** argv) {
   app.add_option("--server-cpus", server_cpus, "Pin the started server to these CPUs (e.g. 0 or 0-3,6)");
   app.add_option("--fleet-cpus", fleet_cpus, "Pin the client fleet to these CPUs");
   app.add_option("--server-bin", o.server_bin, "posecast-server to start (default: beside this binary, else in its build tree)");
+  app.add_flag("--bare", o.bare,
+               "Then run the same fleet against a bare epoll + writev server sending the same frames (the fan-out's "
+               "bound) and compare CPU per frame");
+  bool bare_server_mode = false;
   app.add_flag("--fleet", fleet_mode, "(internal) run as the client fleet process")->group("");
+  app.add_flag("--bare-server", bare_server_mode, "(internal) run as the bare bound")->group("");
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {
@@ -435,6 +509,15 @@ int main(int argc, char** argv) {
     *out = std::move(*cpus);
   }
   loadtest::raise_file_limit();
+  if (bare_server_mode) {
+    try {
+      std::cout << loadtest::run_bare_server({.avatars = o.avatars, .hz = o.hz}).dump() << std::endl;
+    } catch (const std::exception& e) {
+      std::cerr << "posecast-loadtest bare server: " << e.what() << "\n";
+      return 2;
+    }
+    return 0;
+  }
   if (fleet_mode) {
     fleet.host = o.host.empty() ? "127.0.0.1" : o.host;
     fleet.port = o.port;
@@ -473,13 +556,27 @@ int main(int argc, char** argv) {
                                                      : int(std::max(1u, std::thread::hardware_concurrency()));
     return sweep_tick_threads(o, max_threads);
   }
+  if (o.bare && (!o.host.empty() || o.sweep || o.sweep_clients || o.transport != "tcp" || o.encoding != "TRS_Q" || o.clients == 0)) {
+    std::cerr << "posecast-loadtest: --bare compares a started server's TRS_Q fan-out over tcp with the bound: no --host, "
+                 "sweep, other transport or encoding, and at least one client\n";
+    return 2;
+  }
   if (o.sweep || o.sweep_clients) return sweep(o, o.sweep_clients);
   const Measurement m = measure(o, o.avatars, o.clients, true);
   if (!m.ok) {
     std::cerr << "posecast-loadtest: " << m.error << "\n";
     return 2;
   }
-  const json j = to_json(o, m);
+  json j = to_json(o, m);
+  if (o.bare) {
+    std::cerr << "loadtest: the bare bound, the same fleet\n";
+    const BareMeasurement b = measure_bare(o);
+    if (!b.error.empty()) {
+      std::cerr << "posecast-loadtest: --bare: " << b.error << "\n";
+      return 2;
+    }
+    j["bare_bound"] = bare_comparison(o, j, b);
+  }
   if (o.json) std::cout << j.dump() << "\n";
   else print_text(j);
   bool missed = false;
