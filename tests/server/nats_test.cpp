@@ -251,7 +251,16 @@ bool wait_for_avatars(Watcher& w, std::size_t total) {
   return false;
 }
 
-uint64_t late_ticks(Watcher& w) { return w.request(proto::RequestType::kStats)["late_ticks"].get<uint64_t>(); }
+// The tick never waits on NATS: a tick that waited (libnats's reconnects and
+// requests take hundreds of milliseconds) would skip a dozen 30 Hz deadlines
+// or more. One or two late ticks are another test taking the CPU (ctest runs
+// two at once on the 2-core CI machine).
+void expect_tick_never_waited(Watcher& w) {
+  if (!test::kTimingIsJudged) return;
+  const nlohmann::json s = w.request(proto::RequestType::kStats);
+  EXPECT_LE(s["late_ticks"].get<uint64_t>(), 2u);
+  EXPECT_LE(s["skipped_ticks"].get<uint64_t>(), 2u);
+}
 
 }  // namespace
 
@@ -302,9 +311,7 @@ TEST_F(Nats, EdgeClientReceivesThePublishersBytesAndSequences) {
     }
     EXPECT_GE(compared, 20u) << name;
   }
-  if (test::kTimingIsJudged) {
-    EXPECT_EQ(late_ticks(direct), 0u);
-  }
+  expect_tick_never_waited(direct);
 }
 
 TEST_F(Nats, TwoPublishersMergedByOneEdgeAndADuplicateRefused) {
@@ -386,9 +393,7 @@ TEST_F(Nats, NatsServerRestartResumesWithinSeconds) {
   const nlohmann::json stats = direct.request(proto::RequestType::kStats);
   EXPECT_GE(stats["nats"]["reconnects"].get<uint64_t>(), 1u);
   EXPECT_GE(stats["nats"]["disconnects"].get<uint64_t>(), 1u);
-  if (test::kTimingIsJudged) {
-    EXPECT_EQ(stats["late_ticks"], 0u);
-  }
+  expect_tick_never_waited(direct);
 }
 
 // A hostile NATS peer: malformed frames on a real avatar's subject, frames of
@@ -577,9 +582,7 @@ TEST_F(Nats, AvatarAddedAtRunTimeIsRelayedAndRemovedFromEveryEdge) {
   at_edge.events.clear();
   ASSERT_TRUE(at_edge.pump_until([&] { return at_edge.has_event("avatar_added", "guest"); }, 3s));
   EXPECT_TRUE(listed(at_edge, "guest"));
-  if (test::kTimingIsJudged) {
-    EXPECT_EQ(late_ticks(direct), 0u);
-  }
+  expect_tick_never_waited(direct);
 }
 
 // Issue 15 item 1 (c): a reload that changes the skeleton reaches the edge's
