@@ -101,6 +101,14 @@ TEST(Server, SixtyFramesPerAvatarAtTheTickCadence) {
   StreamDecoder dec;
   const Received r = collect(*c, dec, 3, 70, 5000ms);
   ASSERT_EQ(r.frames.size(), 3u);
+  // The deadlines the server skipped (overruns on a busy machine) so far.
+  proto::ControlRequest stats;
+  stats.type = proto::RequestType::kStats;
+  ASSERT_TRUE(c->send_request(stats));
+  const auto st = c->await_reply("stats", 5000ms, [](const client::Message&) {});
+  ASSERT_TRUE(st) << st.error();
+  const uint64_t server_skipped = (*st)["skipped_ticks"].get<uint64_t>();
+  EXPECT_LE(server_skipped, (*st)["ticks"].get<uint64_t>() / 10);  // a busy VM skips one now and then
   for (const auto& [id, frames] : r.frames) {
     ASSERT_GE(frames.size(), 60u) << "avatar " << id;
     uint64_t skipped = 0;
@@ -109,9 +117,9 @@ TEST(Server, SixtyFramesPerAvatarAtTheTickCadence) {
       ASSERT_GT(frames[i].tick, frames[i - 1].tick) << "avatar " << id << " frame " << i;
       skipped += frames[i].tick - frames[i - 1].tick - 1;
     }
-    // A tick the server skipped (an overrun on a busy machine) shows as a tick gap,
-    // never as a sequence gap; a shared VM may skip one now and then.
-    EXPECT_LE(skipped, 2u) << "avatar " << id;
+    // A tick the server skipped shows as a tick gap, never as a sequence gap,
+    // and every tick gap is a deadline the server counted as skipped.
+    EXPECT_LE(skipped, server_skipped) << "avatar " << id;
     // Functional check of the rate: mean inter-arrival within 10 % of the period.
     const auto& t = r.arrivals.at(id);
     // No drift: tick numbers follow wall time (absolute deadlines), within two ticks over the run.
