@@ -243,18 +243,19 @@ BareMeasurement measure_bare(const Options& o) {
 json bare_comparison(const Options& o, const json& posecast, const BareMeasurement& bare) {
   const double seconds = o.seconds;
   const double posecast_frames = posecast["fleet"]["frames"].get<double>(), bare_frames = bare.fleet["frames"].get<double>();
-  const double io_s = posecast["server_cpu_share"]["io"].get<double>() * seconds;
-  const double server_s = io_s + (posecast["server_cpu_share"]["tick"].get<double>() +
-                                  posecast["server_cpu_share"]["tick_workers"].get<double>() +
-                                  posecast["server_cpu_share"]["other"].get<double>()) * seconds;
-  const double bare_s = bare.server["cpu_s"].get<double>();
+  const json& share = posecast["server_cpu_share"];
+  const double io_s = share["io"].get<double>() * seconds;
+  // `tick` holds the tick thread and its workers (`tick_workers` is their part of it).
+  const double server_s = io_s + (share["tick"].get<double>() + share["other"].get<double>()) * seconds;
   auto per = [](double s, double frames) { return frames > 0 ? s * 1e6 / frames : 0.0; };
+  const double bare_per_frame = per(bare.server["cpu_s"].get<double>(), bare_frames);
+  const double io_per_frame = per(io_s, posecast_frames);
   return {{"bare", bare.server},
           {"bare_fleet", bare.fleet},
-          {"bare_cpu_us_per_frame", per(bare_s, bare_frames)},
-          {"io_thread_cpu_us_per_frame", per(io_s, posecast_frames)},
+          {"bare_cpu_us_per_frame", bare_per_frame},
+          {"io_thread_cpu_us_per_frame", io_per_frame},
           {"server_cpu_us_per_frame", per(server_s, posecast_frames)},
-          {"io_thread_over_bare", per(bare_s, bare_frames) > 0 ? per(io_s, posecast_frames) / per(bare_s, bare_frames) : 0.0}};
+          {"io_thread_over_bare", bare_per_frame > 0 ? io_per_frame / bare_per_frame : 0.0}};
 }
 
 json to_json(const Options& o, const Measurement& m) {
