@@ -337,7 +337,6 @@ void AvatarSim::sample_ahead(double period_s, anim::MixerScratch& scratch) {
   f.from_tick = last_update_tick_;
   f.from_rate = update_rate_;
   f.behind = mixer_.state();
-  f.behind_world = world_;
   advance(double(next_update_tick_ - clock_tick_) * period_s);
   clock_tick_ = next_update_tick_;
   f.ahead_info = sample(f.ahead, scratch);
@@ -359,7 +358,7 @@ void AvatarSim::rewind() {
                  .mask_index = st.mask_index, .additive = st.additive};
   }
   (void)mixer_.restore(f.behind, {layers.data(), f.behind.slot_count});  // its own state(): cannot fail
-  world_ = f.behind_world;
+  world_ = f.from_info.world;
   clock_tick_ = f.from_tick;
   ahead_tick_ = 0;
 }

@@ -204,8 +204,7 @@ class AvatarSim {
     FrameInfo from_info, ahead_info;
     uint64_t from_tick = 0;
     uint8_t from_rate = 1;  // the exact frame's update rate, which its interpolated frames carry
-    anim::MixerState behind;
-    anim::PlanarMotion behind_world;
+    anim::MixerState behind;  // the mixer at from_tick (the world transform then is from_info.world)
   };
   std::unique_ptr<FillPoses> fill_poses_;  // I/O thread allocates, then sets fill_enabled_
   std::atomic<bool> fill_enabled_{false};
