@@ -5,7 +5,6 @@
 #include <netinet/tcp.h>
 #include <signal.h>
 #include <sys/epoll.h>
-#include <sys/resource.h>
 #include <sys/signalfd.h>
 #include <sys/socket.h>
 #include <sys/timerfd.h>
@@ -23,6 +22,7 @@
 #include <string>
 #include <vector>
 
+#include "bench/loadtest/cpu_usage.h"
 #include "proto/control.h"
 #include "proto/framing.h"
 #include "proto/handshake.h"
@@ -35,12 +35,6 @@ namespace {
 
 constexpr int kWindowOpen = SIGUSR1, kWindowClose = SIGUSR2;
 constexpr std::size_t kMaxRequestBytes = 64 * 1024;  // a client's unparsed input
-
-double process_cpu_s() {
-  rusage u{};
-  getrusage(RUSAGE_SELF, &u);
-  return double(u.ru_utime.tv_sec + u.ru_stime.tv_sec) + double(u.ru_utime.tv_usec + u.ru_stime.tv_usec) / 1e6;
-}
 
 void put_le(std::byte* at, uint64_t v, int bytes) {
   for (int i = 0; i < bytes; ++i) at[i] = std::byte(v >> (8 * i) & 0xff);
@@ -254,10 +248,10 @@ class BareServer {
       if (int(info.ssi_signo) == kWindowOpen) {
         measuring_ = true;
         window_ = {};
-        window_cpu_s_ = process_cpu_s();
+        window_cpu_s_ = process_cpu_seconds();
       } else if (int(info.ssi_signo) == kWindowClose) {
         measuring_ = false;
-        window_cpu_s_ = process_cpu_s() - window_cpu_s_;
+        window_cpu_s_ = process_cpu_seconds() - window_cpu_s_;
       } else {
         running_ = false;
       }

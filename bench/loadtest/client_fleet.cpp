@@ -1,7 +1,5 @@
 #include "bench/loadtest/client_fleet.h"
 
-#include <sys/resource.h>
-
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -22,6 +20,7 @@
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
+#include "bench/loadtest/cpu_usage.h"
 #include "proto/control.h"
 #include "proto/framing.h"
 #include "proto/handshake.h"
@@ -337,12 +336,6 @@ class WsFleetClient final : public FleetClient, public std::enable_shared_from_t
   std::array<std::vector<std::byte>, 2> out_;
 };
 
-double cpu_seconds() {
-  rusage u{};
-  getrusage(RUSAGE_SELF, &u);
-  return double(u.ru_utime.tv_sec + u.ru_stime.tv_sec) + double(u.ru_utime.tv_usec + u.ru_stime.tv_usec) / 1e6;
-}
-
 }  // namespace
 
 nlohmann::json run_fleet(const FleetOptions& o) {
@@ -382,9 +375,9 @@ nlohmann::json run_fleet(const FleetOptions& o) {
   asio::steady_timer end(io);
   end.expires_at(shared.measure_end);
   end.async_wait([&](const boost::system::error_code&) { io.stop(); });
-  const double cpu0 = cpu_seconds();
+  const double cpu0 = process_cpu_seconds();
   io.run();
-  const double cpu = cpu_seconds() - cpu0;
+  const double cpu = process_cpu_seconds() - cpu0;
 
   uint64_t frames = 0, expected = 0, connected = 0;
   double min_ratio = 1e9, sum_ratio = 0;

@@ -1,6 +1,7 @@
 #include "bench/loadtest/cpu_usage.h"
 
 #include <sched.h>
+#include <sys/resource.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -85,6 +86,12 @@ std::map<pid_t, ThreadCpu> thread_cpu(pid_t pid) {
     out[tid] = ThreadCpu{stat.substr(open + 1, close - open - 1), double(utime + stime) / ticks_per_s};
   }
   return out;
+}
+
+double process_cpu_seconds() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return double(u.ru_utime.tv_sec + u.ru_stime.tv_sec) + double(u.ru_utime.tv_usec + u.ru_stime.tv_usec) / 1e6;
 }
 
 StageCpu stage_cpu(pid_t pid, const std::map<pid_t, ThreadCpu>& before, const std::map<pid_t, ThreadCpu>& after) {

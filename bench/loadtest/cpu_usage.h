@@ -36,6 +36,8 @@ struct ThreadCpu {
   double seconds = 0;
 };
 std::map<pid_t, ThreadCpu> thread_cpu(pid_t pid);
+// CPU seconds (user + system) of this process so far.
+double process_cpu_seconds();
 
 // The server's stages from two thread_cpu() reads of it: `tick` is the
 // thread named kTickThreadName and its workers (that name and a number),
