@@ -99,6 +99,13 @@ tl::expected<proto::ControlRequest, std::string> subscribe_request(const StreamO
   return sub;
 }
 
+// What a subscribe request cannot have with --udp (verify, watch, render).
+std::optional<std::string> udp_refusal(const proto::ControlRequest& sub) {
+  if (sub.encoding != proto::Encoding::kTrsQ) return "--udp streams are TRS_Q";
+  if (sub.fill) return "--fill is for TCP and WebSocket streams: --udp interpolates in its jitter buffer";
+  return std::nullopt;
+}
+
 // Connects, handshakes and subscribes, each step within `timeout`.
 ClientResult<std::unique_ptr<Subscription>> open_stream(const StreamOptions& o, const proto::ControlRequest& sub, Millis timeout) {
   auto s = std::make_unique<Subscription>();
@@ -217,8 +224,7 @@ int run_verify(const VerifyOptions& o) {
   auto sub = subscribe_request(o.stream);
   if (!sub) return usage_error(sub.error());
   if (o.udp) {
-    if (sub->encoding != proto::Encoding::kTrsQ) return usage_error("--udp streams are TRS_Q");
-    if (sub->fill) return usage_error("--fill is for TCP and WebSocket streams: --udp interpolates in its jitter buffer");
+    if (auto why = udp_refusal(*sub)) return usage_error(*why);
     auto u = open_udp_stream(o.stream, *sub, o.udp_playout, reference ? &*reference : nullptr);
     if (!u) return stream_error(u.error());
     const Seconds timeout = o.timeout_s > 0 ? Seconds(o.timeout_s)
@@ -365,8 +371,7 @@ int run_watch(const WatchOptions& o) {
   const auto sub = subscribe_request(o.stream);
   if (!sub) return usage_error(sub.error());
   if (o.udp) {
-    if (sub->encoding != proto::Encoding::kTrsQ) return usage_error("--udp streams are TRS_Q");
-    if (sub->fill) return usage_error("--fill is for TCP and WebSocket streams: --udp interpolates in its jitter buffer");
+    if (auto why = udp_refusal(*sub)) return usage_error(*why);
     return run_watch_udp(o, *sub);
   }
   const auto start = Clock::now();
@@ -590,8 +595,7 @@ int run_render(const RenderOptions& o) {
   const auto sub = subscribe_request(o.stream);
   if (!sub) return usage_error(sub.error());
   if (o.udp) {
-    if (sub->encoding != proto::Encoding::kTrsQ) return usage_error("--udp streams are TRS_Q");
-    if (sub->fill) return usage_error("--fill is for TCP and WebSocket streams: --udp interpolates in its jitter buffer");
+    if (auto why = udp_refusal(*sub)) return usage_error(*why);
     return run_render_udp(o, *sub, renderer, drawing, ref ? &*ref : nullptr);
   }
   auto s = open_stream(o.stream, *sub, Millis(int64_t(o.stream.timeout_s * 1000)));
