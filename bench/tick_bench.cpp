@@ -42,6 +42,11 @@ struct Fleet {
     }
   }
   std::size_t joints() const { return asset->skins[0].skeleton.joint_count(); }
+  // The next tick of every avatar, as the tick loop runs it.
+  void run_tick(anim::MixerScratch& scratch) {
+    ++tick;
+    for (auto& a : avatars) a->run_tick(tick, 1.0 / 30, 1.0 / 30, scratch);
+  }
 };
 
 Fleet& fleet(int rig, int count) {
@@ -62,8 +67,7 @@ void BM_Tick(benchmark::State& state) {
   Fleet& f = fleet(int(state.range(0)), int(state.range(1)));
   anim::MixerScratch scratch(anim::kMaxNodes);  // as the tick loop holds it
   for (auto _ : state) {
-    ++f.tick;
-    for (auto& a : f.avatars) a->run_tick(f.tick, 1.0 / 30, 1.0 / 30, scratch);
+    f.run_tick(scratch);
     benchmark::ClobberMemory();
   }
   bench::set_per_joint_time(state, f.joints() * f.avatars.size());
@@ -87,8 +91,7 @@ void BM_TickLod4(benchmark::State& state) {
   }
   anim::MixerScratch scratch(anim::kMaxNodes);
   for (auto _ : state) {
-    ++f->tick;
-    for (auto& a : f->avatars) a->run_tick(f->tick, 1.0 / 30, 1.0 / 30, scratch);
+    f->run_tick(scratch);
     benchmark::ClobberMemory();
   }
   bench::set_per_joint_time(state, f->joints() * f->avatars.size());
