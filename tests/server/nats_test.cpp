@@ -11,7 +11,6 @@
 
 #include <chrono>
 #include <filesystem>
-#include <fstream>
 #include <functional>
 #include <map>
 #include <set>
@@ -26,6 +25,7 @@
 #include "proto/skeleton_message.h"
 #include "server/nats_subjects.h"
 #include "server/server_app.h"
+#include "tests/support/scene_assets.h"
 #include "tests/support/timing.h"
 
 using namespace posecast;
@@ -460,32 +460,9 @@ TEST_F(Nats, EdgeDropsMalformedFramesAndDescriptions) {
 
 namespace {
 
-proto::ControlRequest scene_edit(proto::RequestType t, std::string name, std::optional<std::string> file = std::nullopt) {
-  proto::ControlRequest r;
-  r.type = t;
-  r.name = std::move(name);
-  if (t == proto::RequestType::kAddAvatar && !file) r.builtin = "demo";
-  r.file = std::move(file);
-  return r;
-}
-
-void write_file(const std::filesystem::path& p, std::span<const uint8_t> bytes) {
-  std::ofstream f(p, std::ios::binary | std::ios::trunc);
-  f.write(reinterpret_cast<const char*>(bytes.data()), std::streamsize(bytes.size()));
-}
-
-// A fresh --assets folder holding rig.glb (a 12-joint random rig).
-struct Assets {
-  std::filesystem::path dir;
-  Assets() {
-    dir = std::filesystem::temp_directory_path() /
-          ("posecast-nats-" + std::to_string(::getpid()) + "-" + ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    std::filesystem::remove_all(dir);
-    std::filesystem::create_directories(dir);
-    write_file(dir / "rig.glb", anim::write_glb(anim::make_random_rig(12, 3)));
-  }
-  ~Assets() { std::filesystem::remove_all(dir); }
-};
+using Assets = test::SceneAssets;
+using test::scene_edit;
+using test::write_file;
 
 // Pumps both clients in turn until `done` or the deadline (each holds the
 // other's frames back otherwise: latest wins on the server).

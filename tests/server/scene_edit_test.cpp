@@ -5,7 +5,6 @@
 // the server's own clock (stats). Every wait is bounded.
 #include <chrono>
 #include <filesystem>
-#include <fstream>
 
 #include <gtest/gtest.h>
 
@@ -15,6 +14,7 @@
 #include "proto/pose_frame.h"
 #include "proto/skeleton_message.h"
 #include "tests/support/http_exchange.h"
+#include "tests/support/scene_assets.h"
 #include "tests/support/test_server.h"
 
 using namespace posecast;
@@ -23,30 +23,13 @@ namespace fs = std::filesystem;
 
 namespace {
 
-void write_file(const fs::path& p, std::span<const uint8_t> bytes) {
-  std::ofstream f(p, std::ios::binary | std::ios::trunc);
-  f.write(reinterpret_cast<const char*>(bytes.data()), std::streamsize(bytes.size()));
-}
-
 std::size_t joints_of(std::span<const uint8_t> glb) {
   return anim::import_gltf_memory(glb, "ref.glb")->skins[0].skeleton.joint_count();
 }
 
-// A fresh assets folder: demo.glb (the humanoid) and rig.glb (a 12-joint random rig).
-struct Assets {
-  fs::path dir;
-  std::vector<uint8_t> demo = anim::write_glb(anim::make_demo_humanoid());
-  std::vector<uint8_t> rig = anim::write_glb(anim::make_random_rig(12, 3));
-  Assets() {
-    dir = fs::temp_directory_path() / ("posecast-assets-" + std::to_string(::getpid()) + "-" +
-                                       ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    fs::remove_all(dir);
-    fs::create_directories(dir);
-    write_file(dir / "demo.glb", demo);
-    write_file(dir / "rig.glb", rig);
-  }
-  ~Assets() { fs::remove_all(dir); }
-};
+using Assets = test::SceneAssets;
+using test::scene_edit;
+using test::write_file;
 
 test::TestServer server_with(const Assets& a, int hz = 60) {
   return test::TestServer(2, hz, [&](server::ServerOptions& o) { o.assets = a.dir; });
@@ -57,14 +40,6 @@ std::unique_ptr<client::Connection> connect(uint16_t port) {
   EXPECT_TRUE(c->connect("127.0.0.1", port, 2000ms));
   EXPECT_TRUE(c->handshake("scene-edit-test", 2000ms));
   return c;
-}
-
-proto::ControlRequest edit(proto::RequestType t, std::string name, std::optional<std::string> file = std::nullopt) {
-  proto::ControlRequest r;
-  r.type = t;
-  r.name = std::move(name);
-  r.file = std::move(file);
-  return r;
 }
 
 // The reply of type `type`, or the server's error code as the error.
@@ -112,7 +87,7 @@ TEST(SceneEdit, AddedAvatarGetsTheNextIdAndStreamsFramesOfItsFile) {
   Assets assets;
   auto s = server_with(assets);
   auto c = connect(s.port);
-  auto added = ask(*c, edit(proto::RequestType::kAddAvatar, "extra", "rig.glb"), "added");
+  auto added = ask(*c, scene_edit(proto::RequestType::kAddAvatar, "extra", "rig.glb"), "added");
   ASSERT_TRUE(added) << added.error();
   EXPECT_EQ((*added)["avatar"], 2);  // after demo-0 and demo-1
   EXPECT_EQ((*added)["joints"], joints_of(assets.rig));
@@ -143,7 +118,7 @@ TEST(SceneEdit, AddedAvatarGetsTheNextIdAndStreamsFramesOfItsFile) {
   EXPECT_EQ((*l)["avatars"][2]["lod"], "auto");  // the defaults
   EXPECT_EQ((*l)["avatars"][2]["priority"], 0);
   // A level of detail and a priority of its own, as a scene file gives them.
-  proto::ControlRequest ranked = edit(proto::RequestType::kAddAvatar, "ranked", "rig.glb");
+  proto::ControlRequest ranked = scene_edit(proto::RequestType::kAddAvatar, "ranked", "rig.glb");
   ranked.lod = 2;
   ranked.priority = 7;
   ASSERT_TRUE(ask(*c, ranked, "added"));
@@ -158,7 +133,7 @@ TEST(SceneEdit, RemovedAvatarsSubscriberGetsTheEventAndNoFrameAfterIt) {
   Assets assets;
   auto s = server_with(assets);
   auto admin = connect(s.port), watcher = connect(s.port);
-  ASSERT_TRUE(ask(*admin, edit(proto::RequestType::kAddAvatar, "gone", "demo.glb"), "added"));
+  ASSERT_TRUE(ask(*admin, scene_edit(proto::RequestType::kAddAvatar, "gone", "demo.glb"), "added"));
   ASSERT_TRUE(ask(*watcher, subscribe("gone"), "subscribed"));
   int before = 0;
   while (before < 5) {
@@ -166,7 +141,7 @@ TEST(SceneEdit, RemovedAvatarsSubscriberGetsTheEventAndNoFrameAfterIt) {
     ASSERT_TRUE(m);
     if (pose_avatar(*m) == 2u) ++before;
   }
-  auto removed = ask(*admin, edit(proto::RequestType::kRemoveAvatar, "gone"), "removed");
+  auto removed = ask(*admin, scene_edit(proto::RequestType::kRemoveAvatar, "gone"), "removed");
   ASSERT_TRUE(removed) << removed.error();
   EXPECT_EQ((*removed)["avatar"], 2);
   bool event = false;
@@ -186,9 +161,9 @@ TEST(SceneEdit, RemovedAvatarsSubscriberGetsTheEventAndNoFrameAfterIt) {
   ASSERT_TRUE(l);
   EXPECT_EQ((*l)["total"], 2);
   for (const auto& a : (*l)["avatars"]) EXPECT_NE(a["name"], "gone");
-  EXPECT_EQ(ask(*admin, edit(proto::RequestType::kRemoveAvatar, "gone"), "removed").error(), "unknown_avatar");
+  EXPECT_EQ(ask(*admin, scene_edit(proto::RequestType::kRemoveAvatar, "gone"), "removed").error(), "unknown_avatar");
   // Its id is not reused.
-  auto again = ask(*admin, edit(proto::RequestType::kAddAvatar, "gone", "demo.glb"), "added");
+  auto again = ask(*admin, scene_edit(proto::RequestType::kAddAvatar, "gone", "demo.glb"), "added");
   ASSERT_TRUE(again);
   EXPECT_EQ((*again)["avatar"], 3);
 }
@@ -197,10 +172,10 @@ TEST(SceneEdit, ReloadSwapsToTheChangedFileAndABrokenFileKeepsTheOldOne) {
   Assets assets;
   auto s = server_with(assets);
   auto c = connect(s.port);
-  ASSERT_TRUE(ask(*c, edit(proto::RequestType::kAddAvatar, "r", "rig.glb"), "added"));
+  ASSERT_TRUE(ask(*c, scene_edit(proto::RequestType::kAddAvatar, "r", "rig.glb"), "added"));
   ASSERT_TRUE(ask(*c, subscribe("r"), "subscribed"));
   write_file(assets.dir / "rig.glb", assets.demo);  // the file changes: another skeleton
-  auto reloaded = ask(*c, edit(proto::RequestType::kReload, "r"), "reloaded");
+  auto reloaded = ask(*c, scene_edit(proto::RequestType::kReload, "r"), "reloaded");
   ASSERT_TRUE(reloaded) << reloaded.error();
   EXPECT_EQ((*reloaded)["joints"], joints_of(assets.demo));
   // Its subscriber: avatar_reloaded, then the new SKELETON, then frames of the new layout.
@@ -221,7 +196,7 @@ TEST(SceneEdit, ReloadSwapsToTheChangedFileAndABrokenFileKeepsTheOldOne) {
   // A broken file: the error, and the avatar goes on playing the last good one.
   const std::vector<uint8_t> junk{'n', 'o', 't', ' ', 'g', 'l', 'b'};
   write_file(assets.dir / "rig.glb", junk);
-  EXPECT_EQ(ask(*c, edit(proto::RequestType::kReload, "r"), "reloaded").error(), "import_failed");
+  EXPECT_EQ(ask(*c, scene_edit(proto::RequestType::kReload, "r"), "reloaded").error(), "import_failed");
   int still = 0;
   while (still < 5) {
     auto m = c->read(2000ms);
@@ -243,19 +218,19 @@ TEST(SceneEdit, AvatarFilesOverHttpFollowAddReloadAndRemove) {
   auto bytes = [](const std::vector<uint8_t>& b) { return std::string(b.begin(), b.end()); };
   auto c = connect(s.port);
   EXPECT_EQ(test::status_line(glb_of("extra")), "HTTP/1.1 404 Not Found");
-  ASSERT_TRUE(ask(*c, edit(proto::RequestType::kAddAvatar, "extra", "rig.glb"), "added"));
+  ASSERT_TRUE(ask(*c, scene_edit(proto::RequestType::kAddAvatar, "extra", "rig.glb"), "added"));
   auto got = glb_of("extra");
   ASSERT_EQ(test::status_line(got), "HTTP/1.1 200 OK");
   EXPECT_EQ(test::body_of(got), bytes(assets.rig));
 
   write_file(assets.dir / "rig.glb", assets.demo);
-  ASSERT_TRUE(ask(*c, edit(proto::RequestType::kReload, "extra"), "reloaded"));
+  ASSERT_TRUE(ask(*c, scene_edit(proto::RequestType::kReload, "extra"), "reloaded"));
   EXPECT_EQ(test::body_of(glb_of("extra")), bytes(assets.demo));
 
-  ASSERT_TRUE(ask(*c, edit(proto::RequestType::kRemoveAvatar, "extra"), "removed"));
+  ASSERT_TRUE(ask(*c, scene_edit(proto::RequestType::kRemoveAvatar, "extra"), "removed"));
   EXPECT_EQ(test::status_line(glb_of("extra")), "HTTP/1.1 404 Not Found");
   ASSERT_EQ(test::status_line(glb_of("demo-0")), "HTTP/1.1 200 OK");
-  ASSERT_TRUE(ask(*c, edit(proto::RequestType::kRemoveAvatar, "demo-0"), "removed"));
+  ASSERT_TRUE(ask(*c, scene_edit(proto::RequestType::kRemoveAvatar, "demo-0"), "removed"));
   EXPECT_EQ(test::status_line(glb_of("demo-0")), "HTTP/1.1 404 Not Found");
 }
 
@@ -266,7 +241,7 @@ TEST(SceneEdit, PathsOutsideTheAssetsFolderAndBadRequestsAreNamedErrors) {
   fs::create_directory_symlink("/etc", assets.dir / "sub" / "etc");
   auto s = server_with(assets);
   auto c = connect(s.port);
-  auto add = [&](std::string file) { return ask(*c, edit(proto::RequestType::kAddAvatar, "x", std::move(file)), "added"); };
+  auto add = [&](std::string file) { return ask(*c, scene_edit(proto::RequestType::kAddAvatar, "x", std::move(file)), "added"); };
   EXPECT_EQ(add("../demo.glb").error(), "outside_assets");
   EXPECT_EQ(add("sub/../../demo.glb").error(), "outside_assets");
   EXPECT_EQ(add((assets.dir / "demo.glb").string()).error(), "outside_assets");
@@ -277,11 +252,9 @@ TEST(SceneEdit, PathsOutsideTheAssetsFolderAndBadRequestsAreNamedErrors) {
   EXPECT_EQ(add("sub").error(), "import_failed");  // a folder
   ASSERT_TRUE(add("demo.glb"));
   EXPECT_EQ(add("demo.glb").error(), "avatar_exists");
-  EXPECT_EQ(ask(*c, edit(proto::RequestType::kAddAvatar, "demo-0", "demo.glb"), "added").error(), "avatar_exists");
-  EXPECT_EQ(ask(*c, edit(proto::RequestType::kReload, "nobody"), "reloaded").error(), "unknown_avatar");
-  proto::ControlRequest builtin = edit(proto::RequestType::kAddAvatar, "b");
-  builtin.builtin = "demo";
-  auto b = ask(*c, builtin, "added");
+  EXPECT_EQ(ask(*c, scene_edit(proto::RequestType::kAddAvatar, "demo-0", "demo.glb"), "added").error(), "avatar_exists");
+  EXPECT_EQ(ask(*c, scene_edit(proto::RequestType::kReload, "nobody"), "reloaded").error(), "unknown_avatar");
+  auto b = ask(*c, scene_edit(proto::RequestType::kAddAvatar, "b"), "added");  // the built-in demo
   ASSERT_TRUE(b) << b.error();
   EXPECT_EQ((*b)["joints"], joints_of(assets.demo));
 }
@@ -298,10 +271,10 @@ TEST(SceneEdit, AddRemoveLoopWithSubscribersMissesNoTick) {
   constexpr int kCycles = 20;
   for (int i = 0; i < kCycles; ++i) {
     const std::string name = "loop-" + std::to_string(i);
-    auto added = ask(*admin, edit(proto::RequestType::kAddAvatar, name, "demo.glb"), "added");
+    auto added = ask(*admin, scene_edit(proto::RequestType::kAddAvatar, name, "demo.glb"), "added");
     ASSERT_TRUE(added) << added.error();
     ASSERT_TRUE(ask(*watcher, subscribe(name), "subscribed"));
-    ASSERT_TRUE(ask(*admin, edit(proto::RequestType::kRemoveAvatar, name), "removed"));
+    ASSERT_TRUE(ask(*admin, scene_edit(proto::RequestType::kRemoveAvatar, name), "removed"));
   }
   std::this_thread::sleep_for(100ms);  // a few ticks over the last list
   EXPECT_EQ(late_ticks(*admin), late_before);

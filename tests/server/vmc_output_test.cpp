@@ -4,13 +4,9 @@
 // against the VMC spec (addresses, type tags, <= 1,200 bytes, the bone set)
 // and against sampling the same avatar with anim/, converted to Unity
 // coordinates by the closed form (-x, y, z) / (x, -y, -z, w).
-#include <unistd.h>
-
 #include <chrono>
 #include <cmath>
 #include <cstring>
-#include <filesystem>
-#include <fstream>
 #include <map>
 #include <set>
 #include <string>
@@ -27,6 +23,7 @@
 #include "anim/rig_document.h"
 #include "client/connection.h"
 #include "server/server_app.h"
+#include "tests/support/scene_assets.h"
 #include "tests/support/test_server.h"
 #include "vmc/lo_args.h"
 
@@ -289,30 +286,19 @@ void drain(Receiver& rx) {
 }
 
 TEST(VmcOutput, FollowsAvatarsAddedAndRemovedAtRunTime) {
-  // An assets folder with a rig that has no humanoid bones: added, it plays
-  // for clients but has no VMC bone map.
-  namespace fs = std::filesystem;
-  const fs::path assets = fs::temp_directory_path() / ("posecast-vmc-assets-" + std::to_string(::getpid()));
-  fs::create_directories(assets);
-  {
-    const std::vector<uint8_t> rig = anim::write_glb(anim::make_random_rig(12, 3));
-    std::ofstream(assets / "rig.glb", std::ios::binary).write(reinterpret_cast<const char*>(rig.data()), std::streamsize(rig.size()));
-  }
+  // Its rig.glb has no humanoid bones: added, it plays for clients but has
+  // no VMC bone map.
+  const test::SceneAssets assets;
   Receiver rx;
   auto server = std::make_unique<test::TestServer>(1, 60, [&](server::ServerOptions& opt) {
     opt.vmc_out = {{"127.0.0.1", rx.port(), ""}};  // every avatar
-    opt.assets = assets;
+    opt.assets = assets.dir;
   });
   client::Connection control;
   ASSERT_TRUE(control.connect("127.0.0.1", server->port, std::chrono::milliseconds(2000)));
   ASSERT_TRUE(control.handshake("vmc-scene-test", std::chrono::milliseconds(2000)));
   auto ask = [&](proto::RequestType type, const char* name, std::optional<std::string> file, std::string_view reply) {
-    proto::ControlRequest r;
-    r.type = type;
-    r.name = name;
-    r.file = std::move(file);
-    if (type == proto::RequestType::kAddAvatar && !r.file) r.builtin = "demo";
-    ASSERT_TRUE(control.send_request(r));
+    ASSERT_TRUE(control.send_request(test::scene_edit(type, name, std::move(file))));
     auto got = control.await_reply(reply, std::chrono::milliseconds(5000), [](const client::Message&) {});
     ASSERT_TRUE(got) << name << ": " << got.error();
   };
@@ -344,7 +330,6 @@ TEST(VmcOutput, FollowsAvatarsAddedAndRemovedAtRunTime) {
   EXPECT_TRUE(rx.errors.empty()) << rx.errors.front();
   server->stop();
   EXPECT_EQ(server->app->vmc_stats().unmapped_avatars, 1u);  // the rig, logged as vmc_out_skipped
-  fs::remove_all(assets);
 }
 
 TEST(VmcOutput, TargetsParseAndOpenErrorsAreNamed) {
