@@ -871,10 +871,13 @@ TEST(Server, OverTheBudgetAutoAvatarsDropToRateFourAndFixedOnesStay) {
     for (std::size_t i = first4 + 2; i < f.size(); ++i) {
       EXPECT_EQ(proto::pose_lod_rate(f[i].flags), 4u) << id << " " << i;  // no recovery: the cost never falls below
       EXPECT_EQ(f[i].sequence, f[i - 1].sequence + 1);
-      EXPECT_GE(f[i].tick - f[i - 1].tick, 4u);
-      if (f[i].tick - f[i - 1].tick == 4) {
-        EXPECT_EQ(f[i].tick % 4, id) << i;
-      }
+      // Due on the first tick after the last update that is on its phase
+      // (id % 4): 4 ticks on from an update on its phase. An update on a
+      // later tick (the server skipped the due one on a busy machine) is off
+      // its phase, and the next is due on the first phase tick after it, 1 to
+      // 4 ticks on (AvatarSim::schedule_next_update).
+      const uint64_t due = f[i - 1].tick + 1 + (id + 4 - (f[i - 1].tick + 1) % 4) % 4;
+      EXPECT_GE(f[i].tick, due) << id << " " << i;
     }
   }
   for (const auto& h : r.frames[3]) EXPECT_EQ(proto::pose_lod_rate(h.flags), 1u);
