@@ -372,12 +372,18 @@ nlohmann::json run_fleet(const FleetOptions& o) {
     else clients.push_back(std::make_shared<TcpFleetClient>(io, shared, std::move(avatars), all, o.encoding, o.udp));
     clients.back()->start(o.ws_port ? ws_endpoints : endpoints);
   }
-  asio::steady_timer end(io);
-  end.expires_at(shared.measure_end);
-  end.async_wait([&](const boost::system::error_code&) { io.stop(); });
+  // The clients read on for a while after the window: the load test reads
+  // the server's stats just after it, and must see every client connected
+  // and reading, not the fleet's teardown (drops counted as clients stop).
+  constexpr std::chrono::seconds kReadOnAfterWindow{1};
   const double cpu0 = process_cpu_seconds();
+  double cpu = 0;
+  asio::steady_timer window_end(io), end(io);
+  window_end.expires_at(shared.measure_end);
+  window_end.async_wait([&](const boost::system::error_code&) { cpu = process_cpu_seconds() - cpu0; });
+  end.expires_at(shared.measure_end + kReadOnAfterWindow);
+  end.async_wait([&](const boost::system::error_code&) { io.stop(); });
   io.run();
-  const double cpu = process_cpu_seconds() - cpu0;
 
   uint64_t frames = 0, expected = 0, connected = 0;
   double min_ratio = 1e9, sum_ratio = 0;

@@ -149,7 +149,12 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
   if (clients > 0 && !fleet.start(fleet_argv(o, host, port, http_port, avatars, clients), false, o.fleet_cpus))
     return m.error = "cannot start the client fleet", m;
   std::this_thread::sleep_for(std::chrono::duration<double>(o.warmup));
-  if (auto r = request_stats(stats, true); !r) return m.error = r.error().message, m;
+  // The server's dropped_frames counts from its start; the measured window's
+  // are those after this (the fleet connecting and taking its SKELETONs is
+  // the warm-up's, as the bare bound's window leaves it out too).
+  const auto at_start = request_stats(stats, true);
+  if (!at_start) return m.error = at_start.error().message, m;
+  const uint64_t dropped_at_start = (*at_start)["dropped_frames"].get<uint64_t>();
   const auto threads_before = o.host.empty() ? loadtest::thread_cpu(server.pid()) : std::map<pid_t, loadtest::ThreadCpu>{};
   const auto start = std::chrono::steady_clock::now();
   // Avatars per update rate (level of detail), sampled once a second: the
@@ -178,12 +183,13 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
     std::cerr << fmt::format("loadtest: N={} M={}  {:.0f}/{:.0f} s  tick p99 {:.0f} us  late {}  clients {}  {:.2f} MB/s  dropped {}\n",
                              avatars, clients, std::min(double(s), o.seconds), o.seconds, sr["tick_us_p99"].get<double>(),
                              sr["late_ticks"].get<uint64_t>(), (*r)["clients"].get<int>(), (*r)["bytes_per_s"].get<double>() / 1e6,
-                             (*r)["dropped_frames"].get<uint64_t>());
+                             (*r)["dropped_frames"].get<uint64_t>() - dropped_at_start);
   }
   auto final_stats = request_stats(stats, false);
   if (!final_stats) return m.error = final_stats.error().message, m;
   if (o.host.empty()) m.server_cpu = loadtest::stage_cpu(server.pid(), threads_before, loadtest::thread_cpu(server.pid()));
   m.server = *final_stats;
+  m.server["dropped_frames"] = m.server["dropped_frames"].get<uint64_t>() - dropped_at_start;
   if (samples > 0) {
     json by_rate = json::object();
     const char* names[3] = {"1", "2", "4"};
@@ -477,7 +483,7 @@ int main(int argc, char** argv) {
                  "The server's level-of-detail budget, percent of the period (0 = off; default: the server's, 50; off for the sweeps)")
       ->check(CLI::Range(0.0, 100.0));
   app.add_option("--max-late", o.max_late, "Exit 1 when more ticks than this were late");
-  app.add_option("--max-dropped", o.max_dropped, "Exit 1 when more frames than this were dropped");
+  app.add_option("--max-dropped", o.max_dropped, "Exit 1 when more frames than this were dropped in the measured seconds");
   std::string server_cpus, fleet_cpus;
   app.add_option("--server-cpus", server_cpus, "Pin the started server to these CPUs (e.g. 0 or 0-3,6)");
   app.add_option("--fleet-cpus", fleet_cpus, "Pin the client fleet to these CPUs");
