@@ -86,6 +86,12 @@ std::size_t AvatarSim::max_frame_bytes(StreamKind k) const {
   return proto::max_pose_bytes(layout_, encoding_of(k));
 }
 
+const std::shared_ptr<SharedFrames>& AvatarSim::io_frames(StreamKind k) {
+  std::shared_ptr<SharedFrames>& frames = io_frames_[std::size_t(k)];
+  if (!frames) frames = std::make_shared<SharedFrames>(max_frame_bytes(k));
+  return frames;
+}
+
 int AvatarSim::find_mask(const std::string& name) const {
   for (std::size_t i = 0; i < masks_.size(); ++i)
     if (masks_[i].name == name) return int(i);

@@ -22,6 +22,7 @@
 #include "server/mixer_state_history.h"
 #include "server/pose_stream.h"
 #include "server/scene.h"
+#include "server/shared_frame.h"
 
 namespace posecast::server {
 
@@ -149,8 +150,11 @@ class AvatarSim {
   std::atomic<uint8_t> current_update_rate{1};
   // The mixer states that produced this avatar's frames (`state` reply).
   MixerStateHistory mixer_history;
-  // Newest frame per stream taken by the I/O thread this fan-out round.
-  std::array<const PoseStream::Slot*, kStreamKinds> io_latest{};
+  // I/O thread. A stream's frames as the fan-out shares them among its
+  // subscribers (made at first use), and the newest taken this fan-out round
+  // per stream, or nullptr when nothing new was published.
+  const std::shared_ptr<SharedFrames>& io_frames(StreamKind k);
+  std::array<const SharedFrame*, kStreamKinds> io_latest{};
 
  private:
   uint32_t id_;
@@ -192,6 +196,7 @@ class AvatarSim {
   proto::PoseLayout layout_;
   std::shared_ptr<const std::vector<std::byte>> skeleton_message_;
   std::array<PoseStream, kStreamKinds> streams_;
+  std::array<std::shared_ptr<SharedFrames>, kStreamKinds> io_frames_;
   uint32_t sequence_ = 0;
   // The tick the mixer's clock stands at (its last advance).
   uint64_t clock_tick_ = 0;

@@ -283,10 +283,10 @@ void NatsPublisher::on_fanout() {
     pushed = true;
   }
   for (const Channel& c : channels_) {
-    const PoseStream::Slot* frame = c.avatar->io_latest[std::size_t(c.kind)];
+    const SharedFrame* frame = c.avatar->io_latest[std::size_t(c.kind)];
     // An edge's clients interpolate for themselves: fill frames are local (§6).
-    if (frame == nullptr || frame->interpolated) continue;
-    if (!push(c.subject, frame->bytes.get(), frame->size)) {
+    if (frame == nullptr || frame->interpolated()) continue;
+    if (!push(c.subject, frame->bytes().data(), frame->bytes().size())) {
       stats_.nats_queue_full.fetch_add(1, std::memory_order_relaxed);
       continue;
     }

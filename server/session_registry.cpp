@@ -32,7 +32,9 @@ void SessionRegistry::fan_out() {
     if (!a) continue;  // removed
     for (std::size_t k = 0; k < kStreamKinds; ++k) {
       PoseStream& s = a->stream(StreamKind(k));
-      a->io_latest[k] = s.subscribers.load(std::memory_order_relaxed) > 0 ? s.take_latest() : nullptr;
+      const PoseStream::Slot* slot = s.subscribers.load(std::memory_order_relaxed) > 0 ? s.take_latest() : nullptr;
+      // Copied once here; every subscriber of the stream shares the copy.
+      a->io_latest[k] = slot ? &a->io_frames(StreamKind(k))->take(*slot) : nullptr;
     }
   }
   const auto now = Session::Clock::now();

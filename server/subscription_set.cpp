@@ -1,7 +1,5 @@
 #include "server/subscription_set.h"
 
-#include <cstring>
-
 #include <fmt/format.h>
 
 namespace posecast::server {
@@ -22,6 +20,9 @@ std::optional<std::string> SubscriptionSet::queue(Bytes message, bool is_reply) 
 
 std::size_t SubscriptionSet::slot_bytes(const AvatarSim& avatar, StreamKind kind, bool udp) {
   constexpr std::size_t kIndexEntryBytes = 64;  // its entry in active_, roughly
+  // The two frames it may hold (pending, in flight): shared with the stream's
+  // other subscribers, they usually cost far less, but a slow peer can hold
+  // frames no one else does, and the budget is a bound.
   return sizeof(Subscription) + kIndexEntryBytes + (udp ? 0 : 2 * avatar.max_frame_bytes(kind));
 }
 
@@ -52,13 +53,9 @@ SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, Stream
   s->kind = kind;
   s->divisor = divisor;
   s->udp = udp;
-  const std::size_t max_bytes = avatar.max_frame_bytes(kind);
-  if (!udp) {
-    s->pending.resize(max_bytes);
-    s->inflight.resize(max_bytes);
-  }
+  if (!udp) s->frames = avatar.io_frames(kind);
   PoseStream& stream = avatar.stream(kind);
-  stream.enable(max_bytes);
+  stream.enable(avatar.max_frame_bytes(kind));
   s->subscriber = StreamSubscriber(stream);
   set_fill(*s, fill);
   // The caller checked the budgets with subscribe_cost; released in erase_inactive.
@@ -110,24 +107,24 @@ void SubscriptionSet::offer_frames() {
   for (auto& sp : subs_) {
     Subscription& s = *sp;
     if (!s.subscriber.active() || s.udp) continue;
-    const PoseStream::Slot* slot = s.avatar->io_latest[std::size_t(s.kind)];
-    if (slot == nullptr || slot->sequence % s.divisor != 0 || (slot->interpolated && !s.fill_subscriber.active())) continue;
+    const SharedFrame* frame = s.avatar->io_latest[std::size_t(s.kind)];
+    if (frame == nullptr || frame->sequence() % s.divisor != 0 || (frame->interpolated() && !s.fill_subscriber.active()))
+      continue;
     // Frames of this subscription that never reached it: the tick published
     // more than one between two fan-outs (after a late tick), so only the
     // newest was taken. Sequences are u32 and wrap.
-    uint64_t dropped = s.has_offered ? (slot->sequence - s.last_offered) / s.divisor : 1;
+    const bool had_pending = bool(s.pending);
+    uint64_t dropped = s.has_offered ? (frame->sequence() - s.last_offered) / s.divisor : 1;
     dropped = dropped > 0 ? dropped - 1 : 0;
-    dropped += s.has_pending;  // latest wins: the unsent older frame is dropped
-    s.last_offered = slot->sequence;
+    dropped += had_pending;  // latest wins: the unsent older frame is dropped
+    s.last_offered = frame->sequence();
     s.has_offered = true;
     if (dropped) {
       window_dropped_ += dropped;
-      window_produced_ += dropped - s.has_pending;
+      window_produced_ += dropped - had_pending;
       stats_.dropped_frames.fetch_add(dropped, std::memory_order_relaxed);
     }
-    std::memcpy(s.pending.data(), slot->bytes.get(), slot->size);
-    s.pending_size = slot->size;
-    s.has_pending = true;
+    s.pending = FrameRef(*frame);
     ++window_produced_;
   }
 }
@@ -149,7 +146,10 @@ void SubscriptionSet::write_done() {
   writing_ = false;
   for (const Queued& m : batch_messages_) account_.release(m.bytes->size());
   batch_messages_.clear();
-  for (auto& s : subs_) s->in_batch = false;
+  for (auto& s : subs_) {
+    s->in_batch = false;
+    s->inflight.reset();  // back to its stream's spares for the next fan-out
+  }
   erase_inactive();
 }
 

@@ -6,8 +6,9 @@
 //  * An ordered queue of control replies and SKELETONs, never dropped:
 //    bounded by kMaxQueuedReplies replies and by the peer's byte budget.
 //  * Per subscription one latest-wins POSE slot: a newer frame replaces an
-//    unsent one (counted as dropped). Slots are sized at subscribe time, so a
-//    fan-out only copies bytes.
+//    unsent one (counted as dropped). A slot references the stream's
+//    SharedFrame, which every subscriber of the stream shares: a fan-out
+//    copies no bytes and allocates nothing in steady state.
 //  * Every byte it holds is charged to the peer's ClientBytes account.
 //  * Slow-peer verdicts: a write in flight for longer than write_timeout, or
 //    more than half of the frames dropped over that window.
@@ -30,6 +31,7 @@
 #include "server/avatar_sim.h"
 #include "server/memory_budget.h"
 #include "server/server_stats.h"
+#include "server/shared_frame.h"
 
 namespace posecast::server {
 
@@ -105,22 +107,27 @@ class SubscriptionSet {
   std::size_t queued_messages() const { return queue_.size(); }
 
  private:
-  struct Subscription {
+  // The fields a fan-out reads and writes come first, and a subscription
+  // starts a cache line: offer_frames and take_batch touch one line of it.
+  struct alignas(64) Subscription {
     AvatarSim* avatar = nullptr;  // only while active: a removed or reloaded avatar is freed after its subscriptions end
-    std::size_t charged = 0;      // slot bytes charged to the account, released when it is erased
-    StreamKind kind = StreamKind::kTrsQ;
-    uint32_t divisor = 1;
-    bool udp = false;
     StreamSubscriber subscriber;  // inactive once unsubscribed or closed
     StreamSubscriber fill_subscriber;  // active while it takes interpolated frames
+    FrameRef pending, inflight;
+    uint32_t divisor = 1;
+    uint32_t last_offered = 0;  // sequence of the last frame offered to it
+    StreamKind kind = StreamKind::kTrsQ;
+    bool udp = false;
+    bool has_offered = false;
+    bool in_batch = false;  // its inflight frame belongs to the batch being written
+    std::size_t charged = 0;  // slot bytes charged to the account, released when it is erased
+    // Keeps the frames of pending and inflight valid after the avatar is
+    // gone. Off the hot line, so declared after them: the destructor lets
+    // the frames go before it.
+    std::shared_ptr<SharedFrames> frames;
+    ~Subscription() { pending.reset(), inflight.reset(); }
     // Both counts released: after this nothing here points into the avatar.
     void end() { subscriber.reset(), fill_subscriber.reset(); }
-    std::vector<std::byte> pending, inflight;
-    std::size_t pending_size = 0, inflight_size = 0;
-    bool has_pending = false;
-    uint32_t last_offered = 0;  // sequence of the last frame offered to it
-    bool has_offered = false;
-    bool in_batch = false;  // its inflight buffer belongs to the batch being written
   };
   struct Queued {
     Bytes bytes;
@@ -160,12 +167,10 @@ std::size_t SubscriptionSet::take_batch(Push&& push) {
   uint64_t frames = 0;
   for (auto& sp : subs_) {
     Subscription& s = *sp;
-    if (!s.subscriber.active() || !s.has_pending) continue;
-    std::swap(s.pending, s.inflight);
-    s.inflight_size = s.pending_size;
-    s.has_pending = false;
+    if (!s.subscriber.active() || !s.pending) continue;
+    s.inflight = std::move(s.pending);
     s.in_batch = true;
-    push(std::span<const std::byte>(s.inflight.data(), s.inflight_size));
+    push(s.inflight->bytes());
     ++frames;
   }
   buffers += frames;

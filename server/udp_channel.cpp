@@ -118,10 +118,11 @@ void UdpChannel::on_fanout() {
     AvatarFrames& f = frames_[i];
     f.fresh = false;
     if (!f.encoder || !avatars_[i]) continue;
-    const PoseStream::Slot* slot = avatars_[i]->io_latest[std::size_t(StreamKind::kTrsQ)];
-    if (slot == nullptr || slot->interpolated || slot->size < proto::kHeaderBytes || (f.has_frame && slot->sequence == f.sequence))
+    const SharedFrame* frame = avatars_[i]->io_latest[std::size_t(StreamKind::kTrsQ)];
+    if (frame == nullptr || frame->interpolated() || frame->bytes().size() < proto::kHeaderBytes ||
+        (f.has_frame && frame->sequence() == f.sequence))
       continue;
-    const std::span<const std::byte> body(slot->bytes.get() + proto::kHeaderBytes, slot->size - proto::kHeaderBytes);
+    const std::span<const std::byte> body = frame->bytes().subspan(proto::kHeaderBytes);
     const auto h = proto::decode_pose_quantized(f.encoder->layout(), body, f.nodes);
     if (!h) continue;  // our own encoder's frame: cannot fail
     f.encoder->set_frame({.avatar_id = h->avatar_id, .sequence = h->sequence, .tick = h->tick, .clip = h->clip,

@@ -109,11 +109,11 @@ void VmcOutput::on_fanout() {
   for (auto& cp : channels_) {
     Channel& c = *cp;
     if (!c.subscriber.active()) continue;
-    const PoseStream::Slot* slot = c.avatar->io_latest[std::size_t(StreamKind::kTrsF32)];
-    if (slot == nullptr || slot->sequence % divisor_ != 0 || slot->size < proto::kHeaderBytes ||
-        (slot->interpolated && !c.fill_subscriber.active()))
+    const SharedFrame* frame = c.avatar->io_latest[std::size_t(StreamKind::kTrsF32)];
+    if (frame == nullptr || frame->sequence() % divisor_ != 0 || frame->bytes().size() < proto::kHeaderBytes ||
+        (frame->interpolated() && !c.fill_subscriber.active()))
       continue;
-    const std::span<const std::byte> body(slot->bytes.get() + proto::kHeaderBytes, slot->size - proto::kHeaderBytes);
+    const std::span<const std::byte> body = frame->bytes().subspan(proto::kHeaderBytes);
     const auto header = proto::decode_pose(c.avatar->layout(), body, proto::PoseOutput{c.locals, {}});
     if (!header) continue;  // our own encoder's frame: cannot fail
     // Root motion (PROTOCOL.md §6): the in-place pose stands at the world

@@ -32,6 +32,17 @@ std::vector<std::span<const std::byte>> take(SubscriptionSet& s) {
   return out;
 }
 
+// What SessionRegistry::fan_out does for one stream: the tick's newest frame
+// (`size` bytes of `fill`) into the avatar's shared frames, as its io_latest.
+void fan_out(AvatarSim& a, uint32_t sequence, std::size_t size, std::byte fill = {}) {
+  PoseStream::Slot slot;
+  slot.bytes = std::make_unique<std::byte[]>(size);
+  std::memset(slot.bytes.get(), int(fill), size);
+  slot.size = size;
+  slot.sequence = sequence;
+  a.io_latest[std::size_t(StreamKind::kTrsQ)] = &a.io_frames(StreamKind::kTrsQ)->take(slot);
+}
+
 }  // namespace
 
 TEST(SubscriptionSet, ChargesWhatItHoldsAndReleasesEverything) {
@@ -121,13 +132,8 @@ TEST(SubscriptionSet, LatestFrameWinsAndReplacedFramesCountAsDropped) {
   Fixture f;
   SubscriptionSet s(f.server_budget, f.limits, f.stats);
   s.subscribe(f.a, StreamKind::kTrsQ, 2);
-  PoseStream::Slot slot;
-  slot.bytes = std::make_unique<std::byte[]>(16);
-  slot.size = 16;
   auto offer = [&](uint32_t sequence, std::byte fill) {
-    slot.sequence = sequence;
-    std::memset(slot.bytes.get(), int(fill), slot.size);
-    f.a.io_latest[std::size_t(StreamKind::kTrsQ)] = &slot;
+    fan_out(f.a, sequence, 16, fill);
     s.offer_frames();
   };
   offer(1, std::byte{1});  // not a multiple of the divisor: not this subscriber's
@@ -154,20 +160,16 @@ TEST(SubscriptionSet, FramesPublishedBetweenTwoFanOutsCountAsDropped) {
   Fixture f;
   SubscriptionSet s(f.server_budget, f.limits, f.stats);
   s.subscribe(f.a, StreamKind::kTrsQ, 2);
-  PoseStream::Slot slot;
-  slot.bytes = std::make_unique<std::byte[]>(8);
-  slot.size = 8;
-  f.a.io_latest[std::size_t(StreamKind::kTrsQ)] = &slot;
-  slot.sequence = 2;
+  fan_out(f.a, 2, 8);
   s.offer_frames();
   ASSERT_EQ(take(s).size(), 1u);
   s.write_done();
-  slot.sequence = 8;  // 4 and 6 were this subscription's too
+  fan_out(f.a, 8, 8);  // 4 and 6 were this subscription's too
   s.offer_frames();
   EXPECT_EQ(f.stats.dropped_frames.load(), 2u);
   ASSERT_EQ(take(s).size(), 1u);
   s.write_done();
-  slot.sequence = 10;
+  fan_out(f.a, 10, 8);
   s.offer_frames();
   EXPECT_EQ(f.stats.dropped_frames.load(), 2u);
 }
@@ -199,11 +201,7 @@ TEST(SubscriptionSet, SlowPeerVerdicts) {
 
   SubscriptionSet dropper(f.server_budget, f.limits, f.stats);
   dropper.subscribe(f.a, StreamKind::kTrsQ, 1);
-  PoseStream::Slot slot;
-  slot.bytes = std::make_unique<std::byte[]>(8);
-  slot.size = 8;
-  f.a.io_latest[std::size_t(StreamKind::kTrsQ)] = &slot;
-  for (uint32_t seq = 1; seq <= 10; ++seq) slot.sequence = seq, dropper.offer_frames();  // 9 of 10 replaced
+  for (uint32_t seq = 1; seq <= 10; ++seq) fan_out(f.a, seq, 8), dropper.offer_frames();  // 9 of 10 replaced
   const auto too_slow = dropper.slow_verdict(SubscriptionSet::Clock::now() + 150ms);
   ASSERT_TRUE(too_slow);
   EXPECT_NE(too_slow->find("dropped 9 of 10"), std::string::npos) << *too_slow;
@@ -233,4 +231,52 @@ TEST(SubscriptionSet, FillCountFollowsTheSubscriptionAndEndsWithIt) {
   s.release_all();
   EXPECT_EQ(f.b.stream(StreamKind::kTrsF32).fill_subscribers.load(), 0u);
   EXPECT_EQ(f.b.stream(StreamKind::kTrsF32).subscribers.load(), 0u);
+}
+
+// The fan-out copies each stream's frame once: every subscriber's batch
+// gathers from the same bytes (before, each subscription copied the frame
+// into slots of its own).
+TEST(SubscriptionSet, SubscribersOfAStreamShareOneCopyOfItsFrame) {
+  Fixture f;
+  SubscriptionSet one(f.server_budget, f.limits, f.stats), two(f.server_budget, f.limits, f.stats);
+  one.subscribe(f.a, StreamKind::kTrsQ, 1);
+  two.subscribe(f.a, StreamKind::kTrsQ, 1);
+  fan_out(f.a, 1, 16, std::byte{7});
+  one.offer_frames();
+  two.offer_frames();
+  const auto a = take(one), b = take(two);
+  ASSERT_EQ(a.size(), 1u);
+  ASSERT_EQ(b.size(), 1u);
+  EXPECT_EQ(a[0].data(), b[0].data());
+  EXPECT_EQ(a[0].size(), 16u);
+  EXPECT_EQ(a[0][15], std::byte{7});
+  EXPECT_EQ(f.a.io_frames(StreamKind::kTrsQ)->allocated(), 1u);
+}
+
+// A frame in a write in flight keeps its bytes while later fan-outs reuse the
+// stream's other frames, and after its avatar is removed and freed (ASan
+// checks the reads); in steady state the stream holds three frames.
+TEST(SubscriptionSet, AFrameInFlightOutlivesLaterFanOutsAndItsAvatar) {
+  Fixture f;
+  SubscriptionSet s(f.server_budget, f.limits, f.stats);
+  auto avatar = std::make_unique<AvatarSim>(7, f.loaded[0]);
+  s.subscribe(*avatar, StreamKind::kTrsQ, 1);
+  for (uint32_t seq = 1; seq <= 50; ++seq) {  // a fast peer: each write done before the next fan-out
+    fan_out(*avatar, seq, 16, std::byte(seq));
+    s.offer_frames();
+    ASSERT_EQ(take(s).size(), 1u);
+    s.write_done();
+  }
+  EXPECT_LE(avatar->io_frames(StreamKind::kTrsQ)->allocated(), 3u);
+  fan_out(*avatar, 51, 16, std::byte{51});
+  s.offer_frames();
+  const auto in_flight = take(s);
+  ASSERT_EQ(in_flight.size(), 1u);
+  for (uint32_t seq = 52; seq <= 60; ++seq) fan_out(*avatar, seq, 16, std::byte(seq)), s.offer_frames();
+  EXPECT_EQ(in_flight[0][0], std::byte{51});
+  EXPECT_TRUE(s.unsubscribe(7));  // the avatar is removed: no subscription points at it after this
+  avatar.reset();
+  EXPECT_EQ(in_flight[0][0], std::byte{51});
+  EXPECT_EQ(in_flight[0][15], std::byte{51});
+  s.write_done();
 }
