@@ -107,6 +107,13 @@ void Session::start_write() {
   write_gathered();
 }
 
+std::span<const asio::const_buffer> Session::gather_after(std::size_t written) {
+  std::size_t first = 0;
+  while (first < gather_.size() && written >= gather_[first].size()) written -= gather_[first++].size();
+  if (first < gather_.size()) gather_[first] += written;
+  return std::span<const asio::const_buffer>(gather_).subspan(first);
+}
+
 void Session::on_write(const boost::system::error_code& ec, std::size_t bytes) {
   subscriptions().write_done();
   registry_.stats().bytes_sent.fetch_add(bytes, std::memory_order_relaxed);

@@ -78,7 +78,8 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
 
   // Transport hooks. read_message: read the next whole message and call
   // on_message (or close/reject on error). write_gathered: write gather()
-  // and call on_write when all of it is out. shutdown_transport: close the
+  // and call on_write when all of it is out (it may call it before it
+  // returns). shutdown_transport: close the
   // socket now. finish_flush: every queued byte went out while closing.
   virtual void read_message() = 0;
   virtual void write_gathered() = 0;
@@ -89,6 +90,8 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   void on_message(proto::MessageType type, std::span<const std::byte> body);
   void on_write(const boost::system::error_code& ec, std::size_t bytes);
   std::span<const boost::asio::const_buffer> gather() const { return gather_; }
+  // What of gather() is left after its first `written` bytes went out.
+  std::span<const boost::asio::const_buffer> gather_after(std::size_t written);
   SessionRegistry& registry() { return registry_; }
 
  private:

@@ -33,6 +33,7 @@ TcpSession::TcpSession(asio::ip::tcp::socket&& socket, Remote remote, SessionReg
   boost::system::error_code ec;
   socket_.set_option(asio::ip::tcp::no_delay(true), ec);  // CONVENTIONS.md 12
   socket_.set_option(asio::socket_base::send_buffer_size(kSendBufferBytes), ec);
+  socket_.non_blocking(true, ec);  // write_gathered's first write; the async operations are unaffected
 }
 
 void TcpSession::read_message() {
@@ -60,11 +61,24 @@ void TcpSession::read_body(std::size_t length, proto::MessageType type) {
 }
 
 void TcpSession::write_gathered() {
+  // First one non-blocking gathered write. A batch that fits the socket's
+  // send buffer, which is nearly every batch, is done here: no write
+  // operation, no handler allocation, no round trip through the scheduler
+  // (BENCHMARKS.md, "The fan-out against a bare epoll + writev server").
+  // What does not fit goes on through async_write.
+  boost::system::error_code ec;
+  std::size_t written = 0;
+  if (socket_.non_blocking()) {  // set in the constructor, unless that failed
+    written = socket_.write_some(gather(), ec);
+    if (ec == asio::error::would_block || ec == asio::error::try_again) ec = {}, written = 0;
+    if (ec || written == asio::buffer_size(gather())) return on_write(ec, written);
+  }
   // A span, not the vector: the write operation copies its buffer sequence,
   // and copying a vector would allocate on every write.
-  asio::async_write(socket_, gather(), [self = self()](const boost::system::error_code& ec, std::size_t n) {
-    self->on_write(ec, n);
-  });
+  asio::async_write(socket_, gather_after(written),
+                    [self = self(), written](const boost::system::error_code& ec, std::size_t n) {
+                      self->on_write(ec, written + n);
+                    });
 }
 
 void TcpSession::shutdown_transport() {
