@@ -4,10 +4,7 @@
 
 namespace posecast::server {
 
-void FrameRef::reset() {
-  if (frame_ != nullptr && --frame_->refs_ == 0) frame_->owner_->release(frame_);
-  frame_ = nullptr;
-}
+void FrameRef::release(SharedFrame* f) { f->owner_->release(f); }
 
 const SharedFrame& SharedFrames::take(const PoseStream::Slot& slot) {
   std::unique_ptr<SharedFrame> frame;

@@ -58,12 +58,16 @@ class FrameRef {
   FrameRef(const FrameRef&) = delete;
   FrameRef& operator=(const FrameRef&) = delete;
   ~FrameRef() { reset(); }
-  void reset();
+  void reset() {  // inline: the fan-out lets go of two references per subscription per tick
+    if (frame_ != nullptr && --frame_->refs_ == 0) release(frame_);
+    frame_ = nullptr;
+  }
   explicit operator bool() const { return frame_ != nullptr; }
   const SharedFrame* operator->() const { return frame_; }
   const SharedFrame& operator*() const { return *frame_; }
 
  private:
+  static void release(SharedFrame* f);
   SharedFrame* frame_ = nullptr;
 };
 

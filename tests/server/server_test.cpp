@@ -444,6 +444,36 @@ TEST(Server, NeverReadingClientDoesNotDisturbOthersAndIsDisconnected) {
   EXPECT_EQ((*st)["clients"], 1);
 }
 
+// A client that stops reading fills the server's send buffer, so its writes
+// go out in parts (TcpSession's non-blocking write takes what fits, async_write
+// the rest): once it reads again, every message arrives whole and in order.
+TEST(Server, AClientThatPausesReadingGetsWholeMessagesAfterPartialWrites) {
+  TestServer s(8, 60);
+  Connection c;
+  c.set_receive_buffer(4096);
+  ASSERT_TRUE(c.connect("127.0.0.1", s.port, 2000ms));
+  ASSERT_TRUE(c.handshake("pausing", 2000ms));
+  ASSERT_TRUE(c.send_request(subscribe(proto::Encoding::kMat43F32, proto::Space::kModel)));
+  StreamDecoder dec;
+  ASSERT_EQ(collect(c, dec, 8, 5, 5000ms).frames.size(), 8u);
+  // 90 ticks of 8 MAT43 frames: several times the 256 KiB the kernel gives
+  // the server's send buffer (kSendBufferBytes, doubled).
+  std::this_thread::sleep_for(1500ms);
+  const Received r = collect(c, dec, 8, 120, 10000ms);  // collect fails on any message that does not decode
+  ASSERT_EQ(r.frames.size(), 8u);
+  for (const auto& [id, frames] : r.frames) {
+    ASSERT_GE(frames.size(), 120u) << "avatar " << id;
+    for (std::size_t i = 1; i < frames.size(); ++i) EXPECT_GT(frames[i].sequence, frames[i - 1].sequence) << "avatar " << id;
+  }
+  proto::ControlRequest stats;
+  stats.type = proto::RequestType::kStats;
+  ASSERT_TRUE(c.send_request(stats));
+  auto st = c.await_reply("stats", 5000ms, [](const client::Message&) {});
+  ASSERT_TRUE(st) << st.error();
+  EXPECT_GT((*st)["dropped_frames"].get<uint64_t>(), 0u) << "the pause never filled the send buffer";
+  EXPECT_EQ((*st)["clients"], 1) << "the paused client was kept";
+}
+
 TEST(Server, MalformedInputGetsAnErrorAndOthersCarryOn) {
   TestServer s(1, 60);
   auto good = connect(s.port);

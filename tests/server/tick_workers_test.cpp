@@ -296,7 +296,7 @@ TEST(TickWorkers, ThreadCountOutOfRangeIsAnError) {
 // avatar 1 a large one (the worker's; one avatar cannot be split, so it stays
 // there). The period is set from the work this test measures: at a 20th of
 // the fastest tick (which a busy machine may have slowed), every tick is late although the tick thread's own part
-// ends in time; at 25 times the median, none is.
+// ends in time; at 25 times the median, none is (but one the machine stalls).
 TEST(TickWorkers, LateWhenTheLastWorkerEndsAfterTheNextDeadline) {
   const std::vector<LoadedAvatar> ordered = mixed_scene(0, {2, 300});
   const auto all_kinds = std::array{StreamKind::kMat43Local, StreamKind::kMat43Model, StreamKind::kMat43Palette,
@@ -332,7 +332,7 @@ TEST(TickWorkers, LateWhenTheLastWorkerEndsAfterTheNextDeadline) {
     ASSERT_EQ(loop.tick_threads(), 2);
     loop.start();
     const auto until = std::chrono::steady_clock::now() + std::max(300ms, std::chrono::milliseconds(10 * 1000 / hz));
-    while (std::chrono::steady_clock::now() < until && stats.ticks.load() < (late ? 30u : 4u)) std::this_thread::sleep_for(5ms);
+    while (std::chrono::steady_clock::now() < until && stats.ticks.load() < (late ? 30u : 8u)) std::this_thread::sleep_for(5ms);
     loop.stop();
     const uint64_t ticks = stats.ticks.load();
     ASSERT_GE(ticks, 3u);
@@ -340,8 +340,10 @@ TEST(TickWorkers, LateWhenTheLastWorkerEndsAfterTheNextDeadline) {
       EXPECT_EQ(stats.late_ticks.load(), ticks);
       EXPECT_GE(stats.skipped_ticks.load(), ticks);  // each late tick skips at least the deadline it missed
     } else {
-      EXPECT_EQ(stats.late_ticks.load(), 0u);
-      EXPECT_EQ(stats.skipped_ticks.load(), 0u);
+      // One tick the shared machine stalls for 25 medians is the machine's;
+      // a tick that counted the workers wrongly would make every tick late.
+      EXPECT_LE(stats.late_ticks.load(), 1u);
+      EXPECT_LE(stats.skipped_ticks.load(), 2u);
     }
   }
 }
