@@ -80,7 +80,7 @@ int main(int argc, char** argv) {
   app.add_option("--max-per-address", opt.max_per_address, "Connections from one source address beyond this are refused (0 = no cap)")
       ->capture_default_str();
   app.add_option("--client-budget", opt.session.limits.client_budget_bytes,
-                 "Bytes one client may make the server hold (replies, SKELETONs, frame slots, buffers); "
+                 "Bytes one client may make the server hold (replies, SKELETONs, two frames per subscription, buffers); "
                  "a client over it is disconnected. Units: 512KiB, 4MiB, ...")
       ->transform(CLI::AsSizeValue(false))
       ->check(CLI::Range(kMinClientBudgetBytes, std::size_t(1) << 40))

@@ -1,6 +1,7 @@
 #pragma once
 // Byte budgets. Every byte a client can make the server hold -- queued
-// replies and SKELETONs, its frame slots, its read and gather buffers -- is
+// replies and SKELETONs, the two frames each subscription may hold (charged
+// at the largest frame of its encoding), its read and gather buffers -- is
 // charged to that client's ClientBytes account and, through it, to the
 // server-wide MemoryBudget. A client over its own limit is disconnected; new
 // subscriptions that would pass the server-wide limit are refused. I/O thread

@@ -82,7 +82,9 @@ void Session::on_fanout(Clock::time_point now) {
   SubscriptionSet& subs = subscriptions();
   subs.offer_frames();
   if (auto why = subs.slow_verdict(now)) return close(*why);
+  fanning_out_ = true;
   start_write();
+  fanning_out_ = false;
 }
 
 void Session::start_write() {
@@ -107,8 +109,8 @@ void Session::start_write() {
   write_gathered();
 }
 
-std::span<const asio::const_buffer> Session::gather_after(std::size_t written) {
-  std::size_t first = 0;
+std::span<const asio::const_buffer> Session::unsent(std::span<const asio::const_buffer> rest, std::size_t written) {
+  std::size_t first = std::size_t(rest.data() - gather_.data());
   while (first < gather_.size() && written >= gather_[first].size()) written -= gather_[first++].size();
   if (first < gather_.size()) gather_[first] += written;
   return std::span<const asio::const_buffer>(gather_).subspan(first);

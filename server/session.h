@@ -78,8 +78,8 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
 
   // Transport hooks. read_message: read the next whole message and call
   // on_message (or close/reject on error). write_gathered: write gather()
-  // and call on_write when all of it is out (it may call it before it
-  // returns). shutdown_transport: close the
+  // and call on_write when all of it is out or on an error; while
+  // fanning_out() it may do so before it returns. shutdown_transport: close the
   // socket now. finish_flush: every queued byte went out while closing.
   virtual void read_message() = 0;
   virtual void write_gathered() = 0;
@@ -90,8 +90,13 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   void on_message(proto::MessageType type, std::span<const std::byte> body);
   void on_write(const boost::system::error_code& ec, std::size_t bytes);
   std::span<const boost::asio::const_buffer> gather() const { return gather_; }
-  // What of gather() is left after its first `written` bytes went out.
-  std::span<const boost::asio::const_buffer> gather_after(std::size_t written);
+  // What is left of `rest` (the tail of gather()) once its first `written`
+  // bytes went out; trims the first buffer left in place.
+  std::span<const boost::asio::const_buffer> unsent(std::span<const boost::asio::const_buffer> rest, std::size_t written);
+  // In on_fanout's write. Nothing else is queued in that handler, so its
+  // batch may complete on the spot; replies, which a handler sends several
+  // at a time, go through the asynchronous write and queue behind it.
+  bool fanning_out() const { return fanning_out_; }
   SessionRegistry& registry() { return registry_; }
 
  private:
@@ -109,6 +114,7 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   bool welcomed_ = false;
   std::vector<boost::asio::const_buffer> gather_;  // charged to the peer's budget at its capacity
   bool closing_ = false, closed_ = false;
+  bool fanning_out_ = false;
 };
 
 }  // namespace posecast::server

@@ -72,11 +72,14 @@ class FrameRef {
 };
 
 // The frames of one stream of one avatar on the I/O side. The newest is held
-// until the next take (it is the avatar's io_latest for the round); the
-// others live while a subscription references them. A take reuses a frame no
-// one holds, and allocates only when every frame is held: in steady state
-// there are three (the newest, the one in flight, a spare). A burst of slow
-// peers can hold more; beyond kMaxSpareFrames, frames let go are freed.
+// until the next take (it is the avatar's io_latest for the round), or while
+// the stream has no subscribers, until the avatar goes; the others live
+// while a subscription references them. A take reuses a frame no one holds,
+// and allocates only when every frame is held: in steady state there are
+// three (the newest, the one in flight, a spare). A burst of slow peers can
+// hold more; beyond kMaxSpareFrames, frames let go are freed. The newest and
+// the spares are the avatar's, like its triple buffer, and no client's:
+// MemoryBudget charges a subscription the two frames it may hold.
 class SharedFrames {
  public:
   static constexpr std::size_t kMaxSpareFrames = 4;

@@ -89,7 +89,7 @@ bool SubscriptionSet::unsubscribe(uint32_t avatar_id) {
 void SubscriptionSet::erase_inactive() {
   if (subs_.size() == active_.size()) return;
   std::erase_if(subs_, [this](const std::unique_ptr<Subscription>& s) {
-    if (s->subscriber.active() || s->in_batch) return false;
+    if (s->subscriber.active() || s->inflight) return false;
     account_.release(s->charged);  // not from s->avatar: a removed avatar may be freed by now
     return true;
   });
@@ -146,10 +146,7 @@ void SubscriptionSet::write_done() {
   writing_ = false;
   for (const Queued& m : batch_messages_) account_.release(m.bytes->size());
   batch_messages_.clear();
-  for (auto& s : subs_) {
-    s->in_batch = false;
-    s->inflight.reset();  // back to its stream's spares for the next fan-out
-  }
+  for (auto& s : subs_) s->inflight.reset();  // back to its stream's spares for the next fan-out
   erase_inactive();
 }
 

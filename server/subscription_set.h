@@ -7,8 +7,9 @@
 //    bounded by kMaxQueuedReplies replies and by the peer's byte budget.
 //  * Per subscription one latest-wins POSE slot: a newer frame replaces an
 //    unsent one (counted as dropped). A slot references the stream's
-//    SharedFrame, which every subscriber of the stream shares: a fan-out
-//    copies no bytes and allocates nothing in steady state.
+//    SharedFrame, which every subscriber of the stream shares (the fan-out
+//    copies each stream's frame once): a subscription copies no bytes, and
+//    nothing is allocated in steady state.
 //  * Every byte it holds is charged to the peer's ClientBytes account.
 //  * Slow-peer verdicts: a write in flight for longer than write_timeout, or
 //    more than half of the frames dropped over that window.
@@ -113,13 +114,12 @@ class SubscriptionSet {
     AvatarSim* avatar = nullptr;  // only while active: a removed or reloaded avatar is freed after its subscriptions end
     StreamSubscriber subscriber;  // inactive once unsubscribed or closed
     StreamSubscriber fill_subscriber;  // active while it takes interpolated frames
-    FrameRef pending, inflight;
+    FrameRef pending, inflight;  // inflight: in the batch being written
     uint32_t divisor = 1;
     uint32_t last_offered = 0;  // sequence of the last frame offered to it
     StreamKind kind = StreamKind::kTrsQ;
     bool udp = false;
     bool has_offered = false;
-    bool in_batch = false;  // its inflight frame belongs to the batch being written
     std::size_t charged = 0;  // slot bytes charged to the account, released when it is erased
     // Keeps the frames of pending and inflight valid after the avatar is
     // gone. Off the hot line, so declared after them: the destructor lets
@@ -169,7 +169,6 @@ std::size_t SubscriptionSet::take_batch(Push&& push) {
     Subscription& s = *sp;
     if (!s.subscriber.active() || !s.pending) continue;
     s.inflight = std::move(s.pending);
-    s.in_batch = true;
     push(s.inflight->bytes());
     ++frames;
   }

@@ -61,24 +61,32 @@ void TcpSession::read_body(std::size_t length, proto::MessageType type) {
 }
 
 void TcpSession::write_gathered() {
-  // First one non-blocking gathered write. A batch that fits the socket's
-  // send buffer, which is nearly every batch, is done here: no write
-  // operation, no handler allocation, no round trip through the scheduler
-  // (BENCHMARKS.md, "The fan-out against a bare epoll + writev server").
-  // What does not fit goes on through async_write.
-  boost::system::error_code ec;
+  // A fan-out's batch goes out first through non-blocking gathered writes
+  // (one sendmsg, unless it has more buffers than Asio passes to one): a
+  // batch that fits the socket's send buffer, which is nearly every one, is
+  // done here, with no write operation, no handler allocation and no round
+  // trip through the scheduler (BENCHMARKS.md, "The fan-out against a bare
+  // epoll + writev server"). What does not fit, and every other batch, goes
+  // through async_write, which keeps replies sent from one handler in one
+  // batch: they queue while it is in flight.
+  std::span<const asio::const_buffer> rest = gather();
   std::size_t written = 0;
-  if (socket_.non_blocking()) {  // set in the constructor, unless that failed
-    written = socket_.write_some(gather(), ec);
-    if (ec == asio::error::would_block || ec == asio::error::try_again) ec = {}, written = 0;
-    if (ec || written == asio::buffer_size(gather())) return on_write(ec, written);
+  if (fanning_out() && socket_.non_blocking()) {  // non-blocking since the constructor, unless that failed
+    boost::system::error_code ec;
+    while (!rest.empty()) {
+      const std::size_t n = socket_.write_some(rest, ec);
+      if (ec == asio::error::would_block || ec == asio::error::try_again || (!ec && n == 0)) break;
+      if (ec) return on_write(ec, written);
+      written += n;
+      rest = unsent(rest, n);
+    }
+    if (rest.empty()) return on_write({}, written);
   }
   // A span, not the vector: the write operation copies its buffer sequence,
   // and copying a vector would allocate on every write.
-  asio::async_write(socket_, gather_after(written),
-                    [self = self(), written](const boost::system::error_code& ec, std::size_t n) {
-                      self->on_write(ec, written + n);
-                    });
+  asio::async_write(socket_, rest, [self = self(), written](const boost::system::error_code& ec, std::size_t n) {
+    self->on_write(ec, written + n);
+  });
 }
 
 void TcpSession::shutdown_transport() {

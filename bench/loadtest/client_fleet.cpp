@@ -375,7 +375,7 @@ nlohmann::json run_fleet(const FleetOptions& o) {
   // The clients read on for a while after the window: the load test reads
   // the server's stats just after it, and must see every client connected
   // and reading, not the fleet's teardown (drops counted as clients stop).
-  constexpr std::chrono::seconds kReadOnAfterWindow{1};
+  constexpr std::chrono::seconds kReadOnAfterWindow{2};
   const double cpu0 = process_cpu_seconds();
   double cpu = 0;
   asio::steady_timer window_end(io), end(io);

@@ -173,8 +173,10 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
     }
     ++samples;
   };
-  for (int s = 1; std::chrono::steady_clock::now() - start < std::chrono::duration<double>(o.seconds); ++s) {
-    std::this_thread::sleep_for(1s);
+  const auto window = std::chrono::duration_cast<std::chrono::steady_clock::duration>(std::chrono::duration<double>(o.seconds));
+  for (int s = 1; std::chrono::steady_clock::now() - start < window; ++s) {
+    // The last sample at the window's end, while the fleet still reads.
+    std::this_thread::sleep_for(std::min<std::chrono::steady_clock::duration>(1s, window - (std::chrono::steady_clock::now() - start)));
     auto r = request_stats(stats, false);
     if (!r) return m.error = r.error().message, m;
     sample_rates(*r);

@@ -474,6 +474,21 @@ TEST(Server, AClientThatPausesReadingGetsWholeMessagesAfterPartialWrites) {
   EXPECT_EQ((*st)["clients"], 1) << "the paused client was kept";
 }
 
+// A batch of more buffers than one sendmsg takes (Asio passes at most 64):
+// the fan-out's non-blocking write goes on from where the last one stopped.
+TEST(Server, AClientOfMoreAvatarsThanOneGatheredWriteTakesGetsEveryStreamWhole) {
+  TestServer s(80, 60);
+  auto c = connect(s.port);
+  ASSERT_TRUE(c->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal)));
+  StreamDecoder dec;
+  const Received r = collect(*c, dec, 80, 30, 10000ms);  // collect fails on any message that does not decode
+  ASSERT_EQ(r.frames.size(), 80u);
+  for (const auto& [id, frames] : r.frames) {
+    ASSERT_GE(frames.size(), 30u) << "avatar " << id;
+    for (std::size_t i = 1; i < frames.size(); ++i) EXPECT_GT(frames[i].sequence, frames[i - 1].sequence) << "avatar " << id;
+  }
+}
+
 TEST(Server, MalformedInputGetsAnErrorAndOthersCarryOn) {
   TestServer s(1, 60);
   auto good = connect(s.port);
