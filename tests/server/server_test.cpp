@@ -87,6 +87,26 @@ Received collect(Connection& c, StreamDecoder& dec, std::size_t avatars, std::si
   return collect(c, dec, avatars, n, limit, [](const client::DecodedFrame&) {});
 }
 
+// A request without arguments and its reply; the frames before it go through `dec`.
+nlohmann::json request_reply(Connection& c, StreamDecoder& dec, proto::RequestType type, const char* reply) {
+  proto::ControlRequest r;
+  r.type = type;
+  EXPECT_TRUE(c.send_request(r));
+  auto j = c.await_reply(reply, 2000ms, [&](const client::Message& m) { (void)dec.handle(m); });
+  EXPECT_TRUE(j) << j.error();
+  return j ? *j : nlohmann::json();
+}
+
+// Every one of `avatars` streams got at least `n` frames, its sequence
+// rising (gaps allowed: a slow client's frames are replaced).
+void expect_whole_streams(const Received& r, std::size_t avatars, std::size_t n) {
+  ASSERT_EQ(r.frames.size(), avatars);
+  for (const auto& [id, frames] : r.frames) {
+    ASSERT_GE(frames.size(), n) << "avatar " << id;
+    for (std::size_t i = 1; i < frames.size(); ++i) EXPECT_GT(frames[i].sequence, frames[i - 1].sequence) << "avatar " << id;
+  }
+}
+
 const anim::GltfAsset& demo_asset() {
   static const anim::GltfAsset a = *anim::import_gltf_memory(anim::write_glb(anim::make_demo_humanoid()), "demo.glb");
   return a;
@@ -460,18 +480,10 @@ TEST(Server, AClientThatPausesReadingGetsWholeMessagesAfterPartialWrites) {
   // the server's send buffer (kSendBufferBytes, doubled).
   std::this_thread::sleep_for(1500ms);
   const Received r = collect(c, dec, 8, 120, 10000ms);  // collect fails on any message that does not decode
-  ASSERT_EQ(r.frames.size(), 8u);
-  for (const auto& [id, frames] : r.frames) {
-    ASSERT_GE(frames.size(), 120u) << "avatar " << id;
-    for (std::size_t i = 1; i < frames.size(); ++i) EXPECT_GT(frames[i].sequence, frames[i - 1].sequence) << "avatar " << id;
-  }
-  proto::ControlRequest stats;
-  stats.type = proto::RequestType::kStats;
-  ASSERT_TRUE(c.send_request(stats));
-  auto st = c.await_reply("stats", 5000ms, [](const client::Message&) {});
-  ASSERT_TRUE(st) << st.error();
-  EXPECT_GT((*st)["dropped_frames"].get<uint64_t>(), 0u) << "the pause never filled the send buffer";
-  EXPECT_EQ((*st)["clients"], 1) << "the paused client was kept";
+  expect_whole_streams(r, 8, 120);
+  const nlohmann::json stats = request_reply(c, dec, proto::RequestType::kStats, "stats");
+  EXPECT_GT(stats["dropped_frames"].get<uint64_t>(), 0u) << "the pause never filled the send buffer";
+  EXPECT_EQ(stats["clients"], 1) << "the paused client was kept";
 }
 
 // A batch of more buffers than one sendmsg takes (Asio passes at most 64):
@@ -482,11 +494,7 @@ TEST(Server, AClientOfMoreAvatarsThanOneGatheredWriteTakesGetsEveryStreamWhole) 
   ASSERT_TRUE(c->send_request(subscribe(proto::Encoding::kTrsQ, proto::Space::kLocal)));
   StreamDecoder dec;
   const Received r = collect(*c, dec, 80, 30, 10000ms);  // collect fails on any message that does not decode
-  ASSERT_EQ(r.frames.size(), 80u);
-  for (const auto& [id, frames] : r.frames) {
-    ASSERT_GE(frames.size(), 30u) << "avatar " << id;
-    for (std::size_t i = 1; i < frames.size(); ++i) EXPECT_GT(frames[i].sequence, frames[i - 1].sequence) << "avatar " << id;
-  }
+  expect_whole_streams(r, 80, 30);
 }
 
 TEST(Server, MalformedInputGetsAnErrorAndOthersCarryOn) {
@@ -769,15 +777,6 @@ proto::ControlRequest set_lod(const std::string& avatar, uint8_t lod) {
   set.avatar = avatar;
   set.lod = lod;
   return set;
-}
-
-nlohmann::json request_reply(Connection& c, StreamDecoder& dec, proto::RequestType type, const char* reply) {
-  proto::ControlRequest r;
-  r.type = type;
-  EXPECT_TRUE(c.send_request(r));
-  auto j = c.await_reply(reply, 2000ms, [&](const client::Message& m) { (void)dec.handle(m); });
-  EXPECT_TRUE(j) << j.error();
-  return j ? *j : nlohmann::json();
 }
 
 }  // namespace
