@@ -137,29 +137,30 @@ struct SmallestThree4 {
   }
 }
 
+// min(q, top) for unsigned q, top < 2^31: q above top, or above 2^31
+// (negative as int32), gives top.
+[[gnu::always_inline]] inline __m128i min_u32(__m128i q, __m128i top) {
+  const __m128i over = _mm_or_si128(_mm_cmpgt_epi32(q, top), _mm_cmplt_epi32(q, _mm_setzero_si128()));
+  return _mm_or_si128(_mm_and_si128(over, top), _mm_andnot_si128(over, q));
+}
+
 // The inverse (proto::decode_smallest_three) for four quaternions, lane for
 // lane its float operations in its order: each stored component
 // min(c, top) / steps * (2 range) - range, the largest sqrt(max(0, 1 - sum
 // of the others' squares in index order)), then normalised (1 / length) and
-// flipped to w >= 0. Writes the rotations of out[0..3] only.
-[[gnu::always_inline]] inline void decode_smallest_three4(const uint32_t largest[4], const uint32_t c[3][4],
-                                                          unsigned bits, Transform* out) {
+// flipped to w >= 0. largest's lanes hold 0..3; rows gets the four
+// quaternions (x, y, z, w), one per register.
+[[gnu::always_inline]] inline void decode_smallest_three4(__m128i largest, const __m128i c[3], unsigned bits,
+                                                          __m128 rows[4]) {
   const __m128i top = _mm_set1_epi32(int((1u << bits) - 1));
   const __m128 steps = _mm_set1_ps(float((1u << bits) - 1)), range = _mm_set1_ps(0.70710678118654752f);
   const __m128 two_range = _mm_set1_ps(2 * 0.70710678118654752f);
   auto select = [](__m128 mask, __m128 a, __m128 b) { return _mm_or_ps(_mm_and_ps(mask, a), _mm_andnot_ps(mask, b)); };
   __m128 o[3];
-  for (int k = 0; k < 3; ++k) {
-    const __m128i q = _mm_load_si128(reinterpret_cast<const __m128i*>(c[k]));
-    // min(q, top) unsigned: above top, or above 2^31 (negative as int32).
-    const __m128i over = _mm_or_si128(_mm_cmpgt_epi32(q, top), _mm_cmplt_epi32(q, _mm_setzero_si128()));
-    const __m128i clamped = _mm_or_si128(_mm_and_si128(over, top), _mm_andnot_si128(over, q));
-    o[k] = _mm_cvtepi32_ps(clamped) / steps * two_range - range;
-  }
+  for (int k = 0; k < 3; ++k) o[k] = _mm_cvtepi32_ps(min_u32(c[k], top)) / steps * two_range - range;
   const __m128 sum = o[0] * o[0] + o[1] * o[1] + o[2] * o[2];
   const __m128 big = _mm_sqrt_ps(_mm_max_ps(_mm_set1_ps(1.0f) - sum, _mm_setzero_ps()));
-  const __m128i l = _mm_and_si128(_mm_load_si128(reinterpret_cast<const __m128i*>(largest)), _mm_set1_epi32(3));
-  auto is = [&l](int i) { return _mm_castsi128_ps(_mm_cmpeq_epi32(l, _mm_set1_epi32(i))); };
+  auto is = [&largest](int i) { return _mm_castsi128_ps(_mm_cmpeq_epi32(largest, _mm_set1_epi32(i))); };
   const __m128 l0 = is(0), l1 = is(1), l2 = is(2), l3 = is(3);
   __m128 x = select(l0, big, o[0]);
   __m128 y = select(l0, o[0], select(l1, big, o[1]));
@@ -170,10 +171,33 @@ struct SmallestThree4 {
   const __m128 flip = _mm_and_ps(_mm_cmplt_ps(w, _mm_setzero_ps()), _mm_set1_ps(-0.0f));  // w < 0: q -> -q
   x = _mm_xor_ps(x, flip), y = _mm_xor_ps(y, flip), z = _mm_xor_ps(z, flip), w = _mm_xor_ps(w, flip);
   _MM_TRANSPOSE4_PS(x, y, z, w);
-  _mm_storeu_ps(&out[0].rotation.x, x);
-  _mm_storeu_ps(&out[1].rotation.x, y);
-  _mm_storeu_ps(&out[2].rotation.x, z);
-  _mm_storeu_ps(&out[3].rotation.x, w);
+  rows[0] = x, rows[1] = y, rows[2] = z, rows[3] = w;
+}
+
+// proto::decode_fixed for four values of one axis with hi > lo, lane for lane
+// its double operations in its order: lo + min(q, top) / top * (hi - lo),
+// rounded once to float. range = double(hi) - double(lo).
+[[gnu::always_inline]] inline __m128 decode_fixed4(__m128i q, __m128i top, __m128d top_d, __m128d lo, __m128d range) {
+  const __m128i k = min_u32(q, top);  // < 2^24: the signed conversion is exact
+  auto decode2 = [&](__m128i two_in_low) { return _mm_cvtpd_ps(lo + _mm_cvtepi32_pd(two_in_low) / top_d * range); };
+  return _mm_movelh_ps(decode2(k), decode2(_mm_unpackhi_epi64(k, k)));
+}
+
+// proto::half_to_float for four binary16 values (the low 16 bits of each
+// lane, the rest zero), bit for bit on every input: exponent and mantissa
+// moved to binary32's places and multiplied by 2^112, which rebiases normal
+// values and turns subnormal halves (subnormal floats here) into the same
+// values exactly; exponent 31 (infinity, NaN) becomes 255 with the mantissa
+// kept. Needs denormals not flushed (the default MXCSR).
+[[gnu::always_inline]] inline __m128 half_to_float4(__m128i h) {
+  const __m128i magnitude = _mm_and_si128(h, _mm_set1_epi32(0x7FFF));
+  const __m128i sign = _mm_slli_epi32(_mm_xor_si128(h, magnitude), 16);
+  const __m128i moved = _mm_slli_epi32(magnitude, 13);
+  const __m128 scaled = _mm_mul_ps(_mm_castsi128_ps(moved), _mm_castsi128_ps(_mm_set1_epi32(0x77800000)));  // 2^112
+  const __m128i special = _mm_cmpgt_epi32(magnitude, _mm_set1_epi32(0x7BFF));
+  const __m128i inf_nan = _mm_or_si128(moved, _mm_set1_epi32(0x7F800000));
+  const __m128i bits = _mm_or_si128(_mm_and_si128(special, inf_nan), _mm_andnot_si128(special, _mm_castps_si128(scaled)));
+  return _mm_castsi128_ps(_mm_or_si128(bits, sign));
 }
 
 // out = a * b: per row three broadcasts, three multiplies, three adds, one mask.

@@ -2,8 +2,10 @@
 // Bit-packed fields (TRS_Q): bit i of the stream is bit (i mod 8) of byte
 // (i / 8); each value is written least significant bit first. The stream ends
 // on a byte boundary (zero padding).
+#include <bit>
 #include <cstddef>
 #include <cstdint>
+#include <cstring>
 #include <span>
 
 namespace posecast::proto {
@@ -114,62 +116,42 @@ class BitReader {
 
   // Reads `bits` (<= 32); false (and stays false) past the end.
   bool get(unsigned bits, uint32_t& v) {
-    while (fill_ < bits) {
-      if (pos_ >= in_.size()) return ok_ = false;
-      acc_ |= uint64_t(uint8_t(in_[pos_++])) << fill_;
-      fill_ += 8;
+    uint64_t wide;
+    const bool got = get_wide(bits, wide);
+    v = uint32_t(wide);
+    return got;
+  }
+  // Reads `bits` (<= 56) in one value: one 64-bit window at the bit
+  // position, not a byte per loop turn; false (and stays false) past the end.
+  bool get_wide(unsigned bits, uint64_t& v) {
+    if (!ok_ || bits > in_.size() * 8 - bit_) {
+      v = 0;
+      return ok_ = false;
     }
-    v = uint32_t(acc_ & (bits >= 32 ? 0xFFFFFFFFull : ((1ull << bits) - 1)));
-    acc_ >>= bits;
-    fill_ -= bits;
-    return ok_;
+    v = (window(bit_ / 8) >> (bit_ % 8)) & ((1ull << bits) - 1);  // bit_ % 8 + bits <= 63
+    bit_ += bits;
+    return true;
   }
   bool ok() const { return ok_; }
   // Bytes consumed, counting a partly read byte as consumed.
-  std::size_t bytes_consumed() const { return pos_; }
-
-  // Reads `bits` (<= 56) in one value; false (and stays false) past the end.
-  bool get_wide(unsigned bits, uint64_t& v) {
-    uint32_t lo = 0, hi = 0;
-    const bool got = get(bits < 32 ? bits : 32, lo) && (bits <= 32 || get(bits - 32, hi));
-    v = uint64_t(lo) | uint64_t(hi) << 32;
-    return got;
-  }
-
-  // Returns read(source) for a source whose get_wide() reads what this
-  // reader's would: when at least max_bits (and a word of slack) remain, an
-  // unchecked one that loads a 64-bit window at the bit position per field
-  // instead of a byte per loop turn; otherwise *this.
-  template <typename Read>
-  bool get_block(std::size_t max_bits, Read&& read) {
-    if (!ok_ || in_.size() - pos_ < max_bits / 8 + 8) return read(*this);
-    UncheckedSource source{in_.data(), pos_ * 8 - fill_};
-    const bool got = read(source);
-    pos_ = (source.bit + 7) / 8;
-    fill_ = unsigned(pos_ * 8 - source.bit);  // < 8: the unread high bits of the last byte read
-    acc_ = fill_ ? uint64_t(uint8_t(in_[pos_ - 1])) >> (8 - fill_) : 0;
-    return got;
-  }
+  std::size_t bytes_consumed() const { return (bit_ + 7) / 8; }
 
  private:
-  struct UncheckedSource {
-    const std::byte* in;
-    std::size_t bit;
-    [[gnu::always_inline]] bool get_wide(unsigned bits, uint64_t& v) {
-      const std::byte* p = in + bit / 8;
-      uint64_t window = 0;
-      for (int i = 0; i < 8; ++i) window |= uint64_t(uint8_t(p[i])) << (8 * i);
-      v = (window >> (bit % 8)) & (~0ull >> (64 - bits));  // bits in [1, 56]
-      bit += bits;
-      return true;
+  // Bytes [p, p + 8) as a little-endian word, zero past the end: one load
+  // (g++ 12 does not fold the byte loop into it) except in the last 7 bytes.
+  uint64_t window(std::size_t p) const {
+    uint64_t w = 0;
+    if (in_.size() - p >= 8) {
+      std::memcpy(&w, in_.data() + p, 8);
+      if constexpr (std::endian::native == std::endian::big) w = __builtin_bswap64(w);
+      return w;
     }
-  };
-
+    for (std::size_t i = 0; p + i < in_.size(); ++i) w |= uint64_t(uint8_t(in_[p + i])) << (8 * i);
+    return w;
+  }
 
   std::span<const std::byte> in_;
-  std::size_t pos_ = 0;
-  uint64_t acc_ = 0;
-  unsigned fill_ = 0;
+  std::size_t bit_ = 0;
   bool ok_ = true;
 };
 

@@ -135,10 +135,8 @@ Result<PoseHeader> decode_pose(const PoseLayout& layout, std::span<const std::by
     QuantizedNode nodes[kChunk];
     for (uint16_t i = 0; i < h.count; i += kChunk) {
       const uint16_t m = std::min<uint16_t>(kChunk, uint16_t(h.count - i));
-      const std::size_t max_bits = trs_q_max_entry_bits(layout.quantization);
       for (uint16_t k = 0; k < m; ++k)
-        if (!br.get_block(max_bits, [&](auto& source) { return read_trs_q_entry(source, layout.quantization, nodes[k]); }))
-          return Fail(ProtoError::kTruncated);
+        if (!read_trs_q_entry(br, layout.quantization, nodes[k])) return Fail(ProtoError::kTruncated);
       dequantize_nodes(layout.quantization, std::span(nodes, m), std::span(layout.rest_translations).subspan(i, m),
                        out.locals.subspan(i, m));
     }

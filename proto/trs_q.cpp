@@ -1,6 +1,7 @@
 #include "proto/trs_q.h"
 
 #include <algorithm>
+#include <cstddef>
 
 #include "anim/simd.h"
 
@@ -84,35 +85,70 @@ void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<c
 #endif
 }
 
+#if defined(POSECAST_HAVE_SSE)
+// dequantize_nodes loads each node's fields with two vector loads.
+static_assert(offsetof(QuantizedNode, rotation) == 4 && offsetof(QuantizedNode, translation) == 16 &&
+              offsetof(QuantizedNode, scale) == 28 && sizeof(QuantizedNode) >= 32);
+#endif
+
 void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
                       std::span<anim::Transform> out) {
 #if defined(POSECAST_HAVE_SSE)
+  namespace sse = anim::simd::sse;
+  // decode_fixed's per-frame constants; an axis whose range is empty (hi <= lo, or NaN) decodes every value to lo.
+  const float lo[3] = {q.translation_min.x, q.translation_min.y, q.translation_min.z};
+  const float hi[3] = {q.translation_max.x, q.translation_max.y, q.translation_max.z};
+  const uint32_t top = (1u << q.translation_bits) - 1;
+  const __m128i top_i = _mm_set1_epi32(int(top));
+  const __m128d top_d = _mm_set1_pd(double(top));
+  const __m128 one = _mm_set1_ps(1.0f);
   const std::size_t n = nodes.size();
   for (std::size_t i = 0; i < n; i += 4) {
-    // The last n % 4 through zero entries (any rotation decodes) and a scratch block.
     const std::size_t m = std::min<std::size_t>(4, n - i);
-    alignas(16) uint32_t largest[4] = {}, c[3][4] = {};
-    for (std::size_t k = 0; k < m; ++k) {
-      const QuantizedNode& node = nodes[i + k];
-      largest[k] = node.largest();
-      for (int j = 0; j < 3; ++j) c[j][k] = node.rotation[j];
+    // Lane k is node i + k; the last n % 4 lanes are zero entries (any rotation decodes).
+    // Whole-node loads, not lane stores then a vector load (that stalls on store forwarding).
+    __m128 head[4], tail[4];  // (flags, c0, c1, c2) and (t0, t1, t2, s0 | s1 << 16)
+    alignas(16) uint32_t s2[4] = {};
+    for (std::size_t k = 0; k < 4; ++k) {
+      head[k] = tail[k] = _mm_setzero_ps();
+      if (k >= m) continue;
+      const auto* p = reinterpret_cast<const float*>(&nodes[i + k]);
+      head[k] = _mm_loadu_ps(p);
+      tail[k] = _mm_loadu_ps(p + 4);
+      s2[k] = nodes[i + k].scale[2];
     }
-    anim::Transform scratch[4];
-    anim::simd::sse::decode_smallest_three4(largest, c, q.rotation_bits, m == 4 ? &out[i] : scratch);
-    for (std::size_t k = 0; k < 4 && m < 4; ++k)
-      if (k < m) out[i + k].rotation = scratch[k].rotation;
-    for (std::size_t k = i; k < i + m; ++k) {
-      const QuantizedNode& node = nodes[k];
-      anim::Transform& t = out[k];
-      // Presence is constant per joint from frame to frame, so these branches predict well.
-      t.translation = rest[k];
-      if (node.has_translation())
-        t.translation = {decode_fixed(node.translation[0], q.translation_min.x, q.translation_max.x, q.translation_bits),
-                         decode_fixed(node.translation[1], q.translation_min.y, q.translation_max.y, q.translation_bits),
-                         decode_fixed(node.translation[2], q.translation_min.z, q.translation_max.z, q.translation_bits)};
-      t.scale = {1, 1, 1};
-      if (node.has_scale())
-        t.scale = {half_to_float(node.scale[0]), half_to_float(node.scale[1]), half_to_float(node.scale[2])};
+    _MM_TRANSPOSE4_PS(head[0], head[1], head[2], head[3]);
+    _MM_TRANSPOSE4_PS(tail[0], tail[1], tail[2], tail[3]);
+    const __m128i flags = _mm_and_si128(_mm_castps_si128(head[0]), _mm_set1_epi32(0xFF));
+    const __m128i c[3] = {_mm_castps_si128(head[1]), _mm_castps_si128(head[2]), _mm_castps_si128(head[3])};
+    __m128 rotation[4];
+    sse::decode_smallest_three4(_mm_and_si128(_mm_srli_epi32(flags, 2), _mm_set1_epi32(3)), c, q.rotation_bits, rotation);
+
+    __m128 t[4];
+    for (int a = 0; a < 3; ++a)
+      t[a] = hi[a] > lo[a] ? sse::decode_fixed4(_mm_castps_si128(tail[a]), top_i, top_d, _mm_set1_pd(double(lo[a])),
+                                                _mm_set1_pd(double(hi[a]) - double(lo[a])))
+                           : _mm_set1_ps(lo[a]);
+    t[3] = _mm_setzero_ps();
+    const __m128i halves01 = _mm_castps_si128(tail[3]);
+    __m128 s[4] = {sse::half_to_float4(_mm_and_si128(halves01, _mm_set1_epi32(0xFFFF))),
+                   sse::half_to_float4(_mm_srli_epi32(halves01, 16)),
+                   sse::half_to_float4(_mm_load_si128(reinterpret_cast<const __m128i*>(s2))), _mm_setzero_ps()};
+    _MM_TRANSPOSE4_PS(t[0], t[1], t[2], t[3]);
+    _MM_TRANSPOSE4_PS(s[0], s[1], s[2], s[3]);
+
+    alignas(16) uint32_t f[4];
+    _mm_store_si128(reinterpret_cast<__m128i*>(f), flags);
+    auto store3 = [](float* to, __m128 v) {  // x, y, z only: the next field (or transform) is not this one's
+      _mm_storel_pi(reinterpret_cast<__m64*>(to), v);
+      _mm_store_ss(to + 2, _mm_movehl_ps(v, v));
+    };
+    for (std::size_t k = 0; k < m; ++k) {
+      anim::Transform& to = out[i + k];
+      const anim::Vec3 r = rest[i + k];
+      store3(&to.translation.x, f[k] & 1u ? t[k] : _mm_setr_ps(r.x, r.y, r.z, 0));
+      _mm_storeu_ps(&to.rotation.x, rotation[k]);
+      store3(&to.scale.x, f[k] & 2u ? s[k] : one);
     }
   }
 #else

@@ -7,6 +7,7 @@
 #include <span>
 
 #include "anim/math.h"
+#include "proto/bit_io.h"
 #include "proto/quantize.h"
 #include "proto/skeleton_message.h"
 
@@ -66,8 +67,6 @@ inline std::size_t trs_q_max_entry_bits(const QuantizationInfo& q) {
   return kFlagBits + 3 * q.rotation_bits + 3 * q.translation_bits + 3 * kHalfBits;
 }
 
-// Writes one entry in TRS_Q's bit layout into any sink with put(value, bits)
-// (BitWriter, BitCounter).
 // Writes one entry in TRS_Q's bit layout into any sink with
 // put_wide(value, bits <= 64) (BitWriter, BitCounter): the fields of each
 // group packed into one value first (flags and rotation: 4 + 3 R <= 64
@@ -90,32 +89,27 @@ template <typename Sink>
                  3 * kHalfBits);
 }
 
-// Reads one entry from any source with get_wide(bits <= 56, value)
-// (BitReader and its get_block source); false when the stream ends first.
-template <typename Source>
-[[gnu::always_inline]] inline bool read_trs_q_entry(Source& in, const QuantizationInfo& q, QuantizedNode& n) {
+// Reads one entry; false when the stream ends first. The fields go to
+// locals first and into the node at the end: a store to its uint8_t flags
+// may alias anything, and would make the reader's state reload per field.
+[[gnu::always_inline]] inline bool read_trs_q_entry(BitReader& in, const QuantizationInfo& q, QuantizedNode& n) {
   static_assert(kFlagBits + kMaxRotationBits <= 56 && 2 * kMaxRotationBits <= 56 && 2 * kMaxTranslationBits <= 56);
   const unsigned r = q.rotation_bits, b = q.translation_bits;
   auto low = [](uint64_t v, unsigned bits) { return uint32_t(v & ((1ull << bits) - 1)); };
-  uint64_t v;
-  n = {};
-  if (!in.get_wide(kFlagBits + r, v)) return false;
-  n.flags = uint8_t(low(v, kFlagBits));
-  n.rotation[0] = uint32_t(v >> kFlagBits);
-  if (!in.get_wide(2 * r, v)) return false;
-  n.rotation[1] = low(v, r);
-  n.rotation[2] = uint32_t(v >> r);
-  if (n.has_translation()) {
-    if (!in.get_wide(2 * b, v)) return false;
-    n.translation[0] = low(v, b);
-    n.translation[1] = uint32_t(v >> b);
-    if (!in.get_wide(b, v)) return false;
-    n.translation[2] = uint32_t(v);
-  }
-  if (n.has_scale()) {
-    if (!in.get_wide(3 * kHalfBits, v)) return false;
-    for (int k = 0; k < 3; ++k) n.scale[k] = uint16_t(v >> (k * kHalfBits));
-  }
+  uint64_t head = 0, rotation = 0, translation = 0, translation_z = 0, scale = 0;
+  bool ok = in.get_wide(kFlagBits + r, head) && in.get_wide(2 * r, rotation);
+  const uint32_t flags = low(head, kFlagBits);
+  if (ok && (flags & 1u)) ok = in.get_wide(2 * b, translation) && in.get_wide(b, translation_z);
+  if (ok && (flags & 2u)) ok = in.get_wide(3 * kHalfBits, scale);
+  if (!ok) return false;
+  n.flags = uint8_t(flags);
+  n.rotation[0] = uint32_t(head >> kFlagBits);
+  n.rotation[1] = low(rotation, r);
+  n.rotation[2] = uint32_t(rotation >> r);
+  n.translation[0] = low(translation, b);
+  n.translation[1] = uint32_t(translation >> b);
+  n.translation[2] = uint32_t(translation_z);
+  for (int k = 0; k < 3; ++k) n.scale[k] = uint16_t(scale >> (k * kHalfBits));
   return true;
 }
 

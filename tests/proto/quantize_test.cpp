@@ -252,62 +252,80 @@ TEST(TrsQBatch, PutBlockWritesWhatCheckedPutsWrite) {
 }
 
 // The batched TRS_Q dequantiser against dequantize_node, bit for bit, on
-// random entries of every shape, including components above 2^bits - 1 (the
-// scalar decoder clamps them) and every largest index.
+// random entries of every shape: components above 2^bits - 1 (the scalar
+// decoder clamps them, 2^31 and above included), every largest index, every
+// binary16 scale (subnormal, infinite, NaN), every translation width, and an
+// axis with an empty range (every value decodes to its bound).
 TEST(TrsQBatch, DequantizeNodesMatchesScalarDequantizerBitForBit) {
   std::mt19937 rng(17);
   for (unsigned rotation_bits : {kMinRotationBits, kDefaultRotationBits, kMaxRotationBits})
-    for (std::size_t n : {1u, 4u, 5u, 23u, 64u}) {
-      const QuantizationInfo q{uint8_t(rotation_bits), 16, {-2, -1, 0}, {2, 1, 3}};
-      std::vector<QuantizedNode> nodes(n);
-      std::vector<Vec3> rest(n);
-      for (std::size_t i = 0; i < n; ++i) {
-        QuantizedNode& node = nodes[i];
-        node.flags = uint8_t(rng() & 15);
-        for (uint32_t& c : node.rotation) c = rng() % 8 == 0 ? uint32_t(rng()) : uint32_t(rng() % (1u << rotation_bits));
-        for (uint32_t& c : node.translation) c = node.has_translation() ? uint32_t(rng() % 65536) : 0;
-        for (uint16_t& c : node.scale) c = node.has_scale() ? uint16_t(rng()) : 0;
-        rest[i] = {float(i), -float(i), 0.5f};
-      }
-      std::vector<Transform> batch(n);
-      dequantize_nodes(q, nodes, rest, batch);
-      for (std::size_t i = 0; i < n; ++i) {
-        const Transform want = dequantize_node(q, nodes[i], rest[i]);
-        ASSERT_EQ(std::memcmp(&batch[i], &want, sizeof want), 0) << "node " << i << " of " << n << ", R=" << rotation_bits;
-      }
-    }
+    for (unsigned translation_bits : {kMinTranslationBits, kDefaultTranslationBits, kMaxTranslationBits})
+      for (bool empty_axis : {false, true})
+        for (std::size_t n : {1u, 4u, 5u, 23u, 64u}) {
+          const QuantizationInfo q{uint8_t(rotation_bits), uint8_t(translation_bits), {-2, -1, 0},
+                                   {2, empty_axis ? -1.0f : 1.0f, 3}};
+          auto field = [&](unsigned bits) { return rng() % 8 == 0 ? uint32_t(rng()) : uint32_t(rng() % (1u << bits)); };
+          std::vector<QuantizedNode> nodes(n);
+          std::vector<Vec3> rest(n);
+          for (std::size_t i = 0; i < n; ++i) {
+            QuantizedNode& node = nodes[i];
+            node.flags = uint8_t(rng() & 15);
+            for (uint32_t& c : node.rotation) c = field(rotation_bits);
+            for (uint32_t& c : node.translation) c = node.has_translation() ? field(translation_bits) : 0;
+            for (uint16_t& c : node.scale) c = node.has_scale() ? uint16_t(rng()) : 0;
+            rest[i] = {float(i), -float(i), 0.5f};
+          }
+          std::vector<Transform> batch(n);
+          dequantize_nodes(q, nodes, rest, batch);
+          for (std::size_t i = 0; i < n; ++i) {
+            const Transform want = dequantize_node(q, nodes[i], rest[i]);
+            ASSERT_EQ(std::memcmp(&batch[i], &want, sizeof want), 0)
+                << "node " << i << " of " << n << ", R=" << rotation_bits << " B=" << translation_bits
+                << (empty_axis ? ", an empty axis" : "");
+          }
+        }
 }
 
-// get_block's unchecked source (what decode_pose reads TRS_Q entries with)
-// against the checked reader: the same values, the same position after, and
-// the checked path taken near the end of the buffer.
-TEST(TrsQBatch, GetBlockReadsWhatCheckedGetsRead) {
+// BitReader (its 64-bit window, and the byte loop in the last 7 bytes)
+// against the stream's definition read one bit at a time: bit i is bit
+// i mod 8 of byte i / 8, values least significant bit first. Random widths
+// from random positions in buffers of every length up to 64 bytes, through
+// the end: the same values while they fit, false from the first that does
+// not (and after it), bytes consumed counting a partly read byte.
+TEST(BitReader, ReadsWhatTheBitOrderDefinesUpToTheEnd) {
   std::mt19937_64 rng(18);
   std::vector<std::byte> buf(64);
   for (auto& b : buf) b = std::byte(rng());
-  for (int trial = 0; trial < 2000; ++trial) {
-    const unsigned lead = unsigned(rng() % 32);
-    std::vector<unsigned> widths(1 + rng() % 4);
-    for (unsigned& w : widths) w = 1 + unsigned(rng() % 56);
-    const std::span<const std::byte> in = std::span(buf).first(4 + rng() % 61);  // some too short for the block
-    BitReader checked(in), blocked(in);
-    uint32_t skip;
-    checked.get(lead, skip);
-    blocked.get(lead, skip);
-    std::vector<uint64_t> want(widths.size()), got(widths.size());
-    bool want_ok = true;
-    for (std::size_t i = 0; i < widths.size(); ++i) want_ok &= checked.get_wide(widths[i], want[i]);
-    const bool got_ok = blocked.get_block(widths.size() * 56, [&](auto& source) {
-      bool ok = true;
-      for (std::size_t i = 0; i < widths.size(); ++i) ok &= source.get_wide(widths[i], got[i]);
-      return ok;
-    });
-    ASSERT_EQ(got_ok, want_ok) << trial;
-    if (!want_ok) continue;
-    ASSERT_EQ(got, want) << trial;
-    ASSERT_EQ(blocked.bytes_consumed(), checked.bytes_consumed()) << trial;
-    uint32_t a, b;  // and the readers go on alike
-    ASSERT_EQ(checked.get(7, a), blocked.get(7, b));
-    ASSERT_EQ(a, b) << trial;
+  auto bit_at = [&](std::size_t i) { return (uint64_t(uint8_t(buf[i / 8])) >> (i % 8)) & 1u; };
+  for (int trial = 0; trial < 4000; ++trial) {
+    const std::size_t size = rng() % 65;
+    BitReader in{std::span<const std::byte>(buf).first(size)};
+    std::size_t bit = 0;
+    bool ended = false;
+    for (int field = 0; field < 12; ++field) {
+      const bool narrow = rng() % 2 == 0;  // get (<= 32) or get_wide (<= 56), width 0 included
+      const unsigned bits = unsigned(rng() % (narrow ? 33 : 57));
+      uint64_t want = 0;
+      const bool fits = !ended && bit + bits <= size * 8;
+      for (unsigned k = 0; fits && k < bits; ++k) want |= bit_at(bit + k) << k;
+      uint64_t got = 0;
+      bool ok;
+      if (narrow) {
+        uint32_t v = 0;
+        ok = in.get(bits, v);
+        got = v;
+      } else {
+        ok = in.get_wide(bits, got);
+      }
+      ASSERT_EQ(ok, fits) << trial << " field " << field << " at bit " << bit << " of " << size * 8;
+      if (!fits) {
+        ended = true;
+        continue;
+      }
+      ASSERT_EQ(got, want) << trial << " field " << field << " width " << bits << " at bit " << bit;
+      bit += bits;
+      ASSERT_EQ(in.bytes_consumed(), (bit + 7) / 8) << trial;
+    }
+    EXPECT_EQ(in.ok(), !ended);
   }
 }
