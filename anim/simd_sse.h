@@ -77,11 +77,11 @@ struct SoaMatrix {
 // the sign folded into the product, so finite inputs give the same integers.
 // scale = steps / (2 * range), bias = steps / 2 + 1/2, both per frame.
 struct SmallestThree4 {
-  alignas(16) uint32_t largest[4];
-  alignas(16) uint32_t c[3][4];  // c[k][joint]: the k-th of the other three components
+  __m128i largest;
+  __m128i c[3];  // c[k], lane j: joint j's k-th of the other three components
 };
-[[gnu::always_inline]] inline void smallest_three4(const Transform* t, float scale, float bias, float steps,
-                                                   SmallestThree4& out) {
+[[gnu::always_inline]] inline SmallestThree4 smallest_three4(const Transform* t, float scale, float bias, float steps) {
+  SmallestThree4 out;
   const float* f = &t->rotation.x;
   __m128 x = _mm_loadu_ps(f), y = _mm_loadu_ps(f + 10), z = _mm_loadu_ps(f + 20), w = _mm_loadu_ps(f + 30);
   _MM_TRANSPOSE4_PS(x, y, z, w);
@@ -98,7 +98,7 @@ struct SmallestThree4 {
   const __m128i i01 = _mm_and_si128(_mm_castps_si128(y_wins), _mm_set1_epi32(1));
   const __m128i i23 = _mm_sub_epi32(_mm_set1_epi32(2), _mm_castps_si128(w_wins));  // 2 or 3
   const __m128i largest = _mm_castps_si128(select(high_wins, _mm_castsi128_ps(i23), _mm_castsi128_ps(i01)));
-  _mm_store_si128(reinterpret_cast<__m128i*>(out.largest), largest);
+  out.largest = largest;
   // The largest's sign: v[largest] < 0, as a sign bit to flip the others' products.
   const __m128 v_largest = select(high_wins, select(w_wins, w, z), select(y_wins, y, x));
   const __m128 sign = _mm_and_ps(v_largest, _mm_castsi128_ps(_mm_set1_epi32(int(0x80000000u))));
@@ -111,20 +111,19 @@ struct SmallestThree4 {
   for (int k = 0; k < 3; ++k) {
     const __m128 v = _mm_xor_ps(others[k] * vscale, sign) + vbias;  // v * (+-scale) + bias
     const __m128 clamped = _mm_min_ps(_mm_max_ps(v, _mm_setzero_ps()), vsteps);
-    _mm_store_si128(reinterpret_cast<__m128i*>(out.c[k]), _mm_cvttps_epi32(clamped));
+    out.c[k] = _mm_cvttps_epi32(clamped);
   }
+  return out;
 }
 
 // Fixed-point translations of four transforms (proto's TRS_Q translation
 // codec), lane for lane proto::encode_fixed_scaled: in double,
 // min(steps, max(0, (v - lo) * scale + 0.5)) truncated, with the same
 // operations in the same order (maxpd/minpd pick as std::max/min do here,
-// NaN included), so the integers are the scalar ones.
-[[gnu::always_inline]] inline void fixed_point4(const Transform* t, const double lo[3], const double scale[3],
-                                                double steps, uint32_t out[3][4]) {
-  const float* f = &t->translation.x;
-  __m128 axis[4] = {_mm_loadu_ps(f), _mm_loadu_ps(f + 10), _mm_loadu_ps(f + 20), _mm_loadu_ps(f + 30)};
-  _MM_TRANSPOSE4_PS(axis[0], axis[1], axis[2], axis[3]);  // x, y, z of the four (axis[3]: their qx, unused)
+// NaN included), so the integers are the scalar ones. axis[a], lane j: joint
+// j's coordinate a.
+[[gnu::always_inline]] inline void fixed_point4(const __m128 axis[3], const double lo[3], const double scale[3],
+                                                double steps, __m128i out[3]) {
   const __m128d half = _mm_set1_pd(0.5), zero = _mm_setzero_pd(), top = _mm_set1_pd(steps);
   for (int a = 0; a < 3; ++a) {
     const __m128d vlo = _mm_set1_pd(lo[a]), vscale = _mm_set1_pd(scale[a]);
@@ -132,8 +131,7 @@ struct SmallestThree4 {
       const __m128d v = _mm_add_pd(_mm_mul_pd(_mm_sub_pd(_mm_cvtps_pd(two_in_low), vlo), vscale), half);
       return _mm_cvttpd_epi32(_mm_min_pd(_mm_max_pd(v, zero), top));  // two int32 in the low half
     };
-    const __m128i lo2 = encode2(axis[a]), hi2 = encode2(_mm_movehl_ps(axis[a], axis[a]));
-    _mm_store_si128(reinterpret_cast<__m128i*>(out[a]), _mm_unpacklo_epi64(lo2, hi2));
+    out[a] = _mm_unpacklo_epi64(encode2(axis[a]), encode2(_mm_movehl_ps(axis[a], axis[a])));
   }
 }
 

@@ -41,6 +41,13 @@ QuantizedNode quantize_node(const QuantizationInfo& q, const FixedScales& f, con
   return n;
 }
 
+#if defined(POSECAST_HAVE_SSE)
+// quantize_nodes stores each node with two vector stores, dequantize_nodes
+// loads it with two vector loads: (flags, c0, c1, c2) and (t0, t1, t2, s0 | s1 << 16).
+static_assert(offsetof(QuantizedNode, rotation) == 4 && offsetof(QuantizedNode, translation) == 16 &&
+              offsetof(QuantizedNode, scale) == 28 && sizeof(QuantizedNode) >= 32);
+#endif
+
 void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<const anim::Transform> locals,
                     std::span<const anim::Vec3> rest, std::span<QuantizedNode> out) {
 #if defined(POSECAST_HAVE_SSE)
@@ -49,6 +56,7 @@ void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<c
   const float steps = float((1u << q.rotation_bits) - 1);
   const float scale = steps / (2 * kSmallestThreeRange);
   const float bias = steps * 0.5f + 0.5f;
+  const __m128 one = _mm_set1_ps(1.0f);
   const std::size_t n = out.size();
   // Four nodes at a time; the last n % 4 through identity-padded copies.
   anim::Transform tail[4];
@@ -59,37 +67,51 @@ void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<c
       std::copy(locals.begin() + std::ptrdiff_t(i), locals.begin() + std::ptrdiff_t(n), tail);
       block = tail;
     }
-    sse::SmallestThree4 s3;
-    sse::smallest_three4(block, scale, bias, steps, s3);
-    alignas(16) uint32_t translation[3][4];
-    sse::fixed_point4(block, f.lo, f.scale, f.steps, translation);
+    const sse::SmallestThree4 s3 = sse::smallest_three4(block, scale, bias, steps);
+    // Translations (x, y, z, qx) and scales (qw, x, y, z) of the four, transposed.
+    const float* p = &block->translation.x;
+    __m128 t[4] = {_mm_loadu_ps(p), _mm_loadu_ps(p + 10), _mm_loadu_ps(p + 20), _mm_loadu_ps(p + 30)};
+    __m128 sc[4] = {_mm_loadu_ps(p + 6), _mm_loadu_ps(p + 16), _mm_loadu_ps(p + 26), _mm_loadu_ps(p + 36)};
+    _MM_TRANSPOSE4_PS(t[0], t[1], t[2], t[3]);
+    _MM_TRANSPOSE4_PS(sc[0], sc[1], sc[2], sc[3]);
+    // Lanes past the last node compare with its rest value: their results are not stored.
+    auto r = [&](std::size_t k) { return rest[i + std::min(k, m - 1)]; };
+    const anim::Vec3 r0 = r(0), r1 = r(1), r2 = r(2), r3 = r(3);
+    // quantize_node's !same(translation, rest) and !is_one(scale); NaN compares unequal in both.
+    const __m128 has_t = _mm_or_ps(_mm_or_ps(_mm_cmpneq_ps(t[0], _mm_setr_ps(r0.x, r1.x, r2.x, r3.x)),
+                                             _mm_cmpneq_ps(t[1], _mm_setr_ps(r0.y, r1.y, r2.y, r3.y))),
+                                   _mm_cmpneq_ps(t[2], _mm_setr_ps(r0.z, r1.z, r2.z, r3.z)));
+    const __m128 has_s = _mm_or_ps(_mm_or_ps(_mm_cmpneq_ps(sc[1], one), _mm_cmpneq_ps(sc[2], one)), _mm_cmpneq_ps(sc[3], one));
+    __m128i translation[3];
+    sse::fixed_point4(t, f.lo, f.scale, f.steps, translation);
+    const __m128i flags = _mm_or_si128(
+        _mm_or_si128(_mm_and_si128(_mm_castps_si128(has_t), _mm_set1_epi32(1)), _mm_and_si128(_mm_castps_si128(has_s), _mm_set1_epi32(2))),
+        _mm_slli_epi32(s3.largest, 2));
+    // Fields an entry does not carry are 0; scales are set below, where carried.
+    __m128 head[4] = {_mm_castsi128_ps(flags), _mm_castsi128_ps(s3.c[0]), _mm_castsi128_ps(s3.c[1]), _mm_castsi128_ps(s3.c[2])};
+    __m128 body[4] = {_mm_and_ps(_mm_castsi128_ps(translation[0]), has_t), _mm_and_ps(_mm_castsi128_ps(translation[1]), has_t),
+                      _mm_and_ps(_mm_castsi128_ps(translation[2]), has_t), _mm_setzero_ps()};
+    _MM_TRANSPOSE4_PS(head[0], head[1], head[2], head[3]);
+    _MM_TRANSPOSE4_PS(body[0], body[1], body[2], body[3]);
+    const int scaled = _mm_movemask_ps(has_s);
     for (std::size_t k = 0; k < m; ++k) {
-      const anim::Transform& t = block[k];
       QuantizedNode& node = out[i + k];
-      const bool has_t = !same(t.translation, rest[i + k]);
-      const bool has_s = !is_one(t.scale);
-      node.flags = uint8_t(uint32_t(has_t) | uint32_t(has_s) << 1 | s3.largest[k] << 2);
-      const uint32_t t_mask = 0u - uint32_t(has_t);  // fields an entry does not carry are 0
-      for (int c = 0; c < 3; ++c) {
-        node.rotation[c] = s3.c[c][k];
-        node.translation[c] = translation[c][k] & t_mask;
-      }
-      node.scale[0] = node.scale[1] = node.scale[2] = 0;
+      auto* to = reinterpret_cast<float*>(&node);
+      _mm_storeu_ps(to, head[k]);
+      _mm_storeu_ps(to + 4, body[k]);
+      node.scale[2] = 0;
       // Scales are 1 on most joints of most rigs, so this branch predicts
       // well, and binary16 rounding branches anyway.
-      if (has_s) node.scale[0] = float_to_half(t.scale.x), node.scale[1] = float_to_half(t.scale.y), node.scale[2] = float_to_half(t.scale.z);
+      if (scaled >> k & 1) {
+        const anim::Vec3 v = block[k].scale;
+        node.scale[0] = float_to_half(v.x), node.scale[1] = float_to_half(v.y), node.scale[2] = float_to_half(v.z);
+      }
     }
   }
 #else
   for (std::size_t i = 0; i < out.size(); ++i) out[i] = quantize_node(q, f, locals[i], rest[i]);
 #endif
 }
-
-#if defined(POSECAST_HAVE_SSE)
-// dequantize_nodes loads each node's fields with two vector loads.
-static_assert(offsetof(QuantizedNode, rotation) == 4 && offsetof(QuantizedNode, translation) == 16 &&
-              offsetof(QuantizedNode, scale) == 28 && sizeof(QuantizedNode) >= 32);
-#endif
 
 void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
                       std::span<anim::Transform> out) {
