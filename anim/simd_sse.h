@@ -70,11 +70,20 @@ struct SoaMatrix {
   }
 }
 
+// mask ? a : b, lane by lane (masks from compares: all ones or all zeros).
+[[gnu::always_inline]] inline __m128 select(__m128 mask, __m128 a, __m128 b) {
+  return _mm_or_ps(_mm_and_ps(mask, a), _mm_andnot_ps(mask, b));
+}
+[[gnu::always_inline]] inline __m128i select(__m128i mask, __m128i a, __m128i b) {
+  return _mm_or_si128(_mm_and_si128(mask, a), _mm_andnot_si128(mask, b));
+}
+
 // Smallest-three quantisation (proto's TRS_Q, PROTOCOL.md §6) of the
 // rotations of four transforms, lane for lane the arithmetic of the scalar
 // proto::encode_smallest_three: the same float operations in the same order
 // (sqrt and division are correctly rounded in both), ties to the lower index,
-// the sign folded into the product, so finite inputs give the same integers.
+// the sign folded into the product, so the integers are the scalar ones (NaN
+// and infinite components included: clamped alike).
 // scale = steps / (2 * range), bias = steps / 2 + 1/2, both per frame.
 struct SmallestThree4 {
   __m128i largest;
@@ -90,7 +99,6 @@ struct SmallestThree4 {
   const __m128 abs_mask = _mm_castsi128_ps(_mm_set1_epi32(0x7FFFFFFF));
   const __m128 ax = _mm_and_ps(x, abs_mask), ay = _mm_and_ps(y, abs_mask), az = _mm_and_ps(z, abs_mask),
                aw = _mm_and_ps(w, abs_mask);
-  auto select = [](__m128 mask, __m128 a, __m128 b) { return _mm_or_ps(_mm_and_ps(mask, a), _mm_andnot_ps(mask, b)); };
   // The two pairs' winners, then the winner of the winners (strictly greater wins: ties to the lower index).
   const __m128 y_wins = _mm_cmpgt_ps(ay, ax), w_wins = _mm_cmpgt_ps(aw, az);
   const __m128 a01 = select(y_wins, ay, ax), a23 = select(w_wins, aw, az);
@@ -99,9 +107,12 @@ struct SmallestThree4 {
   const __m128i i23 = _mm_sub_epi32(_mm_set1_epi32(2), _mm_castps_si128(w_wins));  // 2 or 3
   const __m128i largest = _mm_castps_si128(select(high_wins, _mm_castsi128_ps(i23), _mm_castsi128_ps(i01)));
   out.largest = largest;
-  // The largest's sign: v[largest] < 0, as a sign bit to flip the others' products.
+  // The largest's sign: v[largest] < 0, as a sign bit to flip the others'
+  // products. A compare, not v's sign bit: a quaternion whose squared length
+  // underflows to 0 has 0 * inf = NaN components, negative NaNs on x86, and
+  // the scalar test says no.
   const __m128 v_largest = select(high_wins, select(w_wins, w, z), select(y_wins, y, x));
-  const __m128 sign = _mm_and_ps(v_largest, _mm_castsi128_ps(_mm_set1_epi32(int(0x80000000u))));
+  const __m128 sign = _mm_and_ps(_mm_cmplt_ps(v_largest, _mm_setzero_ps()), _mm_set1_ps(-0.0f));
   // Others in index order: c0 = largest == 0 ? y : x, c1 = largest <= 1 ? z : y, c2 = largest <= 2 ? w : z.
   const __m128 is0 = _mm_castsi128_ps(_mm_cmpeq_epi32(largest, _mm_setzero_si128()));
   const __m128 le1 = _mm_castsi128_ps(_mm_cmplt_epi32(largest, _mm_set1_epi32(2)));
@@ -138,8 +149,7 @@ struct SmallestThree4 {
 // min(q, top) for unsigned q, top < 2^31: q above top, or above 2^31
 // (negative as int32), gives top.
 [[gnu::always_inline]] inline __m128i min_u32(__m128i q, __m128i top) {
-  const __m128i over = _mm_or_si128(_mm_cmpgt_epi32(q, top), _mm_cmplt_epi32(q, _mm_setzero_si128()));
-  return _mm_or_si128(_mm_and_si128(over, top), _mm_andnot_si128(over, q));
+  return select(_mm_or_si128(_mm_cmpgt_epi32(q, top), _mm_cmplt_epi32(q, _mm_setzero_si128())), top, q);
 }
 
 // The inverse (proto::decode_smallest_three) for four quaternions, lane for
@@ -153,7 +163,6 @@ struct SmallestThree4 {
   const __m128i top = _mm_set1_epi32(int((1u << bits) - 1));
   const __m128 steps = _mm_set1_ps(float((1u << bits) - 1)), range = _mm_set1_ps(0.70710678118654752f);
   const __m128 two_range = _mm_set1_ps(2 * 0.70710678118654752f);
-  auto select = [](__m128 mask, __m128 a, __m128 b) { return _mm_or_ps(_mm_and_ps(mask, a), _mm_andnot_ps(mask, b)); };
   __m128 o[3];
   for (int k = 0; k < 3; ++k) o[k] = _mm_cvtepi32_ps(min_u32(c[k], top)) / steps * two_range - range;
   const __m128 sum = o[0] * o[0] + o[1] * o[1] + o[2] * o[2];
@@ -194,8 +203,7 @@ struct SmallestThree4 {
   const __m128 scaled = _mm_mul_ps(_mm_castsi128_ps(moved), _mm_castsi128_ps(_mm_set1_epi32(0x77800000)));  // 2^112
   const __m128i special = _mm_cmpgt_epi32(magnitude, _mm_set1_epi32(0x7BFF));
   const __m128i inf_nan = _mm_or_si128(moved, _mm_set1_epi32(0x7F800000));
-  const __m128i bits = _mm_or_si128(_mm_and_si128(special, inf_nan), _mm_andnot_si128(special, _mm_castps_si128(scaled)));
-  return _mm_castsi128_ps(_mm_or_si128(bits, sign));
+  return _mm_castsi128_ps(_mm_or_si128(select(special, inf_nan, _mm_castps_si128(scaled)), sign));
 }
 
 // out = a * b: per row three broadcasts, three multiplies, three adds, one mask.

@@ -37,7 +37,8 @@ inline SmallestThree encode_smallest_three(anim::Quat q, unsigned bits) {
   SmallestThree s;
   s.largest = largest;
   for (int k = 0; k < 3; ++k) {
-    const float c = std::clamp(v[kOthers[largest][k]] * scale + bias, 0.0f, steps);
+    // min(max()), not std::clamp: NaN goes to 0, as the SSE path's maxps gives (clamp passes it through).
+    const float c = std::min(steps, std::max(0.0f, v[kOthers[largest][k]] * scale + bias));
     s.c[k] = uint32_t(c);
   }
   return s;

@@ -3,6 +3,7 @@
 // per axis, half floats per IEEE 754 binary16.
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <random>
 
 #include <gtest/gtest.h>
@@ -187,6 +188,48 @@ struct RandomNodes {
 
 }  // namespace
 
+// Nodes from a pool of edge values for every field: zeros of both signs,
+// subnormals, quaternions whose squared length underflows to 0, infinities
+// and NaN.
+std::vector<Transform> edge_nodes(std::size_t n, std::mt19937& rng) {
+  const float inf = std::numeric_limits<float>::infinity(), nan = std::numeric_limits<float>::quiet_NaN();
+  const float pool[] = {0.0f, -0.0f, 1e-40f, -1e-40f, 1.4e-45f, 1e-30f, 1.0f, -1.0f, 0.5f, 3.0f, -3.0f, 70000.0f, inf, -inf, nan};
+  auto pick = [&] { return pool[rng() % std::size(pool)]; };
+  std::vector<Transform> out(n);
+  for (Transform& t : out) {
+    t.rotation = {pick(), pick(), pick(), pick()};
+    t.translation = {pick(), pick(), pick()};
+    t.scale = rng() % 2 ? Vec3{1, 1, 1} : Vec3{pick(), pick(), pick()};
+  }
+  return out;
+}
+
+TEST(TrsQBatch, QuantizeNodesMatchesScalarQuantizerOnEdgeValues) {
+  std::mt19937 rng(19);
+  // Found by review: the SSE path took a NaN's sign bit for the largest
+  // component's sign, the scalar path compares it with 0.
+  const std::vector<Transform> found = {{{0, 0, 0}, {0, -0.0f, 0, 1e-40f}, {1, 1, 1}},
+                                        {{0, 0, 0}, {0, -0.0f, 1.4e-45f, 1.4e-45f}, {1, 1, 1}},
+                                        {{0, 0, 0}, {0, 0, 0, 1e-30f}, {1, 1, 1}}};
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  const QuantizationInfo bounds[] = {{15, 16, {-2, -2, -2}, {2, 2, 1}},
+                                     {15, 16, {-2, 1, -2}, {2, 1, 1}},      // an empty axis
+                                     {15, 16, {-2, 2, nan}, {2, -1, 1}},    // reversed and NaN
+                                     {8, 24, {-1e30f, 0, -1}, {1e30f, 1e-30f, 1}}};
+  for (const QuantizationInfo& q : bounds) {
+    const FixedScales f(q);
+    for (int trial = 0; trial < 50; ++trial) {
+      const std::vector<Transform> locals = trial == 0 ? found : edge_nodes(1 + rng() % 9, rng);
+      std::vector<Vec3> rest(locals.size());
+      for (std::size_t i = 0; i < rest.size(); ++i) rest[i] = rng() % 2 ? locals[i].translation : Vec3{0, 0, 0};
+      std::vector<QuantizedNode> batch(locals.size());
+      quantize_nodes(q, f, locals, rest, batch);
+      for (std::size_t i = 0; i < locals.size(); ++i)
+        ASSERT_EQ(batch[i], quantize_node(q, f, locals[i], rest[i])) << "trial " << trial << " node " << i;
+    }
+  }
+}
+
 TEST(TrsQBatch, QuantizeNodesMatchesScalarQuantizerBitForBit) {
   std::mt19937 rng(14);
   for (unsigned rotation_bits : {kMinRotationBits, kDefaultRotationBits, kMaxRotationBits})
@@ -253,17 +296,21 @@ TEST(TrsQBatch, PutBlockWritesWhatCheckedPutsWrite) {
 
 // The batched TRS_Q dequantiser against dequantize_node, bit for bit, on
 // random entries of every shape: components above 2^bits - 1 (the scalar
-// decoder clamps them, 2^31 and above included), every largest index, every
-// binary16 scale (subnormal, infinite, NaN), every translation width, and an
-// axis with an empty range (every value decodes to its bound).
+// decoder clamps them, 2^31 and above included), every largest index, random
+// binary16 scales (every one of the 65536 in the next test), every
+// translation width, and axes whose range is empty, reversed, NaN or
+// infinite.
 TEST(TrsQBatch, DequantizeNodesMatchesScalarDequantizerBitForBit) {
   std::mt19937 rng(17);
+  const float inf = std::numeric_limits<float>::infinity(), nan = std::numeric_limits<float>::quiet_NaN();
+  const std::pair<Vec3, Vec3> ranges[] = {{{-2, -1, 0}, {2, 1, 3}},     {{-2, -1, 0}, {2, -1, 3}},
+                                          {{-2, 1, 0}, {2, -1, 3}},     {{nan, -1, 0}, {2, 1, nan}},
+                                          {{-inf, -1, 0}, {2, 1, inf}}};
   for (unsigned rotation_bits : {kMinRotationBits, kDefaultRotationBits, kMaxRotationBits})
     for (unsigned translation_bits : {kMinTranslationBits, kDefaultTranslationBits, kMaxTranslationBits})
-      for (bool empty_axis : {false, true})
+      for (const auto& [lo, hi] : ranges)
         for (std::size_t n : {1u, 4u, 5u, 23u, 64u}) {
-          const QuantizationInfo q{uint8_t(rotation_bits), uint8_t(translation_bits), {-2, -1, 0},
-                                   {2, empty_axis ? -1.0f : 1.0f, 3}};
+          const QuantizationInfo q{uint8_t(rotation_bits), uint8_t(translation_bits), lo, hi};
           auto field = [&](unsigned bits) { return rng() % 8 == 0 ? uint32_t(rng()) : uint32_t(rng() % (1u << bits)); };
           std::vector<QuantizedNode> nodes(n);
           std::vector<Vec3> rest(n);
@@ -280,10 +327,26 @@ TEST(TrsQBatch, DequantizeNodesMatchesScalarDequantizerBitForBit) {
           for (std::size_t i = 0; i < n; ++i) {
             const Transform want = dequantize_node(q, nodes[i], rest[i]);
             ASSERT_EQ(std::memcmp(&batch[i], &want, sizeof want), 0)
-                << "node " << i << " of " << n << ", R=" << rotation_bits << " B=" << translation_bits
-                << (empty_axis ? ", an empty axis" : "");
+                << "node " << i << " of " << n << ", R=" << rotation_bits << " B=" << translation_bits;
           }
         }
+}
+
+// Every binary16 value as a scale, through the batch and the scalar decoder.
+TEST(TrsQBatch, DequantizeNodesDecodesEveryHalfAsTheScalarDecoder) {
+  const QuantizationInfo q{15, 16, {-2, -2, -2}, {2, 2, 2}};
+  std::vector<QuantizedNode> nodes(65536 / 3 + 1);
+  for (std::size_t i = 0; i < nodes.size(); ++i) {
+    nodes[i].flags = 2;  // scale only
+    for (std::size_t k = 0; k < 3; ++k) nodes[i].scale[k] = uint16_t(3 * i + k);  // wraps once, past 65535
+  }
+  const std::vector<Vec3> rest(nodes.size());
+  std::vector<Transform> batch(nodes.size());
+  dequantize_nodes(q, nodes, rest, batch);
+  for (std::size_t i = 0; i < nodes.size(); ++i) {
+    const Transform want = dequantize_node(q, nodes[i], rest[i]);
+    ASSERT_EQ(std::memcmp(&batch[i].scale, &want.scale, sizeof want.scale), 0) << "halves from " << 3 * i;
+  }
 }
 
 // BitReader (its 64-bit window, and the byte loop in the last 7 bytes)
@@ -328,4 +391,39 @@ TEST(BitReader, ReadsWhatTheBitOrderDefinesUpToTheEnd) {
     }
     EXPECT_EQ(in.ok(), !ended);
   }
+}
+
+// The ends the random test reaches only by chance: a read of exactly the bits
+// left, width 0 at the end, one bit past it (false, and false after), and
+// wide reads at bit offset 7 through the window and through the byte loop.
+TEST(BitReader, ReadsExactlyToTheEndAndNoFurther) {
+  std::vector<std::byte> buf(16);
+  for (std::size_t i = 0; i < buf.size(); ++i) buf[i] = std::byte(0x11 * i + 0x0F);
+  auto bits_from = [&](std::size_t bit, unsigned n) {
+    uint64_t v = 0;
+    for (unsigned k = 0; k < n; ++k) v |= (uint64_t(uint8_t(buf[(bit + k) / 8])) >> ((bit + k) % 8) & 1u) << k;
+    return v;
+  };
+  BitReader in{std::span<const std::byte>(buf)};
+  uint64_t v;
+  ASSERT_TRUE(in.get_wide(7, v));
+  ASSERT_TRUE(in.get_wide(56, v));  // bit 7, 8 bytes remain at byte 0: the window
+  EXPECT_EQ(v, bits_from(7, 56));
+  ASSERT_TRUE(in.get_wide(8, v));  // to bit 71
+  ASSERT_TRUE(in.get_wide(48, v));  // bit 71, byte 8: exactly 8 bytes remain
+  EXPECT_EQ(v, bits_from(71, 48));
+  ASSERT_TRUE(in.get_wide(2, v));  // bit 119, byte 14: the byte loop
+  ASSERT_TRUE(in.get_wide(7, v));  // exactly the last 7 bits
+  EXPECT_EQ(v, bits_from(121, 7));
+  EXPECT_EQ(in.bytes_consumed(), 16u);
+  EXPECT_TRUE(in.get_wide(0, v));
+  EXPECT_FALSE(in.get_wide(1, v));
+  EXPECT_FALSE(in.get_wide(0, v));
+  EXPECT_FALSE(in.ok());
+
+  BitReader tail{std::span<const std::byte>(buf).subspan(9)};  // 7 bytes: only the byte loop
+  ASSERT_TRUE(tail.get_wide(7, v));
+  ASSERT_TRUE(tail.get_wide(42, v));
+  EXPECT_EQ(v, bits_from(9 * 8 + 7, 42));
+  EXPECT_FALSE(tail.get_wide(8, v));  // 7 bits left
 }

@@ -4,7 +4,8 @@
 // workers), the level-of-detail gather from reading the list here, the
 // partition from a brute-force search over every split, and late ticks from
 // a work time this test measures with its own clock. Last, the whole server
-// with workers, on 127.0.0.1 port 0, against the sequence rule.
+// with workers, on 127.0.0.1 port 0, against the sequence rule and the
+// server's own count of dropped frames.
 #include <algorithm>
 #include <array>
 #include <chrono>
@@ -352,9 +353,10 @@ TEST(TickWorkers, LateWhenTheLastWorkerEndsAfterTheNextDeadline) {
 }
 
 // The whole server with three tick threads, on 127.0.0.1 port 0: a client
-// subscribed to every avatar gets each one's frames with its sequence
-// growing by one from tick to tick (CONVENTIONS.md 8), whichever worker
-// encoded them. Bounded: about half a second of frames, 3 s at most.
+// subscribed to every avatar gets each one's frames in sequence, whichever
+// worker encoded them: growing by one from tick to tick (CONVENTIONS.md 8),
+// except across frames the server counted as dropped. Bounded: about half a
+// second of frames, 3 s at most.
 TEST(TickWorkers, ServerWithWorkersStreamsEveryAvatarInSequence) {
   constexpr int kAvatars = 7;
   test::TestServer s(kAvatars, 60, [](ServerOptions& o) { o.tick_threads = 3; });
@@ -383,16 +385,18 @@ TEST(TickWorkers, ServerWithWorkersStreamsEveryAvatarInSequence) {
   ASSERT_EQ(frames.size(), std::size_t(kAvatars));
   // A fan-out the I/O thread misses (not scheduled between two ticks on a
   // loaded machine) replaces one unsent frame per avatar: a sequence gap,
-  // which the server counts as dropped. Every gap must be counted, and more
-  // than a tenth of the frames lost is not scheduling.
+  // which the server counts as dropped before it sends the later frame. Every
+  // gap must be counted (the server counts drops for all avatars together,
+  // so the check is on totals), and more than a tenth of the frames lost is
+  // not scheduling.
   uint64_t gaps = 0, received = 0;
   for (const auto& [id, f] : frames) {
     ASSERT_GE(f.size(), 30u) << "avatar " << id;
     received += f.size();
     for (std::size_t i = 1; i < f.size(); ++i) {
-      const uint32_t step = f[i].sequence - f[i - 1].sequence;
-      EXPECT_GE(step, 1u) << "avatar " << id << " frame " << i;
-      gaps += step - 1;
+      const auto step = int32_t(f[i].sequence - f[i - 1].sequence);  // serial arithmetic: backwards is negative
+      EXPECT_GT(step, 0) << "avatar " << id << " frame " << i;
+      if (step > 0) gaps += uint64_t(step - 1);
       EXPECT_GT(f[i].tick, f[i - 1].tick) << "avatar " << id << " frame " << i;
     }
   }
