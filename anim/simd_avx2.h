@@ -12,6 +12,10 @@
 
 #define POSECAST_AVX2 __attribute__((target("avx2,fma")))
 #define POSECAST_AVX2_INLINE __attribute__((target("avx2,fma"), always_inline)) inline
+// For code that must round as the scalar code does (the TRS_Q codec: bit for
+// bit): g++ contracts a * b + c into one FMA wherever FMA is enabled, even in
+// ISO mode, and an FMA rounds once where the scalar code rounds twice.
+#define POSECAST_AVX2_EXACT __attribute__((target("avx2,fma"), optimize("fp-contract=off")))
 
 namespace posecast::anim::simd::avx2 {
 
@@ -81,6 +85,105 @@ POSECAST_AVX2_INLINE void multiply(const Mat34& parent, const Mat34& local, Mat3
     rows[i] = _mm_add_ps(r, s);
   }
   for (int i = 0; i < 3; ++i) _mm_store_ps(out.m + 4 * i, rows[i]);
+}
+
+// The TRS_Q codec's kernels for eight nodes (lane j: node j), the SSE
+// kernels' operations lane for lane (see simd_sse.h for what each matches in
+// the scalar codec). Inline into POSECAST_AVX2_EXACT callers only.
+POSECAST_AVX2_INLINE __m256 select(__m256 mask, __m256 a, __m256 b) { return _mm256_blendv_ps(b, a, mask); }
+POSECAST_AVX2_INLINE __m256i select(__m256i mask, __m256i a, __m256i b) {
+  return _mm256_blendv_epi8(b, a, mask);
+}
+POSECAST_AVX2_INLINE __m256i min_u32(__m256i q, __m256i top) {
+  return select(_mm256_or_si256(_mm256_cmpgt_epi32(q, top), _mm256_cmpgt_epi32(_mm256_setzero_si256(), q)), top, q);
+}
+
+struct SmallestThree8 {
+  __m256i largest;
+  __m256i c[3];
+};
+POSECAST_AVX2_INLINE SmallestThree8 smallest_three8(const Transform* t, float scale, float bias, float steps) {
+  const float* f = &t->rotation.x;
+  __m256 x = load_lanes(f, f + 40), y = load_lanes(f + 10, f + 50), z = load_lanes(f + 20, f + 60),
+         w = load_lanes(f + 30, f + 70);
+  transpose_lanes(x, y, z, w);
+  const __m256 inv_len = _mm256_set1_ps(1.0f) / _mm256_sqrt_ps(x * x + y * y + z * z + w * w);
+  x = x * inv_len, y = y * inv_len, z = z * inv_len, w = w * inv_len;
+  const __m256 abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7FFFFFFF));
+  const __m256 ax = _mm256_and_ps(x, abs_mask), ay = _mm256_and_ps(y, abs_mask), az = _mm256_and_ps(z, abs_mask),
+               aw = _mm256_and_ps(w, abs_mask);
+  const __m256 y_wins = _mm256_cmp_ps(ay, ax, _CMP_GT_OQ), w_wins = _mm256_cmp_ps(aw, az, _CMP_GT_OQ);
+  const __m256 high_wins = _mm256_cmp_ps(select(w_wins, aw, az), select(y_wins, ay, ax), _CMP_GT_OQ);
+  const __m256i i01 = _mm256_and_si256(_mm256_castps_si256(y_wins), _mm256_set1_epi32(1));
+  const __m256i i23 = _mm256_sub_epi32(_mm256_set1_epi32(2), _mm256_castps_si256(w_wins));
+  SmallestThree8 out;
+  out.largest = select(_mm256_castps_si256(high_wins), i23, i01);
+  const __m256 v_largest = select(high_wins, select(w_wins, w, z), select(y_wins, y, x));
+  const __m256 sign = _mm256_and_ps(_mm256_cmp_ps(v_largest, _mm256_setzero_ps(), _CMP_LT_OQ), _mm256_set1_ps(-0.0f));
+  const __m256 is0 = _mm256_castsi256_ps(_mm256_cmpeq_epi32(out.largest, _mm256_setzero_si256()));
+  const __m256 le1 = _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(2), out.largest));
+  const __m256 le2 = _mm256_castsi256_ps(_mm256_cmpgt_epi32(_mm256_set1_epi32(3), out.largest));
+  const __m256 others[3] = {select(is0, y, x), select(le1, z, y), select(le2, w, z)};
+  const __m256 vscale = _mm256_set1_ps(scale), vbias = _mm256_set1_ps(bias), vsteps = _mm256_set1_ps(steps);
+  for (int k = 0; k < 3; ++k) {
+    const __m256 v = _mm256_xor_ps(others[k] * vscale, sign) + vbias;
+    out.c[k] = _mm256_cvttps_epi32(_mm256_min_ps(_mm256_max_ps(v, _mm256_setzero_ps()), vsteps));
+  }
+  return out;
+}
+
+POSECAST_AVX2_INLINE void fixed_point8(const __m256 axis[3], const double lo[3], const double scale[3], double steps,
+                                       __m256i out[3]) {
+  const __m256d half = _mm256_set1_pd(0.5), zero = _mm256_setzero_pd(), top = _mm256_set1_pd(steps);
+  for (int a = 0; a < 3; ++a) {
+    const __m256d vlo = _mm256_set1_pd(lo[a]), vscale = _mm256_set1_pd(scale[a]);
+    auto encode4 = [&](__m128 four) POSECAST_AVX2_EXACT {  // EXACT: a lambda not inlined keeps its own flags
+      const __m256d v = _mm256_add_pd(_mm256_mul_pd(_mm256_sub_pd(_mm256_cvtps_pd(four), vlo), vscale), half);
+      return _mm256_cvttpd_epi32(_mm256_min_pd(_mm256_max_pd(v, zero), top));
+    };
+    out[a] = _mm256_set_m128i(encode4(_mm256_extractf128_ps(axis[a], 1)), encode4(_mm256_castps256_ps128(axis[a])));
+  }
+}
+
+// rows[k]: node k's quaternion in the low lane, node k + 4's in the high one.
+POSECAST_AVX2_INLINE void decode_smallest_three8(__m256i largest, const __m256i c[3], unsigned bits, __m256 rows[4]) {
+  const __m256i top = _mm256_set1_epi32(int((1u << bits) - 1));
+  const __m256 steps = _mm256_set1_ps(float((1u << bits) - 1)), range = _mm256_set1_ps(0.70710678118654752f);
+  const __m256 two_range = _mm256_set1_ps(2 * 0.70710678118654752f);
+  __m256 o[3];
+  for (int k = 0; k < 3; ++k) o[k] = _mm256_cvtepi32_ps(min_u32(c[k], top)) / steps * two_range - range;
+  const __m256 sum = o[0] * o[0] + o[1] * o[1] + o[2] * o[2];
+  const __m256 big = _mm256_sqrt_ps(_mm256_max_ps(_mm256_set1_ps(1.0f) - sum, _mm256_setzero_ps()));
+  auto is = [&largest](int i) POSECAST_AVX2 {
+    return _mm256_castsi256_ps(_mm256_cmpeq_epi32(largest, _mm256_set1_epi32(i)));
+  };
+  const __m256 l0 = is(0), l1 = is(1), l2 = is(2), l3 = is(3);
+  __m256 x = select(l0, big, o[0]);
+  __m256 y = select(l0, o[0], select(l1, big, o[1]));
+  __m256 z = select(_mm256_or_ps(l0, l1), o[1], select(l2, big, o[2]));
+  __m256 w = select(l3, big, o[2]);
+  const __m256 inv_len = _mm256_set1_ps(1.0f) / _mm256_sqrt_ps(x * x + y * y + z * z + w * w);
+  x = x * inv_len, y = y * inv_len, z = z * inv_len, w = w * inv_len;
+  const __m256 flip = _mm256_and_ps(_mm256_cmp_ps(w, _mm256_setzero_ps(), _CMP_LT_OQ), _mm256_set1_ps(-0.0f));
+  x = _mm256_xor_ps(x, flip), y = _mm256_xor_ps(y, flip), z = _mm256_xor_ps(z, flip), w = _mm256_xor_ps(w, flip);
+  transpose_lanes(x, y, z, w);
+  rows[0] = x, rows[1] = y, rows[2] = z, rows[3] = w;
+}
+
+POSECAST_AVX2_INLINE __m256 decode_fixed8(__m256i q, __m256i top, __m256d top_d, __m256d lo, __m256d range) {
+  const __m256i k = min_u32(q, top);
+  auto decode4 = [&](__m128i four) POSECAST_AVX2_EXACT { return _mm256_cvtpd_ps(lo + _mm256_cvtepi32_pd(four) / top_d * range); };
+  return _mm256_set_m128(decode4(_mm256_extracti128_si256(k, 1)), decode4(_mm256_castsi256_si128(k)));
+}
+
+POSECAST_AVX2_INLINE __m256 half_to_float8(__m256i h) {
+  const __m256i magnitude = _mm256_and_si256(h, _mm256_set1_epi32(0x7FFF));
+  const __m256i sign = _mm256_slli_epi32(_mm256_xor_si256(h, magnitude), 16);
+  const __m256i moved = _mm256_slli_epi32(magnitude, 13);
+  const __m256 scaled = _mm256_mul_ps(_mm256_castsi256_ps(moved), _mm256_castsi256_ps(_mm256_set1_epi32(0x77800000)));
+  const __m256i special = _mm256_cmpgt_epi32(magnitude, _mm256_set1_epi32(0x7BFF));
+  const __m256i inf_nan = _mm256_or_si256(moved, _mm256_set1_epi32(0x7F800000));
+  return _mm256_castsi256_ps(_mm256_or_si256(select(special, inf_nan, _mm256_castps_si256(scaled)), sign));
 }
 
 }  // namespace posecast::anim::simd::avx2

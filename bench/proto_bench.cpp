@@ -10,6 +10,7 @@
 #include "anim/pose.h"
 #include "bench/bench_rig.h"
 #include "bench/per_joint_counter.h"
+#include "bench/simd_arg.h"
 #include "proto/describe.h"
 #include "proto/framing.h"
 #include "proto/pose_frame.h"
@@ -51,6 +52,8 @@ void label(benchmark::State& state, int which, Encoding e) {
 }
 
 void BM_Encode(benchmark::State& state) {
+  const bench::SimdPathArg simd(state, 2);
+  if (!simd.ok()) return;
   Subject& s = subject(int(state.range(0)));
   const Encoding e = kEncodings[state.range(1)];
   std::vector<std::byte> buf(max_pose_bytes(s.layout, e));
@@ -69,6 +72,8 @@ void BM_Encode(benchmark::State& state) {
 }
 
 void BM_Decode(benchmark::State& state) {
+  const bench::SimdPathArg simd(state, 2);
+  if (!simd.ok()) return;
   Subject& s = subject(int(state.range(0)));
   const Encoding e = kEncodings[state.range(1)];
   std::vector<std::byte> buf(max_pose_bytes(s.layout, e));
@@ -197,7 +202,12 @@ void BM_UdpDeltaDecode(benchmark::State& state) {
 
 BENCHMARK(BM_UdpDeltaEncode)->ArgsProduct({{0, 1, 2}, {1, 5}})->ArgNames({"rig", "age"});
 BENCHMARK(BM_UdpDeltaDecode)->ArgsProduct({{0, 1, 2}, {1, 5}})->ArgNames({"rig", "age"});
-BENCHMARK(BM_Encode)->ArgsProduct({{0, 1, 2}, {0, 1, 2}})->ArgNames({"rig", "enc"});
-BENCHMARK(BM_Decode)->ArgsProduct({{0, 1, 2}, {0, 1, 2}})->ArgNames({"rig", "enc"});
+// simd: the codec's path (TRS_Q's batches; the float encodings are scalar on both).
+BENCHMARK(BM_Encode)
+    ->ArgsProduct({{0, 1, 2}, {0, 1, 2}, {bench::kSse2Arg, bench::kAvx2Arg}})
+    ->ArgNames({"rig", "enc", "simd"});
+BENCHMARK(BM_Decode)
+    ->ArgsProduct({{0, 1, 2}, {0, 1, 2}, {bench::kSse2Arg, bench::kAvx2Arg}})
+    ->ArgNames({"rig", "enc", "simd"});
 
 BENCHMARK_MAIN();

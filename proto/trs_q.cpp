@@ -4,6 +4,10 @@
 #include <cstddef>
 
 #include "anim/simd.h"
+#include "anim/simd_path.h"
+#if defined(POSECAST_HAVE_SSE)
+#include "anim/simd_avx2.h"
+#endif
 
 namespace posecast::proto {
 
@@ -42,23 +46,40 @@ QuantizedNode quantize_node(const QuantizationInfo& q, const FixedScales& f, con
 }
 
 #if defined(POSECAST_HAVE_SSE)
-// quantize_nodes stores each node with two vector stores, dequantize_nodes
-// loads it with two vector loads: (flags, c0, c1, c2) and (t0, t1, t2, s0 | s1 << 16).
+namespace {
+
+namespace sse = anim::simd::sse;
+namespace avx2 = anim::simd::avx2;
+
+// A node is stored and loaded as two vector rows: (flags, c0, c1, c2) and
+// (t0, t1, t2, s0 | s1 << 16); scale[2] apart.
 static_assert(offsetof(QuantizedNode, rotation) == 4 && offsetof(QuantizedNode, translation) == 16 &&
               offsetof(QuantizedNode, scale) == 28 && sizeof(QuantizedNode) >= 32);
-#endif
 
-void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<const anim::Transform> locals,
-                    std::span<const anim::Vec3> rest, std::span<QuantizedNode> out) {
-#if defined(POSECAST_HAVE_SSE)
-  namespace sse = anim::simd::sse;
-  // encode_smallest_three's constants, computed as it computes them.
-  const float steps = float((1u << q.rotation_bits) - 1);
-  const float scale = steps / (2 * kSmallestThreeRange);
-  const float bias = steps * 0.5f + 0.5f;
+// encode_smallest_three's constants, computed as it computes them.
+struct RotationScales {
+  float steps, scale, bias;
+  explicit RotationScales(unsigned bits)
+      : steps(float((1u << bits) - 1)), scale(steps / (2 * kSmallestThreeRange)), bias(steps * 0.5f + 0.5f) {}
+};
+
+// head: (flags, c0, c1, c2); body: the translation (0 when not carried) and 0.
+[[gnu::always_inline]] inline void store_node(QuantizedNode& node, __m128 head, __m128 body, bool scaled, anim::Vec3 scale) {
+  auto* to = reinterpret_cast<float*>(&node);
+  _mm_storeu_ps(to, head);
+  _mm_storeu_ps(to + 4, body);
+  node.scale[2] = 0;
+  // Scales are 1 on most joints of most rigs, so this branch predicts well,
+  // and binary16 rounding branches anyway.
+  if (scaled) node.scale[0] = float_to_half(scale.x), node.scale[1] = float_to_half(scale.y), node.scale[2] = float_to_half(scale.z);
+}
+
+// Four nodes at a time; the last n % 4 through identity-padded copies.
+void quantize_sse(const QuantizationInfo& q, const FixedScales& f, std::span<const anim::Transform> locals,
+                  std::span<const anim::Vec3> rest, std::span<QuantizedNode> out) {
+  const RotationScales rs(q.rotation_bits);
   const __m128 one = _mm_set1_ps(1.0f);
   const std::size_t n = out.size();
-  // Four nodes at a time; the last n % 4 through identity-padded copies.
   anim::Transform tail[4];
   for (std::size_t i = 0; i < n; i += 4) {
     const std::size_t m = std::min<std::size_t>(4, n - i);
@@ -67,7 +88,7 @@ void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<c
       std::copy(locals.begin() + std::ptrdiff_t(i), locals.begin() + std::ptrdiff_t(n), tail);
       block = tail;
     }
-    const sse::SmallestThree4 s3 = sse::smallest_three4(block, scale, bias, steps);
+    const sse::SmallestThree4 s3 = sse::smallest_three4(block, rs.scale, rs.bias, rs.steps);
     // Translations (x, y, z, qx) and scales (qw, x, y, z) of the four, transposed.
     const float* p = &block->translation.x;
     __m128 t[4] = {_mm_loadu_ps(p), _mm_loadu_ps(p + 10), _mm_loadu_ps(p + 20), _mm_loadu_ps(p + 30)};
@@ -75,60 +96,120 @@ void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<c
     _MM_TRANSPOSE4_PS(t[0], t[1], t[2], t[3]);
     _MM_TRANSPOSE4_PS(sc[0], sc[1], sc[2], sc[3]);
     // Lanes past the last node compare with its rest value: their results are not stored.
-    auto r = [&](std::size_t k) { return rest[i + std::min(k, m - 1)]; };
-    const anim::Vec3 r0 = r(0), r1 = r(1), r2 = r(2), r3 = r(3);
+    anim::Vec3 r[4];
+    for (std::size_t k = 0; k < 4; ++k) r[k] = rest[i + std::min(k, m - 1)];
     // quantize_node's !same(translation, rest) and !is_one(scale); NaN compares unequal in both.
-    const __m128 has_t = _mm_or_ps(_mm_or_ps(_mm_cmpneq_ps(t[0], _mm_setr_ps(r0.x, r1.x, r2.x, r3.x)),
-                                             _mm_cmpneq_ps(t[1], _mm_setr_ps(r0.y, r1.y, r2.y, r3.y))),
-                                   _mm_cmpneq_ps(t[2], _mm_setr_ps(r0.z, r1.z, r2.z, r3.z)));
+    const __m128 has_t = _mm_or_ps(_mm_or_ps(_mm_cmpneq_ps(t[0], _mm_setr_ps(r[0].x, r[1].x, r[2].x, r[3].x)),
+                                             _mm_cmpneq_ps(t[1], _mm_setr_ps(r[0].y, r[1].y, r[2].y, r[3].y))),
+                                   _mm_cmpneq_ps(t[2], _mm_setr_ps(r[0].z, r[1].z, r[2].z, r[3].z)));
     const __m128 has_s = _mm_or_ps(_mm_or_ps(_mm_cmpneq_ps(sc[1], one), _mm_cmpneq_ps(sc[2], one)), _mm_cmpneq_ps(sc[3], one));
     __m128i translation[3];
     sse::fixed_point4(t, f.lo, f.scale, f.steps, translation);
-    const __m128i flags = _mm_or_si128(
-        _mm_or_si128(_mm_and_si128(_mm_castps_si128(has_t), _mm_set1_epi32(1)), _mm_and_si128(_mm_castps_si128(has_s), _mm_set1_epi32(2))),
-        _mm_slli_epi32(s3.largest, 2));
-    // Fields an entry does not carry are 0; scales are set below, where carried.
+    const __m128i flags = _mm_or_si128(_mm_or_si128(_mm_and_si128(_mm_castps_si128(has_t), _mm_set1_epi32(1)),
+                                                    _mm_and_si128(_mm_castps_si128(has_s), _mm_set1_epi32(2))),
+                                       _mm_slli_epi32(s3.largest, 2));
     __m128 head[4] = {_mm_castsi128_ps(flags), _mm_castsi128_ps(s3.c[0]), _mm_castsi128_ps(s3.c[1]), _mm_castsi128_ps(s3.c[2])};
     __m128 body[4] = {_mm_and_ps(_mm_castsi128_ps(translation[0]), has_t), _mm_and_ps(_mm_castsi128_ps(translation[1]), has_t),
                       _mm_and_ps(_mm_castsi128_ps(translation[2]), has_t), _mm_setzero_ps()};
     _MM_TRANSPOSE4_PS(head[0], head[1], head[2], head[3]);
     _MM_TRANSPOSE4_PS(body[0], body[1], body[2], body[3]);
     const int scaled = _mm_movemask_ps(has_s);
-    for (std::size_t k = 0; k < m; ++k) {
-      QuantizedNode& node = out[i + k];
-      auto* to = reinterpret_cast<float*>(&node);
-      _mm_storeu_ps(to, head[k]);
-      _mm_storeu_ps(to + 4, body[k]);
-      node.scale[2] = 0;
-      // Scales are 1 on most joints of most rigs, so this branch predicts
-      // well, and binary16 rounding branches anyway.
-      if (scaled >> k & 1) {
-        const anim::Vec3 v = block[k].scale;
-        node.scale[0] = float_to_half(v.x), node.scale[1] = float_to_half(v.y), node.scale[2] = float_to_half(v.z);
-      }
-    }
+    for (std::size_t k = 0; k < m; ++k) store_node(out[i + k], head[k], body[k], scaled >> k & 1, block[k].scale);
   }
-#else
-  for (std::size_t i = 0; i < out.size(); ++i) out[i] = quantize_node(q, f, locals[i], rest[i]);
-#endif
 }
 
-void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
-                      std::span<anim::Transform> out) {
-#if defined(POSECAST_HAVE_SSE)
-  namespace sse = anim::simd::sse;
-  // decode_fixed's per-frame constants; an axis whose range is empty (hi <= lo, or NaN) decodes every value to lo.
-  const float lo[3] = {q.translation_min.x, q.translation_min.y, q.translation_min.z};
-  const float hi[3] = {q.translation_max.x, q.translation_max.y, q.translation_max.z};
-  const uint32_t top = (1u << q.translation_bits) - 1;
-  const __m128i top_i = _mm_set1_epi32(int(top));
-  const __m128d top_d = _mm_set1_pd(double(top));
-  const __m128 one = _mm_set1_ps(1.0f);
+// quantize_sse's steps eight nodes at a time (lane j: node j).
+POSECAST_AVX2_EXACT void quantize_avx2(const QuantizationInfo& q, const FixedScales& f,
+                                       std::span<const anim::Transform> locals, std::span<const anim::Vec3> rest,
+                                       std::span<QuantizedNode> out) {
+  const RotationScales rs(q.rotation_bits);
+  const __m256 one = _mm256_set1_ps(1.0f);
+  const std::size_t n = out.size();
+  anim::Transform tail[8];
+  for (std::size_t i = 0; i < n; i += 8) {
+    const std::size_t m = std::min<std::size_t>(8, n - i);
+    const anim::Transform* block = &locals[i];
+    if (m < 8) {
+      std::copy(locals.begin() + std::ptrdiff_t(i), locals.begin() + std::ptrdiff_t(n), tail);
+      block = tail;
+    }
+    const avx2::SmallestThree8 s3 = avx2::smallest_three8(block, rs.scale, rs.bias, rs.steps);
+    const float* p = &block->translation.x;
+    auto lanes = [p](int k, int offset) POSECAST_AVX2 { return avx2::load_lanes(p + 10 * k + offset, p + 10 * (k + 4) + offset); };
+    __m256 t[4] = {lanes(0, 0), lanes(1, 0), lanes(2, 0), lanes(3, 0)};
+    __m256 sc[4] = {lanes(0, 6), lanes(1, 6), lanes(2, 6), lanes(3, 6)};
+    avx2::transpose_lanes(t[0], t[1], t[2], t[3]);
+    avx2::transpose_lanes(sc[0], sc[1], sc[2], sc[3]);
+    anim::Vec3 r[8];
+    for (std::size_t k = 0; k < 8; ++k) r[k] = rest[i + std::min(k, m - 1)];
+    auto rest_axis = [&r](float anim::Vec3::*axis) POSECAST_AVX2 {
+      return _mm256_setr_ps(r[0].*axis, r[1].*axis, r[2].*axis, r[3].*axis, r[4].*axis, r[5].*axis, r[6].*axis, r[7].*axis);
+    };
+    const __m256 has_t = _mm256_or_ps(_mm256_or_ps(_mm256_cmp_ps(t[0], rest_axis(&anim::Vec3::x), _CMP_NEQ_UQ),
+                                                   _mm256_cmp_ps(t[1], rest_axis(&anim::Vec3::y), _CMP_NEQ_UQ)),
+                                      _mm256_cmp_ps(t[2], rest_axis(&anim::Vec3::z), _CMP_NEQ_UQ));
+    const __m256 has_s = _mm256_or_ps(_mm256_or_ps(_mm256_cmp_ps(sc[1], one, _CMP_NEQ_UQ), _mm256_cmp_ps(sc[2], one, _CMP_NEQ_UQ)),
+                                      _mm256_cmp_ps(sc[3], one, _CMP_NEQ_UQ));
+    __m256i translation[3];
+    avx2::fixed_point8(t, f.lo, f.scale, f.steps, translation);
+    const __m256i flags =
+        _mm256_or_si256(_mm256_or_si256(_mm256_and_si256(_mm256_castps_si256(has_t), _mm256_set1_epi32(1)),
+                                        _mm256_and_si256(_mm256_castps_si256(has_s), _mm256_set1_epi32(2))),
+                        _mm256_slli_epi32(s3.largest, 2));
+    __m256 head[4] = {_mm256_castsi256_ps(flags), _mm256_castsi256_ps(s3.c[0]), _mm256_castsi256_ps(s3.c[1]),
+                      _mm256_castsi256_ps(s3.c[2])};
+    __m256 body[4] = {_mm256_and_ps(_mm256_castsi256_ps(translation[0]), has_t),
+                      _mm256_and_ps(_mm256_castsi256_ps(translation[1]), has_t),
+                      _mm256_and_ps(_mm256_castsi256_ps(translation[2]), has_t), _mm256_setzero_ps()};
+    avx2::transpose_lanes(head[0], head[1], head[2], head[3]);  // head[k]: node k low, node k + 4 high
+    avx2::transpose_lanes(body[0], body[1], body[2], body[3]);
+    const int scaled = _mm256_movemask_ps(has_s);
+    for (std::size_t k = 0; k < m; ++k) {
+      const __m256 h = head[k % 4], b = body[k % 4];
+      store_node(out[i + k], k < 4 ? _mm256_castps256_ps128(h) : _mm256_extractf128_ps(h, 1),
+                 k < 4 ? _mm256_castps256_ps128(b) : _mm256_extractf128_ps(b, 1), scaled >> k & 1, block[k].scale);
+    }
+  }
+}
+
+// decode_fixed's per-frame constants; an axis whose range is empty (hi <= lo,
+// or NaN) decodes every value to lo.
+struct FixedDecode {
+  float lo[3];
+  double range[3];
+  bool empty[3];
+  uint32_t top;
+  explicit FixedDecode(const QuantizationInfo& q) : top((1u << q.translation_bits) - 1) {
+    const float lo_[3] = {q.translation_min.x, q.translation_min.y, q.translation_min.z};
+    const float hi_[3] = {q.translation_max.x, q.translation_max.y, q.translation_max.z};
+    for (int a = 0; a < 3; ++a) lo[a] = lo_[a], range[a] = double(hi_[a]) - double(lo_[a]), empty[a] = !(hi_[a] > lo_[a]);
+  }
+};
+
+// One transform from its rows (x, y, z, _): translation and scale only where
+// the entry carries them, x, y and z only (the next field is not this one's).
+[[gnu::always_inline]] inline void store_transform(anim::Transform& to, uint32_t flags, __m128 translation,
+                                                   __m128 rotation, __m128 scale, anim::Vec3 rest) {
+  auto store3 = [](float* at, __m128 v) {
+    _mm_storel_pi(reinterpret_cast<__m64*>(at), v);
+    _mm_store_ss(at + 2, _mm_movehl_ps(v, v));
+  };
+  store3(&to.translation.x, flags & 1u ? translation : _mm_setr_ps(rest.x, rest.y, rest.z, 0));
+  _mm_storeu_ps(&to.rotation.x, rotation);
+  store3(&to.scale.x, flags & 2u ? scale : _mm_set1_ps(1.0f));
+}
+
+// Four nodes at a time; the last n % 4 lanes are zero entries (any rotation
+// decodes). Whole-node loads, not lane stores then a vector load (that
+// stalls on store forwarding).
+void dequantize_sse(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
+                    std::span<anim::Transform> out) {
+  const FixedDecode fd(q);
+  const __m128i top_i = _mm_set1_epi32(int(fd.top));
+  const __m128d top_d = _mm_set1_pd(double(fd.top));
   const std::size_t n = nodes.size();
   for (std::size_t i = 0; i < n; i += 4) {
     const std::size_t m = std::min<std::size_t>(4, n - i);
-    // Lane k is node i + k; the last n % 4 lanes are zero entries (any rotation decodes).
-    // Whole-node loads, not lane stores then a vector load (that stalls on store forwarding).
     __m128 head[4], tail[4];  // (flags, c0, c1, c2) and (t0, t1, t2, s0 | s1 << 16)
     alignas(16) uint32_t s2[4] = {};
     for (std::size_t k = 0; k < 4; ++k) {
@@ -145,12 +226,11 @@ void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> 
     const __m128i c[3] = {_mm_castps_si128(head[1]), _mm_castps_si128(head[2]), _mm_castps_si128(head[3])};
     __m128 rotation[4];
     sse::decode_smallest_three4(_mm_and_si128(_mm_srli_epi32(flags, 2), _mm_set1_epi32(3)), c, q.rotation_bits, rotation);
-
     __m128 t[4];
     for (int a = 0; a < 3; ++a)
-      t[a] = hi[a] > lo[a] ? sse::decode_fixed4(_mm_castps_si128(tail[a]), top_i, top_d, _mm_set1_pd(double(lo[a])),
-                                                _mm_set1_pd(double(hi[a]) - double(lo[a])))
-                           : _mm_set1_ps(lo[a]);
+      t[a] = fd.empty[a] ? _mm_set1_ps(fd.lo[a])
+                         : sse::decode_fixed4(_mm_castps_si128(tail[a]), top_i, top_d, _mm_set1_pd(double(fd.lo[a])),
+                                              _mm_set1_pd(fd.range[a]));
     t[3] = _mm_setzero_ps();
     const __m128i halves01 = _mm_castps_si128(tail[3]);
     __m128 s[4] = {sse::half_to_float4(_mm_and_si128(halves01, _mm_set1_epi32(0xFFFF))),
@@ -158,21 +238,78 @@ void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> 
                    sse::half_to_float4(_mm_load_si128(reinterpret_cast<const __m128i*>(s2))), _mm_setzero_ps()};
     _MM_TRANSPOSE4_PS(t[0], t[1], t[2], t[3]);
     _MM_TRANSPOSE4_PS(s[0], s[1], s[2], s[3]);
-
     alignas(16) uint32_t f[4];
     _mm_store_si128(reinterpret_cast<__m128i*>(f), flags);
-    auto store3 = [](float* to, __m128 v) {  // x, y, z only: the next field (or transform) is not this one's
-      _mm_storel_pi(reinterpret_cast<__m64*>(to), v);
-      _mm_store_ss(to + 2, _mm_movehl_ps(v, v));
-    };
-    for (std::size_t k = 0; k < m; ++k) {
-      anim::Transform& to = out[i + k];
-      const anim::Vec3 r = rest[i + k];
-      store3(&to.translation.x, f[k] & 1u ? t[k] : _mm_setr_ps(r.x, r.y, r.z, 0));
-      _mm_storeu_ps(&to.rotation.x, rotation[k]);
-      store3(&to.scale.x, f[k] & 2u ? s[k] : one);
-    }
+    for (std::size_t k = 0; k < m; ++k) store_transform(out[i + k], f[k], t[k], rotation[k], s[k], rest[i + k]);
   }
+}
+
+// dequantize_sse's steps eight nodes at a time (lane j: node j).
+POSECAST_AVX2_EXACT void dequantize_avx2(const QuantizationInfo& q, std::span<const QuantizedNode> nodes,
+                                         std::span<const anim::Vec3> rest, std::span<anim::Transform> out) {
+  const FixedDecode fd(q);
+  const __m256i top_i = _mm256_set1_epi32(int(fd.top));
+  const __m256d top_d = _mm256_set1_pd(double(fd.top));
+  const std::size_t n = nodes.size();
+  for (std::size_t i = 0; i < n; i += 8) {
+    const std::size_t m = std::min<std::size_t>(8, n - i);
+    auto row = [&](std::size_t k, int offset) POSECAST_AVX2 {
+      return k < m ? _mm_loadu_ps(reinterpret_cast<const float*>(&nodes[i + k]) + offset) : _mm_setzero_ps();
+    };
+    __m256 head[4], tail[4];
+    alignas(32) uint32_t s2[8] = {};
+    for (std::size_t k = 0; k < 4; ++k) {
+      head[k] = _mm256_set_m128(row(k + 4, 0), row(k, 0));
+      tail[k] = _mm256_set_m128(row(k + 4, 4), row(k, 4));
+    }
+    for (std::size_t k = 0; k < m; ++k) s2[k] = nodes[i + k].scale[2];
+    avx2::transpose_lanes(head[0], head[1], head[2], head[3]);
+    avx2::transpose_lanes(tail[0], tail[1], tail[2], tail[3]);
+    const __m256i flags = _mm256_and_si256(_mm256_castps_si256(head[0]), _mm256_set1_epi32(0xFF));
+    const __m256i c[3] = {_mm256_castps_si256(head[1]), _mm256_castps_si256(head[2]), _mm256_castps_si256(head[3])};
+    __m256 rotation[4];
+    avx2::decode_smallest_three8(_mm256_and_si256(_mm256_srli_epi32(flags, 2), _mm256_set1_epi32(3)), c, q.rotation_bits,
+                                 rotation);
+    __m256 t[4];
+    for (int a = 0; a < 3; ++a)
+      t[a] = fd.empty[a] ? _mm256_set1_ps(fd.lo[a])
+                         : avx2::decode_fixed8(_mm256_castps_si256(tail[a]), top_i, top_d,
+                                               _mm256_set1_pd(double(fd.lo[a])), _mm256_set1_pd(fd.range[a]));
+    t[3] = _mm256_setzero_ps();
+    const __m256i halves01 = _mm256_castps_si256(tail[3]);
+    __m256 s[4] = {avx2::half_to_float8(_mm256_and_si256(halves01, _mm256_set1_epi32(0xFFFF))),
+                   avx2::half_to_float8(_mm256_srli_epi32(halves01, 16)),
+                   avx2::half_to_float8(_mm256_load_si256(reinterpret_cast<const __m256i*>(s2))), _mm256_setzero_ps()};
+    avx2::transpose_lanes(t[0], t[1], t[2], t[3]);
+    avx2::transpose_lanes(s[0], s[1], s[2], s[3]);
+    alignas(32) uint32_t f[8];
+    _mm256_store_si256(reinterpret_cast<__m256i*>(f), flags);
+    auto lane = [](__m256 v, std::size_t k) POSECAST_AVX2 {
+      return k < 4 ? _mm256_castps256_ps128(v) : _mm256_extractf128_ps(v, 1);
+    };
+    for (std::size_t k = 0; k < m; ++k)
+      store_transform(out[i + k], f[k], lane(t[k % 4], k), lane(rotation[k % 4], k), lane(s[k % 4], k), rest[i + k]);
+  }
+}
+
+}  // namespace
+#endif
+
+void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<const anim::Transform> locals,
+                    std::span<const anim::Vec3> rest, std::span<QuantizedNode> out) {
+#if defined(POSECAST_HAVE_SSE)
+  if (anim::simd_path() == anim::SimdPath::kAvx2) return quantize_avx2(q, f, locals, rest, out);
+  return quantize_sse(q, f, locals, rest, out);
+#else
+  for (std::size_t i = 0; i < out.size(); ++i) out[i] = quantize_node(q, f, locals[i], rest[i]);
+#endif
+}
+
+void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
+                      std::span<anim::Transform> out) {
+#if defined(POSECAST_HAVE_SSE)
+  if (anim::simd_path() == anim::SimdPath::kAvx2) return dequantize_avx2(q, nodes, rest, out);
+  return dequantize_sse(q, nodes, rest, out);
 #else
   for (std::size_t i = 0; i < nodes.size(); ++i) out[i] = dequantize_node(q, nodes[i], rest[i]);
 #endif

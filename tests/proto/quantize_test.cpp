@@ -11,6 +11,7 @@
 #include "proto/bit_io.h"
 #include "proto/quantize.h"
 #include "proto/trs_q.h"
+#include "tests/support/simd_paths.h"
 
 using namespace posecast::proto;
 using namespace posecast::anim;
@@ -188,6 +189,12 @@ struct RandomNodes {
 
 }  // namespace
 
+// The batched codec on each SIMD path (simd_path(): four nodes at a time on
+// SSE2, eight on AVX2) against the scalar one.
+class TrsQBatchPath : public testing::TestWithParam<posecast::anim::SimdPath> {};
+INSTANTIATE_TEST_SUITE_P(Simd, TrsQBatchPath, testing::ValuesIn(posecast::test::kAllSimdPaths),
+                         posecast::test::simd_path_name);
+
 // Nodes from a pool of edge values for every field: zeros of both signs,
 // subnormals, quaternions whose squared length underflows to 0, infinities
 // and NaN.
@@ -204,7 +211,8 @@ std::vector<Transform> edge_nodes(std::size_t n, std::mt19937& rng) {
   return out;
 }
 
-TEST(TrsQBatch, QuantizeNodesMatchesScalarQuantizerOnEdgeValues) {
+TEST_P(TrsQBatchPath, QuantizeNodesMatchesScalarQuantizerOnEdgeValues) {
+  POSECAST_FORCE_SIMD_PATH_OR_SKIP();
   std::mt19937 rng(19);
   // Found by review: the SSE path took a NaN's sign bit for the largest
   // component's sign, the scalar path compares it with 0.
@@ -230,7 +238,8 @@ TEST(TrsQBatch, QuantizeNodesMatchesScalarQuantizerOnEdgeValues) {
   }
 }
 
-TEST(TrsQBatch, QuantizeNodesMatchesScalarQuantizerBitForBit) {
+TEST_P(TrsQBatchPath, QuantizeNodesMatchesScalarQuantizerBitForBit) {
+  POSECAST_FORCE_SIMD_PATH_OR_SKIP();
   std::mt19937 rng(14);
   for (unsigned rotation_bits : {kMinRotationBits, kDefaultRotationBits, kMaxRotationBits})
     for (unsigned translation_bits : {kMinTranslationBits, kDefaultTranslationBits, kMaxTranslationBits})
@@ -300,7 +309,8 @@ TEST(TrsQBatch, PutBlockWritesWhatCheckedPutsWrite) {
 // binary16 scales (every one of the 65536 in the next test), every
 // translation width, and axes whose range is empty, reversed, NaN or
 // infinite.
-TEST(TrsQBatch, DequantizeNodesMatchesScalarDequantizerBitForBit) {
+TEST_P(TrsQBatchPath, DequantizeNodesMatchesScalarDequantizerBitForBit) {
+  POSECAST_FORCE_SIMD_PATH_OR_SKIP();
   std::mt19937 rng(17);
   const float inf = std::numeric_limits<float>::infinity(), nan = std::numeric_limits<float>::quiet_NaN();
   const std::pair<Vec3, Vec3> ranges[] = {{{-2, -1, 0}, {2, 1, 3}},     {{-2, -1, 0}, {2, -1, 3}},
@@ -333,7 +343,8 @@ TEST(TrsQBatch, DequantizeNodesMatchesScalarDequantizerBitForBit) {
 }
 
 // Every binary16 value as a scale, through the batch and the scalar decoder.
-TEST(TrsQBatch, DequantizeNodesDecodesEveryHalfAsTheScalarDecoder) {
+TEST_P(TrsQBatchPath, DequantizeNodesDecodesEveryHalfAsTheScalarDecoder) {
+  POSECAST_FORCE_SIMD_PATH_OR_SKIP();
   const QuantizationInfo q{15, 16, {-2, -2, -2}, {2, 2, 2}};
   std::vector<QuantizedNode> nodes(65536 / 3 + 1);
   for (std::size_t i = 0; i < nodes.size(); ++i) {
