@@ -60,7 +60,7 @@ Result<std::size_t> encode_pose(const PoseLayout& layout, const PoseHeader& h, c
     BitWriter bw(out.subspan(w.size()));
     const FixedScales scales(layout.quantization);
     // Quantized in chunks on the stack (quantize_nodes works four nodes at a time).
-    constexpr uint16_t kChunk = 16;
+    constexpr uint16_t kChunk = 32;
     QuantizedNode nodes[kChunk];
     for (uint16_t i = 0; i < count; i += kChunk) {
       const uint16_t m = std::min<uint16_t>(kChunk, uint16_t(count - i));
@@ -131,7 +131,7 @@ Result<PoseHeader> decode_pose(const PoseLayout& layout, std::span<const std::by
   if (h.encoding == Encoding::kTrsQ) {
     BitReader br(payload);
     // Read in chunks on the stack, then dequantised together (four at a time).
-    constexpr uint16_t kChunk = 16;
+    constexpr uint16_t kChunk = 32;
     QuantizedNode nodes[kChunk];
     for (uint16_t i = 0; i < h.count; i += kChunk) {
       const uint16_t m = std::min<uint16_t>(kChunk, uint16_t(h.count - i));
