@@ -70,6 +70,16 @@ struct SoaMatrix {
   }
 }
 
+// Three floats (x, y, z, 0) and back, without touching the fourth: the
+// next field, or the next object, is not this one's.
+[[gnu::always_inline]] inline __m128 load3(const float* p) {
+  return _mm_movelh_ps(_mm_loadl_pi(_mm_setzero_ps(), reinterpret_cast<const __m64*>(p)), _mm_load_ss(p + 2));
+}
+[[gnu::always_inline]] inline void store3(float* p, __m128 v) {
+  _mm_storel_pi(reinterpret_cast<__m64*>(p), v);
+  _mm_store_ss(p + 2, _mm_movehl_ps(v, v));
+}
+
 // mask ? a : b, lane by lane (masks from compares: all ones or all zeros).
 [[gnu::always_inline]] inline __m128 select(__m128 mask, __m128 a, __m128 b) {
   return _mm_or_ps(_mm_and_ps(mask, a), _mm_andnot_ps(mask, b));

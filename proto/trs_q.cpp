@@ -187,16 +187,12 @@ struct FixedDecode {
 };
 
 // One transform from its rows (x, y, z, _): translation and scale only where
-// the entry carries them, x, y and z only (the next field is not this one's).
+// the entry carries them.
 [[gnu::always_inline]] inline void store_transform(anim::Transform& to, uint32_t flags, __m128 translation,
                                                    __m128 rotation, __m128 scale, anim::Vec3 rest) {
-  auto store3 = [](float* at, __m128 v) {
-    _mm_storel_pi(reinterpret_cast<__m64*>(at), v);
-    _mm_store_ss(at + 2, _mm_movehl_ps(v, v));
-  };
-  store3(&to.translation.x, flags & 1u ? translation : _mm_setr_ps(rest.x, rest.y, rest.z, 0));
+  sse::store3(&to.translation.x, flags & 1u ? translation : sse::load3(&rest.x));
   _mm_storeu_ps(&to.rotation.x, rotation);
-  store3(&to.scale.x, flags & 2u ? scale : _mm_set1_ps(1.0f));
+  sse::store3(&to.scale.x, flags & 2u ? scale : _mm_set1_ps(1.0f));
 }
 
 // Four nodes at a time; the last n % 4 lanes are zero entries (any rotation
