@@ -43,9 +43,10 @@ struct FixedScales {
 // unit scale as "no scale" (PROTOCOL.md §6).
 QuantizedNode quantize_node(const QuantizationInfo& q, const FixedScales& f, const anim::Transform& t, anim::Vec3 rest);
 // quantize_node for nodes [0, out.size()): out[i] == quantize_node(q, f,
-// locals[i], rest[i]) bit for bit (tested), rotations four at a time with
-// SSE (no per-joint branch; the scalar path in a POSECAST_SIMD_REF build).
-// locals and rest hold at least out.size() entries.
+// locals[i], rest[i]) bit for bit on every input (tested), four nodes at a
+// time on the SSE2 path and eight on AVX2 (anim::simd_path()); only carried
+// scales are converted per node. The scalar loop in a POSECAST_SIMD_REF
+// build. locals and rest hold at least out.size() entries.
 void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<const anim::Transform> locals,
                     std::span<const anim::Vec3> rest, std::span<QuantizedNode> out);
 // The decoder's side. Scales may decode to infinity or NaN: callers reject
@@ -53,8 +54,10 @@ void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<c
 anim::Transform dequantize_node(const QuantizationInfo& q, const QuantizedNode& n, anim::Vec3 rest);
 
 // dequantize_node for nodes [0, nodes.size()): out[i] == dequantize_node(q,
-// nodes[i], rest[i]) bit for bit (tested), rotations four at a time with SSE.
-// rest and out hold at least nodes.size() entries.
+// nodes[i], rest[i]) bit for bit on every input (tested), four or eight
+// nodes at a time as quantize_nodes; with denormals not flushed (the default
+// MXCSR, which nothing here changes: subnormal binary16 scales go through
+// subnormal floats). rest and out hold at least nodes.size() entries.
 void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
                       std::span<anim::Transform> out);
 

@@ -147,7 +147,7 @@ int main(int argc, char** argv) {
       ->each([](const std::string& f) { set_log_format(*parse_log_format(f)); })
       ->capture_default_str();
   // Issue 14: force either kernel set (tests, comparisons); default POSECAST_SIMD, else the best this CPU runs.
-  app.add_option("--simd", "SIMD kernels: sse2, avx2 or auto")
+  app.add_option("--simd", "SIMD kernels (animation, TRS_Q codec): sse2, avx2 or auto")
       ->check(CLI::IsMember({"sse2", "avx2", "auto"}))
       ->each([](const std::string& p) {
         if (!posecast::anim::set_simd_path(*posecast::anim::parse_simd_path(p)))
