@@ -59,7 +59,7 @@ Result<std::size_t> encode_pose(const PoseLayout& layout, const PoseHeader& h, c
   if (h.encoding == Encoding::kTrsQ) {
     BitWriter bw(out.subspan(w.size()));
     const FixedScales scales(layout.quantization);
-    // Quantized in chunks on the stack (quantize_nodes works four nodes at a time).
+    // Quantized in chunks on the stack (quantize_nodes works four or eight nodes at a time).
     constexpr uint16_t kChunk = 32;
     QuantizedNode nodes[kChunk];
     for (uint16_t i = 0; i < count; i += kChunk) {
@@ -130,7 +130,7 @@ Result<PoseHeader> decode_pose(const PoseLayout& layout, std::span<const std::by
   const std::span<const std::byte> payload = body.subspan(h.payload_offset());
   if (h.encoding == Encoding::kTrsQ) {
     BitReader br(payload);
-    // Read in chunks on the stack, then dequantised together (four at a time).
+    // Read in chunks on the stack, then dequantised together (four or eight at a time).
     constexpr uint16_t kChunk = 32;
     QuantizedNode nodes[kChunk];
     for (uint16_t i = 0; i < h.count; i += kChunk) {

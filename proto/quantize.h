@@ -37,7 +37,7 @@ inline SmallestThree encode_smallest_three(anim::Quat q, unsigned bits) {
   SmallestThree s;
   s.largest = largest;
   for (int k = 0; k < 3; ++k) {
-    // min(max()), not std::clamp: NaN goes to 0, as the SSE path's maxps gives (clamp passes it through).
+    // min(max()), not std::clamp: NaN goes to 0, as the SIMD paths' maxps gives (clamp passes it through).
     const float c = std::min(steps, std::max(0.0f, v[kOthers[largest][k]] * scale + bias));
     s.c[k] = uint32_t(c);
   }
@@ -65,7 +65,7 @@ inline uint32_t encode_fixed(float v, float lo, float hi, unsigned bits) {
 // the nearest float.
 float decode_fixed(uint32_t q, float lo, float hi, unsigned bits);
 
-uint16_t float_to_half(float f);  // round to nearest even; overflow -> inf (fast path inline below)
+uint16_t float_to_half(float f);  // round to nearest even; overflow -> inf
 float half_to_float(uint16_t h);
 
 }  // namespace posecast::proto

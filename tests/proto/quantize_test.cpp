@@ -148,7 +148,7 @@ TEST(HalfFloat, KnownBitPatterns) {
   }
 }
 
-// The batched TRS_Q quantiser (SSE, four nodes at a time) and the branch-free
+// The batched TRS_Q quantiser (on each SIMD path, below) and the branch-free
 // entry writer against the scalar encoder as it was written before them:
 // quantize_node per node, then each field put only when the entry carries it.
 namespace {
