@@ -360,6 +360,18 @@ TEST_P(TrsQBatchPath, DequantizeNodesDecodesEveryHalfAsTheScalarDecoder) {
   }
 }
 
+namespace {
+
+// The stream's definition read one bit at a time (bit_io.h): `n` bits from
+// bit `bit`, least significant first; bit i is bit i mod 8 of byte i / 8.
+uint64_t bits_at(std::span<const std::byte> buf, std::size_t bit, unsigned n) {
+  uint64_t v = 0;
+  for (unsigned k = 0; k < n; ++k) v |= (uint64_t(uint8_t(buf[(bit + k) / 8])) >> ((bit + k) % 8) & 1u) << k;
+  return v;
+}
+
+}  // namespace
+
 // BitReader (its 64-bit window, and the byte loop in the last 7 bytes)
 // against the stream's definition read one bit at a time: bit i is bit
 // i mod 8 of byte i / 8, values least significant bit first. Random widths
@@ -370,7 +382,6 @@ TEST(BitReader, ReadsWhatTheBitOrderDefinesUpToTheEnd) {
   std::mt19937_64 rng(18);
   std::vector<std::byte> buf(64);
   for (auto& b : buf) b = std::byte(rng());
-  auto bit_at = [&](std::size_t i) { return (uint64_t(uint8_t(buf[i / 8])) >> (i % 8)) & 1u; };
   for (int trial = 0; trial < 4000; ++trial) {
     const std::size_t size = rng() % 65;
     BitReader in{std::span<const std::byte>(buf).first(size)};
@@ -379,9 +390,8 @@ TEST(BitReader, ReadsWhatTheBitOrderDefinesUpToTheEnd) {
     for (int field = 0; field < 12; ++field) {
       const bool narrow = rng() % 2 == 0;  // get (<= 32) or get_wide (<= 56), width 0 included
       const unsigned bits = unsigned(rng() % (narrow ? 33 : 57));
-      uint64_t want = 0;
       const bool fits = !ended && bit + bits <= size * 8;
-      for (unsigned k = 0; fits && k < bits; ++k) want |= bit_at(bit + k) << k;
+      const uint64_t want = fits ? bits_at(buf, bit, bits) : 0;
       uint64_t got = 0;
       bool ok;
       if (narrow) {
@@ -410,22 +420,17 @@ TEST(BitReader, ReadsWhatTheBitOrderDefinesUpToTheEnd) {
 TEST(BitReader, ReadsExactlyToTheEndAndNoFurther) {
   std::vector<std::byte> buf(16);
   for (std::size_t i = 0; i < buf.size(); ++i) buf[i] = std::byte(0x11 * i + 0x0F);
-  auto bits_from = [&](std::size_t bit, unsigned n) {
-    uint64_t v = 0;
-    for (unsigned k = 0; k < n; ++k) v |= (uint64_t(uint8_t(buf[(bit + k) / 8])) >> ((bit + k) % 8) & 1u) << k;
-    return v;
-  };
   BitReader in{std::span<const std::byte>(buf)};
   uint64_t v;
   ASSERT_TRUE(in.get_wide(7, v));
   ASSERT_TRUE(in.get_wide(56, v));  // bit 7, 8 bytes remain at byte 0: the window
-  EXPECT_EQ(v, bits_from(7, 56));
+  EXPECT_EQ(v, bits_at(buf, 7, 56));
   ASSERT_TRUE(in.get_wide(8, v));  // to bit 71
   ASSERT_TRUE(in.get_wide(48, v));  // bit 71, byte 8: exactly 8 bytes remain
-  EXPECT_EQ(v, bits_from(71, 48));
+  EXPECT_EQ(v, bits_at(buf, 71, 48));
   ASSERT_TRUE(in.get_wide(2, v));  // bit 119, byte 14: the byte loop
   ASSERT_TRUE(in.get_wide(7, v));  // exactly the last 7 bits
-  EXPECT_EQ(v, bits_from(121, 7));
+  EXPECT_EQ(v, bits_at(buf, 121, 7));
   EXPECT_EQ(in.bytes_consumed(), 16u);
   EXPECT_TRUE(in.get_wide(0, v));
   EXPECT_FALSE(in.get_wide(1, v));
@@ -435,6 +440,6 @@ TEST(BitReader, ReadsExactlyToTheEndAndNoFurther) {
   BitReader tail{std::span<const std::byte>(buf).subspan(9)};  // 7 bytes: only the byte loop
   ASSERT_TRUE(tail.get_wide(7, v));
   ASSERT_TRUE(tail.get_wide(42, v));
-  EXPECT_EQ(v, bits_from(9 * 8 + 7, 42));
+  EXPECT_EQ(v, bits_at(buf, 9 * 8 + 7, 42));
   EXPECT_FALSE(tail.get_wide(8, v));  // 7 bits left
 }
