@@ -1,11 +1,11 @@
 #include "server/tick_workers.h"
 
-#include <pthread.h>
 #include <sched.h>
 #include <time.h>
 
 #include <algorithm>
 #include <cassert>
+#include <thread>
 
 #include <fmt/format.h>
 
@@ -82,10 +82,11 @@ bool rebalance_partition(std::span<const float> costs, std::size_t items, std::s
   return false;
 }
 
-TickWorkers::TickWorkers(int threads, std::size_t capacity) {
-  // Out of range only through an embedding's ServerOptions, which
-  // ServerApp::listen() refuses before any tick runs.
-  const auto n = std::size_t(std::clamp(threads, 1, kMaxTickThreads));
+// Out of range only through an embedding's ServerOptions, which
+// ServerApp::listen() refuses before any tick runs.
+TickWorkers::TickWorkers(int threads, std::size_t capacity)
+    : team_(std::clamp(threads, 1, kMaxTickThreads), kTickThreadName) {
+  const auto n = std::size_t(team_.size());
   for (std::size_t w = 0; w < n; ++w) {
     auto worker = std::make_unique<Worker>();
     worker->lod_avatars.resize(capacity);
@@ -98,48 +99,9 @@ TickWorkers::TickWorkers(int threads, std::size_t capacity) {
   if (n > 1) costs_.resize(capacity);
 }
 
-TickWorkers::~TickWorkers() { stop(); }
-
-void TickWorkers::start() {
-  if (started_) return;
-  started_ = true;
-  for (std::size_t w = 1; w < workers_.size(); ++w) {
-    Worker& worker = *workers_[w];
-    worker.thread = std::thread([this, &worker, w] {
-      // kTickThreadName + the worker's number: at most 15 characters (pthread's limit) up to kMaxTickThreads - 1.
-      char name[16];
-      fmt::format_to_n(name, sizeof name - 1, "{}{}", kTickThreadName, w).out[0] = '\0';
-      ::pthread_setname_np(::pthread_self(), name);
-      serve(worker);
-    });
-  }
-}
-
-void TickWorkers::stop() {
-  if (!started_ || stopping_.exchange(true)) return;
-  generation_.fetch_add(1, std::memory_order_release);
-  generation_.notify_all();
-  for (std::size_t w = 1; w < workers_.size(); ++w)
-    if (workers_[w]->thread.joinable()) workers_[w]->thread.join();
-}
-
-void TickWorkers::serve(Worker& w) {
-  // run() waits for every worker before it releases the next tick, so each
-  // wake-up is exactly one generation later than the last one seen.
-  uint32_t seen = 0;
-  for (;;) {
-    generation_.wait(seen, std::memory_order_acquire);
-    seen = generation_.load(std::memory_order_acquire);
-    if (stopping_.load(std::memory_order_relaxed)) return;
-    run_part(w);
-    if (pending_.fetch_sub(1, std::memory_order_acq_rel) == 1) pending_.notify_one();
-  }
-}
-
 TickWorkResult TickWorkers::run(const TickWork& work) {
   const std::size_t count = work.list->by_id.size();
   const std::size_t n = workers_.size();
-  assert(started_ || n == 1);  // else no worker would ever answer
   if (!partitioned_) {
     // No measurement yet: equal counts.
     for (std::size_t k = 0; k <= n; ++k) bounds_[k] = count * k / n;
@@ -151,15 +113,8 @@ TickWorkResult TickWorkers::run(const TickWork& work) {
   for (std::size_t k = n; k-- > 0;) bounds_[k] = std::min(bounds_[k], bounds_[k + 1]);
   for (std::size_t w = 0; w < n; ++w) workers_[w]->begin = bounds_[w], workers_[w]->end = bounds_[w + 1];
   work_ = work;
-  if (n > 1) {
-    pending_.store(uint32_t(n - 1), std::memory_order_relaxed);
-    // Release: work_, the ranges and pending_ happen-before every worker's acquire.
-    generation_.fetch_add(1, std::memory_order_release);
-    generation_.notify_all();
-  }
-  run_part(*workers_[0]);
-  for (uint32_t left = pending_.load(std::memory_order_acquire); left != 0; left = pending_.load(std::memory_order_acquire))
-    pending_.wait(left, std::memory_order_acquire);
+  auto part = [this](std::size_t w) { run_part(*workers_[w]); };
+  team_.run(part);
 
   // Every worker is done: their results, and the avatars, are ours again.
   // Their gathers, in worker order, are the list's avatars in id order.

@@ -1,9 +1,9 @@
 #pragma once
 // TickWorkers: one tick's avatars spread over a fixed pool of threads
-// (issue 14 item 1, --tick-threads). Worker 0 is the calling thread (the
-// tick's own); workers 1 .. N-1 are threads created by start() that sleep on
-// a futex between ticks. run() releases them, runs worker 0's part, and
-// returns once the last worker is done: no lock, no allocation, no logging.
+// (issue 14 item 1, --tick-threads), a ThreadTeam: worker 0 is the calling
+// thread (the tick's own); workers 1 .. N-1 are the team's threads. run()
+// releases them, runs worker 0's part, and returns once the last worker is
+// done: no lock, no allocation, no logging.
 //
 // Each worker runs AvatarSim::run_tick over one contiguous range of
 // AvatarList::by_id with a MixerScratch of its own. An avatar is on exactly
@@ -31,13 +31,13 @@
 #include <memory>
 #include <span>
 #include <string>
-#include <thread>
 #include <vector>
 
 #include <tl/expected.hpp>
 
 #include "anim/mixer.h"
 #include "server/avatar_list.h"
+#include "server/thread_team.h"
 
 namespace posecast::server {
 
@@ -98,12 +98,11 @@ class TickWorkers {
   TickWorkers(int threads, std::size_t capacity);
   TickWorkers(const TickWorkers&) = delete;
   TickWorkers& operator=(const TickWorkers&) = delete;
-  ~TickWorkers();
 
   // Creates and names the threads (posecast-tick1, ...). Once.
-  void start();
+  void start() { team_.start(); }
   // Not during run(): the threads exit and are joined. Idempotent.
-  void stop();
+  void stop() { team_.stop(); }
   int threads() const { return int(workers_.size()); }
 
   // The thread that called start() (or any one thread, when threads() is 1):
@@ -127,9 +126,7 @@ class TickWorkers {
     // Since the last rebalance: the thread's CPU time in its ranges, and the
     // wall times it added to costs_.
     double window_cpu_ns = 0, window_wall_ns = 0;
-    std::thread thread;
   };
-  void serve(Worker& w);
   void run_part(Worker& w);
   void rebalance();
 
@@ -142,13 +139,7 @@ class TickWorkers {
   std::vector<float> costs_;
   bool partitioned_ = false;  // bounds_ set from a list yet
   TickWork work_;             // this tick's, read by the workers after the release
-  // The release: one more per tick (and one at stop). 32 bits, so that
-  // wait/notify are a plain futex on it (libstdc++ waits on other sizes
-  // through a shared proxy).
-  std::atomic<uint32_t> generation_{0};
-  std::atomic<uint32_t> pending_{0};  // workers 1 .. N-1 not yet done with this tick
-  std::atomic<bool> stopping_{false};
-  bool started_ = false;
+  ThreadTeam team_;           // last: its threads stop before the workers' state goes
 };
 
 }  // namespace posecast::server

@@ -1,0 +1,64 @@
+#include "server/thread_team.h"
+
+#include <pthread.h>
+
+#include <algorithm>
+#include <cassert>
+
+#include <fmt/format.h>
+
+namespace posecast::server {
+
+ThreadTeam::ThreadTeam(int threads, std::string name_prefix)
+    : size_(std::max(threads, 1)), name_prefix_(std::move(name_prefix)) {}
+
+void ThreadTeam::start() {
+  if (started_) return;
+  started_ = true;
+  threads_.reserve(std::size_t(size_ - 1));
+  for (std::size_t k = 1; k < std::size_t(size_); ++k) {
+    threads_.emplace_back([this, k] {
+      char name[16];
+      fmt::format_to_n(name, sizeof name - 1, "{}{}", name_prefix_, k).out[0] = '\0';
+      ::pthread_setname_np(::pthread_self(), name);
+      serve(k);
+    });
+  }
+}
+
+void ThreadTeam::stop() {
+  if (!started_ || stopping_.exchange(true)) return;
+  generation_.fetch_add(1, std::memory_order_release);
+  generation_.notify_all();
+  for (std::thread& t : threads_)
+    if (t.joinable()) t.join();
+}
+
+void ThreadTeam::serve(std::size_t k) {
+  // run() waits for every part before it releases the next round, so each
+  // wake-up is exactly one generation later than the last one seen.
+  uint32_t seen = 0;
+  for (;;) {
+    generation_.wait(seen, std::memory_order_acquire);
+    seen = generation_.load(std::memory_order_acquire);
+    if (stopping_.load(std::memory_order_relaxed)) return;
+    fn_(part_, k);
+    if (pending_.fetch_sub(1, std::memory_order_acq_rel) == 1) pending_.notify_one();
+  }
+}
+
+void ThreadTeam::run_erased(PartFn fn, void* part) {
+  assert(started_ || size_ == 1);  // else no thread would ever answer
+  if (size_ > 1) {
+    fn_ = fn, part_ = part;
+    pending_.store(uint32_t(size_ - 1), std::memory_order_relaxed);
+    // Release: the caller's writes, fn_, part_ and pending_ happen-before every thread's acquire.
+    generation_.fetch_add(1, std::memory_order_release);
+    generation_.notify_all();
+  }
+  fn(part, 0);
+  for (uint32_t left = pending_.load(std::memory_order_acquire); left != 0; left = pending_.load(std::memory_order_acquire))
+    pending_.wait(left, std::memory_order_acquire);
+}
+
+}  // namespace posecast::server
