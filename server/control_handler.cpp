@@ -76,6 +76,7 @@ json ControlHandler::stats_json() const {
   j["last_tick_end_s"] = last_tick_end;
   j["tick_hz"] = tick_.hz();
   j["tick_threads"] = tick_.tick_threads();
+  j["io_threads"] = io_threads_;
   j["ticks"] = u(stats_.ticks);
   j["tick_us_p50"] = r(stats_.tick_us_p50);
   j["tick_us_p99"] = r(stats_.tick_us_p99);

@@ -51,6 +51,8 @@ class ControlHandler {
   void set_udp(UdpChannel* udp) { udp_ = udp; }
   // Where add_avatar, remove_avatar and reload go; none: `scene_fixed` errors.
   void set_scene_editor(SceneEditor* editor) { editor_ = editor; }
+  // The `stats` reply's io_threads (--io-threads); 1 unless set.
+  void set_io_threads(int n) { io_threads_ = n; }
   // Avatars not removed (the table keeps removed ids empty).
   std::size_t live_avatar_count() const;
   // This server relays the scene (PROTOCOL.md §13): `list` says so.
@@ -77,6 +79,7 @@ class ControlHandler {
   double window_s_;
   UdpChannel* udp_ = nullptr;
   SceneEditor* editor_ = nullptr;
+  int io_threads_ = 1;
   std::string relay_scene_;
 };
 

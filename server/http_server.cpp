@@ -172,6 +172,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     in.avatars = c.control.live_avatar_count();
     in.tick_hz = c.tick_hz;
     in.tick_threads = c.tick_threads;
+    in.io_threads = c.registry.io_threads();
     in.resident_bytes = resident_bytes();
     respond_text(http::status::ok, prometheus_text(in), "text/plain; version=0.0.4; charset=utf-8");
   }

@@ -61,18 +61,26 @@ int main(int argc, char** argv) {
                  "Level of detail: when the smoothed tick work nears this percentage of the period, avatars with lod "
                  "\"auto\" update every 2nd or 4th tick, least important first (0 = off)")
       ->check(CLI::Range(0.0, 100.0))->capture_default_str();
-  opt.tick_threads = default_tick_threads();
+  // Checks a thread count option with `check` (check_tick_threads, check_io_threads).
+  const auto thread_count = [](auto check) {
+    return [check](const std::string& v) -> std::string {
+      int n = 0;
+      const auto [end, err] = std::from_chars(v.data(), v.data() + v.size(), n);
+      if (err != std::errc() || end != v.data() + v.size()) return v + " is not a whole number";
+      auto checked = check(n);
+      return checked ? "" : checked.error();
+    };
+  };
+  app.add_option("--io-threads", opt.io_threads,
+                 fmt::format("Threads that write the fan-out's frames to the clients' sockets, the I/O thread included "
+                             "(1..{}); control, reads and the fan-out's bookkeeping stay on the I/O thread",
+                             kMaxIoThreads))
+      ->check(thread_count(check_io_threads))
+      ->capture_default_str();
   app.add_option("--tick-threads", opt.tick_threads,
                  fmt::format("Threads that run the tick's avatars, the tick thread included (1..{}; default: the CPUs "
-                             "this process may use, less one for the I/O thread, at least 1)", kMaxTickThreads))
-      ->check([](const std::string& v) -> std::string {
-        int n = 0;
-        const auto [end, err] = std::from_chars(v.data(), v.data() + v.size(), n);
-        if (err != std::errc() || end != v.data() + v.size()) return v + " is not a whole number";
-        auto checked = check_tick_threads(n);
-        return checked ? "" : checked.error();
-      })
-      ->capture_default_str();
+                             "this process may use, less the --io-threads, at least 1)", kMaxTickThreads))
+      ->check(thread_count(check_tick_threads));
   app.add_option("--port", opt.port, "TCP port (0 = ephemeral)")->capture_default_str();
   app.add_option("--bind", opt.bind, "Address to listen on")->capture_default_str();
   app.add_option("--max-clients", opt.max_clients, "Clients beyond this are refused")->check(CLI::Range(1, 100000))->capture_default_str();
@@ -163,6 +171,7 @@ int main(int argc, char** argv) {
     log_event(LogLevel::kError, "bad_usage", {{"error", e.what()}, {"help", "posecast-server --help"}});
     return 2;
   }
+  if (app.count("--tick-threads") == 0) opt.tick_threads = default_tick_threads(opt.io_threads);
   opt.stats_interval_s = stats;
   if ((!publish_scene.empty() || !relay.empty()) && opt.nats_url.empty()) {
     log_event(LogLevel::kError, "bad_usage", {{"error", "--publish and --relay need --nats URL"}});
@@ -252,7 +261,7 @@ int main(int argc, char** argv) {
   std::fflush(stdout);
   for (const std::string& w : server.warnings()) log_event(LogLevel::kWarn, "web_root_warning", {{"warning", w}});
   log_event(LogLevel::kInfo, "serving",
-            {{"avatars", server.avatar_count()}, {"hz", opt.hz}, {"tick_threads", opt.tick_threads}, {"bind", opt.bind}, {"port", *port},
+            {{"avatars", server.avatar_count()}, {"hz", opt.hz}, {"tick_threads", opt.tick_threads}, {"io_threads", opt.io_threads}, {"bind", opt.bind}, {"port", *port},
              {"http_port", opt.http_port ? nlohmann::json(server.http_port()) : nlohmann::json(nullptr)},
              {"udp_port", opt.udp_port ? nlohmann::json(server.udp_port()) : nlohmann::json(nullptr)},
              {"web_root", opt.web_root}, {"shared_dir", shared_data_dir().string()},

@@ -56,6 +56,7 @@ std::string prometheus_text(const MetricsInputs& in) {
       .sample(load(s.tick_us_p99) / 1e6);
   e.family("posecast_tick_rate_hertz", "gauge", "Configured tick rate.").sample(in.tick_hz);
   e.family("posecast_tick_threads", "gauge", "Threads the tick runs on (--tick-threads).").sample(in.tick_threads);
+  e.family("posecast_io_threads", "gauge", "Threads the fan-out writes to sockets on (--io-threads).").sample(in.io_threads);
   e.family("posecast_tick_budget_seconds", "gauge", "The level-of-detail tick budget (0: off).").sample(load(s.lod_budget_us) / 1e6);
   e.family("posecast_tick_smoothed_seconds", "gauge", "Smoothed tick work time the budget is compared with.")
       .sample(load(s.lod_smoothed_tick_us) / 1e6);

@@ -20,6 +20,7 @@ struct MetricsInputs {
   std::size_t avatars = 0;
   int tick_hz = 0;
   int tick_threads = 1;
+  int io_threads = 1;
   uint64_t resident_bytes = 0;
 };
 

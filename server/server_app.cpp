@@ -56,7 +56,8 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
       tick_(tick_avatars_, commands_, notifier_, stats_, options_.hz, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0,
             options_.tick_budget_percent, options_.tick_threads),
       registry_(io_, avatars_, stats_, options_.memory_budget_bytes,
-                AdmissionLimits{options_.max_clients, options_.max_per_address}, options_.log_connections),
+                AdmissionLimits{options_.max_clients, options_.max_per_address}, options_.log_connections,
+                options_.io_threads),
       scene_editor_(io_, avatars_, tick_avatars_, registry_, options_.assets),
       control_(avatars_, commands_, stats_, registry_.memory_budget(), tick_, server_id_, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
       listener_(io_,
@@ -89,6 +90,7 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
     scene_editor_.add_observer(o);
   nats_relay_.set_udp(&udp_);
   control_.set_scene_editor(&scene_editor_);
+  control_.set_io_threads(registry_.io_threads());
 }
 
 ServerApp::~ServerApp() {
@@ -114,6 +116,7 @@ tl::expected<void, std::string> ServerApp::open_nats() {
 
 tl::expected<uint16_t, std::string> ServerApp::listen() {
   if (auto threads = check_tick_threads(options_.tick_threads); !threads) return tl::unexpected("tick_threads: " + threads.error());
+  if (auto threads = check_io_threads(options_.io_threads); !threads) return tl::unexpected("io_threads: " + threads.error());
   auto tcp = listener_.open(options_.bind, options_.port);
   if (!tcp) return tcp;
   if (options_.udp_port) {
@@ -145,11 +148,13 @@ void ServerApp::run() {
   if (options_.http_port) http_listener_.start();
   vmc_in_.start();
   udp_.start();
+  registry_.start_writers();
   tick_.start();
   wait_for_ticks();
   if (options_.stats_interval_s > 0) print_stats();
   io_.run();
   tick_.stop();
+  registry_.stop_writers();  // no fan-out runs once io_.run() has returned
 }
 
 void ServerApp::wait_for_ticks() {

@@ -55,6 +55,9 @@ struct ServerOptions {
   // default_tick_threads()): an embedding, or a test, gets no threads it
   // did not ask for.
   int tick_threads = 1;
+  // --io-threads: the I/O thread plus writers for the fan-out's socket
+  // writes (1 .. kMaxIoThreads; SessionRegistry::fan_out). 1 unless asked for.
+  int io_threads = 1;
   bool handle_signals = true;
   bool log_connections = true;
   SessionConfig session;
@@ -88,7 +91,7 @@ class ServerApp {
 
   // Opens the TCP port, then the HTTP and UDP ports when there are; returns
   // the bound TCP port (the real one for port 0). Refuses, first, a
-  // tick_threads out of check_tick_threads' range.
+  // tick_threads or io_threads out of range (check_tick_threads, check_io_threads).
   tl::expected<uint16_t, std::string> listen();
   uint16_t http_port() const { return http_port_; }
   uint16_t udp_port() const { return udp_.port(); }  // bound by listen(); 0 when off

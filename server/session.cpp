@@ -1,5 +1,7 @@
 #include "server/session.h"
 
+#include <utility>
+
 #include <fmt/format.h>
 
 #include "proto/handshake.h"
@@ -77,14 +79,15 @@ void Session::on_message(proto::MessageType type, std::span<const std::byte> bod
   read_message();
 }
 
-void Session::on_fanout(Clock::time_point now) {
-  if (closed_ || closing_) return;
+bool Session::prepare_fanout(Clock::time_point now) {
+  if (closed_ || closing_) return false;
   SubscriptionSet& subs = subscriptions();
   subs.offer_frames();
-  if (auto why = subs.slow_verdict(now)) return close(*why);
+  if (auto why = subs.slow_verdict(now)) return close(*why), false;
   fanning_out_ = true;
   start_write();
   fanning_out_ = false;
+  return std::exchange(fanout_batch_, false);
 }
 
 void Session::start_write() {
@@ -104,6 +107,10 @@ void Session::start_write() {
   });
   if (buffers == 0) {
     if (closing_) finish_flush();
+    return;
+  }
+  if (fanning_out_ && writes_fanout_batch()) {
+    fanout_batch_ = true;
     return;
   }
   write_gathered();

@@ -57,8 +57,23 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   // the error, then closes once it is flushed.
   void reject(std::string_view code, std::string_view message);
 
-  // I/O thread, once per tick notification: collect new frames, send.
-  void on_fanout(Clock::time_point now);
+  // The fan-out, once per tick notification, in three steps so that the
+  // socket writes of many sessions can run on several threads
+  // (SessionRegistry, --io-threads):
+  //  1. prepare_fanout (I/O thread): collect new frames, take the batch.
+  //     True when the batch waits for step 2; otherwise any write it
+  //     started is on its way as usual.
+  //  2. write_fanout_batch (any one thread; nothing else touches the
+  //     session meanwhile): non-blocking writes of the batch, touching only
+  //     the socket and the batch's buffers.
+  //  3. finish_fanout_write (I/O thread): what step 2 did reaches on_write,
+  //     and what did not fit goes through the asynchronous write.
+  bool prepare_fanout(Clock::time_point now);
+  virtual void write_fanout_batch() {}
+  virtual void finish_fanout_write() {}
+  // Which of the fan-out's writer threads runs its step 2 (set on admission).
+  std::size_t writer() const { return writer_; }
+  void set_writer(std::size_t w) { writer_ = w; }
 
   // Immediate close (reason logged); or send what is queued first, within flush_timeout.
   void close(std::string_view reason) final;
@@ -78,11 +93,13 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
 
   // Transport hooks. read_message: read the next whole message and call
   // on_message (or close/reject on error). write_gathered: write gather()
-  // and call on_write when all of it is out or on an error; while
-  // fanning_out() it may do so before it returns. shutdown_transport: close the
-  // socket now. finish_flush: every queued byte went out while closing.
+  // and call on_write when all of it is out or on an error.
+  // writes_fanout_batch: the fan-out's batch is left to write_fanout_batch
+  // instead of write_gathered. shutdown_transport: close the socket now.
+  // finish_flush: every queued byte went out while closing.
   virtual void read_message() = 0;
   virtual void write_gathered() = 0;
+  virtual bool writes_fanout_batch() const { return false; }
   virtual void shutdown_transport() = 0;
   virtual void finish_flush() { close("closed after flush"); }
 
@@ -93,10 +110,6 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   // What is left of `rest` (the tail of gather()) once its first `written`
   // bytes went out; trims the first buffer left in place.
   std::span<const boost::asio::const_buffer> unsent(std::span<const boost::asio::const_buffer> rest, std::size_t written);
-  // In on_fanout's write. Nothing else is queued in that handler, so its
-  // batch may complete on the spot; replies, which a handler sends several
-  // at a time, go through the asynchronous write and queue behind it.
-  bool fanning_out() const { return fanning_out_; }
   SessionRegistry& registry() { return registry_; }
 
  private:
@@ -114,7 +127,13 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   bool welcomed_ = false;
   std::vector<boost::asio::const_buffer> gather_;  // charged to the peer's budget at its capacity
   bool closing_ = false, closed_ = false;
+  // In prepare_fanout. Nothing else is queued in that step, so its batch may
+  // be written on the spot (writes_fanout_batch); replies, which a handler
+  // sends several at a time, go through the asynchronous write and queue
+  // behind it.
   bool fanning_out_ = false;
+  bool fanout_batch_ = false;  // prepare_fanout left a batch to write_fanout_batch
+  std::size_t writer_ = 0;
 };
 
 }  // namespace posecast::server

@@ -1,5 +1,6 @@
 #include "server/session_registry.h"
 
+#include <algorithm>
 #include <utility>
 
 #include <boost/asio/post.hpp>
@@ -7,9 +8,31 @@
 
 #include "server/log.h"
 #include "server/session.h"
+#include "server/thread_names.h"
 #include "server/udp_channel.h"
 
 namespace posecast::server {
+
+tl::expected<int, std::string> check_io_threads(int threads) {
+  if (threads < 1 || threads > kMaxIoThreads)
+    return tl::unexpected(fmt::format("{} is out of 1..{} (the I/O thread plus its writers)", threads, kMaxIoThreads));
+  return threads;
+}
+
+// Out of range only through an embedding's ServerOptions, which
+// ServerApp::listen() refuses before any fan-out runs.
+SessionRegistry::SessionRegistry(boost::asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars,
+                                 ServerStats& stats, std::size_t memory_budget_bytes, AdmissionLimits limits,
+                                 bool log_connections, int io_threads)
+    : io_(io),
+      avatars_(avatars),
+      stats_(stats),
+      limits_(limits),
+      writers_(std::clamp(io_threads, 1, kMaxIoThreads), kIoThreadName),
+      writes_(std::size_t(writers_.size())),
+      log_(log_connections) {
+  budget_.limit = memory_budget_bytes;
+}
 
 void SessionRegistry::admit(const std::shared_ptr<Session>& s) {
   // A WebSocket whose handshake ends after a stop began.
@@ -22,6 +45,7 @@ void SessionRegistry::admit(const std::shared_ptr<Session>& s) {
                                                   limits_.max_per_address));
   ++per_address_[s->address()];
   ++per_transport_[std::size_t(s->transport())];
+  s->set_writer(next_writer_++ % writes_.size());
   sessions_.push_back(s);
   stats_.clients.store(uint32_t(sessions_.size()), std::memory_order_relaxed);
   s->start();
@@ -38,7 +62,15 @@ void SessionRegistry::fan_out() {
     }
   }
   const auto now = Session::Clock::now();
-  for (std::size_t i = 0; i < sessions_.size(); ++i) sessions_[i]->on_fanout(now);
+  for (auto& w : writes_) w.clear();
+  for (std::size_t i = 0; i < sessions_.size(); ++i)
+    if (Session& s = *sessions_[i]; s.prepare_fanout(now)) writes_[s.writer()].push_back(&s);
+  auto write = [this](std::size_t w) {
+    for (Session* s : writes_[w]) s->write_fanout_batch();
+  };
+  writers_.run(write);
+  for (const auto& w : writes_)
+    for (Session* s : w) s->finish_fanout_write();
   purge();
 }
 

@@ -3,25 +3,35 @@
 // source address and per transport, who is admitted (max_clients,
 // max_per_address: one policy, whatever the transport), the server-wide
 // memory budget they draw on, and the per-tick fan-out from the avatars'
-// streams to them. I/O thread only.
+// streams to them. I/O thread only, but for the fan-out's socket writes,
+// which it spreads over its writer threads (--io-threads; see fan_out).
 #include <array>
 #include <functional>
 #include <map>
+#include <string>
 #include <memory>
 #include <string_view>
 #include <vector>
 
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/ip/address.hpp>
+#include <tl/expected.hpp>
 
 #include "server/avatar_sim.h"
 #include "server/memory_budget.h"
 #include "server/server_stats.h"
 #include "server/session.h"
+#include "server/thread_team.h"
 
 namespace posecast::server {
 
 class UdpChannel;
+
+// --io-threads: the I/O thread plus at most 63 writer threads
+// (posecast-io63 fits pthread's 15 characters).
+inline constexpr int kMaxIoThreads = 64;
+// Checks an --io-threads value: 1 .. kMaxIoThreads.
+tl::expected<int, std::string> check_io_threads(int threads);
 
 struct AdmissionLimits {
   std::size_t max_clients = 1024;
@@ -31,16 +41,24 @@ struct AdmissionLimits {
 class SessionRegistry {
  public:
   SessionRegistry(boost::asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars, ServerStats& stats,
-                  std::size_t memory_budget_bytes, AdmissionLimits limits, bool log_connections)
-      : io_(io), avatars_(avatars), stats_(stats), limits_(limits), log_(log_connections) {
-    budget_.limit = memory_budget_bytes;
-  }
+                  std::size_t memory_budget_bytes, AdmissionLimits limits, bool log_connections, int io_threads = 1);
+
+  // The writer threads (posecast-io1, ...), before the first fan-out; and
+  // their end, not during one. Nothing to do with one I/O thread.
+  void start_writers() { writers_.start(); }
+  void stop_writers() { writers_.stop(); }
+  int io_threads() const { return writers_.size(); }
 
   // Adds and starts a new session, or refuses it (`server_full`,
   // `address_limit`: the error is sent, then it closes).
   void admit(const std::shared_ptr<Session>& s);
   std::size_t size() const { return sessions_.size(); }
-  // Takes each subscribed stream's newest frame once, then offers it to every session.
+  // Takes each subscribed stream's newest frame once, then offers it to
+  // every session. Each session's batch is then written by the writer
+  // thread it was given on admission (round-robin), all of them at once,
+  // the I/O thread being writer 0: the kernel's send path is most of a
+  // fan-out's CPU (BENCHMARKS.md), and it is the part that spreads. The
+  // frames, the subscriptions and their counts stay the I/O thread's.
   void fan_out();
   // A server-initiated CONTROL message (an event about one avatar) to every
   // peer subscribed to it; a peer whose limits it breaks is closed.
@@ -76,6 +94,11 @@ class SessionRegistry {
   AdmissionLimits limits_;
   std::map<boost::asio::ip::address, std::size_t> per_address_;
   std::array<std::size_t, kTransports> per_transport_{};
+  ThreadTeam writers_;
+  // This fan-out's sessions with a batch to write, per writer. Cleared each
+  // round, so they allocate only when a round has more than any before.
+  std::vector<std::vector<Session*>> writes_;
+  std::size_t next_writer_ = 0;
   std::function<void()> on_all_closed_;
   bool dirty_ = false, stopping_ = false;
   bool log_;

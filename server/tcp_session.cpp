@@ -60,28 +60,39 @@ void TcpSession::read_body(std::size_t length, proto::MessageType type) {
   });
 }
 
-void TcpSession::write_gathered() {
-  // A fan-out's batch goes out first through non-blocking gathered writes
-  // (one sendmsg, unless it has more buffers than Asio passes to one): a
-  // batch that fits the socket's send buffer, which is nearly every one, is
-  // done here, with no write operation, no handler allocation and no round
-  // trip through the scheduler (BENCHMARKS.md, "The fan-out against a bare
-  // epoll + writev server"). What does not fit, and every other batch, goes
-  // through async_write, which keeps replies sent from one handler in one
-  // batch: they queue while it is in flight.
+void TcpSession::write_gathered() { write_rest(gather(), 0); }
+
+// A fan-out's batch goes out first through non-blocking gathered writes (one
+// sendmsg, unless it has more buffers than Asio passes to one): a batch that
+// fits the socket's send buffer, which is nearly every one, is done here,
+// with no write operation, no handler allocation and no round trip through
+// the scheduler (BENCHMARKS.md, "The fan-out against a bare epoll + writev
+// server"). What does not fit, and every other batch, goes through
+// async_write, which keeps replies sent from one handler in one batch: they
+// queue while it is in flight.
+void TcpSession::write_fanout_batch() {
   std::span<const asio::const_buffer> rest = gather();
   std::size_t written = 0;
-  if (fanning_out() && socket_.non_blocking()) {  // non-blocking since the constructor, unless that failed
-    boost::system::error_code ec;
-    while (!rest.empty()) {
-      const std::size_t n = socket_.write_some(rest, ec);
-      if (ec == asio::error::would_block || ec == asio::error::try_again || (!ec && n == 0)) break;
-      if (ec) return on_write(ec, written);
-      written += n;
-      rest = unsent(rest, n);
+  boost::system::error_code ec;
+  while (!rest.empty()) {
+    const std::size_t n = socket_.write_some(rest, ec);
+    if (ec == asio::error::would_block || ec == asio::error::try_again || (!ec && n == 0)) {
+      ec.clear();
+      break;
     }
-    if (rest.empty()) return on_write({}, written);
+    if (ec) break;
+    written += n;
+    rest = unsent(rest, n);
   }
+  fanout_rest_ = rest, fanout_written_ = written, fanout_error_ = ec;
+}
+
+void TcpSession::finish_fanout_write() {
+  if (fanout_error_ || fanout_rest_.empty()) return on_write(fanout_error_, fanout_written_);
+  write_rest(fanout_rest_, fanout_written_);
+}
+
+void TcpSession::write_rest(std::span<const asio::const_buffer> rest, std::size_t written) {
   // A span, not the vector: the write operation copies its buffer sequence,
   // and copying a vector would allocate on every write.
   asio::async_write(socket_, rest, [self = self(), written](const boost::system::error_code& ec, std::size_t n) {

@@ -7,5 +7,7 @@ namespace posecast::server {
 // The tick's workers (--tick-threads, TickWorkers) are this name and their
 // number: posecast-tick1, posecast-tick2, ...
 inline constexpr const char* kTickThreadName = "posecast-tick";
+// The fan-out's writer threads (--io-threads, SessionRegistry): posecast-io1, ...
+inline constexpr const char* kIoThreadName = "posecast-io";
 
 }  // namespace posecast::server

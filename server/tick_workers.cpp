@@ -34,11 +34,11 @@ tl::expected<int, std::string> check_tick_threads(int threads) {
   return threads;
 }
 
-int default_tick_threads() {
+int default_tick_threads(int io_threads) {
   cpu_set_t set;
   CPU_ZERO(&set);
   int cpus = sched_getaffinity(0, sizeof set, &set) == 0 ? CPU_COUNT(&set) : int(std::thread::hardware_concurrency());
-  return std::clamp(cpus - 1, 1, kMaxTickThreads);
+  return std::clamp(cpus - io_threads, 1, kMaxTickThreads);
 }
 
 bool rebalance_partition(std::span<const float> costs, std::size_t items, std::span<const std::size_t> bounds,

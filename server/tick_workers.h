@@ -54,9 +54,9 @@ inline constexpr double kRebalanceMinGain = 0.05;
 // Checks a --tick-threads value: 1 .. kMaxTickThreads.
 tl::expected<int, std::string> check_tick_threads(int threads);
 // The binary's default: the CPUs this process may run on (its affinity mask,
-// so taskset and cpusets count) less the one I/O thread, at least 1, at most
-// kMaxTickThreads.
-int default_tick_threads();
+// so taskset and cpusets count) less the I/O threads (--io-threads), at
+// least 1, at most kMaxTickThreads.
+int default_tick_threads(int io_threads = 1);
 
 // Splits `items` items into n = bounds.size() - 1 contiguous ranges of
 // about equal cost. costs[i] is item i's measured cost; items at and past

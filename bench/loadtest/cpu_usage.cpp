@@ -104,6 +104,7 @@ StageCpu stage_cpu(pid_t pid, const std::map<pid_t, ThreadCpu>& before, const st
       if (t.name != server::kTickThreadName) s.tick_workers += used;
     }
     else if (tid == pid) s.io += used;
+    else if (t.name.starts_with(server::kIoThreadName)) s.io += used, s.io_writers += used;
     else s.other += used;
   }
   return s;

@@ -44,10 +44,11 @@ double process_cpu_seconds();
 // `io` the main thread (the I/O thread), `other` every other thread (NATS,
 // the import worker, libnats' own). `tick_workers` is the workers' part of
 // `tick` (the names with a number), so a report can tell how the tick's
-// CPU was shared.
+// CPU was shared. The fan-out's writer threads (kIoThreadName and a number,
+// --io-threads) count in `io`, and are `io_writers` of it.
 struct StageCpu {
   double tick = 0, io = 0, other = 0;
-  double tick_workers = 0;
+  double tick_workers = 0, io_writers = 0;
 };
 StageCpu stage_cpu(pid_t pid, const std::map<pid_t, ThreadCpu>& before, const std::map<pid_t, ThreadCpu>& after);
 

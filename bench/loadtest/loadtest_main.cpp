@@ -53,6 +53,7 @@ struct Options {
   bool json = false, sweep = false, sweep_clients = false, sweep_tick_threads = false;
   bool bare = false;  // then the same fleet against the bare bound (bare_server.h)
   std::optional<int> tick_threads;  // the server's --tick-threads; unset: its default
+  std::optional<int> io_threads;    // the server's --io-threads; unset: its default
   double budget = 0.5;  // fraction of the period for the tick p99
   std::optional<double> tick_budget;  // the server's --tick-budget (percent; 0 = off); unset: its default
   int64_t max_late = -1, max_dropped = -1;
@@ -119,6 +120,7 @@ Measurement measure(const Options& o, int avatars, int clients, bool progress) {
                                                                                                    : std::nullopt;
     if (tick_budget) argv.insert(argv.end(), {"--tick-budget", fmt::format("{}", *tick_budget)});
     if (o.tick_threads) argv.insert(argv.end(), {"--tick-threads", std::to_string(*o.tick_threads)});
+    if (o.io_threads) argv.insert(argv.end(), {"--io-threads", std::to_string(*o.io_threads)});
     if (o.file.empty()) argv.insert(argv.end(), {"--demo", std::to_string(avatars)});
     else argv.insert(argv.end(), {"--config", scene = scene_for_file(o.file, avatars)});
     if (!server.start(argv, true, o.server_cpus)) return m.error = "cannot start " + o.server_bin, m;
@@ -271,6 +273,7 @@ json to_json(const Options& o, const Measurement& m) {
   json j{{"avatars", m.avatars}, {"clients", m.clients}, {"per_client", o.per_client}, {"encoding", o.encoding},
          {"transport", o.transport}, {"hz", o.hz},
          {"tick_threads", o.tick_threads ? json(*o.tick_threads) : json(nullptr)},
+         {"io_threads", o.io_threads ? json(*o.io_threads) : json(nullptr)},
          {"seconds", o.seconds},
          {"budget_us", o.budget * 1e6 / o.hz},
          {"ticks", sr["ticks"]},
@@ -283,7 +286,7 @@ json to_json(const Options& o, const Measurement& m) {
   if (o.host.empty()) {  // CPU per stage over the measured seconds, as a share of one core
     const double s = o.seconds;
     j["server_cpu_share"] = {{"tick", m.server_cpu.tick / s}, {"tick_workers", m.server_cpu.tick_workers / s},
-                             {"io", m.server_cpu.io / s}, {"other", m.server_cpu.other / s}};
+                             {"io", m.server_cpu.io / s}, {"io_writers", m.server_cpu.io_writers / s}, {"other", m.server_cpu.other / s}};
   }
   j["server_cpus"] = o.server_cpus;
   j["fleet_cpus"] = o.fleet_cpus;
@@ -334,9 +337,10 @@ void print_text(const json& j) {
              j["cpu_us_per_tick"].get<double>(), j["rss_bytes"].get<double>() / 1e6);
   if (j.contains("server_cpu_share")) {
     const json& c = j["server_cpu_share"];
-    fmt::print("  stages    tick threads {:.0f} % (workers {:.0f} %)  I/O thread {:.0f} %  other threads {:.0f} % of a core{}\n",
+    fmt::print("  stages    tick threads {:.0f} % (workers {:.0f} %)  I/O threads {:.0f} % (writers {:.0f} %)  other threads "
+               "{:.0f} % of a core{}\n",
                100 * c["tick"].get<double>(), 100 * c["tick_workers"].get<double>(), 100 * c["io"].get<double>(),
-               100 * c["other"].get<double>(),
+               100 * c["io_writers"].get<double>(), 100 * c["other"].get<double>(),
                j["server_cpus"].empty() ? "" : fmt::format("  (server on CPU {})", fmt::join(j["server_cpus"].get<std::vector<int>>(), ",")));
   }
   if (j.contains("bare_bound")) {
@@ -347,7 +351,7 @@ void print_text(const json& j) {
                bf["frames"].get<uint64_t>(), bf["expected"].get<uint64_t>(), 100 * bf["min_client_ratio"].get<double>(),
                bf["gaps"].get<uint64_t>(), b["bare"]["dropped_frames"].get<uint64_t>(), b["bare"]["missed_ticks"].get<uint64_t>(),
                b["bare_cpu_us_per_frame"].get<double>());
-    fmt::print("  fan-out     I/O thread {:.2f} us per frame received ({:.2f} x the bound); the whole server {:.2f} us\n",
+    fmt::print("  fan-out     I/O threads {:.2f} us per frame received ({:.2f} x the bound); the whole server {:.2f} us\n",
                b["io_thread_cpu_us_per_frame"].get<double>(), b["io_thread_over_bare"].get<double>(),
                b["server_cpu_us_per_frame"].get<double>());
   }
@@ -476,6 +480,8 @@ int main(int argc, char** argv) {
   app.add_flag("--sweep-clients", o.sweep_clients, "The same for M, with N fixed (no late tick, no drop)");
   // The server checks the upper bound (kMaxTickThreads) and says so.
   app.add_option("--tick-threads", o.tick_threads, "The started server's --tick-threads (default: the server's)")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--io-threads", o.io_threads, "The started server's --io-threads (default: the server's)")
       ->check(CLI::PositiveNumber);
   app.add_flag("--sweep-tick-threads", o.sweep_tick_threads,
                "Measure N avatars with 1, 2, ... --tick-threads tick threads (default: the CPUs of --server-cpus, else "

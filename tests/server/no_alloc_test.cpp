@@ -56,13 +56,25 @@ TEST(ServerAllocation, TickAndFanOutAllocateNothingInSteadyState) {
   opt.hz = 60;
   opt.handle_signals = false;
   opt.log_connections = false;
+  // Two I/O threads (issue 14 item 2) and a second client, which the
+  // round-robin gives to the writer thread: the writers' release and join,
+  // and their write lists, allocate nothing either.
+  opt.io_threads = 2;
   server::ServerApp app(*loaded, opt);
   const uint16_t port = *app.listen();
   std::thread io([&] { app.run(); });
 
-  client::Connection c;
+  client::Connection c, c2;
   ASSERT_TRUE(c.connect("127.0.0.1", port, 2000ms));
   ASSERT_TRUE(c.handshake("alloc-test", 2000ms));
+  ASSERT_TRUE(c2.connect("127.0.0.1", port, 2000ms));
+  ASSERT_TRUE(c2.handshake("alloc-test-2", 2000ms));
+  {
+    proto::ControlRequest sub;
+    sub.type = proto::RequestType::kSubscribe;
+    sub.avatars = {true, {}};
+    ASSERT_TRUE(c2.send_request(sub));
+  }
   for (const char* enc : {"TRS_Q", "MAT43_F32"}) {  // two streams per avatar, both encoded every tick
     proto::ControlRequest sub;
     sub.type = proto::RequestType::kSubscribe;
@@ -88,29 +100,34 @@ TEST(ServerAllocation, TickAndFanOutAllocateNothingInSteadyState) {
     ASSERT_TRUE(set) << text;
     ASSERT_TRUE(c.send_request(*set));
   }
-  // Drain the socket without allocating: a fixed buffer and poll.
-  static char sink[1 << 16];
+  // Drain the sockets without allocating: a fixed buffer and poll.
   std::atomic<bool> stop{false};
-  std::atomic<uint64_t> received{0};
-  std::thread reader([&] {
-    pollfd p{c.native_handle(), POLLIN, 0};
-    while (!stop) {
-      if (poll(&p, 1, 50) > 0) {
-        const ssize_t n = ::recv(c.native_handle(), sink, sizeof sink, 0);
-        if (n <= 0) break;
-        received += uint64_t(n);
+  std::atomic<uint64_t> received{0}, received2{0};
+  const auto drain = [&stop](int fd, std::atomic<uint64_t>& bytes) {
+    return std::thread([&stop, fd, &bytes] {
+      static thread_local char sink[1 << 16];
+      pollfd p{fd, POLLIN, 0};
+      while (!stop) {
+        if (poll(&p, 1, 50) > 0) {
+          const ssize_t n = ::recv(fd, sink, sizeof sink, 0);
+          if (n <= 0) break;
+          bytes += uint64_t(n);
+        }
       }
-    }
-  });
+    });
+  };
+  std::thread reader = drain(c.native_handle(), received), reader2 = drain(c2.native_handle(), received2);
   std::this_thread::sleep_for(1000ms);  // warm-up: subscriptions, first handler allocations
   const uint64_t before = g_allocations.load();
-  const uint64_t bytes_before = received.load();
-  std::this_thread::sleep_for(1000ms);  // ~60 ticks, each encoding 10 streams and writing to the client
+  const uint64_t bytes_before = received.load(), bytes2_before = received2.load();
+  std::this_thread::sleep_for(1000ms);  // ~60 ticks, each encoding 10 streams and writing to the clients
   const uint64_t during = g_allocations.load() - before;
   EXPECT_GT(received.load() - bytes_before, 50u * 8 * 150) << "the client should have been streamed to";
+  EXPECT_GT(received2.load() - bytes2_before, 50u * 8 * 100) << "the writer thread's client should have been streamed to";
   EXPECT_EQ(during, 0u) << "allocations during steady-state streaming";
   stop = true;
   reader.join();
+  reader2.join();
   app.request_stop();
   io.join();
 }
