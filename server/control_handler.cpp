@@ -124,7 +124,10 @@ json ControlHandler::stats_json() const {
                       {"tick_us_max", r(stats_.sr_tick_us_max)},
                       {"tick_jitter_us_p99", r(stats_.sr_jitter_us_p99)},
                       {"late_ticks", u(stats_.sr_late)},
-                      {"skipped_ticks", u(stats_.sr_skipped)}};
+                      {"skipped_ticks", u(stats_.sr_skipped)},
+                      {"fanout_us_p50", r(stats_.sr_fanout_us_p50)},
+                      {"fanout_us_p99", r(stats_.sr_fanout_us_p99)},
+                      {"fanout_us_max", r(stats_.sr_fanout_us_max)}};
   return j;
 }
 
@@ -412,6 +415,7 @@ void ControlHandler::on_stats(Peer& peer, const proto::ControlRequest& req) cons
   if (req.reset) {
     stats_.sr_ticks.store(0, std::memory_order_relaxed);
     stats_.reset_requested.store(true, std::memory_order_relaxed);
+    stats_.fanout_reset_requested.store(true, std::memory_order_relaxed);
   }
   peer.send_json(j);
 }

@@ -60,6 +60,11 @@ struct ServerStats {
   std::atomic<bool> reset_requested{false};
   std::atomic<uint64_t> sr_ticks{0}, sr_late{0}, sr_skipped{0};
   std::atomic<double> sr_tick_us_p50{0}, sr_tick_us_p99{0}, sr_tick_us_max{0}, sr_jitter_us_p99{0};
+  // The fan-out's rounds since the reset (I/O thread, every round): from the
+  // tick's notification being taken to the last write handed on, so
+  // --io-threads' effect shows as time, not only as CPU.
+  std::atomic<bool> fanout_reset_requested{false};
+  std::atomic<double> sr_fanout_us_p50{0}, sr_fanout_us_p99{0}, sr_fanout_us_max{0};
 };
 
 }  // namespace posecast::server

@@ -71,9 +71,6 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   bool prepare_fanout(Clock::time_point now);
   virtual void write_fanout_batch() {}
   virtual void finish_fanout_write() {}
-  // Which of the fan-out's writer threads runs its step 2 (set on admission).
-  std::size_t writer() const { return writer_; }
-  void set_writer(std::size_t w) { writer_ = w; }
 
   // Immediate close (reason logged); or send what is queued first, within flush_timeout.
   void close(std::string_view reason) final;
@@ -128,12 +125,11 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   std::vector<boost::asio::const_buffer> gather_;  // charged to the peer's budget at its capacity
   bool closing_ = false, closed_ = false;
   // In prepare_fanout. Nothing else is queued in that step, so its batch may
-  // be written on the spot (writes_fanout_batch); replies, which a handler
-  // sends several at a time, go through the asynchronous write and queue
-  // behind it.
+  // be left to write_fanout_batch's non-blocking writes (writes_fanout_batch);
+  // replies, which a handler sends several at a time, go through the
+  // asynchronous write and queue behind it.
   bool fanning_out_ = false;
   bool fanout_batch_ = false;  // prepare_fanout left a batch to write_fanout_batch
-  std::size_t writer_ = 0;
 };
 
 }  // namespace posecast::server

@@ -1,6 +1,7 @@
 #include "server/session_registry.h"
 
 #include <algorithm>
+#include <chrono>
 #include <utility>
 
 #include <boost/asio/post.hpp>
@@ -28,9 +29,8 @@ SessionRegistry::SessionRegistry(boost::asio::io_context& io, std::vector<std::u
       avatars_(avatars),
       stats_(stats),
       limits_(limits),
-      writers_(std::clamp(io_threads, 1, kMaxIoThreads), kIoThreadName),
-      writes_(std::size_t(writers_.size())),
-      log_(log_connections) {
+      log_(log_connections),
+      writers_(std::clamp(io_threads, 1, kMaxIoThreads), kIoThreadName) {
   budget_.limit = memory_budget_bytes;
 }
 
@@ -45,13 +45,13 @@ void SessionRegistry::admit(const std::shared_ptr<Session>& s) {
                                                   limits_.max_per_address));
   ++per_address_[s->address()];
   ++per_transport_[std::size_t(s->transport())];
-  s->set_writer(next_writer_++ % writes_.size());
   sessions_.push_back(s);
   stats_.clients.store(uint32_t(sessions_.size()), std::memory_order_relaxed);
   s->start();
 }
 
 void SessionRegistry::fan_out() {
+  const auto now = Session::Clock::now();
   for (auto& a : avatars_) {
     if (!a) continue;  // removed
     for (std::size_t k = 0; k < kStreamKinds; ++k) {
@@ -61,17 +61,31 @@ void SessionRegistry::fan_out() {
       a->io_latest[k] = slot ? &a->io_frames(StreamKind(k))->take(*slot) : nullptr;
     }
   }
-  const auto now = Session::Clock::now();
-  for (auto& w : writes_) w.clear();
+  ready_.clear();
   for (std::size_t i = 0; i < sessions_.size(); ++i)
-    if (Session& s = *sessions_[i]; s.prepare_fanout(now)) writes_[s.writer()].push_back(&s);
-  auto write = [this](std::size_t w) {
-    for (Session* s : writes_[w]) s->write_fanout_batch();
+    if (Session& s = *sessions_[i]; s.prepare_fanout(now)) ready_.push_back(&s);
+  // Writer w takes the w-th of n contiguous, equal shares: balanced every
+  // round whatever the transports and the churn, and in steady state (the
+  // same sessions ready, in registry order) each session stays on one
+  // writer's core from round to round.
+  const std::size_t n = std::size_t(writers_.size());
+  auto write = [this, n](std::size_t w) {
+    const std::size_t end = ready_.size() * (w + 1) / n;
+    for (std::size_t i = ready_.size() * w / n; i < end; ++i) ready_[i]->write_fanout_batch();
   };
   writers_.run(write);
-  for (const auto& w : writes_)
-    for (Session* s : w) s->finish_fanout_write();
+  for (Session* s : ready_) s->finish_fanout_write();
+  ready_.clear();  // purge may free them
   purge();
+  record_round(now);
+}
+
+void SessionRegistry::record_round(Session::Clock::time_point start) {
+  if (stats_.fanout_reset_requested.exchange(false, std::memory_order_relaxed)) fanout_us_.clear();
+  fanout_us_.add(uint64_t(std::chrono::duration_cast<std::chrono::microseconds>(Session::Clock::now() - start).count()));
+  stats_.sr_fanout_us_p50.store(double(fanout_us_.percentile(0.5)), std::memory_order_relaxed);
+  stats_.sr_fanout_us_p99.store(double(fanout_us_.percentile(0.99)), std::memory_order_relaxed);
+  stats_.sr_fanout_us_max.store(double(fanout_us_.max()), std::memory_order_relaxed);
 }
 
 void SessionRegistry::send_to_subscribers(uint32_t avatar_id, const nlohmann::json& event) {

@@ -18,6 +18,7 @@
 #include <tl/expected.hpp>
 
 #include "server/avatar_sim.h"
+#include "server/histogram.h"
 #include "server/memory_budget.h"
 #include "server/server_stats.h"
 #include "server/session.h"
@@ -54,11 +55,12 @@ class SessionRegistry {
   void admit(const std::shared_ptr<Session>& s);
   std::size_t size() const { return sessions_.size(); }
   // Takes each subscribed stream's newest frame once, then offers it to
-  // every session. Each session's batch is then written by the writer
-  // thread it was given on admission (round-robin), all of them at once,
-  // the I/O thread being writer 0: the kernel's send path is most of a
-  // fan-out's CPU (BENCHMARKS.md), and it is the part that spreads. The
-  // frames, the subscriptions and their counts stay the I/O thread's.
+  // every session. The TCP sessions' batches are then written by the writer
+  // threads, all at once, each an equal share of them, the I/O thread being
+  // writer 0: the kernel's send path is nearly all of a fan-out's CPU
+  // (BENCHMARKS.md), and it is the part that spreads. The frames, the
+  // subscriptions and their counts stay the I/O thread's; WebSocket batches
+  // go out through their asynchronous write, as every other write does.
   void fan_out();
   // A server-initiated CONTROL message (an event about one avatar) to every
   // peer subscribed to it; a peer whose limits it breaks is closed.
@@ -88,20 +90,23 @@ class SessionRegistry {
  private:
   boost::asio::io_context& io_;
   std::vector<std::unique_ptr<AvatarSim>>& avatars_;
+  // Times one fan-out round (since `start`) into the since-reset statistics.
+  void record_round(Session::Clock::time_point start);
+
   ServerStats& stats_;
   MemoryBudget budget_;
   std::vector<std::shared_ptr<Session>> sessions_;
   AdmissionLimits limits_;
   std::map<boost::asio::ip::address, std::size_t> per_address_;
   std::array<std::size_t, kTransports> per_transport_{};
-  ThreadTeam writers_;
-  // This fan-out's sessions with a batch to write, per writer. Cleared each
-  // round, so they allocate only when a round has more than any before.
-  std::vector<std::vector<Session*>> writes_;
-  std::size_t next_writer_ = 0;
+  // This fan-out's sessions with a batch for the writers. Cleared each
+  // round, so it allocates only when a round has more than any before.
+  std::vector<Session*> ready_;
+  Histogram fanout_us_;  // rounds since the stats reset (ServerStats::sr_fanout_us_*)
   std::function<void()> on_all_closed_;
   bool dirty_ = false, stopping_ = false;
   bool log_;
+  ThreadTeam writers_;  // last: its threads stop before the state they write goes
 };
 
 }  // namespace posecast::server

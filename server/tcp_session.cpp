@@ -33,7 +33,7 @@ TcpSession::TcpSession(asio::ip::tcp::socket&& socket, Remote remote, SessionReg
   boost::system::error_code ec;
   socket_.set_option(asio::ip::tcp::no_delay(true), ec);  // CONVENTIONS.md 12
   socket_.set_option(asio::socket_base::send_buffer_size(kSendBufferBytes), ec);
-  socket_.non_blocking(true, ec);  // write_gathered's first write; the async operations are unaffected
+  socket_.non_blocking(true, ec);  // write_fanout_batch's writes; the async operations are unaffected
 }
 
 void TcpSession::read_message() {

@@ -3,7 +3,6 @@
 #include <pthread.h>
 
 #include <algorithm>
-#include <cassert>
 
 #include <fmt/format.h>
 
@@ -13,25 +12,37 @@ ThreadTeam::ThreadTeam(int threads, std::string name_prefix)
     : size_(std::max(threads, 1)), name_prefix_(std::move(name_prefix)) {}
 
 void ThreadTeam::start() {
-  if (started_) return;
-  started_ = true;
+  if (started_ || stopping_.load(std::memory_order_relaxed)) return;
   threads_.reserve(std::size_t(size_ - 1));
-  for (std::size_t k = 1; k < std::size_t(size_); ++k) {
-    threads_.emplace_back([this, k] {
-      char name[16];
-      fmt::format_to_n(name, sizeof name - 1, "{}{}", name_prefix_, k).out[0] = '\0';
-      ::pthread_setname_np(::pthread_self(), name);
-      serve(k);
-    });
+  try {
+    for (std::size_t k = 1; k < std::size_t(size_); ++k) {
+      threads_.emplace_back([this, k] {
+        char name[16];
+        fmt::format_to_n(name, sizeof name - 1, "{}{}", name_prefix_, k).out[0] = '\0';
+        ::pthread_setname_np(::pthread_self(), name);
+        serve(k);
+      });
+    }
+  } catch (...) {
+    // Short of threads, a round would wait for ever: none is kept.
+    stop_threads();
+    throw;
   }
+  started_ = true;
 }
 
 void ThreadTeam::stop() {
-  if (!started_ || stopping_.exchange(true)) return;
+  if (stopping_.load(std::memory_order_relaxed)) return;
+  stop_threads();
+}
+
+void ThreadTeam::stop_threads() {
+  stopping_.store(true, std::memory_order_relaxed);
   generation_.fetch_add(1, std::memory_order_release);
   generation_.notify_all();
   for (std::thread& t : threads_)
     if (t.joinable()) t.join();
+  threads_.clear();
 }
 
 void ThreadTeam::serve(std::size_t k) {
@@ -48,8 +59,11 @@ void ThreadTeam::serve(std::size_t k) {
 }
 
 void ThreadTeam::run_erased(PartFn fn, void* part) {
-  assert(started_ || size_ == 1);  // else no thread would ever answer
-  if (size_ > 1) {
+  if (threads_.empty()) {  // one part, or not started, or stopped: every part on the caller
+    for (std::size_t k = 0; k < std::size_t(size_); ++k) fn(part, k);
+    return;
+  }
+  {
     fn_ = fn, part_ = part;
     pending_.store(uint32_t(size_ - 1), std::memory_order_relaxed);
     // Release: the caller's writes, fn_, part_ and pending_ happen-before every thread's acquire.

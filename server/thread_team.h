@@ -28,15 +28,17 @@ class ThreadTeam {
   ThreadTeam& operator=(const ThreadTeam&) = delete;
   ~ThreadTeam() { stop(); }
 
-  // Creates and names the threads. Once.
+  // Creates and names the threads. Once; a team that could not create all
+  // of them (the exception is passed on) keeps none.
   void start();
-  // Not during run(): the threads exit and are joined. Idempotent.
+  // Not during run(): the threads exit and are joined. Idempotent; a
+  // stopped team does not start again.
   void stop();
   int size() const { return size_; }
-  bool started() const { return started_; }
 
   // part(k) for every k in 0 .. size() - 1, part 0 on the caller; returns
-  // once all are done. One caller at a time, after start() unless size() is 1.
+  // once all are done. One caller at a time. Without the threads (before
+  // start(), after stop()) every part runs on the caller, one after another.
   template <typename Part>
   void run(Part& part) {
     run_erased(+[](void* p, std::size_t k) { (*static_cast<Part*>(p))(k); }, &part);
@@ -46,6 +48,7 @@ class ThreadTeam {
   using PartFn = void (*)(void*, std::size_t);
   void run_erased(PartFn fn, void* part);
   void serve(std::size_t k);
+  void stop_threads();
 
   int size_;
   std::string name_prefix_;

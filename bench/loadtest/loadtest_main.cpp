@@ -279,6 +279,9 @@ json to_json(const Options& o, const Measurement& m) {
          {"ticks", sr["ticks"]},
          {"tick_us_p50", sr["tick_us_p50"]}, {"tick_us_p99", sr["tick_us_p99"]}, {"tick_us_max", sr["tick_us_max"]},
          {"tick_jitter_us_p99", sr["tick_jitter_us_p99"]},
+         // A server before --io-threads has no fan-out times: 0.
+         {"fanout_us_p50", sr.value("fanout_us_p50", 0.0)}, {"fanout_us_p99", sr.value("fanout_us_p99", 0.0)},
+         {"fanout_us_max", sr.value("fanout_us_max", 0.0)},
          {"late_ticks", sr["late_ticks"]}, {"skipped_ticks", sr["skipped_ticks"]},
          {"dropped_frames", m.server["dropped_frames"]}, {"bytes_per_s", m.server["bytes_per_s"]},
          {"cpu_us_per_tick", m.server["cpu_us_per_tick"]}, {"rss_bytes", m.server["rss_bytes"]}};
@@ -312,6 +315,8 @@ void print_text(const json& j) {
   fmt::print("  tick      p50 {:.0f} us  p99 {:.0f} us  max {:.0f} us  (budget {:.0f} us)  tick jitter p99 {:.0f} us\n",
              j["tick_us_p50"].get<double>(), j["tick_us_p99"].get<double>(), j["tick_us_max"].get<double>(),
              j["budget_us"].get<double>(), j["tick_jitter_us_p99"].get<double>());
+  fmt::print("  fan-out   round p50 {:.0f} us  p99 {:.0f} us  max {:.0f} us (TCP and WebSocket, notification to last write)\n",
+             j["fanout_us_p50"].get<double>(), j["fanout_us_p99"].get<double>(), j["fanout_us_max"].get<double>());
   fmt::print("  late ticks {}  skipped {}  dropped frames {}\n", j["late_ticks"].get<uint64_t>(), j["skipped_ticks"].get<uint64_t>(),
              j["dropped_frames"].get<uint64_t>());
   if (j.contains("lod")) {

@@ -5,6 +5,7 @@
 // frames in sequence, and a batch a socket cannot take at once goes on
 // whole, its stream never torn. Bounded: a few seconds of frames each.
 #include <dirent.h>
+#include <sys/socket.h>
 
 #include <chrono>
 #include <fstream>
@@ -103,6 +104,11 @@ TEST(ThreadTeam, EveryPartRunsOncePerRoundAndTheJoinSeesItsWrites) {
   team.stop();
   team.stop();  // idempotent
   EXPECT_FALSE(thread_names().contains("team-test3"));
+  team.run(part);  // stopped: every part on the caller, none waited for
+  for (int k = 0; k < kParts; ++k) {
+    EXPECT_EQ(slots[k].runs, 501u) << "part " << k;
+    EXPECT_EQ(slots[k].thread, std::this_thread::get_id()) << "part " << k;
+  }
 
   ThreadTeam alone(1, "team-test");  // one part: on the caller, no thread, no start() needed
   std::size_t ran = 99;
@@ -133,7 +139,7 @@ TEST(IoThreads, ThreadCountOutOfRangeIsAnError) {
   EXPECT_NE(port.error().find("io_threads"), std::string::npos) << port.error();
 }
 
-// Six clients on three writers (two each, round-robin): every client gets
+// Six clients on three writers (two each): every client gets
 // every avatar's frames in sequence, whichever thread wrote them, with every
 // gap counted as a drop, and the stats reply and the thread names say how
 // many writers there are.
@@ -182,6 +188,11 @@ TEST(IoThreads, EveryClientGetsEveryAvatarInSequence) {
   auto st = clients[0].await_reply("stats", 3000ms, [](const client::Message&) {});
   ASSERT_TRUE(st) << st.error();
   EXPECT_EQ((*st)["io_threads"], 3);
+  // Six sendmsg calls and more per round: the rounds took time, and their percentiles are in order.
+  const auto& sr = (*st)["since_reset"];
+  EXPECT_GT(sr["fanout_us_max"].get<double>(), 0);
+  EXPECT_LE(sr["fanout_us_p50"].get<double>(), sr["fanout_us_p99"].get<double>());
+  EXPECT_LE(sr["fanout_us_p99"].get<double>(), sr["fanout_us_max"].get<double>());
   const auto names = thread_names();
   EXPECT_TRUE(names.contains("posecast-io1"));
   EXPECT_TRUE(names.contains("posecast-io2"));
@@ -197,7 +208,8 @@ TEST(IoThreads, EveryClientGetsEveryAvatarInSequence) {
 TEST(IoThreads, ABatchTheSocketCannotTakeGoesOnWhole) {
   constexpr int kAvatars = 8;
   test::TestServer s(kAvatars, 60, [](ServerOptions& o) { o.io_threads = 2; });
-  client::Connection reader, stalled;  // round-robin: writer 0 (the I/O thread), then writer 1
+  // While both have a batch, the reader's is the I/O thread's share and the stalled one's the writer's.
+  client::Connection reader, stalled;
   ASSERT_TRUE(reader.connect("127.0.0.1", s.port, 2000ms));
   ASSERT_TRUE(reader.handshake("io-threads-reader", 2000ms));
   ASSERT_TRUE(stalled.connect("127.0.0.1", s.port, 2000ms));
@@ -237,4 +249,41 @@ TEST(IoThreads, ABatchTheSocketCannotTakeGoesOnWhole) {
   }
   EXPECT_GE(poses, std::size_t(kAvatars) * 10);
   check_in_sequence(stalled_frames, "stalled");
+}
+
+// A client on a writer's share resets its connection while it is streamed
+// to: the server closes it (its read or the writer's next write finds the
+// reset; the close is the I/O thread's either way), and the other clients go
+// on in sequence.
+TEST(IoThreads, AResetOnAWriterClosesThatClientOnly) {
+  constexpr int kAvatars = 4, kClients = 4;
+  test::TestServer s(kAvatars, 60, [](ServerOptions& o) { o.io_threads = 2; });
+  std::vector<client::Connection> clients(kClients);
+  for (int c = 0; c < kClients; ++c) {
+    ASSERT_TRUE(clients[c].connect("127.0.0.1", s.port, 2000ms));
+    ASSERT_TRUE(clients[c].handshake("io-threads-reset-" + std::to_string(c), 2000ms));
+    ASSERT_TRUE(clients[c].send_request(subscribe_all()));
+  }
+  for (int c = 0; c < kClients; ++c) ASSERT_TRUE(clients[c].read(2000ms)) << "client " << c;
+  // The last of the shares is a writer thread's: an abortive close (RST) there.
+  const linger abort_on_close{1, 0};
+  ASSERT_EQ(::setsockopt(clients[kClients - 1].native_handle(), SOL_SOCKET, SO_LINGER, &abort_on_close, sizeof abort_on_close), 0);
+  clients[kClients - 1].close();
+  std::vector<std::map<uint32_t, std::vector<proto::PoseHeader>>> frames(kClients - 1);
+  const auto deadline = std::chrono::steady_clock::now() + 3s;
+  while (std::chrono::steady_clock::now() < deadline &&
+         (s.app->stats().clients.load() != uint32_t(kClients - 1) || frames[0][0].size() < 20)) {
+    for (int c = 0; c < kClients - 1; ++c) {
+      auto m = clients[c].read(200ms);
+      if (!m || m->type != proto::MessageType::kPose) continue;
+      auto h = proto::decode_pose_header(m->body);
+      ASSERT_TRUE(h);
+      frames[c][h->avatar_id].push_back(*h);
+    }
+  }
+  EXPECT_EQ(s.app->stats().clients.load(), uint32_t(kClients - 1));
+  for (int c = 0; c < kClients - 1; ++c) {
+    EXPECT_EQ(frames[c].size(), std::size_t(kAvatars)) << "client " << c;
+    check_in_sequence(frames[c], "client " + std::to_string(c));
+  }
 }
