@@ -9,6 +9,7 @@
 #include <sys/socket.h>
 
 #include <chrono>
+#include <map>
 #include <cstring>
 #include <regex>
 #include <thread>
@@ -28,6 +29,7 @@
 #include "proto/control.h"
 #include "proto/framing.h"
 #include "proto/handshake.h"
+#include "proto/pose_frame.h"
 #include "server/corked_stream.h"
 #include "tests/support/http_exchange.h"
 #include "tests/support/test_server.h"
@@ -177,6 +179,64 @@ TEST(WebSocket, StreamsTheSameMessagesAsTcp) {
     ASSERT_GE(seq.size(), 60u);
     for (std::size_t i = 1; i < seq.size(); ++i) EXPECT_EQ(seq[i], seq[i - 1] + 1) << "avatar " << id;
   }
+}
+
+// --io-threads 2 (issue 14 item 2): WebSocket batches stay on the I/O
+// thread's asynchronous write while the TCP clients' go to the writers'
+// shares; admitted WebSocket, TCP, TCP, every client gets both avatars'
+// frames in sequence, every gap counted as a drop.
+TEST(WebSocket, StreamsBesideTcpClientsWithWriterThreads) {
+  TestServer s(2, 60, [](server::ServerOptions& o) {
+    o.http_port = 0;
+    o.io_threads = 2;
+  });
+  WsClient ws;
+  welcome(ws, s.http_port);
+  ASSERT_FALSE(ws.send(control_message(R"({"type":"subscribe","avatars":"*","encoding":"TRS_Q","space":"local"})")));
+  std::vector<client::Connection> tcp(2);
+  proto::ControlRequest sub;
+  sub.type = proto::RequestType::kSubscribe;
+  sub.avatars = {true, {}};
+  for (auto& c : tcp) {
+    ASSERT_TRUE(c.connect("127.0.0.1", s.port, 2000ms));
+    ASSERT_TRUE(c.handshake("ws-beside-tcp", 2000ms));
+    ASSERT_TRUE(c.send_request(sub));
+  }
+  constexpr std::size_t kFrames = 30;
+  std::vector<std::map<uint32_t, std::vector<uint32_t>>> sequences(3);  // WebSocket, then the TCP clients
+  const auto enough = [&](const auto& seq) {
+    return seq.size() == 2 && seq.begin()->second.size() >= kFrames && seq.rbegin()->second.size() >= kFrames;
+  };
+  const auto record = [](std::map<uint32_t, std::vector<uint32_t>>& seq, const client::Message& m) {
+    if (m.type != proto::MessageType::kPose) return;
+    auto h = proto::decode_pose_header(m.body);
+    ASSERT_TRUE(h);
+    seq[h->avatar_id].push_back(h->sequence);
+  };
+  const auto deadline = std::chrono::steady_clock::now() + 5s;
+  const auto all = [&] { return enough(sequences[0]) && enough(sequences[1]) && enough(sequences[2]); };
+  while (std::chrono::steady_clock::now() < deadline && !all()) {
+    if (!enough(sequences[0])) {
+      auto m = ws.read();
+      ASSERT_TRUE(m) << m.error().message();
+      record(sequences[0], *m);
+    }
+    for (std::size_t c = 0; c < tcp.size(); ++c) {
+      if (enough(sequences[c + 1])) continue;
+      if (auto m = tcp[c].read(200ms)) record(sequences[c + 1], *m);
+    }
+  }
+  uint64_t gaps = 0;
+  for (std::size_t c = 0; c < sequences.size(); ++c) {
+    ASSERT_TRUE(enough(sequences[c])) << "client " << c;
+    for (const auto& [id, seq] : sequences[c])
+      for (std::size_t i = 1; i < seq.size(); ++i) {
+        const auto step = int32_t(seq[i] - seq[i - 1]);
+        EXPECT_GT(step, 0) << "client " << c << " avatar " << id;
+        if (step > 0) gaps += uint64_t(step - 1);
+      }
+  }
+  EXPECT_LE(gaps, s.app->stats().dropped_frames.load());
 }
 
 TEST(WebSocket, NeverReadingClientDoesNotDisturbATcpClientAndIsDisconnected) {
