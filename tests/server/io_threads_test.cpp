@@ -54,6 +54,15 @@ proto::ControlRequest subscribe_all(proto::Encoding encoding = proto::Encoding::
   return sub;
 }
 
+// Connects every client, each subscribed to every avatar in TRS_Q.
+void connect_subscribed(std::vector<client::Connection>& clients, uint16_t port, const std::string& name) {
+  for (std::size_t c = 0; c < clients.size(); ++c) {
+    ASSERT_TRUE(clients[c].connect("127.0.0.1", port, 2000ms));
+    ASSERT_TRUE(clients[c].handshake(name + std::to_string(c), 2000ms));
+    ASSERT_TRUE(clients[c].send_request(subscribe_all()));
+  }
+}
+
 // Checks one client's frames per avatar: sequences and ticks grow
 // (CONVENTIONS.md 8); returns the sequence gaps, which the server must have
 // counted as dropped.
@@ -148,11 +157,7 @@ TEST(IoThreads, EveryClientGetsEveryAvatarInSequence) {
   constexpr std::size_t kFrames = 20;
   test::TestServer s(kAvatars, 60, [](ServerOptions& o) { o.io_threads = 3; });
   std::vector<client::Connection> clients(kClients);
-  for (int c = 0; c < kClients; ++c) {
-    ASSERT_TRUE(clients[c].connect("127.0.0.1", s.port, 2000ms));
-    ASSERT_TRUE(clients[c].handshake("io-threads-test-" + std::to_string(c), 2000ms));
-    ASSERT_TRUE(clients[c].send_request(subscribe_all()));
-  }
+  ASSERT_NO_FATAL_FAILURE(connect_subscribed(clients, s.port, "io-threads-test-"));
   std::vector<std::map<uint32_t, std::vector<proto::PoseHeader>>> frames(kClients);
   const auto enough = [&](int c) {
     if (frames[c].size() < std::size_t(kAvatars)) return false;
@@ -259,11 +264,7 @@ TEST(IoThreads, AResetOnAWriterClosesThatClientOnly) {
   constexpr int kAvatars = 4, kClients = 4;
   test::TestServer s(kAvatars, 60, [](ServerOptions& o) { o.io_threads = 2; });
   std::vector<client::Connection> clients(kClients);
-  for (int c = 0; c < kClients; ++c) {
-    ASSERT_TRUE(clients[c].connect("127.0.0.1", s.port, 2000ms));
-    ASSERT_TRUE(clients[c].handshake("io-threads-reset-" + std::to_string(c), 2000ms));
-    ASSERT_TRUE(clients[c].send_request(subscribe_all()));
-  }
+  ASSERT_NO_FATAL_FAILURE(connect_subscribed(clients, s.port, "io-threads-reset-"));
   for (int c = 0; c < kClients; ++c) ASSERT_TRUE(clients[c].read(2000ms)) << "client " << c;
   // The last of the shares is a writer thread's: an abortive close (RST) there.
   const linger abort_on_close{1, 0};
