@@ -8,8 +8,8 @@
 #include <array>
 #include <functional>
 #include <map>
-#include <string>
 #include <memory>
+#include <string>
 #include <string_view>
 #include <vector>
 
@@ -88,11 +88,11 @@ class SessionRegistry {
   MemoryBudget& memory_budget() { return budget_; }
 
  private:
-  boost::asio::io_context& io_;
-  std::vector<std::unique_ptr<AvatarSim>>& avatars_;
   // Times one fan-out round (since `start`) into the since-reset statistics.
   void record_round(Session::Clock::time_point start);
 
+  boost::asio::io_context& io_;
+  std::vector<std::unique_ptr<AvatarSim>>& avatars_;
   ServerStats& stats_;
   MemoryBudget budget_;
   std::vector<std::shared_ptr<Session>> sessions_;
