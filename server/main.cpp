@@ -172,6 +172,12 @@ int main(int argc, char** argv) {
     return 2;
   }
   if (app.count("--tick-threads") == 0) opt.tick_threads = default_tick_threads(opt.io_threads);
+  // Each tick waits for its last worker and each fan-out for its last
+  // writer: threads that share a core make both wait for each other.
+  if (const int cpus = usable_cpus(); opt.tick_threads + opt.io_threads > cpus)
+    log_event(LogLevel::kWarn, "threads_over_cpus",
+              {{"tick_threads", opt.tick_threads}, {"io_threads", opt.io_threads}, {"cpus", cpus},
+               {"why", "a tick waits for its last worker and a fan-out for its last writer: threads sharing a core delay both"}});
   opt.stats_interval_s = stats;
   if ((!publish_scene.empty() || !relay.empty()) && opt.nats_url.empty()) {
     log_event(LogLevel::kError, "bad_usage", {{"error", "--publish and --relay need --nats URL"}});

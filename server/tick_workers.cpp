@@ -34,12 +34,13 @@ tl::expected<int, std::string> check_tick_threads(int threads) {
   return threads;
 }
 
-int default_tick_threads(int io_threads) {
+int usable_cpus() {
   cpu_set_t set;
   CPU_ZERO(&set);
-  int cpus = sched_getaffinity(0, sizeof set, &set) == 0 ? CPU_COUNT(&set) : int(std::thread::hardware_concurrency());
-  return std::clamp(cpus - io_threads, 1, kMaxTickThreads);
+  return sched_getaffinity(0, sizeof set, &set) == 0 ? CPU_COUNT(&set) : int(std::thread::hardware_concurrency());
 }
+
+int default_tick_threads(int io_threads) { return std::clamp(usable_cpus() - io_threads, 1, kMaxTickThreads); }
 
 bool rebalance_partition(std::span<const float> costs, std::size_t items, std::span<const std::size_t> bounds,
                          std::span<std::size_t> next) {

@@ -51,11 +51,13 @@ inline constexpr int kMaxTickThreads = 64;
 // another core's cache.
 inline constexpr double kRebalanceMinGain = 0.05;
 
+// The CPUs this process may run on: its affinity mask, so taskset and
+// cpusets count.
+int usable_cpus();
 // Checks a --tick-threads value: 1 .. kMaxTickThreads.
 tl::expected<int, std::string> check_tick_threads(int threads);
-// The binary's default: the CPUs this process may run on (its affinity mask,
-// so taskset and cpusets count) less the I/O threads (--io-threads), at
-// least 1, at most kMaxTickThreads.
+// The binary's default: usable_cpus() less the I/O threads (--io-threads),
+// at least 1, at most kMaxTickThreads.
 int default_tick_threads(int io_threads = 1);
 
 // Splits `items` items into n = bounds.size() - 1 contiguous ranges of
