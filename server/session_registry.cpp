@@ -61,7 +61,6 @@ void SessionRegistry::fan_out() {
       a->io_latest[k] = slot ? &a->io_frames(StreamKind(k))->take(*slot) : nullptr;
     }
   }
-  ready_.clear();
   for (std::size_t i = 0; i < sessions_.size(); ++i)
     if (Session& s = *sessions_[i]; s.prepare_fanout(now)) ready_.push_back(&s);
   // Writer w takes the w-th of n contiguous, equal shares: balanced every
@@ -75,7 +74,7 @@ void SessionRegistry::fan_out() {
   };
   writers_.run(write);
   for (Session* s : ready_) s->finish_fanout_write();
-  ready_.clear();  // purge may free them
+  ready_.clear();  // empty between rounds: purge may free them
   purge();
   record_round(now);
 }

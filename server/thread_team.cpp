@@ -12,7 +12,7 @@ ThreadTeam::ThreadTeam(int threads, std::string name_prefix)
     : size_(std::max(threads, 1)), name_prefix_(std::move(name_prefix)) {}
 
 void ThreadTeam::start() {
-  if (started_ || stopping_.load(std::memory_order_relaxed)) return;
+  if (!threads_.empty() || stopping_.load(std::memory_order_relaxed)) return;
   threads_.reserve(std::size_t(size_ - 1));
   try {
     for (std::size_t k = 1; k < std::size_t(size_); ++k) {
@@ -25,18 +25,13 @@ void ThreadTeam::start() {
     }
   } catch (...) {
     // Short of threads, a round would wait for ever: none is kept.
-    stop_threads();
+    stop();
     throw;
   }
-  started_ = true;
 }
 
 void ThreadTeam::stop() {
   if (stopping_.load(std::memory_order_relaxed)) return;
-  stop_threads();
-}
-
-void ThreadTeam::stop_threads() {
   stopping_.store(true, std::memory_order_relaxed);
   generation_.fetch_add(1, std::memory_order_release);
   generation_.notify_all();
@@ -63,13 +58,11 @@ void ThreadTeam::run_erased(PartFn fn, void* part) {
     for (std::size_t k = 0; k < std::size_t(size_); ++k) fn(part, k);
     return;
   }
-  {
-    fn_ = fn, part_ = part;
-    pending_.store(uint32_t(size_ - 1), std::memory_order_relaxed);
-    // Release: the caller's writes, fn_, part_ and pending_ happen-before every thread's acquire.
-    generation_.fetch_add(1, std::memory_order_release);
-    generation_.notify_all();
-  }
+  fn_ = fn, part_ = part;
+  pending_.store(uint32_t(size_ - 1), std::memory_order_relaxed);
+  // Release: the caller's writes, fn_, part_ and pending_ happen-before every thread's acquire.
+  generation_.fetch_add(1, std::memory_order_release);
+  generation_.notify_all();
   fn(part, 0);
   for (uint32_t left = pending_.load(std::memory_order_acquire); left != 0; left = pending_.load(std::memory_order_acquire))
     pending_.wait(left, std::memory_order_acquire);

@@ -48,7 +48,6 @@ class ThreadTeam {
   using PartFn = void (*)(void*, std::size_t);
   void run_erased(PartFn fn, void* part);
   void serve(std::size_t k);
-  void stop_threads();
 
   int size_;
   std::string name_prefix_;
@@ -61,7 +60,6 @@ class ThreadTeam {
   std::atomic<uint32_t> generation_{0};
   std::atomic<uint32_t> pending_{0};  // parts 1 .. N-1 not yet done with this round
   std::atomic<bool> stopping_{false};
-  bool started_ = false;
 };
 
 }  // namespace posecast::server
