@@ -1,9 +1,14 @@
-// One full server tick (advance + sample + model space + palette + TRS_Q
-// encode of every avatar, as TickLoop runs it) for 1, 100 and 1,000 avatars
-// of the demo humanoid and of 64/256-joint rigs, against the naive baseline
-// (bench_rig.h) for the same avatars in the same run. s_per_joint = time per
-// joint per tick. Argument simd: the SIMD path forced (1 = sse2, 2 = avx2).
+// One server tick (advance + sample + TRS_Q encode of every avatar, as a
+// tick worker runs it; model space and the palette are computed only for a
+// matrix stream's subscribers, and BM_TickPalette adds one) for 1, 100 and
+// 1,000 avatars of the demo humanoid and of 64/256-joint rigs, against the
+// naive baseline (bench_rig.h: sample, model space, palette) for the same
+// avatars in the same run. s_per_joint = time per joint per tick. Argument
+// simd: the SIMD path forced (1 = sse2, 2 = avx2).
 #include <benchmark/benchmark.h>
+
+#include <map>
+#include <tuple>
 
 #include "bench/bench_rig.h"
 #include "bench/per_joint_counter.h"
@@ -25,7 +30,7 @@ struct Fleet {
   uint64_t tick = 0;
   std::vector<server::StreamSubscriber> fills;  // BM_TickLod4's fill subscribers
 
-  Fleet(anim::RigDocument d, int count, uint8_t lod = proto::kLodAuto) : doc(std::move(d)), naive(doc) {
+  Fleet(anim::RigDocument d, int count, uint8_t lod = proto::kLodAuto, bool palette = false) : doc(std::move(d)), naive(doc) {
     asset = std::make_shared<const anim::GltfAsset>(*anim::import_gltf_memory(anim::write_glb(doc), "bench.glb"));
     for (int i = 0; i < count; ++i) {
       server::LoadedAvatar la;
@@ -36,23 +41,29 @@ struct Fleet {
       la.asset = asset;
       la.source = "bench.glb";
       avatars.push_back(std::make_unique<server::AvatarSim>(uint32_t(i), la));
-      server::PoseStream& s = avatars.back()->stream(server::StreamKind::kTrsQ);
-      s.enable(avatars.back()->max_frame_bytes(server::StreamKind::kTrsQ));
-      s.subscribers = 1;  // one subscriber: every avatar is encoded once per tick
+      subscribe(server::StreamKind::kTrsQ);  // one subscriber: every avatar is encoded once per tick
+      if (palette) subscribe(server::StreamKind::kMat43Palette);
     }
+  }
+  void subscribe(server::StreamKind k) {
+    server::PoseStream& s = avatars.back()->stream(k);
+    s.enable(avatars.back()->max_frame_bytes(k));
+    s.subscribers = 1;
   }
   std::size_t joints() const { return asset->skins[0].skeleton.joint_count(); }
   // The next tick of every avatar, as the tick loop runs it.
-  void run_tick(anim::MixerScratch& scratch) {
+  void run_tick(server::TickScratch& scratch) {
     ++tick;
     for (auto& a : avatars) a->run_tick(tick, 1.0 / 30, 1.0 / 30, scratch);
   }
 };
 
-Fleet& fleet(int rig, int count) {
-  static std::map<std::pair<int, int>, std::unique_ptr<Fleet>> cache;
-  auto& f = cache[{rig, count}];
-  if (!f) f = std::make_unique<Fleet>(rig == 0 ? anim::make_demo_humanoid() : bench::make_bench_rig(rig == 1 ? 64 : 256), count);
+Fleet& fleet(int rig, int count, bool palette = false) {
+  static std::map<std::tuple<int, int, bool>, std::unique_ptr<Fleet>> cache;
+  auto& f = cache[{rig, count, palette}];
+  if (!f)
+    f = std::make_unique<Fleet>(rig == 0 ? anim::make_demo_humanoid() : bench::make_bench_rig(rig == 1 ? 64 : 256), count,
+                                proto::kLodAuto, palette);
   return *f;
 }
 
@@ -61,11 +72,11 @@ void label(benchmark::State& state, int rig) {
   state.SetLabel(names[rig]);
 }
 
-void BM_Tick(benchmark::State& state) {
+void run_fleet(benchmark::State& state, bool palette) {
   const bench::SimdPathArg simd(state, 2);
   if (!simd.ok()) return;
-  Fleet& f = fleet(int(state.range(0)), int(state.range(1)));
-  anim::MixerScratch scratch(anim::kMaxNodes);  // as the tick loop holds it
+  Fleet& f = fleet(int(state.range(0)), int(state.range(1)), palette);
+  server::TickScratch scratch;  // as each tick worker holds it
   for (auto _ : state) {
     f.run_tick(scratch);
     benchmark::ClobberMemory();
@@ -73,6 +84,12 @@ void BM_Tick(benchmark::State& state) {
   bench::set_per_joint_time(state, f.joints() * f.avatars.size());
   label(state, int(state.range(0)));
 }
+
+void BM_Tick(benchmark::State& state) { run_fleet(state, false); }
+// Every avatar with a palette subscriber beside the TRS_Q one (a skinning
+// client): the tick also computes model space and the palette (issue 14's
+// "full tick") and encodes one MAT43 palette frame.
+void BM_TickPalette(benchmark::State& state) { run_fleet(state, true); }
 
 // Level of detail: 100 demo avatars at lod 4, without (fill 0) and with
 // (fill 1) a fill subscriber on their stream (PROTOCOL.md §6 "Interpolated
@@ -89,7 +106,7 @@ void BM_TickLod4(benchmark::State& state) {
     for (auto& a : f->avatars)
       if (fill) f->fills.push_back(a->subscribe_fill(server::StreamKind::kTrsQ));
   }
-  anim::MixerScratch scratch(anim::kMaxNodes);
+  server::TickScratch scratch;
   for (auto _ : state) {
     f->run_tick(scratch);
     benchmark::ClobberMemory();
@@ -121,6 +138,9 @@ void BM_TickNaive(benchmark::State& state) {
 
 BENCHMARK(BM_Tick)
     ->ArgsProduct({{0, 1, 2}, {1, 100, 1000}, {bench::kSse2Arg, bench::kAvx2Arg}})
+    ->ArgNames({"rig", "avatars", "simd"})->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_TickPalette)
+    ->ArgsProduct({{0, 1}, {1, 1000}, {bench::kSse2Arg, bench::kAvx2Arg}})
     ->ArgNames({"rig", "avatars", "simd"})->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_TickLod4)->Arg(0)->Arg(1)->ArgName("fill")->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_TickNaive)->ArgsProduct({{0, 1, 2}, {1, 100, 1000}})->ArgNames({"rig", "avatars"})->Unit(benchmark::kMicrosecond);

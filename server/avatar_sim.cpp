@@ -56,8 +56,7 @@ AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded)
   lod_policy_ = loaded.spec.lod;
   set_rate(lod_policy_ == proto::kLodAuto ? 1 : lod_policy_);
   current_lod = lod_policy_;
-  pose_ = anim::SkeletonPose(*skeleton_);
-  model_joints_.resize(skeleton_->joint_count());
+  locals_.resize(skeleton_->node_count());
   const proto::SkeletonMessage msg = proto::describe_avatar(skin, clip_names_, id_, name_, source_);
   layout_ = proto::PoseLayout::from(msg);
   auto bytes = std::make_shared<std::vector<std::byte>>(proto::measure(msg));
@@ -159,7 +158,7 @@ void AvatarSim::set_live_source(LivePoseSource* source) {
   set_rate(1);  // a live pose is passed on as it comes
   live_state.store(LiveState::kWaiting, std::memory_order_relaxed);
   // Until a sender speaks, the rest pose.
-  for (std::size_t n = 0; n < pose_.locals.size(); ++n) pose_.locals[n] = skeleton_->rest_pose[n];
+  for (std::size_t n = 0; n < locals_.size(); ++n) locals_[n] = skeleton_->rest_pose[n];
   frame_.sample_time = 0;
   evaluate_live();
 }
@@ -184,12 +183,12 @@ void AvatarSim::evaluate_live() {
   if (const LivePose* p = live_->take_latest()) {
     const vmc::VmcRig& rig = live_->rig();
     if (!rig.root_chain.empty()) {
-      anim::Transform& top = pose_.locals[rig.root_chain.front()];
+      anim::Transform& top = locals_[rig.root_chain.front()];
       top.translation = p->root.translation;
       top.rotation = p->root.rotation;
       for (std::size_t k = 1; k < rig.root_chain.size(); ++k) {
-        pose_.locals[rig.root_chain[k]].translation = {};
-        pose_.locals[rig.root_chain[k]].rotation = {};
+        locals_[rig.root_chain[k]].translation = {};
+        locals_[rig.root_chain[k]].rotation = {};
       }
     }
     for (std::size_t i = 0; i < rig.bones.size(); ++i) {
@@ -199,10 +198,10 @@ void AvatarSim::evaluate_live() {
       if (i != 0) wanted.translation = skeleton_->rest_pose[b.node].translation;
       if (b.chain.size() > 1) {
         anim::Transform between;
-        for (std::size_t k = 0; k + 1 < b.chain.size(); ++k) between = vmc::compose(between, pose_.locals[b.chain[k]]);
+        for (std::size_t k = 0; k + 1 < b.chain.size(); ++k) between = vmc::compose(between, locals_[b.chain[k]]);
         wanted = vmc::compose(inverse_rigid(between), wanted);
       }
-      anim::Transform& local = pose_.locals[b.node];
+      anim::Transform& local = locals_[b.node];
       local.translation = wanted.translation;
       local.rotation = wanted.rotation;
     }
@@ -213,14 +212,6 @@ void AvatarSim::evaluate_live() {
   if (live_received_ns_ != 0)
     live_state.store(now - live_received_ns_ > kLiveStaleNs ? LiveState::kStale : LiveState::kLive,
                      std::memory_order_relaxed);
-  update_models();
-}
-
-void AvatarSim::update_models() {
-  const anim::LocalToModelJob l2m{.parents = skeleton_->parents, .locals = pose_.locals, .models = pose_.models};
-  const anim::PaletteJob palette{.models = pose_.models, .joint_nodes = skeleton_->joint_nodes,
-                                 .inverse_binds = skeleton_->inverse_binds, .palette = pose_.palette};
-  (void)(l2m.Run() && palette.Run());  // sized at creation: cannot fail
 }
 
 AvatarSim::FrameInfo AvatarSim::sample(std::span<anim::Transform> out, anim::MixerScratch& scratch) {
@@ -232,8 +223,7 @@ AvatarSim::FrameInfo AvatarSim::sample(std::span<anim::Transform> out, anim::Mix
 
 void AvatarSim::evaluate(anim::MixerScratch& scratch) {
   if (live_ != nullptr) return evaluate_live();
-  frame_ = sample(pose_.locals, scratch);
-  update_models();
+  frame_ = sample(locals_, scratch);
 }
 
 void AvatarSim::publish_mirrors() {
@@ -247,17 +237,24 @@ void AvatarSim::publish_mirrors() {
   current_world[3].store(float(frame_.world.yaw), std::memory_order_relaxed);
 }
 
-std::size_t AvatarSim::encode(uint64_t tick) {
+std::size_t AvatarSim::encode(uint64_t tick, TickScratch& scratch) {
   if (mixer_changed_ && !live_ && !relayed_) mixer_history.record(tick, mixer_.state());
   mixer_changed_ = false;
-  return encode_streams(tick, false, update_rate_);
+  return encode_streams(tick, false, update_rate_, scratch);
 }
 
 // An interpolated frame repeats the sequence of the exact frame before it
 // (PROTOCOL.md §6) and goes only to the streams with fill subscribers.
-std::size_t AvatarSim::encode_streams(uint64_t tick, bool interpolated, uint8_t rate) {
+std::size_t AvatarSim::encode_streams(uint64_t tick, bool interpolated, uint8_t rate, TickScratch& scratch) {
   std::size_t frames = 0;
   bool produced = false;
+  // Model space, computed at the first matrix stream that takes this frame
+  // (the kinds are in that order: model before palette); TRS and local frames
+  // carry the locals, and most avatars have no other subscriber.
+  const std::span<anim::Mat34> models = std::span(scratch.models).first(locals_.size());
+  const std::span<anim::Mat34> model_joints = std::span(scratch.model_joints).first(layout_.joint_count);
+  const std::span<anim::Mat34> palette = std::span(scratch.palette).first(layout_.joint_count);
+  bool models_done = false;
   const bool root_moved = !live_ && root_motion_ != anim::RootMotionMode::kOff && root_node_ >= 0;
   const auto flags = uint16_t((!live_ && frame_.blended ? proto::kPoseFlagBlended : 0) |
                               (root_moved ? proto::kPoseFlagRootMoved : 0) | proto::pose_lod_flags(rate) |
@@ -272,14 +269,24 @@ std::size_t AvatarSim::encode_streams(uint64_t tick, bool interpolated, uint8_t 
     if (!produced && !interpolated) ++sequence_;
     produced = true;
     const StreamKind kind = StreamKind(k);
-    if (kind == StreamKind::kMat43Model)
-      for (std::size_t j = 0; j < model_joints_.size(); ++j) model_joints_[j] = pose_.models[skeleton_->joint_nodes[j]];
+    std::span<const anim::Mat34> matrices;
+    if (kind == StreamKind::kMat43Model || kind == StreamKind::kMat43Palette) {
+      // Sized for kMaxNodes, and the skeleton's own arrays: cannot fail.
+      if (!models_done) (void)anim::LocalToModelJob{.parents = skeleton_->parents, .locals = locals_, .models = models}.Run();
+      models_done = true;
+      if (kind == StreamKind::kMat43Model) {
+        for (std::size_t j = 0; j < model_joints.size(); ++j) model_joints[j] = models[skeleton_->joint_nodes[j]];
+        matrices = model_joints;
+      } else {
+        (void)anim::PaletteJob{.models = models, .joint_nodes = skeleton_->joint_nodes,
+                               .inverse_binds = skeleton_->inverse_binds, .palette = palette}.Run();
+        matrices = palette;
+      }
+    }
     const proto::PoseHeader h{.avatar_id = id_, .sequence = sequence_, .tick = tick,
                               .clip = live_ ? proto::kLiveClip : uint16_t(frame_.clip), .encoding = encoding_of(kind),
                               .space = space_of(kind), .sample_time = frame_.sample_time, .flags = flags, .world = world};
-    const proto::PoseInput in{pose_.locals, kind == StreamKind::kMat43Model ? std::span<const anim::Mat34>(model_joints_)
-                                                                           : std::span<const anim::Mat34>(pose_.palette)};
-    auto size = proto::encode_pose(layout_, h, in, s.back_buffer());
+    auto size = proto::encode_pose(layout_, h, {locals_, matrices}, s.back_buffer());
     if (!size) continue;  // cannot happen with buffers sized by max_pose_bytes
     s.publish(*size, sequence_, interpolated);
     ++frames;
@@ -287,25 +294,24 @@ std::size_t AvatarSim::encode_streams(uint64_t tick, bool interpolated, uint8_t 
   return frames;
 }
 
-std::size_t AvatarSim::update(uint64_t tick, double dt, double period_s, anim::MixerScratch& scratch) {
+std::size_t AvatarSim::update(uint64_t tick, double dt, double period_s, TickScratch& scratch) {
   if (ahead_tick_ != 0 && ahead_tick_ == tick) {
     // Sampled for this tick at the last update, and the clock stands here.
-    std::copy(fill_poses_->ahead.begin(), fill_poses_->ahead.end(), pose_.locals.begin());
+    std::copy(fill_poses_->ahead.begin(), fill_poses_->ahead.end(), locals_.begin());
     frame_ = fill_poses_->ahead_info;
-    update_models();
   } else {
     // Ahead of a tick the server skipped: on from there.
     advance(updated_ ? double(tick - clock_tick_) * period_s : dt);
     clock_tick_ = tick;
-    evaluate(scratch);
+    evaluate(scratch.mixer);
   }
   ahead_tick_ = 0;
-  const std::size_t frames = encode(tick);
+  const std::size_t frames = encode(tick, scratch);
   publish_mirrors();
   updated_ = true;
   last_update_tick_ = tick;
   schedule_next_update();
-  if (wants_fill()) sample_ahead(period_s, scratch);
+  if (wants_fill()) sample_ahead(period_s, scratch.mixer);
   return frames;
 }
 
@@ -338,7 +344,7 @@ bool AvatarSim::wants_fill() const {
 // now instead of then (the cost of the update moves, it does not double).
 void AvatarSim::sample_ahead(double period_s, anim::MixerScratch& scratch) {
   FillPoses& f = *fill_poses_;
-  std::copy(pose_.locals.begin(), pose_.locals.end(), f.from.begin());
+  std::copy(locals_.begin(), locals_.end(), f.from.begin());
   f.from_info = frame_;
   f.from_tick = last_update_tick_;
   f.from_rate = update_rate_;
@@ -369,23 +375,18 @@ void AvatarSim::rewind() {
   ahead_tick_ = 0;
 }
 
-std::size_t AvatarSim::fill(uint64_t tick) {
+std::size_t AvatarSim::fill(uint64_t tick, TickScratch& scratch) {
   // Past it: the server skipped the update's tick, and due() takes it next.
   if (tick >= ahead_tick_ || !has_fill_subscribers()) return 0;
   const FillPoses& f = *fill_poses_;
   const float u = float(double(tick - f.from_tick) / double(ahead_tick_ - f.from_tick));
   const anim::BlendLayer between[] = {{.transforms = f.from, .weight = 1 - u}, {.transforms = f.ahead, .weight = u}};
-  (void)anim::BlendingJob{.layers = between, .rest_pose = skeleton_->rest_pose, .output = pose_.locals}.Run();  // sized at creation
-  // Model space and the palette only for the matrix streams that take fill
-  // frames: TRS frames carry the locals.
-  if (streams_[std::size_t(StreamKind::kMat43Model)].fill_subscribers.load(std::memory_order_relaxed) > 0 ||
-      streams_[std::size_t(StreamKind::kMat43Palette)].fill_subscribers.load(std::memory_order_relaxed) > 0)
-    update_models();
+  (void)anim::BlendingJob{.layers = between, .rest_pose = skeleton_->rest_pose, .output = locals_}.Run();  // sized at creation
   frame_ = f.from_info;
   const anim::PlanarMotion& a = f.from_info.world;
   const anim::PlanarMotion& b = f.ahead_info.world;
   frame_.world = {a.x + (b.x - a.x) * u, a.z + (b.z - a.z) * u, anim::wrap_angle(a.yaw + anim::wrap_angle(b.yaw - a.yaw) * u)};
-  return encode_streams(tick, true, f.from_rate);
+  return encode_streams(tick, true, f.from_rate, scratch);
 }
 
 void AvatarSim::set_update_rate(uint8_t rate) {

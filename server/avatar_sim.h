@@ -13,9 +13,10 @@
 
 #include "anim/clip.h"
 #include "anim/gltf_import.h"
+#include "anim/limits.h"
+#include "anim/math.h"
 #include "anim/mixer.h"
 #include "anim/playback.h"
-#include "anim/pose.h"
 #include "proto/pose_frame.h"
 #include "server/command_queue.h"
 #include "server/live_pose.h"
@@ -32,6 +33,20 @@ inline constexpr std::size_t kStreamKinds = 5;
 StreamKind stream_kind(proto::Encoding e, proto::Space s);
 proto::Encoding encoding_of(StreamKind k);
 proto::Space space_of(StreamKind k);
+
+// What one thread's tick holds for the avatars it runs one after another
+// (TickWorkers keeps one per worker), sized for anim::kMaxNodes: the mixer's
+// layer samples, and model space and the palette. Only the avatar's own
+// encode in the same tick reads those two, so no avatar keeps them: a tick
+// of many avatars writes one copy that stays in cache instead of one per
+// avatar that memory takes back (BENCHMARKS.md "Bytes touched per avatar
+// per tick").
+struct TickScratch {
+  anim::MixerScratch mixer{anim::kMaxNodes};
+  std::vector<anim::Mat34> models = std::vector<anim::Mat34>(anim::kMaxNodes);        // per node
+  std::vector<anim::Mat34> model_joints = std::vector<anim::Mat34>(anim::kMaxNodes);  // the joints' models, for model-space frames
+  std::vector<anim::Mat34> palette = std::vector<anim::Mat34>(anim::kMaxNodes);       // per joint
+};
 
 class AvatarSim {
  public:
@@ -55,9 +70,9 @@ class AvatarSim {
   // a stream has fill subscribers (below). An update advances it by the
   // periods (`period_s` each) since its last one, or by `dt`, the tick
   // loop's own step, before its first.
-  std::size_t run_tick(uint64_t tick, double dt, double period_s, anim::MixerScratch& scratch) {
+  std::size_t run_tick(uint64_t tick, double dt, double period_s, TickScratch& scratch) {
     if (due(tick)) return update(tick, dt, period_s, scratch);
-    return ahead_tick_ != 0 ? fill(tick) : 0;
+    return ahead_tick_ != 0 ? fill(tick, scratch) : 0;
   }
   bool due(uint64_t tick) const { return tick >= next_update_tick_; }
   // Clocks, fades and ramps by dt; with root motion "apply", the root
@@ -71,8 +86,9 @@ class AvatarSim {
   void set_live_source(LivePoseSource* source);
   // Encodes every stream that has subscribers; returns frames encoded. First
   // records the mixer's state in mixer_history when this tick changed it
-  // (an applied command, or the first tick).
-  std::size_t encode(uint64_t tick);
+  // (an applied command, or the first tick). Model space and the palette are
+  // computed into `scratch` only for the matrix streams that take the frame.
+  std::size_t encode(uint64_t tick, TickScratch& scratch);
   // Fill (PROTOCOL.md §6 "Interpolated frames"): subscribers that need a
   // frame on every tick (subscribe "fill", VMC output) count themselves in a
   // stream's PoseStream::fill_subscribers. While one does and the avatar
@@ -179,7 +195,7 @@ class AvatarSim {
     bool blended = false;
     anim::PlanarMotion world;
   };
-  FrameInfo frame_;  // of the pose in pose_
+  FrameInfo frame_;  // of the pose in locals_
   bool mixer_changed_ = true;  // record the state at the next encode(): the first tick's, then each command's
   // Root motion (anim/root_motion.h): the mode, the node it reads (-1: no
   // joint, root motion does nothing), and the world transform it integrates
@@ -191,8 +207,7 @@ class AvatarSim {
   void play(const AvatarCommand& c);
   // The mixer's pose into `out`, made in place for root motion.
   FrameInfo sample(std::span<anim::Transform> out, anim::MixerScratch& scratch);
-  anim::SkeletonPose pose_;
-  std::vector<anim::Mat34> model_joints_;  // models of the joints only, for model-space frames
+  std::vector<anim::Transform> locals_;  // per node: the pose its frames carry
   proto::PoseLayout layout_;
   std::shared_ptr<const std::vector<std::byte>> skeleton_message_;
   std::array<PoseStream, kStreamKinds> streams_;
@@ -219,21 +234,20 @@ class AvatarSim {
   bool wants_fill() const;
   void sample_ahead(double period_s, anim::MixerScratch& scratch);
   void rewind();
-  std::size_t fill(uint64_t tick);
-  std::size_t encode_streams(uint64_t tick, bool interpolated, uint8_t rate);
+  std::size_t fill(uint64_t tick, TickScratch& scratch);
+  std::size_t encode_streams(uint64_t tick, bool interpolated, uint8_t rate, TickScratch& scratch);
   void publish_mirrors();
   // Level of detail (tick thread).
   uint8_t lod_policy_ = proto::kLodAuto;
   uint8_t update_rate_ = 1;
   bool updated_ = false;  // once it has been updated by a tick
   uint64_t last_update_tick_ = 0, next_update_tick_ = 0;
-  std::size_t update(uint64_t tick, double dt, double period_s, anim::MixerScratch& scratch);
+  std::size_t update(uint64_t tick, double dt, double period_s, TickScratch& scratch);
   void schedule_next_update();
   void set_rate(uint8_t rate);  // update_rate_ and current_update_rate together
   LivePoseSource* live_ = nullptr;
   int64_t live_received_ns_ = 0;
   void evaluate_live();
-  void update_models();  // locals -> models -> palette
 };
 
 }  // namespace posecast::server

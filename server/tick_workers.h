@@ -6,7 +6,7 @@
 // done: no lock, no allocation, no logging.
 //
 // Each worker runs AvatarSim::run_tick over one contiguous range of
-// AvatarList::by_id with a MixerScratch of its own. An avatar is on exactly
+// AvatarList::by_id with a TickScratch of its own. An avatar is on exactly
 // one range per tick and the ranges move only between ticks, so an avatar's
 // state, streams and history are written by one thread at a time and need
 // no lock; run() returning happens-after every worker's writes.
@@ -43,7 +43,7 @@ namespace posecast::server {
 
 // --tick-threads: worker 0 plus at most 63 threads, so that every worker's
 // name fits pthread's 15 characters (posecast-tick63) and the workers'
-// scratch (one anim::MixerScratch each, sized for kMaxNodes) stays bounded.
+// scratch (one TickScratch each, sized for kMaxNodes) stays bounded.
 inline constexpr int kMaxTickThreads = 64;
 // A rebalance moves the boundaries only when the model predicts that the
 // costliest worker gets at least this much cheaper: measurements on a shared
@@ -117,7 +117,7 @@ class TickWorkers {
   // One per worker, each on its own cache lines: the fields a worker
   // writes every tick would otherwise bounce between cores.
   struct alignas(64) Worker {
-    anim::MixerScratch scratch{anim::kMaxNodes};
+    TickScratch scratch;
     std::size_t begin = 0, end = 0;  // this tick's range (set by run() before the release)
     uint64_t frames = 0;             // this tick's
     // This tick's level-of-detail gather over the range, copied out in

@@ -57,7 +57,7 @@ class BareServer {
     // The frames: each avatar's first TRS_Q frame, as the server encodes it.
     auto loaded = server::load_scene(server::demo_scene(o.avatars));
     if (!loaded) throw std::runtime_error("cannot load the demo scene");
-    anim::MixerScratch scratch(anim::kMaxNodes);
+    server::TickScratch scratch;
     for (std::size_t i = 0; i < loaded->size(); ++i) {
       server::AvatarSim sim(uint32_t(i), (*loaded)[i]);
       server::PoseStream& s = sim.stream(server::StreamKind::kTrsQ);

@@ -43,7 +43,7 @@ struct Played {
     if (fill) fill_subscriber = avatar.subscribe_fill(kKind);
   }
   // This tick's frame, if the avatar produced one.
-  std::optional<Frame> tick(uint64_t t, anim::MixerScratch& scratch) {
+  std::optional<Frame> tick(uint64_t t, TickScratch& scratch) {
     avatar.run_tick(t, kPeriod, kPeriod, scratch);
     const PoseStream::Slot* slot = avatar.stream(kKind).take_latest();
     if (slot == nullptr) return std::nullopt;
@@ -95,7 +95,7 @@ void expect_between(const Frame& a, const Frame& f, const Frame& b) {
 TEST(LodFill, ExactFramesUnchangedAndTheTicksBetweenInterpolated) {
   const std::vector<LoadedAvatar> loaded = *load_scene(demo_scene(1));
   Played plain(loaded[0], false), filled(loaded[0], true);
-  anim::MixerScratch scratch(anim::kMaxNodes);
+  TickScratch scratch;
   // Walking across the floor (clip 2, root motion "apply") at every 4th tick.
   for (Played* p : {&plain, &filled}) {
     AvatarCommand c = command_for(p->avatar);
@@ -175,7 +175,7 @@ TEST(LodFill, ExactFramesUnchangedAndTheTicksBetweenInterpolated) {
 TEST(LodFill, OnlyWhileAFillSubscriberIsThere) {
   const std::vector<LoadedAvatar> loaded = *load_scene(demo_scene(1));
   Played filled(loaded[0], true);
-  anim::MixerScratch scratch(anim::kMaxNodes);
+  TickScratch scratch;
   AvatarCommand c = command_for(filled.avatar);
   c.set_lod = true;
   c.lod = 2;
@@ -203,7 +203,7 @@ TEST(LodFill, PaletteFillFramesAreThePaletteOfTheInterpolatedLocals) {
   PoseStream& palette_stream = a.stream(StreamKind::kMat43Palette);
   palette_stream.enable(a.max_frame_bytes(StreamKind::kMat43Palette));
   StreamSubscriber sub(palette_stream), fill = a.subscribe_fill(StreamKind::kMat43Palette);
-  anim::MixerScratch scratch(anim::kMaxNodes);
+  TickScratch scratch;
   AvatarCommand c = command_for(a);
   c.set_lod = true;
   c.lod = 4;

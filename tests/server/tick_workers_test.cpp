@@ -113,7 +113,7 @@ constexpr uint64_t kTicks = 4 * kLodAdjustTicks + 3;
 Frames reference_frames(const std::vector<LoadedAvatar>& scene, bool with_hole) {
   Avatars avatars(scene);
   if (with_hole) avatars.list.by_id[3] = nullptr;  // a removed avatar
-  anim::MixerScratch scratch(anim::kMaxNodes);
+  TickScratch scratch;
   Frames frames;
   for (uint64_t tick = 1; tick <= kTicks; ++tick) {
     before_tick(avatars.list, tick);

@@ -1,0 +1,122 @@
+// AvatarSim's matrix frames: model space and the palette live in the tick's
+// scratch (TickScratch), computed during the avatar's own encode and only
+// for the matrix streams that take the frame. Two avatars of different rigs
+// run one after another on one scratch, as a tick worker runs them; each
+// model-space and palette frame must be its own TRS_F32 frame of the same
+// tick composed with GLM in double (parent x T x R x S, then x the inverse
+// bind), whichever of the two streams it has and whatever ran before it.
+#include <memory>
+#include <vector>
+
+#include <glm/gtc/matrix_transform.hpp>
+#include <glm/gtc/quaternion.hpp>
+#include <glm/glm.hpp>
+#include <gtest/gtest.h>
+
+#include "anim/gltf_import.h"
+#include "anim/rig_document.h"
+#include "proto/wire.h"
+#include "server/avatar_sim.h"
+#include "server/scene.h"
+
+using namespace posecast;
+using namespace posecast::server;
+
+namespace {
+
+constexpr double kPeriod = 1.0 / 60;
+
+glm::dmat4 local_matrix(const anim::Transform& l) {
+  return glm::translate(glm::dmat4(1), glm::dvec3(l.translation.x, l.translation.y, l.translation.z)) *
+         glm::mat4_cast(glm::dquat(l.rotation.w, l.rotation.x, l.rotation.y, l.rotation.z)) *
+         glm::scale(glm::dmat4(1), glm::dvec3(l.scale.x, l.scale.y, l.scale.z));
+}
+
+// One avatar with a TRS_F32 subscriber and subscribers of `matrix_kinds`.
+struct Subscribed {
+  AvatarSim avatar;
+  std::vector<StreamKind> matrix_kinds;
+  std::vector<StreamSubscriber> subscribers;
+  Subscribed(uint32_t id, const LoadedAvatar& loaded, std::vector<StreamKind> kinds)
+      : avatar(id, loaded), matrix_kinds(std::move(kinds)) {
+    subscribe(StreamKind::kTrsF32);
+    for (const StreamKind k : matrix_kinds) subscribe(k);
+  }
+  void subscribe(StreamKind k) {
+    avatar.stream(k).enable(avatar.max_frame_bytes(k));
+    subscribers.emplace_back(avatar.stream(k));
+  }
+  // This tick's frame of stream k decoded into `locals` or `matrices`.
+  proto::PoseHeader take(StreamKind k, std::vector<anim::Transform>& locals, std::vector<anim::Mat34>& matrices) {
+    const PoseStream::Slot* slot = avatar.stream(k).take_latest();
+    EXPECT_NE(slot, nullptr);
+    if (slot == nullptr) return {};
+    locals.resize(avatar.layout().node_count);
+    matrices.resize(avatar.layout().joint_count);
+    const std::span<const std::byte> body(slot->bytes.get() + proto::kHeaderBytes, slot->size - proto::kHeaderBytes);
+    const auto h = proto::decode_pose(avatar.layout(), body, {locals, matrices});
+    EXPECT_TRUE(h);
+    return h.value_or(proto::PoseHeader{});
+  }
+  // This tick's matrix frames against its TRS_F32 frame; returns the frames compared.
+  int check(uint64_t tick) {
+    std::vector<anim::Transform> locals, unused_locals;
+    std::vector<anim::Mat34> unused, matrices;
+    const proto::PoseHeader trs = take(StreamKind::kTrsF32, locals, unused);
+    EXPECT_EQ(trs.tick, tick);
+    const anim::Skeleton& sk = avatar.skeleton();
+    std::vector<glm::dmat4> models(sk.node_count());
+    for (std::size_t n = 0; n < sk.node_count(); ++n)
+      models[n] = sk.parents[n] < 0 ? local_matrix(locals[n]) : models[std::size_t(sk.parents[n])] * local_matrix(locals[n]);
+    int compared = 0;
+    for (const StreamKind k : matrix_kinds) {
+      const proto::PoseHeader h = take(k, unused_locals, matrices);
+      EXPECT_EQ(h.tick, tick);
+      EXPECT_EQ(h.sequence, trs.sequence);
+      for (std::size_t j = 0; j < sk.joint_count(); ++j) {
+        glm::dmat4 want = models[std::size_t(sk.joint_nodes[j])];
+        if (k == StreamKind::kMat43Palette) {
+          glm::dmat4 inverse_bind(1);
+          for (int r = 0; r < 3; ++r)
+            for (int c = 0; c < 4; ++c) inverse_bind[c][r] = sk.inverse_binds[j](r, c);
+          want = want * inverse_bind;
+        }
+        for (int r = 0; r < 3; ++r)
+          for (int c = 0; c < 4; ++c)
+            EXPECT_NEAR(matrices[j](r, c), want[c][r], 1e-4)
+                << "avatar " << avatar.id() << " kind " << int(k) << " joint " << j << " tick " << tick;
+      }
+      ++compared;
+    }
+    return compared;
+  }
+};
+
+LoadedAvatar loaded_rig(const anim::RigDocument& doc) {
+  LoadedAvatar la;
+  la.spec.name = "rig";
+  la.source = "rig.glb";
+  la.asset = std::make_shared<const anim::GltfAsset>(*anim::import_gltf_memory(anim::write_glb(doc), "rig.glb"));
+  return la;
+}
+
+}  // namespace
+
+TEST(AvatarSim, MatrixFramesOfAvatarsSharingOneScratchAreEachTheirOwn) {
+  const std::vector<LoadedAvatar> demo = *load_scene(demo_scene(1));
+  const LoadedAvatar rig = loaded_rig(anim::make_random_rig(40, 7));
+  // The larger rig first, so the demo avatar after it would read the rig's
+  // matrices if it took any it had not computed itself; a palette stream
+  // without a model-space one needs model space all the same.
+  Subscribed big(0, rig, {StreamKind::kMat43Model, StreamKind::kMat43Palette});
+  Subscribed small(1, demo[0], {StreamKind::kMat43Palette});
+  Subscribed model_only(2, rig, {StreamKind::kMat43Model});
+  ASSERT_GT(big.avatar.skeleton().node_count(), small.avatar.skeleton().node_count());
+  TickScratch scratch;
+  int compared = 0;
+  for (uint64_t t = 1; t <= 6; ++t) {
+    for (Subscribed* s : {&big, &small, &model_only}) s->avatar.run_tick(t, kPeriod, kPeriod, scratch);
+    for (Subscribed* s : {&big, &small, &model_only}) compared += s->check(t);
+  }
+  EXPECT_EQ(compared, 6 * 4);
+}
