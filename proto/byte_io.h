@@ -22,6 +22,17 @@ class ByteWriter {
   void i16(int16_t v) { put(uint16_t(v), 2); }
   void i32(int32_t v) { put(uint32_t(v), 4); }
   void f32(float v) { put(std::bit_cast<uint32_t>(v), 4); }
+  // n floats, little-endian (CONVENTIONS.md), with one bound check: on a
+  // little-endian host, their bytes as they are.
+  void f32s(const float* v, std::size_t n) {
+    if (!reserve(4 * n)) return;
+    if constexpr (std::endian::native == std::endian::little) {
+      std::memcpy(out_.data() + pos_, v, 4 * n);
+      pos_ += 4 * n;
+    } else {
+      for (std::size_t i = 0; i < n; ++i) put(std::bit_cast<uint32_t>(v[i]), 4);
+    }
+  }
   void bytes(const void* p, std::size_t n) {
     if (!reserve(n)) return;
     std::memcpy(out_.data() + pos_, p, n);
@@ -77,6 +88,17 @@ class ByteReader {
     uint32_t u;
     if (!get(u)) return false;
     v = std::bit_cast<float>(u);
+    return true;
+  }
+  // n little-endian floats (ByteWriter::f32s) with one bound check.
+  bool f32s(float* v, std::size_t n) {
+    if (!ok_ || remaining() < 4 * n) return ok_ = false;
+    if constexpr (std::endian::native == std::endian::little) {
+      std::memcpy(v, in_.data() + pos_, 4 * n);
+      pos_ += 4 * n;
+    } else {
+      for (std::size_t i = 0; i < n; ++i) f32(v[i]);
+    }
     return true;
   }
   // A view of the next n bytes (no copy).

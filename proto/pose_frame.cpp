@@ -78,13 +78,13 @@ Result<std::size_t> encode_pose(const PoseLayout& layout, const PoseHeader& h, c
       if (h.encoding == Encoding::kMat43F32) {
         float c[12];
         anim::to_columns_4x3(uses_locals ? anim::matrix_from_transform(in.locals[i]) : in.matrices[i], c);
-        for (float v : c) w.f32(v);
+        w.f32s(c, 12);
       } else {
         const anim::Transform& t = in.locals[i];
         const anim::Quat q = anim::canonical(t.rotation);
-        for (float v : {t.translation.x, t.translation.y, t.translation.z, q.x, q.y, q.z, q.w, t.scale.x, t.scale.y,
-                        t.scale.z})
-          w.f32(v);
+        const float v[10] = {t.translation.x, t.translation.y, t.translation.z, q.x, q.y, q.z, q.w,
+                             t.scale.x, t.scale.y, t.scale.z};
+        w.f32s(v, 10);
       }
     }
     if (!w.ok()) return Fail(ProtoError::kTooLarge);
@@ -153,10 +153,9 @@ Result<PoseHeader> decode_pose(const PoseLayout& layout, std::span<const std::by
   ByteReader r(payload);
   for (uint16_t i = 0; i < h.count; ++i) {
     float v[12];
-    for (std::size_t k = 0; k < per; ++k) {
-      r.f32(v[k]);
+    r.f32s(v, per);  // the payload's size is checked above
+    for (std::size_t k = 0; k < per; ++k)
       if (!std::isfinite(v[k])) return Fail(ProtoError::kNonFinite);
-    }
     if (per == 12) {
       out.matrices[i] = anim::from_columns_4x3(v);
     } else {
