@@ -56,14 +56,11 @@ AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded)
   lod_policy_ = loaded.spec.lod;
   set_rate(lod_policy_ == proto::kLodAuto ? 1 : lod_policy_);
   current_lod = lod_policy_;
-  locals_.resize(skeleton_->node_count());
   const proto::SkeletonMessage msg = proto::describe_avatar(skin, clip_names_, id_, name_, source_);
   layout_ = proto::PoseLayout::from(msg);
   auto bytes = std::make_shared<std::vector<std::byte>>(proto::measure(msg));
   bytes->resize(proto::encode(msg, *bytes).value_or(0));
   skeleton_message_ = std::move(bytes);
-  anim::MixerScratch scratch(skeleton_->node_count());  // at load: the first pose before any tick
-  evaluate(scratch);
 }
 
 AvatarSim::AvatarSim(uint32_t id, proto::SkeletonMessage skeleton, std::span<const StreamKind> kinds, std::string relay_server)
@@ -158,7 +155,7 @@ void AvatarSim::set_live_source(LivePoseSource* source) {
   set_rate(1);  // a live pose is passed on as it comes
   live_state.store(LiveState::kWaiting, std::memory_order_relaxed);
   // Until a sender speaks, the rest pose.
-  for (std::size_t n = 0; n < locals_.size(); ++n) locals_[n] = skeleton_->rest_pose[n];
+  live_locals_.assign(skeleton_->rest_pose.begin(), skeleton_->rest_pose.end());
   frame_.sample_time = 0;
   evaluate_live();
 }
@@ -183,12 +180,12 @@ void AvatarSim::evaluate_live() {
   if (const LivePose* p = live_->take_latest()) {
     const vmc::VmcRig& rig = live_->rig();
     if (!rig.root_chain.empty()) {
-      anim::Transform& top = locals_[rig.root_chain.front()];
+      anim::Transform& top = live_locals_[rig.root_chain.front()];
       top.translation = p->root.translation;
       top.rotation = p->root.rotation;
       for (std::size_t k = 1; k < rig.root_chain.size(); ++k) {
-        locals_[rig.root_chain[k]].translation = {};
-        locals_[rig.root_chain[k]].rotation = {};
+        live_locals_[rig.root_chain[k]].translation = {};
+        live_locals_[rig.root_chain[k]].rotation = {};
       }
     }
     for (std::size_t i = 0; i < rig.bones.size(); ++i) {
@@ -198,10 +195,10 @@ void AvatarSim::evaluate_live() {
       if (i != 0) wanted.translation = skeleton_->rest_pose[b.node].translation;
       if (b.chain.size() > 1) {
         anim::Transform between;
-        for (std::size_t k = 0; k + 1 < b.chain.size(); ++k) between = vmc::compose(between, locals_[b.chain[k]]);
+        for (std::size_t k = 0; k + 1 < b.chain.size(); ++k) between = vmc::compose(between, live_locals_[b.chain[k]]);
         wanted = vmc::compose(inverse_rigid(between), wanted);
       }
-      anim::Transform& local = locals_[b.node];
+      anim::Transform& local = live_locals_[b.node];
       local.translation = wanted.translation;
       local.rotation = wanted.rotation;
     }
@@ -221,9 +218,14 @@ AvatarSim::FrameInfo AvatarSim::sample(std::span<anim::Transform> out, anim::Mix
   return {.clip = mixer_.dominant_clip(), .sample_time = mixer_.dominant_time(), .blended = mixer_.blended(), .world = world_};
 }
 
-void AvatarSim::evaluate(anim::MixerScratch& scratch) {
-  if (live_ != nullptr) return evaluate_live();
-  frame_ = sample(locals_, scratch);
+std::span<const anim::Transform> AvatarSim::evaluate(TickScratch& scratch) {
+  if (live_ != nullptr) {
+    evaluate_live();
+    return live_locals_;
+  }
+  const std::span<anim::Transform> pose = std::span(scratch.locals).first(skeleton_->node_count());
+  frame_ = sample(pose, scratch.mixer);
+  return pose;
 }
 
 void AvatarSim::publish_mirrors() {
@@ -237,21 +239,22 @@ void AvatarSim::publish_mirrors() {
   current_world[3].store(float(frame_.world.yaw), std::memory_order_relaxed);
 }
 
-std::size_t AvatarSim::encode(uint64_t tick, TickScratch& scratch) {
+std::size_t AvatarSim::encode(uint64_t tick, std::span<const anim::Transform> pose, TickScratch& scratch) {
   if (mixer_changed_ && !live_ && !relayed_) mixer_history.record(tick, mixer_.state());
   mixer_changed_ = false;
-  return encode_streams(tick, false, update_rate_, scratch);
+  return encode_streams(tick, false, update_rate_, pose, scratch);
 }
 
 // An interpolated frame repeats the sequence of the exact frame before it
 // (PROTOCOL.md §6) and goes only to the streams with fill subscribers.
-std::size_t AvatarSim::encode_streams(uint64_t tick, bool interpolated, uint8_t rate, TickScratch& scratch) {
+std::size_t AvatarSim::encode_streams(uint64_t tick, bool interpolated, uint8_t rate,
+                                      std::span<const anim::Transform> pose, TickScratch& scratch) {
   std::size_t frames = 0;
   bool produced = false;
   // Model space, computed at the first matrix stream that takes this frame
   // (the kinds are in that order: model before palette); TRS and local frames
   // carry the locals, and most avatars have no other subscriber.
-  const std::span<anim::Mat34> models = std::span(scratch.models).first(locals_.size());
+  const std::span<anim::Mat34> models = std::span(scratch.models).first(pose.size());
   const std::span<anim::Mat34> model_joints = std::span(scratch.model_joints).first(layout_.joint_count);
   const std::span<anim::Mat34> palette = std::span(scratch.palette).first(layout_.joint_count);
   bool models_done = false;
@@ -272,7 +275,7 @@ std::size_t AvatarSim::encode_streams(uint64_t tick, bool interpolated, uint8_t 
     std::span<const anim::Mat34> matrices;
     if (kind == StreamKind::kMat43Model || kind == StreamKind::kMat43Palette) {
       // Sized for kMaxNodes, and the skeleton's own arrays: cannot fail.
-      if (!models_done) (void)anim::LocalToModelJob{.parents = skeleton_->parents, .locals = locals_, .models = models}.Run();
+      if (!models_done) (void)anim::LocalToModelJob{.parents = skeleton_->parents, .locals = pose, .models = models}.Run();
       models_done = true;
       if (kind == StreamKind::kMat43Model) {
         for (std::size_t j = 0; j < model_joints.size(); ++j) model_joints[j] = models[skeleton_->joint_nodes[j]];
@@ -286,7 +289,7 @@ std::size_t AvatarSim::encode_streams(uint64_t tick, bool interpolated, uint8_t 
     const proto::PoseHeader h{.avatar_id = id_, .sequence = sequence_, .tick = tick,
                               .clip = live_ ? proto::kLiveClip : uint16_t(frame_.clip), .encoding = encoding_of(kind),
                               .space = space_of(kind), .sample_time = frame_.sample_time, .flags = flags, .world = world};
-    auto size = proto::encode_pose(layout_, h, {locals_, matrices}, s.back_buffer());
+    auto size = proto::encode_pose(layout_, h, {pose, matrices}, s.back_buffer());
     if (!size) continue;  // cannot happen with buffers sized by max_pose_bytes
     s.publish(*size, sequence_, interpolated);
     ++frames;
@@ -295,23 +298,25 @@ std::size_t AvatarSim::encode_streams(uint64_t tick, bool interpolated, uint8_t 
 }
 
 std::size_t AvatarSim::update(uint64_t tick, double dt, double period_s, TickScratch& scratch) {
+  std::span<const anim::Transform> pose;
   if (ahead_tick_ != 0 && ahead_tick_ == tick) {
     // Sampled for this tick at the last update, and the clock stands here.
-    std::copy(fill_poses_->ahead.begin(), fill_poses_->ahead.end(), locals_.begin());
+    // sample_ahead below copies it to `from` before it samples the next one.
+    pose = fill_poses_->ahead;
     frame_ = fill_poses_->ahead_info;
   } else {
     // Ahead of a tick the server skipped: on from there.
     advance(updated_ ? double(tick - clock_tick_) * period_s : dt);
     clock_tick_ = tick;
-    evaluate(scratch.mixer);
+    pose = evaluate(scratch);
   }
   ahead_tick_ = 0;
-  const std::size_t frames = encode(tick, scratch);
+  const std::size_t frames = encode(tick, pose, scratch);
   publish_mirrors();
   updated_ = true;
   last_update_tick_ = tick;
   schedule_next_update();
-  if (wants_fill()) sample_ahead(period_s, scratch.mixer);
+  if (wants_fill()) sample_ahead(pose, period_s, scratch.mixer);
   return frames;
 }
 
@@ -342,9 +347,9 @@ bool AvatarSim::wants_fill() const {
 // After the exact frame of last_update_tick_: its pose and the mixer's state
 // are kept, and the clock moves on to the next update, whose pose is sampled
 // now instead of then (the cost of the update moves, it does not double).
-void AvatarSim::sample_ahead(double period_s, anim::MixerScratch& scratch) {
+void AvatarSim::sample_ahead(std::span<const anim::Transform> pose, double period_s, anim::MixerScratch& scratch) {
   FillPoses& f = *fill_poses_;
-  std::copy(locals_.begin(), locals_.end(), f.from.begin());
+  std::copy(pose.begin(), pose.end(), f.from.begin());
   f.from_info = frame_;
   f.from_tick = last_update_tick_;
   f.from_rate = update_rate_;
@@ -381,12 +386,13 @@ std::size_t AvatarSim::fill(uint64_t tick, TickScratch& scratch) {
   const FillPoses& f = *fill_poses_;
   const float u = float(double(tick - f.from_tick) / double(ahead_tick_ - f.from_tick));
   const anim::BlendLayer between[] = {{.transforms = f.from, .weight = 1 - u}, {.transforms = f.ahead, .weight = u}};
-  (void)anim::BlendingJob{.layers = between, .rest_pose = skeleton_->rest_pose, .output = locals_}.Run();  // sized at creation
+  const std::span<anim::Transform> pose = std::span(scratch.locals).first(skeleton_->node_count());
+  (void)anim::BlendingJob{.layers = between, .rest_pose = skeleton_->rest_pose, .output = pose}.Run();  // sized for kMaxNodes
   frame_ = f.from_info;
   const anim::PlanarMotion& a = f.from_info.world;
   const anim::PlanarMotion& b = f.ahead_info.world;
   frame_.world = {a.x + (b.x - a.x) * u, a.z + (b.z - a.z) * u, anim::wrap_angle(a.yaw + anim::wrap_angle(b.yaw - a.yaw) * u)};
-  return encode_streams(tick, true, f.from_rate, scratch);
+  return encode_streams(tick, true, f.from_rate, pose, scratch);
 }
 
 void AvatarSim::set_update_rate(uint8_t rate) {

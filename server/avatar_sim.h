@@ -36,13 +36,14 @@ proto::Space space_of(StreamKind k);
 
 // What one thread's tick holds for the avatars it runs one after another
 // (TickWorkers keeps one per worker), sized for anim::kMaxNodes: the mixer's
-// layer samples, and model space and the palette. Only the avatar's own
-// encode in the same tick reads those two, so no avatar keeps them: a tick
-// of many avatars writes one copy that stays in cache instead of one per
-// avatar that memory takes back (BENCHMARKS.md "Bytes touched per avatar
-// per tick").
+// layer samples, a played avatar's pose, its model space and its palette.
+// Only the avatar's own encode (and its fill's copy) in the same tick reads
+// the last three, so no avatar keeps them: a tick of many avatars writes one
+// copy that stays in cache instead of one per avatar that memory takes back
+// (BENCHMARKS.md "Bytes touched per avatar per tick").
 struct TickScratch {
   anim::MixerScratch mixer{anim::kMaxNodes};
+  std::vector<anim::Transform> locals = std::vector<anim::Transform>(anim::kMaxNodes);  // per node
   std::vector<anim::Mat34> models = std::vector<anim::Mat34>(anim::kMaxNodes);        // per node
   std::vector<anim::Mat34> model_joints = std::vector<anim::Mat34>(anim::kMaxNodes);  // the joints' models, for model-space frames
   std::vector<anim::Mat34> palette = std::vector<anim::Mat34>(anim::kMaxNodes);       // per joint
@@ -78,17 +79,9 @@ class AvatarSim {
   // Clocks, fades and ramps by dt; with root motion "apply", the root
   // motion of that step composed onto the world transform (no allocation).
   void advance(double dt);
-  // `scratch` (max_nodes >= this skeleton's node count) holds the layers'
-  // samples while they are blended; the tick shares one among all avatars.
-  void evaluate(anim::MixerScratch& scratch);
   // Before the tick starts: the avatar's pose comes from `source` from now on
   // (its clip is no longer played; frames are flagged live, PROTOCOL.md §6).
   void set_live_source(LivePoseSource* source);
-  // Encodes every stream that has subscribers; returns frames encoded. First
-  // records the mixer's state in mixer_history when this tick changed it
-  // (an applied command, or the first tick). Model space and the palette are
-  // computed into `scratch` only for the matrix streams that take the frame.
-  std::size_t encode(uint64_t tick, TickScratch& scratch);
   // Fill (PROTOCOL.md §6 "Interpolated frames"): subscribers that need a
   // frame on every tick (subscribe "fill", VMC output) count themselves in a
   // stream's PoseStream::fill_subscribers. While one does and the avatar
@@ -195,7 +188,7 @@ class AvatarSim {
     bool blended = false;
     anim::PlanarMotion world;
   };
-  FrameInfo frame_;  // of the pose in locals_
+  FrameInfo frame_;  // of the pose this tick encodes
   bool mixer_changed_ = true;  // record the state at the next encode(): the first tick's, then each command's
   // Root motion (anim/root_motion.h): the mode, the node it reads (-1: no
   // joint, root motion does nothing), and the world transform it integrates
@@ -207,7 +200,9 @@ class AvatarSim {
   void play(const AvatarCommand& c);
   // The mixer's pose into `out`, made in place for root motion.
   FrameInfo sample(std::span<anim::Transform> out, anim::MixerScratch& scratch);
-  std::vector<anim::Transform> locals_;  // per node: the pose its frames carry
+  // Per node: a live avatar's pose, which each received pose updates in part
+  // (sized by set_live_source; a played avatar's pose is in the TickScratch).
+  std::vector<anim::Transform> live_locals_;
   proto::PoseLayout layout_;
   std::shared_ptr<const std::vector<std::byte>> skeleton_message_;
   std::array<PoseStream, kStreamKinds> streams_;
@@ -232,10 +227,19 @@ class AvatarSim {
   void enable_fill();
   bool has_fill_subscribers() const;
   bool wants_fill() const;
-  void sample_ahead(double period_s, anim::MixerScratch& scratch);
+  void sample_ahead(std::span<const anim::Transform> pose, double period_s, anim::MixerScratch& scratch);
   void rewind();
   std::size_t fill(uint64_t tick, TickScratch& scratch);
-  std::size_t encode_streams(uint64_t tick, bool interpolated, uint8_t rate, TickScratch& scratch);
+  // This update's pose: sampled into scratch.locals, or a live avatar's.
+  std::span<const anim::Transform> evaluate(TickScratch& scratch);
+  // Encodes every stream that has subscribers; returns frames encoded. First
+  // records the mixer's state in mixer_history when this tick changed it
+  // (an applied command, or the first tick).
+  std::size_t encode(uint64_t tick, std::span<const anim::Transform> pose, TickScratch& scratch);
+  // Model space and the palette of `pose` are computed into `scratch` only
+  // for the matrix streams that take the frame.
+  std::size_t encode_streams(uint64_t tick, bool interpolated, uint8_t rate, std::span<const anim::Transform> pose,
+                             TickScratch& scratch);
   void publish_mirrors();
   // Level of detail (tick thread).
   uint8_t lod_policy_ = proto::kLodAuto;

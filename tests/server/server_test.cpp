@@ -582,8 +582,9 @@ TEST(Server, HandshakeTimeoutAndMaxClients) {
 }
 
 TEST(Server, OverrunsSkipTicksInsteadOfBursting) {
-  // 8,000 avatars at 240 Hz: each tick's work (~8 ms here) exceeds the 4.2 ms period.
-  TestServer s(8000, 240);
+  // 24,000 avatars at 240 Hz: each tick's work (advance and sample, ~10 ms
+  // here, nothing subscribed) exceeds the 4.2 ms period.
+  TestServer s(24000, 240);
   auto c = connect(s.port);
   std::this_thread::sleep_for(1500ms);
   proto::ControlRequest stats;
