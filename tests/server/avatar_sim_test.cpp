@@ -5,6 +5,10 @@
 // model-space and palette frame must be its own TRS_F32 frame of the same
 // tick composed with GLM in double (parent x T x R x S, then x the inverse
 // bind), whichever of the two streams it has and whatever ran before it.
+// A live (VMC) avatar keeps its own pose between received poses, beside
+// played avatars that write theirs into the same scratch.
+#include <chrono>
+#include <cmath>
 #include <memory>
 #include <vector>
 
@@ -17,7 +21,9 @@
 #include "anim/rig_document.h"
 #include "proto/wire.h"
 #include "server/avatar_sim.h"
+#include "server/live_pose.h"
 #include "server/scene.h"
+#include "vmc/bone_map.h"
 
 using namespace posecast;
 using namespace posecast::server;
@@ -58,8 +64,9 @@ struct Subscribed {
     EXPECT_TRUE(h);
     return h.value_or(proto::PoseHeader{});
   }
-  // This tick's matrix frames against its TRS_F32 frame; returns the frames compared.
-  int check(uint64_t tick) {
+  // This tick's matrix frames against its TRS_F32 frame; returns the frames
+  // compared. `locals_out`: the TRS_F32 frame's pose.
+  int check(uint64_t tick, std::vector<anim::Transform>* locals_out = nullptr) {
     std::vector<anim::Transform> locals, unused_locals;
     std::vector<anim::Mat34> unused, matrices;
     const proto::PoseHeader trs = take(StreamKind::kTrsF32, locals, unused);
@@ -88,6 +95,7 @@ struct Subscribed {
       }
       ++compared;
     }
+    if (locals_out != nullptr) *locals_out = locals;
     return compared;
   }
 };
@@ -119,4 +127,42 @@ TEST(AvatarSim, MatrixFramesOfAvatarsSharingOneScratchAreEachTheirOwn) {
     for (Subscribed* s : {&big, &small, &model_only}) compared += s->check(t);
   }
   EXPECT_EQ(compared, 6 * 4);
+}
+
+TEST(AvatarSim, ALiveAvatarKeepsItsPoseBetweenReceivedPoses) {
+  const std::vector<LoadedAvatar> demo = *load_scene(demo_scene(1));
+  const LoadedAvatar rig = loaded_rig(anim::make_random_rig(40, 7));
+  Subscribed live(0, demo[0], {StreamKind::kMat43Model, StreamKind::kMat43Palette});
+  Subscribed played(1, rig, {StreamKind::kMat43Palette});
+  LivePoseSource source(*vmc::build_vmc_rig(live.avatar.skeleton()));
+  live.avatar.set_live_source(&source);
+  // One bone turned 40 degrees about x, sent once before the first tick.
+  const vmc::VmcRig& vrig = source.rig();
+  std::size_t turned = 1;
+  while (turned < vrig.bones.size() && vrig.bones[turned].chain.size() != 1) ++turned;
+  ASSERT_LT(turned, vrig.bones.size());
+  const float half = 0.5f * 40 * anim::kPi / 180;
+  const anim::Quat sent{std::sin(half), 0, 0, std::cos(half)};
+  LivePose& p = source.back();
+  p.bones[turned].rotation = sent;
+  p.received[turned] = 1;
+  p.received_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                      std::chrono::steady_clock::now().time_since_epoch()).count();
+  source.publish();
+  TickScratch scratch;
+  std::vector<anim::Transform> first, later;
+  for (uint64_t t = 1; t <= 4; ++t) {
+    live.avatar.run_tick(t, kPeriod, kPeriod, scratch);
+    played.avatar.run_tick(t, kPeriod, kPeriod, scratch);  // writes its pose where a played avatar's goes
+    EXPECT_EQ(played.check(t), 1);
+    EXPECT_EQ(live.check(t, t == 1 ? &first : &later), 2);
+    if (t == 1) continue;
+    ASSERT_EQ(later.size(), first.size());
+    for (std::size_t n = 0; n < first.size(); ++n) {
+      EXPECT_EQ(later[n].rotation.x, first[n].rotation.x) << "node " << n << " tick " << t;
+      EXPECT_EQ(later[n].translation.y, first[n].translation.y) << "node " << n << " tick " << t;
+    }
+  }
+  const anim::Quat got = first[std::size_t(vrig.bones[turned].node)].rotation;
+  EXPECT_NEAR(std::fabs(got.x * sent.x + got.y * sent.y + got.z * sent.z + got.w * sent.w), 1.0, 1e-6);
 }
