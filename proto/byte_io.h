@@ -1,7 +1,8 @@
 #pragma once
 // Little-endian field writers and readers over caller-owned buffers, written
-// byte by byte (no struct memcpy). Every read checks the remaining length
-// before reading; a failed read leaves the reader failed and returns false.
+// field by field (no struct memcpy; f32s copies a run of floats as they are
+// on a little-endian host). Every read checks the remaining length before
+// reading; a failed read leaves the reader failed and returns false.
 #include <bit>
 #include <cstddef>
 #include <cstdint>

@@ -1,7 +1,9 @@
 #pragma once
-// AvatarSim: one avatar's playback state, pose buffers and outgoing streams.
-// Everything is sized at creation (the fill poses by the I/O thread, before
-// the first fill subscriber); advance/evaluate/encode run on the tick thread
+// AvatarSim: one avatar's playback state and outgoing streams (its pose,
+// model space and palette are the tick's, in a TickScratch, except a live
+// avatar's pose). Everything is sized before the tick runs it (at creation;
+// the fill poses by the I/O thread before the first fill subscriber, a live
+// pose by set_live_source); advance/evaluate/encode run on the tick thread
 // and never allocate. Fields the I/O thread reads are either
 // immutable after construction or atomics.
 #include <array>

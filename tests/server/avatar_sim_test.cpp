@@ -38,25 +38,35 @@ glm::dmat4 local_matrix(const anim::Transform& l) {
          glm::scale(glm::dmat4(1), glm::dvec3(l.scale.x, l.scale.y, l.scale.z));
 }
 
-// One avatar with a TRS_F32 subscriber and subscribers of `matrix_kinds`.
+// One avatar with a TRS_F32 subscriber and subscribers of `matrix_kinds`,
+// each also a fill subscriber when `fill` (PROTOCOL.md §6 "Interpolated frames").
 struct Subscribed {
   AvatarSim avatar;
   std::vector<StreamKind> matrix_kinds;
   std::vector<StreamSubscriber> subscribers;
-  Subscribed(uint32_t id, const LoadedAvatar& loaded, std::vector<StreamKind> kinds)
+  int interpolated = 0;  // TRS_F32 frames taken that were interpolated
+  Subscribed(uint32_t id, const LoadedAvatar& loaded, std::vector<StreamKind> kinds, bool fill = false)
       : avatar(id, loaded), matrix_kinds(std::move(kinds)) {
-    subscribe(StreamKind::kTrsF32);
-    for (const StreamKind k : matrix_kinds) subscribe(k);
+    subscribe(StreamKind::kTrsF32, fill);
+    for (const StreamKind k : matrix_kinds) subscribe(k, fill);
   }
-  void subscribe(StreamKind k) {
+  void subscribe(StreamKind k, bool fill) {
     avatar.stream(k).enable(avatar.max_frame_bytes(k));
     subscribers.emplace_back(avatar.stream(k));
+    if (fill) subscribers.push_back(avatar.subscribe_fill(k));
+  }
+  AvatarCommand command() const {
+    AvatarCommand c;
+    c.avatar = avatar.id();
+    c.target = &avatar;
+    return c;
   }
   // This tick's frame of stream k decoded into `locals` or `matrices`.
   proto::PoseHeader take(StreamKind k, std::vector<anim::Transform>& locals, std::vector<anim::Mat34>& matrices) {
     const PoseStream::Slot* slot = avatar.stream(k).take_latest();
     EXPECT_NE(slot, nullptr);
     if (slot == nullptr) return {};
+    if (k == StreamKind::kTrsF32) interpolated += slot->interpolated;
     locals.resize(avatar.layout().node_count);
     matrices.resize(avatar.layout().joint_count);
     const std::span<const std::byte> body(slot->bytes.get() + proto::kHeaderBytes, slot->size - proto::kHeaderBytes);
@@ -165,4 +175,34 @@ TEST(AvatarSim, ALiveAvatarKeepsItsPoseBetweenReceivedPoses) {
   }
   const anim::Quat got = first[std::size_t(vrig.bones[turned].node)].rotation;
   EXPECT_NEAR(std::fabs(got.x * sent.x + got.y * sent.y + got.z * sent.z + got.w * sent.w), 1.0, 1e-6);
+}
+
+// A degraded avatar with fill subscribers (lod 4): its exact frames come from
+// the pose it sampled ahead, the ticks between are blended into the scratch,
+// and a command between updates rewinds it; every model-space and palette
+// frame must be its own TRS_F32 frame's.
+TEST(AvatarSim, AFillAvatarsMatrixFramesAreThoseOfItsOwnPose) {
+  const std::vector<LoadedAvatar> demo = *load_scene(demo_scene(1));
+  const LoadedAvatar rig = loaded_rig(anim::make_random_rig(40, 7));
+  Subscribed big(0, rig, {StreamKind::kMat43Model, StreamKind::kMat43Palette});
+  Subscribed filled(1, demo[0], {StreamKind::kMat43Model, StreamKind::kMat43Palette}, true);
+  AvatarCommand lod = filled.command();
+  lod.set_lod = true;
+  lod.lod = 4;
+  filled.avatar.apply(lod);
+  TickScratch scratch;
+  int compared = 0;
+  for (uint64_t t = 1; t <= 16; ++t) {
+    if (t == 7) {
+      AvatarCommand seek = filled.command();
+      seek.seek = true;
+      seek.seek_time = 0.25;
+      filled.avatar.apply(seek);
+    }
+    big.avatar.run_tick(t, kPeriod, kPeriod, scratch);
+    filled.avatar.run_tick(t, kPeriod, kPeriod, scratch);
+    compared += big.check(t) + filled.check(t);
+  }
+  EXPECT_EQ(compared, 16 * 4);
+  EXPECT_GE(filled.interpolated, 8);
 }

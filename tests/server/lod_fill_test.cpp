@@ -95,7 +95,9 @@ void expect_between(const Frame& a, const Frame& f, const Frame& b) {
 TEST(LodFill, ExactFramesUnchangedAndTheTicksBetweenInterpolated) {
   const std::vector<LoadedAvatar> loaded = *load_scene(demo_scene(1));
   Played plain(loaded[0], false), filled(loaded[0], true);
-  TickScratch scratch;
+  // One scratch each: on a shared one, plain's update leaves there the very
+  // pose that filled's exact frame must take from its pose sampled ahead.
+  TickScratch plain_scratch, scratch;
   // Walking across the floor (clip 2, root motion "apply") at every 4th tick.
   for (Played* p : {&plain, &filled}) {
     AvatarCommand c = command_for(p->avatar);
@@ -123,7 +125,7 @@ TEST(LodFill, ExactFramesUnchangedAndTheTicksBetweenInterpolated) {
         p->avatar.apply(c);
       }
     }
-    const std::optional<Frame> p = plain.tick(t, scratch);
+    const std::optional<Frame> p = plain.tick(t, plain_scratch);
     std::optional<Frame> f = filled.tick(t, scratch);
     ASSERT_TRUE(f) << "a fill subscriber gets a frame on every tick, tick " << t;
     if (p) {
