@@ -46,9 +46,7 @@ struct Fleet {
     }
   }
   void subscribe(server::StreamKind k) {
-    server::PoseStream& s = avatars.back()->stream(k);
-    s.enable(avatars.back()->max_frame_bytes(k));
-    s.subscribers = 1;
+    avatars.back()->enable_stream(k).subscribers = 1;
   }
   std::size_t joints() const { return asset->skins[0].skeleton.joint_count(); }
   // The next tick of every avatar, as the tick loop runs it.

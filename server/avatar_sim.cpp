@@ -74,8 +74,16 @@ AvatarSim::AvatarSim(uint32_t id, proto::SkeletonMessage skeleton, std::span<con
   skeleton_message_ = std::move(bytes);
   for (const StreamKind k : kinds) {
     relayed_kinds_[std::size_t(k)] = true;
-    streams_[std::size_t(k)].enable(max_frame_bytes(k));
+    enable_stream(k);
   }
+}
+
+PoseStream& AvatarSim::enable_stream(StreamKind k) {
+  PoseStream& s = streams_[std::size_t(k)];
+  s.enable(max_frame_bytes(k));
+  // Release: the buffers happen-before the tick's acquire of the bit.
+  enabled_kinds_.fetch_or(uint8_t(1u << std::size_t(k)), std::memory_order_release);
+  return s;
 }
 
 std::size_t AvatarSim::max_frame_bytes(StreamKind k) const {
@@ -263,10 +271,12 @@ std::size_t AvatarSim::encode_streams(uint64_t tick, bool interpolated, uint8_t 
                               (root_moved ? proto::kPoseFlagRootMoved : 0) | proto::pose_lod_flags(rate) |
                               (interpolated ? proto::kPoseFlagInterpolated : 0));
   const proto::WorldTransform world{{float(frame_.world.x), 0, float(frame_.world.z)}, float(frame_.world.yaw)};
+  const unsigned enabled = enabled_kinds_.load(std::memory_order_acquire);
   for (std::size_t k = 0; k < kStreamKinds; ++k) {
+    if ((enabled >> k & 1u) == 0) continue;
     PoseStream& s = streams_[k];
     const std::atomic<uint32_t>& takers = interpolated ? s.fill_subscribers : s.subscribers;
-    if (takers.load(std::memory_order_relaxed) == 0 || !s.enabled()) continue;
+    if (takers.load(std::memory_order_relaxed) == 0) continue;
     // CONVENTIONS.md 8: +1 for every tick the avatar's frame is produced, once
     // however many streams carry it.
     if (!produced && !interpolated) ++sequence_;

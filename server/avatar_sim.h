@@ -145,6 +145,9 @@ class AvatarSim {
   const anim::Skeleton& skeleton() const { return *skeleton_; }
   const proto::PoseLayout& layout() const { return layout_; }
   PoseStream& stream(StreamKind k) { return streams_[std::size_t(k)]; }
+  // I/O thread, before the stream's first subscriber: its buffers, sized by
+  // max_frame_bytes(k), and the tick encodes it from then on. Returns it.
+  PoseStream& enable_stream(StreamKind k);
 
   // Mirrors of the playback state for `list` (relaxed; tick thread writes).
   std::atomic<int> current_clip{0};  // the dominant layer's (PROTOCOL.md §6)
@@ -248,6 +251,10 @@ class AvatarSim {
   uint8_t update_rate_ = 1;
   bool updated_ = false;  // once it has been updated by a tick
   uint64_t last_update_tick_ = 0, next_update_tick_ = 0;
+  // Bit k: stream k is enabled (enable_stream). Beside next_update_tick_, so
+  // the tick finds which streams to look at in the line it reads anyway, and
+  // looks at no other stream of the five (each its own ~130 bytes).
+  std::atomic<uint8_t> enabled_kinds_{0};
   std::size_t update(uint64_t tick, double dt, double period_s, TickScratch& scratch);
   void schedule_next_update();
   void set_rate(uint8_t rate);  // update_rate_ and current_update_rate together

@@ -174,8 +174,7 @@ void NatsPublisher::publish_avatar(AvatarSim& a) {
     if (is_open()) rebuild_servers_reply();
   }
   for (const StreamKind k : options_.kinds) {
-    PoseStream& stream = a.stream(k);
-    stream.enable(a.max_frame_bytes(k));
+    PoseStream& stream = a.enable_stream(k);
     channels_.push_back({.avatar = &a, .kind = k, .subject = frame_subject(options_.scene, a.name(), k), .subscriber = StreamSubscriber(stream)});
   }
   queue_notice(a.name(), kJoinedToken, generation);

@@ -33,7 +33,8 @@ class PoseStream {
   PoseStream& operator=(const PoseStream&) = delete;
 
   // I/O thread, before the first subscriber: allocates the three slots and
-  // makes the stream visible to the tick thread.
+  // makes the stream visible to the tick thread (an avatar's streams through
+  // AvatarSim::enable_stream, which also tells the tick to encode it).
   void enable(std::size_t max_frame_bytes);
   bool enabled() const { return enabled_.load(std::memory_order_acquire); }
 

@@ -54,8 +54,7 @@ SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, Stream
   s->divisor = divisor;
   s->udp = udp;
   if (!udp) s->frames = avatar.io_frames(kind);
-  PoseStream& stream = avatar.stream(kind);
-  stream.enable(avatar.max_frame_bytes(kind));
+  PoseStream& stream = avatar.enable_stream(kind);
   s->subscriber = StreamSubscriber(stream);
   set_fill(*s, fill);
   // The caller checked the budgets with subscribe_cost; released in erase_inactive.

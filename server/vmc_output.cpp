@@ -74,8 +74,7 @@ tl::expected<void, std::string> VmcOutput::attach(AvatarSim& avatar, bool subscr
 }
 
 void VmcOutput::subscribe(Channel& c) {
-  PoseStream& stream = c.avatar->stream(StreamKind::kTrsF32);
-  stream.enable(c.avatar->max_frame_bytes(StreamKind::kTrsF32));
+  PoseStream& stream = c.avatar->enable_stream(StreamKind::kTrsF32);
   c.subscriber = StreamSubscriber(stream);
   if (divisor_ == 1) c.fill_subscriber = c.avatar->subscribe_fill(StreamKind::kTrsF32);
 }

@@ -60,8 +60,7 @@ class BareServer {
     server::TickScratch scratch;
     for (std::size_t i = 0; i < loaded->size(); ++i) {
       server::AvatarSim sim(uint32_t(i), (*loaded)[i]);
-      server::PoseStream& s = sim.stream(server::StreamKind::kTrsQ);
-      s.enable(sim.max_frame_bytes(server::StreamKind::kTrsQ));
+      server::PoseStream& s = sim.enable_stream(server::StreamKind::kTrsQ);
       s.subscribers = 1;
       sim.run_tick(1, 1.0 / o.hz, 1.0 / o.hz, scratch);
       const server::PoseStream::Slot* slot = s.take_latest();

@@ -51,8 +51,7 @@ struct Subscribed {
     for (const StreamKind k : matrix_kinds) subscribe(k, fill);
   }
   void subscribe(StreamKind k, bool fill) {
-    avatar.stream(k).enable(avatar.max_frame_bytes(k));
-    subscribers.emplace_back(avatar.stream(k));
+    subscribers.emplace_back(avatar.enable_stream(k));
     if (fill) subscribers.push_back(avatar.subscribe_fill(k));
   }
   AvatarCommand command() const {

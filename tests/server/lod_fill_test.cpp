@@ -37,9 +37,7 @@ struct Played {
   AvatarSim avatar;
   StreamSubscriber subscriber, fill_subscriber;
   Played(const LoadedAvatar& loaded, bool fill) : avatar(0, loaded) {
-    PoseStream& s = avatar.stream(kKind);
-    s.enable(avatar.max_frame_bytes(kKind));
-    subscriber = StreamSubscriber(s);
+    subscriber = StreamSubscriber(avatar.enable_stream(kKind));
     if (fill) fill_subscriber = avatar.subscribe_fill(kKind);
   }
   // This tick's frame, if the avatar produced one.
@@ -202,8 +200,7 @@ TEST(LodFill, PaletteFillFramesAreThePaletteOfTheInterpolatedLocals) {
   const std::vector<LoadedAvatar> loaded = *load_scene(demo_scene(1));
   Played played(loaded[0], true);
   AvatarSim& a = played.avatar;
-  PoseStream& palette_stream = a.stream(StreamKind::kMat43Palette);
-  palette_stream.enable(a.max_frame_bytes(StreamKind::kMat43Palette));
+  PoseStream& palette_stream = a.enable_stream(StreamKind::kMat43Palette);
   StreamSubscriber sub(palette_stream), fill = a.subscribe_fill(StreamKind::kMat43Palette);
   TickScratch scratch;
   AvatarCommand c = command_for(a);

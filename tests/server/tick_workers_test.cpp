@@ -61,8 +61,7 @@ struct Avatars {
     for (std::size_t i = 0; i < scene.size(); ++i) {
       owned.push_back(std::make_unique<AvatarSim>(uint32_t(i), scene[i]));
       for (StreamKind k : kinds) {
-        owned.back()->stream(k).enable(owned.back()->max_frame_bytes(k));
-        owned.back()->stream(k).subscribers = 1;
+        owned.back()->enable_stream(k).subscribers = 1;
       }
       list.by_id.push_back(owned.back().get());
     }
