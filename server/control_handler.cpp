@@ -84,6 +84,7 @@ json ControlHandler::stats_json() const {
   j["tick_jitter_us_p99"] = r(stats_.tick_jitter_us_p99);
   j["late_ticks"] = u(stats_.late_ticks);
   j["skipped_ticks"] = u(stats_.skipped_ticks);
+  j["tick_avatars_taken_over"] = u(stats_.tick_avatars_taken_over);
   j["avatars"] = live_avatar_count();
   j["clients"] = stats_.clients.load(std::memory_order_relaxed);
   j["frames_per_s"] = r(stats_.frames_per_s);

@@ -43,6 +43,9 @@ std::string prometheus_text(const MetricsInputs& in) {
       .sample(load(s.late_ticks));
   e.family("posecast_skipped_ticks_total", "counter", "Tick deadlines skipped after a late tick.")
       .sample(load(s.skipped_ticks));
+  e.family("posecast_tick_avatars_taken_over_total", "counter",
+           "Avatars a tick worker ran from another worker's range (that one was late or preempted).")
+      .sample(load(s.tick_avatars_taken_over));
   e.family("posecast_tick_seconds", "histogram", "Work time of each tick since the server started.");
   uint64_t cumulative = 0;
   for (std::size_t b = 0; b < s.tick_work.counts.size(); ++b) {

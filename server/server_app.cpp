@@ -54,7 +54,7 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
       tick_avatars_(tick_list(avatars_, options_.relay.has_value())),
       server_id_(random_server_id()),
       tick_(tick_avatars_, commands_, notifier_, stats_, options_.hz, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0,
-            options_.tick_budget_percent, options_.tick_threads),
+            options_.tick_budget_percent, options_.tick_threads, options_.pin_tick_threads),
       registry_(io_, avatars_, stats_, options_.memory_budget_bytes,
                 AdmissionLimits{options_.max_clients, options_.max_per_address}, options_.log_connections,
                 options_.io_threads),

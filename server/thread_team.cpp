@@ -1,6 +1,7 @@
 #include "server/thread_team.h"
 
 #include <pthread.h>
+#include <sched.h>
 
 #include <algorithm>
 
@@ -8,15 +9,25 @@
 
 namespace posecast::server {
 
+bool pin_this_thread(int cpu) {
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  if (cpu < 0 || cpu >= CPU_SETSIZE) return false;
+  CPU_SET(cpu, &set);
+  return ::pthread_setaffinity_np(::pthread_self(), sizeof set, &set) == 0;
+}
+
 ThreadTeam::ThreadTeam(int threads, std::string name_prefix)
     : size_(std::max(threads, 1)), name_prefix_(std::move(name_prefix)) {}
 
-void ThreadTeam::start() {
+void ThreadTeam::start(std::span<const int> cpus) {
   if (!threads_.empty() || stopping_.load(std::memory_order_relaxed)) return;
   threads_.reserve(std::size_t(size_ - 1));
   try {
     for (std::size_t k = 1; k < std::size_t(size_); ++k) {
-      threads_.emplace_back([this, k] {
+      const int cpu = cpus.empty() ? -1 : cpus[k % cpus.size()];
+      threads_.emplace_back([this, k, cpu] {
+        if (cpu >= 0) pin_this_thread(cpu);
         char name[16];
         fmt::format_to_n(name, sizeof name - 1, "{}{}", name_prefix_, k).out[0] = '\0';
         ::pthread_setname_np(::pthread_self(), name);

@@ -12,11 +12,17 @@
 #include <atomic>
 #include <cstddef>
 #include <cstdint>
+#include <span>
 #include <string>
 #include <thread>
 #include <vector>
 
 namespace posecast::server {
+
+// The calling thread runs only on `cpu` from now on; false if the system
+// refused (a CPU outside the process's cpuset): it then stays where the
+// scheduler puts it, which is slower, not wrong.
+bool pin_this_thread(int cpu);
 
 class ThreadTeam {
  public:
@@ -29,8 +35,9 @@ class ThreadTeam {
   ~ThreadTeam() { stop(); }
 
   // Creates and names the threads. Once; a team that could not create all
-  // of them (the exception is passed on) keeps none.
-  void start();
+  // of them (the exception is passed on) keeps none. With `cpus`, thread k
+  // runs only on cpus[k % cpus.size()] (pin_this_thread).
+  void start(std::span<const int> cpus = {});
   // Not during run(): the threads exit and are joined. Idempotent; a
   // stopped team does not start again.
   void stop();

@@ -21,7 +21,8 @@ double process_cpu_us() {
 }  // namespace
 
 TickLoop::TickLoop(TickAvatars& avatars, CommandQueue& commands, TickNotifier& notifier,
-                   ServerStats& stats, int hz, double stats_window_s, double tick_budget_percent, int tick_threads)
+                   ServerStats& stats, int hz, double stats_window_s, double tick_budget_percent, int tick_threads,
+                   bool pin_tick_threads)
     : avatars_(avatars),
       commands_(commands),
       notifier_(notifier),
@@ -29,7 +30,7 @@ TickLoop::TickLoop(TickAvatars& avatars, CommandQueue& commands, TickNotifier& n
       hz_(hz),
       period_(std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(1.0 / hz))),
       window_ticks_(std::max<uint64_t>(1, uint64_t(std::llround(stats_window_s * hz)))),
-      workers_(tick_threads, avatars.acquire().by_id.size() + kMaxAddedAvatars),
+      workers_(tick_threads, avatars.acquire().by_id.size() + kMaxAddedAvatars, pin_tick_threads),
       budget_us_(std::max(0.0, tick_budget_percent) / 100.0 * 1e6 / hz),
       timer_(io_) {
   const std::size_t capacity = avatars.acquire().by_id.size() + kMaxAddedAvatars;
@@ -54,6 +55,7 @@ void TickLoop::start() {
   workers_.start();
   thread_ = std::thread([this] {
     ::pthread_setname_np(::pthread_self(), kTickThreadName);
+    workers_.pin_caller();
     io_.run();
   });
 }
@@ -97,6 +99,7 @@ void TickLoop::on_tick() {
                                             .lod_avatars = deciding ? std::span(lod_avatars_) : std::span<AvatarSim*>(),
                                             .lod_rates = lod_rates_, .lod_auto = lod_auto_});
   const uint64_t frames = done.frames;
+  if (done.taken_over) stats_.tick_avatars_taken_over.fetch_add(done.taken_over, std::memory_order_relaxed);
   const std::size_t gathered = done.gathered;
   // Rates change only between ticks' loops, so this tick's frames carry the
   // rate they were scheduled with.

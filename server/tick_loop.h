@@ -34,10 +34,11 @@ class TickLoop {
   // tick_budget_percent: the level-of-detail budget (lod_budget.h) as a
   // percentage of the period; 0 turns the budget off (auto avatars then run
   // every tick; fixed lods still apply). tick_threads: the tick thread plus
-  // workers (1 .. kMaxTickThreads, check_tick_threads).
+  // workers (1 .. kMaxTickThreads, check_tick_threads); pin_tick_threads:
+  // TickWorkers' pin.
   TickLoop(TickAvatars& avatars, CommandQueue& commands, TickNotifier& notifier,
            ServerStats& stats, int hz, double stats_window_s,
-           double tick_budget_percent = 0, int tick_threads = 1);
+           double tick_budget_percent = 0, int tick_threads = 1, bool pin_tick_threads = true);
   ~TickLoop();
 
   void start();

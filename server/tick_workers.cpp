@@ -40,6 +40,17 @@ int usable_cpus() {
   return sched_getaffinity(0, sizeof set, &set) == 0 ? CPU_COUNT(&set) : int(std::thread::hardware_concurrency());
 }
 
+std::vector<int> usable_cpu_ids() {
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  std::vector<int> ids;
+  if (sched_getaffinity(0, sizeof set, &set) == 0) {
+    for (int cpu = 0; cpu < CPU_SETSIZE; ++cpu)
+      if (CPU_ISSET(cpu, &set)) ids.push_back(cpu);
+  }
+  return ids;
+}
+
 int default_tick_threads(int io_threads) { return std::clamp(usable_cpus() - io_threads, 1, kMaxTickThreads); }
 
 bool rebalance_partition(std::span<const float> costs, std::size_t items, std::span<const std::size_t> bounds,
@@ -85,19 +96,22 @@ bool rebalance_partition(std::span<const float> costs, std::size_t items, std::s
 
 // Out of range only through an embedding's ServerOptions, which
 // ServerApp::listen() refuses before any tick runs.
-TickWorkers::TickWorkers(int threads, std::size_t capacity)
+TickWorkers::TickWorkers(int threads, std::size_t capacity, bool pin)
     : team_(std::clamp(threads, 1, kMaxTickThreads), kTickThreadName) {
   const auto n = std::size_t(team_.size());
+  if (pin && n > 1) cpus_ = usable_cpu_ids();
+  // The chunks that begin below the capacity: a whole number per range, and
+  // one cut short at each range's end.
+  const std::size_t timed_chunks = capacity / kClaimAvatars + n;
   for (std::size_t w = 0; w < n; ++w) {
     auto worker = std::make_unique<Worker>();
-    worker->lod_avatars.resize(capacity);
-    worker->lod_rates.resize(capacity);
-    worker->lod_auto.resize(capacity);
+    if (n > 1) worker->timed_chunks.resize(timed_chunks);
     workers_.push_back(std::move(worker));
   }
   bounds_.resize(n + 1);
   next_bounds_.resize(n + 1);
-  if (n > 1) costs_.resize(capacity);
+  chunk_gathered_.resize(capacity);
+  if (n > 1) costs_.resize(capacity), tick_ns_.resize(capacity);
 }
 
 TickWorkResult TickWorkers::run(const TickWork& work) {
@@ -112,22 +126,29 @@ TickWorkResult TickWorkers::run(const TickWork& work) {
   // ids) go to the last worker; one that lost its tail shortens the ranges.
   bounds_[n] = count;
   for (std::size_t k = n; k-- > 0;) bounds_[k] = std::min(bounds_[k], bounds_[k + 1]);
-  for (std::size_t w = 0; w < n; ++w) workers_[w]->begin = bounds_[w], workers_[w]->end = bounds_[w + 1];
+  for (std::size_t w = 0; w < n; ++w) {
+    Worker& worker = *workers_[w];
+    worker.begin = bounds_[w], worker.end = bounds_[w + 1];
+    worker.next.store(worker.begin, std::memory_order_relaxed);  // the release publishes it
+  }
   work_ = work;
-  auto part = [this](std::size_t w) { run_part(*workers_[w]); };
+  auto part = [this](std::size_t w) { run_part(w); };
   team_.run(part);
 
   // Every worker is done: their results, and the avatars, are ours again.
-  // Their gathers, in worker order, are the list's avatars in id order.
   TickWorkResult result;
-  for (std::size_t w = 0; w < n; ++w) {
-    const Worker& worker = *workers_[w];
-    result.frames += worker.frames;
-    const std::size_t m = std::min(worker.gathered, work.lod_avatars.size() - result.gathered);
-    std::copy_n(worker.lod_avatars.begin(), m, work.lod_avatars.begin() + std::ptrdiff_t(result.gathered));
-    std::copy_n(worker.lod_rates.begin(), m, work.lod_rates.begin() + std::ptrdiff_t(result.gathered));
-    std::copy_n(worker.lod_auto.begin(), m, work.lod_auto.begin() + std::ptrdiff_t(result.gathered));
-    result.gathered += m;
+  for (std::size_t w = 0; w < n; ++w) result.frames += workers_[w]->frames, result.taken_over += workers_[w]->taken_over;
+  // Each chunk's gather, moved down over the gaps the chunks before it left.
+  const std::size_t room = gather_room(work);
+  for (std::size_t w = 0; w < n && room > 0; ++w) {
+    for (std::size_t begin = bounds_[w]; begin < std::min(bounds_[w + 1], room); begin += kClaimAvatars) {
+      const std::size_t m = chunk_gathered_[begin];
+      const auto from = std::ptrdiff_t(begin), to = std::ptrdiff_t(result.gathered);
+      std::copy_n(work.lod_avatars.begin() + from, m, work.lod_avatars.begin() + to);
+      std::copy_n(work.lod_rates.begin() + from, m, work.lod_rates.begin() + to);
+      std::copy_n(work.lod_auto.begin() + from, m, work.lod_auto.begin() + to);
+      result.gathered += m;
+    }
   }
   // kLodAdjustTicks ticks hold every level-of-detail phase (rates 1, 2 and 4
   // all divide it), so a window's sum is each range's full cost, whichever
@@ -136,61 +157,84 @@ TickWorkResult TickWorkers::run(const TickWork& work) {
   return result;
 }
 
-void TickWorkers::run_part(Worker& w) {
+std::size_t TickWorkers::gather_room(const TickWork& work) const {
+  return std::min({work.lod_avatars.size(), work.lod_rates.size(), work.lod_auto.size(), chunk_gathered_.size()});
+}
+
+void TickWorkers::run_part(std::size_t self) {
+  Worker& w = *workers_[self];
+  const std::size_t n = workers_.size();
+  const bool timed = !costs_.empty();
+  const double cpu_begin = timed ? thread_cpu_ns() : 0;
+  double wall_ns = 0;
+  w.frames = 0;
+  w.taken_over = 0;
+  w.timed_chunk_count = 0;
+  // Its own range first, then what the others have not claimed yet.
+  for (std::size_t k = 0; k < n; ++k) {
+    Worker& home = *workers_[(self + k) % n];
+    for (;;) {
+      const std::size_t begin = home.next.fetch_add(kClaimAvatars, std::memory_order_relaxed);
+      if (begin >= home.end) break;
+      const std::size_t end = std::min(begin + kClaimAvatars, home.end);
+      const ChunkRun run = run_chunk(w, begin, end, home.end);
+      wall_ns += run.wall_ns;
+      if (k > 0) w.taken_over += run.avatars;
+      if (timed && begin < costs_.size()) w.timed_chunks[w.timed_chunk_count++] = {begin, std::min(end, costs_.size())};
+    }
+  }
+  if (!timed) return;
+  // The wall times, scaled to the CPU time they took.
+  const double cpu_ns = thread_cpu_ns() - cpu_begin;
+  const auto scale = wall_ns > 0 ? float(cpu_ns / wall_ns) : 1.0f;
+  for (std::size_t c = 0; c < w.timed_chunk_count; ++c) {
+    // Its own slots only: a chunk cut short at its range's end is followed by another worker's.
+    const auto [begin, end] = w.timed_chunks[c];
+    for (std::size_t i = begin; i < end; ++i) costs_[i] += tick_ns_[i] * scale, tick_ns_[i] = 0;
+  }
+}
+
+TickWorkers::ChunkRun TickWorkers::run_chunk(Worker& w, std::size_t begin, std::size_t end, std::size_t range_end) {
   const TickWork& work = work_;
   const std::vector<AvatarSim*>& by_id = work.list->by_id;
-  const std::size_t end = w.end;
-  const bool gather = !work.lod_avatars.empty();
-  const std::size_t room = w.lod_avatars.size();
+  const std::size_t room = gather_room(work);
+  const bool gather = begin < room;
   const bool timed = !costs_.empty();
-  std::size_t gathered = 0;
+  std::size_t gathered = 0, avatars = 0;
   uint64_t frames = 0;
-  const double cpu_begin = timed ? thread_cpu_ns() : 0;
   Clock::time_point last = timed ? Clock::now() : Clock::time_point();
   double wall_ns = 0;
-  for (std::size_t i = w.begin; i < end; ++i) {
+  for (std::size_t i = begin; i < end; ++i) {
     AvatarSim* a = by_id[i];
     // Most avatars at a reduced rate are only looked at: fetch the state
     // that decides it a few avatars ahead, so the look costs no cache miss.
-    if (i + kLodPrefetchAhead < end && by_id[i + kLodPrefetchAhead] != nullptr)
+    if (i + kLodPrefetchAhead < range_end && by_id[i + kLodPrefetchAhead] != nullptr)
       __builtin_prefetch(by_id[i + kLodPrefetchAhead]->schedule_state());
     if (a == nullptr) continue;
-    if (gather && gathered < room) {
-      w.lod_avatars[gathered] = a;
-      w.lod_rates[gathered] = a->update_rate();
-      w.lod_auto[gathered] = a->lod_auto();
-      ++gathered;
+    ++avatars;
+    if (gather && begin + gathered < room) {
+      const std::size_t at = begin + gathered++;
+      work.lod_avatars[at] = a;
+      work.lod_rates[at] = a->update_rate();
+      work.lod_auto[at] = a->lod_auto();
     }
     const bool due = timed && a->due(work.tick);
     frames += a->run_tick(work.tick, work.dt, work.period_s, w.scratch);
-    if (due && i < costs_.size()) {
+    if (due && i < tick_ns_.size()) {
       const Clock::time_point now = Clock::now();
       const double ns = std::chrono::duration<double, std::nano>(now - last).count();
-      costs_[i] += float(ns);
+      tick_ns_[i] = float(ns);
       wall_ns += ns;
       last = now;
     }
   }
-  w.frames = frames;
-  w.gathered = gathered;
-  if (timed) {
-    w.window_cpu_ns += thread_cpu_ns() - cpu_begin;
-    w.window_wall_ns += wall_ns;
-  }
+  if (gather) chunk_gathered_[begin] = uint32_t(gathered);
+  w.frames += frames;
+  return {wall_ns, avatars};
 }
 
 void TickWorkers::rebalance() {
   const std::size_t count = bounds_.back();
-  // The ranges have not moved since the window began (only the last one
-  // grows with the list), so each worker's times are the ones in its range.
-  for (std::size_t w = 0; w < workers_.size(); ++w) {
-    Worker& worker = *workers_[w];
-    if (worker.window_wall_ns > 0) {
-      const auto scale = float(worker.window_cpu_ns / worker.window_wall_ns);
-      for (std::size_t i = bounds_[w]; i < std::min(bounds_[w + 1], costs_.size()); ++i) costs_[i] *= scale;
-    }
-    worker.window_cpu_ns = worker.window_wall_ns = 0;
-  }
   if (rebalance_partition(std::span<const float>(costs_).first(std::min(count, costs_.size())), count, bounds_, next_bounds_))
     bounds_.swap(next_bounds_);
   std::fill(costs_.begin(), costs_.end(), 0.0f);

@@ -5,24 +5,27 @@
 // releases them, runs worker 0's part, and returns once the last worker is
 // done: no lock, no allocation, no logging.
 //
-// Each worker runs AvatarSim::run_tick over one contiguous range of
-// AvatarList::by_id with a TickScratch of its own. An avatar is on exactly
-// one range per tick and the ranges move only between ticks, so an avatar's
-// state, streams and history are written by one thread at a time and need
-// no lock; run() returning happens-after every worker's writes.
-// Contiguous ranges rather than work stealing or an interleave: an avatar
-// stays in one core's cache from tick to tick, the workers' gathers
-// concatenate into id order, and a tick costs one release and one join.
+// Each worker has a home range of AvatarList::by_id, contiguous, and a
+// TickScratch of its own. It claims its range kClaimAvatars avatars at a
+// time from the range's cursor (one relaxed fetch_add), and once its own
+// range is empty it claims from the others' the same way (worker w + 1's
+// first, then w + 2's, ...). A worker that wakes late or is preempted
+// therefore delays the tick by at most the chunk it holds: the others take
+// the rest of its range. The fetch_add gives every chunk to exactly one
+// worker, so an avatar's state, streams and history are written by one
+// thread per tick and need no lock; run() returning happens-after every
+// worker's writes. Home ranges rather than one shared cursor: when nothing
+// is late, an avatar stays in one core's cache from tick to tick.
 //
-// The ranges follow measured cost: each worker times every avatar it
-// updates (one clock read per update; the ~10 ns look at an avatar that is
-// not due is charged to the next one) and sums the times per avatar over
-// kLodAdjustTicks ticks, which hold every level-of-detail phase. Those are
-// wall times, which a preempted worker inflates: each range's are scaled to
-// the thread CPU time its worker spent on it (two reads per worker per
-// tick), so the ranges' totals are what their avatars cost and the
-// per-avatar times only say how it is spread. On the decision ticks the
-// boundaries move to where the costs split evenly (rebalance_partition). Avatars added since the last move run on
+// The home ranges follow measured cost: a worker times every avatar it
+// updates (one clock read per update and one per chunk; the ~10 ns look at
+// an avatar that is not due is charged to the next one), and these wall
+// times, which preemption inflates, are scaled at the end of its part to
+// the thread CPU time the part took (two reads per worker per tick), so
+// that what a range adds up to is what its avatars cost. They are summed per
+// avatar over kLodAdjustTicks ticks, which hold every level-of-detail
+// phase; on the decision ticks the boundaries move to where the costs split
+// evenly (rebalance_partition). Avatars added since the last move belong to
 // the last worker until the next one.
 #include <atomic>
 #include <chrono>
@@ -31,6 +34,7 @@
 #include <memory>
 #include <span>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <tl/expected.hpp>
@@ -50,10 +54,15 @@ inline constexpr int kMaxTickThreads = 64;
 // machine wobble by a few percent, and each move migrates avatars' state to
 // another core's cache.
 inline constexpr double kRebalanceMinGain = 0.05;
+// Avatars per claim: a demo avatar updates in about a microsecond, so a
+// worker holds at most ~16 us of work that nobody else can take, and a claim
+// (a fetch_add on a line another worker may hold) is under 1 % of a chunk.
+inline constexpr std::size_t kClaimAvatars = 16;
 
 // The CPUs this process may run on: its affinity mask, so taskset and
-// cpusets count.
+// cpusets count. Their number, and their ids in ascending order.
 int usable_cpus();
+std::vector<int> usable_cpu_ids();
 // Checks a --tick-threads value: 1 .. kMaxTickThreads.
 tl::expected<int, std::string> check_tick_threads(int threads);
 // The binary's default: usable_cpus() less the I/O threads (--io-threads),
@@ -78,7 +87,8 @@ struct TickWork {
   double dt = 0, period_s = 0;  // AvatarSim::run_tick's
   // On the ticks the level-of-detail budget decides: filled with the list's
   // avatars (nullptr slots skipped) in id order, their rates and lod_auto(),
-  // as many as fit. Empty: nothing is gathered.
+  // of the slots below the spans' sizes and the workers' capacity. Empty:
+  // nothing is gathered.
   std::span<AvatarSim*> lod_avatars;
   std::span<uint8_t> lod_rates, lod_auto;
 };
@@ -86,6 +96,7 @@ struct TickWork {
 struct TickWorkResult {
   uint64_t frames = 0;        // the frames run_tick encoded, summed over the workers
   std::size_t gathered = 0;   // entries of TickWork::lod_* filled
+  std::size_t taken_over = 0; // avatars run by a worker other than their home range's
 };
 
 class TickWorkers {
@@ -95,14 +106,24 @@ class TickWorkers {
   // threads: 1 .. kMaxTickThreads (check_tick_threads); 1 runs everything
   // on the caller, as the tick did before there were workers. capacity:
   // the avatars the level-of-detail gather and the cost estimates hold (the
-  // scene's plus kMaxAddedAvatars); later slots are gathered as far as
-  // room remains and costed at the mean.
-  TickWorkers(int threads, std::size_t capacity);
+  // scene's plus kMaxAddedAvatars); avatars in later slots are not
+  // gathered and are costed at the mean. pin: with more than one thread,
+  // tick thread k runs only on the k-th usable CPU (modulo their count),
+  // the caller once it calls pin_caller(). Unpinned, Linux puts a worker
+  // woken by the tick thread on the tick thread's CPU (its wake-affine
+  // placement), where it waits for the tick thread's timeslice while
+  // another CPU idles: on a 2-vCPU VM two unpinned threads ran the tick
+  // slower than one (BENCHMARKS.md "Tick on every core").
+  TickWorkers(int threads, std::size_t capacity, bool pin = true);
   TickWorkers(const TickWorkers&) = delete;
   TickWorkers& operator=(const TickWorkers&) = delete;
 
   // Creates and names the threads (posecast-tick1, ...). Once.
-  void start() { team_.start(); }
+  void start() { team_.start(cpus_); }
+  // On the thread that will call run(), before it does.
+  void pin_caller() const {
+    if (!cpus_.empty()) pin_this_thread(cpus_.front());
+  }
   // Not during run(): the threads exit and are joined. Idempotent.
   void stop() { team_.stop(); }
   int threads() const { return int(workers_.size()); }
@@ -118,27 +139,42 @@ class TickWorkers {
   // writes every tick would otherwise bounce between cores.
   struct alignas(64) Worker {
     TickScratch scratch;
-    std::size_t begin = 0, end = 0;  // this tick's range (set by run() before the release)
-    uint64_t frames = 0;             // this tick's
-    // This tick's level-of-detail gather over the range, copied out in
-    // worker order (= id order) after the join.
-    std::size_t gathered = 0;
-    std::vector<AvatarSim*> lod_avatars;
-    std::vector<uint8_t> lod_rates, lod_auto;
-    // Since the last rebalance: the thread's CPU time in its ranges, and the
-    // wall times it added to costs_.
-    double window_cpu_ns = 0, window_wall_ns = 0;
+    // This tick's home range, set by run() before the release.
+    std::size_t begin = 0, end = 0;
+    // This tick's, written by the worker itself.
+    uint64_t frames = 0;
+    std::size_t taken_over = 0;
+    // The chunks it ran this tick whose avatars it timed: [begin, end) within the capacity.
+    std::vector<std::pair<std::size_t, std::size_t>> timed_chunks;
+    std::size_t timed_chunk_count = 0;
+    // The home range's next unclaimed avatar: every worker claims from it.
+    alignas(64) std::atomic<std::size_t> next{0};
   };
-  void run_part(Worker& w);
+  void run_part(std::size_t self);
+  // Runs by_id[begin, end), part of a range that ends at range_end, on
+  // worker w: the wall time it timed and the avatars (non-null slots) it ran.
+  struct ChunkRun {
+    double wall_ns = 0;
+    std::size_t avatars = 0;
+  };
+  ChunkRun run_chunk(Worker& w, std::size_t begin, std::size_t end, std::size_t range_end);
+  // The slots a gather may fill: TickWork::lod_*'s and chunk_gathered_'s sizes.
+  std::size_t gather_room(const TickWork& work) const;
   void rebalance();
 
   std::vector<std::unique_ptr<Worker>> workers_;
   // Range boundaries over by_id (size threads + 1), and the scratch a
   // rebalance writes; the last entry is the list's size when last used.
   std::vector<std::size_t> bounds_, next_bounds_;
-  // Nanoseconds per avatar slot since the last rebalance (capacity
-  // entries): each worker writes only its range's.
-  std::vector<float> costs_;
+  // Nanoseconds per avatar slot (capacity entries): since the last
+  // rebalance, and this tick's wall times before the worker scales them.
+  // An avatar's entries are written by the worker that ran it.
+  std::vector<float> costs_, tick_ns_;
+  // This tick's level-of-detail gather: the chunk that begins at slot s
+  // writes its avatars at TickWork::lod_*[s ..] and their count here at [s];
+  // after the join, run() closes the gaps, in id order.
+  std::vector<uint32_t> chunk_gathered_;
+  std::vector<int> cpus_;     // tick thread k's is cpus_[k % size]; empty: unpinned
   bool partitioned_ = false;  // bounds_ set from a list yet
   TickWork work_;             // this tick's, read by the workers after the release
   ThreadTeam team_;           // last: its threads stop before the workers' state goes

@@ -423,6 +423,7 @@ TEST(Server, ListAndStatsReplies) {
     EXPECT_TRUE(st->contains(f)) << f;
   EXPECT_EQ((*st)["clients"], 1);
   EXPECT_EQ((*st)["tick_threads"], 1);  // ServerOptions' default
+  EXPECT_EQ((*st)["tick_avatars_taken_over"], 0);  // one tick thread takes over from nobody
   EXPECT_GE((*st)["ticks"].get<int>(), 60);
   EXPECT_GT((*st)["rss_bytes"].get<double>(), 0);
 }

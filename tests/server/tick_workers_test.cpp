@@ -6,9 +6,13 @@
 // a work time this test measures with its own clock. Last, the whole server
 // with workers, on 127.0.0.1 port 0, against the sequence rule and the
 // server's own count of dropped frames.
+#include <sched.h>
+
 #include <algorithm>
 #include <array>
 #include <chrono>
+#include <filesystem>
+#include <fstream>
 #include <map>
 #include <memory>
 #include <random>
@@ -23,6 +27,7 @@
 #include "server/avatar_list.h"
 #include "server/server_app.h"
 #include "server/tick_loop.h"
+#include "server/thread_names.h"
 #include "server/tick_workers.h"
 #include "tests/support/test_server.h"
 
@@ -212,6 +217,100 @@ TEST(TickWorkers, EveryAvatarRunsOnceWhateverTheListsSize) {
     }
     ASSERT_EQ(workers.bounds().back(), n);
     ASSERT_TRUE(std::is_sorted(workers.bounds().begin(), workers.bounds().end()));
+  }
+}
+
+// A worker that is late takes nothing from the tick: the others claim its
+// range. Before start() the team runs its parts one after another on the
+// caller (ThreadTeam), so worker 0 finds workers 1 and 2 not yet begun and
+// runs their ranges as well, several chunks each: every avatar still runs
+// once, the gather (across chunks, and a removed avatar's slot) is the
+// list in id order, and the avatars taken over are those outside range 0.
+TEST(TickWorkers, AWorkerThatHasNotStartedLeavesItsRangeToTheOthers) {
+  auto loaded = load_scene(demo_scene(int(5 * kClaimAvatars)));
+  ASSERT_TRUE(loaded);
+  Avatars avatars(*loaded, std::array{StreamKind::kTrsQ});
+  avatars.list.by_id[kClaimAvatars + 3] = nullptr;  // a removed avatar, in a chunk that is taken over
+  const std::size_t count = avatars.list.by_id.size();
+  TickWorkers workers(3, count);  // not started
+  std::vector<AvatarSim*> lod_avatars(count);
+  std::vector<uint8_t> lod_rates(count), lod_auto(count);
+  std::vector<AvatarSim*> want;
+  for (AvatarSim* a : avatars.list.by_id)
+    if (a != nullptr) want.push_back(a);
+  for (uint64_t tick = 1; tick <= 2 * kLodAdjustTicks; ++tick) {
+    const std::vector<std::size_t> bounds(workers.bounds().begin(), workers.bounds().end());
+    const TickWorkResult r = workers.run({.list = &avatars.list, .tick = tick, .dt = kPeriodS, .period_s = kPeriodS,
+                                          .lod_avatars = lod_avatars, .lod_rates = lod_rates, .lod_auto = lod_auto});
+    EXPECT_EQ(r.frames, want.size()) << tick;  // one TRS_Q frame per avatar, each at rate 1
+    for (AvatarSim* a : want) {
+      ASSERT_NE(a->stream(StreamKind::kTrsQ).take_latest(), nullptr) << tick << " " << a->id();
+    }
+    if (tick > 1) {  // the first tick partitions the list
+      const auto outside_range_0 = std::size_t(std::count_if(
+          avatars.list.by_id.begin() + std::ptrdiff_t(bounds[1]), avatars.list.by_id.end(), [](AvatarSim* a) { return a != nullptr; }));
+      EXPECT_EQ(r.taken_over, outside_range_0) << tick;
+    }
+    ASSERT_EQ(r.gathered, want.size()) << tick;
+    EXPECT_TRUE(std::equal(want.begin(), want.end(), lod_avatars.begin())) << tick;
+  }
+}
+
+namespace {
+
+// The CPUs the kernel lets thread `tid` run on (0: the caller).
+std::vector<int> allowed_cpus(pid_t tid) {
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  std::vector<int> cpus;
+  if (sched_getaffinity(tid, sizeof set, &set) != 0) return cpus;
+  for (int cpu = 0; cpu < CPU_SETSIZE; ++cpu)
+    if (CPU_ISSET(cpu, &set)) cpus.push_back(cpu);
+  return cpus;
+}
+
+// This process's threads by name, from /proc.
+std::map<std::string, pid_t> threads_by_name() {
+  std::map<std::string, pid_t> named;
+  for (const auto& task : std::filesystem::directory_iterator("/proc/self/task")) {
+    std::ifstream comm(task.path() / "comm");
+    std::string name;
+    if (std::getline(comm, name)) named[name] = pid_t(std::stoi(task.path().filename().string()));
+  }
+  return named;
+}
+
+}  // namespace
+
+// Pinned (the default), tick thread k may run only on the k-th CPU the
+// process may use, modulo their count, as the kernel reports each thread's
+// affinity; unpinned, each keeps the process's.
+TEST(TickWorkers, EachTickThreadRunsOnItsOwnCpu) {
+  const std::vector<int> process = allowed_cpus(0);
+  ASSERT_FALSE(process.empty());
+  for (bool pin : {true, false}) {
+    SCOPED_TRACE(pin ? "pinned" : "unpinned");
+    TickWorkers workers(3, 4, pin);
+    workers.start();
+    // Each thread pins itself, then names itself: once named, it is pinned.
+    const std::string first = std::string(kTickThreadName) + "1", second = std::string(kTickThreadName) + "2";
+    auto named = threads_by_name();
+    for (const auto give_up = std::chrono::steady_clock::now() + 5s;
+         !(named.contains(first) && named.contains(second)) && std::chrono::steady_clock::now() < give_up;
+         named = threads_by_name())
+      std::this_thread::sleep_for(1ms);
+    for (int k = 1; k < 3; ++k) {
+      const auto it = named.find(std::string(kTickThreadName) + std::to_string(k));
+      ASSERT_NE(it, named.end()) << k;
+      EXPECT_EQ(allowed_cpus(it->second), pin ? std::vector<int>{process[std::size_t(k) % process.size()]} : process) << k;
+    }
+    std::vector<int> caller;
+    std::thread([&] {
+      workers.pin_caller();
+      caller = allowed_cpus(0);
+    }).join();
+    EXPECT_EQ(caller, pin ? std::vector<int>{process.front()} : process);
+    workers.stop();
   }
 }
 

@@ -365,6 +365,7 @@ TEST(Http, AvatarsListAndFilesAndMetrics) {
   for (const char* line : {"# TYPE posecast_tick_seconds histogram", "posecast_tick_seconds_bucket{le=\"+Inf\"} ",
                            "posecast_clients{transport=\"ws\"} 1\n", "posecast_clients{transport=\"tcp\"} 0\n",
                            "posecast_avatars 3\n", "posecast_tick_threads 1\n", "# TYPE posecast_ticks_total counter", "posecast_late_ticks_total ",
+                           "posecast_tick_avatars_taken_over_total 0\n",
                            "posecast_dropped_frames_total ", "process_resident_memory_bytes "})
     EXPECT_NE(metrics.find(line), std::string::npos) << line << "\n" << metrics;
   EXPECT_TRUE(std::regex_search(metrics, std::regex(std::string("\nposecast_build_info\\{version=\"") +
