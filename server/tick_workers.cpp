@@ -143,10 +143,14 @@ TickWorkResult TickWorkers::run(const TickWork& work) {
   for (std::size_t w = 0; w < n && room > 0; ++w) {
     for (std::size_t begin = bounds_[w]; begin < std::min(bounds_[w + 1], room); begin += kClaimAvatars) {
       const std::size_t m = chunk_gathered_[begin];
-      const auto from = std::ptrdiff_t(begin), to = std::ptrdiff_t(result.gathered);
-      std::copy_n(work.lod_avatars.begin() + from, m, work.lod_avatars.begin() + to);
-      std::copy_n(work.lod_rates.begin() + from, m, work.lod_rates.begin() + to);
-      std::copy_n(work.lod_auto.begin() + from, m, work.lod_auto.begin() + to);
+      // Down by the gap so far (none: already in place); a forward copy to
+      // a lower index never reads what it has overwritten.
+      if (begin != result.gathered) {
+        const auto from = std::ptrdiff_t(begin), to = std::ptrdiff_t(result.gathered);
+        std::copy_n(work.lod_avatars.begin() + from, m, work.lod_avatars.begin() + to);
+        std::copy_n(work.lod_rates.begin() + from, m, work.lod_rates.begin() + to);
+        std::copy_n(work.lod_auto.begin() + from, m, work.lod_auto.begin() + to);
+      }
       result.gathered += m;
     }
   }

@@ -113,7 +113,7 @@ class TickWorkers {
   // woken by the tick thread on the tick thread's CPU (its wake-affine
   // placement), where it waits for the tick thread's timeslice while
   // another CPU idles: on a 2-vCPU VM two unpinned threads ran the tick
-  // slower than one (BENCHMARKS.md "Tick on every core").
+  // slower than one (BENCHMARKS.md "Tick threads pinned").
   TickWorkers(int threads, std::size_t capacity, bool pin = true);
   TickWorkers(const TickWorkers&) = delete;
   TickWorkers& operator=(const TickWorkers&) = delete;
