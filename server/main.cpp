@@ -82,8 +82,8 @@ int main(int argc, char** argv) {
                              "this process may use, less the --io-threads, at least 1)", kMaxTickThreads))
       ->check(thread_count(check_tick_threads));
   app.add_flag("!--no-pin-tick-threads", opt.pin_tick_threads,
-               "Let the scheduler place the tick threads (by default, with more than one, tick thread k runs only on "
-               "the k-th CPU this process may use, modulo their count)");
+               "Let the scheduler place the tick threads (by default, with more than one and no more than the CPUs "
+               "this process may use, tick thread k runs only on the k-th of those CPUs)");
   app.add_option("--port", opt.port, "TCP port (0 = ephemeral)")->capture_default_str();
   app.add_option("--bind", opt.bind, "Address to listen on")->capture_default_str();
   app.add_option("--max-clients", opt.max_clients, "Clients beyond this are refused")->check(CLI::Range(1, 100000))->capture_default_str();

@@ -44,7 +44,7 @@ std::string prometheus_text(const MetricsInputs& in) {
   e.family("posecast_skipped_ticks_total", "counter", "Tick deadlines skipped after a late tick.")
       .sample(load(s.skipped_ticks));
   e.family("posecast_tick_avatars_taken_over_total", "counter",
-           "Avatars a tick worker ran from another worker's range (that one was late or preempted).")
+           "Avatars a tick thread ran from another's range, which had not reached them yet.")
       .sample(load(s.tick_avatars_taken_over));
   e.family("posecast_tick_seconds", "histogram", "Work time of each tick since the server started.");
   uint64_t cumulative = 0;

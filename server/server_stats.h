@@ -29,8 +29,9 @@ struct TickHistogram {
 struct ServerStats {
   // Totals.
   std::atomic<uint64_t> ticks{0}, late_ticks{0}, skipped_ticks{0};
-  // Avatars a tick worker ran from another worker's range (TickWorkers):
-  // how much of the tick a late or preempted worker left to the others.
+  // Avatars a tick thread ran from another's range (TickWorkers), which had
+  // not reached them: it started later (a wake-up takes microseconds) or
+  // ran slower (preempted, or a range that cost more than measured).
   std::atomic<uint64_t> tick_avatars_taken_over{0};
   // When the last tick's work ended, in µs since the start (tick thread,
   // stored with release after the counts above, so a reader that loads it

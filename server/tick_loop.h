@@ -69,11 +69,10 @@ class TickLoop {
   // The avatars' work each tick, on the tick thread and the workers (each
   // with its own mixer scratch).
   TickWorkers workers_;
-  // The budget's inputs, gathered during the tick (each worker over its
-  // range, copied here in id order after the join: tick thread only), sized
-  // at start for every avatar there can be (the scene's plus
-  // kMaxAddedAvatars): the tick never allocates for them. Avatars beyond the
-  // capacity (none with the editor's limits) keep their rate.
+  // The budget's inputs, gathered during the tick (each chunk of avatars
+  // by the thread that runs it, in id order after the join: tick thread
+  // only), sized at start for every avatar there can be at once (the
+  // scene's plus kMaxAddedAvatars): the tick never allocates for them.
   const double budget_us_;  // 0: off
   double smoothed_cost_us_ = 0;
   uint32_t decisions_below_recover_ = 0;  // in a row (kLodRecoverAfterDecisions)

@@ -99,7 +99,12 @@ bool rebalance_partition(std::span<const float> costs, std::size_t items, std::s
 TickWorkers::TickWorkers(int threads, std::size_t capacity, bool pin)
     : team_(std::clamp(threads, 1, kMaxTickThreads), kTickThreadName) {
   const auto n = std::size_t(team_.size());
-  if (pin && n > 1) cpus_ = usable_cpu_ids();
+  // More threads than CPUs stay unpinned: two pinned to one CPU could never
+  // move to another that idles (main() warns of threads_over_cpus).
+  if (pin && n > 1) {
+    cpus_ = usable_cpu_ids();
+    if (cpus_.size() < n) cpus_.clear();
+  }
   // The chunks that begin below the capacity: a whole number per range, and
   // one cut short at each range's end.
   const std::size_t timed_chunks = capacity / kClaimAvatars + n;
@@ -152,6 +157,17 @@ TickWorkResult TickWorkers::run(const TickWork& work) {
         std::copy_n(work.lod_auto.begin() + from, m, work.lod_auto.begin() + to);
       }
       result.gathered += m;
+    }
+  }
+  // Slots past the capacity (ids are not reused, so a long run of adds and
+  // removes reaches them): here, one by one, as far as the spans reach.
+  // Rates change only between ticks, so they read the same after the join.
+  const std::size_t span = std::min({work.lod_avatars.size(), work.lod_rates.size(), work.lod_auto.size()});
+  for (std::size_t i = room; i < count && result.gathered < span; ++i) {
+    if (AvatarSim* a = work.list->by_id[i]) {
+      work.lod_avatars[result.gathered] = a;
+      work.lod_rates[result.gathered] = a->update_rate();
+      work.lod_auto[result.gathered++] = a->lod_auto();
     }
   }
   // kLodAdjustTicks ticks hold every level-of-detail phase (rates 1, 2 and 4

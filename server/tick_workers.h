@@ -9,9 +9,10 @@
 // TickScratch of its own. It claims its range kClaimAvatars avatars at a
 // time from the range's cursor (one relaxed fetch_add), and once its own
 // range is empty it claims from the others' the same way (worker w + 1's
-// first, then w + 2's, ...). A worker that wakes late or is preempted
-// therefore delays the tick by at most the chunk it holds: the others take
-// the rest of its range. The fetch_add gives every chunk to exactly one
+// first, then w + 2's, ...). The rest of the range of a worker that wakes
+// late or is preempted is therefore run by the others meanwhile; the tick
+// still ends at the join, so it waits for that worker's lateness and its
+// chunk in hand, not for its range. The fetch_add gives every chunk to exactly one
 // worker, so an avatar's state, streams and history are written by one
 // thread per tick and need no lock; run() returning happens-after every
 // worker's writes. Home ranges rather than one shared cursor: when nothing
@@ -55,7 +56,7 @@ inline constexpr int kMaxTickThreads = 64;
 // another core's cache.
 inline constexpr double kRebalanceMinGain = 0.05;
 // Avatars per claim: a demo avatar updates in about a microsecond, so a
-// worker holds at most ~16 us of work that nobody else can take, and a claim
+// worker holds ~16 us of work that nobody else can take, and a claim
 // (a fetch_add on a line another worker may hold) is under 1 % of a chunk.
 inline constexpr std::size_t kClaimAvatars = 16;
 
@@ -87,8 +88,7 @@ struct TickWork {
   double dt = 0, period_s = 0;  // AvatarSim::run_tick's
   // On the ticks the level-of-detail budget decides: filled with the list's
   // avatars (nullptr slots skipped) in id order, their rates and lod_auto(),
-  // of the slots below the spans' sizes and the workers' capacity. Empty:
-  // nothing is gathered.
+  // as many as fit. Empty: nothing is gathered.
   std::span<AvatarSim*> lod_avatars;
   std::span<uint8_t> lod_rates, lod_auto;
 };
@@ -96,7 +96,7 @@ struct TickWork {
 struct TickWorkResult {
   uint64_t frames = 0;        // the frames run_tick encoded, summed over the workers
   std::size_t gathered = 0;   // entries of TickWork::lod_* filled
-  std::size_t taken_over = 0; // avatars run by a worker other than their home range's
+  std::size_t taken_over = 0; // avatars run by a worker other than their home range's (it had not reached them)
 };
 
 class TickWorkers {
@@ -106,10 +106,10 @@ class TickWorkers {
   // threads: 1 .. kMaxTickThreads (check_tick_threads); 1 runs everything
   // on the caller, as the tick did before there were workers. capacity:
   // the avatars the level-of-detail gather and the cost estimates hold (the
-  // scene's plus kMaxAddedAvatars); avatars in later slots are not
-  // gathered and are costed at the mean. pin: with more than one thread,
-  // tick thread k runs only on the k-th usable CPU (modulo their count),
-  // the caller once it calls pin_caller(). Unpinned, Linux puts a worker
+  // scene's plus kMaxAddedAvatars); avatars in later slots are gathered
+  // after the join and costed at the mean. pin: with more than one thread
+  // and no more than the usable CPUs, tick thread k runs only on the k-th
+  // usable CPU, the caller once it calls pin_caller(). Unpinned, Linux puts a worker
   // woken by the tick thread on the tick thread's CPU (its wake-affine
   // placement), where it waits for the tick thread's timeslice while
   // another CPU idles: on a 2-vCPU VM two unpinned threads ran the tick
@@ -139,16 +139,17 @@ class TickWorkers {
   // writes every tick would otherwise bounce between cores.
   struct alignas(64) Worker {
     TickScratch scratch;
-    // This tick's home range, set by run() before the release.
-    std::size_t begin = 0, end = 0;
     // This tick's, written by the worker itself.
     uint64_t frames = 0;
     std::size_t taken_over = 0;
     // The chunks it ran this tick whose avatars it timed: [begin, end) within the capacity.
     std::vector<std::pair<std::size_t, std::size_t>> timed_chunks;
     std::size_t timed_chunk_count = 0;
-    // The home range's next unclaimed avatar: every worker claims from it.
+    // This tick's home range, set by run() before the release, and its next
+    // unclaimed avatar, which every worker claims from: on a line of their
+    // own, apart from what the worker writes per chunk.
     alignas(64) std::atomic<std::size_t> next{0};
+    std::size_t begin = 0, end = 0;
   };
   void run_part(std::size_t self);
   // Runs by_id[begin, end), part of a range that ends at range_end, on
@@ -174,7 +175,7 @@ class TickWorkers {
   // writes its avatars at TickWork::lod_*[s ..] and their count here at [s];
   // after the join, run() closes the gaps, in id order.
   std::vector<uint32_t> chunk_gathered_;
-  std::vector<int> cpus_;     // tick thread k's is cpus_[k % size]; empty: unpinned
+  std::vector<int> cpus_;     // tick thread k's is cpus_[k]; empty: unpinned
   bool partitioned_ = false;  // bounds_ set from a list yet
   TickWork work_;             // this tick's, read by the workers after the release
   ThreadTeam team_;           // last: its threads stop before the workers' state goes

@@ -283,33 +283,98 @@ std::map<std::string, pid_t> threads_by_name() {
 }  // namespace
 
 // Pinned (the default), tick thread k may run only on the k-th CPU the
-// process may use, modulo their count, as the kernel reports each thread's
-// affinity; unpinned, each keeps the process's.
+// process may use, as the kernel reports each thread's affinity; unpinned,
+// or with more tick threads than those CPUs, each keeps the process's.
 TEST(TickWorkers, EachTickThreadRunsOnItsOwnCpu) {
   const std::vector<int> process = allowed_cpus(0);
   ASSERT_FALSE(process.empty());
-  for (bool pin : {true, false}) {
-    SCOPED_TRACE(pin ? "pinned" : "unpinned");
-    TickWorkers workers(3, 4, pin);
+  const int fit = int(std::min<std::size_t>(process.size(), 3));  // as many threads as CPUs, up to 3
+  for (const auto [threads, pin] : {std::pair{fit, true}, std::pair{fit, false}, std::pair{int(process.size()) + 1, true}}) {
+    const bool pinned = pin && threads > 1 && std::size_t(threads) <= process.size();
+    SCOPED_TRACE(::testing::Message() << threads << " threads, pin " << pin);
+    TickWorkers workers(threads, 4, pin);
     workers.start();
     // Each thread pins itself, then names itself: once named, it is pinned.
-    const std::string first = std::string(kTickThreadName) + "1", second = std::string(kTickThreadName) + "2";
+    const auto all_named = [&](const std::map<std::string, pid_t>& named) {
+      for (int k = 1; k < threads; ++k)
+        if (!named.contains(std::string(kTickThreadName) + std::to_string(k))) return false;
+      return true;
+    };
     auto named = threads_by_name();
-    for (const auto give_up = std::chrono::steady_clock::now() + 5s;
-         !(named.contains(first) && named.contains(second)) && std::chrono::steady_clock::now() < give_up;
+    for (const auto give_up = std::chrono::steady_clock::now() + 5s; !all_named(named) && std::chrono::steady_clock::now() < give_up;
          named = threads_by_name())
       std::this_thread::sleep_for(1ms);
-    for (int k = 1; k < 3; ++k) {
+    for (int k = 1; k < threads; ++k) {
       const auto it = named.find(std::string(kTickThreadName) + std::to_string(k));
       ASSERT_NE(it, named.end()) << k;
-      EXPECT_EQ(allowed_cpus(it->second), pin ? std::vector<int>{process[std::size_t(k) % process.size()]} : process) << k;
+      EXPECT_EQ(allowed_cpus(it->second), pinned ? std::vector<int>{process[std::size_t(k)]} : process) << k;
     }
     std::vector<int> caller;
     std::thread([&] {
       workers.pin_caller();
       caller = allowed_cpus(0);
     }).join();
-    EXPECT_EQ(caller, pin ? std::vector<int>{process.front()} : process);
+    EXPECT_EQ(caller, pinned ? std::vector<int>{process.front()} : process);
+    workers.stop();
+  }
+}
+
+// Three started threads over ten chunks with removed avatars' slots, every
+// tick a decision tick: whoever claims what, every avatar runs once per
+// tick and the gather is the list in id order (under TSan, a data race
+// between claims shows here).
+TEST(TickWorkers, ThreadsClaimingConcurrentlyRunEachAvatarOnceAndGatherInIdOrder) {
+  auto loaded = load_scene(demo_scene(int(10 * kClaimAvatars)));
+  ASSERT_TRUE(loaded);
+  Avatars avatars(*loaded, std::array{StreamKind::kTrsQ});
+  for (std::size_t i = 5; i < avatars.list.by_id.size(); i += 23) avatars.list.by_id[i] = nullptr;
+  const std::size_t count = avatars.list.by_id.size();
+  std::vector<AvatarSim*> want;
+  for (AvatarSim* a : avatars.list.by_id)
+    if (a != nullptr) want.push_back(a);
+  TickWorkers workers(3, count);
+  workers.start();
+  std::vector<AvatarSim*> lod_avatars(count);
+  std::vector<uint8_t> lod_rates(count), lod_auto(count);
+  std::map<const AvatarSim*, uint32_t> last_sequence;
+  for (uint64_t tick = 1; tick <= 3 * kLodAdjustTicks; ++tick) {
+    const TickWorkResult r = workers.run({.list = &avatars.list, .tick = tick, .dt = kPeriodS, .period_s = kPeriodS,
+                                          .lod_avatars = lod_avatars, .lod_rates = lod_rates, .lod_auto = lod_auto});
+    EXPECT_EQ(r.frames, want.size()) << tick;
+    for (AvatarSim* a : want) {
+      const PoseStream::Slot* s = a->stream(StreamKind::kTrsQ).take_latest();
+      ASSERT_NE(s, nullptr) << tick << " " << a->id();
+      // One frame per avatar per tick, never two: the sequence moves by one.
+      if (tick > 1) EXPECT_EQ(s->sequence, last_sequence[a] + 1) << tick << " " << a->id();
+      last_sequence[a] = s->sequence;
+    }
+    ASSERT_EQ(r.gathered, want.size()) << tick;
+    EXPECT_TRUE(std::equal(want.begin(), want.end(), lod_avatars.begin())) << tick;
+  }
+  workers.stop();
+}
+
+// Slots at and past the workers' capacity (ids are not reused: a long run of
+// adds and removes reaches them) are gathered too, after those below it.
+TEST(TickWorkers, GathersAvatarsInSlotsPastTheCapacity) {
+  auto loaded = load_scene(demo_scene(32));
+  ASSERT_TRUE(loaded);
+  Avatars avatars(*loaded, std::array{StreamKind::kTrsQ});
+  for (int threads : {1, 2}) {
+    SCOPED_TRACE(threads);
+    AvatarList list;
+    list.by_id.assign(40, nullptr);  // 40 removed avatars' slots, then 32 live ones
+    list.by_id.insert(list.by_id.end(), avatars.list.by_id.begin(), avatars.list.by_id.end());
+    list.by_id[3] = avatars.list.by_id[0];  // and one below the capacity, gathered first
+    list.by_id[40] = nullptr;
+    TickWorkers workers(threads, 32);
+    workers.start();
+    std::vector<AvatarSim*> lod_avatars(32);
+    std::vector<uint8_t> lod_rates(32), lod_auto(32);
+    const TickWorkResult r = workers.run({.list = &list, .tick = kLodAdjustTicks, .dt = kPeriodS, .period_s = kPeriodS,
+                                          .lod_avatars = lod_avatars, .lod_rates = lod_rates, .lod_auto = lod_auto});
+    ASSERT_EQ(r.gathered, 32u);
+    EXPECT_TRUE(std::equal(avatars.list.by_id.begin(), avatars.list.by_id.end(), lod_avatars.begin()));
     workers.stop();
   }
 }
@@ -394,11 +459,15 @@ TEST(TickWorkers, ThreadCountOutOfRangeIsAnError) {
 }
 
 // CONVENTIONS.md 10 with workers: a tick is late when its last worker ends
-// after the next deadline. Avatar 0 is a 2-joint rig (the tick thread's part),
-// avatar 1 a large one (the worker's; one avatar cannot be split, so it stays
-// there). The period is set from the work this test measures: at a 20th of
-// the fastest tick (which a busy machine may have slowed), every tick is late although the tick thread's own part
-// ends in time; at 25 times the median, none is (but one the machine stalls).
+// after the next deadline. Avatar 0 is a 2-joint rig (the tick thread's home
+// range), avatar 1 a large one (the worker's; one avatar cannot be split).
+// The tick thread usually takes avatar 1 over before the worker has woken,
+// so what this shows is the loop's measure, end after the join against the
+// next deadline, on two threads; that run() waits for every chunk is
+// AWorkerThatHasNotStarted... and FramesAreBitForBit's. The period is set
+// from the work this test measures: at a 20th of the fastest tick (which a
+// busy machine may have slowed), every tick is late; at 25 times the
+// median, none is (but one the machine stalls).
 TEST(TickWorkers, LateWhenTheLastWorkerEndsAfterTheNextDeadline) {
   const std::vector<LoadedAvatar> ordered = mixed_scene(0, {2, 300});
   const auto all_kinds = std::array{StreamKind::kMat43Local, StreamKind::kMat43Model, StreamKind::kMat43Palette,
