@@ -55,8 +55,8 @@ struct ServerOptions {
   // default_tick_threads()): an embedding, or a test, gets no threads it
   // did not ask for.
   int tick_threads = 1;
-  // With more than one tick thread, each runs only on its own CPU
-  // (TickWorkers; --no-pin-tick-threads turns it off).
+  // With more than one tick thread and no more than the usable CPUs, each
+  // runs only on its own CPU (TickWorkers; --no-pin-tick-threads turns it off).
   bool pin_tick_threads = true;
   // --io-threads: the I/O thread plus writers for the fan-out's socket
   // writes (1 .. kMaxIoThreads; SessionRegistry::fan_out). 1 unless asked for.
