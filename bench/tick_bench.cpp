@@ -40,7 +40,8 @@ struct Fleet {
       la.spec.lod = lod;
       la.asset = asset;
       la.source = "bench.glb";
-      avatars.push_back(std::make_unique<server::AvatarSim>(uint32_t(i), la));
+      // One layout for all, as the server's instances of one file share theirs.
+      avatars.push_back(std::make_unique<server::AvatarSim>(uint32_t(i), la, avatars.empty() ? nullptr : avatars.front().get()));
       subscribe(server::StreamKind::kTrsQ);  // one subscriber: every avatar is encoded once per tick
       if (palette) subscribe(server::StreamKind::kMat43Palette);
     }

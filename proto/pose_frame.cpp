@@ -1,6 +1,7 @@
 #include "proto/pose_frame.h"
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
 #include <cstring>
 
@@ -21,6 +22,20 @@ PoseLayout PoseLayout::from(const SkeletonMessage& m) {
   l.quantization = m.quantization;
   for (const auto& n : m.nodes) l.rest_translations.push_back(n.rest.translation);
   return l;
+}
+
+bool same_layout(const PoseLayout& a, const PoseLayout& b) {
+  const auto same_bits = [](const anim::Vec3& u, const anim::Vec3& v) {
+    return std::bit_cast<uint32_t>(u.x) == std::bit_cast<uint32_t>(v.x) &&
+           std::bit_cast<uint32_t>(u.y) == std::bit_cast<uint32_t>(v.y) &&
+           std::bit_cast<uint32_t>(u.z) == std::bit_cast<uint32_t>(v.z);
+  };
+  const QuantizationInfo &p = a.quantization, &q = b.quantization;
+  return a.node_count == b.node_count && a.joint_count == b.joint_count && a.clip_count == b.clip_count &&
+         p.rotation_bits == q.rotation_bits && p.translation_bits == q.translation_bits &&
+         same_bits(p.translation_min, q.translation_min) && same_bits(p.translation_max, q.translation_max) &&
+         std::equal(a.rest_translations.begin(), a.rest_translations.end(), b.rest_translations.begin(),
+                    b.rest_translations.end(), same_bits);
 }
 
 std::size_t max_pose_bytes(const PoseLayout& layout, Encoding e) {

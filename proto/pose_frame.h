@@ -92,6 +92,9 @@ struct PoseLayout {
   static PoseLayout from(const SkeletonMessage& m);
   uint16_t entry_count(Space s) const { return s == Space::kLocal ? node_count : joint_count; }
 };
+// Whether two layouts encode and decode every pose alike: the same counts,
+// quantization and rest translations, bit for bit.
+bool same_layout(const PoseLayout& a, const PoseLayout& b);
 
 // Encoder input: locals per node for TRS encodings and MAT43 local; matrices
 // per entry (model or palette, joints only) for MAT43 model/palette.

@@ -30,7 +30,7 @@ proto::Space space_of(StreamKind k) {
                                           : proto::Space::kLocal;
 }
 
-AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded)
+AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded, const AvatarSim* like)
     : id_(id), name_(loaded.spec.name), source_(loaded.source), spec_(loaded.spec), asset_(loaded.asset) {
   const anim::SkinAsset& skin = asset_->skins[loaded.spec.skin];
   skeleton_ = &skin.skeleton;
@@ -57,7 +57,11 @@ AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded)
   set_rate(lod_policy_ == proto::kLodAuto ? 1 : lod_policy_);
   current_lod = lod_policy_;
   const proto::SkeletonMessage msg = proto::describe_avatar(skin, clip_names_, id_, name_, source_);
-  layout_ = proto::PoseLayout::from(msg);
+  proto::PoseLayout layout = proto::PoseLayout::from(msg);
+  if (like != nullptr && proto::same_layout(*like->layout_, layout))
+    layout_ = like->layout_;
+  else
+    layout_ = std::make_shared<const proto::PoseLayout>(std::move(layout));
   auto bytes = std::make_shared<std::vector<std::byte>>(proto::measure(msg));
   bytes->resize(proto::encode(msg, *bytes).value_or(0));
   skeleton_message_ = std::move(bytes);
@@ -68,7 +72,7 @@ AvatarSim::AvatarSim(uint32_t id, proto::SkeletonMessage skeleton, std::span<con
       asset_(nullptr), skeleton_(nullptr), clips_(nullptr) {
   for (const proto::ClipInfo& c : skeleton.clips) clip_names_.push_back(c.name);
   skeleton.avatar_id = id_;
-  layout_ = proto::PoseLayout::from(skeleton);
+  layout_ = std::make_shared<const proto::PoseLayout>(proto::PoseLayout::from(skeleton));
   auto bytes = std::make_shared<std::vector<std::byte>>(proto::measure(skeleton));
   bytes->resize(proto::encode(skeleton, *bytes).value_or(0));
   skeleton_message_ = std::move(bytes);
@@ -87,7 +91,7 @@ PoseStream& AvatarSim::enable_stream(StreamKind k) {
 }
 
 std::size_t AvatarSim::max_frame_bytes(StreamKind k) const {
-  return proto::max_pose_bytes(layout_, encoding_of(k));
+  return proto::max_pose_bytes(*layout_, encoding_of(k));
 }
 
 const std::shared_ptr<SharedFrames>& AvatarSim::io_frames(StreamKind k) {
@@ -263,8 +267,8 @@ std::size_t AvatarSim::encode_streams(uint64_t tick, bool interpolated, uint8_t 
   // (the kinds are in that order: model before palette); TRS and local frames
   // carry the locals, and most avatars have no other subscriber.
   const std::span<anim::Mat34> models = std::span(scratch.models).first(pose.size());
-  const std::span<anim::Mat34> model_joints = std::span(scratch.model_joints).first(layout_.joint_count);
-  const std::span<anim::Mat34> palette = std::span(scratch.palette).first(layout_.joint_count);
+  const std::span<anim::Mat34> model_joints = std::span(scratch.model_joints).first(layout_->joint_count);
+  const std::span<anim::Mat34> palette = std::span(scratch.palette).first(layout_->joint_count);
   bool models_done = false;
   const bool root_moved = !live_ && root_motion_ != anim::RootMotionMode::kOff && root_node_ >= 0;
   const auto flags = uint16_t((!live_ && frame_.blended ? proto::kPoseFlagBlended : 0) |
@@ -299,7 +303,7 @@ std::size_t AvatarSim::encode_streams(uint64_t tick, bool interpolated, uint8_t 
     const proto::PoseHeader h{.avatar_id = id_, .sequence = sequence_, .tick = tick,
                               .clip = live_ ? proto::kLiveClip : uint16_t(frame_.clip), .encoding = encoding_of(kind),
                               .space = space_of(kind), .sample_time = frame_.sample_time, .flags = flags, .world = world};
-    auto size = proto::encode_pose(layout_, h, {pose, matrices}, s.back_buffer());
+    auto size = proto::encode_pose(*layout_, h, {pose, matrices}, s.back_buffer());
     if (!size) continue;  // cannot happen with buffers sized by max_pose_bytes
     s.publish(*size, sequence_, interpolated);
     ++frames;

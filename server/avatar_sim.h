@@ -53,7 +53,10 @@ struct TickScratch {
 
 class AvatarSim {
  public:
-  AvatarSim(uint32_t id, const LoadedAvatar& loaded);
+  // like: an avatar whose layout this one shares when they are the same
+  // (proto::same_layout: instances of one skin), so that a fleet of them
+  // reads one copy of the rest translations every tick instead of one each.
+  AvatarSim(uint32_t id, const LoadedAvatar& loaded, const AvatarSim* like = nullptr);
   // A relayed avatar (PROTOCOL.md §13): no file, no playback; its frames come
   // whole from another server, for the kinds `kinds` (each stream enabled
   // here). Its SKELETON is `skeleton` with this server's id. The clip
@@ -134,7 +137,7 @@ class AvatarSim {
   bool pinned = false;
   // The layers of the last accepted `set` that named any, for `list`.
   AvatarCommand requested_layers;
-  std::size_t joint_count() const { return layout_.joint_count; }
+  std::size_t joint_count() const { return layout_->joint_count; }
   bool relayed() const { return relayed_; }
   const std::string& relay_server() const { return relay_server_; }
   // Whether frames of this kind exist: every kind for a simulated avatar.
@@ -143,7 +146,7 @@ class AvatarSim {
   std::atomic<bool> relay_stale{false};
   std::size_t max_frame_bytes(StreamKind k) const;
   const anim::Skeleton& skeleton() const { return *skeleton_; }
-  const proto::PoseLayout& layout() const { return layout_; }
+  const proto::PoseLayout& layout() const { return *layout_; }
   PoseStream& stream(StreamKind k) { return streams_[std::size_t(k)]; }
   // I/O thread, before the stream's first subscriber: its buffers, sized by
   // max_frame_bytes(k), and the tick encodes it from then on. Returns it.
@@ -208,7 +211,7 @@ class AvatarSim {
   // Per node: a live avatar's pose, which each received pose updates in part
   // (sized by set_live_source; a played avatar's pose is in the TickScratch).
   std::vector<anim::Transform> live_locals_;
-  proto::PoseLayout layout_;
+  std::shared_ptr<const proto::PoseLayout> layout_;  // immutable, maybe shared with other avatars
   std::shared_ptr<const std::vector<std::byte>> skeleton_message_;
   std::array<PoseStream, kStreamKinds> streams_;
   std::array<std::shared_ptr<SharedFrames>, kStreamKinds> io_frames_;

@@ -2,6 +2,7 @@
 
 #include <unistd.h>
 
+#include <map>
 #include <random>
 
 #include <boost/asio/post.hpp>
@@ -19,7 +20,13 @@ namespace {
 std::vector<std::unique_ptr<AvatarSim>> make_avatars(const std::vector<LoadedAvatar>& loaded) {
   std::vector<std::unique_ptr<AvatarSim>> out;
   out.reserve(loaded.size());
-  for (std::size_t i = 0; i < loaded.size(); ++i) out.push_back(std::make_unique<AvatarSim>(uint32_t(i), loaded[i]));
+  // The instances of one file share its layout (AvatarSim's `like`).
+  std::map<const anim::GltfAsset*, const AvatarSim*> last_of_file;
+  for (std::size_t i = 0; i < loaded.size(); ++i) {
+    const AvatarSim*& like = last_of_file[loaded[i].asset.get()];
+    out.push_back(std::make_unique<AvatarSim>(uint32_t(i), loaded[i], like));
+    like = out.back().get();
+  }
   return out;
 }
 

@@ -285,3 +285,33 @@ TEST(PoseFrameValidation, RootMovedBlock) {
   ASSERT_TRUE(both);
   EXPECT_EQ(both->flags, kPoseFlagBlended | kPoseFlagRootMoved);
 }
+
+// same_layout is true for a copy and false after any one field changes, the
+// sign of a zero included (rest translations compare bit for bit).
+TEST(PoseLayout, SameLayoutComparesEveryFieldBitForBit) {
+  PoseLayout base;
+  base.node_count = 2;
+  base.joint_count = 1;
+  base.clip_count = 1;
+  base.quantization = {.rotation_bits = 15, .translation_bits = 16, .translation_min = {-1, -2, -3}, .translation_max = {1, 2, 3}};
+  base.rest_translations = {{0, 1, 0}, {0.0f, 0.5f, 0}};
+  EXPECT_TRUE(same_layout(base, base));
+  EXPECT_TRUE(same_layout(base, PoseLayout(base)));
+  const std::vector<void (*)(PoseLayout&)> changes{
+      [](PoseLayout& l) { l.node_count = 3; },
+      [](PoseLayout& l) { l.joint_count = 2; },
+      [](PoseLayout& l) { l.clip_count = 0; },
+      [](PoseLayout& l) { l.quantization.rotation_bits = 14; },
+      [](PoseLayout& l) { l.quantization.translation_bits = 12; },
+      [](PoseLayout& l) { l.quantization.translation_min.y = -2.5f; },
+      [](PoseLayout& l) { l.quantization.translation_max.z = 3.5f; },
+      [](PoseLayout& l) { l.rest_translations[1].x = -0.0f; },
+      [](PoseLayout& l) { l.rest_translations.pop_back(); },
+  };
+  for (std::size_t i = 0; i < changes.size(); ++i) {
+    PoseLayout changed = base;
+    changes[i](changed);
+    EXPECT_FALSE(same_layout(base, changed)) << "change " << i;
+    EXPECT_FALSE(same_layout(changed, base)) << "change " << i;
+  }
+}

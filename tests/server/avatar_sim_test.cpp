@@ -7,6 +7,7 @@
 // bind), whichever of the two streams it has and whatever ran before it.
 // A live (VMC) avatar keeps its own pose between received poses, beside
 // played avatars that write theirs into the same scratch.
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <memory>
@@ -205,3 +206,42 @@ TEST(AvatarSim, AFillAvatarsMatrixFramesAreThoseOfItsOwnPose) {
   EXPECT_EQ(compared, 16 * 4);
   EXPECT_GE(filled.interpolated, 8);
 }
+
+// Instances of one skin share one layout (AvatarSim's `like`), and their
+// frames are the bytes an avatar with a layout of its own encodes; another
+// skin keeps its own.
+TEST(AvatarSim, InstancesOfOneSkinShareOneLayout) {
+  const std::vector<LoadedAvatar> demo = *load_scene(demo_scene(1));
+  const LoadedAvatar rig = loaded_rig(anim::make_random_rig(40, 7));
+  AvatarSim first(0, demo[0]);
+  AvatarSim shared(1, demo[0], &first);
+  AvatarSim own(2, demo[0]);
+  AvatarSim other(3, rig, &first);
+  EXPECT_EQ(&shared.layout(), &first.layout());
+  EXPECT_NE(&own.layout(), &first.layout());
+  EXPECT_NE(&other.layout(), &first.layout());
+  EXPECT_EQ(other.layout().node_count, other.skeleton().node_count());
+  TickScratch scratch;
+  for (AvatarSim* a : {&shared, &own}) a->enable_stream(StreamKind::kTrsQ).subscribers = 1;
+  for (uint64_t t = 1; t <= 4; ++t) {
+    shared.run_tick(t, kPeriod, kPeriod, scratch);
+    own.run_tick(t, kPeriod, kPeriod, scratch);
+    const PoseStream::Slot* a = shared.stream(StreamKind::kTrsQ).take_latest();
+    const PoseStream::Slot* b = own.stream(StreamKind::kTrsQ).take_latest();
+    ASSERT_TRUE(a != nullptr && b != nullptr) << t;
+    // The same payload bytes after headers that differ in the avatar id only.
+    ASSERT_EQ(a->size, b->size) << t;
+    const std::span<const std::byte> body_a = std::span(a->bytes.get(), a->size).subspan(proto::kHeaderBytes);
+    const std::span<const std::byte> body_b = std::span(b->bytes.get(), b->size).subspan(proto::kHeaderBytes);
+    const auto header_a = proto::decode_pose_header(body_a), header_b = proto::decode_pose_header(body_b);
+    ASSERT_TRUE(header_a && header_b) << t;
+    EXPECT_EQ(header_a->avatar_id, 1u);
+    EXPECT_EQ(header_b->avatar_id, 2u);
+    EXPECT_EQ(header_a->tick, header_b->tick);
+    EXPECT_EQ(header_a->sequence, header_b->sequence);
+    EXPECT_TRUE(std::equal(body_a.begin() + proto::kPoseHeaderBytes, body_a.end(), body_b.begin() + proto::kPoseHeaderBytes,
+                           body_b.end()))
+        << t;
+  }
+}
+

@@ -289,7 +289,9 @@ TEST(TickWorkers, EachTickThreadRunsOnItsOwnCpu) {
   const std::vector<int> process = allowed_cpus(0);
   ASSERT_FALSE(process.empty());
   const int fit = int(std::min<std::size_t>(process.size(), 3));  // as many threads as CPUs, up to 3
-  for (const auto [threads, pin] : {std::pair{fit, true}, std::pair{fit, false}, std::pair{int(process.size()) + 1, true}}) {
+  for (const std::pair<int, bool>& run : {std::pair{fit, true}, std::pair{fit, false}, std::pair{int(process.size()) + 1, true}}) {
+    const int threads = run.first;
+    const bool pin = run.second;
     const bool pinned = pin && threads > 1 && std::size_t(threads) <= process.size();
     SCOPED_TRACE(::testing::Message() << threads << " threads, pin " << pin);
     TickWorkers workers(threads, 4, pin);
@@ -345,7 +347,9 @@ TEST(TickWorkers, ThreadsClaimingConcurrentlyRunEachAvatarOnceAndGatherInIdOrder
       const PoseStream::Slot* s = a->stream(StreamKind::kTrsQ).take_latest();
       ASSERT_NE(s, nullptr) << tick << " " << a->id();
       // One frame per avatar per tick, never two: the sequence moves by one.
-      if (tick > 1) EXPECT_EQ(s->sequence, last_sequence[a] + 1) << tick << " " << a->id();
+      if (tick > 1) {
+        EXPECT_EQ(s->sequence, last_sequence[a] + 1) << tick << " " << a->id();
+      }
       last_sequence[a] = s->sequence;
     }
     ASSERT_EQ(r.gathered, want.size()) << tick;
