@@ -35,9 +35,8 @@ tl::expected<int, std::string> check_tick_threads(int threads) {
 }
 
 int usable_cpus() {
-  cpu_set_t set;
-  CPU_ZERO(&set);
-  return sched_getaffinity(0, sizeof set, &set) == 0 ? CPU_COUNT(&set) : int(std::thread::hardware_concurrency());
+  const std::size_t ids = usable_cpu_ids().size();  // none when the mask cannot be read
+  return ids > 0 ? int(ids) : int(std::thread::hardware_concurrency());
 }
 
 std::vector<int> usable_cpu_ids() {
@@ -133,8 +132,8 @@ TickWorkResult TickWorkers::run(const TickWork& work) {
   for (std::size_t k = n; k-- > 0;) bounds_[k] = std::min(bounds_[k], bounds_[k + 1]);
   for (std::size_t w = 0; w < n; ++w) {
     Worker& worker = *workers_[w];
-    worker.begin = bounds_[w], worker.end = bounds_[w + 1];
-    worker.next.store(worker.begin, std::memory_order_relaxed);  // the release publishes it
+    worker.end = bounds_[w + 1];
+    worker.next.store(bounds_[w], std::memory_order_relaxed);  // the release publishes it
   }
   work_ = work;
   auto part = [this](std::size_t w) { run_part(w); };

@@ -145,11 +145,12 @@ class TickWorkers {
     // The chunks it ran this tick whose avatars it timed: [begin, end) within the capacity.
     std::vector<std::pair<std::size_t, std::size_t>> timed_chunks;
     std::size_t timed_chunk_count = 0;
-    // This tick's home range, set by run() before the release, and its next
-    // unclaimed avatar, which every worker claims from: on a line of their
-    // own, apart from what the worker writes per chunk.
+    // This tick's home range [bounds_[w], end): its next unclaimed avatar,
+    // which every worker claims from, and its end, both set by run() before
+    // the release, on a line of their own, apart from what the worker writes
+    // per chunk.
     alignas(64) std::atomic<std::size_t> next{0};
-    std::size_t begin = 0, end = 0;
+    std::size_t end = 0;
   };
   void run_part(std::size_t self);
   // Runs by_id[begin, end), part of a range that ends at range_end, on
