@@ -1,9 +1,11 @@
-// One server tick (advance + sample + TRS_Q encode of every avatar, as a
-// tick worker runs it; model space and the palette are computed only for a
-// matrix stream's subscribers, and BM_TickPalette adds one) for 1, 100 and
-// 1,000 avatars of the demo humanoid and of 64/256-joint rigs, against the
-// naive baseline (bench_rig.h: sample, model space, palette) for the same
-// avatars in the same run. s_per_joint = time per joint per tick. Argument
+// One server tick (advance + sample + TRS_Q encode of every avatar, run by a
+// one-thread TickWorkers as the server's tick runs it; model space and the
+// palette are computed only for a matrix stream's subscribers, and
+// BM_TickPalette adds one) for 1, 100 and 1,000 avatars of the demo humanoid
+// and of 64/256-joint rigs, and 12,000 demo avatars (far more state than the
+// cache holds: the tick waits for memory), against the naive baseline
+// (bench_rig.h: sample, model space, palette) for the same avatars in the
+// same run. s_per_joint = time per joint per tick. Argument
 // simd: the SIMD path forced (1 = sse2, 2 = avx2).
 #include <benchmark/benchmark.h>
 
@@ -15,6 +17,7 @@
 #include "bench/simd_arg.h"
 #include "server/avatar_sim.h"
 #include "server/scene.h"
+#include "server/tick_workers.h"
 
 using namespace posecast;
 
@@ -29,6 +32,8 @@ struct Fleet {
   // scheduled by tick, and a tick number that started again would find none due.
   uint64_t tick = 0;
   std::vector<server::StreamSubscriber> fills;  // BM_TickLod4's fill subscribers
+  server::AvatarList list;
+  std::unique_ptr<server::TickWorkers> workers;
 
   Fleet(anim::RigDocument d, int count, uint8_t lod = proto::kLodAuto, bool palette = false) : doc(std::move(d)), naive(doc) {
     asset = std::make_shared<const anim::GltfAsset>(*anim::import_gltf_memory(anim::write_glb(doc), "bench.glb"));
@@ -44,16 +49,22 @@ struct Fleet {
       avatars.push_back(std::make_unique<server::AvatarSim>(uint32_t(i), la, avatars.empty() ? nullptr : avatars.front().get()));
       subscribe(server::StreamKind::kTrsQ);  // one subscriber: every avatar is encoded once per tick
       if (palette) subscribe(server::StreamKind::kMat43Palette);
+      list.by_id.push_back(avatars.back().get());
     }
+    workers = std::make_unique<server::TickWorkers>(1, list.by_id.size());
   }
   void subscribe(server::StreamKind k) {
     avatars.back()->enable_stream(k).subscribers = 1;
   }
   std::size_t joints() const { return asset->skins[0].skeleton.joint_count(); }
   // The next tick of every avatar, as the tick loop runs it.
-  void run_tick(server::TickScratch& scratch) {
+  void run_tick() {
     ++tick;
-    for (auto& a : avatars) a->run_tick(tick, 1.0 / 30, 1.0 / 30, scratch);
+    server::TickWork work;
+    work.list = &list;
+    work.tick = tick;
+    work.dt = work.period_s = 1.0 / 30;
+    (void)workers->run(work);
   }
 };
 
@@ -75,9 +86,8 @@ void run_fleet(benchmark::State& state, bool palette) {
   const bench::SimdPathArg simd(state, 2);
   if (!simd.ok()) return;
   Fleet& f = fleet(int(state.range(0)), int(state.range(1)), palette);
-  server::TickScratch scratch;  // as each tick worker holds it
   for (auto _ : state) {
-    f.run_tick(scratch);
+    f.run_tick();
     benchmark::ClobberMemory();
   }
   bench::set_per_joint_time(state, f.joints() * f.avatars.size());
@@ -105,9 +115,8 @@ void BM_TickLod4(benchmark::State& state) {
     for (auto& a : f->avatars)
       if (fill) f->fills.push_back(a->subscribe_fill(server::StreamKind::kTrsQ));
   }
-  server::TickScratch scratch;
   for (auto _ : state) {
-    f->run_tick(scratch);
+    f->run_tick();
     benchmark::ClobberMemory();
   }
   bench::set_per_joint_time(state, f->joints() * f->avatars.size());
@@ -138,6 +147,7 @@ void BM_TickNaive(benchmark::State& state) {
 BENCHMARK(BM_Tick)
     ->ArgsProduct({{0, 1, 2}, {1, 100, 1000}, {bench::kSse2Arg, bench::kAvx2Arg}})
     ->ArgNames({"rig", "avatars", "simd"})->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_Tick)->Args({0, 12000, bench::kAvx2Arg})->ArgNames({"rig", "avatars", "simd"})->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_TickPalette)
     ->ArgsProduct({{0, 1}, {1, 1000}, {bench::kSse2Arg, bench::kAvx2Arg}})
     ->ArgNames({"rig", "avatars", "simd"})->Unit(benchmark::kMicrosecond);
