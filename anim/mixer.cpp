@@ -182,6 +182,19 @@ void Mixer::advance(double dt) {
   if (ended) list_active();
 }
 
+void Mixer::prefetch_state() const {
+  const auto* first_slot_end = reinterpret_cast<const std::byte*>(&slots_[1]);
+  prefetch_lines(this, std::size_t(first_slot_end - reinterpret_cast<const std::byte*>(this)));
+}
+
+void Mixer::prefetch_playing() const {
+  for (std::size_t k = 0; k < active_count_; ++k) {
+    const Slot& s = slots_[active_[k]];
+    prefetch_lines(&s, sizeof s);
+    s.context.prefetch(s.layer.clip->time_tracks.size());
+  }
+}
+
 bool Mixer::evaluate(std::span<Transform> output, MixerScratch& scratch) {
   if (output.size() < node_count_ || scratch.max_nodes() < node_count_) return false;
   Slot* single = nullptr;

@@ -118,6 +118,11 @@ class Mixer {
   // (max_nodes >= node count); false if either is too small (or a job's
   // Validate() fails, which sizes fixed at construction rule out).
   bool evaluate(std::span<Transform> output, MixerScratch& scratch);
+  // For a mixer that runs soon (a tick's next avatar): prefetch_state()
+  // starts fetching its state and its first slot; prefetch_playing(), once
+  // those are in, the other playing slots and the sampling cursors of all.
+  void prefetch_state() const;
+  void prefetch_playing() const;
   // The root motion (anim/root_motion.h) of node `root` over the last
   // advance(): each playing non-additive slot's RootMotionJob delta from its
   // clock before that advance to its clock now, weighted like the blend at
@@ -154,7 +159,6 @@ class Mixer {
     float weight() const;
     float sample_time(WrapMode wrap) const { return wrap_time(time, layer.clip->duration, wrap); }
   };
-  std::array<Slot, kMaxMixerSlots> slots_;
   std::span<const Transform> rest_pose_;
   std::size_t node_count_ = 0;
   WrapMode wrap_ = WrapMode::kLoop;
@@ -167,6 +171,8 @@ class Mixer {
   // only those (rebuilt when a slot starts or stops, which is rare).
   std::array<uint8_t, kMaxMixerSlots> active_{};
   std::size_t active_count_ = 0;
+  // Last, so that the state above and the first slot are adjacent lines.
+  std::array<Slot, kMaxMixerSlots> slots_;
   Slot* free_slot();
   void list_active();
 };

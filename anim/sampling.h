@@ -8,12 +8,14 @@
 // (the cursor moves at most a key or two per tick) and a seek or loop wrap
 // costs O(log k) (binary search). It is sized once (resize) and rebinds
 // itself when the clip changes.
+#include <algorithm>
 #include <cstdint>
 #include <memory>
 #include <span>
 
 #include "anim/clip.h"
 #include "anim/math.h"
+#include "anim/prefetch.h"
 
 namespace posecast::anim {
 
@@ -32,6 +34,11 @@ class SamplingContext {
   std::size_t max_time_tracks() const { return max_time_tracks_; }
   // Forget cached cursors (e.g. the avatar switched clips).
   void invalidate() { clip_ = nullptr; }
+  // Starts fetching the cursors of the first `time_tracks` tracks (a clip's
+  // time_tracks.size()), for a caller that samples this context soon.
+  void prefetch(std::size_t time_tracks) const {
+    prefetch_lines(intervals_.get(), std::min(time_tracks, max_time_tracks_) * sizeof(Interval));
+  }
 
   // Per time track, for the sample being computed.
   struct Interval {

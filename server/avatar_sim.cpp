@@ -1,6 +1,7 @@
 #include "server/avatar_sim.h"
 
 #include <chrono>
+#include <cstddef>
 
 #include "anim/blending.h"
 #include "anim/local_to_model.h"
@@ -68,8 +69,7 @@ AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded, const AvatarSim* l
 }
 
 AvatarSim::AvatarSim(uint32_t id, proto::SkeletonMessage skeleton, std::span<const StreamKind> kinds, std::string relay_server)
-    : id_(id), name_(skeleton.avatar_name), source_(skeleton.source), relayed_(true), relay_server_(std::move(relay_server)),
-      asset_(nullptr), skeleton_(nullptr), clips_(nullptr) {
+    : id_(id), name_(skeleton.avatar_name), source_(skeleton.source), relayed_(true), relay_server_(std::move(relay_server)) {
   for (const proto::ClipInfo& c : skeleton.clips) clip_names_.push_back(c.name);
   skeleton.avatar_id = id_;
   layout_ = std::make_shared<const proto::PoseLayout>(proto::PoseLayout::from(skeleton));
@@ -92,6 +92,23 @@ PoseStream& AvatarSim::enable_stream(StreamKind k) {
 
 std::size_t AvatarSim::max_frame_bytes(StreamKind k) const {
   return proto::max_pose_bytes(*layout_, encoding_of(k));
+}
+
+void AvatarSim::prefetch_tick_state() const {
+  const auto* begin = reinterpret_cast<const std::byte*>(&current_clip);
+  anim::prefetch_lines(begin, std::size_t(reinterpret_cast<const std::byte*>(&streams_) - begin));
+  mixer_.prefetch_state();
+}
+
+void AvatarSim::prefetch_tick_buffers() const {
+  // Acquire, as encode_streams: an enabled stream's buffers are there.
+  const unsigned enabled = enabled_kinds_.load(std::memory_order_acquire);
+  for (std::size_t k = 0; k < kStreamKinds; ++k) {
+    if ((enabled >> k & 1u) == 0) continue;
+    anim::prefetch_lines(&streams_[k], sizeof streams_[k]);
+    streams_[k].prefetch_back_buffer();
+  }
+  if (live_ == nullptr) mixer_.prefetch_playing();
 }
 
 const std::shared_ptr<SharedFrames>& AvatarSim::io_frames(StreamKind k) {

@@ -152,6 +152,28 @@ class AvatarSim {
   // max_frame_bytes(k), and the tick encodes it from then on. Returns it.
   PoseStream& enable_stream(StreamKind k);
 
+  // The mixer states that produced this avatar's frames (`state` reply).
+  MixerStateHistory mixer_history;
+  // I/O thread. A stream's frames as the fan-out shares them among its
+  // subscribers (made at first use), and the newest taken this fan-out round
+  // per stream, or nullptr when nothing new was published.
+  const std::shared_ptr<SharedFrames>& io_frames(StreamKind k);
+  std::array<const SharedFrame*, kStreamKinds> io_latest{};
+
+  // Tick thread, for the avatar it will update next: starts fetching the
+  // lines of this object that an update reads (prefetch_tick_state) and then,
+  // once those are in, the lines they point to (prefetch_tick_buffers: the
+  // sampling cursors of the playing clips and the frame buffers the enabled
+  // streams encode into). In a tick of more avatars than the cache holds, an
+  // update then finds its lines in cache instead of waiting for them one by
+  // one (BENCHMARKS.md "Avatar state in tick order").
+  void prefetch_tick_state() const;
+  void prefetch_tick_buffers() const;
+
+  // From here to mixer_, what a tick reads and writes, together, so that an
+  // update touches a few adjacent lines of the avatar (prefetched whole) and
+  // nothing of the cold state after them. Not aligned to a line: measured,
+  // avatars allocated with alignas(64) ticked slower at 12,000.
   // Mirrors of the playback state for `list` (relaxed; tick thread writes).
   std::atomic<int> current_clip{0};  // the dominant layer's (PROTOCOL.md §6)
   std::atomic<bool> current_blended{false};
@@ -165,29 +187,37 @@ class AvatarSim {
   // The lod policy (proto::kLodAuto or 1, 2, 4) and the rate it runs at, for `list`.
   std::atomic<uint8_t> current_lod{proto::kLodAuto};
   std::atomic<uint8_t> current_update_rate{1};
-  // The mixer states that produced this avatar's frames (`state` reply).
-  MixerStateHistory mixer_history;
-  // I/O thread. A stream's frames as the fan-out shares them among its
-  // subscribers (made at first use), and the newest taken this fan-out round
-  // per stream, or nullptr when nothing new was published.
-  const std::shared_ptr<SharedFrames>& io_frames(StreamKind k);
-  std::array<const SharedFrame*, kStreamKinds> io_latest{};
 
  private:
   uint32_t id_;
-  std::string name_, source_;
-  AvatarSpec spec_;
-  bool relayed_ = false;
-  std::string relay_server_;
-  std::array<bool, kStreamKinds> relayed_kinds_{};
-  std::shared_ptr<const anim::GltfAsset> asset_;
-  const anim::Skeleton* skeleton_;
-  const std::vector<anim::Clip>* clips_;
-  anim::Clip rest_clip_;  // used when the file has no animation
-  std::vector<std::string> clip_names_;
-  std::vector<NamedMask> masks_;
-  std::vector<std::unique_ptr<const anim::Clip>> additive_clips_;  // per clip, I/O thread
-  anim::Mixer mixer_;
+  // Level of detail (tick thread).
+  uint8_t lod_policy_ = proto::kLodAuto;
+  uint8_t update_rate_ = 1;
+  bool updated_ = false;  // once it has been updated by a tick
+  // Bit k: stream k is enabled (enable_stream). Beside next_update_tick_, so
+  // the tick finds which streams to look at in the line it reads anyway, and
+  // looks at no other stream of the five (each its own ~100 bytes).
+  std::atomic<uint8_t> enabled_kinds_{0};
+  uint64_t last_update_tick_ = 0, next_update_tick_ = 0;
+  uint32_t sequence_ = 0;
+  bool mixer_changed_ = true;  // record the state at the next encode(): the first tick's, then each command's
+  std::atomic<bool> fill_enabled_{false};  // the I/O thread allocates fill_poses_, then sets it
+  // The tick the mixer's clock stands at (its last advance).
+  uint64_t clock_tick_ = 0;
+  // Fill state (enable_fill). Between the exact frames of from_tick and
+  // ahead_tick_ (0: nothing sampled ahead, no fill), the mixer stands at
+  // ahead_tick_; a command in between rewinds it to `behind` first, so that
+  // it shows in its own tick's frame as without fill.
+  uint64_t ahead_tick_ = 0;
+  // Root motion (anim/root_motion.h): the mode, the node it reads (-1: no
+  // joint, root motion does nothing), and the world transform it integrates
+  // in double (y stays 0: the motion is horizontal).
+  anim::RootMotionMode root_motion_ = anim::RootMotionMode::kOff;
+  int root_node_ = -1;
+  anim::PlanarMotion world_;
+  LivePoseSource* live_ = nullptr;
+  const anim::Skeleton* skeleton_ = nullptr;
+  std::shared_ptr<const proto::PoseLayout> layout_;  // immutable, maybe shared with other avatars
   // What a frame says besides its pose (PROTOCOL.md §6): the dominant
   // layer's clip and sample time, whether it is blended, the world transform.
   struct FrameInfo {
@@ -197,31 +227,27 @@ class AvatarSim {
     anim::PlanarMotion world;
   };
   FrameInfo frame_;  // of the pose this tick encodes
-  bool mixer_changed_ = true;  // record the state at the next encode(): the first tick's, then each command's
-  // Root motion (anim/root_motion.h): the mode, the node it reads (-1: no
-  // joint, root motion does nothing), and the world transform it integrates
-  // in double (y stays 0: the motion is horizontal).
-  anim::RootMotionMode root_motion_ = anim::RootMotionMode::kOff;
-  int root_node_ = -1;
-  anim::PlanarMotion world_;
-  void set_root_motion(anim::RootMotionMode mode);
-  void play(const AvatarCommand& c);
-  // The mixer's pose into `out`, made in place for root motion.
-  FrameInfo sample(std::span<anim::Transform> out, anim::MixerScratch& scratch);
+  std::array<PoseStream, kStreamKinds> streams_;
+  anim::Mixer mixer_;  // last: its state and first slot lead the slots it seldom uses
+
+  // Cold: read when the avatar is made, listed, changed or subscribed to.
+  std::string name_, source_;
+  AvatarSpec spec_;
+  bool relayed_ = false;
+  std::string relay_server_;
+  std::array<bool, kStreamKinds> relayed_kinds_{};
+  std::shared_ptr<const anim::GltfAsset> asset_;
+  const std::vector<anim::Clip>* clips_ = nullptr;
+  anim::Clip rest_clip_;  // used when the file has no animation
+  std::vector<std::string> clip_names_;
+  std::vector<NamedMask> masks_;
+  std::vector<std::unique_ptr<const anim::Clip>> additive_clips_;  // per clip, I/O thread
+  std::shared_ptr<const std::vector<std::byte>> skeleton_message_;
+  std::array<std::shared_ptr<SharedFrames>, kStreamKinds> io_frames_;
   // Per node: a live avatar's pose, which each received pose updates in part
   // (sized by set_live_source; a played avatar's pose is in the TickScratch).
   std::vector<anim::Transform> live_locals_;
-  std::shared_ptr<const proto::PoseLayout> layout_;  // immutable, maybe shared with other avatars
-  std::shared_ptr<const std::vector<std::byte>> skeleton_message_;
-  std::array<PoseStream, kStreamKinds> streams_;
-  std::array<std::shared_ptr<SharedFrames>, kStreamKinds> io_frames_;
-  uint32_t sequence_ = 0;
-  // The tick the mixer's clock stands at (its last advance).
-  uint64_t clock_tick_ = 0;
-  // Fill state (enable_fill). Between the exact frames of from_tick and
-  // ahead_tick_ (0: nothing sampled ahead, no fill), the mixer stands at
-  // ahead_tick_; a command in between rewinds it to `behind` first, so that
-  // it shows in its own tick's frame as without fill.
+  int64_t live_received_ns_ = 0;
   struct FillPoses {
     std::vector<anim::Transform> from, ahead;  // per node
     FrameInfo from_info, ahead_info;
@@ -229,9 +255,12 @@ class AvatarSim {
     uint8_t from_rate = 1;  // the exact frame's update rate, which its interpolated frames carry
     anim::MixerState behind;  // the mixer at from_tick (the world transform then is from_info.world)
   };
-  std::unique_ptr<FillPoses> fill_poses_;  // I/O thread allocates, then sets fill_enabled_
-  std::atomic<bool> fill_enabled_{false};
-  uint64_t ahead_tick_ = 0;
+  std::unique_ptr<FillPoses> fill_poses_;
+
+  void set_root_motion(anim::RootMotionMode mode);
+  void play(const AvatarCommand& c);
+  // The mixer's pose into `out`, made in place for root motion.
+  FrameInfo sample(std::span<anim::Transform> out, anim::MixerScratch& scratch);
   void enable_fill();
   bool has_fill_subscribers() const;
   bool wants_fill() const;
@@ -249,20 +278,9 @@ class AvatarSim {
   std::size_t encode_streams(uint64_t tick, bool interpolated, uint8_t rate, std::span<const anim::Transform> pose,
                              TickScratch& scratch);
   void publish_mirrors();
-  // Level of detail (tick thread).
-  uint8_t lod_policy_ = proto::kLodAuto;
-  uint8_t update_rate_ = 1;
-  bool updated_ = false;  // once it has been updated by a tick
-  uint64_t last_update_tick_ = 0, next_update_tick_ = 0;
-  // Bit k: stream k is enabled (enable_stream). Beside next_update_tick_, so
-  // the tick finds which streams to look at in the line it reads anyway, and
-  // looks at no other stream of the five (each its own ~130 bytes).
-  std::atomic<uint8_t> enabled_kinds_{0};
   std::size_t update(uint64_t tick, double dt, double period_s, TickScratch& scratch);
   void schedule_next_update();
   void set_rate(uint8_t rate);  // update_rate_ and current_update_rate together
-  LivePoseSource* live_ = nullptr;
-  int64_t live_received_ns_ = 0;
   void evaluate_live();
 };
 

@@ -5,6 +5,7 @@
 // exchange; the I/O thread takes the newest published slot with another.
 // Neither side ever waits, and a slow I/O thread only ever sees the latest
 // frame (older ones are skipped, and the subscribers count them as drops).
+#include <algorithm>
 #include <array>
 #include <atomic>
 #include <cstddef>
@@ -13,6 +14,7 @@
 #include <span>
 #include <utility>
 
+#include "anim/prefetch.h"
 #include "proto/wire.h"
 
 namespace posecast::server {
@@ -41,6 +43,11 @@ class PoseStream {
   // Tick thread: the slot to encode into, then publish it.
   std::span<std::byte> back_buffer() { return {slots_[back_].bytes.get(), capacity_}; }
   void publish(std::size_t size, uint32_t sequence, bool interpolated = false);
+  // Starts fetching the first lines of back_buffer() for the encode that
+  // writes them soon (the hardware streams the rest of a long frame).
+  void prefetch_back_buffer() const {
+    anim::prefetch_lines<anim::PrefetchFor::kWrite>(slots_[back_].bytes.get(), std::min(capacity_, kPrefetchBytes));
+  }
 
   // I/O thread: the newest published frame, or nullptr if nothing new since
   // the last call. Valid until the next call.
@@ -54,6 +61,7 @@ class PoseStream {
 
  private:
   static constexpr uint32_t kNewFlag = 0x4;
+  static constexpr std::size_t kPrefetchBytes = 8 * anim::kCacheLineBytes;
   std::array<Slot, 3> slots_;
   std::size_t capacity_ = 0;
   uint32_t back_ = 0;                      // tick thread

@@ -19,6 +19,12 @@ namespace {
 // Avatars ahead whose schedule is prefetched: enough to cover a memory
 // latency (~100 ns) at the ~10 ns a skipped avatar takes.
 constexpr std::size_t kLodPrefetchAhead = 8;
+// An avatar that is due: its own lines this many avatars ahead, then the
+// lines they point to (AvatarSim::prefetch_tick_buffers) this many, when the
+// first have arrived. An update takes ~400 ns, so one avatar covers a memory
+// latency; the scheduled lines they test due() on were fetched 8 ahead.
+constexpr std::size_t kPrefetchStateAhead = 2;
+constexpr std::size_t kPrefetchBuffersAhead = 1;
 
 double thread_cpu_ns() {
   timespec ts{};
@@ -229,6 +235,17 @@ TickWorkers::ChunkRun TickWorkers::run_chunk(Worker& w, std::size_t begin, std::
     // that decides it a few avatars ahead, so the look costs no cache miss.
     if (i + kLodPrefetchAhead < range_end && by_id[i + kLodPrefetchAhead] != nullptr)
       __builtin_prefetch(by_id[i + kLodPrefetchAhead]->schedule_state());
+    // The avatars updated next: the lines of the avatar itself, and (once
+    // those are in) the lines they point to. Only in this chunk: another
+    // thread may be running the next one, whose state these reads would race.
+    if (i + kPrefetchStateAhead < end) {
+      const AvatarSim* b = by_id[i + kPrefetchStateAhead];
+      if (b != nullptr && b->due(work.tick)) b->prefetch_tick_state();
+    }
+    if (i + kPrefetchBuffersAhead < end) {
+      const AvatarSim* b = by_id[i + kPrefetchBuffersAhead];
+      if (b != nullptr && b->due(work.tick)) b->prefetch_tick_buffers();
+    }
     if (a == nullptr) continue;
     ++avatars;
     if (gather && begin + gathered < room) {
