@@ -121,7 +121,9 @@ class BitReader {
     v = uint32_t(wide);
     return got;
   }
-  // Reads `bits` (<= 56) in one value: one 64-bit window at the bit
+  // The most get_wide reads at once: a 64-bit window less a byte's offset.
+  static constexpr unsigned kMaxWideBits = 56;
+  // Reads `bits` (<= kMaxWideBits) in one value: one 64-bit window at the bit
   // position, not a byte per loop turn; false (and stays false) past the end.
   bool get_wide(unsigned bits, uint64_t& v) {
     if (!ok_ || bits > in_.size() * 8 - bit_) {

@@ -96,22 +96,39 @@ template <typename Sink>
 // locals first and into the node at the end: a store to its uint8_t flags
 // may alias anything, and would make the reader's state reload per field.
 [[gnu::always_inline]] inline bool read_trs_q_entry(BitReader& in, const QuantizationInfo& q, QuantizedNode& n) {
-  static_assert(kFlagBits + kMaxRotationBits <= 56 && 2 * kMaxRotationBits <= 56 && 2 * kMaxTranslationBits <= 56);
+  constexpr unsigned kWide = BitReader::kMaxWideBits;
+  static_assert(kFlagBits + kMaxRotationBits <= kWide && 2 * kMaxRotationBits <= kWide &&
+                2 * kMaxTranslationBits <= kWide && 3 * kHalfBits <= kWide);
   const unsigned r = q.rotation_bits, b = q.translation_bits;
   auto low = [](uint64_t v, unsigned bits) { return uint32_t(v & ((1ull << bits) - 1)); };
   uint64_t head = 0, rotation = 0, translation = 0, translation_z = 0, scale = 0;
-  bool ok = in.get_wide(kFlagBits + r, head) && in.get_wide(2 * r, rotation);
+  // A group that fits one window is read in one (the widths are the frame's,
+  // so these branches go the same way for every entry).
+  bool ok;
+  if (kFlagBits + 3 * r <= kWide) {
+    ok = in.get_wide(kFlagBits + 3 * r, head);
+    rotation = head >> (kFlagBits + r);
+  } else {
+    ok = in.get_wide(kFlagBits + r, head) && in.get_wide(2 * r, rotation);
+  }
   const uint32_t flags = low(head, kFlagBits);
-  if (ok && (flags & 1u)) ok = in.get_wide(2 * b, translation) && in.get_wide(b, translation_z);
+  if (ok && (flags & 1u)) {
+    if (3 * b <= kWide) {
+      ok = in.get_wide(3 * b, translation);
+      translation_z = translation >> (2 * b);
+    } else {
+      ok = in.get_wide(2 * b, translation) && in.get_wide(b, translation_z);
+    }
+  }
   if (ok && (flags & 2u)) ok = in.get_wide(3 * kHalfBits, scale);
   if (!ok) return false;
   n.flags = uint8_t(flags);
-  n.rotation[0] = uint32_t(head >> kFlagBits);
+  n.rotation[0] = low(head >> kFlagBits, r);
   n.rotation[1] = low(rotation, r);
-  n.rotation[2] = uint32_t(rotation >> r);
+  n.rotation[2] = low(rotation >> r, r);
   n.translation[0] = low(translation, b);
-  n.translation[1] = uint32_t(translation >> b);
-  n.translation[2] = uint32_t(translation_z);
+  n.translation[1] = low(translation >> b, b);
+  n.translation[2] = low(translation_z, b);
   for (int k = 0; k < 3; ++k) n.scale[k] = uint16_t(scale >> (k * kHalfBits));
   return true;
 }

@@ -443,3 +443,41 @@ TEST(BitReader, ReadsExactlyToTheEndAndNoFurther) {
   EXPECT_EQ(v, bits_at(buf, 9 * 8 + 7, 42));
   EXPECT_FALSE(tail.get_wide(8, v));  // 7 bits left
 }
+
+// read_trs_q_entry against PROTOCOL.md §6's entry layout, read bit by bit
+// (bits_at): flags, three rotation components, then the translation and the
+// scale when the flags carry them. Every width pair, so both ways the reader
+// takes a group (one window when it fits, else two) are read; random bytes,
+// so every flag combination, and the end of the buffer at every offset.
+TEST(TrsQEntry, ReaderFollowsTheEntryLayoutAtEveryWidth) {
+  std::mt19937 rng(18);
+  std::vector<std::byte> buf(200);
+  for (unsigned r = kMinRotationBits; r <= kMaxRotationBits; ++r)
+    for (unsigned b = kMinTranslationBits; b <= kMaxTranslationBits; ++b) {
+      for (std::byte& x : buf) x = std::byte(rng());
+      const QuantizationInfo q{uint8_t(r), uint8_t(b), {-1, -1, -1}, {1, 1, 1}};
+      BitReader in{std::span<const std::byte>(buf)};
+      std::size_t bit = 0;
+      for (int entry = 0;; ++entry) {
+        QuantizedNode want;
+        want.flags = uint8_t(bits_at(buf, bit, kFlagBits));
+        const std::size_t bits = kFlagBits + 3 * r + (want.has_translation() ? 3 * b : 0) + (want.has_scale() ? 48 : 0);
+        QuantizedNode got;
+        const bool read = read_trs_q_entry(in, q, got);
+        if (bit + bits > buf.size() * 8) {
+          EXPECT_FALSE(read) << "R=" << r << " B=" << b << " entry " << entry;
+          break;
+        }
+        ASSERT_TRUE(read) << "R=" << r << " B=" << b << " entry " << entry;
+        std::size_t at = bit + kFlagBits;
+        for (uint32_t& c : want.rotation) c = uint32_t(bits_at(buf, at, r)), at += r;
+        if (want.has_translation())
+          for (uint32_t& c : want.translation) c = uint32_t(bits_at(buf, at, b)), at += b;
+        if (want.has_scale())
+          for (uint16_t& c : want.scale) c = uint16_t(bits_at(buf, at, 16)), at += 16;
+        ASSERT_EQ(got, want) << "R=" << r << " B=" << b << " entry " << entry;
+        bit += bits;
+        EXPECT_EQ(in.bytes_consumed(), (bit + 7) / 8);
+      }
+    }
+}
