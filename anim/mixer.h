@@ -120,7 +120,8 @@ class Mixer {
   bool evaluate(std::span<Transform> output, MixerScratch& scratch);
   // For a mixer that runs soon (a tick's next avatar): prefetch_state()
   // starts fetching its state and its first slot; prefetch_playing(), once
-  // those are in, the other playing slots and the sampling cursors of all.
+  // those are in, the playing slots (a crossfade leaves the layer in
+  // another slot, read here from memory) and their sampling cursors.
   void prefetch_state() const;
   void prefetch_playing() const;
   // The root motion (anim/root_motion.h) of node `root` over the last

@@ -14,6 +14,7 @@ enum class PrefetchFor : int { kRead = 0, kWrite = 1 };
 // Every cache line that [begin, begin + bytes) touches.
 template <PrefetchFor kFor = PrefetchFor::kRead>
 inline void prefetch_lines(const void* begin, std::size_t bytes) {
+  if (bytes == 0) return;
   const auto at = reinterpret_cast<std::uintptr_t>(begin);
   for (std::uintptr_t line = at & ~std::uintptr_t(kCacheLineBytes - 1); line < at + bytes; line += kCacheLineBytes)
     __builtin_prefetch(reinterpret_cast<const void*>(line), int(kFor), 3);

@@ -2,10 +2,10 @@
 // one-thread TickWorkers as the server's tick runs it; model space and the
 // palette are computed only for a matrix stream's subscribers, and
 // BM_TickPalette adds one) for 1, 100 and 1,000 avatars of the demo humanoid
-// and of 64/256-joint rigs, and 12,000 demo avatars (far more state than the
-// cache holds: the tick waits for memory), against the naive baseline
-// (bench_rig.h: sample, model space, palette) for the same avatars in the
-// same run. s_per_joint = time per joint per tick. Argument
+// and of 64/256-joint rigs, against the naive baseline (bench_rig.h: sample,
+// model space, palette) for the same avatars in the same run; and for 12,000
+// demo avatars, far more state than the cache holds (the tick waits for
+// memory), without a naive run. s_per_joint = time per joint per tick. Argument
 // simd: the SIMD path forced (1 = sse2, 2 = avx2).
 #include <benchmark/benchmark.h>
 

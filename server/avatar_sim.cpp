@@ -1,5 +1,6 @@
 #include "server/avatar_sim.h"
 
+#include <cassert>
 #include <chrono>
 #include <cstddef>
 
@@ -96,7 +97,13 @@ std::size_t AvatarSim::max_frame_bytes(StreamKind k) const {
 
 void AvatarSim::prefetch_tick_state() const {
   const auto* begin = reinterpret_cast<const std::byte*>(&current_clip);
-  anim::prefetch_lines(begin, std::size_t(reinterpret_cast<const std::byte*>(&streams_) - begin));
+  const auto* end = reinterpret_cast<const std::byte*>(&streams_);
+  assert(begin < end);  // the declaration order above
+  anim::prefetch_lines(begin, std::size_t(end - begin));
+  // enabled_kinds_ is beside the schedule that due() has just read.
+  const unsigned enabled = enabled_kinds_.load(std::memory_order_relaxed);
+  for (std::size_t k = 0; k < kStreamKinds; ++k)
+    if ((enabled >> k & 1u) != 0) anim::prefetch_lines(&streams_[k], sizeof streams_[k]);
   mixer_.prefetch_state();
 }
 
@@ -104,9 +111,9 @@ void AvatarSim::prefetch_tick_buffers() const {
   // Acquire, as encode_streams: an enabled stream's buffers are there.
   const unsigned enabled = enabled_kinds_.load(std::memory_order_acquire);
   for (std::size_t k = 0; k < kStreamKinds; ++k) {
-    if ((enabled >> k & 1u) == 0) continue;
-    anim::prefetch_lines(&streams_[k], sizeof streams_[k]);
-    streams_[k].prefetch_back_buffer();
+    const PoseStream& s = streams_[k];
+    // A stream stays enabled when its subscribers leave; encode skips it then.
+    if ((enabled >> k & 1u) != 0 && s.subscribers.load(std::memory_order_relaxed) > 0) s.prefetch_back_buffer();
   }
   if (live_ == nullptr) mixer_.prefetch_playing();
 }

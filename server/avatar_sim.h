@@ -130,6 +130,16 @@ class AvatarSim {
   // ozz's additive builder does), built on the first request and kept for the
   // avatar's life, so the pointer a command carries stays valid.
   const anim::Clip* additive_clip(int i);
+  // The mixer states that produced this avatar's frames (`state` reply).
+  MixerStateHistory mixer_history;
+  // I/O thread. A stream's frames as the fan-out shares them among its
+  // subscribers (made at first use), and the newest taken this fan-out round
+  // per stream, or nullptr when nothing new was published.
+  const std::shared_ptr<SharedFrames>& io_frames(StreamKind k);
+  // The fan-out writes io_latest every round: far from the tick's block
+  // below, so the two threads do not take turns owning one line.
+  std::array<const SharedFrame*, kStreamKinds> io_latest{};
+
   // Held by a VMC input, whose port keeps a pointer to it from start-up on:
   // remove_avatar and reload refuse it. (The VMC output, the NATS publisher
   // and the others that keep state per avatar follow scene changes instead:
@@ -152,28 +162,25 @@ class AvatarSim {
   // max_frame_bytes(k), and the tick encodes it from then on. Returns it.
   PoseStream& enable_stream(StreamKind k);
 
-  // The mixer states that produced this avatar's frames (`state` reply).
-  MixerStateHistory mixer_history;
-  // I/O thread. A stream's frames as the fan-out shares them among its
-  // subscribers (made at first use), and the newest taken this fan-out round
-  // per stream, or nullptr when nothing new was published.
-  const std::shared_ptr<SharedFrames>& io_frames(StreamKind k);
-  std::array<const SharedFrame*, kStreamKinds> io_latest{};
-
   // Tick thread, for the avatar it will update next: starts fetching the
-  // lines of this object that an update reads (prefetch_tick_state) and then,
-  // once those are in, the lines they point to (prefetch_tick_buffers: the
-  // sampling cursors of the playing clips and the frame buffers the enabled
-  // streams encode into). In a tick of more avatars than the cache holds, an
-  // update then finds its lines in cache instead of waiting for them one by
-  // one (BENCHMARKS.md "Avatar state in tick order").
+  // lines of this object that an update reads (prefetch_tick_state: the
+  // block below, the streams with subscribers, the mixer's state and first
+  // slot) and then, once those are in, the lines they point to
+  // (prefetch_tick_buffers: the frame buffers those streams encode into, the
+  // playing slots, which a crossfade moves off the first, and their sampling
+  // cursors). In a tick of more avatars than the cache holds, an update then
+  // finds its lines in cache instead of waiting for them one by one
+  // (BENCHMARKS.md "Avatar state in tick order").
   void prefetch_tick_state() const;
   void prefetch_tick_buffers() const;
 
-  // From here to mixer_, what a tick reads and writes, together, so that an
-  // update touches a few adjacent lines of the avatar (prefetched whole) and
-  // nothing of the cold state after them. Not aligned to a line: measured,
-  // avatars allocated with alignas(64) ticked slower at 12,000.
+  // From here to mixer_, what a tick reads and writes, together, so that a
+  // plain clip update touches a few adjacent lines of the avatar (prefetched
+  // whole) and nothing of the cold state after them (fill, live poses and
+  // commands do). Declared in this order, public before private, which
+  // prefetch_tick_state's byte range relies on. Not aligned to a line:
+  // measured, an alignas(64) here (which aligns the whole avatar) ticked
+  // slower at 12,000 avatars.
   // Mirrors of the playback state for `list` (relaxed; tick thread writes).
   std::atomic<int> current_clip{0};  // the dominant layer's (PROTOCOL.md §6)
   std::atomic<bool> current_blended{false};
