@@ -164,7 +164,7 @@ class AvatarSim {
 
   // Tick thread, for the avatar it will update next: starts fetching the
   // lines of this object that an update reads (prefetch_tick_state: the
-  // block below, the streams with subscribers, the mixer's state and first
+  // block below, the enabled streams, the mixer's state and first
   // slot) and then, once those are in, the lines they point to
   // (prefetch_tick_buffers: the frame buffers those streams encode into, the
   // playing slots, which a crossfade moves off the first, and their sampling
