@@ -460,11 +460,12 @@ TEST(TrsQEntry, ReaderFollowsTheEntryLayoutAtEveryWidth) {
       std::size_t bit = 0;
       for (int entry = 0;; ++entry) {
         QuantizedNode want;
-        want.flags = uint8_t(bits_at(buf, bit, kFlagBits));
+        const std::size_t end = buf.size() * 8;
+        want.flags = bit + kFlagBits <= end ? uint8_t(bits_at(buf, bit, kFlagBits)) : 0;
         const std::size_t bits = kFlagBits + 3 * r + (want.has_translation() ? 3 * b : 0) + (want.has_scale() ? 48 : 0);
         QuantizedNode got;
         const bool read = read_trs_q_entry(in, q, got);
-        if (bit + bits > buf.size() * 8) {
+        if (bit + bits > end) {
           EXPECT_FALSE(read) << "R=" << r << " B=" << b << " entry " << entry;
           break;
         }
