@@ -26,6 +26,18 @@ constexpr std::size_t kLodPrefetchAhead = 8;
 constexpr std::size_t kPrefetchStateAhead = 2;
 constexpr std::size_t kPrefetchBuffersAhead = 1;
 
+// The entries TickWork::lod_* hold.
+std::size_t gather_span(const TickWork& work) {
+  return std::min({work.lod_avatars.size(), work.lod_rates.size(), work.lod_auto.size()});
+}
+
+// Avatar a, its rate and lod_auto() at TickWork::lod_*[at] (< gather_span).
+void gather_at(const TickWork& work, std::size_t at, AvatarSim* a) {
+  work.lod_avatars[at] = a;
+  work.lod_rates[at] = a->update_rate();
+  work.lod_auto[at] = a->lod_auto();
+}
+
 double thread_cpu_ns() {
   timespec ts{};
   clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
@@ -167,14 +179,9 @@ TickWorkResult TickWorkers::run(const TickWork& work) {
   // Slots past the capacity (ids are not reused, so a long run of adds and
   // removes reaches them): here, one by one, as far as the spans reach.
   // Rates change only between ticks, so they read the same after the join.
-  const std::size_t span = std::min({work.lod_avatars.size(), work.lod_rates.size(), work.lod_auto.size()});
-  for (std::size_t i = room; i < count && result.gathered < span; ++i) {
-    if (AvatarSim* a = work.list->by_id[i]) {
-      work.lod_avatars[result.gathered] = a;
-      work.lod_rates[result.gathered] = a->update_rate();
-      work.lod_auto[result.gathered++] = a->lod_auto();
-    }
-  }
+  const std::size_t span = gather_span(work);
+  for (std::size_t i = room; i < count && result.gathered < span; ++i)
+    if (AvatarSim* a = work.list->by_id[i]) gather_at(work, result.gathered++, a);
   // kLodAdjustTicks ticks hold every level-of-detail phase (rates 1, 2 and 4
   // all divide it), so a window's sum is each range's full cost, whichever
   // ticks its reduced-rate avatars run on.
@@ -183,7 +190,7 @@ TickWorkResult TickWorkers::run(const TickWork& work) {
 }
 
 std::size_t TickWorkers::gather_room(const TickWork& work) const {
-  return std::min({work.lod_avatars.size(), work.lod_rates.size(), work.lod_auto.size(), chunk_gathered_.size()});
+  return std::min(gather_span(work), chunk_gathered_.size());
 }
 
 void TickWorkers::run_part(std::size_t self) {
@@ -229,6 +236,10 @@ TickWorkers::ChunkRun TickWorkers::run_chunk(Worker& w, std::size_t begin, std::
   uint64_t frames = 0;
   Clock::time_point last = timed ? Clock::now() : Clock::time_point();
   double wall_ns = 0;
+  const auto due_in_chunk = [&](std::size_t j) -> const AvatarSim* {
+    const AvatarSim* b = j < end ? by_id[j] : nullptr;
+    return b != nullptr && b->due(work.tick) ? b : nullptr;
+  };
   for (std::size_t i = begin; i < end; ++i) {
     AvatarSim* a = by_id[i];
     // Most avatars at a reduced rate are only looked at: fetch the state
@@ -238,22 +249,11 @@ TickWorkers::ChunkRun TickWorkers::run_chunk(Worker& w, std::size_t begin, std::
     // The avatars updated next: the lines of the avatar itself, and (once
     // those are in) the lines they point to. Only in this chunk: another
     // thread may be running the next one, whose state these reads would race.
-    if (i + kPrefetchStateAhead < end) {
-      const AvatarSim* b = by_id[i + kPrefetchStateAhead];
-      if (b != nullptr && b->due(work.tick)) b->prefetch_tick_state();
-    }
-    if (i + kPrefetchBuffersAhead < end) {
-      const AvatarSim* b = by_id[i + kPrefetchBuffersAhead];
-      if (b != nullptr && b->due(work.tick)) b->prefetch_tick_buffers();
-    }
+    if (const AvatarSim* b = due_in_chunk(i + kPrefetchStateAhead)) b->prefetch_tick_state();
+    if (const AvatarSim* b = due_in_chunk(i + kPrefetchBuffersAhead)) b->prefetch_tick_buffers();
     if (a == nullptr) continue;
     ++avatars;
-    if (gather && begin + gathered < room) {
-      const std::size_t at = begin + gathered++;
-      work.lod_avatars[at] = a;
-      work.lod_rates[at] = a->update_rate();
-      work.lod_auto[at] = a->lod_auto();
-    }
+    if (gather && begin + gathered < room) gather_at(work, begin + gathered++, a);
     const bool due = timed && a->due(work.tick);
     frames += a->run_tick(work.tick, work.dt, work.period_s, w.scratch);
     if (due && i < tick_ns_.size()) {
