@@ -30,8 +30,26 @@ template <typename Multiply>
 }
 
 #if defined(POSECAST_HAVE_SSE)
+// Two joints per multiply2 (no joint depends on another here), the last odd
+// one alone: the same products bit for bit, half the instructions.
 POSECAST_AVX2 bool bake_avx2(const PaletteJob& job) {
-  return bake(job, [](const Mat34& a, const Mat34& b, Mat34& out) POSECAST_AVX2 { simd::avx2::multiply(a, b, out); });
+  if (!job.Validate()) return false;
+  const std::size_t joints = job.joint_nodes.size();
+  std::size_t j = 0;
+  for (; j + 2 <= joints; j += 2) {
+    const auto n0 = std::size_t(uint32_t(job.joint_nodes[j])), n1 = std::size_t(uint32_t(job.joint_nodes[j + 1]));
+    if (n0 >= job.models.size() || n1 >= job.models.size()) [[unlikely]] return false;
+    const float* b0 = job.inverse_binds[j].m;
+    const float* b1 = job.inverse_binds[j + 1].m;
+    const __m256 binds[3] = {simd::avx2::load_lanes(b0, b1), simd::avx2::load_lanes(b0 + 4, b1 + 4),
+                             simd::avx2::load_lanes(b0 + 8, b1 + 8)};
+    simd::avx2::multiply2(job.models[n0], job.models[n1], binds, job.palette[j], job.palette[j + 1]);
+  }
+  if (j == joints) return true;
+  const auto n = std::size_t(uint32_t(job.joint_nodes[j]));
+  if (n >= job.models.size()) [[unlikely]] return false;
+  simd::avx2::multiply(job.models[n], job.inverse_binds[j], job.palette[j]);
+  return true;
 }
 #endif
 

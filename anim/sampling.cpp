@@ -47,6 +47,17 @@ using Interval = SamplingContext::Interval;
   return v[c] * h.h00 + tan[c].out * h.h10 + v[c + 1] * h.h01 + tan[c + 1].in * h.h11;
 }
 
+// sample_vec written to out; the LINEAR case in one SSE lerp (the same floats).
+[[gnu::always_inline]] inline void sample_vec_to(const Clip& clip, const Track& tr, const Interval& iv, float t, Vec3& out) {
+#if defined(POSECAST_HAVE_SSE)
+  if (tr.interpolation == Interpolation::kLinear) [[likely]] {
+    simd::sse::store3(&out.x, simd::sse::lerp_keys3(&clip.vec_values[tr.first_value + iv.cursor].x, iv.u));
+    return;
+  }
+#endif
+  out = sample_vec(clip, tr, iv, t);
+}
+
 [[gnu::always_inline]] inline Quat sample_quat(const Clip& clip, const Track& tr, const Interval& iv, float t) {
   const QuatKey* keys = clip.quat_keys.data() + tr.first_value;
   const uint32_t c = iv.cursor;
@@ -118,8 +129,8 @@ bool SamplingJob::Run() const {
     bool all_linear = true;
     for (int k = 0; k < 4; ++k) all_linear &= tracks[k].rotation.interpolation == Interpolation::kLinear;
     for (int k = 0; k < 4; ++k) {
-      output[i + k].translation = sample_vec(c, tracks[k].translation, intervals[tracks[k].translation.time_track], time);
-      output[i + k].scale = sample_vec(c, tracks[k].scale, intervals[tracks[k].scale.time_track], time);
+      sample_vec_to(c, tracks[k].translation, intervals[tracks[k].translation.time_track], time, output[i + k].translation);
+      sample_vec_to(c, tracks[k].scale, intervals[tracks[k].scale.time_track], time, output[i + k].scale);
     }
     if (all_linear) [[likely]] {
       const QuatKey* first[4];
@@ -139,9 +150,9 @@ bool SamplingJob::Run() const {
   for (; i < n; ++i) {
     const NodeTracks& tracks = c.tracks[i];
     Transform& out = output[i];
-    out.translation = sample_vec(c, tracks.translation, intervals[tracks.translation.time_track], time);
+    sample_vec_to(c, tracks.translation, intervals[tracks.translation.time_track], time, out.translation);
     out.rotation = sample_quat(c, tracks.rotation, intervals[tracks.rotation.time_track], time);
-    out.scale = sample_vec(c, tracks.scale, intervals[tracks.scale.time_track], time);
+    sample_vec_to(c, tracks.scale, intervals[tracks.scale.time_track], time, out.scale);
   }
   return true;
 }

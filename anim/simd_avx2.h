@@ -48,8 +48,13 @@ POSECAST_AVX2_INLINE SoaMatrix soa_matrix(__m256 tx, __m256 ty, __m256 tz, __m25
            {_mm256_fnmadd_ps(qw, y2, xz) * sx, _mm256_fmadd_ps(qw, x2, yz) * sy, (one - (xx + yy)) * sz, tz}}};
 }
 
-// The local matrices T * R * S of eight transforms (see sse::local_matrices4).
-POSECAST_AVX2_INLINE void local_matrices8(const Transform* t, Mat34* out) {
+// The local matrices T * R * S of eight transforms (see sse::local_matrices4),
+// left in the lane pairs multiply2 takes: rows[r][k] is row r of joint k in
+// the low lane and of joint k + 4 in the high lane.
+struct LocalRows8 {
+  __m256 rows[3][4];
+};
+POSECAST_AVX2_INLINE LocalRows8 local_rows8(const Transform* t) {
   const float* f = &t->translation.x;
   auto lanes = [f](int k, int offset) POSECAST_AVX2 { return load_lanes(f + 10 * k + offset, f + 10 * (k + 4) + offset); };
   __m256 tx = lanes(0, 0), ty = lanes(1, 0), tz = lanes(2, 0), qx = lanes(3, 0);
@@ -59,13 +64,23 @@ POSECAST_AVX2_INLINE void local_matrices8(const Transform* t, Mat34* out) {
   __m256 w_again = lanes(0, 6), sx_again = lanes(1, 6), sy = lanes(2, 6), sz = lanes(3, 6);
   transpose_lanes(w_again, sx_again, sy, sz);
   SoaMatrix m = soa_matrix(tx, ty, tz, qx, qy, qz, qw, sx, sy, sz);
+  LocalRows8 out;
   for (int r = 0; r < 3; ++r) {
     transpose_lanes(m.m[r][0], m.m[r][1], m.m[r][2], m.m[r][3]);
-    for (int k = 0; k < 4; ++k) {
-      _mm_store_ps(out[k].m + 4 * r, _mm256_castps256_ps128(m.m[r][k]));
-      _mm_store_ps(out[k + 4].m + 4 * r, _mm256_extractf128_ps(m.m[r][k], 1));
-    }
+    for (int k = 0; k < 4; ++k) out.rows[r][k] = m.m[r][k];
   }
+  return out;
+}
+
+POSECAST_AVX2_INLINE void store_lanes(__m256 v, float* lo, float* hi) {
+  _mm_store_ps(lo, _mm256_castps256_ps128(v));
+  _mm_store_ps(hi, _mm256_extractf128_ps(v, 1));
+}
+
+POSECAST_AVX2_INLINE void local_matrices8(const Transform* t, Mat34* out) {
+  const LocalRows8 l = local_rows8(t);
+  for (int r = 0; r < 3; ++r)
+    for (int k = 0; k < 4; ++k) store_lanes(l.rows[r][k], out[k].m + 4 * r, out[k + 4].m + 4 * r);
 }
 
 // out = parent * local (also the palette's model * inverse bind): each row
@@ -85,6 +100,25 @@ POSECAST_AVX2_INLINE void multiply(const Mat34& parent, const Mat34& local, Mat3
     rows[i] = _mm_add_ps(r, s);
   }
   for (int i = 0; i < 3; ++i) _mm_store_ps(out.m + 4 * i, rows[i]);
+}
+
+// Two independent products in one pass, one per 128-bit lane:
+// out_lo = a_lo * b_lo and out_hi = a_hi * b_hi, b's rows lane-paired
+// (b[r]: row r of b_lo low, of b_hi high). Each lane runs multiply()'s
+// operations in multiply()'s order, so both equal multiply()'s bit for bit,
+// for half the instructions. Neither output may alias an a.
+POSECAST_AVX2_INLINE void multiply2(const Mat34& a_lo, const Mat34& a_hi, const __m256 b[3], Mat34& out_lo,
+                                    Mat34& out_hi) {
+  const __m256 w_mask = _mm256_castsi256_ps(_mm256_set_epi32(-1, 0, 0, 0, -1, 0, 0, 0));
+  __m256 rows[3];
+  for (int i = 0; i < 3; ++i) {
+    const __m256 a = load_lanes(a_lo.m + 4 * i, a_hi.m + 4 * i);
+    const __m256 r = _mm256_fmadd_ps(_mm256_permute_ps(a, _MM_SHUFFLE(0, 0, 0, 0)), b[0], _mm256_and_ps(a, w_mask));
+    const __m256 s = _mm256_fmadd_ps(_mm256_permute_ps(a, _MM_SHUFFLE(2, 2, 2, 2)), b[2],
+                                     _mm256_mul_ps(_mm256_permute_ps(a, _MM_SHUFFLE(1, 1, 1, 1)), b[1]));
+    rows[i] = _mm256_add_ps(r, s);
+  }
+  for (int i = 0; i < 3; ++i) store_lanes(rows[i], out_lo.m + 4 * i, out_hi.m + 4 * i);
 }
 
 // The TRS_Q codec's kernels for eight nodes (lane j: node j), the SSE

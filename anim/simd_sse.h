@@ -80,6 +80,17 @@ struct SoaMatrix {
   _mm_store_ss(p + 2, _mm_movehl_ps(v, v));
 }
 
+// a (1 - u) + b u for two adjacent Vec3 keys (a at p, b at p + 3), lanes
+// 0..2; lane 3 is not a coordinate. Per lane the scalar lerp's operations in
+// its order (sampling.cpp), so the same floats. Both loads stay inside the
+// six floats: b is read from p + 2 and moved down one lane.
+[[gnu::always_inline]] inline __m128 lerp_keys3(const float* p, float u) {
+  const __m128 a = _mm_loadu_ps(p);
+  const __m128 from_az = _mm_loadu_ps(p + 2);
+  const __m128 b = _mm_shuffle_ps(from_az, from_az, _MM_SHUFFLE(3, 3, 2, 1));
+  return a * _mm_set1_ps(1 - u) + b * _mm_set1_ps(u);
+}
+
 // mask ? a : b, lane by lane (masks from compares: all ones or all zeros).
 [[gnu::always_inline]] inline __m128 select(__m128 mask, __m128 a, __m128 b) {
   return _mm_or_ps(_mm_and_ps(mask, a), _mm_andnot_ps(mask, b));

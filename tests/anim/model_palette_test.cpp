@@ -83,26 +83,37 @@ TEST(PaletteJobValidity, EachInputFailsAlone) {
 // Run() on every SIMD path against RunReference() and GLM.
 class PalettePath : public testing::TestWithParam<SimdPath> {};
 
+// 256 joints, and 255 and 1 (the AVX2 path bakes two joints at a time: an
+// odd count leaves one alone).
 TEST_P(PalettePath, MatchesScalarAndGlm) {
   POSECAST_FORCE_SIMD_PATH_OR_SKIP();
   RandomHierarchy h(256, 3), binds_src(256, 4);
-  std::vector<Mat34> models(256), binds(256), sse(256), ref(256);
+  std::vector<Mat34> models(256), all_binds(256);
   ASSERT_TRUE((LocalToModelJob{.parents = h.parents, .locals = h.locals, .models = models}).Run());
-  std::vector<int32_t> joints(256);
+  std::vector<int32_t> all_joints(256);
   for (int j = 0; j < 256; ++j) {
-    joints[j] = (j * 37) % 256;
-    binds[j] = inverse_affine(matrix_from_transform(binds_src.locals[j]));
+    all_joints[j] = (j * 37) % 256;
+    all_binds[j] = inverse_affine(matrix_from_transform(binds_src.locals[j]));
   }
-  const PaletteJob job{.models = models, .joint_nodes = joints, .inverse_binds = binds, .palette = sse};
-  ASSERT_TRUE(job.Run());
-  ASSERT_TRUE((PaletteJob{.models = models, .joint_nodes = joints, .inverse_binds = binds, .palette = ref}).RunReference());
-  for (int j = 0; j < 256; ++j) {
-    for (int i = 0; i < 12; ++i)
-      EXPECT_NEAR(sse[j].m[i], ref[j].m[i], 1e-6f * std::max(1.0f, std::fabs(ref[j].m[i])));
-    float mc[16], bc[16];
-    to_column_major(models[joints[j]], mc);
-    to_column_major(binds[j], bc);
-    expect_matrix_near(sse[j], glm::make_mat4(mc) * glm::make_mat4(bc), 1e-4f);
+  for (const std::size_t count : {256u, 255u, 1u}) {
+    SCOPED_TRACE(count);
+    const std::span<const int32_t> joints(all_joints.data(), count);
+    const std::span<const Mat34> binds(all_binds.data(), count);
+    std::vector<Mat34> got(count + 1), ref(count);  // one spare: nothing past the joints is written
+    const Mat34 sentinel = matrix_from_transform({{9, 9, 9}, {}, {9, 9, 9}});
+    got.back() = sentinel;
+    const PaletteJob job{.models = models, .joint_nodes = joints, .inverse_binds = binds, .palette = got};
+    ASSERT_TRUE(job.Run());
+    ASSERT_TRUE((PaletteJob{.models = models, .joint_nodes = joints, .inverse_binds = binds, .palette = ref}).RunReference());
+    for (int k = 0; k < 12; ++k) EXPECT_EQ(got.back().m[k], sentinel.m[k]);
+    for (std::size_t j = 0; j < count; ++j) {
+      for (int i = 0; i < 12; ++i)
+        EXPECT_NEAR(got[j].m[i], ref[j].m[i], 1e-6f * std::max(1.0f, std::fabs(ref[j].m[i])));
+      float mc[16], bc[16];
+      to_column_major(models[joints[j]], mc);
+      to_column_major(binds[j], bc);
+      expect_matrix_near(got[j], glm::make_mat4(mc) * glm::make_mat4(bc), 1e-4f);
+    }
   }
 }
 
@@ -150,6 +161,33 @@ TEST_P(LocalToModelPath, MatchesGlmAtEveryBlockTail) {
         expect_matrix_near(models[i], ref[i], 1e-4f);
       }
       for (int k = 0; k < 12; ++k) EXPECT_EQ(models.back().m[k], sentinel.m[k]);
+    }
+  }
+}
+
+// The AVX2 path takes a block of eight, i..i+7, as four pairs (i + k, i + 4 + k),
+// k = 0..3, when no joint of the high half hangs below a joint not computed
+// before its pair. Every parent joint 12 + k of the block 8..15 can have,
+// each alone (the other high joints hang below joint 0, so the block pairs
+// or not by that one parent), against GLM: the parents taken as pairs and
+// those left joint by joint. The models start at zero, so a parent read
+// before it is computed shows.
+TEST_P(LocalToModelPath, MatchesGlmForEveryParentOfABlocksHighHalf) {
+  POSECAST_FORCE_SIMD_PATH_OR_SKIP();
+  RandomHierarchy h(16, 11);
+  for (int k = 0; k < 4; ++k) {
+    for (int p = -1; p < 12 + k; ++p) {
+      std::vector<int16_t> parents = h.parents;
+      for (int j = 12; j < 16; ++j) parents[j] = 0;
+      parents[12 + k] = int16_t(p);
+      std::vector<Mat34> models(16);
+      ASSERT_TRUE((LocalToModelJob{.parents = parents, .locals = h.locals, .models = models}).Run());
+      std::vector<glm::mat4> ref(16);
+      for (int i = 0; i < 16; ++i) {
+        ref[i] = (parents[i] >= 0 ? ref[parents[i]] : glm::mat4(1)) * h.glm_locals[i];
+        SCOPED_TRACE(testing::Message() << "joint " << 12 + k << " below " << p << ", joint " << i);
+        expect_matrix_near(models[i], ref[i], 1e-4f);
+      }
     }
   }
 }

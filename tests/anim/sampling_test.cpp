@@ -252,3 +252,54 @@ TEST(Sampling, BlocksOfFourRotationTracksMatchClosedFormSlerp) {
     }
   }
 }
+
+// Six nodes (a block of four and a tail of two), each with its own LINEAR
+// translation and scale keys and times, a STEP translation in the block:
+// every coordinate against a(1 - u) + b u computed here in double, and
+// exactly the key at a key. The block's lerps are one SSE lerp per track.
+TEST(Sampling, LinearTranslationAndScaleInEveryLaneOfABlock) {
+  constexpr int kNodes = 6;
+  std::vector<RawNodeChannels> channels(kNodes);
+  auto key = [](int n, int k, int axis, float base) { return base + float(n) * 1.5f + float(k) * (2.0f + float(axis)) - 0.25f * float(axis); };
+  std::vector<float> times[kNodes];
+  for (int n = 0; n < kNodes; ++n) {
+    times[n] = {0.1f * float(n), 1.0f + 0.3f * float(n), 2.5f + 0.1f * float(n)};
+    std::vector<float> t_values, s_values;
+    for (int k = 0; k < 3; ++k)
+      for (int axis = 0; axis < 3; ++axis) {
+        t_values.push_back(key(n, k, axis, -3.0f));
+        s_values.push_back(key(n, k, axis, 0.5f));
+      }
+    const Interpolation mode = n == 2 ? Interpolation::kStep : Interpolation::kLinear;
+    channels[n].translation = track(mode, times[n], t_values);
+    channels[n].scale = track(Interpolation::kLinear, times[n], s_values);
+  }
+  const Clip clip = build_clip("c", std::vector<Transform>(kNodes), channels);
+  SamplingContext ctx(kNodes);
+  Transform out[kNodes];
+  for (float t : {0.0f, 0.2f, 0.5f, 1.0f, 1.3f, 1.9f, 2.5f, 2.95f, 4.0f}) {
+    ASSERT_TRUE((SamplingJob{.clip = &clip, .time = t, .context = &ctx, .output = out}).Run());
+    for (int n = 0; n < kNodes; ++n) {
+      const std::vector<float>& tt = times[n];
+      const int c = t < tt[1] ? 0 : 1;
+      const double u = std::clamp((double(t) - tt[c]) / (double(tt[c + 1]) - tt[c]), 0.0, 1.0);
+      const float* got_t = &out[n].translation.x;
+      const float* got_s = &out[n].scale.x;
+      for (int axis = 0; axis < 3; ++axis) {
+        auto lerp = [&](float base) {
+          return float(key(n, c, axis, base) * (1 - u) + double(key(n, c + 1, axis, base)) * u);
+        };
+        const int at_key = t <= tt[0] ? 0 : t >= tt[2] ? 2 : t == tt[1] ? 1 : -1;  // held or on a key: that key
+        const float step = key(n, t >= tt[2] ? 2 : c, axis, -3.0f);
+        if (at_key >= 0) {
+          EXPECT_EQ(got_s[axis], key(n, at_key, axis, 0.5f)) << "node " << n << " t " << t;
+          if (n != 2) EXPECT_EQ(got_t[axis], key(n, at_key, axis, -3.0f)) << "node " << n << " t " << t;
+        } else {
+          EXPECT_NEAR(got_s[axis], lerp(0.5f), 2e-6f * std::max(1.0f, std::fabs(lerp(0.5f)))) << "node " << n << " t " << t;
+          if (n != 2) EXPECT_NEAR(got_t[axis], lerp(-3.0f), 2e-6f * std::max(1.0f, std::fabs(lerp(-3.0f)))) << "node " << n;
+        }
+        if (n == 2) EXPECT_EQ(got_t[axis], step) << "t " << t;
+      }
+    }
+  }
+}
