@@ -4,6 +4,10 @@
 #include <cstring>
 
 #include "anim/simd.h"
+#include "anim/simd_path.h"
+#if defined(POSECAST_HAVE_SSE)
+#include "anim/simd_avx2.h"
+#endif
 
 namespace posecast::anim {
 
@@ -100,6 +104,77 @@ Transform sample_node(const Clip& clip, std::size_t node, float time) {
           sample_vec(clip, tracks.scale, s, time)};
 }
 
+namespace {
+
+#if defined(POSECAST_HAVE_SSE)
+// The nodes in blocks of W: each node's LINEAR translation and scale in one
+// lerp each, stored four floats wide, then the block's rotations, W tracks
+// at once where all W are LINEAR (almost always: one predictable branch per
+// block), the rare others per node. The wide stores run over into the
+// node's rotation (the translation's fourth lane into rotation.x, the
+// scale's first into rotation.w), which is written after them. Returns
+// where the blocks end: the caller samples the rest per node.
+template <int W, typename SlerpBlock>
+[[gnu::always_inline]] inline std::size_t sample_blocks(const Clip& c, const Interval* intervals, float time,
+                                                        std::span<Transform> output, SlerpBlock slerp_block) {
+  const std::size_t n = c.node_count();
+  std::size_t i = 0;
+  for (; i + W <= n; i += W) {
+    const NodeTracks* tracks = &c.tracks[i];
+    bool all_linear = true;
+    for (int k = 0; k < W; ++k) all_linear &= tracks[k].rotation.interpolation == Interpolation::kLinear;
+    for (int k = 0; k < W; ++k) {
+      Transform& out = output[i + k];
+      const Track& t = tracks[k].translation;
+      const Interval& t_iv = intervals[t.time_track];
+      if (t.interpolation == Interpolation::kLinear) [[likely]] {
+        _mm_storeu_ps(&out.translation.x, simd::sse::lerp_keys3(&c.vec_values[t.first_value + t_iv.cursor].x, t_iv.u));
+      } else {
+        out.translation = sample_vec(c, t, t_iv, time);
+      }
+      const Track& s = tracks[k].scale;
+      const Interval& s_iv = intervals[s.time_track];
+      if (s.interpolation == Interpolation::kLinear) [[likely]] {
+        _mm_storeu_ps(&out.scale.x - 1, simd::sse::lerp_keys3_high(&c.vec_values[s.first_value + s_iv.cursor].x, s_iv.u));
+      } else {
+        out.scale = sample_vec(c, s, s_iv, time);
+      }
+    }
+    if (all_linear) [[likely]] {
+      const QuatKey* first[W];
+      float u[W];
+      for (int k = 0; k < W; ++k) {
+        const Track& r = tracks[k].rotation;
+        const Interval& iv = intervals[r.time_track];
+        first[k] = c.quat_keys.data() + r.first_value + iv.cursor;
+        u[k] = iv.u;
+      }
+      slerp_block(first, u, &output[i]);
+    } else {
+      for (int k = 0; k < W; ++k) output[i + k].rotation = sample_quat(c, tracks[k].rotation, intervals[tracks[k].rotation.time_track], time);
+    }
+  }
+  return i;
+}
+
+std::size_t sample_blocks_sse(const Clip& c, const Interval* intervals, float time, std::span<Transform> output) {
+  return sample_blocks<4>(c, intervals, time, output, [](const QuatKey* const first[4], const float u[4], Transform* out) {
+    simd::sse::slerp_keys4(first, u, out);
+  });
+}
+
+// EXACT: no FMA, so the eight-wide path gives the SSE path's floats.
+POSECAST_AVX2_EXACT std::size_t sample_blocks_avx2(const Clip& c, const Interval* intervals, float time,
+                                                   std::span<Transform> output) {
+  return sample_blocks<8>(c, intervals, time, output,
+                          [](const QuatKey* const first[8], const float u[8], Transform* out) POSECAST_AVX2_EXACT {
+                            simd::avx2::slerp_keys8(first, u, out);
+                          });
+}
+#endif
+
+}  // namespace
+
 bool SamplingJob::Validate() const {
   bool valid = clip != nullptr && context != nullptr;
   if (!valid) return false;
@@ -122,30 +197,8 @@ bool SamplingJob::Run() const {
   const std::size_t n = c.node_count();
   std::size_t i = 0;
 #if defined(POSECAST_HAVE_SSE)
-  // Rotations four nodes at a time where all four tracks are LINEAR (almost
-  // always: one predictable branch per block); the rare others per node.
-  for (; i + 4 <= n; i += 4) {
-    const NodeTracks* tracks = &c.tracks[i];
-    bool all_linear = true;
-    for (int k = 0; k < 4; ++k) all_linear &= tracks[k].rotation.interpolation == Interpolation::kLinear;
-    for (int k = 0; k < 4; ++k) {
-      sample_vec_to(c, tracks[k].translation, intervals[tracks[k].translation.time_track], time, output[i + k].translation);
-      sample_vec_to(c, tracks[k].scale, intervals[tracks[k].scale.time_track], time, output[i + k].scale);
-    }
-    if (all_linear) [[likely]] {
-      const QuatKey* first[4];
-      float u[4];
-      for (int k = 0; k < 4; ++k) {
-        const Track& r = tracks[k].rotation;
-        const Interval& iv = intervals[r.time_track];
-        first[k] = c.quat_keys.data() + r.first_value + iv.cursor;
-        u[k] = iv.u;
-      }
-      simd::sse::slerp_keys4(first, u, &output[i]);
-    } else {
-      for (int k = 0; k < 4; ++k) output[i + k].rotation = sample_quat(c, tracks[k].rotation, intervals[tracks[k].rotation.time_track], time);
-    }
-  }
+  i = simd_path() == SimdPath::kAvx2 ? sample_blocks_avx2(c, intervals, time, output)
+                                     : sample_blocks_sse(c, intervals, time, output);
 #endif
   for (; i < n; ++i) {
     const NodeTracks& tracks = c.tracks[i];

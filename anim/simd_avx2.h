@@ -121,6 +121,43 @@ POSECAST_AVX2_INLINE void multiply2(const Mat34& a_lo, const Mat34& a_hi, const 
   for (int i = 0; i < 3; ++i) store_lanes(rows[i], out_lo.m + 4 * i, out_hi.m + 4 * i);
 }
 
+// sse::slerp_keys4 for eight tracks, lane for lane its operations in its
+// order, so the same quaternions: inline into POSECAST_AVX2_EXACT callers
+// only (an FMA would round differently). Lanes 0..3 take tracks 0..3 and
+// lanes 4..7 tracks 4..7, so u[] loads as it is and each 128-bit lane is a
+// four-track transpose.
+POSECAST_AVX2_INLINE void slerp_keys8(const QuatKey* const first[8], const float u[8], Transform* out) {
+  __m256 theta = load_lanes(&first[0]->theta, &first[4]->theta), sinc_inv = load_lanes(&first[1]->theta, &first[5]->theta),
+         h2 = load_lanes(&first[2]->theta, &first[6]->theta), h3 = load_lanes(&first[3]->theta, &first[7]->theta);
+  transpose_lanes(theta, sinc_inv, h2, h3);  // rows: theta, sinc_inv, padding, padding
+  __m256 ax = load_lanes(&first[0]->value.x, &first[4]->value.x), ay = load_lanes(&first[1]->value.x, &first[5]->value.x),
+         az = load_lanes(&first[2]->value.x, &first[6]->value.x), aw = load_lanes(&first[3]->value.x, &first[7]->value.x);
+  transpose_lanes(ax, ay, az, aw);
+  __m256 bx = load_lanes(&first[0][1].value.x, &first[4][1].value.x),
+         by = load_lanes(&first[1][1].value.x, &first[5][1].value.x),
+         bz = load_lanes(&first[2][1].value.x, &first[6][1].value.x),
+         bw = load_lanes(&first[3][1].value.x, &first[7][1].value.x);
+  transpose_lanes(bx, by, bz, bw);
+  const __m256 ub = _mm256_loadu_ps(u), ua = _mm256_set1_ps(1.0f) - ub;
+  auto weight = [&](__m256 uu) POSECAST_AVX2_EXACT {  // EXACT: a lambda not inlined keeps its own flags
+    const __m256 x = uu * theta, s = x * x;
+    __m256 p = _mm256_set1_ps(1.0f / 362880);
+    p = p * s + _mm256_set1_ps(-1.0f / 5040);
+    p = p * s + _mm256_set1_ps(1.0f / 120);
+    p = p * s + _mm256_set1_ps(-1.0f / 6);
+    p = p * s + _mm256_set1_ps(1.0f);
+    return p * uu * sinc_inv;
+  };
+  const __m256 wa = weight(ua), wb = weight(ub);
+  __m256 qx = wa * ax + wb * bx, qy = wa * ay + wb * by, qz = wa * az + wb * bz, qw = wa * aw + wb * bw;
+  transpose_lanes(qx, qy, qz, qw);
+  const __m256 q[4] = {qx, qy, qz, qw};
+  for (int k = 0; k < 4; ++k) {
+    _mm_storeu_ps(&out[k].rotation.x, _mm256_castps256_ps128(q[k]));
+    _mm_storeu_ps(&out[k + 4].rotation.x, _mm256_extractf128_ps(q[k], 1));
+  }
+}
+
 // The TRS_Q codec's kernels for eight nodes (lane j: node j), the SSE
 // kernels' operations lane for lane (see simd_sse.h for what each matches in
 // the scalar codec). Inline into POSECAST_AVX2_EXACT callers only.

@@ -1,13 +1,18 @@
 // SamplingJob against hand-computed values: keys, lerp, slerp, step, the glTF
 // Hermite spline, holds before/after the keys, cursor seeks, and time wrapping.
+#include <bit>
 #include <cmath>
 #include <random>
 
 #include <gtest/gtest.h>
 
 #include "anim/clip.h"
+#include "anim/gltf_import.h"
 #include "anim/playback.h"
+#include "anim/rig_document.h"
 #include "anim/sampling.h"
+#include "anim/simd_path.h"
+#include "tests/support/simd_paths.h"
 
 using namespace posecast::anim;
 
@@ -217,19 +222,26 @@ TEST(Playback, LoopedTimeStaysBelowDurationAfterFloatConversion) {
   EXPECT_EQ(wrap_time(2.0 - 1e-9, 2.0, WrapMode::kClamp), 2.0f);
 }
 
-// Nine nodes, so rotations go through the four-track blocks and the per-node
-// tail, with a STEP track inside one block (that block falls back per node):
-// every node against closed-form slerp in double.
-TEST(Sampling, BlocksOfFourRotationTracksMatchClosedFormSlerp) {
+// The block paths of each SIMD path (four nodes on SSE2, eight on AVX2).
+class SamplingPath : public testing::TestWithParam<SimdPath> {};
+INSTANTIATE_TEST_SUITE_P(Simd, SamplingPath, testing::ValuesIn(posecast::test::kAllSimdPaths),
+                         posecast::test::simd_path_name);
+
+// Nineteen nodes, so rotations go through the blocks of four or eight
+// tracks and the per-node tail, with a STEP track at node 10 (its block
+// falls back per node, the others do not): every node against closed-form
+// slerp in double.
+TEST_P(SamplingPath, BlocksOfRotationTracksMatchClosedFormSlerp) {
+  POSECAST_FORCE_SIMD_PATH_OR_SKIP();
   std::mt19937 rng(12);
   std::normal_distribution<float> g;
-  constexpr int kNodes = 9;
+  constexpr int kNodes = 19, kStepNode = 10;
   std::vector<Quat> a(kNodes), b(kNodes);
   std::vector<RawNodeChannels> channels(kNodes);
   for (int n = 0; n < kNodes; ++n) {
     a[n] = normalize(Quat{g(rng), g(rng), g(rng), g(rng)});
     b[n] = normalize(Quat{g(rng), g(rng), g(rng), g(rng)});
-    const Interpolation mode = n == 5 ? Interpolation::kStep : Interpolation::kLinear;
+    const Interpolation mode = n == kStepNode ? Interpolation::kStep : Interpolation::kLinear;
     // Key times differ per node, so each lane has its own interval fraction.
     channels[n].rotation = track(mode, {0, 1.0f + 0.25f * float(n)}, {a[n].x, a[n].y, a[n].z, a[n].w, b[n].x, b[n].y, b[n].z, b[n].w});
   }
@@ -240,8 +252,8 @@ TEST(Sampling, BlocksOfFourRotationTracksMatchClosedFormSlerp) {
     ASSERT_TRUE((SamplingJob{.clip = &clip, .time = t, .context = &ctx, .output = out}).Run());
     for (int n = 0; n < kNodes; ++n) {
       const double u = std::min(1.0, double(t) / (1.0 + 0.25 * n));
-      Quat want = n == 5 ? (u >= 1 ? b[n] : a[n]) : a[n];
-      if (n != 5) {
+      Quat want = n == kStepNode ? (u >= 1 ? b[n] : a[n]) : a[n];
+      if (n != kStepNode) {
         double d = double(a[n].x) * b[n].x + double(a[n].y) * b[n].y + double(a[n].z) * b[n].z + double(a[n].w) * b[n].w;
         const double sign = d < 0 ? -1 : 1, th = std::acos(std::min(std::fabs(d), 1.0));
         const double wa = std::sin((1 - u) * th) / std::sin(th), wb = std::sin(u * th) / std::sin(th) * sign;
@@ -253,17 +265,19 @@ TEST(Sampling, BlocksOfFourRotationTracksMatchClosedFormSlerp) {
   }
 }
 
-// Six nodes (a block of four and a tail of two), each with its own LINEAR
-// translation and scale keys and times, a STEP translation in the block:
-// every coordinate against a(1 - u) + b u computed here in double, and
-// exactly the key at a key. The block's lerps are one SSE lerp per track.
-TEST(Sampling, LinearTranslationAndScaleInEveryLaneOfABlock) {
-  constexpr int kNodes = 6;
+// Eleven nodes (blocks of four or eight and a tail), each with its own
+// LINEAR translation and scale keys and times, a STEP translation in a
+// block: every coordinate against a(1 - u) + b u computed here in double, and
+// exactly the key at a key; the rotation untouched. The blocks' lerps are
+// one SSE lerp per track.
+TEST_P(SamplingPath, LinearTranslationAndScaleInEveryNodeOfABlock) {
+  POSECAST_FORCE_SIMD_PATH_OR_SKIP();
+  constexpr int kNodes = 11;
   std::vector<RawNodeChannels> channels(kNodes);
   auto key = [](int n, int k, int axis, float base) { return base + float(n) * 1.5f + float(k) * (2.0f + float(axis)) - 0.25f * float(axis); };
   std::vector<float> times[kNodes];
   for (int n = 0; n < kNodes; ++n) {
-    times[n] = {0.1f * float(n), 1.0f + 0.3f * float(n), 2.5f + 0.1f * float(n)};
+    times[n] = {0.1f * float(n), 1.0f + 0.1f * float(n), 2.5f + 0.15f * float(n)};
     std::vector<float> t_values, s_values;
     for (int k = 0; k < 3; ++k)
       for (int axis = 0; axis < 3; ++axis) {
@@ -285,6 +299,10 @@ TEST(Sampling, LinearTranslationAndScaleInEveryLaneOfABlock) {
       const double u = std::clamp((double(t) - tt[c]) / (double(tt[c + 1]) - tt[c]), 0.0, 1.0);
       const float* got_t = &out[n].translation.x;
       const float* got_s = &out[n].scale.x;
+      // The rest rotation, whole: the blocks' wide stores of the translation
+      // and the scale run over into it before it is written.
+      EXPECT_EQ(out[n].rotation.x, 0.0f);
+      EXPECT_EQ(out[n].rotation.w, 1.0f);
       for (int axis = 0; axis < 3; ++axis) {
         auto lerp = [&](float base) {
           return float(key(n, c, axis, base) * (1 - u) + double(key(n, c + 1, axis, base)) * u);
@@ -300,6 +318,37 @@ TEST(Sampling, LinearTranslationAndScaleInEveryLaneOfABlock) {
         }
         if (n == 2) EXPECT_EQ(got_t[axis], step) << "t " << t;
       }
+    }
+  }
+}
+
+// SSE2 and AVX2 sample the same floats (the AVX2 kernels round as the SSE
+// ones: no FMA), so a client on one path agrees bit for bit with a server
+// on the other: a random rig (LINEAR, STEP and CUBICSPLINE tracks, 70
+// nodes) at times across its clip, every float compared.
+TEST(SamplingPaths, Sse2AndAvx2GiveTheSameFloats) {
+  if (!simd_path_supported(SimdPath::kSse2) || !simd_path_supported(SimdPath::kAvx2)) GTEST_SKIP() << "needs both paths";
+  const auto asset = import_gltf_memory(write_glb(make_random_rig(60, 5)), "rig.glb");
+  ASSERT_TRUE(asset.has_value());
+  const SkinAsset& skin = asset->skins[0];
+  ASSERT_GE(skin.skeleton.node_count(), 60u);
+  for (const Clip& clip : skin.clips) {
+    SamplingContext sse_ctx(skin.skeleton.node_count()), avx2_ctx(skin.skeleton.node_count());
+    std::vector<Transform> sse(skin.skeleton.node_count()), avx2(skin.skeleton.node_count());
+    for (int step = 0; step <= 40; ++step) {
+      const float t = clip.duration * float(step) / 37.0f;  // past the end too
+      {
+        ScopedSimdPath path(SimdPath::kSse2);
+        ASSERT_TRUE((SamplingJob{.clip = &clip, .time = t, .context = &sse_ctx, .output = sse}).Run());
+      }
+      {
+        ScopedSimdPath path(SimdPath::kAvx2);
+        ASSERT_TRUE((SamplingJob{.clip = &clip, .time = t, .context = &avx2_ctx, .output = avx2}).Run());
+      }
+      for (std::size_t n = 0; n < sse.size(); ++n)
+        for (int f = 0; f < 10; ++f)
+          ASSERT_EQ(std::bit_cast<uint32_t>((&sse[n].translation.x)[f]), std::bit_cast<uint32_t>((&avx2[n].translation.x)[f]))
+              << clip.name << " t " << t << " node " << n << " float " << f;
     }
   }
 }
