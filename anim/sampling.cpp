@@ -135,7 +135,7 @@ template <int W, typename SlerpBlock>
       const Track& s = tracks[k].scale;
       const Interval& s_iv = intervals[s.time_track];
       if (s.interpolation == Interpolation::kLinear) [[likely]] {
-        _mm_storeu_ps(&out.scale.x - 1, simd::sse::lerp_keys3_high(&c.vec_values[s.first_value + s_iv.cursor].x, s_iv.u));
+        _mm_storeu_ps(&out.rotation.w, simd::sse::lerp_keys3_high(&c.vec_values[s.first_value + s_iv.cursor].x, s_iv.u));
       } else {
         out.scale = sample_vec(c, s, s_iv, time);
       }
