@@ -14,29 +14,16 @@ namespace {
 
 const Mat34 kIdentity{};
 
-// Both SIMD paths: the local matrices of a block of W joints at once (no
-// dependency between them), then each joint times its parent, in order.
-// Parents precede children, so models[p] is final when joint i reads it (also
-// when p is in the same block: it was multiplied just before). A parent that
-// does not precede its child is refused in the loop rather than in a separate
-// pass (the branch is never taken in practice). The last n % W joints go
-// through a block of identity-padded copies on the stack. `paired_block`
-// may take a whole block first (the AVX2 path's two joints at once); it
-// returns false to leave the block to the joint-by-joint loop.
-template <int W, typename LocalMatrices, typename Multiply, typename PairedBlock>
+// Both SIMD paths: the full blocks of W joints by `block` (false: a parent
+// that does not precede its child), then the last n % W joints through a
+// block of identity-padded copies on the stack, one joint at a time.
+template <int W, typename LocalMatrices, typename Multiply, typename Block>
 [[gnu::always_inline]] inline bool run_blocks(const LocalToModelJob& job, const Mat34& root, LocalMatrices local_matrices,
-                                              Multiply multiply, PairedBlock paired_block) {
+                                              Multiply multiply, Block block) {
   const std::size_t n = job.parents.size();
   std::size_t i = 0;
-  for (; i + W <= n; i += W) {
-    if (paired_block(i)) continue;
-    local_matrices(&job.locals[i], &job.models[i]);
-    for (std::size_t k = i; k < i + W; ++k) {
-      const int p = job.parents[k];
-      if (p >= int(k)) [[unlikely]] return false;
-      multiply(p >= 0 ? job.models[p] : root, job.models[k], job.models[k]);
-    }
-  }
+  for (; i + W <= n; i += W)
+    if (!block(i)) [[unlikely]] return false;
   if (i == n) return true;
   Transform tail[W];
   Mat34 tail_locals[W];
@@ -51,38 +38,64 @@ template <int W, typename LocalMatrices, typename Multiply, typename PairedBlock
 }
 
 #if defined(POSECAST_HAVE_SSE)
+// The SSE2 block: the local matrices of four joints at once (no dependency
+// between them), then each joint times its parent, in order. Parents precede
+// children, so models[p] is final when joint k reads it (also when p is in
+// the same block: it was multiplied just before). A parent that does not
+// precede its child is refused in the loop rather than in a separate pass
+// (the branch is never taken in practice).
 bool run_sse(const LocalToModelJob& job, const Mat34& root) {
-  return run_blocks<4>(
-      job, root, [](const Transform* t, Mat34* out) { simd::sse::local_matrices4(t, out); },
-      [](const Mat34& parent, const Mat34& local, Mat34& out) { simd::sse::multiply(parent, local, out); },
-      [](std::size_t) { return false; });
+  auto local_matrices = [](const Transform* t, Mat34* out) { simd::sse::local_matrices4(t, out); };
+  auto multiply = [](const Mat34& parent, const Mat34& local, Mat34& out) { simd::sse::multiply(parent, local, out); };
+  return run_blocks<4>(job, root, local_matrices, multiply, [&](std::size_t i) {
+    local_matrices(&job.locals[i], &job.models[i]);
+    for (std::size_t k = i; k < i + 4; ++k) {
+      const int p = job.parents[k];
+      if (p >= int(k)) [[unlikely]] return false;
+      multiply(p >= 0 ? job.models[p] : root, job.models[k], job.models[k]);
+    }
+    return true;
+  });
 }
 
-// The AVX2 block of eight joints i..i+7 as four pairs (i + k, i + 4 + k),
-// each pair's two parent products in one multiply2, the local rows never
-// leaving the registers: half the instructions of the parent products, and
-// no store and reload of the local matrices. A pair is taken in order
-// k = 0..3, so joint i + 4 + k may be the child of any joint before i + k or
-// of an earlier high joint i + 4..i + 3 + k, not of i + k..i + 3. A block
-// where a parent breaks that (in a chain: joint i + 4 hangs below i + 3)
-// goes joint by joint. The test is one branch per block, and a
-// skeleton's blocks are the same every tick, so it is predicted.
-POSECAST_AVX2 bool run_paired_block_avx2(const LocalToModelJob& job, const Mat34& root, std::size_t i) {
+// The AVX2 block of eight joints i..i+7: their local rows from the SoA
+// kernel as four lane pairs (i + k, i + 4 + k), taken in order k = 0..3,
+// each pair's two parent products in one multiply2: half the instructions
+// of the products, and the local rows never leave the registers. Joint
+// i + 4 + k is ready at step k when its parent is computed by then: a joint
+// before i + k, or an earlier high joint that was not put off. One that is
+// not (its parent is i + k..i + 3, as in a chain, where joint i + 4 hangs
+// below i + 3, or a high joint put off) is put off: its local matrix goes
+// to its model slot, and it is multiplied after the four pairs, in order,
+// when every joint before it is done. The branch per pair goes the same way
+// every tick for a skeleton, so it is predicted.
+POSECAST_AVX2 bool run_block_avx2(const LocalToModelJob& job, const Mat34& root, std::size_t i) {
   const int16_t* parents = job.parents.data() + i;
   const int first = int(i);
-  bool independent = true;
-  for (int k = 0; k < 4; ++k) {
-    const int low = parents[k], high = parents[4 + k];
-    independent &= low < first + k;
-    independent &= high < first + k || (high >= first + 4 && high < first + 4 + k);
-  }
-  if (!independent) return false;
+  Mat34* models = job.models.data() + i;
   const simd::avx2::LocalRows8 locals = simd::avx2::local_rows8(&job.locals[i]);
+  unsigned put_off = 0;  // bit k: joint i + 4 + k
   for (int k = 0; k < 4; ++k) {
     const int low = parents[k], high = parents[4 + k];
+    if (low >= first + k) [[unlikely]] return false;
+    const Mat34& low_parent = low >= 0 ? job.models[low] : root;
     const __m256 rows[3] = {locals.rows[0][k], locals.rows[1][k], locals.rows[2][k]};
-    simd::avx2::multiply2(low >= 0 ? job.models[low] : root, high >= 0 ? job.models[high] : root, rows,
-                          job.models[i + k], job.models[i + 4 + k]);
+    const bool high_ready =
+        high < first + k || (high >= first + 4 && high < first + 4 + k && (put_off >> (high - first - 4) & 1) == 0);
+    if (high_ready) {
+      simd::avx2::multiply2(low_parent, high >= 0 ? job.models[high] : root, rows, models[k], models[4 + k]);
+      continue;
+    }
+    simd::avx2::multiply_rows(low_parent, _mm256_castps256_ps128(rows[0]), _mm256_castps256_ps128(rows[1]),
+                              _mm256_castps256_ps128(rows[2]), models[k]);
+    for (int r = 0; r < 3; ++r) _mm_store_ps(models[4 + k].m + 4 * r, _mm256_extractf128_ps(rows[r], 1));
+    put_off |= 1u << k;
+  }
+  for (int k = 0; k < 4; ++k) {
+    if ((put_off >> k & 1) == 0) continue;
+    const int high = parents[4 + k];
+    if (high >= first + 4 + k) [[unlikely]] return false;
+    simd::avx2::multiply(high >= 0 ? job.models[high] : root, models[4 + k], models[4 + k]);
   }
   return true;
 }
@@ -91,7 +104,7 @@ POSECAST_AVX2 bool run_avx2(const LocalToModelJob& job, const Mat34& root) {
   return run_blocks<8>(
       job, root, [](const Transform* t, Mat34* out) POSECAST_AVX2 { simd::avx2::local_matrices8(t, out); },
       [](const Mat34& parent, const Mat34& local, Mat34& out) POSECAST_AVX2 { simd::avx2::multiply(parent, local, out); },
-      [&job, &root](std::size_t i) POSECAST_AVX2 { return run_paired_block_avx2(job, root, i); });
+      [&job, &root](std::size_t i) POSECAST_AVX2 { return run_block_avx2(job, root, i); });
 }
 
 #else

@@ -117,25 +117,31 @@ namespace {
 template <int W, typename SlerpBlock>
 [[gnu::always_inline]] inline std::size_t sample_blocks(const Clip& c, const Interval* intervals, float time,
                                                         std::span<Transform> output, SlerpBlock slerp_block) {
+  // The arrays' addresses in locals: the vector stores may alias anything, so
+  // the compiler would reload them from the Clip after every store.
+  const NodeTracks* const all_tracks = c.tracks.data();
+  const Vec3* const vec_values = c.vec_values.data();
+  const QuatKey* const quat_keys = c.quat_keys.data();
+  Transform* const outputs = output.data();
   const std::size_t n = c.node_count();
   std::size_t i = 0;
   for (; i + W <= n; i += W) {
-    const NodeTracks* tracks = &c.tracks[i];
+    const NodeTracks* tracks = all_tracks + i;
     bool all_linear = true;
     for (int k = 0; k < W; ++k) all_linear &= tracks[k].rotation.interpolation == Interpolation::kLinear;
     for (int k = 0; k < W; ++k) {
-      Transform& out = output[i + k];
+      Transform& out = outputs[i + k];
       const Track& t = tracks[k].translation;
       const Interval& t_iv = intervals[t.time_track];
       if (t.interpolation == Interpolation::kLinear) [[likely]] {
-        _mm_storeu_ps(&out.translation.x, simd::sse::lerp_keys3(&c.vec_values[t.first_value + t_iv.cursor].x, t_iv.u));
+        _mm_storeu_ps(&out.translation.x, simd::sse::lerp_keys3(&vec_values[t.first_value + t_iv.cursor].x, t_iv.u));
       } else {
         out.translation = sample_vec(c, t, t_iv, time);
       }
       const Track& s = tracks[k].scale;
       const Interval& s_iv = intervals[s.time_track];
       if (s.interpolation == Interpolation::kLinear) [[likely]] {
-        _mm_storeu_ps(&out.rotation.w, simd::sse::lerp_keys3_high(&c.vec_values[s.first_value + s_iv.cursor].x, s_iv.u));
+        _mm_storeu_ps(&out.rotation.w, simd::sse::lerp_keys3_high(&vec_values[s.first_value + s_iv.cursor].x, s_iv.u));
       } else {
         out.scale = sample_vec(c, s, s_iv, time);
       }
@@ -146,12 +152,12 @@ template <int W, typename SlerpBlock>
       for (int k = 0; k < W; ++k) {
         const Track& r = tracks[k].rotation;
         const Interval& iv = intervals[r.time_track];
-        first[k] = c.quat_keys.data() + r.first_value + iv.cursor;
+        first[k] = quat_keys + r.first_value + iv.cursor;
         u[k] = iv.u;
       }
-      slerp_block(first, u, &output[i]);
+      slerp_block(first, u, outputs + i);
     } else {
-      for (int k = 0; k < W; ++k) output[i + k].rotation = sample_quat(c, tracks[k].rotation, intervals[tracks[k].rotation.time_track], time);
+      for (int k = 0; k < W; ++k) outputs[i + k].rotation = sample_quat(c, tracks[k].rotation, intervals[tracks[k].rotation.time_track], time);
     }
   }
   return i;

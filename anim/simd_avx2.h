@@ -87,9 +87,8 @@ POSECAST_AVX2_INLINE void local_matrices8(const Transform* t, Mat34* out) {
 // two short FMA chains added, so a child waits 12 cycles for its parent
 // rather than 16. In-register permutes measured faster than broadcasting the
 // parent's entries from memory (5.7 against 6.2 ns/joint local-to-model).
-// out may alias local.
-POSECAST_AVX2_INLINE void multiply(const Mat34& parent, const Mat34& local, Mat34& out) {
-  const __m128 l0 = _mm_load_ps(local.m), l1 = _mm_load_ps(local.m + 4), l2 = _mm_load_ps(local.m + 8);
+// multiply_rows takes local's rows in registers. out may alias local.
+POSECAST_AVX2_INLINE void multiply_rows(const Mat34& parent, __m128 l0, __m128 l1, __m128 l2, Mat34& out) {
   const __m128 w_mask = _mm_castsi128_ps(_mm_set_epi32(-1, 0, 0, 0));
   __m128 rows[3];
   for (int i = 0; i < 3; ++i) {
@@ -100,6 +99,9 @@ POSECAST_AVX2_INLINE void multiply(const Mat34& parent, const Mat34& local, Mat3
     rows[i] = _mm_add_ps(r, s);
   }
   for (int i = 0; i < 3; ++i) _mm_store_ps(out.m + 4 * i, rows[i]);
+}
+POSECAST_AVX2_INLINE void multiply(const Mat34& parent, const Mat34& local, Mat34& out) {
+  multiply_rows(parent, _mm_load_ps(local.m), _mm_load_ps(local.m + 4), _mm_load_ps(local.m + 8), out);
 }
 
 // Two independent products in one pass, one per 128-bit lane:

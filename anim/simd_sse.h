@@ -82,7 +82,9 @@ struct SoaMatrix {
 
 // a (1 - u) + b u for two adjacent Vec3 keys (a at p, b at p + 3), per lane
 // the scalar lerp's operations in its order (sampling.cpp), so the same
-// floats. Both loads stay inside the six floats: b is read from p + 2.
+// floats (1 - u is subtracted in a register so that u is broadcast once, from
+// memory where AVX allows). Both loads stay inside the six floats: b is read
+// from p + 2.
 // lerp_keys3 gives the coordinates in lanes 0..2, lerp_keys3_high in lanes
 // 1..3 (for a store that ends where the Vec3 ends); the other lane is not a
 // coordinate.
@@ -90,13 +92,15 @@ struct SoaMatrix {
   const __m128 a = _mm_loadu_ps(p);
   const __m128 from_az = _mm_loadu_ps(p + 2);
   const __m128 b = _mm_shuffle_ps(from_az, from_az, _MM_SHUFFLE(3, 3, 2, 1));
-  return a * _mm_set1_ps(1 - u) + b * _mm_set1_ps(u);
+  const __m128 vu = _mm_set1_ps(u);
+  return a * (_mm_set1_ps(1.0f) - vu) + b * vu;
 }
 [[gnu::always_inline]] inline __m128 lerp_keys3_high(const float* p, float u) {
   const __m128 to_bx = _mm_loadu_ps(p);
   const __m128 a = _mm_shuffle_ps(to_bx, to_bx, _MM_SHUFFLE(2, 1, 0, 0));
   const __m128 b = _mm_loadu_ps(p + 2);
-  return a * _mm_set1_ps(1 - u) + b * _mm_set1_ps(u);
+  const __m128 vu = _mm_set1_ps(u);
+  return a * (_mm_set1_ps(1.0f) - vu) + b * vu;
 }
 
 // mask ? a : b, lane by lane (masks from compares: all ones or all zeros).

@@ -165,28 +165,31 @@ TEST_P(LocalToModelPath, MatchesGlmAtEveryBlockTail) {
   }
 }
 
-// The AVX2 path takes a block of eight, i..i+7, as four pairs (i + k, i + 4 + k),
-// k = 0..3, when no joint of the high half hangs below a joint not computed
-// before its pair. Every parent joint 12 + k of the block 8..15 can have,
-// each alone (the other high joints hang below joint 0, so the block pairs
-// or not by that one parent), against GLM: the parents taken as pairs and
-// those left joint by joint. The models start at zero, so a parent read
-// before it is computed shows.
+// The AVX2 path takes a block of eight, i..i+7, as four pairs (i + k,
+// i + 4 + k), k = 0..3, and puts off a high joint whose parent is not
+// computed by its pair's turn. Every parent joint 12 + k of the block 8..15
+// can have, each alone, with the other high joints below joint 0 (ready) or
+// each below the joint before it (a chain: put off when the one before is),
+// against GLM. The models start at zero, so a parent read before it is
+// computed shows.
 TEST_P(LocalToModelPath, MatchesGlmForEveryParentOfABlocksHighHalf) {
   POSECAST_FORCE_SIMD_PATH_OR_SKIP();
   RandomHierarchy h(16, 11);
-  for (int k = 0; k < 4; ++k) {
-    for (int p = -1; p < 12 + k; ++p) {
-      std::vector<int16_t> parents = h.parents;
-      for (int j = 12; j < 16; ++j) parents[j] = 0;
-      parents[12 + k] = int16_t(p);
-      std::vector<Mat34> models(16);
-      ASSERT_TRUE((LocalToModelJob{.parents = parents, .locals = h.locals, .models = models}).Run());
-      std::vector<glm::mat4> ref(16);
-      for (int i = 0; i < 16; ++i) {
-        ref[i] = (parents[i] >= 0 ? ref[parents[i]] : glm::mat4(1)) * h.glm_locals[i];
-        SCOPED_TRACE(testing::Message() << "joint " << 12 + k << " below " << p << ", joint " << i);
-        expect_matrix_near(models[i], ref[i], 1e-4f);
+  for (const bool chain : {false, true}) {
+    for (int k = 0; k < 4; ++k) {
+      for (int p = -1; p < 12 + k; ++p) {
+        std::vector<int16_t> parents = h.parents;
+        for (int j = 12; j < 16; ++j) parents[j] = int16_t(chain ? j - 1 : 0);
+        parents[12 + k] = int16_t(p);
+        std::vector<Mat34> models(16);
+        ASSERT_TRUE((LocalToModelJob{.parents = parents, .locals = h.locals, .models = models}).Run());
+        std::vector<glm::mat4> ref(16);
+        for (int i = 0; i < 16; ++i) {
+          ref[i] = (parents[i] >= 0 ? ref[parents[i]] : glm::mat4(1)) * h.glm_locals[i];
+          SCOPED_TRACE(testing::Message() << (chain ? "chain, " : "") << "joint " << 12 + k << " below " << p
+                                          << ", joint " << i);
+          expect_matrix_near(models[i], ref[i], 1e-4f);
+        }
       }
     }
   }
