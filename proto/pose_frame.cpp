@@ -148,18 +148,17 @@ Result<PoseHeader> decode_pose(const PoseLayout& layout, std::span<const std::by
     // Read in chunks on the stack, then dequantised together (four or eight at a time).
     constexpr uint16_t kChunk = 32;
     QuantizedNode nodes[kChunk];
+    bool finite = true;  // reported after truncation and trailing bytes, as the order of the checks has it
     for (uint16_t i = 0; i < h.count; i += kChunk) {
       const uint16_t m = std::min<uint16_t>(kChunk, uint16_t(h.count - i));
       for (uint16_t k = 0; k < m; ++k)
         if (!read_trs_q_entry(br, layout.quantization, nodes[k])) return Fail(ProtoError::kTruncated);
+      finite &= finite_scales(std::span(nodes, m));
       dequantize_nodes(layout.quantization, std::span(nodes, m), std::span(layout.rest_translations).subspan(i, m),
                        out.locals.subspan(i, m));
     }
     if (br.bytes_consumed() != payload.size()) return Fail(ProtoError::kTrailingBytes);
-    for (uint16_t i = 0; i < h.count; ++i) {
-      const anim::Vec3 s = out.locals[i].scale;
-      if (!std::isfinite(s.x) || !std::isfinite(s.y) || !std::isfinite(s.z)) return Fail(ProtoError::kNonFinite);
-    }
+    if (!finite) return Fail(ProtoError::kNonFinite);
     return h;
   }
   const std::size_t per = h.encoding == Encoding::kMat43F32 ? 12 : 10;

@@ -157,14 +157,6 @@ bool encodable(const PoseLayout& layout, const PoseDatagramHeader& h, std::span<
          (!delta || baseline.size() == layout.node_count) && is_range(layout, h.range_first, h.range_count);
 }
 
-bool finite_scales(std::span<const QuantizedNode> nodes) {
-  for (const QuantizedNode& n : nodes)
-    if (n.has_scale())
-      for (uint16_t s : n.scale)
-        if ((s & 0x7C00u) == 0x7C00u) return false;  // binary16 infinity or NaN
-  return true;
-}
-
 }  // namespace
 
 uint16_t datagram_range_nodes(const QuantizationInfo& q) {

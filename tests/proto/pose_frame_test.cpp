@@ -188,6 +188,24 @@ TEST(PoseFrameValidation, TrsQHalfFloatInfinityRejected) {
   EXPECT_EQ(decode_pose(av.layout, body_of(msg), {out, {}}).error(), ProtoError::kNonFinite);
 }
 
+// Each scale component, in the decoder's first chunk of 32 entries and past
+// it; a frame cut short reports truncated before non_finite.
+TEST(PoseFrameValidation, TrsQHalfFloatInfinityRejectedInEveryComponentAndChunk) {
+  const Avatar av(anim::make_random_rig(48, 4));
+  ASSERT_GT(av.layout.node_count, 40u);
+  for (const std::size_t node : {std::size_t(3), std::size_t(av.layout.node_count - 2)}) {
+    for (int axis = 0; axis < 3; ++axis) {
+      std::vector<anim::Transform> in(av.layout.node_count);
+      (&in[node].scale.x)[axis] = -1e9f;  // -inf as a half float
+      const auto msg = encode(av.layout, {.encoding = Encoding::kTrsQ, .space = Space::kLocal}, {in, {}});
+      std::vector<anim::Transform> out(in.size());
+      const auto body = body_of(msg);
+      EXPECT_EQ(decode_pose(av.layout, body, {out, {}}).error(), ProtoError::kNonFinite) << node << " " << axis;
+      EXPECT_EQ(decode_pose(av.layout, body.first(body.size() - 1), {out, {}}).error(), ProtoError::kTruncated);
+    }
+  }
+}
+
 TEST(PoseFrame, EncoderRefusesWhatItCannotWrite) {
   const Avatar& av = demo();
   std::vector<anim::Transform> locals(av.layout.node_count);
