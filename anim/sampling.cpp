@@ -113,8 +113,10 @@ namespace {
 // block), the rare others per node. The wide stores run over into the
 // node's rotation (the translation's fourth lane into rotation.x, the
 // scale's first into rotation.w), which is written after them. Returns
-// where the blocks end: the caller samples the rest per node.
-template <int W, typename SlerpBlock>
+// where the blocks end: the caller samples the rest per node. kAllLinear:
+// the clip has no STEP or CUBICSPLINE track (its interpolation_mask; the
+// constant tracks are LINEAR), so no track's mode is read.
+template <int W, bool kAllLinear, typename SlerpBlock>
 [[gnu::always_inline]] inline std::size_t sample_blocks(const Clip& c, const Interval* intervals, float time,
                                                         std::span<Transform> output, SlerpBlock slerp_block) {
   // The arrays' addresses in locals: the vector stores may alias anything, so
@@ -128,19 +130,20 @@ template <int W, typename SlerpBlock>
   for (; i + W <= n; i += W) {
     const NodeTracks* tracks = all_tracks + i;
     bool all_linear = true;
-    for (int k = 0; k < W; ++k) all_linear &= tracks[k].rotation.interpolation == Interpolation::kLinear;
+    if constexpr (!kAllLinear)
+      for (int k = 0; k < W; ++k) all_linear &= tracks[k].rotation.interpolation == Interpolation::kLinear;
     for (int k = 0; k < W; ++k) {
       Transform& out = outputs[i + k];
       const Track& t = tracks[k].translation;
       const Interval& t_iv = intervals[t.time_track];
-      if (t.interpolation == Interpolation::kLinear) [[likely]] {
+      if (kAllLinear || t.interpolation == Interpolation::kLinear) [[likely]] {
         _mm_storeu_ps(&out.translation.x, simd::sse::lerp_keys3(&vec_values[t.first_value + t_iv.cursor].x, t_iv.u));
       } else {
         out.translation = sample_vec(c, t, t_iv, time);
       }
       const Track& s = tracks[k].scale;
       const Interval& s_iv = intervals[s.time_track];
-      if (s.interpolation == Interpolation::kLinear) [[likely]] {
+      if (kAllLinear || s.interpolation == Interpolation::kLinear) [[likely]] {
         _mm_storeu_ps(&out.rotation.w, simd::sse::lerp_keys3_high(&vec_values[s.first_value + s_iv.cursor].x, s_iv.u));
       } else {
         out.scale = sample_vec(c, s, s_iv, time);
@@ -163,19 +166,24 @@ template <int W, typename SlerpBlock>
   return i;
 }
 
+bool only_linear(const Clip& c) { return (c.interpolation_mask & ~(1u << unsigned(Interpolation::kLinear))) == 0; }
+
 std::size_t sample_blocks_sse(const Clip& c, const Interval* intervals, float time, std::span<Transform> output) {
-  return sample_blocks<4>(c, intervals, time, output, [](const QuatKey* const first[4], const float u[4], Transform* out) {
+  auto slerp4 = [](const QuatKey* const first[4], const float u[4], Transform* out) {
     simd::sse::slerp_keys4(first, u, out);
-  });
+  };
+  return only_linear(c) ? sample_blocks<4, true>(c, intervals, time, output, slerp4)
+                        : sample_blocks<4, false>(c, intervals, time, output, slerp4);
 }
 
 // EXACT: no FMA, so the eight-wide path gives the SSE path's floats.
 POSECAST_AVX2_EXACT std::size_t sample_blocks_avx2(const Clip& c, const Interval* intervals, float time,
                                                    std::span<Transform> output) {
-  return sample_blocks<8>(c, intervals, time, output,
-                          [](const QuatKey* const first[8], const float u[8], Transform* out) POSECAST_AVX2_EXACT {
-                            simd::avx2::slerp_keys8(first, u, out);
-                          });
+  auto slerp8 = [](const QuatKey* const first[8], const float u[8], Transform* out) POSECAST_AVX2_EXACT {
+    simd::avx2::slerp_keys8(first, u, out);
+  };
+  return only_linear(c) ? sample_blocks<8, true>(c, intervals, time, output, slerp8)
+                        : sample_blocks<8, false>(c, intervals, time, output, slerp8);
 }
 #endif
 

@@ -229,126 +229,138 @@ INSTANTIATE_TEST_SUITE_P(Simd, SamplingPath, testing::ValuesIn(posecast::test::k
 
 // Nineteen nodes, so rotations go through the blocks of four or eight
 // tracks and the per-node tail, with a STEP track at node 10 (its block
-// falls back per node, the others do not): every node against closed-form
-// slerp in double.
+// falls back per node, the others do not) and without (the clip is LINEAR
+// only): every node against closed-form slerp in double.
 TEST_P(SamplingPath, BlocksOfRotationTracksMatchClosedFormSlerp) {
   POSECAST_FORCE_SIMD_PATH_OR_SKIP();
-  std::mt19937 rng(12);
-  std::normal_distribution<float> g;
-  constexpr int kNodes = 19, kStepNode = 10;
-  std::vector<Quat> a(kNodes), b(kNodes);
-  std::vector<RawNodeChannels> channels(kNodes);
-  for (int n = 0; n < kNodes; ++n) {
-    a[n] = normalize(Quat{g(rng), g(rng), g(rng), g(rng)});
-    b[n] = normalize(Quat{g(rng), g(rng), g(rng), g(rng)});
-    const Interpolation mode = n == kStepNode ? Interpolation::kStep : Interpolation::kLinear;
-    // Key times differ per node, so each lane has its own interval fraction.
-    channels[n].rotation = track(mode, {0, 1.0f + 0.25f * float(n)}, {a[n].x, a[n].y, a[n].z, a[n].w, b[n].x, b[n].y, b[n].z, b[n].w});
-  }
-  const Clip clip = build_clip("c", std::vector<Transform>(kNodes), channels);
-  SamplingContext ctx(kNodes);
-  Transform out[kNodes];
-  for (float t : {0.0f, 0.3f, 0.77f, 1.0f, 2.9f}) {
-    ASSERT_TRUE((SamplingJob{.clip = &clip, .time = t, .context = &ctx, .output = out}).Run());
+  constexpr int kNodes = 19;
+  for (const int step_node : {10, -1}) {  // -1: every track LINEAR (the clip's own fast path)
+    std::mt19937 rng(12);
+    std::normal_distribution<float> g;
+    std::vector<Quat> a(kNodes), b(kNodes);
+    std::vector<RawNodeChannels> channels(kNodes);
     for (int n = 0; n < kNodes; ++n) {
-      const double u = std::min(1.0, double(t) / (1.0 + 0.25 * n));
-      Quat want = n == kStepNode ? (u >= 1 ? b[n] : a[n]) : a[n];
-      if (n != kStepNode) {
-        double d = double(a[n].x) * b[n].x + double(a[n].y) * b[n].y + double(a[n].z) * b[n].z + double(a[n].w) * b[n].w;
-        const double sign = d < 0 ? -1 : 1, th = std::acos(std::min(std::fabs(d), 1.0));
-        const double wa = std::sin((1 - u) * th) / std::sin(th), wb = std::sin(u * th) / std::sin(th) * sign;
-        want = normalize(Quat{float(wa * a[n].x + wb * b[n].x), float(wa * a[n].y + wb * b[n].y),
-                              float(wa * a[n].z + wb * b[n].z), float(wa * a[n].w + wb * b[n].w)});
+      a[n] = normalize(Quat{g(rng), g(rng), g(rng), g(rng)});
+      b[n] = normalize(Quat{g(rng), g(rng), g(rng), g(rng)});
+      const Interpolation mode = n == step_node ? Interpolation::kStep : Interpolation::kLinear;
+      // Key times differ per node, so each lane has its own interval fraction.
+      channels[n].rotation = track(mode, {0, 1.0f + 0.25f * float(n)}, {a[n].x, a[n].y, a[n].z, a[n].w, b[n].x, b[n].y, b[n].z, b[n].w});
+    }
+    const Clip clip = build_clip("c", std::vector<Transform>(kNodes), channels);
+    SamplingContext ctx(kNodes);
+    Transform out[kNodes];
+    for (float t : {0.0f, 0.3f, 0.77f, 1.0f, 2.9f}) {
+      ASSERT_TRUE((SamplingJob{.clip = &clip, .time = t, .context = &ctx, .output = out}).Run());
+      for (int n = 0; n < kNodes; ++n) {
+        const double u = std::min(1.0, double(t) / (1.0 + 0.25 * n));
+        Quat want = n == step_node ? (u >= 1 ? b[n] : a[n]) : a[n];
+        if (n != step_node) {
+          double d = double(a[n].x) * b[n].x + double(a[n].y) * b[n].y + double(a[n].z) * b[n].z + double(a[n].w) * b[n].w;
+          const double sign = d < 0 ? -1 : 1, th = std::acos(std::min(std::fabs(d), 1.0));
+          const double wa = std::sin((1 - u) * th) / std::sin(th), wb = std::sin(u * th) / std::sin(th) * sign;
+          want = normalize(Quat{float(wa * a[n].x + wb * b[n].x), float(wa * a[n].y + wb * b[n].y),
+                                float(wa * a[n].z + wb * b[n].z), float(wa * a[n].w + wb * b[n].w)});
+        }
+        EXPECT_LE(angle_between(out[n].rotation, want), 1e-5f) << "node " << n << " t " << t << " step " << step_node;
       }
-      EXPECT_LE(angle_between(out[n].rotation, want), 1e-5f) << "node " << n << " t " << t;
     }
   }
 }
 
 // Eleven nodes (blocks of four or eight and a tail), each with its own
-// LINEAR translation and scale keys and times, a STEP translation in a
-// block: every coordinate against a(1 - u) + b u computed here in double, and
+// LINEAR translation and scale keys and times, with a STEP translation in a
+// block and without: every coordinate against a(1 - u) + b u computed here in double, and
 // exactly the key at a key; the rotation untouched. The blocks' lerps are
 // one SSE lerp per track.
 TEST_P(SamplingPath, LinearTranslationAndScaleInEveryNodeOfABlock) {
   POSECAST_FORCE_SIMD_PATH_OR_SKIP();
   constexpr int kNodes = 11;
-  std::vector<RawNodeChannels> channels(kNodes);
-  auto key = [](int n, int k, int axis, float base) { return base + float(n) * 1.5f + float(k) * (2.0f + float(axis)) - 0.25f * float(axis); };
-  std::vector<float> times[kNodes];
-  for (int n = 0; n < kNodes; ++n) {
-    times[n] = {0.1f * float(n), 1.0f + 0.1f * float(n), 2.5f + 0.15f * float(n)};
-    std::vector<float> t_values, s_values;
-    for (int k = 0; k < 3; ++k)
-      for (int axis = 0; axis < 3; ++axis) {
-        t_values.push_back(key(n, k, axis, -3.0f));
-        s_values.push_back(key(n, k, axis, 0.5f));
-      }
-    const Interpolation mode = n == 2 ? Interpolation::kStep : Interpolation::kLinear;
-    channels[n].translation = track(mode, times[n], t_values);
-    channels[n].scale = track(Interpolation::kLinear, times[n], s_values);
-  }
-  const Clip clip = build_clip("c", std::vector<Transform>(kNodes), channels);
-  SamplingContext ctx(kNodes);
-  Transform out[kNodes];
-  for (float t : {0.0f, 0.2f, 0.5f, 1.0f, 1.3f, 1.9f, 2.5f, 2.95f, 4.0f}) {
-    ASSERT_TRUE((SamplingJob{.clip = &clip, .time = t, .context = &ctx, .output = out}).Run());
+  for (const int step_node : {2, -1}) {  // -1: every track LINEAR (the clip's own fast path)
+    std::vector<RawNodeChannels> channels(kNodes);
+    auto key = [](int n, int k, int axis, float base) { return base + float(n) * 1.5f + float(k) * (2.0f + float(axis)) - 0.25f * float(axis); };
+    std::vector<float> times[kNodes];
     for (int n = 0; n < kNodes; ++n) {
-      const std::vector<float>& tt = times[n];
-      const int c = t < tt[1] ? 0 : 1;
-      const double u = std::clamp((double(t) - tt[c]) / (double(tt[c + 1]) - tt[c]), 0.0, 1.0);
-      const float* got_t = &out[n].translation.x;
-      const float* got_s = &out[n].scale.x;
-      // The rest rotation, whole: the blocks' wide stores of the translation
-      // and the scale run over into it before it is written.
-      EXPECT_EQ(out[n].rotation.x, 0.0f);
-      EXPECT_EQ(out[n].rotation.w, 1.0f);
-      for (int axis = 0; axis < 3; ++axis) {
-        auto lerp = [&](float base) {
-          return float(key(n, c, axis, base) * (1 - u) + double(key(n, c + 1, axis, base)) * u);
-        };
-        const int at_key = t <= tt[0] ? 0 : t >= tt[2] ? 2 : t == tt[1] ? 1 : -1;  // held or on a key: that key
-        const float step = key(n, t >= tt[2] ? 2 : c, axis, -3.0f);
-        if (at_key >= 0) {
-          EXPECT_EQ(got_s[axis], key(n, at_key, axis, 0.5f)) << "node " << n << " t " << t;
-          if (n != 2) EXPECT_EQ(got_t[axis], key(n, at_key, axis, -3.0f)) << "node " << n << " t " << t;
-        } else {
-          EXPECT_NEAR(got_s[axis], lerp(0.5f), 2e-6f * std::max(1.0f, std::fabs(lerp(0.5f)))) << "node " << n << " t " << t;
-          if (n != 2) EXPECT_NEAR(got_t[axis], lerp(-3.0f), 2e-6f * std::max(1.0f, std::fabs(lerp(-3.0f)))) << "node " << n;
+      times[n] = {0.1f * float(n), 1.0f + 0.1f * float(n), 2.5f + 0.15f * float(n)};
+      std::vector<float> t_values, s_values;
+      for (int k = 0; k < 3; ++k)
+        for (int axis = 0; axis < 3; ++axis) {
+          t_values.push_back(key(n, k, axis, -3.0f));
+          s_values.push_back(key(n, k, axis, 0.5f));
         }
-        if (n == 2) EXPECT_EQ(got_t[axis], step) << "t " << t;
-      }
+      const Interpolation mode = n == step_node ? Interpolation::kStep : Interpolation::kLinear;
+      channels[n].translation = track(mode, times[n], t_values);
+      channels[n].scale = track(Interpolation::kLinear, times[n], s_values);
     }
-  }
+    const Clip clip = build_clip("c", std::vector<Transform>(kNodes), channels);
+    SamplingContext ctx(kNodes);
+    Transform out[kNodes];
+    for (float t : {0.0f, 0.2f, 0.5f, 1.0f, 1.3f, 1.9f, 2.5f, 2.95f, 4.0f}) {
+      ASSERT_TRUE((SamplingJob{.clip = &clip, .time = t, .context = &ctx, .output = out}).Run());
+      for (int n = 0; n < kNodes; ++n) {
+        const std::vector<float>& tt = times[n];
+        const int c = t < tt[1] ? 0 : 1;
+        const double u = std::clamp((double(t) - tt[c]) / (double(tt[c + 1]) - tt[c]), 0.0, 1.0);
+        const float* got_t = &out[n].translation.x;
+        const float* got_s = &out[n].scale.x;
+        // The rest rotation, whole: the blocks' wide stores of the translation
+        // and the scale run over into it before it is written.
+        EXPECT_EQ(out[n].rotation.x, 0.0f);
+        EXPECT_EQ(out[n].rotation.w, 1.0f);
+        for (int axis = 0; axis < 3; ++axis) {
+          auto lerp = [&](float base) {
+            return float(key(n, c, axis, base) * (1 - u) + double(key(n, c + 1, axis, base)) * u);
+          };
+          const int at_key = t <= tt[0] ? 0 : t >= tt[2] ? 2 : t == tt[1] ? 1 : -1;  // held or on a key: that key
+          const float step = key(n, t >= tt[2] ? 2 : c, axis, -3.0f);
+          if (at_key >= 0) {
+            EXPECT_EQ(got_s[axis], key(n, at_key, axis, 0.5f)) << "node " << n << " t " << t;
+            if (n != step_node) EXPECT_EQ(got_t[axis], key(n, at_key, axis, -3.0f)) << "node " << n << " t " << t;
+          } else {
+            EXPECT_NEAR(got_s[axis], lerp(0.5f), 2e-6f * std::max(1.0f, std::fabs(lerp(0.5f)))) << "node " << n << " t " << t;
+            if (n != step_node) EXPECT_NEAR(got_t[axis], lerp(-3.0f), 2e-6f * std::max(1.0f, std::fabs(lerp(-3.0f)))) << "node " << n;
+          }
+          if (n == step_node) EXPECT_EQ(got_t[axis], step) << "t " << t;
+        }
+      }
+    }  }
 }
 
 // SSE2 and AVX2 sample the same floats (the AVX2 kernels round as the SSE
 // ones: no FMA), so a client on one path agrees bit for bit with a server
-// on the other: a random rig (LINEAR, STEP and CUBICSPLINE tracks, 70
-// nodes) at times across its clip, every float compared.
+// on the other: a random rig (LINEAR, STEP and CUBICSPLINE tracks, at least
+// 60 nodes) and the demo humanoid (LINEAR only) at times across each clip,
+// every float compared.
 TEST(SamplingPaths, Sse2AndAvx2GiveTheSameFloats) {
   if (!simd_path_supported(SimdPath::kSse2) || !simd_path_supported(SimdPath::kAvx2)) GTEST_SKIP() << "needs both paths";
-  const auto asset = import_gltf_memory(write_glb(make_random_rig(60, 5)), "rig.glb");
-  ASSERT_TRUE(asset.has_value());
-  const SkinAsset& skin = asset->skins[0];
-  ASSERT_GE(skin.skeleton.node_count(), 60u);
-  for (const Clip& clip : skin.clips) {
-    SamplingContext sse_ctx(skin.skeleton.node_count()), avx2_ctx(skin.skeleton.node_count());
-    std::vector<Transform> sse(skin.skeleton.node_count()), avx2(skin.skeleton.node_count());
-    for (int step = 0; step <= 40; ++step) {
-      const float t = clip.duration * float(step) / 37.0f;  // past the end too
-      {
-        ScopedSimdPath path(SimdPath::kSse2);
-        ASSERT_TRUE((SamplingJob{.clip = &clip, .time = t, .context = &sse_ctx, .output = sse}).Run());
+  bool linear_only = false, mixed = false;  // both kinds of clip were compared
+  for (const RigDocument& doc : {make_random_rig(60, 5), make_demo_humanoid()}) {
+    const auto asset = import_gltf_memory(write_glb(doc), "rig.glb");
+    ASSERT_TRUE(asset.has_value());
+    const SkinAsset& skin = asset->skins[0];
+    ASSERT_GE(skin.skeleton.node_count(), 20u);
+    for (const Clip& clip : skin.clips) {
+      const bool only_linear = (clip.interpolation_mask & ~(1u << unsigned(Interpolation::kLinear))) == 0;
+      linear_only |= only_linear;
+      mixed |= !only_linear;
+      SamplingContext sse_ctx(skin.skeleton.node_count()), avx2_ctx(skin.skeleton.node_count());
+      std::vector<Transform> sse(skin.skeleton.node_count()), avx2(skin.skeleton.node_count());
+      for (int step = 0; step <= 40; ++step) {
+        const float t = clip.duration * float(step) / 37.0f;  // past the end too
+        {
+          ScopedSimdPath path(SimdPath::kSse2);
+          ASSERT_TRUE((SamplingJob{.clip = &clip, .time = t, .context = &sse_ctx, .output = sse}).Run());
+        }
+        {
+          ScopedSimdPath path(SimdPath::kAvx2);
+          ASSERT_TRUE((SamplingJob{.clip = &clip, .time = t, .context = &avx2_ctx, .output = avx2}).Run());
+        }
+        for (std::size_t n = 0; n < sse.size(); ++n)
+          for (int f = 0; f < 10; ++f)
+            ASSERT_EQ(std::bit_cast<uint32_t>((&sse[n].translation.x)[f]), std::bit_cast<uint32_t>((&avx2[n].translation.x)[f]))
+                << clip.name << " t " << t << " node " << n << " float " << f;
       }
-      {
-        ScopedSimdPath path(SimdPath::kAvx2);
-        ASSERT_TRUE((SamplingJob{.clip = &clip, .time = t, .context = &avx2_ctx, .output = avx2}).Run());
-      }
-      for (std::size_t n = 0; n < sse.size(); ++n)
-        for (int f = 0; f < 10; ++f)
-          ASSERT_EQ(std::bit_cast<uint32_t>((&sse[n].translation.x)[f]), std::bit_cast<uint32_t>((&avx2[n].translation.x)[f]))
-              << clip.name << " t " << t << " node " << n << " float " << f;
     }
   }
+  EXPECT_TRUE(linear_only);
+  EXPECT_TRUE(mixed);
 }
