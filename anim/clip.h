@@ -68,8 +68,11 @@ struct Clip {
   std::vector<QuatKey> quat_keys;  // rotation keys
   std::vector<VecTangents> vec_tangents;
   std::vector<QuatTangents> quat_tangents;
-  // Interpolation modes that occur in animated tracks (bit i = Interpolation i).
-  uint8_t interpolation_mask = 0;
+  // Interpolation modes that occur in animated tracks (bit i = Interpolation
+  // i); constant tracks are LINEAR. build_clip sets it; a Clip put together
+  // otherwise keeps all three modes, so sampling reads each track's mode
+  // (only a clip whose mask is LINEAR alone is sampled without).
+  uint8_t interpolation_mask = 0b111;
 
   std::size_t node_count() const { return tracks.size(); }
   uint32_t key_count(const Track& t) const { return time_tracks[t.time_track].key_count; }

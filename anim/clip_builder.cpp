@@ -114,6 +114,7 @@ Clip build_clip(std::string name, const std::vector<Transform>& rest_pose,
                 const std::vector<RawNodeChannels>& channels) {
   Clip clip;
   clip.name = std::move(name);
+  clip.interpolation_mask = 0;  // the packer adds each animated track's mode
   Packer p{clip, {}};
   clip.tracks.reserve(rest_pose.size());
   for (std::size_t i = 0; i < rest_pose.size(); ++i) {

@@ -15,8 +15,11 @@ namespace {
 const Mat34 kIdentity{};
 
 // Both SIMD paths: the full blocks of W joints by `block` (false: a parent
-// that does not precede its child), then the last n % W joints through a
-// block of identity-padded copies on the stack, one joint at a time.
+// that does not precede its child), then the last n % W joints as the block
+// of the last W joints: the joints of it already done are computed again,
+// from the same finished parents, so to the same matrices. A skeleton of
+// fewer than W joints goes through a block of copies on the stack, one joint
+// at a time.
 template <int W, typename LocalMatrices, typename Multiply, typename Block>
 [[gnu::always_inline]] inline bool run_blocks(const LocalToModelJob& job, const Mat34& root, LocalMatrices local_matrices,
                                               Multiply multiply, Block block) {
@@ -25,6 +28,7 @@ template <int W, typename LocalMatrices, typename Multiply, typename Block>
   for (; i + W <= n; i += W)
     if (!block(i)) [[unlikely]] return false;
   if (i == n) return true;
+  if (n >= W) return block(n - W);
   Transform tail[W];
   Mat34 tail_locals[W];
   std::copy(job.locals.begin() + i, job.locals.begin() + n, tail);
@@ -68,8 +72,11 @@ bool run_sse(const LocalToModelJob& job, const Mat34& root) {
 // below i + 3, or a high joint put off) is put off: its local matrix goes
 // to its model slot, and it is multiplied after the four pairs, in order,
 // when every joint before it is done. The branch per pair goes the same way
-// every tick for a skeleton, so it is predicted.
-POSECAST_AVX2 bool run_block_avx2(const LocalToModelJob& job, const Mat34& root, std::size_t i) {
+// every tick for a skeleton, so it is predicted. Not inlined: run_blocks
+// calls it for the last block too, and one copy of its code computes the
+// joints it computes again to the same bits (two inlined copies could
+// contract the local matrices' products into FMAs differently).
+[[gnu::noinline]] POSECAST_AVX2 bool run_block_avx2(const LocalToModelJob& job, const Mat34& root, std::size_t i) {
   const int16_t* parents = job.parents.data() + i;
   const int first = int(i);
   Mat34* models = job.models.data() + i;

@@ -108,7 +108,8 @@ POSECAST_AVX2_INLINE void multiply(const Mat34& parent, const Mat34& local, Mat3
 // out_lo = a_lo * b_lo and out_hi = a_hi * b_hi, b's rows lane-paired
 // (b[r]: row r of b_lo low, of b_hi high). Each lane runs multiply()'s
 // operations in multiply()'s order, so both equal multiply()'s bit for bit,
-// for half the instructions. Neither output may alias an a.
+// for half the instructions. Every load comes before the stores, so an
+// output may alias an input.
 POSECAST_AVX2_INLINE void multiply2(const Mat34& a_lo, const Mat34& a_hi, const __m256 b[3], Mat34& out_lo,
                                     Mat34& out_hi) {
   const __m256 w_mask = _mm256_castsi256_ps(_mm256_set_epi32(-1, 0, 0, 0, -1, 0, 0, 0));

@@ -61,13 +61,13 @@ anim::Transform dequantize_node(const QuantizationInfo& q, const QuantizedNode& 
 void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
                       std::span<anim::Transform> out);
 
-// False when a scale is a binary16 infinity or NaN (its exponent all ones):
-// what the decoder rejects as non_finite, on the integers before they are
-// decoded (a scale not carried is 0). No branch per node.
+// False when a carried scale is a binary16 infinity or NaN (its exponent all
+// ones): what the decoder rejects as non_finite, on the integers before they
+// are decoded. No branch per node.
 inline bool finite_scales(std::span<const QuantizedNode> nodes) {
   bool finite = true;
   for (const QuantizedNode& n : nodes)
-    for (uint16_t s : n.scale) finite &= (s & 0x7C00u) != 0x7C00u;
+    for (uint16_t s : n.scale) finite &= !n.has_scale() | ((s & 0x7C00u) != 0x7C00u);
   return finite;
 }
 

@@ -139,7 +139,8 @@ TEST(Simd, SseAndReferenceKernelsAgree) {
 }
 
 // Every SIMD path of LocalToModelJob against GLM, at sizes that leave every
-// tail length of the 4- and 8-joint blocks, with and without a root.
+// tail length of the 4- and 8-joint blocks, with and without a root, on
+// random parents, a chain and a fan.
 class LocalToModelPath : public testing::TestWithParam<SimdPath> {};
 
 TEST_P(LocalToModelPath, MatchesGlmAtEveryBlockTail) {
@@ -147,20 +148,25 @@ TEST_P(LocalToModelPath, MatchesGlmAtEveryBlockTail) {
   const Mat34 root = matrix_from_transform({{1, -2, 3}, quat_from_axis_angle({1, 0, 0}, 0.7f), {1.5f, 0.5f, 1}});
   float rc[16];
   to_column_major(root, rc);
-  for (int n : {1, 3, 4, 5, 7, 8, 9, 15, 16, 17, 23, 64, 70}) {
-    RandomHierarchy h(n, uint32_t(100 + n));
-    for (const Mat34* r : {static_cast<const Mat34*>(nullptr), &root}) {
-      std::vector<Mat34> models(std::size_t(n) + 1);  // one spare: nothing past parents.size() is written
-      const Mat34 sentinel = matrix_from_transform({{9, 9, 9}, {}, {9, 9, 9}});
-      models.back() = sentinel;
-      ASSERT_TRUE((LocalToModelJob{.parents = h.parents, .locals = h.locals, .models = models, .root = r}).Run());
-      std::vector<glm::mat4> ref(static_cast<std::size_t>(n));
-      for (int i = 0; i < n; ++i) {
-        const glm::mat4 parent = h.parents[i] >= 0 ? ref[h.parents[i]] : r ? glm::make_mat4(rc) : glm::mat4(1);
-        ref[i] = parent * h.glm_locals[i];
-        expect_matrix_near(models[i], ref[i], 1e-4f);
+  enum class Shape { kRandom, kChain, kFan };
+  for (const Shape shape : {Shape::kRandom, Shape::kChain, Shape::kFan}) {
+    for (int n : {1, 3, 4, 5, 7, 8, 9, 15, 16, 17, 23, 64, 70}) {
+      RandomHierarchy h(n, uint32_t(100 + n));
+      for (int i = 0; i < n && shape != Shape::kRandom; ++i) h.parents[i] = int16_t(shape == Shape::kChain ? i - 1 : i == 0 ? -1 : 0);
+      for (const Mat34* r : {static_cast<const Mat34*>(nullptr), &root}) {
+        SCOPED_TRACE(testing::Message() << "shape " << int(shape) << ", " << n << " joints");
+        std::vector<Mat34> models(std::size_t(n) + 1);  // one spare: nothing past parents.size() is written
+        const Mat34 sentinel = matrix_from_transform({{9, 9, 9}, {}, {9, 9, 9}});
+        models.back() = sentinel;
+        ASSERT_TRUE((LocalToModelJob{.parents = h.parents, .locals = h.locals, .models = models, .root = r}).Run());
+        std::vector<glm::mat4> ref(static_cast<std::size_t>(n));
+        for (int i = 0; i < n; ++i) {
+          const glm::mat4 parent = h.parents[i] >= 0 ? ref[h.parents[i]] : r ? glm::make_mat4(rc) : glm::mat4(1);
+          ref[i] = parent * h.glm_locals[i];
+          expect_matrix_near(models[i], ref[i], 1e-4f);
+        }
+        for (int k = 0; k < 12; ++k) EXPECT_EQ(models.back().m[k], sentinel.m[k]);
       }
-      for (int k = 0; k < 12; ++k) EXPECT_EQ(models.back().m[k], sentinel.m[k]);
     }
   }
 }
@@ -195,14 +201,22 @@ TEST_P(LocalToModelPath, MatchesGlmForEveryParentOfABlocksHighHalf) {
   }
 }
 
+// Every joint of 8, 16 and 19 (full blocks, and a tail) given a parent that
+// does not precede it: itself, the joint after it, the last joint, one past
+// the end and far past it. Under ASan this also shows that none is read.
 TEST_P(LocalToModelPath, RefusesAChildBeforeItsParentInEveryBlockPosition) {
   POSECAST_FORCE_SIMD_PATH_OR_SKIP();
-  RandomHierarchy h(19, 7);
-  std::vector<Mat34> models(19);
-  for (int i = 1; i < 19; ++i) {
-    std::vector<int16_t> parents = h.parents;
-    parents[i] = int16_t(i);  // its own parent: does not precede it
-    EXPECT_FALSE((LocalToModelJob{.parents = parents, .locals = h.locals, .models = models}).Run()) << i;
+  for (const int n : {8, 16, 19}) {
+    RandomHierarchy h(n, 7);
+    std::vector<Mat34> models(static_cast<std::size_t>(n));
+    for (int i = 0; i < n; ++i) {
+      for (const int bad : {i, i + 1, n - 1, n, 1000, 32767}) {
+        std::vector<int16_t> parents = h.parents;
+        parents[i] = int16_t(bad);
+        EXPECT_FALSE((LocalToModelJob{.parents = parents, .locals = h.locals, .models = models}).Run())
+            << n << " joints, joint " << i << " below " << bad;
+      }
+    }
   }
 }
 

@@ -268,8 +268,8 @@ TEST_P(SamplingPath, BlocksOfRotationTracksMatchClosedFormSlerp) {
 }
 
 // Eleven nodes (blocks of four or eight and a tail), each with its own
-// LINEAR translation and scale keys and times, with a STEP translation in a
-// block and without: every coordinate against a(1 - u) + b u computed here in double, and
+// LINEAR translation and scale keys and times, with a STEP translation and a
+// STEP scale in a block and without: every coordinate against a(1 - u) + b u computed here in double, and
 // exactly the key at a key; the rotation untouched. The blocks' lerps are
 // one SSE lerp per track.
 TEST_P(SamplingPath, LinearTranslationAndScaleInEveryNodeOfABlock) {
@@ -289,7 +289,8 @@ TEST_P(SamplingPath, LinearTranslationAndScaleInEveryNodeOfABlock) {
         }
       const Interpolation mode = n == step_node ? Interpolation::kStep : Interpolation::kLinear;
       channels[n].translation = track(mode, times[n], t_values);
-      channels[n].scale = track(Interpolation::kLinear, times[n], s_values);
+      const Interpolation scale_mode = step_node >= 0 && n == step_node + 1 ? Interpolation::kStep : Interpolation::kLinear;
+      channels[n].scale = track(scale_mode, times[n], s_values);
     }
     const Clip clip = build_clip("c", std::vector<Transform>(kNodes), channels);
     SamplingContext ctx(kNodes);
@@ -311,18 +312,23 @@ TEST_P(SamplingPath, LinearTranslationAndScaleInEveryNodeOfABlock) {
             return float(key(n, c, axis, base) * (1 - u) + double(key(n, c + 1, axis, base)) * u);
           };
           const int at_key = t <= tt[0] ? 0 : t >= tt[2] ? 2 : t == tt[1] ? 1 : -1;  // held or on a key: that key
-          const float step = key(n, t >= tt[2] ? 2 : c, axis, -3.0f);
-          if (at_key >= 0) {
-            EXPECT_EQ(got_s[axis], key(n, at_key, axis, 0.5f)) << "node " << n << " t " << t;
-            if (n != step_node) EXPECT_EQ(got_t[axis], key(n, at_key, axis, -3.0f)) << "node " << n << " t " << t;
-          } else {
-            EXPECT_NEAR(got_s[axis], lerp(0.5f), 2e-6f * std::max(1.0f, std::fabs(lerp(0.5f)))) << "node " << n << " t " << t;
-            if (n != step_node) EXPECT_NEAR(got_t[axis], lerp(-3.0f), 2e-6f * std::max(1.0f, std::fabs(lerp(-3.0f)))) << "node " << n;
-          }
-          if (n == step_node) EXPECT_EQ(got_t[axis], step) << "t " << t;
+          const int step_key = t >= tt[2] ? 2 : c;                                     // STEP: the key at or before t
+          auto expect = [&](const float* got, float base, bool step) {
+            SCOPED_TRACE(testing::Message() << "node " << n << " axis " << axis << " t " << t << " step " << step_node);
+            if (step) {
+              EXPECT_EQ(got[axis], key(n, step_key, axis, base));
+            } else if (at_key >= 0) {
+              EXPECT_EQ(got[axis], key(n, at_key, axis, base));
+            } else {
+              EXPECT_NEAR(got[axis], lerp(base), 2e-6f * std::max(1.0f, std::fabs(lerp(base))));
+            }
+          };
+          expect(got_t, -3.0f, n == step_node);
+          expect(got_s, 0.5f, step_node >= 0 && n == step_node + 1);
         }
       }
-    }  }
+    }
+  }
 }
 
 // SSE2 and AVX2 sample the same floats (the AVX2 kernels round as the SSE

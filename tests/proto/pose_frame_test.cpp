@@ -202,6 +202,9 @@ TEST(PoseFrameValidation, TrsQHalfFloatInfinityRejectedInEveryComponentAndChunk)
       const auto body = body_of(msg);
       EXPECT_EQ(decode_pose(av.layout, body, {out, {}}).error(), ProtoError::kNonFinite) << node << " " << axis;
       EXPECT_EQ(decode_pose(av.layout, body.first(body.size() - 1), {out, {}}).error(), ProtoError::kTruncated);
+      std::vector<std::byte> longer(body.begin(), body.end());
+      longer.push_back(std::byte{0});
+      EXPECT_EQ(decode_pose(av.layout, longer, {out, {}}).error(), ProtoError::kTrailingBytes);
     }
   }
 }

@@ -482,3 +482,22 @@ TEST(TrsQEntry, ReaderFollowsTheEntryLayoutAtEveryWidth) {
       }
     }
 }
+
+// binary16's boundaries: the largest finite (0x7BFF, 65504) passes, infinity
+// and NaN of either sign do not; a scale not carried is not looked at.
+TEST(TrsQEntry, FiniteScalesAtTheHalfFloatBoundaries) {
+  auto with = [](uint16_t half, bool carried) {
+    QuantizedNode n;
+    n.flags = carried ? 2 : 0;
+    n.scale[1] = half;
+    return finite_scales(std::span(&n, 1));
+  };
+  EXPECT_TRUE(with(0x7BFF, true));
+  EXPECT_TRUE(with(0xFBFF, true));
+  EXPECT_TRUE(with(0x0001, true));
+  EXPECT_FALSE(with(0x7C00, true));
+  EXPECT_FALSE(with(0xFC00, true));
+  EXPECT_FALSE(with(0x7E00, true));
+  EXPECT_FALSE(with(0x7C01, true));
+  EXPECT_TRUE(with(0x7C00, false));
+}
