@@ -5,8 +5,11 @@
 // 30 Hz frames, each coded against the frame `age` ticks before it (1: every
 // frame acknowledged before the next is sent; 5: a 160 ms round trip), on the
 // demo walk, the 64-joint rig and the demo standing still.
+// BM_UpdateAndEncode: issue 14 item 4's full update of one avatar (advance,
+// sample, model space, palette, TRS_Q encode).
 #include <benchmark/benchmark.h>
 
+#include "anim/playback.h"
 #include "anim/pose.h"
 #include "bench/bench_rig.h"
 #include "bench/per_joint_counter.h"
@@ -69,6 +72,29 @@ void BM_Encode(benchmark::State& state) {
   state.counters["kbit_per_s_30hz"] = double(size) * 8 * 30 / 1000;
   bench::set_per_joint_time(state, entries);
   label(state, int(state.range(0)), e);
+}
+
+// Issue 14 item 4's "full tick" of one avatar with the library's jobs, in
+// the order the old server tick ran them: advance the clock, sample, model
+// space, the palette, TRS_Q encode. The server's own tick (bench_tick)
+// computes model space and the palette only for a matrix stream's
+// subscribers. Per joint as bench_tick counts (the demo's 22 joints).
+void BM_UpdateAndEncode(benchmark::State& state) {
+  const bench::SimdPathArg simd(state, 1);
+  if (!simd.ok()) return;
+  Subject& s = subject(int(state.range(0)));
+  std::vector<std::byte> buf(max_pose_bytes(s.layout, Encoding::kTrsQ));
+  const PoseHeader h = header_for(Encoding::kTrsQ);
+  const anim::Clip& clip = s.skin.clips[0];
+  anim::PlaybackClock clock;
+  for (auto _ : state) {
+    clock.advance(1.0 / 30);
+    anim::update_pose(s.skin.skeleton, clip, clock.sample_time(clip.duration), s.pose);
+    benchmark::DoNotOptimize(*encode_pose(s.layout, h, {s.pose.locals, s.pose.palette}, buf));
+    benchmark::ClobberMemory();
+  }
+  bench::set_per_joint_time(state, s.skin.skeleton.joint_count());
+  label(state, int(state.range(0)), Encoding::kTrsQ);
 }
 
 void BM_Decode(benchmark::State& state) {
@@ -209,5 +235,6 @@ BENCHMARK(BM_Encode)
 BENCHMARK(BM_Decode)
     ->ArgsProduct({{0, 1, 2}, {0, 1, 2}, {bench::kSse2Arg, bench::kAvx2Arg}})
     ->ArgNames({"rig", "enc", "simd"});
+BENCHMARK(BM_UpdateAndEncode)->ArgsProduct({{0, 1, 2}, {bench::kSse2Arg, bench::kAvx2Arg}})->ArgNames({"rig", "simd"});
 
 BENCHMARK_MAIN();
