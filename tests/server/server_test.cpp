@@ -583,9 +583,17 @@ TEST(Server, HandshakeTimeoutAndMaxClients) {
 }
 
 TEST(Server, OverrunsSkipTicksInsteadOfBursting) {
-  // 24,000 avatars at 240 Hz: each tick's work (advance and sample, ~10 ms
-  // here, nothing subscribed) exceeds the 4.2 ms period.
-  TestServer s(24000, 240);
+  // 6,000 random 128-joint rigs at 240 Hz: each tick's work (advance and
+  // sample, nothing subscribed, one tick thread: ~12 ms here, a third of the
+  // deadlines run) exceeds the 4.2 ms period about three times. 24,000 demo
+  // avatars no longer did once sampling got faster (97 % of the deadlines
+  // ran), and took more memory.
+  TestServer s(6000, 240, [](server::ServerOptions&) {}, [](std::vector<server::AvatarSpec>& specs) {
+    for (server::AvatarSpec& spec : specs) {
+      spec.file = "builtin:random";
+      spec.joints = 128;
+    }
+  });
   auto c = connect(s.port);
   std::this_thread::sleep_for(1500ms);
   proto::ControlRequest stats;
