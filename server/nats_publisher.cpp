@@ -242,10 +242,14 @@ void NatsPublisher::on_request(natsConnection* nc, natsSubscription*, natsMsg* m
       servers = self.servers_reply_;
     } else {
       // posecast.SCENE.AVATAR.describe: the third token names the avatar.
+      // Not while surveying: a publisher that then gives way would have an
+      // edge asking in between take its description for the holder's. The
+      // edges ask again (kRelayDescribeRetry, and on `joined`).
       std::string_view rest = subject.substr(kSubjectRoot.size() + 1 + self.options_.scene.size() + 1);
       rest.remove_suffix(std::string_view(".describe").size());
       std::lock_guard lock(self.replies_mutex_);
-      if (const auto it = self.descriptions_.find(std::string(rest)); it != self.descriptions_.end()) description = it->second;
+      if (const auto it = self.descriptions_.find(std::string(rest)); it != self.descriptions_.end() && !self.surveying_)
+        description = it->second;
     }
     if (!servers.empty()) natsConnection_Publish(nc, reply, servers.data(), int(servers.size()));
     if (!description.empty()) natsConnection_Publish(nc, reply, description.data(), int(description.size()));

@@ -314,6 +314,41 @@ TEST_F(Nats, EdgeClientReceivesThePublishersBytesAndSequences) {
   expect_tick_never_waited(direct);
 }
 
+// A publisher still surveying answers no `describe`: one that then gives way
+// would have an edge asking in between take its description for the
+// holder's (seen under load: relay_avatar_replaced server=pub-b2 in the test
+// below). Requests for b-0 all through the duplicate's survey get one reply
+// each, the holder's.
+TEST_F(Nats, ASurveyingPublisherAnswersNoDescribe) {
+  Node b(nats->url(), "scene", 1, "b-", "pub-b");
+  ASSERT_EQ(b.nats_error, "");
+  natsConnection* raw = nullptr;
+  ASSERT_EQ(natsConnection_ConnectTo(&raw, nats->url().c_str()), NATS_OK);
+  natsSubscription* replies_sub = nullptr;
+  ASSERT_EQ(natsConnection_SubscribeSync(&replies_sub, raw, "test.describe.replies"), NATS_OK);
+  std::atomic<bool> done{false};
+  std::atomic<int> requests{0};
+  std::thread asker([&] {
+    while (!done.load()) {
+      natsConnection_PublishRequest(raw, "posecast.scene.b-0.describe", "test.describe.replies", nullptr, 0);
+      natsConnection_Flush(raw);
+      requests.fetch_add(1);
+    }
+  });
+  {
+    Node duplicate(nats->url(), "scene", 1, "b-", "pub-b2");
+    EXPECT_NE(duplicate.nats_error.find("\"pub-b\""), std::string::npos) << duplicate.nats_error;
+  }
+  done.store(true);
+  asker.join();
+  int replies = 0;
+  for (natsMsg* m = nullptr; natsSubscription_NextMsg(&m, replies_sub, 300) == NATS_OK; natsMsg_Destroy(m)) ++replies;
+  EXPECT_GT(replies, 0);
+  EXPECT_LE(replies, requests.load());
+  natsSubscription_Destroy(replies_sub);
+  natsConnection_Destroy(raw);
+}
+
 TEST_F(Nats, TwoPublishersMergedByOneEdgeAndADuplicateRefused) {
   // The edge and its client first: each avatar then appears while the client watches.
   Node edge(nats->url(), "scene", -1);
