@@ -14,6 +14,12 @@ namespace {
 
 const Mat34 kIdentity{};
 
+// The matrix joint k's parent p (< k, checked by the caller) gives it: its
+// model, or `root` for a root (p < 0).
+[[gnu::always_inline]] inline const Mat34& parent_model(const LocalToModelJob& job, const Mat34& root, int p) {
+  return p >= 0 ? job.models[p] : root;
+}
+
 // Both SIMD paths: the full blocks of W joints by `block` (false: a parent
 // that does not precede its child), then the last n % W joints as the block
 // of the last W joints: the joints of it already done are computed again,
@@ -36,7 +42,7 @@ template <int W, typename LocalMatrices, typename Multiply, typename Block>
   for (std::size_t k = i; k < n; ++k) {
     const int p = job.parents[k];
     if (p >= int(k)) [[unlikely]] return false;
-    multiply(p >= 0 ? job.models[p] : root, tail_locals[k - i], job.models[k]);
+    multiply(parent_model(job, root, p), tail_locals[k - i], job.models[k]);
   }
   return true;
 }
@@ -56,7 +62,7 @@ bool run_sse(const LocalToModelJob& job, const Mat34& root) {
     for (std::size_t k = i; k < i + 4; ++k) {
       const int p = job.parents[k];
       if (p >= int(k)) [[unlikely]] return false;
-      multiply(p >= 0 ? job.models[p] : root, job.models[k], job.models[k]);
+      multiply(parent_model(job, root, p), job.models[k], job.models[k]);
     }
     return true;
   });
@@ -85,12 +91,12 @@ bool run_sse(const LocalToModelJob& job, const Mat34& root) {
   for (int k = 0; k < 4; ++k) {
     const int low = parents[k], high = parents[4 + k];
     if (low >= first + k) [[unlikely]] return false;
-    const Mat34& low_parent = low >= 0 ? job.models[low] : root;
+    const Mat34& low_parent = parent_model(job, root, low);
     const __m256 rows[3] = {locals.rows[0][k], locals.rows[1][k], locals.rows[2][k]};
     const bool high_ready =
         high < first + k || (high >= first + 4 && high < first + 4 + k && (put_off >> (high - first - 4) & 1) == 0);
     if (high_ready) {
-      simd::avx2::multiply2(low_parent, high >= 0 ? job.models[high] : root, rows, models[k], models[4 + k]);
+      simd::avx2::multiply2(low_parent, parent_model(job, root, high), rows, models[k], models[4 + k]);
       continue;
     }
     simd::avx2::multiply_rows(low_parent, _mm256_castps256_ps128(rows[0]), _mm256_castps256_ps128(rows[1]),
@@ -102,7 +108,7 @@ bool run_sse(const LocalToModelJob& job, const Mat34& root) {
     if ((put_off >> k & 1) == 0) continue;
     const int high = parents[4 + k];
     if (high >= first + 4 + k) [[unlikely]] return false;
-    simd::avx2::multiply(high >= 0 ? job.models[high] : root, models[4 + k], models[4 + k]);
+    simd::avx2::multiply(parent_model(job, root, high), models[4 + k], models[4 + k]);
   }
   return true;
 }
@@ -120,7 +126,7 @@ bool run_reference(const LocalToModelJob& job, const Mat34& root) {
   for (std::size_t i = 0; i < job.parents.size(); ++i) {
     const int p = job.parents[i];
     if (p >= int(i)) [[unlikely]] return false;
-    simd::ref::multiply(p >= 0 ? job.models[p] : root, job.locals[i], job.models[i]);
+    simd::ref::multiply(parent_model(job, root, p), job.locals[i], job.models[i]);
   }
   return true;
 }

@@ -16,15 +16,21 @@ bool PaletteJob::Validate() const {
 
 namespace {
 
-// Joint indices are checked in the loop (one predictable compare) rather than
-// in a separate pass.
+// Joint j's model matrix, or null when its node index is outside `models`
+// (a negative one converts to a huge one). Checked per joint (one
+// predictable compare) rather than in a separate pass.
+[[gnu::always_inline]] inline const Mat34* joint_model(const PaletteJob& job, std::size_t j) {
+  const auto n = std::size_t(uint32_t(job.joint_nodes[j]));
+  return n < job.models.size() ? &job.models[n] : nullptr;
+}
+
 template <typename Multiply>
 [[gnu::always_inline]] inline bool bake(const PaletteJob& job, Multiply multiply) {
   if (!job.Validate()) return false;
   for (std::size_t j = 0; j < job.joint_nodes.size(); ++j) {
-    const auto n = std::size_t(uint32_t(job.joint_nodes[j]));  // negative -> huge: refused below
-    if (n >= job.models.size()) [[unlikely]] return false;
-    multiply(job.models[n], job.inverse_binds[j], job.palette[j]);
+    const Mat34* model = joint_model(job, j);
+    if (model == nullptr) [[unlikely]] return false;
+    multiply(*model, job.inverse_binds[j], job.palette[j]);
   }
   return true;
 }
@@ -37,18 +43,18 @@ POSECAST_AVX2 bool bake_avx2(const PaletteJob& job) {
   const std::size_t joints = job.joint_nodes.size();
   std::size_t j = 0;
   for (; j + 2 <= joints; j += 2) {
-    const auto n0 = std::size_t(uint32_t(job.joint_nodes[j])), n1 = std::size_t(uint32_t(job.joint_nodes[j + 1]));
-    if (n0 >= job.models.size() || n1 >= job.models.size()) [[unlikely]] return false;
+    const Mat34 *m0 = joint_model(job, j), *m1 = joint_model(job, j + 1);
+    if (m0 == nullptr || m1 == nullptr) [[unlikely]] return false;
     const float* b0 = job.inverse_binds[j].m;
     const float* b1 = job.inverse_binds[j + 1].m;
     const __m256 binds[3] = {simd::avx2::load_lanes(b0, b1), simd::avx2::load_lanes(b0 + 4, b1 + 4),
                              simd::avx2::load_lanes(b0 + 8, b1 + 8)};
-    simd::avx2::multiply2(job.models[n0], job.models[n1], binds, job.palette[j], job.palette[j + 1]);
+    simd::avx2::multiply2(*m0, *m1, binds, job.palette[j], job.palette[j + 1]);
   }
   if (j == joints) return true;
-  const auto n = std::size_t(uint32_t(job.joint_nodes[j]));
-  if (n >= job.models.size()) [[unlikely]] return false;
-  simd::avx2::multiply(job.models[n], job.inverse_binds[j], job.palette[j]);
+  const Mat34* model = joint_model(job, j);
+  if (model == nullptr) [[unlikely]] return false;
+  simd::avx2::multiply(*model, job.inverse_binds[j], job.palette[j]);
   return true;
 }
 #endif
