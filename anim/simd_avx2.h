@@ -34,6 +34,20 @@ POSECAST_AVX2_INLINE void transpose_lanes(__m256& a, __m256& b, __m256& c, __m25
   d = _mm256_shuffle_ps(t2, t3, _MM_SHUFFLE(3, 2, 3, 2));
 }
 
+// Eight Vec3 (24 floats from p, none past them) as x, y and z of lanes 0-7:
+// three loads, each lane blended from the load that holds it, then put in
+// order.
+POSECAST_AVX2_INLINE void deinterleave3(const float* p, __m256& x, __m256& y, __m256& z) {
+  const __m256 a = _mm256_loadu_ps(p), b = _mm256_loadu_ps(p + 8), c = _mm256_loadu_ps(p + 16);
+  // a: x0 y0 z0 x1 y1 z1 x2 y2   b: z2 x3 y3 z3 x4 y4 z4 x5   c: y5 z5 x6 y6 z6 x7 y7 z7
+  const __m256 tx = _mm256_blend_ps(_mm256_blend_ps(a, b, 0b10010010), c, 0b00100100);  // x0 x3 x6 x1 x4 x7 x2 x5
+  const __m256 ty = _mm256_blend_ps(_mm256_blend_ps(a, b, 0b00100100), c, 0b01001001);  // y5 y0 y3 y6 y1 y4 y7 y2
+  const __m256 tz = _mm256_blend_ps(_mm256_blend_ps(a, b, 0b01001001), c, 0b10010010);  // z2 z5 z0 z3 z6 z1 z4 z7
+  x = _mm256_permutevar8x32_ps(tx, _mm256_setr_epi32(0, 3, 6, 1, 4, 7, 2, 5));
+  y = _mm256_permutevar8x32_ps(ty, _mm256_setr_epi32(1, 4, 7, 2, 5, 0, 3, 6));
+  z = _mm256_permutevar8x32_ps(tz, _mm256_setr_epi32(2, 5, 0, 3, 6, 1, 4, 7));
+}
+
 struct SoaMatrix {
   __m256 m[3][4];  // m[row][col], one joint per lane (see sse::SoaMatrix)
 };

@@ -74,20 +74,36 @@ struct RotationScales {
   if (scaled) node.scale[0] = float_to_half(scale.x), node.scale[1] = float_to_half(scale.y), node.scale[2] = float_to_half(scale.z);
 }
 
-// Four nodes at a time; the last n % 4 through identity-padded copies.
-void quantize_sse(const QuantizationInfo& q, const FixedScales& f, std::span<const anim::Transform> locals,
-                  std::span<const anim::Vec3> rest, std::span<QuantizedNode> out) {
+// The kernels take pointers and a count, six arguments in registers: a third
+// span would go on the stack, and its 16-byte reload of two 8-byte stores
+// stalls on store forwarding (measured: a tenth of a demo frame's encode).
+
+// quantize(n < W nodes) through copies padded to W: identity transforms at a
+// zero rest, whose results are dropped.
+template <std::size_t W, typename Quantize>
+void quantize_padded(Quantize quantize, const QuantizationInfo& q, const FixedScales& f, const anim::Transform* locals,
+                     const anim::Vec3* rest, QuantizedNode* out, std::size_t n) {
+  anim::Transform padded[W];
+  anim::Vec3 padded_rest[W] = {};
+  QuantizedNode padded_out[W];
+  std::copy_n(locals, n, padded);
+  std::copy_n(rest, n, padded_rest);
+  quantize(q, f, padded, padded_rest, padded_out, W);
+  std::copy_n(padded_out, n, out);
+}
+
+// Four nodes at a time. The last n % 4 nodes are the block of the last four,
+// whose first nodes are quantized again to the same bits (the same code on
+// the same floats; no lane reads another). Fewer than four nodes go through
+// padded copies.
+void quantize_sse(const QuantizationInfo& q, const FixedScales& f, const anim::Transform* locals, const anim::Vec3* rest,
+                  QuantizedNode* out, std::size_t n) {
+  if (n < 4) return quantize_padded<4>(quantize_sse, q, f, locals, rest, out, n);
   const RotationScales rs(q.rotation_bits);
   const __m128 one = _mm_set1_ps(1.0f);
-  const std::size_t n = out.size();
-  anim::Transform tail[4];
-  for (std::size_t i = 0; i < n; i += 4) {
-    const std::size_t m = std::min<std::size_t>(4, n - i);
+  for (std::size_t next = 0; next < n; next += 4) {
+    const std::size_t i = std::min(next, n - 4);
     const anim::Transform* block = &locals[i];
-    if (m < 4) {
-      std::copy(locals.begin() + std::ptrdiff_t(i), locals.begin() + std::ptrdiff_t(n), tail);
-      block = tail;
-    }
     const sse::SmallestThree4 s3 = sse::smallest_three4(block, rs.scale, rs.bias, rs.steps);
     // Translations (x, y, z, qx) and scales (qw, x, y, z) of the four, transposed.
     const float* p = &block->translation.x;
@@ -95,9 +111,7 @@ void quantize_sse(const QuantizationInfo& q, const FixedScales& f, std::span<con
     __m128 sc[4] = {_mm_loadu_ps(p + 6), _mm_loadu_ps(p + 16), _mm_loadu_ps(p + 26), _mm_loadu_ps(p + 36)};
     _MM_TRANSPOSE4_PS(t[0], t[1], t[2], t[3]);
     _MM_TRANSPOSE4_PS(sc[0], sc[1], sc[2], sc[3]);
-    // Lanes past the last node compare with its rest value: their results are not stored.
-    anim::Vec3 r[4];
-    for (std::size_t k = 0; k < 4; ++k) r[k] = rest[i + std::min(k, m - 1)];
+    const anim::Vec3* r = &rest[i];
     // quantize_node's !same(translation, rest) and !is_one(scale); NaN compares unequal in both.
     const __m128 has_t = _mm_or_ps(_mm_or_ps(_mm_cmpneq_ps(t[0], _mm_setr_ps(r[0].x, r[1].x, r[2].x, r[3].x)),
                                              _mm_cmpneq_ps(t[1], _mm_setr_ps(r[0].y, r[1].y, r[2].y, r[3].y))),
@@ -114,25 +128,19 @@ void quantize_sse(const QuantizationInfo& q, const FixedScales& f, std::span<con
     _MM_TRANSPOSE4_PS(head[0], head[1], head[2], head[3]);
     _MM_TRANSPOSE4_PS(body[0], body[1], body[2], body[3]);
     const int scaled = _mm_movemask_ps(has_s);
-    for (std::size_t k = 0; k < m; ++k) store_node(out[i + k], head[k], body[k], scaled >> k & 1, block[k].scale);
+    for (std::size_t k = 0; k < 4; ++k) store_node(out[i + k], head[k], body[k], scaled >> k & 1, block[k].scale);
   }
 }
 
 // quantize_sse's steps eight nodes at a time (lane j: node j).
-POSECAST_AVX2_EXACT void quantize_avx2(const QuantizationInfo& q, const FixedScales& f,
-                                       std::span<const anim::Transform> locals, std::span<const anim::Vec3> rest,
-                                       std::span<QuantizedNode> out) {
+POSECAST_AVX2_EXACT void quantize_avx2(const QuantizationInfo& q, const FixedScales& f, const anim::Transform* locals,
+                                       const anim::Vec3* rest, QuantizedNode* out, std::size_t n) {
+  if (n < 8) return quantize_padded<8>(quantize_avx2, q, f, locals, rest, out, n);
   const RotationScales rs(q.rotation_bits);
   const __m256 one = _mm256_set1_ps(1.0f);
-  const std::size_t n = out.size();
-  anim::Transform tail[8];
-  for (std::size_t i = 0; i < n; i += 8) {
-    const std::size_t m = std::min<std::size_t>(8, n - i);
+  for (std::size_t next = 0; next < n; next += 8) {
+    const std::size_t i = std::min(next, n - 8);  // as quantize_sse's last block
     const anim::Transform* block = &locals[i];
-    if (m < 8) {
-      std::copy(locals.begin() + std::ptrdiff_t(i), locals.begin() + std::ptrdiff_t(n), tail);
-      block = tail;
-    }
     const avx2::SmallestThree8 s3 = avx2::smallest_three8(block, rs.scale, rs.bias, rs.steps);
     const float* p = &block->translation.x;
     auto lanes = [p](int k, int offset) POSECAST_AVX2 { return avx2::load_lanes(p + 10 * k + offset, p + 10 * (k + 4) + offset); };
@@ -140,14 +148,12 @@ POSECAST_AVX2_EXACT void quantize_avx2(const QuantizationInfo& q, const FixedSca
     __m256 sc[4] = {lanes(0, 6), lanes(1, 6), lanes(2, 6), lanes(3, 6)};
     avx2::transpose_lanes(t[0], t[1], t[2], t[3]);
     avx2::transpose_lanes(sc[0], sc[1], sc[2], sc[3]);
-    anim::Vec3 r[8];
-    for (std::size_t k = 0; k < 8; ++k) r[k] = rest[i + std::min(k, m - 1)];
-    auto rest_axis = [&r](float anim::Vec3::*axis) POSECAST_AVX2 {
-      return _mm256_setr_ps(r[0].*axis, r[1].*axis, r[2].*axis, r[3].*axis, r[4].*axis, r[5].*axis, r[6].*axis, r[7].*axis);
-    };
-    const __m256 has_t = _mm256_or_ps(_mm256_or_ps(_mm256_cmp_ps(t[0], rest_axis(&anim::Vec3::x), _CMP_NEQ_UQ),
-                                                   _mm256_cmp_ps(t[1], rest_axis(&anim::Vec3::y), _CMP_NEQ_UQ)),
-                                      _mm256_cmp_ps(t[2], rest_axis(&anim::Vec3::z), _CMP_NEQ_UQ));
+    static_assert(sizeof(anim::Vec3) == 3 * sizeof(float));
+    __m256 rest_x, rest_y, rest_z;
+    avx2::deinterleave3(&rest[i].x, rest_x, rest_y, rest_z);
+    const __m256 has_t = _mm256_or_ps(
+        _mm256_or_ps(_mm256_cmp_ps(t[0], rest_x, _CMP_NEQ_UQ), _mm256_cmp_ps(t[1], rest_y, _CMP_NEQ_UQ)),
+        _mm256_cmp_ps(t[2], rest_z, _CMP_NEQ_UQ));
     const __m256 has_s = _mm256_or_ps(_mm256_or_ps(_mm256_cmp_ps(sc[1], one, _CMP_NEQ_UQ), _mm256_cmp_ps(sc[2], one, _CMP_NEQ_UQ)),
                                       _mm256_cmp_ps(sc[3], one, _CMP_NEQ_UQ));
     __m256i translation[3];
@@ -164,7 +170,7 @@ POSECAST_AVX2_EXACT void quantize_avx2(const QuantizationInfo& q, const FixedSca
     avx2::transpose_lanes(head[0], head[1], head[2], head[3]);  // head[k]: node k low, node k + 4 high
     avx2::transpose_lanes(body[0], body[1], body[2], body[3]);
     const int scaled = _mm256_movemask_ps(has_s);
-    for (std::size_t k = 0; k < m; ++k) {
+    for (std::size_t k = 0; k < 8; ++k) {
       const __m256 h = head[k % 4], b = body[k % 4];
       store_node(out[i + k], k < 4 ? _mm256_castps256_ps128(h) : _mm256_extractf128_ps(h, 1),
                  k < 4 ? _mm256_castps256_ps128(b) : _mm256_extractf128_ps(b, 1), scaled >> k & 1, block[k].scale);
@@ -198,12 +204,11 @@ struct FixedDecode {
 // Four nodes at a time; the last n % 4 lanes are zero entries (any rotation
 // decodes). Whole-node loads, not lane stores then a vector load (that
 // stalls on store forwarding).
-void dequantize_sse(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
-                    std::span<anim::Transform> out) {
+void dequantize_sse(const QuantizationInfo& q, const QuantizedNode* nodes, const anim::Vec3* rest, anim::Transform* out,
+                    std::size_t n) {
   const FixedDecode fd(q);
   const __m128i top_i = _mm_set1_epi32(int(fd.top));
   const __m128d top_d = _mm_set1_pd(double(fd.top));
-  const std::size_t n = nodes.size();
   for (std::size_t i = 0; i < n; i += 4) {
     const std::size_t m = std::min<std::size_t>(4, n - i);
     __m128 head[4], tail[4];  // (flags, c0, c1, c2) and (t0, t1, t2, s0 | s1 << 16)
@@ -241,12 +246,11 @@ void dequantize_sse(const QuantizationInfo& q, std::span<const QuantizedNode> no
 }
 
 // dequantize_sse's steps eight nodes at a time (lane j: node j).
-POSECAST_AVX2_EXACT void dequantize_avx2(const QuantizationInfo& q, std::span<const QuantizedNode> nodes,
-                                         std::span<const anim::Vec3> rest, std::span<anim::Transform> out) {
+POSECAST_AVX2_EXACT void dequantize_avx2(const QuantizationInfo& q, const QuantizedNode* nodes, const anim::Vec3* rest,
+                                         anim::Transform* out, std::size_t n) {
   const FixedDecode fd(q);
   const __m256i top_i = _mm256_set1_epi32(int(fd.top));
   const __m256d top_d = _mm256_set1_pd(double(fd.top));
-  const std::size_t n = nodes.size();
   for (std::size_t i = 0; i < n; i += 8) {
     const std::size_t m = std::min<std::size_t>(8, n - i);
     auto row = [&](std::size_t k, int offset) POSECAST_AVX2 {
@@ -294,8 +298,8 @@ POSECAST_AVX2_EXACT void dequantize_avx2(const QuantizationInfo& q, std::span<co
 void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<const anim::Transform> locals,
                     std::span<const anim::Vec3> rest, std::span<QuantizedNode> out) {
 #if defined(POSECAST_HAVE_SSE)
-  if (anim::simd_path() == anim::SimdPath::kAvx2) return quantize_avx2(q, f, locals, rest, out);
-  return quantize_sse(q, f, locals, rest, out);
+  if (anim::simd_path() == anim::SimdPath::kAvx2) return quantize_avx2(q, f, locals.data(), rest.data(), out.data(), out.size());
+  return quantize_sse(q, f, locals.data(), rest.data(), out.data(), out.size());
 #else
   for (std::size_t i = 0; i < out.size(); ++i) out[i] = quantize_node(q, f, locals[i], rest[i]);
 #endif
@@ -304,8 +308,9 @@ void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<c
 void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
                       std::span<anim::Transform> out) {
 #if defined(POSECAST_HAVE_SSE)
-  if (anim::simd_path() == anim::SimdPath::kAvx2) return dequantize_avx2(q, nodes, rest, out);
-  return dequantize_sse(q, nodes, rest, out);
+  if (anim::simd_path() == anim::SimdPath::kAvx2)
+    return dequantize_avx2(q, nodes.data(), rest.data(), out.data(), nodes.size());
+  return dequantize_sse(q, nodes.data(), rest.data(), out.data(), nodes.size());
 #else
   for (std::size_t i = 0; i < nodes.size(); ++i) out[i] = dequantize_node(q, nodes[i], rest[i]);
 #endif

@@ -3,7 +3,9 @@
 // one entry carries, before packing. POSE's TRS_Q payload and the UDP
 // datagrams (§12: keyframes and deltas) share these, so a delta decoded
 // against its baseline gives bit for bit the pose that TRS_Q gives.
+#include <cstddef>
 #include <cstdint>
+#include <new>
 #include <span>
 
 #include "anim/math.h"
@@ -32,6 +34,20 @@ struct QuantizedNode {
 };
 
 inline constexpr unsigned kFlagBits = 4;
+
+// Nodes on the stack for the POSE codec, which quantizes or reads a frame in
+// chunks; not initialised, because the quantizer and the entry reader write
+// every field of each node they hand back, and zeroing 32 nodes (1,152
+// bytes) per frame took a tenth of a demo frame's encode. An array of
+// std::byte creates the nodes in it (QuantizedNode is an aggregate, so of
+// implicit-lifetime type).
+struct QuantizedChunk {
+  static constexpr uint16_t kNodes = 32;
+  QuantizedNode* nodes() { return std::launder(reinterpret_cast<QuantizedNode*>(storage_)); }
+
+ private:
+  alignas(QuantizedNode) std::byte storage_[kNodes * sizeof(QuantizedNode)];
+};
 
 // Per-frame constants of the translation codec (no division per joint).
 struct FixedScales {
@@ -83,7 +99,8 @@ inline std::size_t trs_q_max_entry_bits(const QuantizationInfo& q) {
 // Writes one entry in TRS_Q's bit layout into any sink with
 // put_wide(value, bits <= 64) (BitWriter, BitCounter): the fields of each
 // group packed into one value first (flags and rotation: 4 + 3 R <= 64
-// bits), so the sink's serial bit position moves at most four times.
+// bits; the translation when 3 B <= 64), so the sink's serial bit position
+// moves at most four times, three at the default widths.
 template <typename Sink>
 [[gnu::always_inline]] inline void write_trs_q_entry(Sink& out, const QuantizationInfo& q, const QuantizedNode& n) {
   static_assert(kFlagBits + 3 * kMaxRotationBits <= 64 && 2 * kMaxTranslationBits <= 64);
@@ -94,8 +111,13 @@ template <typename Sink>
   // Joints keep or omit translation and scale from frame to frame, so these
   // branches predict well (measured faster than writing zero-width groups).
   if (n.has_translation()) {
-    out.put_wide(uint64_t(n.translation[0]) | uint64_t(n.translation[1]) << b, 2 * b);
-    out.put_wide(n.translation[2], b);
+    const uint64_t xy = uint64_t(n.translation[0]) | uint64_t(n.translation[1]) << b;
+    if (3 * b <= 64) {  // the frame's width: the same way for every entry
+      out.put_wide(xy | uint64_t(n.translation[2]) << (2 * b), 3 * b);
+    } else {
+      out.put_wide(xy, 2 * b);
+      out.put_wide(n.translation[2], b);
+    }
   }
   if (n.has_scale())
     out.put_wide(uint64_t(n.scale[0]) | uint64_t(n.scale[1]) << kHalfBits | uint64_t(n.scale[2]) << (2 * kHalfBits),

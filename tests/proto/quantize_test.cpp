@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <numeric>
 #include <random>
 
 #include <gtest/gtest.h>
@@ -241,9 +242,14 @@ TEST_P(TrsQBatchPath, QuantizeNodesMatchesScalarQuantizerOnEdgeValues) {
 TEST_P(TrsQBatchPath, QuantizeNodesMatchesScalarQuantizerBitForBit) {
   POSECAST_FORCE_SIMD_PATH_OR_SKIP();
   std::mt19937 rng(14);
+  // Every count up to three blocks of eight (every overlap of the last
+  // block, which quantizes some nodes again), and 64.
+  std::vector<std::size_t> node_counts(25);
+  std::iota(node_counts.begin(), node_counts.end(), 1);
+  node_counts.push_back(64);
   for (unsigned rotation_bits : {kMinRotationBits, kDefaultRotationBits, kMaxRotationBits})
     for (unsigned translation_bits : {kMinTranslationBits, kDefaultTranslationBits, kMaxTranslationBits})
-      for (std::size_t n : {1u, 3u, 4u, 5u, 8u, 23u, 64u}) {
+      for (std::size_t n : node_counts) {
         const QuantizationInfo q{uint8_t(rotation_bits), uint8_t(translation_bits), {-2, -2, -2}, {2, 2, 1}};
         const FixedScales f(q);
         const RandomNodes nodes(n, rng);
@@ -255,24 +261,30 @@ TEST_P(TrsQBatchPath, QuantizeNodesMatchesScalarQuantizerBitForBit) {
       }
 }
 
+// At every width pair: the translation is one group where 3 B <= 64 bits
+// and two above (B = 22 to 24).
 TEST(TrsQBatch, BranchFreeWriterMatchesBranchingWriterBitForBit) {
   std::mt19937 rng(15);
-  const QuantizationInfo q{15, 16, {-2, -2, -2}, {2, 2, 2}};
-  const FixedScales f(q);
-  const RandomNodes nodes(200, rng);
-  std::vector<std::byte> a(4096), b(4096);
-  BitWriter wa(a), wb(b);
-  BitCounter count;
-  for (std::size_t i = 0; i < nodes.locals.size(); ++i) {
-    const QuantizedNode n = quantize_node(q, f, nodes.locals[i], nodes.rest[i]);
-    write_trs_q_entry(wa, q, n);
-    write_trs_q_entry(count, q, n);
-    write_entry_with_branches(wb, q, n);
-  }
-  const std::size_t size = wa.finish();
-  ASSERT_EQ(size, wb.finish());
-  EXPECT_EQ(size, count.finish());
-  EXPECT_TRUE(std::equal(a.begin(), a.begin() + std::ptrdiff_t(size), b.begin()));
+  for (unsigned rotation_bits = kMinRotationBits; rotation_bits <= kMaxRotationBits; ++rotation_bits)
+    for (unsigned translation_bits = kMinTranslationBits; translation_bits <= kMaxTranslationBits; ++translation_bits) {
+      const QuantizationInfo q{uint8_t(rotation_bits), uint8_t(translation_bits), {-2, -2, -2}, {2, 2, 2}};
+      const FixedScales f(q);
+      const RandomNodes nodes(50, rng);
+      std::vector<std::byte> a(4096), b(4096);
+      BitWriter wa(a), wb(b);
+      BitCounter count;
+      for (std::size_t i = 0; i < nodes.locals.size(); ++i) {
+        const QuantizedNode n = quantize_node(q, f, nodes.locals[i], nodes.rest[i]);
+        write_trs_q_entry(wa, q, n);
+        write_trs_q_entry(count, q, n);
+        write_entry_with_branches(wb, q, n);
+      }
+      const std::size_t size = wa.finish();
+      ASSERT_EQ(size, wb.finish()) << "R=" << rotation_bits << " B=" << translation_bits;
+      EXPECT_EQ(size, count.finish());
+      ASSERT_TRUE(std::equal(a.begin(), a.begin() + std::ptrdiff_t(size), b.begin()))
+          << "R=" << rotation_bits << " B=" << translation_bits;
+    }
 }
 
 // put_block's register sink (what encode_pose writes TRS_Q entries with)
