@@ -153,9 +153,8 @@ Result<PoseHeader> decode_pose(const PoseLayout& layout, std::span<const std::by
       const uint16_t m = std::min<uint16_t>(QuantizedChunk::kNodes, uint16_t(h.count - i));
       for (uint16_t k = 0; k < m; ++k)
         if (!read_trs_q_entry(br, layout.quantization, nodes[k])) return Fail(ProtoError::kTruncated);
-      finite &= finite_scales(std::span(nodes, m));
-      dequantize_nodes(layout.quantization, std::span(nodes, m), std::span(layout.rest_translations).subspan(i, m),
-                       out.locals.subspan(i, m));
+      finite &= dequantize_nodes(layout.quantization, std::span(nodes, m),
+                                 std::span(layout.rest_translations).subspan(i, m), out.locals.subspan(i, m));
     }
     if (br.bytes_consumed() != payload.size()) return Fail(ProtoError::kTrailingBytes);
     if (!finite) return Fail(ProtoError::kNonFinite);

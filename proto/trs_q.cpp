@@ -54,7 +54,7 @@ namespace avx2 = anim::simd::avx2;
 // A node is stored and loaded as two vector rows: (flags, c0, c1, c2) and
 // (t0, t1, t2, s0 | s1 << 16); scale[2] apart.
 static_assert(offsetof(QuantizedNode, rotation) == 4 && offsetof(QuantizedNode, translation) == 16 &&
-              offsetof(QuantizedNode, scale) == 28 && sizeof(QuantizedNode) >= 32);
+              offsetof(QuantizedNode, scale) == 28 && sizeof(QuantizedNode) == 36);
 
 // encode_smallest_three's constants, computed as it computes them.
 struct RotationScales {
@@ -78,17 +78,17 @@ struct RotationScales {
 // span would go on the stack, and its 16-byte reload of two 8-byte stores
 // stalls on store forwarding (measured: a tenth of a demo frame's encode).
 
-// quantize(n < W nodes) through copies padded to W: identity transforms at a
-// zero rest, whose results are dropped.
-template <std::size_t W, typename Quantize>
-void quantize_padded(Quantize quantize, const QuantizationInfo& q, const FixedScales& f, const anim::Transform* locals,
-                     const anim::Vec3* rest, QuantizedNode* out, std::size_t n) {
-  anim::Transform padded[W];
+// kernel(in, rest, out) on n < W nodes through copies padded to W: value-
+// initialised entries (identity transforms, zero nodes) at a zero rest, whose
+// results are dropped.
+template <std::size_t W, typename In, typename Out, typename Kernel>
+void run_padded(const In* in, const anim::Vec3* rest, Out* out, std::size_t n, Kernel kernel) {
+  In padded_in[W] = {};
   anim::Vec3 padded_rest[W] = {};
-  QuantizedNode padded_out[W];
-  std::copy_n(locals, n, padded);
+  Out padded_out[W];
+  std::copy_n(in, n, padded_in);
   std::copy_n(rest, n, padded_rest);
-  quantize(q, f, padded, padded_rest, padded_out, W);
+  kernel(padded_in, padded_rest, padded_out);
   std::copy_n(padded_out, n, out);
 }
 
@@ -98,7 +98,8 @@ void quantize_padded(Quantize quantize, const QuantizationInfo& q, const FixedSc
 // padded copies.
 void quantize_sse(const QuantizationInfo& q, const FixedScales& f, const anim::Transform* locals, const anim::Vec3* rest,
                   QuantizedNode* out, std::size_t n) {
-  if (n < 4) return quantize_padded<4>(quantize_sse, q, f, locals, rest, out, n);
+  if (n < 4)
+    return run_padded<4>(locals, rest, out, n, [&](auto* in, auto* r, auto* o) { quantize_sse(q, f, in, r, o, 4); });
   const RotationScales rs(q.rotation_bits);
   const __m128 one = _mm_set1_ps(1.0f);
   for (std::size_t next = 0; next < n; next += 4) {
@@ -135,7 +136,8 @@ void quantize_sse(const QuantizationInfo& q, const FixedScales& f, const anim::T
 // quantize_sse's steps eight nodes at a time (lane j: node j).
 POSECAST_AVX2_EXACT void quantize_avx2(const QuantizationInfo& q, const FixedScales& f, const anim::Transform* locals,
                                        const anim::Vec3* rest, QuantizedNode* out, std::size_t n) {
-  if (n < 8) return quantize_padded<8>(quantize_avx2, q, f, locals, rest, out, n);
+  if (n < 8)
+    return run_padded<8>(locals, rest, out, n, [&](auto* in, auto* r, auto* o) { quantize_avx2(q, f, in, r, o, 8); });
   const RotationScales rs(q.rotation_bits);
   const __m256 one = _mm256_set1_ps(1.0f);
   for (std::size_t next = 0; next < n; next += 8) {
@@ -201,28 +203,43 @@ struct FixedDecode {
   sse::store3(&to.scale.x, flags & 2u ? scale : _mm_set1_ps(1.0f));
 }
 
-// Four nodes at a time; the last n % 4 lanes are zero entries (any rotation
-// decodes). Whole-node loads, not lane stores then a vector load (that
-// stalls on store forwarding).
-void dequantize_sse(const QuantizationInfo& q, const QuantizedNode* nodes, const anim::Vec3* rest, anim::Transform* out,
+// A lane of every half that is a binary16 infinity or NaN (exponent all
+// ones), in lanes whose entry carries a scale (flags bit 1).
+[[gnu::always_inline]] inline __m128i nonfinite_scales4(__m128i flags, const __m128i halves[3]) {
+  const __m128i exponent = _mm_set1_epi32(0x7C00);
+  auto all_ones = [&](__m128i h) { return _mm_cmpeq_epi32(_mm_and_si128(h, exponent), exponent); };
+  const __m128i scaled = _mm_cmpeq_epi32(_mm_and_si128(flags, _mm_set1_epi32(2)), _mm_set1_epi32(2));
+  return _mm_and_si128(scaled, _mm_or_si128(_mm_or_si128(all_ones(halves[0]), all_ones(halves[1])), all_ones(halves[2])));
+}
+
+// Four nodes at a time, the last n % 4 as the block of the last four (as
+// quantize_sse); fewer than four through padded copies. Each node is three
+// whole-row loads (bytes 0-15, 16-31 and 20-35, whose last word holds
+// scale[2]), not lane stores then a vector load (that stalls on store
+// forwarding). False when a carried scale is non-finite, as finite_scales.
+bool dequantize_sse(const QuantizationInfo& q, const QuantizedNode* nodes, const anim::Vec3* rest, anim::Transform* out,
                     std::size_t n) {
+  if (n < 4) {
+    bool finite = true;
+    run_padded<4>(nodes, rest, out, n, [&](auto* in, auto* r, auto* o) { finite = dequantize_sse(q, in, r, o, 4); });
+    return finite;
+  }
   const FixedDecode fd(q);
   const __m128i top_i = _mm_set1_epi32(int(fd.top));
   const __m128d top_d = _mm_set1_pd(double(fd.top));
-  for (std::size_t i = 0; i < n; i += 4) {
-    const std::size_t m = std::min<std::size_t>(4, n - i);
-    __m128 head[4], tail[4];  // (flags, c0, c1, c2) and (t0, t1, t2, s0 | s1 << 16)
-    alignas(16) uint32_t s2[4] = {};
+  __m128i nonfinite = _mm_setzero_si128();
+  for (std::size_t next = 0; next < n; next += 4) {
+    const std::size_t i = std::min(next, n - 4);
+    __m128 head[4], tail[4], end[4];  // (flags, c0, c1, c2), (t0, t1, t2, s0 | s1 << 16) and (t1, t2, s0 | s1 << 16, s2)
     for (std::size_t k = 0; k < 4; ++k) {
-      head[k] = tail[k] = _mm_setzero_ps();
-      if (k >= m) continue;
       const auto* p = reinterpret_cast<const float*>(&nodes[i + k]);
       head[k] = _mm_loadu_ps(p);
       tail[k] = _mm_loadu_ps(p + 4);
-      s2[k] = nodes[i + k].scale[2];
+      end[k] = _mm_loadu_ps(p + 5);
     }
     _MM_TRANSPOSE4_PS(head[0], head[1], head[2], head[3]);
     _MM_TRANSPOSE4_PS(tail[0], tail[1], tail[2], tail[3]);
+    _MM_TRANSPOSE4_PS(end[0], end[1], end[2], end[3]);
     const __m128i flags = _mm_and_si128(_mm_castps_si128(head[0]), _mm_set1_epi32(0xFF));
     const __m128i c[3] = {_mm_castps_si128(head[1]), _mm_castps_si128(head[2]), _mm_castps_si128(head[3])};
     __m128 rotation[4];
@@ -233,38 +250,53 @@ void dequantize_sse(const QuantizationInfo& q, const QuantizedNode* nodes, const
                          : sse::decode_fixed4(_mm_castps_si128(tail[a]), top_i, top_d, _mm_set1_pd(double(fd.lo[a])),
                                               _mm_set1_pd(fd.range[a]));
     t[3] = _mm_setzero_ps();
-    const __m128i halves01 = _mm_castps_si128(tail[3]);
-    __m128 s[4] = {sse::half_to_float4(_mm_and_si128(halves01, _mm_set1_epi32(0xFFFF))),
-                   sse::half_to_float4(_mm_srli_epi32(halves01, 16)),
-                   sse::half_to_float4(_mm_load_si128(reinterpret_cast<const __m128i*>(s2))), _mm_setzero_ps()};
+    const __m128i halves01 = _mm_castps_si128(tail[3]), low16 = _mm_set1_epi32(0xFFFF);
+    const __m128i halves[3] = {_mm_and_si128(halves01, low16), _mm_srli_epi32(halves01, 16),
+                               _mm_and_si128(_mm_castps_si128(end[3]), low16)};
+    nonfinite = _mm_or_si128(nonfinite, nonfinite_scales4(flags, halves));
+    __m128 s[4] = {sse::half_to_float4(halves[0]), sse::half_to_float4(halves[1]), sse::half_to_float4(halves[2]),
+                   _mm_setzero_ps()};
     _MM_TRANSPOSE4_PS(t[0], t[1], t[2], t[3]);
     _MM_TRANSPOSE4_PS(s[0], s[1], s[2], s[3]);
     alignas(16) uint32_t f[4];
     _mm_store_si128(reinterpret_cast<__m128i*>(f), flags);
-    for (std::size_t k = 0; k < m; ++k) store_transform(out[i + k], f[k], t[k], rotation[k], s[k], rest[i + k]);
+    for (std::size_t k = 0; k < 4; ++k) store_transform(out[i + k], f[k], t[k], rotation[k], s[k], rest[i + k]);
   }
+  return _mm_movemask_epi8(nonfinite) == 0;
+}
+
+POSECAST_AVX2_INLINE __m256i nonfinite_scales8(__m256i flags, const __m256i halves[3]) {
+  const __m256i exponent = _mm256_set1_epi32(0x7C00);
+  auto all_ones = [&](__m256i h) POSECAST_AVX2 { return _mm256_cmpeq_epi32(_mm256_and_si256(h, exponent), exponent); };
+  const __m256i scaled = _mm256_cmpeq_epi32(_mm256_and_si256(flags, _mm256_set1_epi32(2)), _mm256_set1_epi32(2));
+  return _mm256_and_si256(scaled,
+                          _mm256_or_si256(_mm256_or_si256(all_ones(halves[0]), all_ones(halves[1])), all_ones(halves[2])));
 }
 
 // dequantize_sse's steps eight nodes at a time (lane j: node j).
-POSECAST_AVX2_EXACT void dequantize_avx2(const QuantizationInfo& q, const QuantizedNode* nodes, const anim::Vec3* rest,
+POSECAST_AVX2_EXACT bool dequantize_avx2(const QuantizationInfo& q, const QuantizedNode* nodes, const anim::Vec3* rest,
                                          anim::Transform* out, std::size_t n) {
+  if (n < 8) {
+    bool finite = true;
+    run_padded<8>(nodes, rest, out, n, [&](auto* in, auto* r, auto* o) { finite = dequantize_avx2(q, in, r, o, 8); });
+    return finite;
+  }
   const FixedDecode fd(q);
   const __m256i top_i = _mm256_set1_epi32(int(fd.top));
   const __m256d top_d = _mm256_set1_pd(double(fd.top));
-  for (std::size_t i = 0; i < n; i += 8) {
-    const std::size_t m = std::min<std::size_t>(8, n - i);
-    auto row = [&](std::size_t k, int offset) POSECAST_AVX2 {
-      return k < m ? _mm_loadu_ps(reinterpret_cast<const float*>(&nodes[i + k]) + offset) : _mm_setzero_ps();
+  __m256i nonfinite = _mm256_setzero_si256();
+  for (std::size_t next = 0; next < n; next += 8) {
+    const std::size_t i = std::min(next, n - 8);
+    auto rows = [&](std::size_t k, int offset) POSECAST_AVX2 {
+      const auto* p = reinterpret_cast<const float*>(&nodes[i]) + offset;
+      return avx2::load_lanes(p + k * sizeof(QuantizedNode) / 4, p + (k + 4) * sizeof(QuantizedNode) / 4);
     };
-    __m256 head[4], tail[4];
-    alignas(32) uint32_t s2[8] = {};
-    for (std::size_t k = 0; k < 4; ++k) {
-      head[k] = _mm256_set_m128(row(k + 4, 0), row(k, 0));
-      tail[k] = _mm256_set_m128(row(k + 4, 4), row(k, 4));
-    }
-    for (std::size_t k = 0; k < m; ++k) s2[k] = nodes[i + k].scale[2];
+    static_assert(sizeof(QuantizedNode) % 4 == 0);
+    __m256 head[4], tail[4], end[4];
+    for (std::size_t k = 0; k < 4; ++k) head[k] = rows(k, 0), tail[k] = rows(k, 4), end[k] = rows(k, 5);
     avx2::transpose_lanes(head[0], head[1], head[2], head[3]);
     avx2::transpose_lanes(tail[0], tail[1], tail[2], tail[3]);
+    avx2::transpose_lanes(end[0], end[1], end[2], end[3]);
     const __m256i flags = _mm256_and_si256(_mm256_castps_si256(head[0]), _mm256_set1_epi32(0xFF));
     const __m256i c[3] = {_mm256_castps_si256(head[1]), _mm256_castps_si256(head[2]), _mm256_castps_si256(head[3])};
     __m256 rotation[4];
@@ -276,10 +308,12 @@ POSECAST_AVX2_EXACT void dequantize_avx2(const QuantizationInfo& q, const Quanti
                          : avx2::decode_fixed8(_mm256_castps_si256(tail[a]), top_i, top_d,
                                                _mm256_set1_pd(double(fd.lo[a])), _mm256_set1_pd(fd.range[a]));
     t[3] = _mm256_setzero_ps();
-    const __m256i halves01 = _mm256_castps_si256(tail[3]);
-    __m256 s[4] = {avx2::half_to_float8(_mm256_and_si256(halves01, _mm256_set1_epi32(0xFFFF))),
-                   avx2::half_to_float8(_mm256_srli_epi32(halves01, 16)),
-                   avx2::half_to_float8(_mm256_load_si256(reinterpret_cast<const __m256i*>(s2))), _mm256_setzero_ps()};
+    const __m256i halves01 = _mm256_castps_si256(tail[3]), low16 = _mm256_set1_epi32(0xFFFF);
+    const __m256i halves[3] = {_mm256_and_si256(halves01, low16), _mm256_srli_epi32(halves01, 16),
+                               _mm256_and_si256(_mm256_castps_si256(end[3]), low16)};
+    nonfinite = _mm256_or_si256(nonfinite, nonfinite_scales8(flags, halves));
+    __m256 s[4] = {avx2::half_to_float8(halves[0]), avx2::half_to_float8(halves[1]), avx2::half_to_float8(halves[2]),
+                   _mm256_setzero_ps()};
     avx2::transpose_lanes(t[0], t[1], t[2], t[3]);
     avx2::transpose_lanes(s[0], s[1], s[2], s[3]);
     alignas(32) uint32_t f[8];
@@ -287,9 +321,10 @@ POSECAST_AVX2_EXACT void dequantize_avx2(const QuantizationInfo& q, const Quanti
     auto lane = [](__m256 v, std::size_t k) POSECAST_AVX2 {
       return k < 4 ? _mm256_castps256_ps128(v) : _mm256_extractf128_ps(v, 1);
     };
-    for (std::size_t k = 0; k < m; ++k)
+    for (std::size_t k = 0; k < 8; ++k)
       store_transform(out[i + k], f[k], lane(t[k % 4], k), lane(rotation[k % 4], k), lane(s[k % 4], k), rest[i + k]);
   }
+  return _mm256_testz_si256(nonfinite, nonfinite);
 }
 
 }  // namespace
@@ -305,7 +340,7 @@ void quantize_nodes(const QuantizationInfo& q, const FixedScales& f, std::span<c
 #endif
 }
 
-void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
+bool dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
                       std::span<anim::Transform> out) {
 #if defined(POSECAST_HAVE_SSE)
   if (anim::simd_path() == anim::SimdPath::kAvx2)
@@ -313,6 +348,7 @@ void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> 
   return dequantize_sse(q, nodes.data(), rest.data(), out.data(), nodes.size());
 #else
   for (std::size_t i = 0; i < nodes.size(); ++i) out[i] = dequantize_node(q, nodes[i], rest[i]);
+  return finite_scales(nodes);
 #endif
 }
 

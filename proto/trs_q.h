@@ -74,7 +74,8 @@ anim::Transform dequantize_node(const QuantizationInfo& q, const QuantizedNode& 
 // nodes at a time as quantize_nodes; with denormals not flushed (the default
 // MXCSR, which nothing here changes: subnormal binary16 scales go through
 // subnormal floats). rest and out hold at least nodes.size() entries.
-void dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
+// Returns finite_scales(nodes), found in the same vector code.
+[[nodiscard]] bool dequantize_nodes(const QuantizationInfo& q, std::span<const QuantizedNode> nodes, std::span<const anim::Vec3> rest,
                       std::span<anim::Transform> out);
 
 // False when a carried scale is a binary16 infinity or NaN (its exponent all

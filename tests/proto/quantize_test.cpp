@@ -193,6 +193,15 @@ struct RandomNodes {
 // The batched codec on each SIMD path (simd_path(): four nodes at a time on
 // SSE2, eight on AVX2) against the scalar one.
 class TrsQBatchPath : public testing::TestWithParam<posecast::anim::SimdPath> {};
+
+// Every count up to three blocks of eight (every overlap of a last block,
+// whose first nodes the kernels compute again), and 64.
+const std::vector<std::size_t> kNodeCounts = [] {
+  std::vector<std::size_t> counts(25);
+  std::iota(counts.begin(), counts.end(), 1);
+  counts.push_back(64);
+  return counts;
+}();
 INSTANTIATE_TEST_SUITE_P(Simd, TrsQBatchPath, testing::ValuesIn(posecast::test::kAllSimdPaths),
                          posecast::test::simd_path_name);
 
@@ -242,14 +251,9 @@ TEST_P(TrsQBatchPath, QuantizeNodesMatchesScalarQuantizerOnEdgeValues) {
 TEST_P(TrsQBatchPath, QuantizeNodesMatchesScalarQuantizerBitForBit) {
   POSECAST_FORCE_SIMD_PATH_OR_SKIP();
   std::mt19937 rng(14);
-  // Every count up to three blocks of eight (every overlap of the last
-  // block, which quantizes some nodes again), and 64.
-  std::vector<std::size_t> node_counts(25);
-  std::iota(node_counts.begin(), node_counts.end(), 1);
-  node_counts.push_back(64);
   for (unsigned rotation_bits : {kMinRotationBits, kDefaultRotationBits, kMaxRotationBits})
     for (unsigned translation_bits : {kMinTranslationBits, kDefaultTranslationBits, kMaxTranslationBits})
-      for (std::size_t n : node_counts) {
+      for (std::size_t n : kNodeCounts) {
         const QuantizationInfo q{uint8_t(rotation_bits), uint8_t(translation_bits), {-2, -2, -2}, {2, 2, 1}};
         const FixedScales f(q);
         const RandomNodes nodes(n, rng);
@@ -331,7 +335,7 @@ TEST_P(TrsQBatchPath, DequantizeNodesMatchesScalarDequantizerBitForBit) {
   for (unsigned rotation_bits : {kMinRotationBits, kDefaultRotationBits, kMaxRotationBits})
     for (unsigned translation_bits : {kMinTranslationBits, kDefaultTranslationBits, kMaxTranslationBits})
       for (const auto& [lo, hi] : ranges)
-        for (std::size_t n : {1u, 4u, 5u, 23u, 64u}) {
+        for (std::size_t n : kNodeCounts) {
           const QuantizationInfo q{uint8_t(rotation_bits), uint8_t(translation_bits), lo, hi};
           auto field = [&](unsigned bits) { return rng() % 8 == 0 ? uint32_t(rng()) : uint32_t(rng() % (1u << bits)); };
           std::vector<QuantizedNode> nodes(n);
@@ -345,12 +349,15 @@ TEST_P(TrsQBatchPath, DequantizeNodesMatchesScalarDequantizerBitForBit) {
             rest[i] = {float(i), -float(i), 0.5f};
           }
           std::vector<Transform> batch(n);
-          dequantize_nodes(q, nodes, rest, batch);
+          const bool finite = dequantize_nodes(q, nodes, rest, batch);
+          bool want_finite = true;  // the scales dequantize_node decodes (1 where none is carried)
           for (std::size_t i = 0; i < n; ++i) {
             const Transform want = dequantize_node(q, nodes[i], rest[i]);
             ASSERT_EQ(std::memcmp(&batch[i], &want, sizeof want), 0)
                 << "node " << i << " of " << n << ", R=" << rotation_bits << " B=" << translation_bits;
+            want_finite &= std::isfinite(want.scale.x) && std::isfinite(want.scale.y) && std::isfinite(want.scale.z);
           }
+          ASSERT_EQ(finite, want_finite) << n << " nodes";
         }
 }
 
@@ -365,10 +372,31 @@ TEST_P(TrsQBatchPath, DequantizeNodesDecodesEveryHalfAsTheScalarDecoder) {
   }
   const std::vector<Vec3> rest(nodes.size());
   std::vector<Transform> batch(nodes.size());
-  dequantize_nodes(q, nodes, rest, batch);
+  EXPECT_FALSE(dequantize_nodes(q, nodes, rest, batch));
   for (std::size_t i = 0; i < nodes.size(); ++i) {
     const Transform want = dequantize_node(q, nodes[i], rest[i]);
     ASSERT_EQ(std::memcmp(&batch[i].scale, &want.scale, sizeof want.scale), 0) << "halves from " << 3 * i;
+  }
+}
+
+// dequantize_nodes' finiteness: every binary16 value in one component of one
+// node, at every lane of the first, middle and overlapping last block, among
+// unit scales; false exactly when the value's exponent is all ones
+// (PROTOCOL.md: infinity or NaN) and the node carries its scale.
+TEST_P(TrsQBatchPath, DequantizeNodesFindsEveryNonFiniteCarriedScale) {
+  POSECAST_FORCE_SIMD_PATH_OR_SKIP();
+  const QuantizationInfo q{15, 16, {-2, -2, -2}, {2, 2, 2}};
+  for (uint32_t half = 0; half < 65536; ++half) {
+    const std::size_t n = kNodeCounts[half % kNodeCounts.size()], at = half / 7 % n, component = half / 3 % 3;
+    const bool carried = half % 5 != 0;
+    std::vector<QuantizedNode> nodes(n);
+    for (QuantizedNode& node : nodes) node.flags = 2, node.scale[0] = node.scale[1] = node.scale[2] = 0x3C00;  // 1.0
+    nodes[at].scale[component] = uint16_t(half);
+    if (!carried) nodes[at].flags = 0;  // a stray value where no scale is carried
+    const std::vector<Vec3> rest(n);
+    std::vector<Transform> out(n);
+    const bool want = !carried || (half & 0x7C00u) != 0x7C00u;
+    ASSERT_EQ(dequantize_nodes(q, nodes, rest, out), want) << "half " << half << " at node " << at << " of " << n;
   }
 }
 
