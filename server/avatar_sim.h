@@ -118,6 +118,8 @@ class AvatarSim {
   const std::shared_ptr<const std::vector<std::byte>>& skeleton_message() const { return skeleton_message_; }
   const std::vector<std::string>& clip_names() const { return clip_names_; }
   // Clip by name, else by decimal index (anim::find_clip); -1 if neither.
+  // Made from the same asset and skin as `loaded` (whose layout, then, is this one's).
+  bool instance_of(const LoadedAvatar& loaded) const { return asset_ == loaded.asset && spec_.skin == loaded.spec.skin; }
   int find_clip(const std::string& name_or_index) const { return anim::find_clip(*asset_, name_or_index); }
   std::size_t clip_count() const { return clips_->size(); }
   // The clip played for index i (< clip_count(), or 0 for a file without clips).

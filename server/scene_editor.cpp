@@ -88,25 +88,31 @@ AvatarSim* SceneEditor::find(const std::string& name) const {
   return nullptr;
 }
 
-SceneEditor::Imported SceneEditor::import(const fs::path& assets, AvatarSpec spec) {
-  tl::expected<anim::GltfAsset, anim::ImportError> imported;
+SceneEditor::Imported SceneEditor::import(AvatarSpec spec) {
   tl::expected<std::vector<uint8_t>, anim::ImportError> glb;
+  ImportCache::Import parse;
+  std::string file = spec.file;  // what the cache knows it by
+  tl::expected<AssetBytes, SceneEditError> bytes;
+  std::string base_dir;
   if (spec.file == kBuiltinDemo || spec.file == kBuiltinRandom) {
-    glb = anim::write_glb(spec.file == kBuiltinDemo ? anim::make_demo_humanoid()
-                                                    : anim::make_random_rig(spec.joints, spec.seed));
-    imported = anim::import_gltf_memory(*glb, spec.file == kBuiltinDemo ? "demo.glb" : "random.glb");
+    const bool demo = spec.file == kBuiltinDemo;
+    glb = anim::write_glb(demo ? anim::make_demo_humanoid() : anim::make_random_rig(spec.joints, spec.seed));
+    if (!demo) file = fmt::format("{} joints={} seed={}", spec.file, spec.joints, spec.seed);
+    parse = [demo](std::span<const uint8_t> made) { return anim::import_gltf_memory(made, demo ? "demo.glb" : "random.glb"); };
   } else {
-    auto bytes = read_asset(assets, spec.file);
+    bytes = read_asset(assets_, spec.file);
     if (!bytes) return tl::unexpected(bytes.error());
-    const std::string base_dir = bytes->path.parent_path().string();
-    imported = anim::import_gltf_memory(bytes->bytes, spec.file, base_dir);
-    if (imported) glb = anim::memory_as_glb(bytes->bytes, spec.file, base_dir);
+    base_dir = bytes->path.parent_path().string();
+    glb = anim::memory_as_glb(bytes->bytes, spec.file, base_dir);
+    // From the file's own bytes: a .gltf's buffers are read from base_dir.
+    parse = [&](std::span<const uint8_t>) { return anim::import_gltf_memory(bytes->bytes, spec.file, base_dir); };
   }
-  if (!imported) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, imported.error().message));
   if (!glb) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, glb.error().message));
-  auto loaded = load_avatar(spec, std::make_shared<const anim::GltfAsset>(std::move(*imported)));
+  auto shared = imports_.get(file, std::move(*glb), parse);
+  if (!shared) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, shared.error().message));
+  auto loaded = load_avatar(spec, shared->asset);
   if (!loaded) return edit_error("import_failed", loaded.error().message);
-  return ImportedAvatar{std::move(*loaded), std::make_shared<const std::vector<uint8_t>>(std::move(*glb))};
+  return ImportedAvatar{std::move(*loaded), std::move(shared->glb)};
 }
 
 bool SceneEditor::refuse_edit(Peer& peer, const proto::ControlRequest& req, AvatarSim** target) {
@@ -169,7 +175,7 @@ void SceneEditor::start_import(Peer& peer, const proto::ControlRequest& req, Ava
   pending_.insert(spec.name);
   Job job{std::weak_ptr<Peer>(peer.shared_peer()), req.id, spec.name, old};
   boost::asio::post(worker_, [this, job = std::move(job), spec = std::move(spec)]() mutable {
-    Imported imported = import(assets_, std::move(spec));
+    Imported imported = import(std::move(spec));
     boost::asio::post(io_, [this, job = std::move(job), imported = std::move(imported)]() mutable {
       finish(job, std::move(imported));
     });
@@ -189,7 +195,11 @@ void SceneEditor::finish(const Job& job, Imported imported) {
     return reply_error("unknown_avatar", fmt::format("avatar \"{}\" was removed or reloaded meanwhile", job.name));
   if (!reloading && current) return reply_error("avatar_exists", fmt::format("avatar \"{}\" exists", job.name));
   const auto id = reloading ? job.old->id() : uint32_t(avatars_.size());
-  auto sim = std::make_unique<AvatarSim>(id, imported->avatar);
+  // An instance of an asset already in the table shares its layout, as the scene's own instances do.
+  const AvatarSim* like = nullptr;
+  for (auto it = avatars_.rbegin(); it != avatars_.rend() && like == nullptr; ++it)
+    if (*it && (*it)->instance_of(imported->avatar)) like = it->get();
+  auto sim = std::make_unique<AvatarSim>(id, imported->avatar, like);
   AvatarSim& a = *sim;
   std::vector<std::unique_ptr<AvatarSim>> retired;
   if (reloading) {

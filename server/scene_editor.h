@@ -21,6 +21,7 @@
 #include "server/avatar_files.h"
 #include "server/avatar_list.h"
 #include "server/avatar_sim.h"
+#include "server/import_cache.h"
 #include "server/scene.h"
 #include "server/scene_observer.h"
 
@@ -77,8 +78,8 @@ class SceneEditor {
     Glb glb;  // the file imported, as GLB (AvatarFiles)
   };
   using Imported = tl::expected<ImportedAvatar, SceneEditError>;
-  // Worker thread: resolve, read, import.
-  static Imported import(const std::filesystem::path& assets, AvatarSpec spec);
+  // Worker thread: resolve, read, import (or share an import of the same bytes).
+  Imported import(AvatarSpec spec);
   struct Job {
     std::weak_ptr<Peer> peer;  // who asked: it may be gone when the import ends
     std::optional<int64_t> request_id;
@@ -104,6 +105,7 @@ class SceneEditor {
   bool relay_ = false;
   std::set<std::string> pending_;  // names with an import on the worker
   std::set<uint32_t> added_ids_;  // live avatars that add_avatar made (kMaxAddedAvatars)
+  ImportCache imports_;  // the worker's; declared before it, so that it outlives the worker's last job
   boost::asio::thread_pool worker_{1};
 };
 

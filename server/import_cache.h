@@ -1,0 +1,48 @@
+#pragma once
+// ImportCache: avatars that add_avatar or reload make from the same bytes
+// share one imported asset (skeletons and clips, read-only) and one copy of
+// the file, as the instances of one file in the scene do, instead of a copy
+// each that every tick samples from its own memory. Keyed by the file as
+// the request names it; a file whose bytes changed is imported again. It
+// holds weak pointers only: an asset lives as long as an avatar or a GLB
+// download uses it. The scene editor's worker thread only.
+#include <functional>
+#include <map>
+#include <span>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <tl/expected.hpp>
+
+#include "anim/gltf_import.h"
+#include "server/scene_observer.h"
+
+namespace posecast::server {
+
+struct SharedImport {
+  std::shared_ptr<const anim::GltfAsset> asset;
+  Glb glb;
+};
+
+class ImportCache {
+ public:
+  // Parses the file; given its GLB bytes (a file already GLB, or what a
+  // .gltf and its buffers pack into).
+  using Import = std::function<tl::expected<anim::GltfAsset, anim::ImportError>(std::span<const uint8_t> glb)>;
+  // The asset and GLB last imported for `file` when its GLB is still `glb`
+  // byte for byte and something still holds them; otherwise import(glb)'s,
+  // which `file` then names (an import that fails is not kept).
+  tl::expected<SharedImport, anim::ImportError> get(const std::string& file, std::vector<uint8_t> glb, const Import& import);
+  // Files with a live entry (for tests).
+  std::size_t size() const;
+
+ private:
+  struct Entry {
+    std::weak_ptr<const anim::GltfAsset> asset;
+    std::weak_ptr<const std::vector<uint8_t>> glb;
+  };
+  std::map<std::string, Entry> entries_;
+};
+
+}  // namespace posecast::server
