@@ -1,5 +1,6 @@
 #pragma once
-// AVX2 + FMA kernels: eight joints per __m256, one joint per 128-bit lane
+// AVX2 + FMA kernels (and F16C, which every AVX2 CPU has, for binary16):
+// eight joints per __m256, one joint per 128-bit lane
 // pair (joints k and k + 4 share a transpose, so no shuffle crosses lanes).
 // Every function carries the target attribute instead of the build using
 // -mavx2, so nothing here can leak AVX2 code into the baseline build (no
@@ -10,12 +11,12 @@
 #include "anim/math.h"
 #include "anim/simd_sse.h"
 
-#define POSECAST_AVX2 __attribute__((target("avx2,fma")))
-#define POSECAST_AVX2_INLINE __attribute__((target("avx2,fma"), always_inline)) inline
+#define POSECAST_AVX2 __attribute__((target("avx2,fma,f16c")))
+#define POSECAST_AVX2_INLINE __attribute__((target("avx2,fma,f16c"), always_inline)) inline
 // For code that must round as the scalar code does (the TRS_Q codec: bit for
 // bit): g++ contracts a * b + c into one FMA wherever FMA is enabled, even in
 // ISO mode, and an FMA rounds once where the scalar code rounds twice.
-#define POSECAST_AVX2_EXACT __attribute__((target("avx2,fma"), optimize("fp-contract=off")))
+#define POSECAST_AVX2_EXACT __attribute__((target("avx2,fma,f16c"), optimize("fp-contract=off")))
 
 namespace posecast::anim::simd::avx2 {
 
@@ -262,6 +263,17 @@ POSECAST_AVX2_INLINE __m256 decode_fixed8(__m256i q, __m256i top, __m256d top_d,
   const __m256i k = min_u32(q, top);
   auto decode4 = [&](__m128i four) POSECAST_AVX2_EXACT { return _mm256_cvtpd_ps(lo + _mm256_cvtepi32_pd(four) / top_d * range); };
   return _mm256_set_m128(decode4(_mm256_extracti128_si256(k, 1)), decode4(_mm256_castsi256_si128(k)));
+}
+
+// proto::float_to_half on eight floats, bit for bit, one binary16 per 32-bit
+// lane: F16C rounds to nearest even and overflows to infinity as it does,
+// but keeps a NaN's payload, where float_to_half gives the quiet NaN 0x7E00
+// with the sign.
+POSECAST_AVX2_INLINE __m256i float_to_half8(__m256 f) {
+  const __m256i h = _mm256_cvtepu16_epi32(_mm256_cvtps_ph(f, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC));
+  const __m256i sign = _mm256_and_si256(_mm256_srli_epi32(_mm256_castps_si256(f), 16), _mm256_set1_epi32(0x8000));
+  const __m256 nan = _mm256_cmp_ps(f, f, _CMP_UNORD_Q);
+  return select(_mm256_castps_si256(nan), _mm256_or_si256(sign, _mm256_set1_epi32(0x7E00)), h);
 }
 
 POSECAST_AVX2_INLINE __m256 half_to_float8(__m256i h) {

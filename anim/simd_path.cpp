@@ -9,10 +9,10 @@ namespace posecast::anim {
 
 namespace {
 
-bool cpu_has_avx2_fma() {
+bool cpu_has_avx2_fma_f16c() {
 #if defined(POSECAST_HAVE_SSE) && (defined(__GNUC__) || defined(__clang__))
   __builtin_cpu_init();  // may run before the constructors that would call it
-  return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("f16c");
 #else
   return false;
 #endif
@@ -38,7 +38,7 @@ bool simd_path_supported(SimdPath path) {
     case SimdPath::kReference: return !simd::kUsesSse;
     case SimdPath::kSse2: return simd::kUsesSse;
     case SimdPath::kAvx2: {
-      static const bool has = simd::kUsesSse && cpu_has_avx2_fma();
+      static const bool has = simd::kUsesSse && cpu_has_avx2_fma_f16c();
       return has;
     }
   }

@@ -1,11 +1,12 @@
 #pragma once
 // Which SIMD kernels the jobs run, chosen once at start-up and switchable for
 // tests and benchmarks (issue 14: one binary, SSE2 baseline, AVX2+FMA where
-// the CPU has both).
+// the CPU has both, and F16C, which the TRS_Q codec's binary16 scales use).
 //
 //  * kSse2: the x86-64 baseline (simd_sse.h), always available on x86-64.
 //  * kAvx2: 8 joints / tracks at a time with FMA (simd_avx2.h), compiled with
-//    per-function target attributes, run only when the CPU reports AVX2 and FMA.
+//    per-function target attributes, run only when the CPU reports AVX2, FMA
+//    and F16C (every AVX2 CPU so far has F16C).
 //  * kReference: the scalar path (simd_ref.h); the only path of a
 //    POSECAST_SIMD_REF build, and never selectable in any other.
 //
@@ -23,7 +24,7 @@ enum class SimdPath : uint8_t { kReference, kSse2, kAvx2 };
 
 SimdPath simd_path();
 bool simd_path_supported(SimdPath path);
-// The best supported path: kAvx2 if compiled in and the CPU has AVX2 and FMA.
+// The best supported path: kAvx2 if compiled in and the CPU has AVX2, FMA and F16C.
 SimdPath best_simd_path();
 // false (and the path unchanged) when `path` is not supported here.
 bool set_simd_path(SimdPath path);

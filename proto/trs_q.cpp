@@ -63,15 +63,13 @@ struct RotationScales {
       : steps(float((1u << bits) - 1)), scale(steps / (2 * kSmallestThreeRange)), bias(steps * 0.5f + 0.5f) {}
 };
 
-// head: (flags, c0, c1, c2); body: the translation (0 when not carried) and 0.
-[[gnu::always_inline]] inline void store_node(QuantizedNode& node, __m128 head, __m128 body, bool scaled, anim::Vec3 scale) {
+// head: (flags, c0, c1, c2); body: the translation (0 when not carried) and
+// scale[0] | scale[1] << 16.
+[[gnu::always_inline]] inline void store_node(QuantizedNode& node, __m128 head, __m128 body, uint16_t scale_z) {
   auto* to = reinterpret_cast<float*>(&node);
   _mm_storeu_ps(to, head);
   _mm_storeu_ps(to + 4, body);
-  node.scale[2] = 0;
-  // Scales are 1 on most joints of most rigs, so this branch predicts well,
-  // and binary16 rounding branches anyway.
-  if (scaled) node.scale[0] = float_to_half(scale.x), node.scale[1] = float_to_half(scale.y), node.scale[2] = float_to_half(scale.z);
+  node.scale[2] = scale_z;
 }
 
 // The kernels take pointers and a count, six arguments in registers: a third
@@ -129,7 +127,16 @@ void quantize_sse(const QuantizationInfo& q, const FixedScales& f, const anim::T
     _MM_TRANSPOSE4_PS(head[0], head[1], head[2], head[3]);
     _MM_TRANSPOSE4_PS(body[0], body[1], body[2], body[3]);
     const int scaled = _mm_movemask_ps(has_s);
-    for (std::size_t k = 0; k < 4; ++k) store_node(out[i + k], head[k], body[k], scaled >> k & 1, block[k].scale);
+    for (std::size_t k = 0; k < 4; ++k) {
+      QuantizedNode& node = out[i + k];
+      store_node(node, head[k], body[k], 0);
+      // Scales are 1 on most joints of most rigs, so this branch predicts
+      // well, and float_to_half branches anyway (AVX2 has F16C instead).
+      if (scaled >> k & 1) {
+        const anim::Vec3 s = block[k].scale;
+        node.scale[0] = float_to_half(s.x), node.scale[1] = float_to_half(s.y), node.scale[2] = float_to_half(s.z);
+      }
+    }
   }
 }
 
@@ -166,16 +173,21 @@ POSECAST_AVX2_EXACT void quantize_avx2(const QuantizationInfo& q, const FixedSca
                         _mm256_slli_epi32(s3.largest, 2));
     __m256 head[4] = {_mm256_castsi256_ps(flags), _mm256_castsi256_ps(s3.c[0]), _mm256_castsi256_ps(s3.c[1]),
                       _mm256_castsi256_ps(s3.c[2])};
+    // The scales in binary16, 0 where not carried; no branch per node.
+    __m256i halves[3];
+    for (int a = 0; a < 3; ++a) halves[a] = _mm256_and_si256(avx2::float_to_half8(sc[a + 1]), _mm256_castps_si256(has_s));
     __m256 body[4] = {_mm256_and_ps(_mm256_castsi256_ps(translation[0]), has_t),
                       _mm256_and_ps(_mm256_castsi256_ps(translation[1]), has_t),
-                      _mm256_and_ps(_mm256_castsi256_ps(translation[2]), has_t), _mm256_setzero_ps()};
+                      _mm256_and_ps(_mm256_castsi256_ps(translation[2]), has_t),
+                      _mm256_castsi256_ps(_mm256_or_si256(halves[0], _mm256_slli_epi32(halves[1], 16)))};
     avx2::transpose_lanes(head[0], head[1], head[2], head[3]);  // head[k]: node k low, node k + 4 high
     avx2::transpose_lanes(body[0], body[1], body[2], body[3]);
-    const int scaled = _mm256_movemask_ps(has_s);
+    alignas(32) uint32_t scale_z[8];
+    _mm256_store_si256(reinterpret_cast<__m256i*>(scale_z), halves[2]);
     for (std::size_t k = 0; k < 8; ++k) {
       const __m256 h = head[k % 4], b = body[k % 4];
       store_node(out[i + k], k < 4 ? _mm256_castps256_ps128(h) : _mm256_extractf128_ps(h, 1),
-                 k < 4 ? _mm256_castps256_ps128(b) : _mm256_extractf128_ps(b, 1), scaled >> k & 1, block[k].scale);
+                 k < 4 ? _mm256_castps256_ps128(b) : _mm256_extractf128_ps(b, 1), uint16_t(scale_z[k]));
     }
   }
 }

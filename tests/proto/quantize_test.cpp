@@ -248,6 +248,39 @@ TEST_P(TrsQBatchPath, QuantizeNodesMatchesScalarQuantizerOnEdgeValues) {
   }
 }
 
+// The scales' binary16 conversion (F16C on AVX2) against float_to_half: every
+// binary16 value as a float, its neighbours, the midpoints to the next value
+// (ties round to even) and theirs, the overflow boundary, and NaNs of every
+// payload binary16 has, with both signs.
+TEST_P(TrsQBatchPath, QuantizeNodesConvertScalesAsFloatToHalf) {
+  POSECAST_FORCE_SIMD_PATH_OR_SKIP();
+  std::vector<float> scales;
+  for (uint32_t h = 0; h < 65536; ++h) {
+    const float f = half_to_float(uint16_t(h));
+    scales.push_back(f);
+    if (std::isnan(f) || std::isinf(f)) continue;
+    const uint32_t up = (h & 0x7FFFu) == 0x7BFFu ? 0 : h + 1;  // past the largest finite: 65536, where inf starts
+    const double next = up ? double(half_to_float(uint16_t(up))) : std::copysign(65536.0, double(f));
+    const float mid = float((double(f) + next) / 2);  // exact: 12 significant bits
+    const float inf = std::numeric_limits<float>::infinity();
+    scales.insert(scales.end(), {std::nextafter(f, -inf), std::nextafter(f, inf), mid, std::nextafter(mid, -inf),
+                                 std::nextafter(mid, inf)});
+  }
+  const QuantizationInfo q{15, 16, {-2, -2, -2}, {2, 2, 2}};
+  const FixedScales f(q);
+  std::vector<Transform> locals((scales.size() + 2) / 3);
+  for (std::size_t i = 0; i < scales.size(); ++i) (&locals[i / 3].scale.x)[i % 3] = scales[i];
+  const std::vector<Vec3> rest(locals.size());
+  std::vector<QuantizedNode> batch(locals.size());
+  for (std::size_t i = 0; i < locals.size(); i += 64) {  // in frames of 64 nodes, as encode_pose's chunks
+    const std::size_t n = std::min<std::size_t>(64, locals.size() - i);
+    quantize_nodes(q, f, std::span(locals).subspan(i, n), std::span(rest).subspan(i, n), std::span(batch).subspan(i, n));
+  }
+  for (std::size_t i = 0; i < locals.size(); ++i)
+    ASSERT_EQ(batch[i], quantize_node(q, f, locals[i], rest[i]))
+        << "node " << i << ": " << locals[i].scale.x << " " << locals[i].scale.y << " " << locals[i].scale.z;
+}
+
 TEST_P(TrsQBatchPath, QuantizeNodesMatchesScalarQuantizerBitForBit) {
   POSECAST_FORCE_SIMD_PATH_OR_SKIP();
   std::mt19937 rng(14);
