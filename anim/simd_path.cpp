@@ -2,6 +2,9 @@
 
 #include <atomic>
 #include <cstdlib>
+#if defined(__x86_64__) || defined(__i386__)
+#include <cpuid.h>
+#endif
 
 #include "anim/simd.h"
 
@@ -12,7 +15,10 @@ namespace {
 bool cpu_has_avx2_fma_f16c() {
 #if defined(POSECAST_HAVE_SSE) && (defined(__GNUC__) || defined(__clang__))
   __builtin_cpu_init();  // may run before the constructors that would call it
-  return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("f16c");
+  // clang 14's __builtin_cpu_supports has no "f16c": CPUID leaf 1 for it.
+  unsigned eax = 0, ebx = 0, ecx = 0, edx = 0;
+  const bool f16c = __get_cpuid(1, &eax, &ebx, &ecx, &edx) && (ecx & bit_F16C) != 0;
+  return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && f16c;
 #else
   return false;
 #endif

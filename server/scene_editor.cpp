@@ -92,20 +92,18 @@ SceneEditor::Imported SceneEditor::import(AvatarSpec spec) {
   tl::expected<std::vector<uint8_t>, anim::ImportError> glb;
   ImportCache::Import parse;
   std::string file = spec.file;  // what the cache knows it by
-  tl::expected<AssetBytes, SceneEditError> bytes;
-  std::string base_dir;
   if (spec.file == kBuiltinDemo || spec.file == kBuiltinRandom) {
     const bool demo = spec.file == kBuiltinDemo;
     glb = anim::write_glb(demo ? anim::make_demo_humanoid() : anim::make_random_rig(spec.joints, spec.seed));
     if (!demo) file = fmt::format("{} joints={} seed={}", spec.file, spec.joints, spec.seed);
     parse = [demo](std::span<const uint8_t> made) { return anim::import_gltf_memory(made, demo ? "demo.glb" : "random.glb"); };
   } else {
-    bytes = read_asset(assets_, spec.file);
+    auto bytes = read_asset(assets_, spec.file);
     if (!bytes) return tl::unexpected(bytes.error());
-    base_dir = bytes->path.parent_path().string();
-    glb = anim::memory_as_glb(bytes->bytes, spec.file, base_dir);
-    // From the file's own bytes: a .gltf's buffers are read from base_dir.
-    parse = [&](std::span<const uint8_t>) { return anim::import_gltf_memory(bytes->bytes, spec.file, base_dir); };
+    glb = anim::memory_as_glb(bytes->bytes, spec.file, bytes->path.parent_path().string());
+    // The GLB the cache compares, a .gltf's buffers packed in: no second read
+    // of them that could find a .bin changed in between.
+    parse = [&spec](std::span<const uint8_t> packed) { return anim::import_gltf_memory(packed, spec.file, ""); };
   }
   if (!glb) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, glb.error().message));
   auto shared = imports_.get(file, std::move(*glb), parse);
