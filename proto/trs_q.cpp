@@ -51,8 +51,9 @@ namespace {
 namespace sse = anim::simd::sse;
 namespace avx2 = anim::simd::avx2;
 
-// A node is stored and loaded as two vector rows: (flags, c0, c1, c2) and
-// (t0, t1, t2, s0 | s1 << 16); scale[2] apart.
+// A node is stored as two vector rows, (flags, c0, c1, c2) and (t0, t1, t2,
+// s0 | s1 << 16), and scale[2] apart; read as those two rows and a third,
+// bytes 20-35, whose last word holds scale[2] (and two padding bytes).
 static_assert(offsetof(QuantizedNode, rotation) == 4 && offsetof(QuantizedNode, translation) == 16 &&
               offsetof(QuantizedNode, scale) == 28 && sizeof(QuantizedNode) == 36);
 
