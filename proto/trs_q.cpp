@@ -278,6 +278,7 @@ bool dequantize_sse(const QuantizationInfo& q, const QuantizedNode* nodes, const
   return _mm_movemask_epi8(nonfinite) == 0;
 }
 
+// nonfinite_scales4 on eight lanes.
 POSECAST_AVX2_INLINE __m256i nonfinite_scales8(__m256i flags, const __m256i halves[3]) {
   const __m256i exponent = _mm256_set1_epi32(0x7C00);
   auto all_ones = [&](__m256i h) POSECAST_AVX2 { return _mm256_cmpeq_epi32(_mm256_and_si256(h, exponent), exponent); };
