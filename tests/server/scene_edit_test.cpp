@@ -5,6 +5,7 @@
 // the server's own clock (stats). Every wait is bounded.
 #include <chrono>
 #include <filesystem>
+#include <map>
 
 #include <gtest/gtest.h>
 
@@ -204,6 +205,37 @@ TEST(SceneEdit, ReloadSwapsToTheChangedFileAndABrokenFileKeepsTheOldOne) {
     ASSERT_FALSE(skeleton_of(*m)) << "no new SKELETON after a failed reload";
     if (pose_avatar(*m) == 2u) ++still;
   }
+}
+
+// Adds of one file share its import (ImportCache) only while its bytes stay
+// the same: after the file changes, a new add plays the new skeleton and an
+// earlier add keeps the one it was made from.
+TEST(SceneEdit, AddsOfOneFileFollowItsBytes) {
+  Assets assets;
+  auto s = server_with(assets);
+  auto c = connect(s.port);
+  for (const char* name : {"a", "b"}) {
+    auto added = ask(*c, scene_edit(proto::RequestType::kAddAvatar, name, "rig.glb"), "added");
+    ASSERT_TRUE(added) << added.error();
+    EXPECT_EQ((*added)["joints"], joints_of(assets.rig));
+  }
+  write_file(assets.dir / "rig.glb", assets.demo);
+  auto changed = ask(*c, scene_edit(proto::RequestType::kAddAvatar, "c", "rig.glb"), "added");
+  ASSERT_TRUE(changed) << changed.error();
+  EXPECT_EQ((*changed)["joints"], joints_of(assets.demo));
+  // Each SKELETON is its own avatar's: b the rig it was added from, c the new file.
+  proto::ControlRequest both = subscribe("b");
+  both.avatars.names.push_back("c");  // one request: ask() would drop the first SKELETON while awaiting a second reply
+  ASSERT_TRUE(ask(*c, both, "subscribed"));
+  std::map<std::string, std::size_t> joints;
+  const auto deadline = std::chrono::steady_clock::now() + 3s;
+  while (joints.size() < 2 && std::chrono::steady_clock::now() < deadline) {
+    auto m = c->read(1000ms);
+    ASSERT_TRUE(m);
+    if (auto k = skeleton_of(*m)) joints[k->avatar_name] = k->joints.size();
+  }
+  EXPECT_EQ(joints["b"], joints_of(assets.rig));
+  EXPECT_EQ(joints["c"], joints_of(assets.demo));
 }
 
 // GET /avatars/NAME.glb serves what plays: an added avatar's file, a reloaded
