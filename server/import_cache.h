@@ -8,8 +8,8 @@
 // download uses it. The scene editor's worker thread only.
 #include <functional>
 #include <map>
-#include <span>
 #include <memory>
+#include <span>
 #include <string>
 #include <vector>
 
