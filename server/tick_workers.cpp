@@ -240,6 +240,9 @@ TickWorkers::ChunkRun TickWorkers::run_chunk(Worker& w, std::size_t begin, std::
     const AvatarSim* b = j < end ? by_id[j] : nullptr;
     return b != nullptr && b->due(work.tick) ? b : nullptr;
   };
+  // The chunk's first avatars, which no turn of the loop below fetches ahead.
+  for (std::size_t j = begin; j < begin + kPrefetchStateAhead; ++j)
+    if (const AvatarSim* b = due_in_chunk(j)) b->prefetch_tick_state();
   for (std::size_t i = begin; i < end; ++i) {
     AvatarSim* a = by_id[i];
     // Most avatars at a reduced rate are only looked at: fetch the state
