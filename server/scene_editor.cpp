@@ -90,23 +90,24 @@ AvatarSim* SceneEditor::find(const std::string& name) const {
 
 SceneEditor::Imported SceneEditor::import(AvatarSpec spec) {
   tl::expected<std::vector<uint8_t>, anim::ImportError> glb;
-  ImportCache::Import parse;
-  std::string file = spec.file;  // what the cache knows it by
+  std::string file = spec.file;         // what the cache knows it by
+  std::string import_name = spec.file;  // what the importer's messages name
   if (spec.file == kBuiltinDemo || spec.file == kBuiltinRandom) {
     const bool demo = spec.file == kBuiltinDemo;
     glb = anim::write_glb(demo ? anim::make_demo_humanoid() : anim::make_random_rig(spec.joints, spec.seed));
     if (!demo) file = fmt::format("{} joints={} seed={}", spec.file, spec.joints, spec.seed);
-    parse = [demo](std::span<const uint8_t> made) { return anim::import_gltf_memory(made, demo ? "demo.glb" : "random.glb"); };
+    import_name = demo ? "demo.glb" : "random.glb";
   } else {
     auto bytes = read_asset(assets_, spec.file);
     if (!bytes) return tl::unexpected(bytes.error());
     glb = anim::memory_as_glb(bytes->bytes, spec.file, bytes->path.parent_path().string());
-    // The GLB the cache compares, a .gltf's buffers packed in: no second read
-    // of them that could find a .bin changed in between.
-    parse = [&spec](std::span<const uint8_t> packed) { return anim::import_gltf_memory(packed, spec.file, ""); };
   }
   if (!glb) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, glb.error().message));
-  auto shared = imports_.get(file, std::move(*glb), parse);
+  // The GLB the cache compares is what is parsed (a .gltf's buffers packed
+  // in): no second read of them that could find a .bin changed in between.
+  auto shared = imports_.get(file, std::move(*glb), [&import_name](std::span<const uint8_t> packed) {
+    return anim::import_gltf_memory(packed, import_name);
+  });
   if (!shared) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, shared.error().message));
   auto loaded = load_avatar(spec, shared->asset);
   if (!loaded) return edit_error("import_failed", loaded.error().message);
