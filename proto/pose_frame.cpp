@@ -77,8 +77,8 @@ Result<std::size_t> encode_pose(const PoseLayout& layout, const PoseHeader& h, c
     // Quantized in chunks on the stack (quantize_nodes works four or eight nodes at a time).
     QuantizedChunk chunk;
     QuantizedNode* nodes = chunk.nodes();
-    for (uint16_t i = 0; i < count; i += QuantizedChunk::kNodes) {
-      const uint16_t m = std::min<uint16_t>(QuantizedChunk::kNodes, uint16_t(count - i));
+    for (uint16_t i = 0, m; i < count; i += m) {
+      m = QuantizedChunk::size_at(uint16_t(count - i));
       quantize_nodes(layout.quantization, scales, in.locals.subspan(i, m),
                      std::span(layout.rest_translations).subspan(i, m), std::span(nodes, m));
       bw.put_block(m * trs_q_max_entry_bits(layout.quantization), [&](auto& sink) {
@@ -149,8 +149,8 @@ Result<PoseHeader> decode_pose(const PoseLayout& layout, std::span<const std::by
     QuantizedChunk chunk;
     QuantizedNode* nodes = chunk.nodes();
     bool finite = true;  // reported after truncation and trailing bytes, as the order of the checks has it
-    for (uint16_t i = 0; i < h.count; i += QuantizedChunk::kNodes) {
-      const uint16_t m = std::min<uint16_t>(QuantizedChunk::kNodes, uint16_t(h.count - i));
+    for (uint16_t i = 0, m; i < h.count; i += m) {
+      m = QuantizedChunk::size_at(uint16_t(h.count - i));
       for (uint16_t k = 0; k < m; ++k)
         if (!read_trs_q_entry(br, layout.quantization, nodes[k])) return Fail(ProtoError::kTruncated);
       finite &= dequantize_nodes(layout.quantization, std::span(nodes, m),

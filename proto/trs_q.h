@@ -45,6 +45,17 @@ struct QuantizedChunk {
   static constexpr uint16_t kNodes = 32;
   QuantizedNode* nodes() { return std::launder(reinterpret_cast<QuantizedNode*>(storage_)); }
 
+  // The size of the chunk that starts `left` nodes before the frame's end:
+  // kNodes, but never leaving a last chunk smaller than the widest SIMD
+  // block while the frame has one. A last chunk of fewer goes through padded
+  // copies: kNodes at a time left the 64-joint rig's 66 nodes a chunk of two,
+  // a tenth of its encode.
+  static constexpr uint16_t kWidestBlock = 8;
+  static uint16_t size_at(uint16_t left) {
+    if (left <= kNodes) return left;
+    return left - kNodes < kWidestBlock ? kNodes - kWidestBlock : kNodes;
+  }
+
  private:
   alignas(QuantizedNode) std::byte storage_[kNodes * sizeof(QuantizedNode)];
 };

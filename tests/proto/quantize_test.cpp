@@ -10,6 +10,8 @@
 #include <gtest/gtest.h>
 
 #include "proto/bit_io.h"
+#include "proto/framing.h"
+#include "proto/pose_frame.h"
 #include "proto/quantize.h"
 #include "proto/trs_q.h"
 #include "tests/support/simd_paths.h"
@@ -392,6 +394,48 @@ TEST_P(TrsQBatchPath, DequantizeNodesMatchesScalarDequantizerBitForBit) {
           }
           ASSERT_EQ(finite, want_finite) << n << " nodes";
         }
+}
+
+// POSE frames of every node count up to 110 (chunks of 32 and what
+// QuantizedChunk::size_at cuts before a short last chunk: 33 to 39, 65 to
+// 71, 97 to 103): each entry is what quantize_node and the per-field writer
+// give for its node, and each decoded node what dequantize_node gives for
+// that entry.
+TEST_P(TrsQBatchPath, PoseFramesCodeEveryNodeAsTheScalarCodecAtEveryCount) {
+  POSECAST_FORCE_SIMD_PATH_OR_SKIP();
+  std::mt19937 rng(18);
+  const QuantizationInfo q{kDefaultRotationBits, kDefaultTranslationBits, {-2, -2, -2}, {2, 2, 2}};
+  const FixedScales f(q);
+  const PoseHeader h{.encoding = Encoding::kTrsQ, .space = Space::kLocal};
+  for (std::size_t n = 1; n <= 110; ++n) {
+    RandomNodes nodes(n, rng);
+    for (Transform& t : nodes.locals) t.scale.z = std::min(t.scale.z, 3.0f);  // finite as binary16, to decode
+    PoseLayout layout;
+    layout.node_count = layout.joint_count = uint16_t(n);
+    layout.quantization = q;
+    layout.rest_translations = nodes.rest;
+    std::vector<std::byte> frame(max_pose_bytes(layout, Encoding::kTrsQ)), want(frame.size());
+    const auto size = encode_pose(layout, h, {nodes.locals, {}}, frame);
+    ASSERT_TRUE(size) << n;
+    BitWriter w(want);
+    std::vector<QuantizedNode> entries;
+    for (std::size_t i = 0; i < n; ++i) {
+      entries.push_back(quantize_node(q, f, nodes.locals[i], nodes.rest[i]));
+      write_entry_with_branches(w, q, entries.back());
+    }
+    const std::size_t payload = w.finish(), offset = kHeaderBytes + kPoseHeaderBytes;
+    ASSERT_EQ(*size, offset + payload) << n << " nodes";
+    ASSERT_TRUE(std::equal(want.begin(), want.begin() + std::ptrdiff_t(payload), frame.begin() + std::ptrdiff_t(offset)))
+        << n << " nodes";
+    std::vector<Transform> decoded(n);
+    const auto body = split_message(std::span(frame).first(*size));
+    ASSERT_TRUE(body);
+    ASSERT_TRUE(decode_pose(layout, body->body, {decoded, {}})) << n << " nodes";
+    for (std::size_t i = 0; i < n; ++i) {
+      const Transform expect = dequantize_node(q, entries[i], nodes.rest[i]);
+      ASSERT_EQ(std::memcmp(&decoded[i], &expect, sizeof expect), 0) << "node " << i << " of " << n;
+    }
+  }
 }
 
 // Every binary16 value as a scale, through the batch and the scalar decoder.
