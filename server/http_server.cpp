@@ -153,15 +153,11 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     if (!file.ends_with(".glb")) return respond_text(http::status::not_found, "not found\n", "text/plain");
     const auto name = percent_decode(file.substr(0, file.size() - 4));
     if (!name) return fail(http::status::bad_request, "bad percent-escape in the avatar name");
-    auto glb = server_.content_.avatars.glb(*name);
-    if (!glb) {
-      if (glb.error().miss == AvatarFiles::Miss::kUnknownAvatar)
-        return respond_text(http::status::not_found, "no avatar of that name\n", "text/plain");
-      return respond_text(http::status::internal_server_error, glb.error().message + "\n", "text/plain");
-    }
+    const Glb glb = server_.content_.avatars.glb(*name);
+    if (!glb) return respond_text(http::status::not_found, "no avatar of that name\n", "text/plain");
     http::response<http::vector_body<uint8_t>> res{http::status::ok, parser_->get().version()};
     res.set(http::field::content_type, "model/gltf-binary");
-    res.body() = **glb;  // a copy the response owns; avatars' files are small beside a frame stream
+    res.body() = *glb;  // a copy the response owns; avatars' files are small beside a frame stream
     send(std::move(res));
   }
 

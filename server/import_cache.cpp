@@ -15,9 +15,11 @@ tl::expected<SharedImport, anim::ImportError> ImportCache::get(const std::string
   if (!imported) return tl::unexpected(std::move(imported.error()));
   SharedImport made{std::make_shared<const anim::GltfAsset>(std::move(*imported)),
                     std::make_shared<const std::vector<uint8_t>>(std::move(glb))};
-  entries_[file] = {made.asset, made.glb};
+  put(file, made);
   return made;
 }
+
+void ImportCache::put(const std::string& file, const SharedImport& held) { entries_[file] = {held.asset, held.glb}; }
 
 std::size_t ImportCache::size() const {
   return std::size_t(std::count_if(entries_.begin(), entries_.end(), [](const auto& e) { return !e.second.asset.expired(); }));

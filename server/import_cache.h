@@ -2,10 +2,12 @@
 // ImportCache: avatars that add_avatar or reload make from the same bytes
 // share one imported asset (skeletons and clips, read-only) and one copy of
 // the file, as the instances of one file in the scene do, instead of a copy
-// each that every tick samples from its own memory. Keyed by the file as
-// the request names it; a file whose bytes changed is imported again. It
-// holds weak pointers only: an asset lives as long as an avatar or a GLB
-// download uses it. The scene editor's worker thread only.
+// each that every tick samples from its own memory; the start-up scene's
+// imports are entered first, so an add of a scene's file shares them too.
+// Keyed by import_key (a file's canonical path); a file whose bytes changed
+// is imported again. It holds weak pointers only: an asset lives as long as
+// an avatar or a GLB download uses it. The scene editor's worker thread
+// only (and its constructor, before the worker's first job).
 #include <functional>
 #include <map>
 #include <memory>
@@ -34,6 +36,8 @@ class ImportCache {
   // byte for byte and something still holds them; otherwise import(glb)'s,
   // which `file` then names (an import that fails is not kept).
   tl::expected<SharedImport, anim::ImportError> get(const std::string& file, std::vector<uint8_t> glb, const Import& import);
+  // Enters an import made elsewhere (the start-up scene's) under `file`.
+  void put(const std::string& file, const SharedImport& held);
   // Files with a live entry (for tests).
   std::size_t size() const;
 

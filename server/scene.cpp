@@ -269,26 +269,52 @@ tl::expected<LoadedAvatar, SceneError> load_avatar(const AvatarSpec& s, std::sha
     if (!weights) return Unexpected({fmt::format("avatar \"{}\": field \"masks\": mask \"{}\": {}", s.name, name, weights.error())});
     resolved.push_back({name, std::move(*weights)});
   }
-  return LoadedAvatar{s, std::move(asset), clip, source, std::move(resolved)};
+  return LoadedAvatar{s, std::move(asset), clip, source, std::move(resolved), nullptr, {}};
+}
+
+std::string import_key(const AvatarSpec& spec, const std::filesystem::path& resolved) {
+  if (spec.file == kBuiltinRandom) return fmt::format("{} joints={} seed={}", spec.file, spec.joints, spec.seed);
+  if (spec.file == kBuiltinDemo) return spec.file;
+  if (!resolved.empty()) return resolved.string();
+  std::error_code ec;
+  const std::filesystem::path canonical = std::filesystem::weakly_canonical(spec.file, ec);
+  return ec ? spec.file : canonical.string();
+}
+
+std::optional<BuiltinGlb> builtin_glb(const AvatarSpec& spec) {
+  if (spec.file == kBuiltinDemo) return BuiltinGlb{anim::write_glb(anim::make_demo_humanoid()), "demo.glb"};
+  if (spec.file == kBuiltinRandom) return BuiltinGlb{anim::write_glb(anim::make_random_rig(spec.joints, spec.seed)), "random.glb"};
+  return std::nullopt;
 }
 
 tl::expected<std::vector<LoadedAvatar>, SceneError> load_scene(const std::vector<AvatarSpec>& specs) {
-  std::map<std::string, std::shared_ptr<const anim::GltfAsset>> cache;
+  struct Import {
+    std::shared_ptr<const anim::GltfAsset> asset;
+    Glb glb;
+  };
+  std::map<std::string, Import> imports;  // by import_key
   std::vector<LoadedAvatar> out;
   for (const AvatarSpec& s : specs) {
-    const std::string key = s.file == kBuiltinRandom ? fmt::format("{}:{}:{}", s.file, s.joints, s.seed) : s.file;
-    auto& asset = cache[key];
-    if (!asset) {
-      tl::expected<anim::GltfAsset, anim::ImportError> imported;
-      if (s.file == kBuiltinDemo) imported = anim::import_gltf_memory(anim::write_glb(anim::make_demo_humanoid()), "demo.glb");
-      else if (s.file == kBuiltinRandom)
-        imported = anim::import_gltf_memory(anim::write_glb(anim::make_random_rig(s.joints, s.seed)), "random.glb");
-      else imported = anim::import_gltf_file(s.file);
+    std::string key = import_key(s);
+    Import& import = imports[key];
+    if (!import.asset) {
+      auto builtin = builtin_glb(s);
+      tl::expected<std::vector<uint8_t>, anim::ImportError> glb;
+      if (builtin) glb = std::move(builtin->glb);
+      else glb = anim::read_as_glb(s.file);
+      if (!glb) return Unexpected({fmt::format("avatar \"{}\": {}", s.name, glb.error().message)});
+      // The GLB kept is what is parsed: no second read of a .gltf's buffers
+      // (the folder is still there for a .glb's own external ones).
+      auto imported = builtin ? anim::import_gltf_memory(*glb, builtin->import_name)
+                              : anim::import_gltf_memory(*glb, s.file, std::filesystem::path(s.file).parent_path().string());
       if (!imported) return Unexpected({fmt::format("avatar \"{}\": {}", s.name, imported.error().message)});
-      asset = std::make_shared<const anim::GltfAsset>(std::move(*imported));
+      import = {std::make_shared<const anim::GltfAsset>(std::move(*imported)),
+                std::make_shared<const std::vector<uint8_t>>(std::move(*glb))};
     }
-    auto loaded = load_avatar(s, asset);
+    auto loaded = load_avatar(s, import.asset);
     if (!loaded) return Unexpected(loaded.error());
+    loaded->glb = import.glb;
+    loaded->import_key = std::move(key);
     out.push_back(std::move(*loaded));
   }
   return out;

@@ -2,6 +2,7 @@
 // Scene: which avatars the server plays. Loaded from a JSON file (--config)
 // or made of N demo instances (--demo N). Errors name the file, the avatar
 // and the field.
+#include <filesystem>
 #include <map>
 #include <memory>
 #include <optional>
@@ -64,6 +65,9 @@ struct NamedMask {
   std::vector<float> weights;
 };
 
+// A glTF file as GLB bytes, shared by all who serve or keep it.
+using Glb = std::shared_ptr<const std::vector<uint8_t>>;
+
 // An avatar ready to simulate: its asset (shared by avatars of one file).
 struct LoadedAvatar {
   AvatarSpec spec;
@@ -71,6 +75,12 @@ struct LoadedAvatar {
   int clip = 0;
   std::string source;  // file name sent in SKELETON
   std::vector<NamedMask> masks;
+  // The file as GLB, which the asset was parsed from (a .gltf's buffers
+  // packed in): what GET /avatars/NAME.glb serves, so that a client samples
+  // what plays even after the file on disk changed.
+  Glb glb;
+  // What avatars sharing the import know it by (import_key; ImportCache).
+  std::string import_key;
 };
 
 struct SceneError {
@@ -91,7 +101,20 @@ tl::expected<SceneFile, SceneError> read_scene_file(const std::string& path);
 std::vector<AvatarSpec> demo_scene(int count);
 // One avatar of an imported asset: checks skin and clip, resolves the masks.
 tl::expected<LoadedAvatar, SceneError> load_avatar(const AvatarSpec& spec, std::shared_ptr<const anim::GltfAsset> asset);
-// Loads each distinct file once; checks skin and clip.
+// What the avatars of one import share it by: a builtin with its joints and
+// seed, a file by its canonical path (`resolved`, or the spec's file made
+// canonical when empty), so that a scene file's path and an add_avatar's
+// path relative to --assets name one file alike.
+std::string import_key(const AvatarSpec& spec, const std::filesystem::path& resolved = {});
+// A builtin's file (builtin:demo, builtin:random) as GLB, and the name its
+// import's messages use; nullopt for a spec that names a file.
+struct BuiltinGlb {
+  std::vector<uint8_t> glb;
+  std::string import_name;
+};
+std::optional<BuiltinGlb> builtin_glb(const AvatarSpec& spec);
+// Loads each distinct file once, parsing the GLB it keeps (LoadedAvatar::glb);
+// checks skin and clip.
 tl::expected<std::vector<LoadedAvatar>, SceneError> load_scene(const std::vector<AvatarSpec>& specs);
 
 }  // namespace posecast::server

@@ -73,11 +73,13 @@ tl::expected<AssetBytes, SceneEditError> read_asset(const fs::path& assets, cons
 }
 
 SceneEditor::SceneEditor(boost::asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars,
-                         TickAvatars& tick_avatars, SessionRegistry& registry, fs::path assets)
+                         TickAvatars& tick_avatars, SessionRegistry& registry, fs::path assets,
+                         const std::vector<LoadedAvatar>& scene)
     : io_(io), avatars_(avatars), tick_avatars_(tick_avatars), registry_(registry) {
   std::error_code ec;
   if (!assets.empty()) assets_ = fs::canonical(assets, ec);
   if (ec) assets_.clear();  // ServerApp checked it; a folder gone since refuses every file
+  for (const LoadedAvatar& a : scene) imports_.put(a.import_key, {a.asset, a.glb});  // before the worker's first job
 }
 
 SceneEditor::~SceneEditor() { worker_.join(); }
@@ -90,28 +92,29 @@ AvatarSim* SceneEditor::find(const std::string& name) const {
 
 SceneEditor::Imported SceneEditor::import(AvatarSpec spec) {
   tl::expected<std::vector<uint8_t>, anim::ImportError> glb;
-  std::string file = spec.file;         // what the cache knows it by
-  std::string import_name = spec.file;  // what the importer's messages name
-  if (spec.file == kBuiltinDemo || spec.file == kBuiltinRandom) {
-    const bool demo = spec.file == kBuiltinDemo;
-    glb = anim::write_glb(demo ? anim::make_demo_humanoid() : anim::make_random_rig(spec.joints, spec.seed));
-    if (!demo) file = fmt::format("{} joints={} seed={}", spec.file, spec.joints, spec.seed);
-    import_name = demo ? "demo.glb" : "random.glb";
+  std::string key, import_name = spec.file;  // what the cache knows it by; what the importer's messages name
+  if (auto builtin = builtin_glb(spec)) {
+    glb = std::move(builtin->glb);
+    key = import_key(spec);
+    import_name = std::move(builtin->import_name);
   } else {
     auto bytes = read_asset(assets_, spec.file);
     if (!bytes) return tl::unexpected(bytes.error());
     glb = anim::memory_as_glb(bytes->bytes, spec.file, bytes->path.parent_path().string());
+    key = import_key(spec, bytes->path);
   }
   if (!glb) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, glb.error().message));
   // The GLB the cache compares is what is parsed (a .gltf's buffers packed
   // in): no second read of them that could find a .bin changed in between.
-  auto shared = imports_.get(file, std::move(*glb), [&import_name](std::span<const uint8_t> packed) {
+  auto shared = imports_.get(key, std::move(*glb), [&import_name](std::span<const uint8_t> packed) {
     return anim::import_gltf_memory(packed, import_name);
   });
   if (!shared) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, shared.error().message));
   auto loaded = load_avatar(spec, shared->asset);
   if (!loaded) return edit_error("import_failed", loaded.error().message);
-  return ImportedAvatar{std::move(*loaded), std::move(shared->glb)};
+  loaded->glb = std::move(shared->glb);
+  loaded->import_key = std::move(key);
+  return std::move(*loaded);
 }
 
 bool SceneEditor::refuse_edit(Peer& peer, const proto::ControlRequest& req, AvatarSim** target) {
@@ -197,8 +200,8 @@ void SceneEditor::finish(const Job& job, Imported imported) {
   // An instance of an asset already in the table shares its layout, as the scene's own instances do.
   const AvatarSim* like = nullptr;
   for (auto it = avatars_.rbegin(); it != avatars_.rend() && like == nullptr; ++it)
-    if (*it && (*it)->instance_of(imported->avatar)) like = it->get();
-  auto sim = std::make_unique<AvatarSim>(id, imported->avatar, like);
+    if (*it && (*it)->instance_of(*imported)) like = it->get();
+  auto sim = std::make_unique<AvatarSim>(id, *imported, like);
   AvatarSim& a = *sim;
   std::vector<std::unique_ptr<AvatarSim>> retired;
   if (reloading) {

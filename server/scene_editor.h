@@ -56,8 +56,10 @@ tl::expected<AssetBytes, SceneEditError> read_asset(const std::filesystem::path&
 class SceneEditor {
  public:
   // `assets`: --assets (empty: only builtin avatars can be added).
+  // `scene`: the start-up avatars, whose imports later adds of the same
+  // bytes share.
   SceneEditor(boost::asio::io_context& io, std::vector<std::unique_ptr<AvatarSim>>& avatars, TickAvatars& tick_avatars,
-              SessionRegistry& registry, std::filesystem::path assets);
+              SessionRegistry& registry, std::filesystem::path assets, const std::vector<LoadedAvatar>& scene);
   ~SceneEditor();  // waits for the import in progress
   // A reload moves UDP subscriptions too (SessionRegistry::rebind).
   void set_udp(UdpChannel* udp) { udp_ = udp; }
@@ -73,11 +75,7 @@ class SceneEditor {
   void collect() { tick_avatars_.collect(); }
 
  private:
-  struct ImportedAvatar {
-    LoadedAvatar avatar;
-    Glb glb;  // the file imported, as GLB (AvatarFiles)
-  };
-  using Imported = tl::expected<ImportedAvatar, SceneEditError>;
+  using Imported = tl::expected<LoadedAvatar, SceneEditError>;
   // Worker thread: resolve, read, import (or share an import of the same bytes).
   Imported import(AvatarSpec spec);
   struct Job {

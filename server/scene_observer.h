@@ -12,12 +12,11 @@
 #include <string>
 #include <vector>
 
+#include "server/scene.h"
+
 namespace posecast::server {
 
 class AvatarSim;
-
-// A glTF file as GLB bytes, shared by all who serve or keep it.
-using Glb = std::shared_ptr<const std::vector<uint8_t>>;
 
 class SceneObserver {
  public:

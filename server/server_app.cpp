@@ -65,7 +65,7 @@ ServerApp::ServerApp(const std::vector<LoadedAvatar>& avatars, ServerOptions opt
       registry_(io_, avatars_, stats_, options_.memory_budget_bytes,
                 AdmissionLimits{options_.max_clients, options_.max_per_address}, options_.log_connections,
                 options_.io_threads),
-      scene_editor_(io_, avatars_, tick_avatars_, registry_, options_.assets),
+      scene_editor_(io_, avatars_, tick_avatars_, registry_, options_.assets, avatars),
       control_(avatars_, commands_, stats_, registry_.memory_budget(), tick_, server_id_, options_.stats_interval_s > 0 ? options_.stats_interval_s : 1.0),
       listener_(io_,
                 [this](asio::ip::tcp::socket s) {

@@ -73,3 +73,22 @@ TEST(ImportCache, AFailedImportIsReportedAndNotKept) {
   EXPECT_TRUE(cache.get("a.glb", rig_glb(1), counted.import()));
   EXPECT_EQ(counted.calls, 2);
 }
+
+// The start-up scene's imports, entered with put, are what a get of the same
+// bytes shares; other bytes are imported.
+TEST(ImportCache, AnImportPutInIsSharedByTheSameBytes) {
+  server::ImportCache cache;
+  CountedImport counted;
+  const server::SharedImport scene{std::make_shared<const anim::GltfAsset>(*anim::import_gltf_memory(rig_glb(1), "scene.glb")),
+                                   std::make_shared<const std::vector<uint8_t>>(rig_glb(1))};
+  cache.put("/assets/a.glb", scene);
+  auto same = cache.get("/assets/a.glb", rig_glb(1), counted.import());
+  ASSERT_TRUE(same);
+  EXPECT_EQ(counted.calls, 0);
+  EXPECT_EQ(same->asset, scene.asset);
+  EXPECT_EQ(same->glb, scene.glb);
+  auto changed = cache.get("/assets/a.glb", rig_glb(2), counted.import());
+  ASSERT_TRUE(changed);
+  EXPECT_EQ(counted.calls, 1);
+  EXPECT_NE(changed->asset, scene.asset);
+}

@@ -266,6 +266,26 @@ TEST(SceneEdit, AvatarFilesOverHttpFollowAddReloadAndRemove) {
   EXPECT_EQ(test::status_line(glb_of("demo-0")), "HTTP/1.1 404 Not Found");
 }
 
+// A start-up avatar's file is served as it was loaded, also after the file
+// on disk changed: a client that samples the download checks what plays.
+// (It was read again on the first download, so it served the new file.)
+TEST(SceneEdit, AStartupAvatarsFileIsServedAsLoaded) {
+  Assets assets;
+  test::TestServer s(
+      2, 60,
+      [&](server::ServerOptions& o) {
+        o.assets = assets.dir;
+        o.http_port = 0;
+      },
+      [&](std::vector<server::AvatarSpec>& specs) { specs[0].file = (assets.dir / "rig.glb").string(); });
+  write_file(assets.dir / "rig.glb", assets.demo);
+  const auto got = test::http_get(s.http_port, "/avatars/demo-0.glb");
+  ASSERT_EQ(test::status_line(got), "HTTP/1.1 200 OK");
+  const std::string body = test::body_of(got);
+  EXPECT_EQ(body.size(), assets.rig.size());
+  EXPECT_TRUE(body == std::string(assets.rig.begin(), assets.rig.end())) << "not the bytes the avatar was loaded from";
+}
+
 TEST(SceneEdit, PathsOutsideTheAssetsFolderAndBadRequestsAreNamedErrors) {
   Assets assets;
   fs::create_symlink("/etc/passwd", assets.dir / "out.glb");

@@ -8,6 +8,7 @@
 
 #include <gtest/gtest.h>
 
+#include "anim/rig_document.h"
 #include "server/scene.h"
 
 using namespace posecast::server;
@@ -42,6 +43,36 @@ TEST(Scene, ShippedExampleLoads) {
   EXPECT_EQ((*loaded)[2].clip, 1);   // "wave"
   EXPECT_EQ((*loaded)[4].asset->skins[0].skeleton.joint_count(), 48u);
   EXPECT_EQ((*loaded)[0].asset, (*loaded)[1].asset);  // one import per file
+}
+
+// Each avatar keeps the GLB its asset was parsed from, shared with the
+// avatars of one import, which is keyed by the file's canonical path (a path
+// through ".." names the file the plain path does) or the builtin with its
+// parameters.
+TEST(Scene, AvatarsOfOneFileShareItsBytesAsLoaded) {
+  const fs::path dir = fresh_dir("scene_glb");
+  fs::create_directories(dir / "sub");
+  const std::vector<uint8_t> rig = posecast::anim::write_glb(posecast::anim::make_random_rig(6, 2));
+  std::ofstream(dir / "rig.glb", std::ios::binary).write(reinterpret_cast<const char*>(rig.data()), std::streamsize(rig.size()));
+  const std::string plain = (dir / "rig.glb").string(), dotted = (dir / "sub" / ".." / "rig.glb").string();
+  auto s = parse_scene(R"({"avatars":[{"name":"a","file":")" + plain + R"("},{"name":"b","file":")" + dotted +
+                           R"("},{"name":"c","file":"builtin:demo"},{"name":"d","file":"builtin:random","joints":5,"seed":1}]})",
+                       "/x/s.json");
+  ASSERT_TRUE(s) << s.error().message;
+  auto loaded = load_scene(s->avatars);
+  ASSERT_TRUE(loaded) << loaded.error().message;
+  const auto& l = *loaded;
+  ASSERT_TRUE(l[0].glb && l[2].glb && l[3].glb);
+  EXPECT_EQ(*l[0].glb, rig);
+  EXPECT_EQ(l[0].glb, l[1].glb);
+  EXPECT_EQ(l[0].asset, l[1].asset);
+  EXPECT_EQ(l[0].import_key, fs::canonical(plain).string());
+  EXPECT_EQ(l[1].import_key, l[0].import_key);
+  EXPECT_EQ(l[0].asset->skins[0].skeleton.joint_count(), 6u);
+  EXPECT_EQ(*l[2].glb, posecast::anim::write_glb(posecast::anim::make_demo_humanoid()));
+  EXPECT_EQ(l[2].import_key, "builtin:demo");
+  EXPECT_EQ(*l[3].glb, posecast::anim::write_glb(posecast::anim::make_random_rig(5, 1)));
+  EXPECT_EQ(l[3].import_key, "builtin:random joints=5 seed=1");
 }
 
 TEST(Scene, RootMotionField) {
