@@ -721,6 +721,31 @@ void drop_textures(tinygltf::Model& m) {
   }
 }
 
+// All buffers as one without a uri, which tinygltf writes as the GLB's BIN
+// chunk: it writes any other buffer into the JSON as base64, 4/3 of its
+// bytes, slow to write and to parse again (a .gltf's buffers all have a
+// uri once loaded). Each buffer starts 4-byte aligned, as the components
+// of its accessors need.
+void merge_buffers(tinygltf::Model& m) {
+  if (m.buffers.empty()) return;
+  std::vector<std::size_t> start(m.buffers.size());
+  tinygltf::Buffer merged;
+  merged.data = std::move(m.buffers[0].data);
+  for (std::size_t i = 1; i < m.buffers.size(); ++i) {
+    merged.data.resize((merged.data.size() + 3) & ~std::size_t(3));
+    start[i] = merged.data.size();
+    merged.data.insert(merged.data.end(), m.buffers[i].data.begin(), m.buffers[i].data.end());
+  }
+  for (tinygltf::BufferView& v : m.bufferViews) {
+    // A view of no buffer keeps its index, out of range of the one buffer
+    // too (it was < 0 or >= the count, which is >= 1), for the import to refuse.
+    if (v.buffer < 0 || std::size_t(v.buffer) >= start.size()) continue;
+    v.byteOffset += start[std::size_t(v.buffer)];
+    v.buffer = 0;
+  }
+  m.buffers = {std::move(merged)};
+}
+
 }  // namespace
 
 tl::expected<GltfAsset, ImportError> import_gltf_memory(std::span<const uint8_t> bytes, const std::string& name,
@@ -742,6 +767,7 @@ tl::expected<std::vector<uint8_t>, ImportError> memory_as_glb(std::span<const ui
     auto model = load_model(bytes, name, base_dir);
     if (!model) return Unexpected(model.error());
     drop_textures(*model);
+    merge_buffers(*model);
     std::ostringstream out;
     if (!tinygltf::TinyGLTF().WriteGltfSceneToStream(&*model, out, false, true))
       return Unexpected(ImportError{name + ": could not be written as GLB"});

@@ -144,6 +144,7 @@ void quantize_sse(const QuantizationInfo& q, const FixedScales& f, const anim::T
 // quantize_sse's steps eight nodes at a time (lane j: node j).
 POSECAST_AVX2_EXACT void quantize_avx2(const QuantizationInfo& q, const FixedScales& f, const anim::Transform* locals,
                                        const anim::Vec3* rest, QuantizedNode* out, std::size_t n) {
+  static_assert(QuantizedChunk::kWidestBlock == 8);
   if (n < 8)
     return run_padded<8>(locals, rest, out, n, [&](auto* in, auto* r, auto* o) { quantize_avx2(q, f, in, r, o, 8); });
   const RotationScales rs(q.rotation_bits);

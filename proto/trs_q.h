@@ -50,8 +50,9 @@ struct QuantizedChunk {
   // block while the frame has one. A last chunk of fewer goes through padded
   // copies: kNodes at a time left the 64-joint rig's 66 nodes a chunk of two,
   // a tenth of its encode.
-  static constexpr uint16_t kWidestBlock = 8;
-  static uint16_t size_at(uint16_t left) {
+  static constexpr uint16_t kWidestBlock = 8;  // the AVX2 kernels' (trs_q.cpp)
+  static_assert(kNodes >= 2 * kWidestBlock);  // a chunk cut short still holds a block
+  static constexpr uint16_t size_at(uint16_t left) {
     if (left <= kNodes) return left;
     return left - kNodes < kWidestBlock ? kNodes - kWidestBlock : kNodes;
   }

@@ -32,13 +32,13 @@ class ImportCache {
   // Parses the file; given its GLB bytes (a file already GLB, or what a
   // .gltf and its buffers pack into).
   using Import = std::function<tl::expected<anim::GltfAsset, anim::ImportError>(std::span<const uint8_t> glb)>;
-  // The asset and GLB last imported for `file` when its GLB is still `glb`
-  // byte for byte and something still holds them; otherwise import(glb)'s,
-  // which `file` then names (an import that fails is not kept).
-  tl::expected<SharedImport, anim::ImportError> get(const std::string& file, std::vector<uint8_t> glb, const Import& import);
-  // Enters an import made elsewhere (the start-up scene's) under `file`.
-  void put(const std::string& file, const SharedImport& held);
-  // Files with a live entry (for tests).
+  // The asset and GLB last imported under `key` (import_key) when its GLB is
+  // still `glb` byte for byte and something still holds them; otherwise
+  // import(glb)'s, which `key` then names (an import that fails is not kept).
+  tl::expected<SharedImport, anim::ImportError> get(const std::string& key, std::vector<uint8_t> glb, const Import& import);
+  // Enters an import made elsewhere (the start-up scene's) under `key`.
+  void put(const std::string& key, const SharedImport& held);
+  // Keys with a live entry (for tests).
   std::size_t size() const;
 
  private:

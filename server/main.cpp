@@ -243,6 +243,11 @@ int main(int argc, char** argv) {
     return 2;
   }
   ServerApp server(*loaded, opt);
+  // The avatars, the GLB downloads and the scene editor hold what they use
+  // of it: without this, every start-up file's asset and GLB would outlive
+  // the avatars a remove_avatar or reload retires.
+  loaded->clear();
+  loaded->shrink_to_fit();
   // The server's signal_set took SIGINT/SIGTERM over in its constructor and
   // queues any that come from now on, so none falls between the two.
   if (stop_before_serving) {

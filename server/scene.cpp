@@ -291,12 +291,16 @@ tl::expected<std::vector<LoadedAvatar>, SceneError> load_scene(const std::vector
   struct Import {
     std::shared_ptr<const anim::GltfAsset> asset;
     Glb glb;
+    std::string key;  // import_key
   };
-  std::map<std::string, Import> imports;  // by import_key
+  // By the file as the scene names it (a builtin with its parameters), not
+  // by import_key: two links to one .gltf may find their buffers in
+  // different folders. (The ImportCache compares bytes, so the links
+  // sharing a key there is harmless.)
+  std::map<std::string, Import> imports;
   std::vector<LoadedAvatar> out;
   for (const AvatarSpec& s : specs) {
-    std::string key = import_key(s);
-    Import& import = imports[key];
+    Import& import = imports[s.file == kBuiltinRandom ? import_key(s) : s.file];
     if (!import.asset) {
       auto builtin = builtin_glb(s);
       tl::expected<std::vector<uint8_t>, anim::ImportError> glb;
@@ -309,12 +313,12 @@ tl::expected<std::vector<LoadedAvatar>, SceneError> load_scene(const std::vector
                               : anim::import_gltf_memory(*glb, s.file, std::filesystem::path(s.file).parent_path().string());
       if (!imported) return Unexpected({fmt::format("avatar \"{}\": {}", s.name, imported.error().message)});
       import = {std::make_shared<const anim::GltfAsset>(std::move(*imported)),
-                std::make_shared<const std::vector<uint8_t>>(std::move(*glb))};
+                std::make_shared<const std::vector<uint8_t>>(std::move(*glb)), import_key(s)};
     }
     auto loaded = load_avatar(s, import.asset);
     if (!loaded) return Unexpected(loaded.error());
     loaded->glb = import.glb;
-    loaded->import_key = std::move(key);
+    loaded->import_key = import.key;
     out.push_back(std::move(*loaded));
   }
   return out;

@@ -93,6 +93,7 @@ AvatarSim* SceneEditor::find(const std::string& name) const {
 SceneEditor::Imported SceneEditor::import(AvatarSpec spec) {
   tl::expected<std::vector<uint8_t>, anim::ImportError> glb;
   std::string key, import_name = spec.file;  // what the cache knows it by; what the importer's messages name
+  std::string folder;  // where a .glb's own external buffers are (a .gltf's are packed in)
   if (auto builtin = builtin_glb(spec)) {
     glb = std::move(builtin->glb);
     key = import_key(spec);
@@ -102,12 +103,13 @@ SceneEditor::Imported SceneEditor::import(AvatarSpec spec) {
     if (!bytes) return tl::unexpected(bytes.error());
     glb = anim::memory_as_glb(bytes->bytes, spec.file, bytes->path.parent_path().string());
     key = import_key(spec, bytes->path);
+    folder = bytes->path.parent_path().string();
   }
   if (!glb) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, glb.error().message));
   // The GLB the cache compares is what is parsed (a .gltf's buffers packed
   // in): no second read of them that could find a .bin changed in between.
-  auto shared = imports_.get(key, std::move(*glb), [&import_name](std::span<const uint8_t> packed) {
-    return anim::import_gltf_memory(packed, import_name);
+  auto shared = imports_.get(key, std::move(*glb), [&](std::span<const uint8_t> packed) {
+    return anim::import_gltf_memory(packed, import_name, folder);
   });
   if (!shared) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, shared.error().message));
   auto loaded = load_avatar(spec, shared->asset);

@@ -277,3 +277,48 @@ TEST(GltfFileRead, NonRegularAndOversizedFilesAreNamed) {
   fs::resize_file(huge, kMaxGltfFileBytes + 1);
   EXPECT_EQ(message(huge), huge.string() + ": 268435457 bytes, limit 256 MiB");
 }
+
+// A .gltf as GLB (what the server serves and its imports parse): every
+// external buffer goes into the one BIN chunk, not into the JSON as base64
+// (4/3 of its bytes, slow to write and parse), each view moved by where its
+// buffer landed; the GLB imports as the .gltf does. Two buffers, the second
+// with 1 MiB that no view uses and the animation's views 8 bytes into it.
+TEST(GltfAsGlb, ExternalBuffersGoIntoTheBinChunk) {
+  ExternalBufferFolder f("as_glb");
+  nlohmann::json doc = f.fixture.doc;
+  std::vector<uint8_t> second(8, 0xAB);
+  second.insert(second.end(), f.fixture.bin.begin(), f.fixture.bin.end());
+  second.resize(second.size() + (1u << 20));
+  doc["buffers"] = {{{"byteLength", f.fixture.bin.size()}, {"uri", "a.bin"}}, {{"byteLength", second.size()}, {"uri", "b.bin"}}};
+  for (std::size_t v = 1; v < doc["bufferViews"].size(); ++v) {  // view 0, the inverse binds, stays in a.bin
+    doc["bufferViews"][v]["buffer"] = 1;
+    doc["bufferViews"][v]["byteOffset"] = doc["bufferViews"][v].value("byteOffset", 0) + 8;
+  }
+  write_file(f.models / "a.bin", f.fixture.bin);
+  write_file(f.models / "b.bin", second);
+  const std::string text = doc.dump();
+  write_file(f.models / "avatar.gltf", {text.begin(), text.end()});
+  const std::string path = (f.models / "avatar.gltf").string();
+
+  auto glb = read_as_glb(path);
+  ASSERT_TRUE(glb) << glb.error().message;
+  ASSERT_GE(glb->size(), 12u);
+  EXPECT_EQ(std::memcmp(glb->data(), "glTF", 4), 0);
+  EXPECT_LT(glb->size(), f.fixture.bin.size() + second.size() + 8192) << "buffers written as base64";
+  auto from_glb = import_gltf_memory(*glb, "avatar.glb");
+  auto from_gltf = import_gltf_file(path);
+  ASSERT_TRUE(from_glb) << from_glb.error().message;
+  ASSERT_TRUE(from_gltf) << from_gltf.error().message;
+  const SkinAsset &a = from_glb->skins.at(0), &b = from_gltf->skins.at(0);
+  ASSERT_EQ(a.skeleton.joint_count(), 2u);
+  EXPECT_EQ(a.skeleton.joint_count(), b.skeleton.joint_count());
+  for (std::size_t j = 0; j < 2; ++j)
+    EXPECT_EQ(std::memcmp(&a.skeleton.inverse_binds[j], &b.skeleton.inverse_binds[j], sizeof(Mat34)), 0) << j;
+  ASSERT_EQ(a.clips.size(), 1u);
+  EXPECT_EQ(a.clips[0].duration, 2.0f);  // the fixture's translation keys {0, 2}
+  EXPECT_EQ(a.clips[0].times, b.clips[0].times);
+  ASSERT_EQ(a.clips[0].vec_values.size(), b.clips[0].vec_values.size());
+  EXPECT_EQ(std::memcmp(a.clips[0].vec_values.data(), b.clips[0].vec_values.data(), a.clips[0].vec_values.size() * sizeof(Vec3)), 0);
+  ASSERT_EQ(a.clips[0].quat_keys.size(), b.clips[0].quat_keys.size());
+  EXPECT_EQ(std::memcmp(a.clips[0].quat_keys.data(), b.clips[0].quat_keys.data(), a.clips[0].quat_keys.size() * sizeof(QuatKey)), 0);
+}

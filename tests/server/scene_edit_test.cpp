@@ -286,6 +286,24 @@ TEST(SceneEdit, AStartupAvatarsFileIsServedAsLoaded) {
   EXPECT_TRUE(body == std::string(assets.rig.begin(), assets.rig.end())) << "not the bytes the avatar was loaded from";
 }
 
+// A scene file's path and an add_avatar's path relative to --assets name
+// one file alike (import_key), also through a linked folder, so that an add
+// of a scene's file finds the scene's import in the ImportCache.
+TEST(SceneEdit, AStartupPathAndARequestPathOfOneFileHaveOneImportKey) {
+  Assets assets;
+  const fs::path link = assets.dir.string() + "-link";
+  fs::remove(link);
+  fs::create_directory_symlink(assets.dir, link);
+  server::AvatarSpec scene_avatar, requested;
+  scene_avatar.file = (link / "rig.glb").string();
+  requested.file = "rig.glb";
+  const auto read = server::read_asset(fs::canonical(assets.dir), requested.file);
+  ASSERT_TRUE(read) << read.error().message;
+  EXPECT_EQ(server::import_key(scene_avatar), server::import_key(requested, read->path));
+  EXPECT_EQ(server::import_key(scene_avatar), fs::canonical(assets.dir / "rig.glb").string());
+  fs::remove(link);
+}
+
 TEST(SceneEdit, PathsOutsideTheAssetsFolderAndBadRequestsAreNamedErrors) {
   Assets assets;
   fs::create_symlink("/etc/passwd", assets.dir / "out.glb");

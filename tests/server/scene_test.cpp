@@ -46,9 +46,9 @@ TEST(Scene, ShippedExampleLoads) {
 }
 
 // Each avatar keeps the GLB its asset was parsed from, shared with the
-// avatars of one import, which is keyed by the file's canonical path (a path
-// through ".." names the file the plain path does) or the builtin with its
-// parameters.
+// avatars of the same file as the scene names it; its import_key is the
+// file's canonical path (a path through ".." has the plain path's) or the
+// builtin with its parameters.
 TEST(Scene, AvatarsOfOneFileShareItsBytesAsLoaded) {
   const fs::path dir = fresh_dir("scene_glb");
   fs::create_directories(dir / "sub");
@@ -56,23 +56,25 @@ TEST(Scene, AvatarsOfOneFileShareItsBytesAsLoaded) {
   std::ofstream(dir / "rig.glb", std::ios::binary).write(reinterpret_cast<const char*>(rig.data()), std::streamsize(rig.size()));
   const std::string plain = (dir / "rig.glb").string(), dotted = (dir / "sub" / ".." / "rig.glb").string();
   auto s = parse_scene(R"({"avatars":[{"name":"a","file":")" + plain + R"("},{"name":"b","file":")" + dotted +
-                           R"("},{"name":"c","file":"builtin:demo"},{"name":"d","file":"builtin:random","joints":5,"seed":1}]})",
+                           R"("},{"name":"c","file":")" + plain +
+                           R"("},{"name":"d","file":"builtin:demo"},{"name":"e","file":"builtin:random","joints":5,"seed":1}]})",
                        "/x/s.json");
   ASSERT_TRUE(s) << s.error().message;
   auto loaded = load_scene(s->avatars);
   ASSERT_TRUE(loaded) << loaded.error().message;
   const auto& l = *loaded;
-  ASSERT_TRUE(l[0].glb && l[2].glb && l[3].glb);
+  for (const auto& a : l) ASSERT_TRUE(a.glb) << a.spec.name;
   EXPECT_EQ(*l[0].glb, rig);
-  EXPECT_EQ(l[0].glb, l[1].glb);
-  EXPECT_EQ(l[0].asset, l[1].asset);
+  EXPECT_EQ(*l[1].glb, rig);
+  EXPECT_EQ(l[0].glb, l[2].glb);
+  EXPECT_EQ(l[0].asset, l[2].asset);
   EXPECT_EQ(l[0].import_key, fs::canonical(plain).string());
   EXPECT_EQ(l[1].import_key, l[0].import_key);
   EXPECT_EQ(l[0].asset->skins[0].skeleton.joint_count(), 6u);
-  EXPECT_EQ(*l[2].glb, posecast::anim::write_glb(posecast::anim::make_demo_humanoid()));
-  EXPECT_EQ(l[2].import_key, "builtin:demo");
-  EXPECT_EQ(*l[3].glb, posecast::anim::write_glb(posecast::anim::make_random_rig(5, 1)));
-  EXPECT_EQ(l[3].import_key, "builtin:random joints=5 seed=1");
+  EXPECT_EQ(*l[3].glb, posecast::anim::write_glb(posecast::anim::make_demo_humanoid()));
+  EXPECT_EQ(l[3].import_key, "builtin:demo");
+  EXPECT_EQ(*l[4].glb, posecast::anim::write_glb(posecast::anim::make_random_rig(5, 1)));
+  EXPECT_EQ(l[4].import_key, "builtin:random joints=5 seed=1");
 }
 
 TEST(Scene, RootMotionField) {
