@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <limits>
 #include <map>
 #include <optional>
 #include <sstream>
@@ -725,25 +726,43 @@ void drop_textures(tinygltf::Model& m) {
 // chunk: it writes any other buffer into the JSON as base64, 4/3 of its
 // bytes, slow to write and to parse again (a .gltf's buffers all have a
 // uri once loaded). Each buffer starts 4-byte aligned, as the components
-// of its accessors need.
-void merge_buffers(tinygltf::Model& m) {
-  if (m.buffers.empty()) return;
-  std::vector<std::size_t> start(m.buffers.size());
-  tinygltf::Buffer merged;
-  merged.data = std::move(m.buffers[0].data);
-  for (std::size_t i = 1; i < m.buffers.size(); ++i) {
-    merged.data.resize((merged.data.size() + 3) & ~std::size_t(3));
-    start[i] = merged.data.size();
-    merged.data.insert(merged.data.end(), m.buffers[i].data.begin(), m.buffers[i].data.end());
-  }
-  for (tinygltf::BufferView& v : m.bufferViews) {
+// of its accessors need. Each view is checked against its own buffer
+// first: once merged, one that ran past its buffer would read the next.
+std::optional<ImportError> merge_buffers(tinygltf::Model& m, const std::string& name) {
+  if (m.buffers.empty()) return std::nullopt;
+  for (std::size_t i = 0; i < m.bufferViews.size(); ++i) {
+    const tinygltf::BufferView& v = m.bufferViews[i];
     // A view of no buffer keeps its index, out of range of the one buffer
     // too (it was < 0 or >= the count, which is >= 1), for the import to refuse.
+    if (v.buffer < 0 || std::size_t(v.buffer) >= m.buffers.size()) continue;
+    const std::size_t size = m.buffers[std::size_t(v.buffer)].data.size();
+    if (v.byteOffset > size || v.byteLength > size - v.byteOffset)
+      return ImportError{fmt::format("{}: bufferView {}: byteOffset {} and byteLength {} exceed buffer {} ({} bytes)", name,
+                                     i, v.byteOffset, v.byteLength, v.buffer, size)};
+  }
+  // tinygltf writes an accessor's byteOffset as an int.
+  for (std::size_t i = 0; i < m.accessors.size(); ++i)
+    if (m.accessors[i].byteOffset > std::size_t(std::numeric_limits<int>::max()))
+      return ImportError{fmt::format("{}: accessor {}: byteOffset {} out of range", name, i, m.accessors[i].byteOffset)};
+  auto aligned = [](std::size_t n) { return (n + 3) & ~std::size_t(3); };
+  std::size_t total = 0;
+  for (const tinygltf::Buffer& b : m.buffers) total = aligned(total) + b.data.size();
+  std::vector<std::size_t> start(m.buffers.size());
+  tinygltf::Buffer merged;
+  merged.data.reserve(total);
+  for (std::size_t i = 0; i < m.buffers.size(); ++i) {
+    merged.data.resize(aligned(merged.data.size()));
+    start[i] = merged.data.size();
+    merged.data.insert(merged.data.end(), m.buffers[i].data.begin(), m.buffers[i].data.end());
+    std::vector<unsigned char>().swap(m.buffers[i].data);  // freed as it goes: a peak of the buffers once more, not twice
+  }
+  for (tinygltf::BufferView& v : m.bufferViews) {
     if (v.buffer < 0 || std::size_t(v.buffer) >= start.size()) continue;
     v.byteOffset += start[std::size_t(v.buffer)];
     v.buffer = 0;
   }
   m.buffers = {std::move(merged)};
+  return std::nullopt;
 }
 
 }  // namespace
@@ -761,13 +780,17 @@ tl::expected<GltfAsset, ImportError> import_gltf_memory(std::span<const uint8_t>
 
 tl::expected<std::vector<uint8_t>, ImportError> memory_as_glb(std::span<const uint8_t> bytes, const std::string& name,
                                                               const std::string& base_dir) {
-  if (bytes.size() >= 4 && std::memcmp(bytes.data(), "glTF", 4) == 0)
-    return std::vector<uint8_t>(bytes.begin(), bytes.end());
   try {
     auto model = load_model(bytes, name, base_dir);
     if (!model) return Unexpected(model.error());
+    // A GLB that carries every buffer is kept as it is; one that refers to
+    // external buffers is packed as a .gltf is, so that the bytes compared
+    // and parsed (server/import_cache.h) hold all that the import reads.
+    const bool binary = bytes.size() >= 4 && std::memcmp(bytes.data(), "glTF", 4) == 0;
+    if (binary && std::all_of(model->buffers.begin(), model->buffers.end(), [](const tinygltf::Buffer& b) { return b.uri.empty(); }))
+      return std::vector<uint8_t>(bytes.begin(), bytes.end());
     drop_textures(*model);
-    merge_buffers(*model);
+    if (auto refused = merge_buffers(*model, name)) return Unexpected(std::move(*refused));
     std::ostringstream out;
     if (!tinygltf::TinyGLTF().WriteGltfSceneToStream(&*model, out, false, true))
       return Unexpected(ImportError{name + ": could not be written as GLB"});

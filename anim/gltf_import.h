@@ -49,9 +49,11 @@ tl::expected<GltfAsset, ImportError> import_gltf_memory(std::span<const uint8_t>
                                                         const std::string& name,
                                                         const std::string& base_dir = ".");
 
-// The file as GLB bytes, for a viewer that builds the mesh: a .glb as it is,
-// a .gltf (external buffers read as import reads them) repacked into one GLB
-// without its textures, which import never decodes.
+// The file as GLB bytes, for a viewer that builds the mesh and for an import
+// that needs no other file: a .glb that carries all its buffers as it is; a
+// .gltf, or a .glb that refers to external buffers (read as import reads
+// them), repacked into one GLB, every buffer in its BIN chunk, without
+// textures, which import never decodes.
 tl::expected<std::vector<uint8_t>, ImportError> read_as_glb(const std::string& path);
 // The same for a file already read: `name` for messages, `base_dir` as for import_gltf_memory.
 tl::expected<std::vector<uint8_t>, ImportError> memory_as_glb(std::span<const uint8_t> bytes, const std::string& name,

@@ -101,10 +101,10 @@ tl::expected<SceneFile, SceneError> read_scene_file(const std::string& path);
 std::vector<AvatarSpec> demo_scene(int count);
 // One avatar of an imported asset: checks skin and clip, resolves the masks.
 tl::expected<LoadedAvatar, SceneError> load_avatar(const AvatarSpec& spec, std::shared_ptr<const anim::GltfAsset> asset);
-// What the avatars of one import share it by: a builtin with its joints and
-// seed, a file by its canonical path (`resolved`, or the spec's file made
-// canonical when empty), so that a scene file's path and an add_avatar's
-// path relative to --assets name one file alike.
+// What the scene editor's ImportCache knows an import by: a builtin with its
+// joints and seed, a file by its canonical path (`resolved`, or the spec's
+// file made canonical when empty), so that a scene file's path and an
+// add_avatar's path relative to --assets name one file alike.
 std::string import_key(const AvatarSpec& spec, const std::filesystem::path& resolved = {});
 // A builtin's file (builtin:demo, builtin:random) as GLB, and the name its
 // import's messages use; nullopt for a spec that names a file.
@@ -113,8 +113,8 @@ struct BuiltinGlb {
   std::string import_name;
 };
 std::optional<BuiltinGlb> builtin_glb(const AvatarSpec& spec);
-// Loads each distinct file once, parsing the GLB it keeps (LoadedAvatar::glb);
-// checks skin and clip.
+// Loads each file the scene names once (two spellings of one path are two
+// imports), parsing the GLB it keeps (LoadedAvatar::glb); checks skin and clip.
 tl::expected<std::vector<LoadedAvatar>, SceneError> load_scene(const std::vector<AvatarSpec>& specs);
 
 }  // namespace posecast::server

@@ -13,6 +13,7 @@
 
 #include "anim/gltf_import.h"
 #include "anim/limits.h"
+#include "anim/rig_document.h"
 #include "tests/support/gltf_fixture.h"
 
 using namespace posecast::anim;
@@ -321,4 +322,84 @@ TEST(GltfAsGlb, ExternalBuffersGoIntoTheBinChunk) {
   EXPECT_EQ(std::memcmp(a.clips[0].vec_values.data(), b.clips[0].vec_values.data(), a.clips[0].vec_values.size() * sizeof(Vec3)), 0);
   ASSERT_EQ(a.clips[0].quat_keys.size(), b.clips[0].quat_keys.size());
   EXPECT_EQ(std::memcmp(a.clips[0].quat_keys.data(), b.clips[0].quat_keys.data(), a.clips[0].quat_keys.size() * sizeof(QuatKey)), 0);
+}
+
+namespace {
+
+// A GLB of `doc` with `bin` as its BIN chunk (buffer 0, no uri), by hand.
+std::vector<uint8_t> glb_of(const nlohmann::json& doc, std::vector<uint8_t> bin) {
+  std::string json = doc.dump();
+  json.resize((json.size() + 3) & ~std::size_t(3), ' ');
+  bin.resize((bin.size() + 3) & ~std::size_t(3), 0);
+  std::vector<uint8_t> out;
+  auto u32 = [&out](uint32_t v) {
+    for (int i = 0; i < 4; ++i) out.push_back(uint8_t(v >> (8 * i)));
+  };
+  out.insert(out.end(), {'g', 'l', 'T', 'F'});
+  u32(2);
+  u32(uint32_t(12 + 8 + json.size() + 8 + bin.size()));
+  u32(uint32_t(json.size()));
+  out.insert(out.end(), {'J', 'S', 'O', 'N'});
+  out.insert(out.end(), json.begin(), json.end());
+  u32(uint32_t(bin.size()));
+  out.insert(out.end(), {'B', 'I', 'N', '\0'});
+  out.insert(out.end(), bin.begin(), bin.end());
+  return out;
+}
+
+}  // namespace
+
+// A GLB that carries all its buffers is served as it is, byte for byte; one
+// that refers to an external buffer is packed like a .gltf, so that the
+// bytes the server compares and parses hold that buffer too.
+TEST(GltfAsGlb, AGlbIsKeptUnlessItRefersToExternalBuffers) {
+  const std::vector<uint8_t> demo = write_glb(make_demo_humanoid());
+  auto kept = memory_as_glb(demo, "demo.glb", ".");
+  ASSERT_TRUE(kept) << kept.error().message;
+  EXPECT_TRUE(*kept == demo);
+
+  ExternalBufferFolder f("glb_external");
+  nlohmann::json doc = f.fixture.doc;
+  doc["buffers"] = {{{"byteLength", f.fixture.bin.size()}}, {{"byteLength", f.fixture.bin.size()}, {"uri", "b.bin"}}};
+  for (std::size_t v = 1; v < doc["bufferViews"].size(); ++v) doc["bufferViews"][v]["buffer"] = 1;
+  write_file(f.models / "b.bin", f.fixture.bin);
+  const std::vector<uint8_t> glb = glb_of(doc, f.fixture.bin);
+  auto packed = memory_as_glb(glb, "avatar.glb", f.models.string());
+  ASSERT_TRUE(packed) << packed.error().message;
+  EXPECT_FALSE(*packed == glb);
+  auto from_packed = import_gltf_memory(*packed, "packed.glb", (f.root / "elsewhere").string());  // needs no folder
+  ASSERT_TRUE(from_packed) << from_packed.error().message;
+  EXPECT_EQ(from_packed->skins.at(0).clips.at(0).duration, 2.0f);
+  write_file(f.models / "b.bin", std::vector<uint8_t>(f.fixture.bin.size(), 0));  // the external buffer changes: so do the bytes
+  auto changed = memory_as_glb(glb, "avatar.glb", f.models.string());
+  ASSERT_TRUE(changed) << changed.error().message;
+  EXPECT_FALSE(*changed == *packed);
+}
+
+// Each view is checked against its own buffer before the buffers become
+// one, where a view past the end of its buffer would read the next one's
+// bytes, or a byteOffset near 2^64 would wrap round into another's.
+TEST(GltfAsGlb, AViewPastItsOwnBufferIsRefusedBeforeTheMerge) {
+  ExternalBufferFolder f("as_glb_views");
+  std::vector<uint8_t> second(64, 0xCD);
+  write_file(f.models / "a.bin", f.fixture.bin);
+  write_file(f.models / "b.bin", second);
+  auto as_glb = [&](int view, int buffer, uint64_t offset) {
+    nlohmann::json doc = f.fixture.doc;
+    doc["buffers"] = {{{"byteLength", f.fixture.bin.size()}, {"uri", "a.bin"}}, {{"byteLength", second.size()}, {"uri", "b.bin"}}};
+    doc["bufferViews"][view]["buffer"] = buffer;
+    doc["bufferViews"][view]["byteOffset"] = offset;
+    const std::string text = doc.dump();
+    write_file(f.models / "avatar.gltf", {text.begin(), text.end()});
+    auto r = read_as_glb((f.models / "avatar.gltf").string());
+    return r ? std::string("(packed fine)") : r.error().message;
+  };
+  const std::size_t last = f.fixture.doc["bufferViews"].size() - 1;
+  const uint64_t length = f.fixture.doc["bufferViews"][last]["byteLength"];
+  EXPECT_EQ(as_glb(int(last), 0, f.fixture.bin.size() - length), "(packed fine)");
+  const std::string past = as_glb(int(last), 0, f.fixture.bin.size() - length + 4);
+  EXPECT_NE(past.find("bufferView " + std::to_string(last) + ": byteOffset"), std::string::npos) << past;
+  EXPECT_NE(past.find("exceed buffer 0 (" + std::to_string(f.fixture.bin.size()) + " bytes)"), std::string::npos) << past;
+  const std::string wrapped = as_glb(int(last), 1, ~uint64_t(0) - f.fixture.bin.size() + 8);
+  EXPECT_NE(wrapped.find("exceed buffer 1 (64 bytes)"), std::string::npos) << wrapped;
 }
