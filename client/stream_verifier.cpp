@@ -345,6 +345,12 @@ tl::expected<void, std::string> StreamVerifier::check_blended_avatar(AvatarRepor
   anim::Mixer mixer(nodes, reference_->skeleton().rest_pose);
   const RecordedState* current = nullptr;
   uint64_t mixer_tick = 0;
+  // The frame the mixer stands at, when it does: from there to the frame of
+  // the next sequence the server made one update, which moved its mixer in
+  // one step of the ticks between (PROTOCOL.md §4 "Mixer state": a skipped
+  // tick, a reduced level of detail); a ramping rate makes that differ from
+  // one step per tick.
+  std::optional<uint32_t> mixer_sequence;
   for (const AvatarReport::HeldFrame& f : r.held) {
     const uint64_t t = f.header.tick;
     // The newest state recorded at or before the frame's tick, if no change after it went unrecorded.
@@ -371,9 +377,16 @@ tl::expected<void, std::string> StreamVerifier::check_blended_avatar(AvatarRepor
         return tl::unexpected(std::string("state reply: a mixer state the mixer refuses"));
       current = s;
       mixer_tick = s->tick;
+      mixer_sequence.reset();
     }
-    // One advance per tick, as the server's tick loop does.
+    if (mixer_sequence && t > mixer_tick && proto::sequence_delta(f.header.sequence, *mixer_sequence) == 1) {
+      mixer.advance(double(t - mixer_tick) * tick_seconds);  // as AvatarSim::update
+      mixer_tick = t;
+    }
+    // Otherwise the server's updates in between are not known: one per tick,
+    // as the server's tick loop makes them when it skips none.
     for (; mixer_tick < t; ++mixer_tick) mixer.advance(tick_seconds);
+    mixer_sequence = f.header.sequence;
     const anim::SkeletonPose* pose = nullptr;
     if (!reference_->evaluate(mixer, pose, f.header.root_moved())) return tl::unexpected(std::string("the local blend failed"));
     compare(r, f.header, f.locals, f.palette, f.joint_models, *pose);

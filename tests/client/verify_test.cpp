@@ -336,3 +336,57 @@ TEST(Verify, RootMovedFramesAreInPlaceAndTheirWorldIsContinuous) {
   EXPECT_FALSE(r.passed);
   EXPECT_TRUE(has_failure(r, "translation differs from the file")) << r.to_text();
 }
+
+// Blended frames after a tick the server skipped: the server moves its mixer
+// by the ticks since the last update in one step (PROTOCOL.md §4 "Mixer
+// state"), which a ramping rate makes differ from one step per tick, so the
+// local blend must step the same way. A ramp from 0.5 to 2 over 0.05 s, the
+// state recorded at tick 3, frames at ticks 3, 6 (4 and 5 skipped) and 7 of
+// consecutive sequences. (The verifier stepped per tick, and frame 6 failed
+// with the rotation off by degrees.)
+TEST(Verify, BlendedFramesAfterASkippedTickStepAsTheServer) {
+  FakeStream fs;
+  constexpr double kTick = 1.0 / 30;
+  anim::MixerState state;
+  state.slot_count = 1;
+  state.slots[0] = {.clip_index = 0, .time = 0.2, .from = 1, .to = 1};
+  state.rate = 0.5, state.rate_target = 2, state.rate_step_per_s = 30;
+  const anim::Skeleton& sk = fs.reference->skeleton();
+  anim::Mixer server(sk.node_count(), sk.rest_pose);
+  const anim::MixerLayer layer{.clip = &fs.reference->clip(0, false)};
+  ASSERT_TRUE(server.restore(state, {&layer, 1}));
+  anim::MixerScratch scratch(sk.node_count());
+  std::vector<anim::Transform> locals(sk.node_count());
+  StreamVerifier v(30, 1, {}, &*fs.reference);
+  const auto t0 = std::chrono::steady_clock::now();
+  FakeStream::feed(v, fs.skeleton_bytes, t0);
+  uint64_t at = 3;
+  uint32_t sequence = 1;
+  for (const uint64_t tick : {3, 6, 7}) {
+    if (tick > at) server.advance(double(tick - at) * kTick);  // one step, as AvatarSim::update
+    at = tick;
+    ASSERT_TRUE(server.evaluate(locals, scratch));
+    std::vector<std::byte> buf(proto::max_pose_bytes(fs.layout, proto::Encoding::kTrsF32));
+    const proto::PoseHeader h{.avatar_id = 0, .sequence = sequence++, .tick = tick, .clip = 0, .encoding = proto::Encoding::kTrsF32,
+                              .space = proto::Space::kLocal, .sample_time = 0, .flags = proto::kPoseFlagBlended};
+    buf.resize(*proto::encode_pose(fs.layout, h, {locals, {}}, buf));
+    FakeStream::feed(v, buf, t0 + std::chrono::microseconds(33333 * tick));
+  }
+  const nlohmann::json slot = {{"clip", 0u}, {"additive", false}, {"mask", nullptr}, {"time", 0.2}, {"from", 1}, {"to", 1},
+                               {"fade_elapsed", 0}, {"fade_duration", 0}};  // `state` above, as the server writes it
+  const nlohmann::json record = {{"generation", 1u}, {"tick", 3u}, {"rate", 0.5}, {"rate_target", 2}, {"rate_step_per_s", 30},
+                                 {"paused", false}, {"wrap", "loop"}, {"slots", {slot}}};
+  nlohmann::json avatar = nlohmann::json::object();
+  avatar["id"] = 0u;
+  avatar["history"] = nlohmann::json::array({record});
+  nlohmann::json reply = nlohmann::json::object();
+  reply["type"] = "state";
+  reply["tick_seconds"] = kTick;
+  reply["avatars"] = nlohmann::json::array({avatar});
+  v.check_blended(reply);
+  const VerifyReport r = v.finish(3);
+  ASSERT_EQ(r.avatars.size(), 1u);
+  EXPECT_EQ(r.avatars[0].blended_checked, 3u) << r.to_text();
+  EXPECT_EQ(r.avatars[0].blended_unverified, 0u);
+  EXPECT_LT(r.avatars[0].max_rotation_deg, 1e-3) << r.to_text();
+}
