@@ -307,8 +307,9 @@ tl::expected<std::vector<LoadedAvatar>, SceneError> load_scene(const std::vector
       if (builtin) glb = std::move(builtin->glb);
       else glb = anim::read_as_glb(s.file);
       if (!glb) return Unexpected({fmt::format("avatar \"{}\": {}", s.name, glb.error().message)});
-      // The GLB kept is what is parsed: no second read of a .gltf's buffers
-      // (the folder is still there for a .glb's own external ones).
+      // The GLB kept is what is parsed: every buffer packed in, no second
+      // read of them (the folder confines what else the file names, as
+      // import_gltf_file does).
       auto imported = builtin ? anim::import_gltf_memory(*glb, builtin->import_name)
                               : anim::import_gltf_memory(*glb, s.file, std::filesystem::path(s.file).parent_path().string());
       if (!imported) return Unexpected({fmt::format("avatar \"{}\": {}", s.name, imported.error().message)});

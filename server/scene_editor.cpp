@@ -93,7 +93,7 @@ AvatarSim* SceneEditor::find(const std::string& name) const {
 SceneEditor::Imported SceneEditor::import(AvatarSpec spec) {
   tl::expected<std::vector<uint8_t>, anim::ImportError> glb;
   std::string key, import_name = spec.file;  // what the cache knows it by; what the importer's messages name
-  std::string folder;  // where a .glb's own external buffers are (a .gltf's are packed in)
+  std::string folder;  // the file's: confines what else it names (its buffers are packed in)
   if (auto builtin = builtin_glb(spec)) {
     glb = std::move(builtin->glb);
     key = import_key(spec);
@@ -106,8 +106,8 @@ SceneEditor::Imported SceneEditor::import(AvatarSpec spec) {
     folder = bytes->path.parent_path().string();
   }
   if (!glb) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, glb.error().message));
-  // The GLB the cache compares is what is parsed (a .gltf's buffers packed
-  // in): no second read of them that could find a .bin changed in between.
+  // The GLB the cache compares is what is parsed (every buffer packed in):
+  // no second read of them that could find a .bin changed in between.
   auto shared = imports_.get(key, std::move(*glb), [&](std::span<const uint8_t> packed) {
     return anim::import_gltf_memory(packed, import_name, folder);
   });
