@@ -249,7 +249,7 @@ tl::expected<std::vector<float>, std::string> resolve_mask(const anim::Skeleton&
 
 }  // namespace
 
-tl::expected<LoadedAvatar, SceneError> load_avatar(const AvatarSpec& s, std::shared_ptr<const anim::GltfAsset> asset) {
+tl::expected<LoadedAvatar, SceneError> load_avatar(const AvatarSpec& s, std::shared_ptr<const anim::GltfAsset> asset, Glb glb) {
   if (s.skin < 0 || std::size_t(s.skin) >= asset->skins.size())
     return Unexpected({fmt::format("avatar \"{}\": field \"skin\": {} has {} skins", s.name, s.file, asset->skins.size())});
   const auto& clips = asset->skins[s.skin].clips;
@@ -269,7 +269,7 @@ tl::expected<LoadedAvatar, SceneError> load_avatar(const AvatarSpec& s, std::sha
     if (!weights) return Unexpected({fmt::format("avatar \"{}\": field \"masks\": mask \"{}\": {}", s.name, name, weights.error())});
     resolved.push_back({name, std::move(*weights)});
   }
-  return LoadedAvatar{s, std::move(asset), clip, source, std::move(resolved), nullptr, {}};
+  return LoadedAvatar{s, std::move(asset), clip, source, std::move(resolved), std::move(glb)};
 }
 
 std::string import_key(const AvatarSpec& spec, const std::filesystem::path& resolved) {
@@ -291,7 +291,6 @@ tl::expected<std::vector<LoadedAvatar>, SceneError> load_scene(const std::vector
   struct Import {
     std::shared_ptr<const anim::GltfAsset> asset;
     Glb glb;
-    std::string key;  // import_key
   };
   // By the file as the scene names it (a builtin with its parameters), not
   // by import_key: two links to one .gltf may find their buffers in
@@ -314,12 +313,10 @@ tl::expected<std::vector<LoadedAvatar>, SceneError> load_scene(const std::vector
                               : anim::import_gltf_memory(*glb, s.file, std::filesystem::path(s.file).parent_path().string());
       if (!imported) return Unexpected({fmt::format("avatar \"{}\": {}", s.name, imported.error().message)});
       import = {std::make_shared<const anim::GltfAsset>(std::move(*imported)),
-                std::make_shared<const std::vector<uint8_t>>(std::move(*glb)), import_key(s)};
+                std::make_shared<const std::vector<uint8_t>>(std::move(*glb))};
     }
-    auto loaded = load_avatar(s, import.asset);
+    auto loaded = load_avatar(s, import.asset, import.glb);
     if (!loaded) return Unexpected(loaded.error());
-    loaded->glb = import.glb;
-    loaded->import_key = import.key;
     out.push_back(std::move(*loaded));
   }
   return out;

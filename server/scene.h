@@ -79,8 +79,6 @@ struct LoadedAvatar {
   // packed in): what GET /avatars/NAME.glb serves, so that a client samples
   // what plays even after the file on disk changed.
   Glb glb;
-  // What avatars sharing the import know it by (import_key; ImportCache).
-  std::string import_key;
 };
 
 struct SceneError {
@@ -99,8 +97,8 @@ tl::expected<SceneFile, SceneError> parse_scene(const std::string& json_text, co
 tl::expected<SceneFile, SceneError> read_scene_file(const std::string& path);
 // N instances of the built-in avatar, demo-0 .. demo-(N-1), phases spread over the walk.
 std::vector<AvatarSpec> demo_scene(int count);
-// One avatar of an imported asset: checks skin and clip, resolves the masks.
-tl::expected<LoadedAvatar, SceneError> load_avatar(const AvatarSpec& spec, std::shared_ptr<const anim::GltfAsset> asset);
+// One avatar of an imported asset (parsed from `glb`): checks skin and clip, resolves the masks.
+tl::expected<LoadedAvatar, SceneError> load_avatar(const AvatarSpec& spec, std::shared_ptr<const anim::GltfAsset> asset, Glb glb);
 // What the scene editor's ImportCache knows an import by: a builtin with its
 // joints and seed, a file by its canonical path (`resolved`, or the spec's
 // file made canonical when empty), so that a scene file's path and an

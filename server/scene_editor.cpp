@@ -79,7 +79,11 @@ SceneEditor::SceneEditor(boost::asio::io_context& io, std::vector<std::unique_pt
   std::error_code ec;
   if (!assets.empty()) assets_ = fs::canonical(assets, ec);
   if (ec) assets_.clear();  // ServerApp checked it; a folder gone since refuses every file
-  for (const LoadedAvatar& a : scene) imports_.put(a.import_key, {a.asset, a.glb});  // before the worker's first job
+  // Each start-up import once (import_key makes a file's path canonical),
+  // before the worker's first job.
+  std::set<const anim::GltfAsset*> seeded;
+  for (const LoadedAvatar& a : scene)
+    if (seeded.insert(a.asset.get()).second) imports_.put(import_key(a.spec), {a.asset, a.glb});
 }
 
 SceneEditor::~SceneEditor() { worker_.join(); }
@@ -112,10 +116,8 @@ SceneEditor::Imported SceneEditor::import(AvatarSpec spec) {
     return anim::import_gltf_memory(packed, import_name, folder);
   });
   if (!shared) return edit_error("import_failed", fmt::format("\"{}\": {}", spec.file, shared.error().message));
-  auto loaded = load_avatar(spec, shared->asset);
+  auto loaded = load_avatar(spec, std::move(shared->asset), std::move(shared->glb));
   if (!loaded) return edit_error("import_failed", loaded.error().message);
-  loaded->glb = std::move(shared->glb);
-  loaded->import_key = std::move(key);
   return std::move(*loaded);
 }
 

@@ -68,13 +68,13 @@ TEST(Scene, AvatarsOfOneFileShareItsBytesAsLoaded) {
   EXPECT_EQ(*l[1].glb, rig);
   EXPECT_EQ(l[0].glb, l[2].glb);
   EXPECT_EQ(l[0].asset, l[2].asset);
-  EXPECT_EQ(l[0].import_key, fs::canonical(plain).string());
-  EXPECT_EQ(l[1].import_key, l[0].import_key);
+  EXPECT_EQ(import_key(l[0].spec), fs::canonical(plain).string());
+  EXPECT_EQ(import_key(l[1].spec), import_key(l[0].spec));
   EXPECT_EQ(l[0].asset->skins[0].skeleton.joint_count(), 6u);
   EXPECT_EQ(*l[3].glb, posecast::anim::write_glb(posecast::anim::make_demo_humanoid()));
-  EXPECT_EQ(l[3].import_key, "builtin:demo");
+  EXPECT_EQ(import_key(l[3].spec), "builtin:demo");
   EXPECT_EQ(*l[4].glb, posecast::anim::write_glb(posecast::anim::make_random_rig(5, 1)));
-  EXPECT_EQ(l[4].import_key, "builtin:random joints=5 seed=1");
+  EXPECT_EQ(import_key(l[4].spec), "builtin:random joints=5 seed=1");
 }
 
 TEST(Scene, RootMotionField) {
