@@ -730,8 +730,19 @@ void drop_textures(tinygltf::Model& m) {
 // first: once merged, one that ran past its buffer would read the next.
 std::optional<ImportError> merge_buffers(tinygltf::Model& m, const std::string& name) {
   if (m.buffers.empty()) return std::nullopt;
+  // tinygltf writes an accessor's byteOffset as an int.
+  for (std::size_t i = 0; i < m.accessors.size(); ++i)
+    if (m.accessors[i].byteOffset > std::size_t(std::numeric_limits<int>::max()))
+      return ImportError{fmt::format("{}: accessor {}: byteOffset {} out of range", name, i, m.accessors[i].byteOffset)};
+  std::vector<std::size_t> start(m.buffers.size());
+  std::size_t total = 0;
+  for (std::size_t i = 0; i < m.buffers.size(); ++i) {
+    start[i] = (total + 3) & ~std::size_t(3);
+    total = start[i] + m.buffers[i].data.size();
+  }
+  // On an error the model is dropped, so views may be moved as they are checked.
   for (std::size_t i = 0; i < m.bufferViews.size(); ++i) {
-    const tinygltf::BufferView& v = m.bufferViews[i];
+    tinygltf::BufferView& v = m.bufferViews[i];
     // A view of no buffer keeps its index, out of range of the one buffer
     // too (it was < 0 or >= the count, which is >= 1), for the import to refuse.
     if (v.buffer < 0 || std::size_t(v.buffer) >= m.buffers.size()) continue;
@@ -739,27 +750,15 @@ std::optional<ImportError> merge_buffers(tinygltf::Model& m, const std::string& 
     if (v.byteOffset > size || v.byteLength > size - v.byteOffset)
       return ImportError{fmt::format("{}: bufferView {}: byteOffset {} and byteLength {} exceed buffer {} ({} bytes)", name,
                                      i, v.byteOffset, v.byteLength, v.buffer, size)};
+    v.byteOffset += start[std::size_t(v.buffer)];
+    v.buffer = 0;
   }
-  // tinygltf writes an accessor's byteOffset as an int.
-  for (std::size_t i = 0; i < m.accessors.size(); ++i)
-    if (m.accessors[i].byteOffset > std::size_t(std::numeric_limits<int>::max()))
-      return ImportError{fmt::format("{}: accessor {}: byteOffset {} out of range", name, i, m.accessors[i].byteOffset)};
-  auto aligned = [](std::size_t n) { return (n + 3) & ~std::size_t(3); };
-  std::size_t total = 0;
-  for (const tinygltf::Buffer& b : m.buffers) total = aligned(total) + b.data.size();
-  std::vector<std::size_t> start(m.buffers.size());
   tinygltf::Buffer merged;
   merged.data.reserve(total);
   for (std::size_t i = 0; i < m.buffers.size(); ++i) {
-    merged.data.resize(aligned(merged.data.size()));
-    start[i] = merged.data.size();
+    merged.data.resize(start[i]);
     merged.data.insert(merged.data.end(), m.buffers[i].data.begin(), m.buffers[i].data.end());
     std::vector<unsigned char>().swap(m.buffers[i].data);  // freed as it goes: a peak of the buffers once more, not twice
-  }
-  for (tinygltf::BufferView& v : m.bufferViews) {
-    if (v.buffer < 0 || std::size_t(v.buffer) >= start.size()) continue;
-    v.byteOffset += start[std::size_t(v.buffer)];
-    v.buffer = 0;
   }
   m.buffers = {std::move(merged)};
   return std::nullopt;
