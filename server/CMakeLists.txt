@@ -1,5 +1,5 @@
 # posecast_server: the server's components, linked by posecast-server and the tests.
-add_library(posecast_server STATIC scene.cpp avatar_sim.cpp avatar_list.cpp scene_editor.cpp import_cache.cpp pose_stream.cpp shared_frame.cpp tick_loop.cpp tick_workers.cpp thread_team.cpp lod_budget.cpp session.cpp subscription_set.cpp peer.cpp
+add_library(posecast_server STATIC scene.cpp avatar_sim.cpp slot_pool.cpp avatar_list.cpp scene_editor.cpp import_cache.cpp pose_stream.cpp shared_frame.cpp tick_loop.cpp tick_workers.cpp thread_team.cpp lod_budget.cpp session.cpp subscription_set.cpp peer.cpp
   tcp_session.cpp ws_session.cpp http_server.cpp static_files.cpp avatar_files.cpp metrics.cpp
   session_registry.cpp control_handler.cpp listener.cpp server_app.cpp vmc_target.cpp vmc_output.cpp vmc_input.cpp live_pose.cpp
   log.cpp shared_data.cpp udp_channel.cpp nats_subjects.cpp nats_link.cpp nats_publisher.cpp nats_relay.cpp)

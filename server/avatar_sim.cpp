@@ -1,8 +1,8 @@
 #include "server/avatar_sim.h"
 
-#include <cassert>
 #include <chrono>
 #include <cstddef>
+#include <new>
 
 #include "anim/blending.h"
 #include "anim/local_to_model.h"
@@ -33,22 +33,26 @@ proto::Space space_of(StreamKind k) {
 }
 
 AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded, const AvatarSim* like)
-    : id_(id), name_(loaded.spec.name), source_(loaded.source), spec_(loaded.spec), asset_(loaded.asset) {
-  const anim::SkinAsset& skin = asset_->skins[loaded.spec.skin];
+    : cold_(std::make_unique<Cold>()), id_(id), priority_(loaded.spec.priority) {
+  cold_->name = loaded.spec.name;
+  cold_->source = loaded.source;
+  cold_->spec = loaded.spec;
+  cold_->asset = loaded.asset;
+  const anim::SkinAsset& skin = cold_->asset->skins[loaded.spec.skin];
   skeleton_ = &skin.skeleton;
-  clips_ = &skin.clips;
-  if (clips_->empty()) {
-    rest_clip_ = anim::build_rest_clip(skeleton_->rest_pose);
+  cold_->clips = &skin.clips;
+  if (cold_->clips->empty()) {
+    cold_->rest_clip = anim::build_rest_clip(skeleton_->rest_pose);
   }
-  clip_names_ = asset_->clip_names;
-  masks_ = loaded.masks;
-  additive_clips_.resize(clips_->size());
+  cold_->clip_names = cold_->asset->clip_names;
+  cold_->masks = loaded.masks;
+  cold_->additive_clips.resize(cold_->clips->size());
   frame_.clip = loaded.clip;
   mixer_ = anim::Mixer(skeleton_->node_count(), skeleton_->rest_pose);
   mixer_.set_wrap(loaded.spec.wrap);
-  requested_layers.layer_count = 1;
-  requested_layers.layers[0] = {.clip = clip(frame_.clip), .clip_index = frame_.clip};
-  play(requested_layers);
+  cold_->requested_layers.layer_count = 1;
+  cold_->requested_layers.layers[0] = {.clip = clip(frame_.clip), .clip_index = frame_.clip};
+  play(cold_->requested_layers);
   mixer_.set_time(loaded.spec.phase);
   mixer_.set_rate(loaded.spec.rate, 0);
   current_clip = frame_.clip;
@@ -58,7 +62,7 @@ AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded, const AvatarSim* l
   lod_policy_ = loaded.spec.lod;
   set_rate(lod_policy_ == proto::kLodAuto ? 1 : lod_policy_);
   current_lod = lod_policy_;
-  const proto::SkeletonMessage msg = proto::describe_avatar(skin, clip_names_, id_, name_, source_);
+  const proto::SkeletonMessage msg = proto::describe_avatar(skin, cold_->clip_names, id_, cold_->name, cold_->source);
   proto::PoseLayout layout = proto::PoseLayout::from(msg);
   if (like != nullptr && proto::same_layout(*like->layout_, layout))
     layout_ = like->layout_;
@@ -66,22 +70,40 @@ AvatarSim::AvatarSim(uint32_t id, const LoadedAvatar& loaded, const AvatarSim* l
     layout_ = std::make_shared<const proto::PoseLayout>(std::move(layout));
   auto bytes = std::make_shared<std::vector<std::byte>>(proto::measure(msg));
   bytes->resize(proto::encode(msg, *bytes).value_or(0));
-  skeleton_message_ = std::move(bytes);
+  cold_->skeleton_message = std::move(bytes);
 }
 
 AvatarSim::AvatarSim(uint32_t id, proto::SkeletonMessage skeleton, std::span<const StreamKind> kinds, std::string relay_server)
-    : id_(id), name_(skeleton.avatar_name), source_(skeleton.source), relayed_(true), relay_server_(std::move(relay_server)) {
-  for (const proto::ClipInfo& c : skeleton.clips) clip_names_.push_back(c.name);
+    : cold_(std::make_unique<Cold>()), id_(id), relayed_(true) {
+  cold_->name = skeleton.avatar_name;
+  cold_->source = skeleton.source;
+  cold_->relay_server = std::move(relay_server);
+  for (const proto::ClipInfo& c : skeleton.clips) cold_->clip_names.push_back(c.name);
   skeleton.avatar_id = id_;
   layout_ = std::make_shared<const proto::PoseLayout>(proto::PoseLayout::from(skeleton));
   auto bytes = std::make_shared<std::vector<std::byte>>(proto::measure(skeleton));
   bytes->resize(proto::encode(skeleton, *bytes).value_or(0));
-  skeleton_message_ = std::move(bytes);
+  cold_->skeleton_message = std::move(bytes);
   for (const StreamKind k : kinds) {
-    relayed_kinds_[std::size_t(k)] = true;
+    cold_->relayed_kinds[std::size_t(k)] = true;
     enable_stream(k);
   }
 }
+
+AvatarSim::~AvatarSim() = default;
+
+SlotPool& AvatarSim::pool() {
+  // Never destroyed, so that an avatar freed during static destruction still finds it.
+  static SlotPool* const avatars = new SlotPool(sizeof(AvatarSim), alignof(AvatarSim));
+  return *avatars;
+}
+
+void* AvatarSim::operator new(std::size_t bytes) {
+  if (bytes != sizeof(AvatarSim)) throw std::bad_alloc();  // final: cannot happen
+  return pool().allocate();
+}
+
+void AvatarSim::operator delete(void* p) noexcept { pool().release(p); }
 
 PoseStream& AvatarSim::enable_stream(StreamKind k) {
   PoseStream& s = streams_[std::size_t(k)];
@@ -96,10 +118,9 @@ std::size_t AvatarSim::max_frame_bytes(StreamKind k) const {
 }
 
 void AvatarSim::prefetch_tick_state() const {
-  const auto* begin = reinterpret_cast<const std::byte*>(&current_clip);
-  const auto* end = reinterpret_cast<const std::byte*>(&streams_);
-  assert(begin < end);  // the declaration order above
-  anim::prefetch_lines(begin, std::size_t(end - begin));
+  // From the object's start to its streams: the declaration order in avatar_sim.h.
+  const auto* begin = reinterpret_cast<const std::byte*>(this);
+  anim::prefetch_lines(begin, std::size_t(reinterpret_cast<const std::byte*>(&streams_) - begin));
   // enabled_kinds_ is beside the schedule that due() has just read.
   const unsigned enabled = enabled_kinds_.load(std::memory_order_relaxed);
   for (std::size_t k = 0; k < kStreamKinds; ++k)
@@ -119,21 +140,21 @@ void AvatarSim::prefetch_tick_buffers() const {
 }
 
 const std::shared_ptr<SharedFrames>& AvatarSim::io_frames(StreamKind k) {
-  std::shared_ptr<SharedFrames>& frames = io_frames_[std::size_t(k)];
+  std::shared_ptr<SharedFrames>& frames = cold_->io_frames[std::size_t(k)];
   if (!frames) frames = std::make_shared<SharedFrames>(max_frame_bytes(k));
   return frames;
 }
 
 int AvatarSim::find_mask(const std::string& name) const {
-  for (std::size_t i = 0; i < masks_.size(); ++i)
-    if (masks_[i].name == name) return int(i);
+  for (std::size_t i = 0; i < cold_->masks.size(); ++i)
+    if (cold_->masks[i].name == name) return int(i);
   return -1;
 }
 
 const anim::Clip* AvatarSim::additive_clip(int i) {
-  auto& built = additive_clips_[i];
+  auto& built = cold_->additive_clips[i];
   if (!built) {
-    const anim::Clip& c = (*clips_)[i];
+    const anim::Clip& c = (*cold_->clips)[i];
     anim::SamplingContext context(c.node_count());
     std::vector<anim::Transform> first(c.node_count());
     (void)anim::SamplingJob{.clip = &c, .time = 0, .context = &context, .output = first}.Run();
@@ -147,7 +168,7 @@ void AvatarSim::play(const AvatarCommand& c) {
   for (std::size_t k = 0; k < c.layer_count; ++k) {
     const LayerCommand& l = c.layers[k];
     layers[k] = {.clip = l.clip, .clip_index = l.clip_index, .weight = l.weight,
-                 .mask = l.mask >= 0 ? std::span<const float>(masks_[l.mask].weights) : std::span<const float>(),
+                 .mask = l.mask >= 0 ? std::span<const float>(cold_->masks[l.mask].weights) : std::span<const float>(),
                  .mask_index = l.mask, .additive = l.additive};
   }
   // The handler checked every field, so play() accepts them.
@@ -191,7 +212,7 @@ void AvatarSim::set_live_source(LivePoseSource* source) {
   set_rate(1);  // a live pose is passed on as it comes
   live_state.store(LiveState::kWaiting, std::memory_order_relaxed);
   // Until a sender speaks, the rest pose.
-  live_locals_.assign(skeleton_->rest_pose.begin(), skeleton_->rest_pose.end());
+  cold_->live_locals.assign(skeleton_->rest_pose.begin(), skeleton_->rest_pose.end());
   frame_.sample_time = 0;
   evaluate_live();
 }
@@ -216,12 +237,12 @@ void AvatarSim::evaluate_live() {
   if (const LivePose* p = live_->take_latest()) {
     const vmc::VmcRig& rig = live_->rig();
     if (!rig.root_chain.empty()) {
-      anim::Transform& top = live_locals_[rig.root_chain.front()];
+      anim::Transform& top = cold_->live_locals[rig.root_chain.front()];
       top.translation = p->root.translation;
       top.rotation = p->root.rotation;
       for (std::size_t k = 1; k < rig.root_chain.size(); ++k) {
-        live_locals_[rig.root_chain[k]].translation = {};
-        live_locals_[rig.root_chain[k]].rotation = {};
+        cold_->live_locals[rig.root_chain[k]].translation = {};
+        cold_->live_locals[rig.root_chain[k]].rotation = {};
       }
     }
     for (std::size_t i = 0; i < rig.bones.size(); ++i) {
@@ -231,19 +252,19 @@ void AvatarSim::evaluate_live() {
       if (i != 0) wanted.translation = skeleton_->rest_pose[b.node].translation;
       if (b.chain.size() > 1) {
         anim::Transform between;
-        for (std::size_t k = 0; k + 1 < b.chain.size(); ++k) between = vmc::compose(between, live_locals_[b.chain[k]]);
+        for (std::size_t k = 0; k + 1 < b.chain.size(); ++k) between = vmc::compose(between, cold_->live_locals[b.chain[k]]);
         wanted = vmc::compose(inverse_rigid(between), wanted);
       }
-      anim::Transform& local = live_locals_[b.node];
+      anim::Transform& local = cold_->live_locals[b.node];
       local.translation = wanted.translation;
       local.rotation = wanted.rotation;
     }
-    live_received_ns_ = p->received_ns;
+    cold_->live_received_ns = p->received_ns;
   }
   const int64_t now = std::chrono::duration_cast<std::chrono::nanoseconds>(
                           std::chrono::steady_clock::now().time_since_epoch()).count();
-  if (live_received_ns_ != 0)
-    live_state.store(now - live_received_ns_ > kLiveStaleNs ? LiveState::kStale : LiveState::kLive,
+  if (cold_->live_received_ns != 0)
+    live_state.store(now - cold_->live_received_ns > kLiveStaleNs ? LiveState::kStale : LiveState::kLive,
                      std::memory_order_relaxed);
 }
 
@@ -257,7 +278,7 @@ AvatarSim::FrameInfo AvatarSim::sample(std::span<anim::Transform> out, anim::Mix
 std::span<const anim::Transform> AvatarSim::evaluate(TickScratch& scratch) {
   if (live_ != nullptr) {
     evaluate_live();
-    return live_locals_;
+    return cold_->live_locals;
   }
   const std::span<anim::Transform> pose = std::span(scratch.locals).first(skeleton_->node_count());
   frame_ = sample(pose, scratch.mixer);
@@ -276,7 +297,7 @@ void AvatarSim::publish_mirrors() {
 }
 
 std::size_t AvatarSim::encode(uint64_t tick, std::span<const anim::Transform> pose, TickScratch& scratch) {
-  if (mixer_changed_ && !live_ && !relayed_) mixer_history.record(tick, mixer_.state());
+  if (mixer_changed_ && !live_ && !relayed_) cold_->mixer_history.record(tick, mixer_.state());
   mixer_changed_ = false;
   return encode_streams(tick, false, update_rate_, pose, scratch);
 }
@@ -340,8 +361,8 @@ std::size_t AvatarSim::update(uint64_t tick, double dt, double period_s, TickScr
   if (ahead_tick_ != 0 && ahead_tick_ == tick) {
     // Sampled for this tick at the last update, and the clock stands here.
     // sample_ahead below copies it to `from` before it samples the next one.
-    pose = fill_poses_->ahead;
-    frame_ = fill_poses_->ahead_info;
+    pose = cold_->fill_poses->ahead;
+    frame_ = cold_->fill_poses->ahead_info;
   } else {
     // Ahead of a tick the server skipped: on from there.
     advance(updated_ ? double(tick - clock_tick_) * period_s : dt);
@@ -368,7 +389,7 @@ void AvatarSim::enable_fill() {
   auto f = std::make_unique<FillPoses>();
   f->from.resize(skeleton_->node_count());
   f->ahead.resize(skeleton_->node_count());
-  fill_poses_ = std::move(f);
+  cold_->fill_poses = std::move(f);
   fill_enabled_.store(true, std::memory_order_release);
 }
 
@@ -386,7 +407,7 @@ bool AvatarSim::wants_fill() const {
 // are kept, and the clock moves on to the next update, whose pose is sampled
 // now instead of then (the cost of the update moves, it does not double).
 void AvatarSim::sample_ahead(std::span<const anim::Transform> pose, double period_s, anim::MixerScratch& scratch) {
-  FillPoses& f = *fill_poses_;
+  FillPoses& f = *cold_->fill_poses;
   std::copy(pose.begin(), pose.end(), f.from.begin());
   f.from_info = frame_;
   f.from_tick = last_update_tick_;
@@ -402,13 +423,13 @@ void AvatarSim::sample_ahead(std::span<const anim::Transform> pose, double perio
 // sampled ahead. Its layers are the ones that played then: their clips and
 // masks outlive this avatar's commands (additive clips are built once).
 void AvatarSim::rewind() {
-  FillPoses& f = *fill_poses_;
+  FillPoses& f = *cold_->fill_poses;
   std::array<anim::MixerLayer, anim::kMaxMixerSlots> layers;
   for (std::size_t k = 0; k < f.behind.slot_count; ++k) {
     const anim::MixerSlotState& st = f.behind.slots[k];
-    layers[k] = {.clip = st.additive ? additive_clips_[std::size_t(st.clip_index)].get() : clip(st.clip_index),
+    layers[k] = {.clip = st.additive ? cold_->additive_clips[std::size_t(st.clip_index)].get() : clip(st.clip_index),
                  .clip_index = st.clip_index,
-                 .mask = st.mask_index >= 0 ? std::span<const float>(masks_[std::size_t(st.mask_index)].weights)
+                 .mask = st.mask_index >= 0 ? std::span<const float>(cold_->masks[std::size_t(st.mask_index)].weights)
                                             : std::span<const float>(),
                  .mask_index = st.mask_index, .additive = st.additive};
   }
@@ -421,7 +442,7 @@ void AvatarSim::rewind() {
 std::size_t AvatarSim::fill(uint64_t tick, TickScratch& scratch) {
   // Past it: the server skipped the update's tick, and due() takes it next.
   if (tick >= ahead_tick_ || !has_fill_subscribers()) return 0;
-  const FillPoses& f = *fill_poses_;
+  const FillPoses& f = *cold_->fill_poses;
   const float u = float(double(tick - f.from_tick) / double(ahead_tick_ - f.from_tick));
   const anim::BlendLayer between[] = {{.transforms = f.from, .weight = 1 - u}, {.transforms = f.ahead, .weight = u}};
   const std::span<anim::Transform> pose = std::span(scratch.locals).first(skeleton_->node_count());

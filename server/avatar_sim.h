@@ -26,6 +26,7 @@
 #include "server/pose_stream.h"
 #include "server/scene.h"
 #include "server/shared_frame.h"
+#include "server/slot_pool.h"
 
 namespace posecast::server {
 
@@ -51,7 +52,14 @@ struct TickScratch {
   std::vector<anim::Mat34> palette = std::vector<anim::Mat34>(anim::kMaxNodes);       // per joint
 };
 
-class AvatarSim {
+// The object itself is what the tick reads and writes, about 1.8 KB; the
+// rest of the avatar (names, spec, clip names, masks, the mixer-state
+// history, what the fan-out keeps) is a separate Cold object it points to.
+// AvatarSims are allocated from one SlotPool, so a scene's or a fleet's lie
+// side by side in the order they were made: the tick's state of all avatars
+// in one array, which a tick streams (BENCHMARKS.md "Avatar state
+// contiguous").
+class AvatarSim final {
  public:
   // like: an avatar whose layout this one shares when they are the same
   // (proto::same_layout: instances of one skin), so that a fleet of them
@@ -65,6 +73,11 @@ class AvatarSim {
   AvatarSim(uint32_t id, proto::SkeletonMessage skeleton, std::span<const StreamKind> kinds, std::string relay_server);
   AvatarSim(const AvatarSim&) = delete;
   AvatarSim& operator=(const AvatarSim&) = delete;
+  ~AvatarSim();
+  static void* operator new(std::size_t bytes);
+  static void operator delete(void* p) noexcept;
+  // Where `new AvatarSim` takes its storage (tests look at it).
+  static SlotPool& pool();
 
   // Tick thread.
   void apply(const AvatarCommand& c);
@@ -107,55 +120,62 @@ class AvatarSim {
   bool lod_auto() const { return lod_policy_ == proto::kLodAuto && live_ == nullptr; }
   // Subscribers over all its streams (relaxed: a hint for the budget's order).
   uint32_t subscriber_count() const;
-  int32_t priority() const { return spec_.priority; }
+  int32_t priority() const { return priority_; }
 
   // Immutable after construction (any thread).
   uint32_t id() const { return id_; }
-  const std::string& name() const { return name_; }
-  const std::string& source() const { return source_; }
+  const std::string& name() const { return cold_->name; }
+  const std::string& source() const { return cold_->source; }
   // What it was loaded from (reload reads it again); empty for a relayed avatar.
-  const AvatarSpec& spec() const { return spec_; }
-  const std::shared_ptr<const std::vector<std::byte>>& skeleton_message() const { return skeleton_message_; }
-  const std::vector<std::string>& clip_names() const { return clip_names_; }
+  const AvatarSpec& spec() const { return cold_->spec; }
+  const std::shared_ptr<const std::vector<std::byte>>& skeleton_message() const { return cold_->skeleton_message; }
+  const std::vector<std::string>& clip_names() const { return cold_->clip_names; }
   // Clip by name, else by decimal index (anim::find_clip); -1 if neither.
   // Made from the same asset and skin as `loaded` (whose layout, then, is this one's).
-  bool instance_of(const LoadedAvatar& loaded) const { return asset_ == loaded.asset && spec_.skin == loaded.spec.skin; }
-  int find_clip(const std::string& name_or_index) const { return anim::find_clip(*asset_, name_or_index); }
-  std::size_t clip_count() const { return clips_->size(); }
+  bool instance_of(const LoadedAvatar& loaded) const {
+    return cold_->asset == loaded.asset && cold_->spec.skin == loaded.spec.skin;
+  }
+  int find_clip(const std::string& name_or_index) const { return anim::find_clip(*cold_->asset, name_or_index); }
+  std::size_t clip_count() const { return cold_->clips->size(); }
   // The clip played for index i (< clip_count(), or 0 for a file without clips).
-  const anim::Clip* clip(int i) const { return clips_->empty() ? &rest_clip_ : &(*clips_)[i]; }
+  const anim::Clip* clip(int i) const { return cold_->clips->empty() ? &cold_->rest_clip : &(*cold_->clips)[i]; }
   // Named masks (scene "masks"; the demo avatar's built-in ones): index or -1.
   int find_mask(const std::string& name) const;
-  const std::vector<NamedMask>& masks() const { return masks_; }
+  const std::vector<NamedMask>& masks() const { return cold_->masks; }
 
   // I/O thread only. Clip i (< clip_count()) made additive against its own first frame (as
   // ozz's additive builder does), built on the first request and kept for the
   // avatar's life, so the pointer a command carries stays valid.
   const anim::Clip* additive_clip(int i);
   // The mixer states that produced this avatar's frames (`state` reply).
-  MixerStateHistory mixer_history;
+  MixerStateHistory& mixer_history() { return cold_->mixer_history; }
+  const MixerStateHistory& mixer_history() const { return cold_->mixer_history; }
   // I/O thread. A stream's frames as the fan-out shares them among its
   // subscribers (made at first use), and the newest taken this fan-out round
   // per stream, or nullptr when nothing new was published.
   const std::shared_ptr<SharedFrames>& io_frames(StreamKind k);
-  // The fan-out writes io_latest every round: far from the tick's block
-  // below, so the two threads do not take turns owning one line.
-  std::array<const SharedFrame*, kStreamKinds> io_latest{};
+  // The fan-out writes io_latest every round: in the cold object, so that
+  // the two threads do not take turns owning a line.
+  std::array<const SharedFrame*, kStreamKinds>& io_latest() { return cold_->io_latest; }
+  const std::array<const SharedFrame*, kStreamKinds>& io_latest() const { return cold_->io_latest; }
 
   // Held by a VMC input, whose port keeps a pointer to it from start-up on:
   // remove_avatar and reload refuse it. (The VMC output, the NATS publisher
   // and the others that keep state per avatar follow scene changes instead:
   // SceneObserver.)
-  bool pinned = false;
+  bool pinned() const { return cold_->pinned; }
+  void pin() { cold_->pinned = true; }
   // The layers of the last accepted `set` that named any, for `list`.
-  AvatarCommand requested_layers;
+  AvatarCommand& requested_layers() { return cold_->requested_layers; }
+  const AvatarCommand& requested_layers() const { return cold_->requested_layers; }
   std::size_t joint_count() const { return layout_->joint_count; }
   bool relayed() const { return relayed_; }
-  const std::string& relay_server() const { return relay_server_; }
+  const std::string& relay_server() const { return cold_->relay_server; }
   // Whether frames of this kind exist: every kind for a simulated avatar.
-  bool carries(StreamKind k) const { return !relayed_ || relayed_kinds_[std::size_t(k)]; }
+  bool carries(StreamKind k) const { return !relayed_ || cold_->relayed_kinds[std::size_t(k)]; }
   // A relayed avatar whose publisher has sent nothing for kRelayStale.
-  std::atomic<bool> relay_stale{false};
+  std::atomic<bool>& relay_stale() { return cold_->relay_stale; }
+  const std::atomic<bool>& relay_stale() const { return cold_->relay_stale; }
   std::size_t max_frame_bytes(StreamKind k) const;
   const anim::Skeleton& skeleton() const { return *skeleton_; }
   const proto::PoseLayout& layout() const { return *layout_; }
@@ -176,13 +196,64 @@ class AvatarSim {
   void prefetch_tick_state() const;
   void prefetch_tick_buffers() const;
 
-  // From here to mixer_, what a tick reads and writes, together, so that a
-  // plain clip update touches a few adjacent lines of the avatar (prefetched
-  // whole) and nothing of the cold state after them (fill, live poses and
-  // commands do). Declared in this order, public before private, which
-  // prefetch_tick_state's byte range relies on. Not aligned to a line:
-  // measured, an alignas(64) here (which aligns the whole avatar) ticked
-  // slower at 12,000 avatars.
+ private:
+  // What a frame says besides its pose (PROTOCOL.md §6): the dominant
+  // layer's clip and sample time, whether it is blended, the world transform.
+  struct FrameInfo {
+    int clip = 0;
+    float sample_time = 0;
+    bool blended = false;
+    anim::PlanarMotion world;
+  };
+  struct FillPoses {
+    std::vector<anim::Transform> from, ahead;  // per node
+    FrameInfo from_info, ahead_info;
+    uint64_t from_tick = 0;
+    uint8_t from_rate = 1;  // the exact frame's update rate, which its interpolated frames carry
+    anim::MixerState behind;  // the mixer at from_tick (the world transform then is from_info.world)
+  };
+  // Read when the avatar is made, listed, changed or subscribed to, and by
+  // the fan-out; the tick only for commands, live poses, fill and a changed
+  // mixer's record.
+  struct Cold {
+    std::string name, source;
+    AvatarSpec spec;
+    std::string relay_server;
+    std::array<bool, kStreamKinds> relayed_kinds{};
+    std::shared_ptr<const anim::GltfAsset> asset;
+    const std::vector<anim::Clip>* clips = nullptr;
+    anim::Clip rest_clip;  // used when the file has no animation
+    std::vector<std::string> clip_names;
+    std::vector<NamedMask> masks;
+    std::vector<std::unique_ptr<const anim::Clip>> additive_clips;  // per clip, I/O thread
+    std::shared_ptr<const std::vector<std::byte>> skeleton_message;
+    std::array<std::shared_ptr<SharedFrames>, kStreamKinds> io_frames;
+    std::array<const SharedFrame*, kStreamKinds> io_latest{};
+    MixerStateHistory mixer_history;
+    AvatarCommand requested_layers;
+    bool pinned = false;
+    std::atomic<bool> relay_stale{false};
+    // Per node: a live avatar's pose, which each received pose updates in part
+    // (sized by set_live_source; a played avatar's pose is in the TickScratch).
+    std::vector<anim::Transform> live_locals;
+    int64_t live_received_ns = 0;
+    std::unique_ptr<FillPoses> fill_poses;
+  };
+
+  // From here to mixer_, what a tick reads and writes, in this order, so
+  // that a plain clip update touches a few adjacent lines of the avatar
+  // (prefetched whole, from its start) and nothing of the cold state (fill,
+  // live poses and commands do). First what the tick only reads, set at
+  // construction. Not aligned to a line: measured, an alignas(64) (which
+  // aligned the whole avatar, then 6.4 KB) ticked slower at 12,000 avatars.
+  const std::unique_ptr<Cold> cold_;
+  uint32_t id_;
+  int32_t priority_ = 0;  // spec().priority, which the tick budget reads of every avatar
+  bool relayed_ = false;
+  const anim::Skeleton* skeleton_ = nullptr;
+  std::shared_ptr<const proto::PoseLayout> layout_;  // immutable, maybe shared with other avatars
+
+ public:
   // Mirrors of the playback state for `list` (relaxed; tick thread writes).
   std::atomic<int> current_clip{0};  // the dominant layer's (PROTOCOL.md §6)
   std::atomic<bool> current_blended{false};
@@ -198,7 +269,6 @@ class AvatarSim {
   std::atomic<uint8_t> current_update_rate{1};
 
  private:
-  uint32_t id_;
   // Level of detail (tick thread).
   uint8_t lod_policy_ = proto::kLodAuto;
   uint8_t update_rate_ = 1;
@@ -225,46 +295,9 @@ class AvatarSim {
   int root_node_ = -1;
   anim::PlanarMotion world_;
   LivePoseSource* live_ = nullptr;
-  const anim::Skeleton* skeleton_ = nullptr;
-  std::shared_ptr<const proto::PoseLayout> layout_;  // immutable, maybe shared with other avatars
-  // What a frame says besides its pose (PROTOCOL.md §6): the dominant
-  // layer's clip and sample time, whether it is blended, the world transform.
-  struct FrameInfo {
-    int clip = 0;
-    float sample_time = 0;
-    bool blended = false;
-    anim::PlanarMotion world;
-  };
   FrameInfo frame_;  // of the pose this tick encodes
   std::array<PoseStream, kStreamKinds> streams_;
   anim::Mixer mixer_;  // last: its state and first slot lead the slots it seldom uses
-
-  // Cold: read when the avatar is made, listed, changed or subscribed to.
-  std::string name_, source_;
-  AvatarSpec spec_;
-  bool relayed_ = false;
-  std::string relay_server_;
-  std::array<bool, kStreamKinds> relayed_kinds_{};
-  std::shared_ptr<const anim::GltfAsset> asset_;
-  const std::vector<anim::Clip>* clips_ = nullptr;
-  anim::Clip rest_clip_;  // used when the file has no animation
-  std::vector<std::string> clip_names_;
-  std::vector<NamedMask> masks_;
-  std::vector<std::unique_ptr<const anim::Clip>> additive_clips_;  // per clip, I/O thread
-  std::shared_ptr<const std::vector<std::byte>> skeleton_message_;
-  std::array<std::shared_ptr<SharedFrames>, kStreamKinds> io_frames_;
-  // Per node: a live avatar's pose, which each received pose updates in part
-  // (sized by set_live_source; a played avatar's pose is in the TickScratch).
-  std::vector<anim::Transform> live_locals_;
-  int64_t live_received_ns_ = 0;
-  struct FillPoses {
-    std::vector<anim::Transform> from, ahead;  // per node
-    FrameInfo from_info, ahead_info;
-    uint64_t from_tick = 0;
-    uint8_t from_rate = 1;  // the exact frame's update rate, which its interpolated frames carry
-    anim::MixerState behind;  // the mixer at from_tick (the world transform then is from_info.world)
-  };
-  std::unique_ptr<FillPoses> fill_poses_;
 
   void set_root_motion(anim::RootMotionMode mode);
   void play(const AvatarCommand& c);

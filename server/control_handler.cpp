@@ -188,7 +188,7 @@ namespace {
 // The layers of the avatar's last `set` (what it plays or fades to), as the request names them.
 json layers_json(const AvatarSim& a) {
   json out = json::array();
-  const AvatarCommand& c = a.requested_layers;
+  const AvatarCommand& c = a.requested_layers();
   for (std::size_t k = 0; k < c.layer_count; ++k) {
     const LayerCommand& l = c.layers[k];
     json e{{"clip", l.clip_index}, {"weight", l.weight}, {"additive", l.additive}};
@@ -244,7 +244,7 @@ json ControlHandler::list_json(std::optional<int64_t> id, std::size_t offset) co
     if (const LiveState live = a.live_state.load(std::memory_order_relaxed); live != LiveState::kClip)
       entry["live"] = to_string(live);
     // Relayed from another server through NATS (PROTOCOL.md §13).
-    if (a.relayed()) entry["relay"] = {{"server", a.relay_server()}, {"stale", a.relay_stale.load(std::memory_order_relaxed)}};
+    if (a.relayed()) entry["relay"] = {{"server", a.relay_server()}, {"stale", a.relay_stale().load(std::memory_order_relaxed)}};
     bytes += entry.dump().size() + 1;
     reply["avatars"].push_back(std::move(entry));
   }
@@ -288,7 +288,7 @@ json ControlHandler::state_json(std::optional<int64_t> id, const std::vector<Ava
     }
     std::vector<MixerStateRecord> records;
     for (std::size_t k = 0; k < kMixerStateHistory; ++k)
-      if (auto rec = a->mixer_history.read(k)) records.push_back(*rec);
+      if (auto rec = a->mixer_history().read(k)) records.push_back(*rec);
     std::sort(records.begin(), records.end(), [](const auto& x, const auto& y) { return x.generation < y.generation; });
     json history = json::array();
     for (const MixerStateRecord& rec : records) history.push_back(mixer_state_json(rec, *a));
@@ -406,7 +406,7 @@ void ControlHandler::on_set(Peer& peer, const proto::ControlRequest& req) const 
   if (req.root_motion) c.set_root_motion = true, c.root_motion = *req.root_motion;
   if (req.lod) c.set_lod = true, c.lod = *req.lod;
   if (!commands_.push(c)) return peer.send_json(proto::make_error(req.id, "too_many_requests", "command queue full"));
-  if (c.set_layers) a->requested_layers = c;
+  if (c.set_layers) a->requested_layers() = c;
   peer.send_json(proto::make_reply("ok", req.id));
 }
 

@@ -286,7 +286,7 @@ void NatsPublisher::on_fanout() {
     pushed = true;
   }
   for (const Channel& c : channels_) {
-    const SharedFrame* frame = c.avatar->io_latest[std::size_t(c.kind)];
+    const SharedFrame* frame = c.avatar->io_latest()[std::size_t(c.kind)];
     // An edge's clients interpolate for themselves: fill frames are local (§6).
     if (frame == nullptr || frame->interpolated()) continue;
     if (!push(c.subject, frame->bytes().data(), frame->bytes().size())) {

@@ -280,7 +280,7 @@ void NatsRelay::check_stale() {
     const bool stale = silent > std::chrono::nanoseconds(kRelayStale).count();
     if (stale == e.reported_stale) continue;
     e.reported_stale = stale;
-    a->relay_stale.store(stale, std::memory_order_relaxed);
+    a->relay_stale().store(stale, std::memory_order_relaxed);
     log_event(LogLevel::kInfo, stale ? "relay_stale" : "relay_fresh", {{"avatar", a->name()}, {"id", a->id()}});
     registry_.send_to_subscribers(a->id(), avatar_event(stale ? "avatar_stale" : "avatar_fresh", *a));
   }

@@ -134,7 +134,7 @@ bool SceneEditor::refuse_edit(Peer& peer, const proto::ControlRequest& req, Avat
   *target = find(req.name);
   if (*target == nullptr) return refuse("unknown_avatar", fmt::format("no avatar \"{}\"", req.name));
   if ((*target)->relayed()) return refuse("relayed_avatar", fmt::format("avatar \"{}\" is relayed from another server", req.name));
-  if ((*target)->pinned)
+  if ((*target)->pinned())
     return refuse("avatar_in_use", fmt::format("avatar \"{}\" is played through VMC", req.name));
   return false;
 }

@@ -58,7 +58,7 @@ void SessionRegistry::fan_out() {
       PoseStream& s = a->stream(StreamKind(k));
       const PoseStream::Slot* slot = s.subscribers.load(std::memory_order_relaxed) > 0 ? s.take_latest() : nullptr;
       // Copied once here; every subscriber of the stream shares the copy.
-      a->io_latest[k] = slot ? &a->io_frames(StreamKind(k))->take(*slot) : nullptr;
+      a->io_latest()[k] = slot ? &a->io_frames(StreamKind(k))->take(*slot) : nullptr;
     }
   }
   for (std::size_t i = 0; i < sessions_.size(); ++i)

@@ -106,7 +106,7 @@ void SubscriptionSet::offer_frames() {
   for (auto& sp : subs_) {
     Subscription& s = *sp;
     if (!s.subscriber.active() || s.udp) continue;
-    const SharedFrame* frame = s.avatar->io_latest[std::size_t(s.kind)];
+    const SharedFrame* frame = s.avatar->io_latest()[std::size_t(s.kind)];
     if (frame == nullptr || frame->sequence() % s.divisor != 0 || (frame->interpolated() && !s.fill_subscriber.active()))
       continue;
     // Frames of this subscription that never reached it: the tick published

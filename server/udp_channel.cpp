@@ -118,7 +118,7 @@ void UdpChannel::on_fanout() {
     AvatarFrames& f = frames_[i];
     f.fresh = false;
     if (!f.encoder || !avatars_[i]) continue;
-    const SharedFrame* frame = avatars_[i]->io_latest[std::size_t(StreamKind::kTrsQ)];
+    const SharedFrame* frame = avatars_[i]->io_latest()[std::size_t(StreamKind::kTrsQ)];
     if (frame == nullptr || frame->interpolated() || frame->bytes().size() < proto::kHeaderBytes ||
         (f.has_frame && frame->sequence() == f.sequence))
       continue;

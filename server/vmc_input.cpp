@@ -65,7 +65,7 @@ tl::expected<void, std::string> VmcInput::open(const std::vector<VmcInputSpec>& 
     if (!rig) return tl::unexpected(fmt::format("VMC input: avatar \"{}\": {}", in.avatar, rig.error().message));
     auto port = std::make_unique<Port>(io_);
     port->avatar = avatar;
-    avatar->pinned = true;  // the port keeps its address
+    avatar->pin();  // the port keeps its address
     port->bone_of.fill(-1);
     for (std::size_t b = 0; b < rig->bones.size(); ++b) port->bone_of[rig->bones[b].humanoid] = int16_t(b);
     port->current.bones.resize(rig->bones.size());

@@ -108,7 +108,7 @@ void VmcOutput::on_fanout() {
   for (auto& cp : channels_) {
     Channel& c = *cp;
     if (!c.subscriber.active()) continue;
-    const SharedFrame* frame = c.avatar->io_latest[std::size_t(StreamKind::kTrsF32)];
+    const SharedFrame* frame = c.avatar->io_latest()[std::size_t(StreamKind::kTrsF32)];
     if (frame == nullptr || frame->sequence() % divisor_ != 0 || frame->bytes().size() < proto::kHeaderBytes ||
         (frame->interpolated() && !c.fill_subscriber.active()))
       continue;

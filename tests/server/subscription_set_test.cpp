@@ -40,7 +40,7 @@ void fan_out(AvatarSim& a, uint32_t sequence, std::size_t size, std::byte fill =
   std::memset(slot.bytes.get(), int(fill), size);
   slot.size = size;
   slot.sequence = sequence;
-  a.io_latest[std::size_t(StreamKind::kTrsQ)] = &a.io_frames(StreamKind::kTrsQ)->take(slot);
+  a.io_latest()[std::size_t(StreamKind::kTrsQ)] = &a.io_frames(StreamKind::kTrsQ)->take(slot);
 }
 
 }  // namespace

@@ -1,0 +1,49 @@
+#pragma once
+// SlotPool: storage for objects of one size, in chunks of kSlotsPerChunk
+// slots, each allocation the lowest free slot of the oldest chunk that has
+// one. Objects made one after another (a scene's avatars, a fleet) so lie
+// one after another in memory, in the order they were made, whatever else
+// is allocated between them: for AvatarSim, the order the tick runs them
+// (by id), so that a tick streams its avatars' state (BENCHMARKS.md "Avatar
+// state contiguous"). A chunk is given back once its last object is.
+//
+// Thread-safe (one mutex): objects are made and freed by the I/O thread,
+// the scene editor's worker and tests, never by the tick.
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <vector>
+
+namespace posecast::server {
+
+class SlotPool {
+ public:
+  static constexpr std::size_t kSlotsPerChunk = 64;  // one bit each in a chunk's free mask
+
+  // slot_bytes: the objects' size; align: their alignment (at most
+  // __STDCPP_DEFAULT_NEW_ALIGNMENT__, what the chunks are allocated with).
+  SlotPool(std::size_t slot_bytes, std::size_t align);
+  SlotPool(const SlotPool&) = delete;
+  SlotPool& operator=(const SlotPool&) = delete;
+  ~SlotPool();
+
+  // Storage for one object (throws std::bad_alloc as operator new does).
+  void* allocate();
+  // p from allocate() of this pool.
+  void release(void* p) noexcept;
+  // Chunks held, and slots given out (for tests).
+  std::size_t chunk_count() const;
+  std::size_t slots_in_use() const;
+
+ private:
+  struct Chunk {
+    std::unique_ptr<std::byte[]> storage;  // kSlotsPerChunk slots
+    uint64_t free = ~uint64_t{0};          // bit k: slot k is free
+  };
+  std::size_t slot_bytes_ = 0;
+  mutable std::mutex mutex_;
+  std::vector<Chunk> chunks_;  // oldest first
+};
+
+}  // namespace posecast::server
