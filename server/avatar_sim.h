@@ -52,7 +52,7 @@ struct TickScratch {
   std::vector<anim::Mat34> palette = std::vector<anim::Mat34>(anim::kMaxNodes);       // per joint
 };
 
-// The object itself is what the tick reads and writes, about 1.8 KB; the
+// The object itself is what the tick reads and writes, 1.7 KB; the
 // rest of the avatar (names, spec, clip names, masks, the mixer-state
 // history, what the fan-out keeps) is a separate Cold object it points to.
 // AvatarSims are allocated from one SlotPool, so a scene's or a fleet's lie

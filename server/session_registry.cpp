@@ -54,11 +54,12 @@ void SessionRegistry::fan_out() {
   const auto now = Session::Clock::now();
   for (auto& a : avatars_) {
     if (!a) continue;  // removed
+    std::array<const SharedFrame*, kStreamKinds>& latest = a->io_latest();
     for (std::size_t k = 0; k < kStreamKinds; ++k) {
       PoseStream& s = a->stream(StreamKind(k));
       const PoseStream::Slot* slot = s.subscribers.load(std::memory_order_relaxed) > 0 ? s.take_latest() : nullptr;
       // Copied once here; every subscriber of the stream shares the copy.
-      a->io_latest()[k] = slot ? &a->io_frames(StreamKind(k))->take(*slot) : nullptr;
+      latest[k] = slot ? &a->io_frames(StreamKind(k))->take(*slot) : nullptr;
     }
   }
   for (std::size_t i = 0; i < sessions_.size(); ++i)

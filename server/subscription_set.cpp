@@ -51,6 +51,7 @@ SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, Stream
   auto s = std::make_unique<Subscription>();
   s->avatar = &avatar;
   s->kind = kind;
+  s->latest = &avatar.io_latest()[std::size_t(kind)];
   s->divisor = divisor;
   s->udp = udp;
   if (!udp) s->frames = avatar.io_frames(kind);
@@ -106,7 +107,7 @@ void SubscriptionSet::offer_frames() {
   for (auto& sp : subs_) {
     Subscription& s = *sp;
     if (!s.subscriber.active() || s.udp) continue;
-    const SharedFrame* frame = s.avatar->io_latest()[std::size_t(s.kind)];
+    const SharedFrame* frame = *s.latest;
     if (frame == nullptr || frame->sequence() % s.divisor != 0 || (frame->interpolated() && !s.fill_subscriber.active()))
       continue;
     // Frames of this subscription that never reached it: the tick published

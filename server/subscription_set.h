@@ -112,6 +112,7 @@ class SubscriptionSet {
   // starts a cache line: offer_frames and take_batch touch one line of it.
   struct alignas(64) Subscription {
     AvatarSim* avatar = nullptr;  // only while active: a removed or reloaded avatar is freed after its subscriptions end
+    const SharedFrame* const* latest = nullptr;  // the avatar's io_latest() of `kind`, read without the avatar's lines
     StreamSubscriber subscriber;  // inactive once unsubscribed or closed
     StreamSubscriber fill_subscriber;  // active while it takes interpolated frames
     FrameRef pending, inflight;  // inflight: in the batch being written
