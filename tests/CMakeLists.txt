@@ -124,6 +124,11 @@ if(POSECAST_BUILD_APPS)
   if(POSECAST_BUILD_BENCH)
     posecast_test(loadtest_cpu_usage_test SOURCES loadtest/cpu_usage_test.cpp ${PROJECT_SOURCE_DIR}/bench/loadtest/cpu_usage.cpp
                   LIBS fmt::fmt Threads::Threads)
+    # Starts the bare bound (posecast-loadtest --bare-server) and two loopback clients; about 0.3 s.
+    posecast_test(loadtest_bare_server_test SOURCES loadtest/bare_server_test.cpp LIBS posecast_proto)
+    target_compile_definitions(loadtest_bare_server_test PRIVATE POSECAST_LOADTEST_BIN="$<TARGET_FILE:posecast-loadtest>")
+    add_dependencies(loadtest_bare_server_test posecast-loadtest)
+    set_tests_properties(loadtest_bare_server_test PROPERTIES TIMEOUT 60)
     # Installs this build into a temporary prefix and runs only what was
     # installed (needs every binary, the load test included). About 3 s.
     add_test(NAME install_test COMMAND ${PROJECT_SOURCE_DIR}/tests/install/install_test.sh ${PROJECT_BINARY_DIR}

@@ -273,6 +273,10 @@ class BareServer {
 }  // namespace
 
 nlohmann::json run_bare_server(const BareServerOptions& o) {
+  // A write to a client that has closed and reset its connection fails with
+  // EPIPE, and the client is dropped: without this, the SIGPIPE it raises
+  // ended the process, as it would posecast-server's (server/main.cpp).
+  ::signal(SIGPIPE, SIG_IGN);
   BareServer s(o);
   std::printf("listening on 127.0.0.1:%u\n", unsigned(s.port()));
   std::fflush(stdout);
