@@ -243,19 +243,23 @@ class AvatarSim final {
   // From here to mixer_, what a tick reads and writes, in this order, so
   // that a plain clip update touches a few adjacent lines of the avatar
   // (prefetched whole, from its start) and nothing of the cold state (fill,
-  // live poses and commands do). First what the tick only reads, set at
-  // construction. Not aligned to a line: measured, an alignas(64) (which
-  // aligned the whole avatar, then 6.4 KB) ticked slower at 12,000 avatars.
+  // live poses and commands do). First, on a line of its own, what the tick
+  // only reads, set before it runs the avatar: the fan-out reads the cold
+  // state's address there every round, and finds the line in its cache
+  // instead of taking it from the tick's core.
   const std::unique_ptr<Cold> cold_;
-  uint32_t id_;
-  int32_t priority_ = 0;  // spec().priority, which the tick budget reads of every avatar
-  bool relayed_ = false;
   const anim::Skeleton* skeleton_ = nullptr;
   std::shared_ptr<const proto::PoseLayout> layout_;  // immutable, maybe shared with other avatars
+  LivePoseSource* live_ = nullptr;  // set_live_source, before the tick starts
+  uint32_t id_;
+  int32_t priority_ = 0;  // spec().priority, which the tick budget reads of every avatar
+  int root_node_ = -1;  // the node root motion reads (-1: no joint, root motion does nothing)
+  bool relayed_ = false;
 
  public:
   // Mirrors of the playback state for `list` (relaxed; tick thread writes).
-  std::atomic<int> current_clip{0};  // the dominant layer's (PROTOCOL.md §6)
+  // The next line: the tick writes from here on.
+  alignas(64) std::atomic<int> current_clip{0};  // the dominant layer's (PROTOCOL.md §6)
   std::atomic<bool> current_blended{false};
   std::atomic<double> current_rate{1};
   std::atomic<bool> current_paused{false};
@@ -288,13 +292,10 @@ class AvatarSim final {
   // ahead_tick_; a command in between rewinds it to `behind` first, so that
   // it shows in its own tick's frame as without fill.
   uint64_t ahead_tick_ = 0;
-  // Root motion (anim/root_motion.h): the mode, the node it reads (-1: no
-  // joint, root motion does nothing), and the world transform it integrates
-  // in double (y stays 0: the motion is horizontal).
+  // Root motion (anim/root_motion.h): the mode and the world transform it
+  // integrates in double (y stays 0: the motion is horizontal).
   anim::RootMotionMode root_motion_ = anim::RootMotionMode::kOff;
-  int root_node_ = -1;
   anim::PlanarMotion world_;
-  LivePoseSource* live_ = nullptr;
   FrameInfo frame_;  // of the pose this tick encodes
   std::array<PoseStream, kStreamKinds> streams_;
   anim::Mixer mixer_;  // last: its state and first slot lead the slots it seldom uses

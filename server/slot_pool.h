@@ -5,7 +5,9 @@
 // one after another in memory, in the order they were made, whatever else
 // is allocated between them: for AvatarSim, the order the tick runs them
 // (by id), so that a tick streams its avatars' state (BENCHMARKS.md "Avatar
-// state contiguous"). A chunk is given back once its last object is.
+// state contiguous"). Freed slots are taken again first, so after removes
+// and reloads (whose new avatar is made while the old one lives) later ids
+// fill earlier holes. A chunk is given back once its last object is.
 //
 // Thread-safe (one mutex): objects are made and freed by the I/O thread,
 // the scene editor's worker and tests, never by the tick.
@@ -21,8 +23,8 @@ class SlotPool {
  public:
   static constexpr std::size_t kSlotsPerChunk = 64;  // one bit each in a chunk's free mask
 
-  // slot_bytes: the objects' size; align: their alignment (at most
-  // __STDCPP_DEFAULT_NEW_ALIGNMENT__, what the chunks are allocated with).
+  // slot_bytes: the objects' size; align: their alignment, a power of two
+  // (std::bad_alloc otherwise). Each slot starts on a multiple of it.
   SlotPool(std::size_t slot_bytes, std::size_t align);
   SlotPool(const SlotPool&) = delete;
   SlotPool& operator=(const SlotPool&) = delete;
@@ -30,17 +32,23 @@ class SlotPool {
 
   // Storage for one object (throws std::bad_alloc as operator new does).
   void* allocate();
-  // p from allocate() of this pool.
+  // p from allocate() of this pool; anything else (nullptr, another
+  // pointer) frees nothing.
   void release(void* p) noexcept;
   // Chunks held, and slots given out (for tests).
   std::size_t chunk_count() const;
   std::size_t slots_in_use() const;
 
  private:
-  struct Chunk {
-    std::unique_ptr<std::byte[]> storage;  // kSlotsPerChunk slots
-    uint64_t free = ~uint64_t{0};          // bit k: slot k is free
+  struct AlignedDelete {
+    std::align_val_t align;
+    void operator()(std::byte* p) const { ::operator delete[](p, align); }
   };
+  struct Chunk {
+    std::unique_ptr<std::byte[], AlignedDelete> storage;  // kSlotsPerChunk slots
+    uint64_t free = ~uint64_t{0};                         // bit k: slot k is free
+  };
+  std::align_val_t align_{};
   std::size_t slot_bytes_ = 0;
   mutable std::mutex mutex_;
   std::vector<Chunk> chunks_;  // oldest first

@@ -65,19 +65,43 @@ TEST(SlotPool, AChunkGoesBackWithItsLastObject) {
   for (std::size_t i = 0; i < kPerChunk + 1; ++i) slots.push_back(pool.allocate());
   EXPECT_EQ(pool.chunk_count(), 2u);
   pool.release(slots.back());  // the second chunk's only object
+  slots.pop_back();
   EXPECT_EQ(pool.chunk_count(), 1u);
-  pool.release(nullptr);  // as operator delete(nullptr): nothing
-  int elsewhere = 0;
-  pool.release(&elsewhere);  // not the pool's: nothing
-  EXPECT_EQ(pool.slots_in_use(), kPerChunk);
-  for (std::size_t i = 0; i < kPerChunk; ++i) pool.release(slots[i]);
+  for (void* p : slots) pool.release(p);
   EXPECT_EQ(pool.chunk_count(), 0u);
 }
 
-TEST(SlotPool, AnAlignmentNewCannotGiveIsRefused) {
+// A pointer that is not the start of a slot frees nothing.
+TEST(SlotPool, WhatIsNotASlotsStartFreesNothing) {
+  SlotPool pool(32, 8);
+  void* a = pool.allocate();
+  void* b = pool.allocate();
+  pool.release(nullptr);  // as operator delete(nullptr)
+  int elsewhere = 0;
+  pool.release(&elsewhere);
+  pool.release(static_cast<std::byte*>(b) + 8);  // inside b
+  EXPECT_EQ(pool.slots_in_use(), 2u);
+  EXPECT_NE(pool.allocate(), b);  // b is still given out
+  EXPECT_EQ(pool.slots_in_use(), 3u);
+  pool.release(a);
+  pool.release(b);
+  EXPECT_EQ(pool.slots_in_use(), 1u);
+}
+
+// Slots of a line-aligned type start on a line, one rounded-up size apart.
+TEST(SlotPool, SlotsKeepTheirAlignment) {
+  SlotPool pool(100, 64);
+  std::vector<void*> slots;
+  for (std::size_t i = 0; i < kPerChunk + 2; ++i) slots.push_back(pool.allocate());
+  for (std::size_t i = 0; i < slots.size(); ++i) {
+    EXPECT_EQ(address(slots[i]) % 64, 0u) << i;
+    if (i + 1 < kPerChunk) {
+      EXPECT_EQ(address(slots[i + 1]) - address(slots[i]), 128u) << i;
+    }
+  }
+  for (void* p : slots) pool.release(p);
   EXPECT_THROW(SlotPool(64, 0), std::bad_alloc);
   EXPECT_THROW(SlotPool(64, 24), std::bad_alloc);  // not a power of two
-  EXPECT_THROW(SlotPool(64, 2 * __STDCPP_DEFAULT_NEW_ALIGNMENT__), std::bad_alloc);
 }
 
 // Several threads make and free at once (the I/O thread, the scene editor's
@@ -118,6 +142,8 @@ TEST(AvatarSimStorage, AFleetsTickStateIsOneArrayInTheOrderMade) {
   std::size_t adjacent = 0;
   for (std::size_t i = 0; i + 1 < fleet.size(); ++i)
     adjacent += address(fleet[i + 1].get()) - address(fleet[i].get()) == sizeof(AvatarSim);
+  // Each starts a cache line, whose bytes the tick only reads.
+  for (const auto& a : fleet) EXPECT_EQ(address(a.get()) % 64, 0u);
   // Every pair but where a chunk ends (and where the one avatar made before
   // this test, if any, moved the boundary).
   EXPECT_GE(adjacent, fleet.size() - 3);
