@@ -154,8 +154,8 @@ class AvatarSim final {
   // subscribers (made at first use), and the newest taken this fan-out round
   // per stream, or nullptr when nothing new was published.
   const std::shared_ptr<SharedFrames>& io_frames(StreamKind k);
-  // The fan-out writes io_latest every round: in the cold object, so that
-  // the two threads do not take turns owning a line.
+  // The fan-out writes io_latest every round, in the cold object, which the
+  // tick writes only for a command (the mixer-state record).
   std::array<const SharedFrame*, kStreamKinds>& io_latest() { return cold_->io_latest; }
   const std::array<const SharedFrame*, kStreamKinds>& io_latest() const { return cold_->io_latest; }
 
