@@ -9,8 +9,8 @@
 // and reloads (whose new avatar is made while the old one lives) later ids
 // fill earlier holes. A chunk is given back once its last object is.
 //
-// Thread-safe (one mutex): objects are made and freed by the I/O thread,
-// the scene editor's worker and tests, never by the tick.
+// Thread-safe (one mutex): AvatarSims are made and freed on the I/O thread
+// (tests make them on others), never by the tick.
 #include <cstddef>
 #include <cstdint>
 #include <memory>
