@@ -19,7 +19,7 @@ std::optional<std::string> SubscriptionSet::queue(Bytes message, bool is_reply) 
 }
 
 std::size_t SubscriptionSet::slot_bytes(const AvatarSim& avatar, StreamKind kind, bool udp) {
-  constexpr std::size_t kIndexEntryBytes = 64;  // its entry in active_, roughly
+  constexpr std::size_t kIndexEntryBytes = 64;  // its entries in active_ and inflight_, roughly
   // The two frames it may hold (pending, in flight): shared with the stream's
   // other subscribers, they usually cost far less, but a slow peer can hold
   // frames no one else does, and the budget is a bound.
@@ -63,6 +63,7 @@ SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, Stream
   account_.charge(s->charged);
   active_[avatar.id()] = s.get();
   subs_.push_back(std::move(s));
+  inflight_.reserve(subs_.size());  // no allocation in take_batch; moves a batch in flight's references, not its frames
   return existed ? Subscribed::kUpdated : Subscribed::kAdded;
 }
 
@@ -89,7 +90,8 @@ bool SubscriptionSet::unsubscribe(uint32_t avatar_id) {
 void SubscriptionSet::erase_inactive() {
   if (subs_.size() == active_.size()) return;
   std::erase_if(subs_, [this](const std::unique_ptr<Subscription>& s) {
-    if (s->subscriber.active() || s->inflight) return false;
+    if (s->subscriber.active()) return false;
+    pending_frames_ -= bool(s->pending);
     account_.release(s->charged);  // not from s->avatar: a removed avatar may be freed by now
     return true;
   });
@@ -125,6 +127,7 @@ void SubscriptionSet::offer_frames() {
       stats_.dropped_frames.fetch_add(dropped, std::memory_order_relaxed);
     }
     s.pending = FrameRef(*frame);
+    pending_frames_ += !had_pending;
     ++window_produced_;
   }
 }
@@ -146,7 +149,7 @@ void SubscriptionSet::write_done() {
   writing_ = false;
   for (const Queued& m : batch_messages_) account_.release(m.bytes->size());
   batch_messages_.clear();
-  for (auto& s : subs_) s->inflight.reset();  // back to its stream's spares for the next fan-out
+  inflight_.clear();  // back to their streams' spares for the next fan-out
   erase_inactive();
 }
 

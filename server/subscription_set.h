@@ -115,18 +115,19 @@ class SubscriptionSet {
     const SharedFrame* const* latest = nullptr;  // the avatar's io_latest() of `kind`, read without the avatar's lines
     StreamSubscriber subscriber;  // inactive once unsubscribed or closed
     StreamSubscriber fill_subscriber;  // active while it takes interpolated frames
-    FrameRef pending, inflight;  // inflight: in the batch being written
+    FrameRef pending;  // the newest frame not yet in a batch
     uint32_t divisor = 1;
     uint32_t last_offered = 0;  // sequence of the last frame offered to it
     StreamKind kind = StreamKind::kTrsQ;
     bool udp = false;
     bool has_offered = false;
     std::size_t charged = 0;  // slot bytes charged to the account, released when it is erased
-    // Keeps the frames of pending and inflight valid after the avatar is
-    // gone. Off the hot line, so declared after them: the destructor lets
-    // the frames go before it.
+    // Keeps the frames of pending and of the batch in flight valid after
+    // the avatar is gone. Off the hot line, so declared after pending, and
+    // the destructor lets the frame go first. A subscription in the batch in
+    // flight is not erased before write_done, which lets its frame go.
     std::shared_ptr<SharedFrames> frames;
-    ~Subscription() { pending.reset(), inflight.reset(); }
+    ~Subscription() { pending.reset(); }
     // Both counts released: after this nothing here points into the avatar.
     void end() { subscriber.reset(), fill_subscriber.reset(); }
   };
@@ -147,6 +148,17 @@ class SubscriptionSet {
   std::vector<Queued> batch_messages_;
   std::vector<std::unique_ptr<Subscription>> subs_;       // in subscribe order; ended ones until erased
   std::unordered_map<uint32_t, Subscription*> active_;  // avatar id -> its one live subscription
+  // The frames of the batch in flight, in one array rather than in their
+  // subscriptions, so that write_done lets them go without visiting a
+  // subscription (a fan-out round touches each subscription's line once per
+  // pass: BENCHMARKS.md, "Two passes"). After subs_: destroyed before the
+  // subscriptions' SharedFrames. Reserved at subscribe, so take_batch does
+  // not allocate.
+  std::vector<FrameRef> inflight_;
+  // Subscriptions whose pending holds a frame: take_batch visits them only
+  // when there are some, so a write's completion, which always tries the
+  // next batch, usually visits none.
+  std::size_t pending_frames_ = 0;
   bool writing_ = false, released_ = false;
   Clock::time_point write_started_{};
   Clock::time_point window_start_ = Clock::now();
@@ -165,14 +177,20 @@ std::size_t SubscriptionSet::take_batch(Push&& push) {
     push(std::span<const std::byte>(*batch_messages_.back().bytes));
     ++buffers;
   }
-  uint64_t frames = 0;
-  for (auto& sp : subs_) {
-    Subscription& s = *sp;
-    if (!s.subscriber.active() || !s.pending) continue;
-    s.inflight = std::move(s.pending);
-    push(s.inflight->bytes());
-    ++frames;
+  if (pending_frames_ > 0) {
+    for (auto& sp : subs_) {
+      Subscription& s = *sp;
+      if (!s.pending) continue;
+      if (!s.subscriber.active()) {
+        s.pending.reset();  // ended since it was offered
+        continue;
+      }
+      push(s.pending->bytes());
+      inflight_.push_back(std::move(s.pending));
+    }
+    pending_frames_ = 0;
   }
+  const std::size_t frames = inflight_.size();
   buffers += frames;
   if (buffers == 0) return 0;
   writing_ = true;
