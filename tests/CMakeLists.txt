@@ -124,6 +124,7 @@ if(POSECAST_BUILD_APPS)
   if(POSECAST_BUILD_BENCH)
     posecast_test(loadtest_cpu_usage_test SOURCES loadtest/cpu_usage_test.cpp ${PROJECT_SOURCE_DIR}/bench/loadtest/cpu_usage.cpp
                   LIBS fmt::fmt Threads::Threads)
+    posecast_test(loadtest_largest_holding_test SOURCES loadtest/largest_holding_test.cpp)
     # Starts the bare bound (posecast-loadtest --bare-server) and two loopback clients; about 0.3 s.
     posecast_test(loadtest_bare_server_test SOURCES loadtest/bare_server_test.cpp LIBS posecast_proto)
     target_compile_definitions(loadtest_bare_server_test PRIVATE POSECAST_LOADTEST_BIN="$<TARGET_FILE:posecast-loadtest>")

@@ -7,7 +7,8 @@
 // skipped ticks, frames received vs expected, arrival jitter, dropped
 // frames, bytes/s, server CPU per tick and memory.
 // --sweep doubles N (then bisects) until the tick p99 exceeds the budget;
-// --sweep-clients does the same for M; --sweep-tick-threads measures N
+// --sweep-clients does the same for M (with --bare, then for the bare bound,
+// and compares what each holds); --sweep-tick-threads measures N
 // avatars with 1, 2, ... --tick-threads tick threads, one server each, back
 // to back, and prints the scaling.
 #include <array>
@@ -30,6 +31,7 @@
 #include "bench/loadtest/child_process.h"
 #include "bench/loadtest/client_fleet.h"
 #include "bench/loadtest/cpu_usage.h"
+#include "bench/loadtest/largest_holding.h"
 #include "client/connection.h"
 #include "posecast/version.h"
 
@@ -384,9 +386,23 @@ bool holds(const Options& o, const Measurement& m, bool clients_matter) {
   return ok;
 }
 
+// The bare bound's step holds as posecast's does: no missed tick (its late
+// tick), no drop, no gap, every client at least 98 % of its frames.
+bool bare_holds(const BareMeasurement& b) {
+  return b.error.empty() && b.server["missed_ticks"].get<uint64_t>() == 0 && b.server["dropped_frames"].get<uint64_t>() == 0 &&
+         b.fleet["gaps"].get<uint64_t>() == 0 && b.fleet["min_client_ratio"].get<double>() >= 0.98;
+}
+
+// --sweep-clients --bare: the bound swept the same way beside posecast, for
+// the issue's "what posecast holds within 90 % of what the bound holds
+// on the same machine in the same run". Bisected to 2.5 % rather than 5 %,
+// so that the ratio is known to a few percent.
+constexpr double kSweepResolution = 0.05, kBareSweepResolution = 0.025;
+
 int sweep(Options o, bool over_clients) {
   o.seconds = std::max(o.seconds, 300.0 / o.hz + 0.5);  // at least 300 ticks per step
-  int lo = 0, hi = 0, n = over_clients ? std::max(o.clients, 1) : std::max(o.avatars, 1);
+  const bool bare = o.bare && over_clients;
+  const double resolution = bare ? kBareSweepResolution : kSweepResolution;
   json steps = json::array();
   auto run = [&](int value) {
     const Measurement m = over_clients ? measure(o, o.avatars, value, false) : measure(o, value, o.clients, false);
@@ -399,21 +415,48 @@ int sweep(Options o, bool over_clients) {
                              ok ? "holds" : (m.ok ? "over" : m.error));
     return ok;
   };
-  for (int guard = 0; guard < 16; ++guard, n *= 2) {  // doubling
-    if (!run(n)) { hi = n; break; }
-    lo = n;
+  json bare_steps = json::array();
+  auto run_bare = [&](int clients) {
+    Options b = o;
+    b.clients = clients;
+    const BareMeasurement m = measure_bare(b);
+    const bool ok = bare_holds(m);
+    bare_steps.push_back({{"clients", clients}, {"holds", ok}, {"bare", m.server}, {"bare_fleet", m.fleet}, {"error", m.error}});
+    std::cerr << fmt::format("sweep: the bare bound, M={:<6} missed ticks {}  dropped {}  gaps {}  -> {}\n", clients,
+                             m.error.empty() ? m.server["missed_ticks"].get<uint64_t>() : 0,
+                             m.error.empty() ? m.server["dropped_frames"].get<uint64_t>() : 0,
+                             m.error.empty() ? m.fleet["gaps"].get<uint64_t>() : 0, ok ? "holds" : (m.error.empty() ? "over" : m.error));
+    return ok;
+  };
+  loadtest::LargestHolding search(over_clients ? o.clients : o.avatars, resolution), bare_search(o.clients, resolution);
+  // With --bare, posecast's and the bound's steps alternate, so that a
+  // machine that drifts (a shared VM's speed varies by tens of percent over
+  // minutes) moves both searches alike.
+  while (!search.done() || (bare && !bare_search.done())) {
+    if (!search.done()) search.record(run(search.next()));
+    if (bare && !bare_search.done()) bare_search.record(run_bare(bare_search.next()));
   }
-  while (hi > 0 && hi - lo > std::max(1, lo / 20)) {  // bisect to 5 %
-    const int mid = lo + (hi - lo) / 2;
-    (run(mid) ? lo : hi) = mid;
+  const int lo = search.lo, hi = search.hi;
+  json result{{"sweep", over_clients ? "clients" : "avatars"}, {"largest_holding", lo}, {"smallest_over", hi},
+              {"encoding", o.encoding}, {"transport", o.transport}, {"hz", o.hz},
+              {"budget_fraction", o.budget}, {"steps", steps}};
+  if (bare) {
+    result["bare"] = {{"largest_holding", bare_search.lo}, {"smallest_over", bare_search.hi}, {"steps", bare_steps}};
+    result["held_over_bare"] = bare_search.lo > 0 ? double(lo) / bare_search.lo : 0.0;
   }
-  const json result{{"sweep", over_clients ? "clients" : "avatars"}, {"largest_holding", lo}, {"encoding", o.encoding},
-                    {"transport", o.transport}, {"hz", o.hz},
-                    {"budget_fraction", o.budget}, {"steps", steps}};
   if (o.json) std::cout << result.dump() << "\n";
   else fmt::print("posecast-loadtest: the largest {} that holds at {} Hz ({} , p99 tick <= {:.0f} % of the period{}): {}\n",
                   over_clients ? "client count" : "avatar count", o.hz, o.encoding, o.budget * 100,
                   over_clients ? ", no late tick, no drop" : "", lo);
+  if (bare && !o.json) {
+    const json& b = result["bare"];
+    const int bare_lo = b["largest_holding"].get<int>(), bare_hi = b["smallest_over"].get<int>();
+    fmt::print("  the bare bound, the same fleet: holds {}{}; posecast holds {:.1f} % of it{}\n", bare_lo,
+               bare_hi > 0 ? fmt::format(" ({} over)", bare_hi) : std::string(" (none over)"), 100 * result["held_over_bare"].get<double>(),
+               hi > 0 && bare_hi > 0 && bare_lo > 0
+                   ? fmt::format(" (between {:.1f} and {:.1f} % with the steps over)", 100.0 * lo / bare_hi, 100.0 * hi / bare_lo)
+                   : std::string());
+  }
   return lo > 0 ? 0 : 1;
 }
 
@@ -503,7 +546,7 @@ int main(int argc, char** argv) {
   app.add_option("--server-bin", o.server_bin, "posecast-server to start (default: beside this binary, else in its build tree)");
   app.add_flag("--bare", o.bare,
                "Then run the same fleet against a bare epoll + writev server sending the same frames (the fan-out's "
-               "bound) and compare CPU per frame");
+               "bound) and compare CPU per frame; with --sweep-clients, sweep the bound too and compare what each holds");
   bool bare_server_mode = false;
   app.add_flag("--fleet", fleet_mode, "(internal) run as the client fleet process")->group("");
   app.add_flag("--bare-server", bare_server_mode, "(internal) run as the bare bound")->group("");
@@ -576,9 +619,9 @@ int main(int argc, char** argv) {
                                                      : int(std::max(1u, std::thread::hardware_concurrency()));
     return sweep_tick_threads(o, max_threads);
   }
-  if (o.bare && (!o.host.empty() || o.sweep || o.sweep_clients || o.transport != "tcp" || o.encoding != "TRS_Q" || o.clients == 0)) {
+  if (o.bare && (!o.host.empty() || o.sweep || o.transport != "tcp" || o.encoding != "TRS_Q" || o.clients == 0)) {
     std::cerr << "posecast-loadtest: --bare compares a started server's TRS_Q fan-out over tcp with the bound: no --host, "
-                 "sweep, other transport or encoding, and at least one client\n";
+                 "--sweep (--sweep-clients sweeps both), other transport or encoding, and at least one client\n";
     return 2;
   }
   if (o.sweep || o.sweep_clients) return sweep(o, o.sweep_clients);
