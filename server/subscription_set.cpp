@@ -1,5 +1,7 @@
 #include "server/subscription_set.h"
 
+#include <algorithm>
+
 #include <fmt/format.h>
 
 namespace posecast::server {
@@ -19,7 +21,9 @@ std::optional<std::string> SubscriptionSet::queue(Bytes message, bool is_reply) 
 }
 
 std::size_t SubscriptionSet::slot_bytes(const AvatarSim& avatar, StreamKind kind, bool udp) {
-  constexpr std::size_t kIndexEntryBytes = 64;  // its entries in active_ and inflight_, roughly
+  // Its entries in active_ (a node and a bucket, ~40 B), subs_ and
+  // inflight_ (8 B each, up to twice that with the vectors' growth), roughly.
+  constexpr std::size_t kIndexEntryBytes = 96;
   // The two frames it may hold (pending, in flight): shared with the stream's
   // other subscribers, they usually cost far less, but a slow peer can hold
   // frames no one else does, and the budget is a bound.
@@ -63,7 +67,10 @@ SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, Stream
   account_.charge(s->charged);
   active_[avatar.id()] = s.get();
   subs_.push_back(std::move(s));
-  inflight_.reserve(subs_.size());  // no allocation in take_batch; moves a batch in flight's references, not its frames
+  // No allocation in take_batch. Grown by doubling, as push_back would: a
+  // subscribe of K avatars reallocates (and moves a batch in flight's
+  // references, not its frames) about log K times, not K.
+  if (inflight_.capacity() < subs_.size()) inflight_.reserve(std::max(subs_.size(), 2 * inflight_.capacity()));
   return existed ? Subscribed::kUpdated : Subscribed::kAdded;
 }
 

@@ -280,3 +280,51 @@ TEST(SubscriptionSet, AFrameInFlightOutlivesLaterFanOutsAndItsAvatar) {
   EXPECT_EQ(in_flight[0][15], std::byte{51});
   s.write_done();
 }
+
+// A subscription that ends with a frame pending sends nothing more, and its
+// frame goes back to the stream at the next take: two later fan-outs find a
+// spare, so the stream holds two frames (the newest and one spare), not a
+// third for the ended subscription.
+TEST(SubscriptionSet, ASubscriptionEndedWithAFramePendingLetsItGoAtTheNextTake) {
+  Fixture f;
+  SubscriptionSet s(f.server_budget, f.limits, f.stats);
+  s.subscribe(f.a, StreamKind::kTrsQ, 1);
+  s.subscribe(f.b, StreamKind::kTrsQ, 1);
+  fan_out(f.a, 1, 16, std::byte{1});
+  fan_out(f.b, 1, 16, std::byte{2});
+  s.offer_frames();
+  EXPECT_TRUE(s.unsubscribe(f.a.id()));
+  const auto batch = take(s);
+  ASSERT_EQ(batch.size(), 1u) << "only the live subscription's frame";
+  EXPECT_EQ(batch[0][0], std::byte{2});
+  s.write_done();
+  fan_out(f.a, 2, 16);
+  fan_out(f.a, 3, 16);
+  EXPECT_EQ(f.a.io_frames(StreamKind::kTrsQ)->allocated(), 2u);
+  // With nothing offered since, a write's completion finds no batch.
+  EXPECT_TRUE(take(s).empty());
+  EXPECT_FALSE(s.writing());
+}
+
+// The frames of a batch in flight are let go at write_done, whichever of
+// its subscriptions ended meanwhile; a later batch takes only new frames.
+TEST(SubscriptionSet, WriteDoneLetsEveryFrameOfTheBatchGo) {
+  Fixture f;
+  SubscriptionSet s(f.server_budget, f.limits, f.stats);
+  s.subscribe(f.a, StreamKind::kTrsQ, 1);
+  s.subscribe(f.b, StreamKind::kTrsQ, 1);
+  fan_out(f.a, 1, 16);
+  fan_out(f.b, 1, 16);
+  s.offer_frames();
+  ASSERT_EQ(take(s).size(), 2u);
+  s.subscribe(f.a, StreamKind::kMat43Model, 1);  // a kind change while the batch is in flight
+  fan_out(f.a, 2, 16);
+  fan_out(f.a, 3, 16);
+  EXPECT_EQ(f.a.io_frames(StreamKind::kTrsQ)->allocated(), 3u) << "the frame in flight, the newest, a spare";
+  s.write_done();
+  for (uint32_t seq = 4; seq < 14; ++seq) fan_out(f.a, seq, 16);
+  EXPECT_EQ(f.a.io_frames(StreamKind::kTrsQ)->allocated(), 3u) << "later fan-outs allocate nothing";
+  fan_out(f.b, 2, 16);
+  s.offer_frames();
+  EXPECT_EQ(take(s).size(), 1u) << "b's new frame; a's TRS_Q subscription ended";
+}
