@@ -19,7 +19,7 @@ struct LargestHolding {
   int next() const { return hi > 0 ? lo + (hi - lo) / 2 : n_; }
   void record(bool held) {
     (held ? lo : hi) = next();
-    if (hi == 0) n_ *= 2, ++doublings_;
+    if (hi == 0 && ++doublings_ < kMaxDoublings) n_ *= 2;  // not past the last: start * 2^16 may overflow
   }
 
  private:

@@ -386,8 +386,9 @@ bool holds(const Options& o, const Measurement& m, bool clients_matter) {
   return ok;
 }
 
-// The bare bound's step holds as posecast's does: no missed tick (its late
-// tick), no drop, no gap, every client at least 98 % of its frames.
+// The bare bound's step holds as posecast's does, less the tick's p99 (the
+// bound has no tick to time): no missed tick (its late tick), no drop, no
+// gap, every client at least 98 % of its frames.
 bool bare_holds(const BareMeasurement& b) {
   return b.error.empty() && b.server["missed_ticks"].get<uint64_t>() == 0 && b.server["dropped_frames"].get<uint64_t>() == 0 &&
          b.fleet["gaps"].get<uint64_t>() == 0 && b.fleet["min_client_ratio"].get<double>() >= 0.98;
@@ -416,10 +417,12 @@ int sweep(Options o, bool over_clients) {
     return ok;
   };
   json bare_steps = json::array();
+  std::string bare_error;  // a step of the bound that did not run ends the sweep: it measured nothing
   auto run_bare = [&](int clients) {
     Options b = o;
     b.clients = clients;
     const BareMeasurement m = measure_bare(b);
+    if (!m.error.empty()) bare_error = m.error;
     const bool ok = bare_holds(m);
     bare_steps.push_back({{"clients", clients}, {"holds", ok}, {"bare", m.server}, {"bare_fleet", m.fleet}, {"error", m.error}});
     std::cerr << fmt::format("sweep: the bare bound, M={:<6} missed ticks {}  dropped {}  gaps {}  -> {}\n", clients,
@@ -435,6 +438,10 @@ int sweep(Options o, bool over_clients) {
   while (!search.done() || (bare && !bare_search.done())) {
     if (!search.done()) search.record(run(search.next()));
     if (bare && !bare_search.done()) bare_search.record(run_bare(bare_search.next()));
+    if (!bare_error.empty()) {
+      std::cerr << "posecast-loadtest: --bare: " << bare_error << "\n";
+      return 2;
+    }
   }
   const int lo = search.lo, hi = search.hi;
   json result{{"sweep", over_clients ? "clients" : "avatars"}, {"largest_holding", lo}, {"smallest_over", hi},
@@ -442,7 +449,7 @@ int sweep(Options o, bool over_clients) {
               {"budget_fraction", o.budget}, {"steps", steps}};
   if (bare) {
     result["bare"] = {{"largest_holding", bare_search.lo}, {"smallest_over", bare_search.hi}, {"steps", bare_steps}};
-    result["held_over_bare"] = bare_search.lo > 0 ? double(lo) / bare_search.lo : 0.0;
+    result["held_over_bare"] = bare_search.lo > 0 ? json(double(lo) / bare_search.lo) : json(nullptr);  // null: the bound held no step
   }
   if (o.json) std::cout << result.dump() << "\n";
   else fmt::print("posecast-loadtest: the largest {} that holds at {} Hz ({} , p99 tick <= {:.0f} % of the period{}): {}\n",
@@ -451,11 +458,14 @@ int sweep(Options o, bool over_clients) {
   if (bare && !o.json) {
     const json& b = result["bare"];
     const int bare_lo = b["largest_holding"].get<int>(), bare_hi = b["smallest_over"].get<int>();
-    fmt::print("  the bare bound, the same fleet: holds {}{}; posecast holds {:.1f} % of it{}\n", bare_lo,
-               bare_hi > 0 ? fmt::format(" ({} over)", bare_hi) : std::string(" (none over)"), 100 * result["held_over_bare"].get<double>(),
-               hi > 0 && bare_hi > 0 && bare_lo > 0
-                   ? fmt::format(" (between {:.1f} and {:.1f} % with the steps over)", 100.0 * lo / bare_hi, 100.0 * hi / bare_lo)
-                   : std::string());
+    if (bare_lo == 0)
+      fmt::print("  the bare bound, the same fleet: held no step ({} over)\n", bare_hi);
+    else
+      fmt::print("  the bare bound, the same fleet: holds {}{}; posecast holds {:.1f} % of it{}\n", bare_lo,
+                 bare_hi > 0 ? fmt::format(" ({} over)", bare_hi) : std::string(" (none over)"), 100.0 * lo / bare_lo,
+                 hi > 0 && bare_hi > 0
+                     ? fmt::format(" (between {:.1f} and {:.1f} % with the steps over)", 100.0 * lo / bare_hi, 100.0 * hi / bare_lo)
+                     : std::string());
   }
   return lo > 0 ? 0 : 1;
 }
