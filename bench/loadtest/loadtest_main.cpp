@@ -422,13 +422,12 @@ int sweep(Options o, bool over_clients) {
     Options b = o;
     b.clients = clients;
     const BareMeasurement m = measure_bare(b);
-    if (!m.error.empty()) bare_error = m.error;
+    if (!m.error.empty()) return bare_error = m.error, false;
     const bool ok = bare_holds(m);
-    bare_steps.push_back({{"clients", clients}, {"holds", ok}, {"bare", m.server}, {"bare_fleet", m.fleet}, {"error", m.error}});
+    bare_steps.push_back({{"clients", clients}, {"holds", ok}, {"bare", m.server}, {"bare_fleet", m.fleet}});
     std::cerr << fmt::format("sweep: the bare bound, M={:<6} missed ticks {}  dropped {}  gaps {}  -> {}\n", clients,
-                             m.error.empty() ? m.server["missed_ticks"].get<uint64_t>() : 0,
-                             m.error.empty() ? m.server["dropped_frames"].get<uint64_t>() : 0,
-                             m.error.empty() ? m.fleet["gaps"].get<uint64_t>() : 0, ok ? "holds" : (m.error.empty() ? "over" : m.error));
+                             m.server["missed_ticks"].get<uint64_t>(), m.server["dropped_frames"].get<uint64_t>(),
+                             m.fleet["gaps"].get<uint64_t>(), ok ? "holds" : "over");
     return ok;
   };
   loadtest::LargestHolding search(over_clients ? o.clients : o.avatars, resolution), bare_search(o.clients, resolution);
@@ -456,8 +455,7 @@ int sweep(Options o, bool over_clients) {
                   over_clients ? "client count" : "avatar count", o.hz, o.encoding, o.budget * 100,
                   over_clients ? ", no late tick, no drop" : "", lo);
   if (bare && !o.json) {
-    const json& b = result["bare"];
-    const int bare_lo = b["largest_holding"].get<int>(), bare_hi = b["smallest_over"].get<int>();
+    const int bare_lo = bare_search.lo, bare_hi = bare_search.hi;
     if (bare_lo == 0)
       fmt::print("  the bare bound, the same fleet: held no step ({} over)\n", bare_hi);
     else
