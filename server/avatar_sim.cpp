@@ -110,6 +110,7 @@ PoseStream& AvatarSim::enable_stream(StreamKind k) {
   s.enable(max_frame_bytes(k));
   // Release: the buffers happen-before the tick's acquire of the bit.
   enabled_kinds_.fetch_or(uint8_t(1u << std::size_t(k)), std::memory_order_release);
+  cold_->io_enabled_kinds |= uint8_t(1u << std::size_t(k));
   return s;
 }
 

@@ -158,6 +158,11 @@ class AvatarSim final {
   // tick writes only for a command (the mixer-state record).
   std::array<const SharedFrame*, kStreamKinds>& io_latest() { return cold_->io_latest; }
   const std::array<const SharedFrame*, kStreamKinds>& io_latest() const { return cold_->io_latest; }
+  // I/O thread: bit k set once stream k is enabled (enable_stream). The
+  // fan-out's copy of enabled_kinds_, on io_latest's line: it looks at the
+  // enabled streams only, not at each of the five streams' lines, nor at the
+  // line the tick writes.
+  unsigned io_enabled_kinds() const { return cold_->io_enabled_kinds; }
 
   // Held by a VMC input, whose port keeps a pointer to it from start-up on:
   // remove_avatar and reload refuse it. (The VMC output, the NATS publisher
@@ -228,7 +233,10 @@ class AvatarSim final {
     std::vector<std::unique_ptr<const anim::Clip>> additive_clips;  // per clip, I/O thread
     std::shared_ptr<const std::vector<std::byte>> skeleton_message;
     std::array<std::shared_ptr<SharedFrames>, kStreamKinds> io_frames;
-    std::array<const SharedFrame*, kStreamKinds> io_latest{};
+    // The fan-out's line: written every round by the I/O thread, so on a
+    // line of its own, apart from the mixer history the tick writes.
+    alignas(64) std::array<const SharedFrame*, kStreamKinds> io_latest{};
+    uint8_t io_enabled_kinds = 0;
     MixerStateHistory mixer_history;
     AvatarCommand requested_layers;
     bool pinned = false;

@@ -1,6 +1,7 @@
 #include "server/session_registry.h"
 
 #include <algorithm>
+#include <bit>
 #include <chrono>
 #include <utility>
 
@@ -55,7 +56,9 @@ void SessionRegistry::fan_out() {
   for (auto& a : avatars_) {
     if (!a) continue;  // removed
     std::array<const SharedFrame*, kStreamKinds>& latest = a->io_latest();
-    for (std::size_t k = 0; k < kStreamKinds; ++k) {
+    // A stream never enabled has no frames: its io_latest stays nullptr.
+    for (unsigned enabled = a->io_enabled_kinds(); enabled != 0; enabled &= enabled - 1) {
+      const auto k = std::size_t(std::countr_zero(enabled));
       PoseStream& s = a->stream(StreamKind(k));
       const PoseStream::Slot* slot = s.subscribers.load(std::memory_order_relaxed) > 0 ? s.take_latest() : nullptr;
       // Copied once here; every subscriber of the stream shares the copy.
