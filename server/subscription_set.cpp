@@ -21,13 +21,15 @@ std::optional<std::string> SubscriptionSet::queue(Bytes message, bool is_reply) 
 }
 
 std::size_t SubscriptionSet::slot_bytes(const AvatarSim& avatar, StreamKind kind, bool udp) {
-  // Its entries in active_ (a node and a bucket, ~40 B), subs_ and
-  // inflight_ (8 B each, up to twice that with the vectors' growth), roughly.
-  constexpr std::size_t kIndexEntryBytes = 96;
+  // Its entry in active_ (a node and a bucket), roughly.
+  constexpr std::size_t kIndexEntryBytes = 48;
+  // Its records in subs_, fanout_ and inflight_, twice over with the
+  // vectors' growth.
+  constexpr std::size_t kRecordBytes = 2 * (sizeof(Subscription) + sizeof(FanoutState) + sizeof(FrameRef));
   // The two frames it may hold (pending, in flight): shared with the stream's
   // other subscribers, they usually cost far less, but a slow peer can hold
   // frames no one else does, and the budget is a bound.
-  return sizeof(Subscription) + kIndexEntryBytes + (udp ? 0 : 2 * avatar.max_frame_bytes(kind));
+  return kRecordBytes + kIndexEntryBytes + (udp ? 0 : 2 * avatar.max_frame_bytes(kind));
 }
 
 std::size_t SubscriptionSet::subscribe_cost(std::span<AvatarSim* const> avatars, StreamKind kind, bool udp) const {
@@ -35,7 +37,8 @@ std::size_t SubscriptionSet::subscribe_cost(std::span<AvatarSim* const> avatars,
   for (const AvatarSim* a : avatars) {
     const auto it = active_.find(a->id());
     if (it == active_.end()) cost += a->skeleton_message()->size();
-    if (it == active_.end() || it->second->kind != kind || it->second->udp != udp) cost += slot_bytes(*a, kind, udp);
+    if (it == active_.end() || subs_[it->second].kind != kind || fanout_[it->second].udp != udp)
+      cost += slot_bytes(*a, kind, udp);
   }
   return cost;
 }
@@ -44,29 +47,30 @@ SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, Stream
                                                        bool fill) {
   if (released_) return Subscribed::kClosed;
   const auto it = active_.find(avatar.id());
-  if (it != active_.end() && it->second->kind == kind && it->second->udp == udp) {
-    it->second->divisor = divisor;  // same slots, same stream: nothing to allocate
-    set_fill(*it->second, fill);
+  if (it != active_.end() && subs_[it->second].kind == kind && fanout_[it->second].udp == udp) {
+    fanout_[it->second].divisor = divisor;  // same slots, same stream: nothing to allocate
+    set_fill(it->second, fill);
     return Subscribed::kUpdated;
   }
   // Another kind for this avatar: the old subscription ends (its slots are
   // freed once no batch holds them) and a new one takes its place.
   const bool existed = unsubscribe(avatar.id());
-  auto s = std::make_unique<Subscription>();
-  s->avatar = &avatar;
-  s->kind = kind;
-  s->latest = &avatar.io_latest()[std::size_t(kind)];
-  s->divisor = divisor;
-  s->udp = udp;
-  if (!udp) s->frames = avatar.io_frames(kind);
+  const std::size_t i = subs_.size();
+  Subscription& s = subs_.emplace_back();
+  FanoutState& f = fanout_.emplace_back();
+  s.avatar = &avatar;
+  s.kind = kind;
+  f.latest = &avatar.io_latest()[std::size_t(kind)];
+  f.divisor = divisor;
+  f.udp = udp;
+  if (!udp) s.frames = avatar.io_frames(kind);
   PoseStream& stream = avatar.enable_stream(kind);
-  s->subscriber = StreamSubscriber(stream);
-  set_fill(*s, fill);
+  s.subscriber = StreamSubscriber(stream);
+  set_fill(i, fill);
   // The caller checked the budgets with subscribe_cost; released in erase_inactive.
-  s->charged = slot_bytes(avatar, kind, udp);
-  account_.charge(s->charged);
-  active_[avatar.id()] = s.get();
-  subs_.push_back(std::move(s));
+  s.charged = slot_bytes(avatar, kind, udp);
+  account_.charge(s.charged);
+  active_[avatar.id()] = i;
   // No allocation in take_batch. Grown by doubling, as push_back would: a
   // subscribe of K avatars reallocates (and moves a batch in flight's
   // references, not its frames) about log K times, not K.
@@ -77,48 +81,68 @@ SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, Stream
 std::optional<SubscriptionSet::Params> SubscriptionSet::params(uint32_t avatar_id) const {
   const auto it = active_.find(avatar_id);
   if (it == active_.end()) return std::nullopt;
-  return Params{it->second->kind, it->second->divisor, it->second->udp, it->second->fill_subscriber.active()};
+  const FanoutState& f = fanout_[it->second];
+  return Params{subs_[it->second].kind, f.divisor, f.udp, f.fill};
 }
 
-void SubscriptionSet::set_fill(Subscription& s, bool fill) {
-  if (fill == s.fill_subscriber.active()) return;
+void SubscriptionSet::set_fill(std::size_t i, bool fill) {
+  if (fill == fanout_[i].fill) return;
+  fanout_[i].fill = fill;
+  Subscription& s = subs_[i];
   if (!fill) return s.fill_subscriber.reset();
   s.fill_subscriber = s.avatar->subscribe_fill(s.kind);
+}
+
+void SubscriptionSet::end(std::size_t i) {
+  subs_[i].subscriber.reset();
+  subs_[i].fill_subscriber.reset();
+  fanout_[i].latest = nullptr;
+  fanout_[i].fill = false;
 }
 
 bool SubscriptionSet::unsubscribe(uint32_t avatar_id) {
   const auto it = active_.find(avatar_id);
   if (it == active_.end()) return false;
-  it->second->end();
+  end(it->second);
   active_.erase(it);
   return true;
 }
 
 void SubscriptionSet::erase_inactive() {
   if (subs_.size() == active_.size()) return;
-  std::erase_if(subs_, [this](const std::unique_ptr<Subscription>& s) {
-    if (s->subscriber.active()) return false;
-    pending_frames_ -= bool(s->pending);
-    account_.release(s->charged);  // not from s->avatar: a removed avatar may be freed by now
-    return true;
-  });
+  // Both arrays closed up in step; the live ones that move get their new index.
+  std::size_t kept = 0;
+  for (std::size_t i = 0; i < subs_.size(); ++i) {
+    if (!fanout_[i].live()) {
+      pending_frames_ -= bool(fanout_[i].pending);
+      fanout_[i].pending.reset();  // before its SharedFrames may go with subs_[i]
+      account_.release(subs_[i].charged);  // not from the avatar: a removed avatar may be freed by now
+      continue;
+    }
+    if (kept != i) {
+      fanout_[kept] = std::move(fanout_[i]);
+      subs_[kept] = std::move(subs_[i]);
+      active_[subs_[kept].avatar->id()] = kept;
+    }
+    ++kept;
+  }
+  fanout_.erase(fanout_.begin() + std::ptrdiff_t(kept), fanout_.end());
+  subs_.erase(subs_.begin() + std::ptrdiff_t(kept), subs_.end());
 }
 
 std::vector<uint32_t> SubscriptionSet::subscribed_ids() const {
   std::vector<uint32_t> ids;
   ids.reserve(active_.size());
-  for (const auto& s : subs_)
-    if (s->subscriber.active()) ids.push_back(s->avatar->id());  // in subscribe order
+  for (std::size_t i = 0; i < subs_.size(); ++i)
+    if (fanout_[i].live()) ids.push_back(subs_[i].avatar->id());  // in subscribe order
   return ids;
 }
 
 void SubscriptionSet::offer_frames() {
-  for (auto& sp : subs_) {
-    Subscription& s = *sp;
-    if (!s.subscriber.active() || s.udp) continue;
+  for (FanoutState& s : fanout_) {
+    if (!s.live() || s.udp) continue;
     const SharedFrame* frame = *s.latest;
-    if (frame == nullptr || frame->sequence() % s.divisor != 0 || (frame->interpolated() && !s.fill_subscriber.active()))
-      continue;
+    if (frame == nullptr || frame->sequence() % s.divisor != 0 || (frame->interpolated() && !s.fill)) continue;
     // Frames of this subscription that never reached it: the tick published
     // more than one between two fan-outs (after a late tick), so only the
     // newest was taken. Sequences are u32 and wrap.
@@ -162,7 +186,7 @@ void SubscriptionSet::write_done() {
 
 void SubscriptionSet::release_all() {
   released_ = true;
-  for (auto& [id, s] : active_) s->end();
+  for (const auto& [id, i] : active_) end(i);
   active_.clear();
 }
 

@@ -86,8 +86,8 @@ class SubscriptionSet {
   // The live UDP subscriptions: f(AvatarSim&, divisor).
   template <typename F>
   void for_each_udp(F&& f) const {
-    for (const auto& s : subs_)
-      if (s->udp && s->subscriber.active()) f(*s->avatar, s->divisor);
+    for (std::size_t i = 0; i < fanout_.size(); ++i)
+      if (fanout_[i].udp && fanout_[i].live()) f(*subs_[i].avatar, fanout_[i].divisor);
   }
   // Why the peer is too slow to keep, or nothing. Also rolls the drop window.
   std::optional<std::string> slow_verdict(Clock::time_point now);
@@ -108,35 +108,48 @@ class SubscriptionSet {
   std::size_t queued_messages() const { return queue_.size(); }
 
  private:
-  // The fields a fan-out reads and writes come first, and a subscription
-  // starts a cache line: offer_frames and take_batch touch one line of it.
-  struct alignas(64) Subscription {
-    AvatarSim* avatar = nullptr;  // only while active: a removed or reloaded avatar is freed after its subscriptions end
-    const SharedFrame* const* latest = nullptr;  // the avatar's io_latest() of `kind`, read without the avatar's lines
-    StreamSubscriber subscriber;  // inactive once unsubscribed or closed
-    StreamSubscriber fill_subscriber;  // active while it takes interpolated frames
+  // What the fan-out reads and writes of a subscription. All of a set's are
+  // in one array in subscribe order, two to a line, which offer_frames and
+  // take_batch read front to back: a round's two passes touch half a line
+  // per subscription, in sequence, instead of a line of a separate object
+  // each (BENCHMARKS.md, "Subscriptions in one array").
+  struct alignas(32) FanoutState {
+    // The avatar's io_latest() of the subscription's kind, read without the
+    // avatar's lines; nullptr once the subscription ended (unsubscribed or
+    // closed): it is erased after the next write.
+    const SharedFrame* const* latest = nullptr;
     FrameRef pending;  // the newest frame not yet in a batch
     uint32_t divisor = 1;
     uint32_t last_offered = 0;  // sequence of the last frame offered to it
-    StreamKind kind = StreamKind::kTrsQ;
     bool udp = false;
+    bool fill = false;  // it takes interpolated frames (it holds a fill count: Subscription::fill_subscriber)
     bool has_offered = false;
+    bool live() const { return latest != nullptr; }
+  };
+  static_assert(sizeof(FanoutState) == 32, "two to a cache line");
+  // The rest of the subscription at the same index of subs_: what
+  // subscribing, listing and erasing read.
+  struct Subscription {
+    AvatarSim* avatar = nullptr;  // only while live: a removed or reloaded avatar is freed after its subscriptions end
+    StreamSubscriber subscriber;  // held while live
+    StreamSubscriber fill_subscriber;  // held while FanoutState::fill
+    StreamKind kind = StreamKind::kTrsQ;
     std::size_t charged = 0;  // slot bytes charged to the account, released when it is erased
     // Keeps the frames of pending and of the batch in flight valid after
-    // the avatar is gone. Off the hot line, so declared after pending, and
-    // the destructor lets the frame go first. A subscription in the batch in
-    // flight is not erased before write_done, which lets its frame go.
+    // the avatar is gone: fanout_ and inflight_, declared after subs_, let
+    // their frames go first. A subscription in the batch in flight is not
+    // erased before write_done, which lets its frame go.
     std::shared_ptr<SharedFrames> frames;
-    ~Subscription() { pending.reset(); }
-    // Both counts released: after this nothing here points into the avatar.
-    void end() { subscriber.reset(), fill_subscriber.reset(); }
   };
   struct Queued {
     Bytes bytes;
     bool is_reply = false;
   };
   static std::size_t slot_bytes(const AvatarSim& avatar, StreamKind kind, bool udp);
-  static void set_fill(Subscription& s, bool fill);
+  void set_fill(std::size_t i, bool fill);
+  // Ends subscription i: both counts released, so that nothing here points
+  // into the avatar after this.
+  void end(std::size_t i);
   // Frees subscriptions that ended and are in no batch; runs after each write.
   void erase_inactive();
 
@@ -146,8 +159,11 @@ class SubscriptionSet {
   std::deque<Queued> queue_;
   std::size_t queued_replies_ = 0;
   std::vector<Queued> batch_messages_;
-  std::vector<std::unique_ptr<Subscription>> subs_;       // in subscribe order; ended ones until erased
-  std::unordered_map<uint32_t, Subscription*> active_;  // avatar id -> its one live subscription
+  // Subscription i is subs_[i] and fanout_[i], in subscribe order; ended
+  // ones until erased.
+  std::vector<Subscription> subs_;
+  std::vector<FanoutState> fanout_;
+  std::unordered_map<uint32_t, std::size_t> active_;  // avatar id -> index of its one live subscription
   // The frames of the batch in flight, in one array rather than in their
   // subscriptions, so that write_done lets them go without visiting a
   // subscription (a fan-out round touches each subscription's line once per
@@ -178,15 +194,14 @@ std::size_t SubscriptionSet::take_batch(Push&& push) {
     ++buffers;
   }
   if (pending_frames_ > 0) {
-    for (auto& sp : subs_) {
-      Subscription& s = *sp;
-      if (!s.pending) continue;
-      if (!s.subscriber.active()) {
-        s.pending.reset();  // ended since it was offered
+    for (FanoutState& f : fanout_) {
+      if (!f.pending) continue;
+      if (!f.live()) {
+        f.pending.reset();  // ended since it was offered
         continue;
       }
-      push(s.pending->bytes());
-      inflight_.push_back(std::move(s.pending));
+      push(f.pending->bytes());
+      inflight_.push_back(std::move(f.pending));
     }
     pending_frames_ = 0;
   }
