@@ -233,11 +233,11 @@ class AvatarSim final {
     std::vector<std::unique_ptr<const anim::Clip>> additive_clips;  // per clip, I/O thread
     std::shared_ptr<const std::vector<std::byte>> skeleton_message;
     std::array<std::shared_ptr<SharedFrames>, kStreamKinds> io_frames;
-    // The fan-out's line: written every round by the I/O thread, so on a
-    // line of its own, apart from the mixer history the tick writes.
+    // The fan-out's line, written every round by the I/O thread: a line of
+    // its own, and the mixer history the tick writes starts the next.
     alignas(64) std::array<const SharedFrame*, kStreamKinds> io_latest{};
     uint8_t io_enabled_kinds = 0;
-    MixerStateHistory mixer_history;
+    alignas(64) MixerStateHistory mixer_history;
     AvatarCommand requested_layers;
     bool pinned = false;
     std::atomic<bool> relay_stale{false};

@@ -59,6 +59,7 @@ SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, Stream
   Subscription& s = subs_.emplace_back();
   FanoutState& f = fanout_.emplace_back();
   s.avatar = &avatar;
+  s.avatar_id = avatar.id();
   s.kind = kind;
   f.latest = &avatar.io_latest()[std::size_t(kind)];
   f.divisor = divisor;
@@ -93,7 +94,7 @@ void SubscriptionSet::set_fill(std::size_t i, bool fill) {
   s.fill_subscriber = s.avatar->subscribe_fill(s.kind);
 }
 
-void SubscriptionSet::end(std::size_t i) {
+void SubscriptionSet::end_subscription(std::size_t i) {
   subs_[i].subscriber.reset();
   subs_[i].fill_subscriber.reset();
   fanout_[i].latest = nullptr;
@@ -103,7 +104,7 @@ void SubscriptionSet::end(std::size_t i) {
 bool SubscriptionSet::unsubscribe(uint32_t avatar_id) {
   const auto it = active_.find(avatar_id);
   if (it == active_.end()) return false;
-  end(it->second);
+  end_subscription(it->second);
   active_.erase(it);
   return true;
 }
@@ -122,7 +123,7 @@ void SubscriptionSet::erase_inactive() {
     if (kept != i) {
       fanout_[kept] = std::move(fanout_[i]);
       subs_[kept] = std::move(subs_[i]);
-      active_[subs_[kept].avatar->id()] = kept;
+      active_.find(subs_[kept].avatar_id)->second = kept;  // a live subscription is in active_
     }
     ++kept;
   }
@@ -134,7 +135,7 @@ std::vector<uint32_t> SubscriptionSet::subscribed_ids() const {
   std::vector<uint32_t> ids;
   ids.reserve(active_.size());
   for (std::size_t i = 0; i < subs_.size(); ++i)
-    if (fanout_[i].live()) ids.push_back(subs_[i].avatar->id());  // in subscribe order
+    if (fanout_[i].live()) ids.push_back(subs_[i].avatar_id);  // in subscribe order
   return ids;
 }
 
@@ -186,7 +187,7 @@ void SubscriptionSet::write_done() {
 
 void SubscriptionSet::release_all() {
   released_ = true;
-  for (const auto& [id, i] : active_) end(i);
+  for (const auto& [id, i] : active_) end_subscription(i);
   active_.clear();
 }
 

@@ -133,6 +133,7 @@ class SubscriptionSet {
     AvatarSim* avatar = nullptr;  // only while live: a removed or reloaded avatar is freed after its subscriptions end
     StreamSubscriber subscriber;  // held while live
     StreamSubscriber fill_subscriber;  // held while FanoutState::fill
+    uint32_t avatar_id = 0;
     StreamKind kind = StreamKind::kTrsQ;
     std::size_t charged = 0;  // slot bytes charged to the account, released when it is erased
     // Keeps the frames of pending and of the batch in flight valid after
@@ -147,9 +148,9 @@ class SubscriptionSet {
   };
   static std::size_t slot_bytes(const AvatarSim& avatar, StreamKind kind, bool udp);
   void set_fill(std::size_t i, bool fill);
-  // Ends subscription i: both counts released, so that nothing here points
-  // into the avatar after this.
-  void end(std::size_t i);
+  // Both counts released: after this nothing of subscription i points into
+  // its avatar.
+  void end_subscription(std::size_t i);
   // Frees subscriptions that ended and are in no batch; runs after each write.
   void erase_inactive();
 

@@ -329,12 +329,12 @@ TEST(SubscriptionSet, WriteDoneLetsEveryFrameOfTheBatchGo) {
   EXPECT_EQ(take(s).size(), 1u) << "b's new frame; a's TRS_Q subscription ended";
 }
 
-// Erasing an ended subscription closes up the set: the ones after it keep
-// what they were subscribed with, take their own frames, and can still be
-// found (changed, unsubscribed) by their avatar.
-TEST(SubscriptionSet, SubscriptionsAfterAnErasedOneKeepTheirParametersAndFrames) {
-  std::vector<LoadedAvatar> loaded = *load_scene(demo_scene(3));
-  AvatarSim a{0, loaded[0]}, b{1, loaded[1]}, c{2, loaded[2]};
+// Erasing ended subscriptions closes up the set: the ones after them keep
+// what they were subscribed with and their counts, take their own frames,
+// and are still found (changed, unsubscribed) by their avatar.
+TEST(SubscriptionSet, SubscriptionsAfterErasedOnesKeepTheirParametersAndFrames) {
+  std::vector<LoadedAvatar> loaded = *load_scene(demo_scene(4));
+  AvatarSim a{0, loaded[0]}, b{1, loaded[1]}, c{2, loaded[2]}, d{3, loaded[3]};
   MemoryBudget server_budget;
   PeerLimits limits;
   ServerStats stats;
@@ -342,10 +342,15 @@ TEST(SubscriptionSet, SubscriptionsAfterAnErasedOneKeepTheirParametersAndFrames)
   s.subscribe(a, StreamKind::kTrsQ, 1);
   s.subscribe(b, StreamKind::kTrsQ, 2, false, true);
   s.subscribe(c, StreamKind::kTrsQ, 1);
+  s.subscribe(d, StreamKind::kTrsQ, 1);
+  const std::size_t held_with_four = s.account().held();
   EXPECT_TRUE(s.unsubscribe(a.id()));
+  EXPECT_TRUE(s.unsubscribe(c.id()));
   ASSERT_FALSE(s.queue(message(4), true));
   ASSERT_EQ(take(s).size(), 1u);
-  s.write_done();  // erases a's subscription
+  s.write_done();  // erases a's and c's subscriptions
+  // Each of the two let go of at least its two frame slots.
+  EXPECT_LE(s.account().held() + 2 * 2 * a.max_frame_bytes(StreamKind::kTrsQ), held_with_four);
 
   const auto pb = s.params(b.id());
   ASSERT_TRUE(pb);
@@ -353,27 +358,30 @@ TEST(SubscriptionSet, SubscriptionsAfterAnErasedOneKeepTheirParametersAndFrames)
   EXPECT_EQ(pb->divisor, 2u);
   EXPECT_TRUE(pb->fill);
   EXPECT_FALSE(pb->udp);
-  ASSERT_TRUE(s.params(c.id()));
-  EXPECT_EQ(s.params(c.id())->divisor, 1u);
+  ASSERT_TRUE(s.params(d.id()));
+  EXPECT_EQ(s.params(d.id())->divisor, 1u);
   EXPECT_FALSE(s.params(a.id()));
-  EXPECT_EQ(s.subscribed_ids(), (std::vector<uint32_t>{b.id(), c.id()}));
+  EXPECT_FALSE(s.params(c.id()));
+  EXPECT_EQ(s.subscribed_ids(), (std::vector<uint32_t>{b.id(), d.id()}));
+  EXPECT_EQ(b.stream(StreamKind::kTrsQ).fill_subscribers.load(), 1u);
 
   fan_out(a, 2, 16, std::byte{1});
   fan_out(b, 2, 16, std::byte{2});
   fan_out(c, 2, 16, std::byte{3});
+  fan_out(d, 2, 16, std::byte{4});
   s.offer_frames();
   auto batch = take(s);
   ASSERT_EQ(batch.size(), 2u);
   EXPECT_EQ(batch[0][0], std::byte{2});
-  EXPECT_EQ(batch[1][0], std::byte{3});
+  EXPECT_EQ(batch[1][0], std::byte{4});
   s.write_done();
 
-  // Found by its avatar at its new place: the update reaches c, not b.
-  EXPECT_EQ(s.subscribe(c, StreamKind::kTrsQ, 3), SubscriptionSet::Subscribed::kUpdated);
-  EXPECT_EQ(s.params(c.id())->divisor, 3u);
+  // Found by its avatar at its new place: the update reaches d, not b.
+  EXPECT_EQ(s.subscribe(d, StreamKind::kTrsQ, 3), SubscriptionSet::Subscribed::kUpdated);
+  EXPECT_EQ(s.params(d.id())->divisor, 3u);
   EXPECT_EQ(s.params(b.id())->divisor, 2u);
-  EXPECT_TRUE(s.unsubscribe(c.id()));
+  EXPECT_TRUE(s.unsubscribe(d.id()));
   EXPECT_EQ(s.subscribed_ids(), (std::vector<uint32_t>{b.id()}));
   EXPECT_EQ(b.stream(StreamKind::kTrsQ).subscribers.load(), 1u);
-  EXPECT_EQ(c.stream(StreamKind::kTrsQ).subscribers.load(), 0u);
+  for (AvatarSim* gone : {&a, &c, &d}) EXPECT_EQ(gone->stream(StreamKind::kTrsQ).subscribers.load(), 0u);
 }
