@@ -59,7 +59,6 @@ SubscriptionSet::Subscribed SubscriptionSet::subscribe(AvatarSim& avatar, Stream
   Subscription& s = subs_.emplace_back();
   FanoutState& f = fanout_.emplace_back();
   s.avatar = &avatar;
-  s.avatar_id = avatar.id();
   s.kind = kind;
   f.latest = &avatar.io_latest()[std::size_t(kind)];
   f.divisor = divisor;
@@ -123,7 +122,7 @@ void SubscriptionSet::erase_inactive() {
     if (kept != i) {
       fanout_[kept] = std::move(fanout_[i]);
       subs_[kept] = std::move(subs_[i]);
-      active_.find(subs_[kept].avatar_id)->second = kept;  // a live subscription is in active_
+      active_.find(subs_[kept].avatar->id())->second = kept;  // a live subscription is in active_, its avatar alive
     }
     ++kept;
   }
@@ -135,7 +134,7 @@ std::vector<uint32_t> SubscriptionSet::subscribed_ids() const {
   std::vector<uint32_t> ids;
   ids.reserve(active_.size());
   for (std::size_t i = 0; i < subs_.size(); ++i)
-    if (fanout_[i].live()) ids.push_back(subs_[i].avatar_id);  // in subscribe order
+    if (fanout_[i].live()) ids.push_back(subs_[i].avatar->id());  // in subscribe order
   return ids;
 }
 

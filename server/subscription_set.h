@@ -133,7 +133,6 @@ class SubscriptionSet {
     AvatarSim* avatar = nullptr;  // only while live: a removed or reloaded avatar is freed after its subscriptions end
     StreamSubscriber subscriber;  // held while live
     StreamSubscriber fill_subscriber;  // held while FanoutState::fill
-    uint32_t avatar_id = 0;
     StreamKind kind = StreamKind::kTrsQ;
     std::size_t charged = 0;  // slot bytes charged to the account, released when it is erased
     // Keeps the frames of pending and of the batch in flight valid after

@@ -57,6 +57,8 @@ TEST(SubscriptionSet, ChargesWhatItHoldsAndReleasesEverything) {
     const std::size_t slots = 2 * f.a.max_frame_bytes(StreamKind::kMat43Model);
     EXPECT_GE(slots, 2 * 48 * f.a.joint_count());
     EXPECT_GE(s.account().held(), 1000 + slots);
+    if constexpr (sizeof(void*) == 8)
+      EXPECT_EQ(s.account().held(), 1000 + slots + 240) << "PROTOCOL.md §3: 240 bytes of bookkeeping per subscription";
     EXPECT_EQ(f.server_budget.used, s.account().held());
     // Written: the message is released, the subscription's slots stay.
     EXPECT_EQ(take(s).size(), 1u);
