@@ -71,6 +71,10 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   bool prepare_fanout(Clock::time_point now);
   virtual void write_fanout_batch() {}
   virtual void finish_fanout_write() {}
+  // A hint for the loops of steps 2 and 3, some sessions ahead: each step
+  // starts with a virtual call, whose vtable pointer is the object's first
+  // line.
+  void prefetch_vtable_pointer() const { __builtin_prefetch(this); }
 
   // Immediate close (reason logged); or send what is queued first, within flush_timeout.
   void close(std::string_view reason) final;

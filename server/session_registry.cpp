@@ -15,6 +15,21 @@
 
 namespace posecast::server {
 
+namespace {
+
+// The fan-out's loops over the sessions prefetch what the next ones will
+// read: a session is a pointer away, in memory no stride predicts, and the
+// kernel's sends of a round evict all of it before the next (BENCHMARKS.md,
+// "The next sessions prefetched"). A session's line with its subscription
+// arrays' pointers this many sessions ahead; then, once that line is in,
+// the array the step reads this many. A prepare step takes ~0.3 us, so four
+// of them cover a memory latency; the other two steps each make a system
+// call, longer still.
+constexpr std::size_t kPrefetchSessionAhead = 8;
+constexpr std::size_t kPrefetchArraysAhead = 4;
+
+}  // namespace
+
 tl::expected<int, std::string> check_io_threads(int threads) {
   if (threads < 1 || threads > kMaxIoThreads)
     return tl::unexpected(fmt::format("{} is out of 1..{} (the I/O thread plus its writers)", threads, kMaxIoThreads));
@@ -65,8 +80,13 @@ void SessionRegistry::fan_out() {
       latest[k] = slot ? &a->io_frames(StreamKind(k))->take(*slot) : nullptr;
     }
   }
-  for (std::size_t i = 0; i < sessions_.size(); ++i)
+  for (std::size_t i = 0; i < sessions_.size(); ++i) {
+    if (i + kPrefetchSessionAhead < sessions_.size())
+      sessions_[i + kPrefetchSessionAhead]->subscriptions().prefetch_array_pointers();
+    if (i + kPrefetchArraysAhead < sessions_.size())
+      sessions_[i + kPrefetchArraysAhead]->subscriptions().prefetch_fanout_states();
     if (Session& s = *sessions_[i]; s.prepare_fanout(now)) ready_.push_back(&s);
+  }
   // Writer w takes the w-th of n contiguous, equal shares: balanced every
   // round whatever the transports and the churn, and in steady state (the
   // same sessions ready, in registry order) each session stays on one
@@ -74,10 +94,20 @@ void SessionRegistry::fan_out() {
   const std::size_t n = std::size_t(writers_.size());
   auto write = [this, n](std::size_t w) {
     const std::size_t end = ready_.size() * (w + 1) / n;
-    for (std::size_t i = ready_.size() * w / n; i < end; ++i) ready_[i]->write_fanout_batch();
+    for (std::size_t i = ready_.size() * w / n; i < end; ++i) {
+      if (i + kPrefetchSessionAhead < end) ready_[i + kPrefetchSessionAhead]->prefetch_vtable_pointer();
+      ready_[i]->write_fanout_batch();
+    }
   };
   writers_.run(write);
-  for (Session* s : ready_) s->finish_fanout_write();
+  for (std::size_t i = 0; i < ready_.size(); ++i) {
+    if (i + kPrefetchSessionAhead < ready_.size()) {
+      ready_[i + kPrefetchSessionAhead]->prefetch_vtable_pointer();
+      ready_[i + kPrefetchSessionAhead]->subscriptions().prefetch_array_pointers();
+    }
+    if (i + kPrefetchArraysAhead < ready_.size()) ready_[i + kPrefetchArraysAhead]->subscriptions().prefetch_inflight();
+    ready_[i]->finish_fanout_write();
+  }
   ready_.clear();  // empty between rounds: purge may free them
   purge();
   record_round(now);

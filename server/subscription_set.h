@@ -29,6 +29,7 @@
 #include <unordered_map>
 #include <vector>
 
+#include "anim/prefetch.h"
 #include "server/avatar_sim.h"
 #include "server/memory_budget.h"
 #include "server/server_stats.h"
@@ -92,6 +93,17 @@ class SubscriptionSet {
   // Why the peer is too slow to keep, or nothing. Also rolls the drop window.
   std::optional<std::string> slow_verdict(Clock::time_point now);
 
+  // Hints for the fan-out's loops over the sessions (SessionRegistry::
+  // fan_out), with no effect on what they do: the lines of the arrays'
+  // pointers; then, once those are in, the subscriptions' hot array, which
+  // offer_frames reads, or the frames of the batch in flight, which
+  // write_done lets go.
+  void prefetch_array_pointers() const {
+    anim::prefetch_lines(&fanout_, sizeof fanout_);
+    anim::prefetch_lines(&inflight_, sizeof inflight_);
+  }
+  void prefetch_fanout_states() const { anim::prefetch_lines(fanout_.data(), fanout_.size() * sizeof(FanoutState)); }
+  void prefetch_inflight() const { anim::prefetch_lines(inflight_.data(), inflight_.size() * sizeof(FrameRef)); }
   // Write side. take_batch hands every queued message and pending frame to
   // `push` (as spans that stay valid until write_done) and returns how many
   // buffers it gave; nothing while a batch is in flight.
