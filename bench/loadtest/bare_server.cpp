@@ -114,7 +114,7 @@ class BareServer {
     std::size_t connected = 0;
     for (const auto& c : clients_) connected += c != nullptr;
     const Counters& w = window_;
-    return {{"cpu_s", window_cpu_s_}, {"ticks", w.ticks}, {"missed_ticks", w.missed_ticks}, {"writes", w.writes},
+    return {{"cpu_s", window_cpu_.seconds}, {"cpu_system_s", window_cpu_.system}, {"ticks", w.ticks}, {"missed_ticks", w.missed_ticks}, {"writes", w.writes},
             {"frames", w.frames}, {"bytes", w.bytes}, {"dropped_frames", w.dropped_frames}, {"clients", connected},
             {"errors", w.errors}};
   }
@@ -247,10 +247,11 @@ class BareServer {
       if (int(info.ssi_signo) == kWindowOpen) {
         measuring_ = true;
         window_ = {};
-        window_cpu_s_ = process_cpu_seconds();
+        window_cpu_ = process_cpu();
       } else if (int(info.ssi_signo) == kWindowClose) {
         measuring_ = false;
-        window_cpu_s_ = process_cpu_seconds() - window_cpu_s_;
+        const CpuTime now = process_cpu();
+        window_cpu_ = {now.seconds - window_cpu_.seconds, now.system - window_cpu_.system};
       } else {
         running_ = false;
       }
@@ -267,7 +268,7 @@ class BareServer {
   uint32_t sequence_ = 0;
   bool running_ = true, measuring_ = false;
   Counters window_, ignored_;
-  double window_cpu_s_ = 0;
+  CpuTime window_cpu_;
 };
 
 }  // namespace

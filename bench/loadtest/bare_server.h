@@ -23,7 +23,8 @@ struct BareServerOptions {
 // Prints "listening on 127.0.0.1:PORT" on stdout and serves until SIGTERM.
 // SIGUSR1 opens the measured window and SIGUSR2 closes it (the load test
 // sends them when it would reset and read a server's stats); returns what
-// was measured in the window: cpu_s (the process),
+// was measured in the window: cpu_s (the process), cpu_system_s (its part
+// in the kernel),
 // ticks, missed_ticks (deadlines passed while a tick ran), writes (writev
 // calls that sent bytes), frames (frames written whole), bytes,
 // dropped_frames, clients, errors (a message the fleet would not send).

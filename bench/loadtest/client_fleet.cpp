@@ -376,11 +376,11 @@ nlohmann::json run_fleet(const FleetOptions& o) {
   // the server's stats just after it, and must see every client connected
   // and reading, not the fleet's teardown (drops counted as clients stop).
   constexpr std::chrono::seconds kReadOnAfterWindow{2};
-  const double cpu0 = process_cpu_seconds();
+  const double cpu0 = process_cpu().seconds;
   double cpu = 0;
   asio::steady_timer window_end(io), end(io);
   window_end.expires_at(shared.measure_end);
-  window_end.async_wait([&](const boost::system::error_code&) { cpu = process_cpu_seconds() - cpu0; });
+  window_end.async_wait([&](const boost::system::error_code&) { cpu = process_cpu().seconds - cpu0; });
   end.expires_at(shared.measure_end + kReadOnAfterWindow);
   end.async_wait([&](const boost::system::error_code&) { io.stop(); });
   io.run();

@@ -83,15 +83,18 @@ std::map<pid_t, ThreadCpu> thread_cpu(pid_t pid) {
     pid_t tid = 0;
     const std::string name = task.path().filename().string();
     std::from_chars(name.data(), name.data() + name.size(), tid);
-    out[tid] = ThreadCpu{stat.substr(open + 1, close - open - 1), double(utime + stime) / ticks_per_s};
+    out[tid] = ThreadCpu{stat.substr(open + 1, close - open - 1), double(utime + stime) / ticks_per_s,
+                         double(stime) / ticks_per_s};
   }
   return out;
 }
 
-double process_cpu_seconds() {
+CpuTime process_cpu() {
   rusage u{};
   getrusage(RUSAGE_SELF, &u);
-  return double(u.ru_utime.tv_sec + u.ru_stime.tv_sec) + double(u.ru_utime.tv_usec + u.ru_stime.tv_usec) / 1e6;
+  const double user = double(u.ru_utime.tv_sec) + double(u.ru_utime.tv_usec) / 1e6;
+  const double system = double(u.ru_stime.tv_sec) + double(u.ru_stime.tv_usec) / 1e6;
+  return {user + system, system};
 }
 
 StageCpu stage_cpu(pid_t pid, const std::map<pid_t, ThreadCpu>& before, const std::map<pid_t, ThreadCpu>& after) {
@@ -99,12 +102,13 @@ StageCpu stage_cpu(pid_t pid, const std::map<pid_t, ThreadCpu>& before, const st
   for (const auto& [tid, t] : after) {
     const auto b = before.find(tid);
     const double used = t.seconds - (b == before.end() ? 0.0 : b->second.seconds);
+    const double in_kernel = t.system - (b == before.end() ? 0.0 : b->second.system);
     if (t.name.starts_with(server::kTickThreadName)) {  // the tick thread and its workers (posecast-tickN)
       s.tick += used;
       if (t.name != server::kTickThreadName) s.tick_workers += used;
     }
-    else if (tid == pid) s.io += used;
-    else if (t.name.starts_with(server::kIoThreadName)) s.io += used, s.io_writers += used;
+    else if (tid == pid) s.io += used, s.io_system += in_kernel;
+    else if (t.name.starts_with(server::kIoThreadName)) s.io += used, s.io_writers += used, s.io_system += in_kernel;
     else s.other += used;
   }
   return s;

@@ -29,15 +29,20 @@ tl::expected<std::vector<int>, std::string> parse_cpu_list(std::string_view text
 std::string unavailable_cpus(const std::vector<int>& cpus);
 
 // CPU seconds (user + system) per thread of `pid`, by thread id, with the
-// thread's name (comm). Threads that end between two reads drop out; an
-// unreadable process gives an empty map.
+// thread's name (comm) and the part of them spent in the kernel. Threads
+// that end between two reads drop out; an unreadable process gives an empty
+// map.
 struct ThreadCpu {
   std::string name;
-  double seconds = 0;
+  double seconds = 0, system = 0;
 };
 std::map<pid_t, ThreadCpu> thread_cpu(pid_t pid);
-// CPU seconds (user + system) of this process so far.
-double process_cpu_seconds();
+// CPU seconds of this process so far: all of them (user + system), and the
+// part in the kernel.
+struct CpuTime {
+  double seconds = 0, system = 0;
+};
+CpuTime process_cpu();
 
 // The server's stages from two thread_cpu() reads of it: `tick` is the
 // thread named kTickThreadName and its workers (that name and a number),
@@ -45,10 +50,12 @@ double process_cpu_seconds();
 // the import worker, libnats' own). `tick_workers` is the workers' part of
 // `tick` (the names with a number), so a report can tell how the tick's
 // CPU was shared. The fan-out's writer threads (kIoThreadName and a number,
-// --io-threads) count in `io`, and are `io_writers` of it.
+// --io-threads) count in `io`, and are `io_writers` of it. `io_system` is
+// the kernel's part of `io` (the sends, nearly all of a fan-out: what is
+// left is posecast's own code).
 struct StageCpu {
   double tick = 0, io = 0, other = 0;
-  double tick_workers = 0, io_writers = 0;
+  double tick_workers = 0, io_writers = 0, io_system = 0;
 };
 StageCpu stage_cpu(pid_t pid, const std::map<pid_t, ThreadCpu>& before, const std::map<pid_t, ThreadCpu>& after);
 

@@ -262,10 +262,14 @@ json bare_comparison(const Options& o, const json& posecast, const BareMeasureme
   auto per = [](double s, double frames) { return frames > 0 ? s * 1e6 / frames : 0.0; };
   const double bare_per_frame = per(bare.server["cpu_s"].get<double>(), bare_frames);
   const double io_per_frame = per(io_s, posecast_frames);
+  // The kernel's part of each: the same sends, so what differs is mostly
+  // the user-space part, posecast's own code beside the bound's loop.
   return {{"bare", bare.server},
           {"bare_fleet", bare.fleet},
           {"bare_cpu_us_per_frame", bare_per_frame},
+          {"bare_system_us_per_frame", per(bare.server["cpu_system_s"].get<double>(), bare_frames)},
           {"io_thread_cpu_us_per_frame", io_per_frame},
+          {"io_thread_system_us_per_frame", per(share["io_system"].get<double>() * seconds, posecast_frames)},
           {"server_cpu_us_per_frame", per(server_s, posecast_frames)},
           {"io_thread_over_bare", bare_per_frame > 0 ? io_per_frame / bare_per_frame : 0.0}};
 }
@@ -291,7 +295,8 @@ json to_json(const Options& o, const Measurement& m) {
   if (o.host.empty()) {  // CPU per stage over the measured seconds, as a share of one core
     const double s = o.seconds;
     j["server_cpu_share"] = {{"tick", m.server_cpu.tick / s}, {"tick_workers", m.server_cpu.tick_workers / s},
-                             {"io", m.server_cpu.io / s}, {"io_writers", m.server_cpu.io_writers / s}, {"other", m.server_cpu.other / s}};
+                             {"io", m.server_cpu.io / s}, {"io_writers", m.server_cpu.io_writers / s},
+                             {"io_system", m.server_cpu.io_system / s}, {"other", m.server_cpu.other / s}};
   }
   j["server_cpus"] = o.server_cpus;
   j["fleet_cpus"] = o.fleet_cpus;
@@ -344,23 +349,24 @@ void print_text(const json& j) {
              j["cpu_us_per_tick"].get<double>(), j["rss_bytes"].get<double>() / 1e6);
   if (j.contains("server_cpu_share")) {
     const json& c = j["server_cpu_share"];
-    fmt::print("  stages    tick threads {:.0f} % (workers {:.0f} %)  I/O threads {:.0f} % (writers {:.0f} %)  other threads "
-               "{:.0f} % of a core{}\n",
+    fmt::print("  stages    tick threads {:.0f} % (workers {:.0f} %)  I/O threads {:.0f} % (writers {:.0f} %, in the kernel {:.0f} %)  "
+               "other threads {:.0f} % of a core{}\n",
                100 * c["tick"].get<double>(), 100 * c["tick_workers"].get<double>(), 100 * c["io"].get<double>(),
-               100 * c["io_writers"].get<double>(), 100 * c["other"].get<double>(),
+               100 * c["io_writers"].get<double>(), 100 * c["io_system"].get<double>(), 100 * c["other"].get<double>(),
                j["server_cpus"].empty() ? "" : fmt::format("  (server on CPU {})", fmt::join(j["server_cpus"].get<std::vector<int>>(), ",")));
   }
   if (j.contains("bare_bound")) {
     const json& b = j["bare_bound"];
     const json& bf = b["bare_fleet"];
     fmt::print("  bare bound  epoll + writev, the same fleet right after: frames {} of {} (min client {:.1f} %), gaps {}, "
-               "dropped {}, missed ticks {}, cpu {:.2f} us per frame\n",
+               "dropped {}, missed ticks {}, cpu {:.2f} us per frame ({:.2f} in the kernel)\n",
                bf["frames"].get<uint64_t>(), bf["expected"].get<uint64_t>(), 100 * bf["min_client_ratio"].get<double>(),
                bf["gaps"].get<uint64_t>(), b["bare"]["dropped_frames"].get<uint64_t>(), b["bare"]["missed_ticks"].get<uint64_t>(),
-               b["bare_cpu_us_per_frame"].get<double>());
-    fmt::print("  fan-out     I/O threads {:.2f} us per frame received ({:.2f} x the bound); the whole server {:.2f} us\n",
-               b["io_thread_cpu_us_per_frame"].get<double>(), b["io_thread_over_bare"].get<double>(),
-               b["server_cpu_us_per_frame"].get<double>());
+               b["bare_cpu_us_per_frame"].get<double>(), b["bare_system_us_per_frame"].get<double>());
+    fmt::print("  fan-out     I/O threads {:.2f} us per frame received ({:.2f} in the kernel; {:.2f} x the bound); "
+               "the whole server {:.2f} us\n",
+               b["io_thread_cpu_us_per_frame"].get<double>(), b["io_thread_system_us_per_frame"].get<double>(),
+               b["io_thread_over_bare"].get<double>(), b["server_cpu_us_per_frame"].get<double>());
   }
   if (j.contains("fleet")) {
     const json& f = j["fleet"];

@@ -2,6 +2,8 @@
 // hand-written expectations, and the stages of this very process, whose
 // threads' names and work the test chooses.
 #include <pthread.h>
+#include <sys/syscall.h>
+#include <unistd.h>
 
 #include <atomic>
 #include <chrono>
@@ -75,4 +77,40 @@ TEST(StageCpu, TheTickThreadAndItsWorkersByNameAndTheMainThreadAsIo) {
   EXPECT_GT(s.tick_workers, 0.0);
   EXPECT_LT(s.tick_workers, s.tick);  // the tick thread spun too
   EXPECT_EQ(s.other, 0.0);
+}
+
+// A thread named as the server names its first writer makes system calls
+// (getppid enters the kernel every time) while another, also a writer,
+// spins in user space: both are the I/O stage and its writers', and the
+// kernel's part of the stage is some of it but not all.
+TEST(StageCpu, TheKernelsPartOfTheIoStageFromEachThreadsSystemTime) {
+  const pid_t self = ::getpid();
+  std::atomic<int> named{0};
+  std::atomic<bool> stop{false};
+  const auto name_this = [&](int k) {
+    const std::string name = std::string(posecast::server::kIoThreadName) + std::to_string(k);
+    ::pthread_setname_np(::pthread_self(), name.c_str());
+    ++named;
+  };
+  std::thread in_kernel([&] {
+    name_this(1);
+    while (!stop) ::syscall(SYS_getppid);
+  });
+  std::thread in_user([&] {
+    name_this(2);
+    volatile double x = 0;
+    while (!stop) x = x + 1;
+  });
+  while (named < 2) std::this_thread::yield();
+  const auto before = thread_cpu(self);
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  const auto after = thread_cpu(self);
+  stop = true;
+  in_kernel.join();
+  in_user.join();
+  const StageCpu s = stage_cpu(self, before, after);
+  EXPECT_GT(s.io_writers, 0.0);
+  EXPECT_GT(s.io_system, 0.0);  // 300 ms of system calls: at least one clock tick (10 ms) in the kernel
+  EXPECT_LT(s.io_system, s.io);  // the user-space spin is none of it
+  EXPECT_EQ(s.tick, 0.0);
 }
