@@ -114,8 +114,8 @@ class BareServer {
     std::size_t connected = 0;
     for (const auto& c : clients_) connected += c != nullptr;
     const Counters& w = window_;
-    return {{"cpu_s", window_cpu_.seconds}, {"cpu_system_s", window_cpu_.system}, {"ticks", w.ticks}, {"missed_ticks", w.missed_ticks}, {"writes", w.writes},
-            {"frames", w.frames}, {"bytes", w.bytes}, {"dropped_frames", w.dropped_frames}, {"clients", connected},
+    return {{"cpu_s", window_cpu_.seconds}, {"cpu_system_s", window_cpu_.system}, {"ticks", w.ticks},
+            {"missed_ticks", w.missed_ticks}, {"writes", w.writes}, {"frames", w.frames}, {"bytes", w.bytes}, {"dropped_frames", w.dropped_frames}, {"clients", connected},
             {"errors", w.errors}};
   }
 
@@ -250,8 +250,7 @@ class BareServer {
         window_cpu_ = process_cpu();
       } else if (int(info.ssi_signo) == kWindowClose) {
         measuring_ = false;
-        const CpuTime now = process_cpu();
-        window_cpu_ = {now.seconds - window_cpu_.seconds, now.system - window_cpu_.system};
+        window_cpu_ = process_cpu() - window_cpu_;
       } else {
         running_ = false;
       }

@@ -83,8 +83,8 @@ std::map<pid_t, ThreadCpu> thread_cpu(pid_t pid) {
     pid_t tid = 0;
     const std::string name = task.path().filename().string();
     std::from_chars(name.data(), name.data() + name.size(), tid);
-    out[tid] = ThreadCpu{stat.substr(open + 1, close - open - 1), double(utime + stime) / ticks_per_s,
-                         double(stime) / ticks_per_s};
+    out[tid] = ThreadCpu{stat.substr(open + 1, close - open - 1),
+                         CpuTime{double(utime + stime) / ticks_per_s, double(stime) / ticks_per_s}};
   }
   return out;
 }
@@ -101,14 +101,14 @@ StageCpu stage_cpu(pid_t pid, const std::map<pid_t, ThreadCpu>& before, const st
   StageCpu s;
   for (const auto& [tid, t] : after) {
     const auto b = before.find(tid);
-    const double used = t.seconds - (b == before.end() ? 0.0 : b->second.seconds);
-    const double in_kernel = t.system - (b == before.end() ? 0.0 : b->second.system);
+    const CpuTime cpu = b == before.end() ? t.cpu : t.cpu - b->second.cpu;
+    const double used = cpu.seconds;
     if (t.name.starts_with(server::kTickThreadName)) {  // the tick thread and its workers (posecast-tickN)
       s.tick += used;
       if (t.name != server::kTickThreadName) s.tick_workers += used;
     }
-    else if (tid == pid) s.io += used, s.io_system += in_kernel;
-    else if (t.name.starts_with(server::kIoThreadName)) s.io += used, s.io_writers += used, s.io_system += in_kernel;
+    else if (tid == pid) s.io += used, s.io_system += cpu.system;
+    else if (t.name.starts_with(server::kIoThreadName)) s.io += used, s.io_writers += used, s.io_system += cpu.system;
     else s.other += used;
   }
   return s;

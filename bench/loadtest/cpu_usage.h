@@ -28,20 +28,20 @@ tl::expected<std::vector<int>, std::string> parse_cpu_list(std::string_view text
 // a message naming them and those it may use; nothing when all are allowed.
 std::string unavailable_cpus(const std::vector<int>& cpus);
 
-// CPU seconds (user + system) per thread of `pid`, by thread id, with the
-// thread's name (comm) and the part of them spent in the kernel. Threads
-// that end between two reads drop out; an unreadable process gives an empty
-// map.
-struct ThreadCpu {
-  std::string name;
-  double seconds = 0, system = 0;
-};
-std::map<pid_t, ThreadCpu> thread_cpu(pid_t pid);
-// CPU seconds of this process so far: all of them (user + system), and the
-// part in the kernel.
+// CPU seconds: all of them (user + system), and the part in the kernel.
 struct CpuTime {
   double seconds = 0, system = 0;
+  CpuTime operator-(const CpuTime& earlier) const { return {seconds - earlier.seconds, system - earlier.system}; }
 };
+// The CPU time of each thread of `pid`, by thread id, with the thread's
+// name (comm). Threads that end between two reads drop out; an unreadable
+// process gives an empty map.
+struct ThreadCpu {
+  std::string name;
+  CpuTime cpu;
+};
+std::map<pid_t, ThreadCpu> thread_cpu(pid_t pid);
+// This process's CPU time so far.
 CpuTime process_cpu();
 
 // The server's stages from two thread_cpu() reads of it: `tick` is the
