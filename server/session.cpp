@@ -84,9 +84,9 @@ bool Session::prepare_fanout(Clock::time_point now) {
   SubscriptionSet& subs = subscriptions();
   subs.offer_frames();
   if (auto why = subs.slow_verdict(now)) return close(*why), false;
-  fanning_out_ = true;
+  fanout_round_ = now;
   start_write();
-  fanning_out_ = false;
+  fanout_round_.reset();
   return std::exchange(fanout_batch_, false);
 }
 
@@ -102,14 +102,13 @@ void Session::start_write() {
   if (gather_.capacity() > before &&
       !subs.account().charge((gather_.capacity() - before) * sizeof(asio::const_buffer)))
     return close("over the client memory budget (write buffers)");
-  const std::size_t buffers = subs.take_batch([this](std::span<const std::byte> b) {
-    gather_.push_back(asio::buffer(b.data(), b.size()));
-  });
+  const std::size_t buffers = subs.take_batch(
+      [this](std::span<const std::byte> b) { gather_.push_back(asio::buffer(b.data(), b.size())); }, fanout_round_);
   if (buffers == 0) {
     if (closing_) finish_flush();
     return;
   }
-  if (fanning_out_ && writes_fanout_batch()) {
+  if (fanout_round_ && writes_fanout_batch()) {
     fanout_batch_ = true;
     return;
   }

@@ -14,6 +14,7 @@
 // batch, and shuts its socket down. Lives through shared_from_this().
 #include <chrono>
 #include <memory>
+#include <optional>
 #include <span>
 #include <string>
 #include <string_view>
@@ -131,8 +132,8 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   // In prepare_fanout. Nothing else is queued in that step, so its batch may
   // be left to write_fanout_batch's non-blocking writes (writes_fanout_batch);
   // replies, which a handler sends several at a time, go through the
-  // asynchronous write and queue behind it.
-  bool fanning_out_ = false;
+  // asynchronous write and queue behind it. Holds the round's start.
+  std::optional<Clock::time_point> fanout_round_;
   bool fanout_batch_ = false;  // prepare_fanout left a batch to write_fanout_batch
 };
 

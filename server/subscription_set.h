@@ -106,9 +106,13 @@ class SubscriptionSet {
   void prefetch_inflight() const { anim::prefetch_lines(inflight_.data(), inflight_.size() * sizeof(FrameRef)); }
   // Write side. take_batch hands every queued message and pending frame to
   // `push` (as spans that stay valid until write_done) and returns how many
-  // buffers it gave; nothing while a batch is in flight.
+  // buffers it gave; nothing while a batch is in flight. `started` is when
+  // the write starts, which slow_verdict measures a stall from: the fan-out
+  // passes its round's start, read once for all its sessions (a clock read
+  // costs more than the rest of a session's batch on some VMs); without it,
+  // the clock is read when there is a batch.
   template <typename Push>
-  std::size_t take_batch(Push&& push);
+  std::size_t take_batch(Push&& push, std::optional<Clock::time_point> started = std::nullopt);
   bool writing() const { return writing_; }
   void write_done();
 
@@ -194,7 +198,7 @@ class SubscriptionSet {
 };
 
 template <typename Push>
-std::size_t SubscriptionSet::take_batch(Push&& push) {
+std::size_t SubscriptionSet::take_batch(Push&& push, std::optional<Clock::time_point> started) {
   if (writing_) return 0;
   std::size_t buffers = 0;
   batch_messages_.clear();
@@ -221,7 +225,7 @@ std::size_t SubscriptionSet::take_batch(Push&& push) {
   buffers += frames;
   if (buffers == 0) return 0;
   writing_ = true;
-  write_started_ = Clock::now();
+  write_started_ = started ? *started : Clock::now();
   stats_.frames_sent.fetch_add(frames, std::memory_order_relaxed);
   return buffers;
 }

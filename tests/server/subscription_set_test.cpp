@@ -57,8 +57,9 @@ TEST(SubscriptionSet, ChargesWhatItHoldsAndReleasesEverything) {
     const std::size_t slots = 2 * f.a.max_frame_bytes(StreamKind::kMat43Model);
     EXPECT_GE(slots, 2 * 48 * f.a.joint_count());
     EXPECT_GE(s.account().held(), 1000 + slots);
-    if constexpr (sizeof(void*) == 8)
+    if constexpr (sizeof(void*) == 8) {
       EXPECT_EQ(s.account().held(), 1000 + slots + 240) << "PROTOCOL.md §3: 240 bytes of bookkeeping per subscription";
+    }
     EXPECT_EQ(f.server_budget.used, s.account().held());
     // Written: the message is released, the subscription's slots stay.
     EXPECT_EQ(take(s).size(), 1u);
@@ -207,6 +208,19 @@ TEST(SubscriptionSet, SlowPeerVerdicts) {
   const auto too_slow = dropper.slow_verdict(SubscriptionSet::Clock::now() + 150ms);
   ASSERT_TRUE(too_slow);
   EXPECT_NE(too_slow->find("dropped 9 of 10"), std::string::npos) << *too_slow;
+}
+
+// The fan-out passes its round's start to every session's take_batch rather
+// than each reading the clock: the stall is measured from that time.
+TEST(SubscriptionSet, AStallIsMeasuredFromTheStartGivenToTheBatch) {
+  Fixture f;
+  f.limits.write_timeout = 100ms;
+  SubscriptionSet s(f.server_budget, f.limits, f.stats);
+  ASSERT_FALSE(s.queue(message(10), true));
+  const auto round = SubscriptionSet::Clock::now() + 1h;  // far from the clock: only the given time can explain the verdicts
+  ASSERT_EQ(s.take_batch([](std::span<const std::byte>) {}, round), 1u);
+  EXPECT_FALSE(s.slow_verdict(round + 50ms));
+  EXPECT_TRUE(s.slow_verdict(round + 101ms));
 }
 
 // Fill (PROTOCOL.md §6) is a second count on the stream: it follows the
