@@ -84,9 +84,9 @@ bool Session::prepare_fanout(Clock::time_point now) {
   SubscriptionSet& subs = subscriptions();
   subs.offer_frames();
   if (auto why = subs.slow_verdict(now)) return close(*why), false;
-  fanout_round_ = now;
+  fanout_round_start_ = now;
   start_write();
-  fanout_round_.reset();
+  fanout_round_start_.reset();
   return std::exchange(fanout_batch_, false);
 }
 
@@ -103,12 +103,12 @@ void Session::start_write() {
       !subs.account().charge((gather_.capacity() - before) * sizeof(asio::const_buffer)))
     return close("over the client memory budget (write buffers)");
   const std::size_t buffers = subs.take_batch(
-      [this](std::span<const std::byte> b) { gather_.push_back(asio::buffer(b.data(), b.size())); }, fanout_round_);
+      [this](std::span<const std::byte> b) { gather_.push_back(asio::buffer(b.data(), b.size())); }, fanout_round_start_);
   if (buffers == 0) {
     if (closing_) finish_flush();
     return;
   }
-  if (fanout_round_ && writes_fanout_batch()) {
+  if (fanout_round_start_ && writes_fanout_batch()) {
     fanout_batch_ = true;
     return;
   }

@@ -25,6 +25,7 @@
 #include <boost/asio/ip/address.hpp>
 #include <boost/asio/steady_timer.hpp>
 
+#include "anim/prefetch.h"
 #include "proto/wire.h"
 #include "server/peer.h"
 
@@ -75,7 +76,7 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   // A hint for the loops of steps 2 and 3, some sessions ahead: each step
   // starts with a virtual call, whose vtable pointer is the object's first
   // line.
-  void prefetch_vtable_pointer() const { __builtin_prefetch(this); }
+  void prefetch_vtable_pointer() const { anim::prefetch_lines(this, sizeof(void*)); }
 
   // Immediate close (reason logged); or send what is queued first, within flush_timeout.
   void close(std::string_view reason) final;
@@ -133,7 +134,7 @@ class Session : public Peer, public std::enable_shared_from_this<Session> {
   // be left to write_fanout_batch's non-blocking writes (writes_fanout_batch);
   // replies, which a handler sends several at a time, go through the
   // asynchronous write and queue behind it. Holds the round's start.
-  std::optional<Clock::time_point> fanout_round_;
+  std::optional<Clock::time_point> fanout_round_start_;
   bool fanout_batch_ = false;  // prepare_fanout left a batch to write_fanout_batch
 };
 

@@ -22,9 +22,11 @@ namespace {
 // kernel's sends of a round evict all of it before the next (BENCHMARKS.md,
 // "The next sessions prefetched"). A session's line with its subscription
 // arrays' pointers this many sessions ahead; then, once that line is in,
-// the array the step reads this many. A prepare step takes ~0.3 us, so four
-// of them cover a memory latency; the other two steps each make a system
-// call, longer still.
+// the array the step reads this many. Each step (~0.3 us to prepare, a
+// system call to write or finish) outlasts a memory latency, so one ahead
+// would cover a line; the array's prefetch reads the session's line, so it
+// comes after that line's, and the distances leave room for the kernel's
+// work between steps to delay either. Chosen, not tuned.
 constexpr std::size_t kPrefetchSessionAhead = 8;
 constexpr std::size_t kPrefetchArraysAhead = 4;
 

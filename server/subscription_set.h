@@ -106,9 +106,10 @@ class SubscriptionSet {
   void prefetch_inflight() const { anim::prefetch_lines(inflight_.data(), inflight_.size() * sizeof(FrameRef)); }
   // Write side. take_batch hands every queued message and pending frame to
   // `push` (as spans that stay valid until write_done) and returns how many
-  // buffers it gave; nothing while a batch is in flight. `started` is when
-  // the write starts, which slow_verdict measures a stall from: the fan-out
-  // passes its round's start, read once for all its sessions (a clock read
+  // buffers it gave; nothing while a batch is in flight. `started` is a time
+  // no later than the write's start, which slow_verdict measures a stall
+  // from: the fan-out passes its round's start, read once for all its
+  // sessions (a clock read
   // costs more than the rest of a session's batch on some VMs); without it,
   // the clock is read when there is a batch.
   template <typename Push>

@@ -115,8 +115,8 @@ class BareServer {
     for (const auto& c : clients_) connected += c != nullptr;
     const Counters& w = window_;
     return {{"cpu_s", window_cpu_.seconds}, {"cpu_system_s", window_cpu_.system}, {"ticks", w.ticks},
-            {"missed_ticks", w.missed_ticks}, {"writes", w.writes}, {"frames", w.frames}, {"bytes", w.bytes}, {"dropped_frames", w.dropped_frames}, {"clients", connected},
-            {"errors", w.errors}};
+            {"missed_ticks", w.missed_ticks}, {"writes", w.writes}, {"frames", w.frames}, {"bytes", w.bytes},
+            {"dropped_frames", w.dropped_frames}, {"clients", connected}, {"errors", w.errors}};
   }
 
  private:

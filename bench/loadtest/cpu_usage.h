@@ -51,8 +51,8 @@ CpuTime process_cpu();
 // `tick` (the names with a number), so a report can tell how the tick's
 // CPU was shared. The fan-out's writer threads (kIoThreadName and a number,
 // --io-threads) count in `io`, and are `io_writers` of it. `io_system` is
-// the kernel's part of `io` (the sends, nearly all of a fan-out: what is
-// left is posecast's own code).
+// the kernel's part of `io` (expected to be mostly the fan-out's sends; the
+// rest is user space, mostly posecast's own code).
 struct StageCpu {
   double tick = 0, io = 0, other = 0;
   double tick_workers = 0, io_writers = 0, io_system = 0;

@@ -262,8 +262,9 @@ json bare_comparison(const Options& o, const json& posecast, const BareMeasureme
   auto per = [](double s, double frames) { return frames > 0 ? s * 1e6 / frames : 0.0; };
   const double bare_per_frame = per(bare.server["cpu_s"].get<double>(), bare_frames);
   const double io_per_frame = per(io_s, posecast_frames);
-  // The kernel's part of each: the same sends, so what differs is mostly
-  // the user-space part, posecast's own code beside the bound's loop.
+  // The kernel's part of each: both make the same sends, so their kernel
+  // parts are expected alike and the user-space parts (posecast's own code
+  // beside the bound's loop) to differ; reported, not assumed.
   return {{"bare", bare.server},
           {"bare_fleet", bare.fleet},
           {"bare_cpu_us_per_frame", bare_per_frame},
@@ -349,7 +350,7 @@ void print_text(const json& j) {
              j["cpu_us_per_tick"].get<double>(), j["rss_bytes"].get<double>() / 1e6);
   if (j.contains("server_cpu_share")) {
     const json& c = j["server_cpu_share"];
-    fmt::print("  stages    tick threads {:.0f} % (workers {:.0f} %)  I/O threads {:.0f} % (writers {:.0f} %, in the kernel {:.0f} %)  "
+    fmt::print("  stages    tick threads {:.0f} % (workers {:.0f} %)  I/O threads {:.0f} % (of it: writers {:.0f} %, the kernel {:.0f} %)  "
                "other threads {:.0f} % of a core{}\n",
                100 * c["tick"].get<double>(), 100 * c["tick_workers"].get<double>(), 100 * c["io"].get<double>(),
                100 * c["io_writers"].get<double>(), 100 * c["io_system"].get<double>(), 100 * c["other"].get<double>(),

@@ -7,6 +7,7 @@
 
 #include <atomic>
 #include <chrono>
+#include <string>
 #include <thread>
 
 #include <gtest/gtest.h>
@@ -113,4 +114,31 @@ TEST(StageCpu, TheKernelsPartOfTheIoStageFromEachThreadsSystemTime) {
   EXPECT_GT(s.io_system, 0.0);  // 300 ms of system calls: at least one clock tick (10 ms) in the kernel
   EXPECT_LT(s.io_system, s.io);  // the user-space spin is none of it
   EXPECT_EQ(s.tick, 0.0);
+  // Each thread's split on its own: the spinner's time is user time (a
+  // swapped utime and stime would put it all in the kernel), and the thread
+  // that makes system calls has more kernel time than the spinner.
+  const auto delta = [&](const char* name) {
+    for (const auto& [tid, t] : after)
+      if (t.name == name && before.contains(tid)) return t.cpu - before.at(tid).cpu;
+    ADD_FAILURE() << "no thread " << name;
+    return CpuTime{};
+  };
+  const std::string writer = posecast::server::kIoThreadName;
+  const CpuTime spinner = delta((writer + "2").c_str()), caller = delta((writer + "1").c_str());
+  EXPECT_GT(spinner.seconds, 0.05);
+  EXPECT_LE(spinner.system, 0.1 * spinner.seconds + 0.02);  // two clock ticks of slack
+  EXPECT_GT(caller.system, spinner.system);
+}
+
+// The process's split (getrusage, the bare server's): a spin in user space
+// is user time, not the kernel's.
+TEST(ProcessCpu, AUserSpaceSpinIsUserTime) {
+  const CpuTime before = process_cpu();
+  volatile double x = 0;
+  for (const auto end = std::chrono::steady_clock::now() + std::chrono::milliseconds(200);
+       std::chrono::steady_clock::now() < end;)
+    for (int i = 0; i < 100000; ++i) x = x + 1;
+  const CpuTime spun = process_cpu() - before;
+  EXPECT_GT(spun.seconds, 0.05);
+  EXPECT_LE(spun.system, 0.1 * spun.seconds + 0.02);  // the clock reads are in the vDSO
 }
