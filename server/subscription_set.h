@@ -109,9 +109,8 @@ class SubscriptionSet {
   // buffers it gave; nothing while a batch is in flight. `started` is a time
   // no later than the write's start, which slow_verdict measures a stall
   // from: the fan-out passes its round's start, read once for all its
-  // sessions (a clock read
-  // costs more than the rest of a session's batch on some VMs); without it,
-  // the clock is read when there is a batch.
+  // sessions (on some VMs a clock read is a tenth of the user-space cost of
+  // a session's batch); without it, the clock is read when there is a batch.
   template <typename Push>
   std::size_t take_batch(Push&& push, std::optional<Clock::time_point> started = std::nullopt);
   bool writing() const { return writing_; }
